@@ -1,0 +1,38 @@
+"""``leapbot bench NAME``: benchmarks that print figures measured against a baseline in the same run.
+
+Each benchmark is a function ``(args) -> dict`` in its own module; the dict is printed as the
+final JSON line with ``--json``. Add a line to ``BENCHES`` for a new one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+
+# name -> "module:function"
+BENCHES: dict[str, str] = {
+    "render": "leapbot_lite.sim.bench_render:bench_render",
+    "jepa": "leapbot_lite.jepa.bench:bench_features",
+    "inference": "leapbot_lite.mot.bench:bench_inference",
+    "viewer": "leapbot_lite.viewer.bench:bench_viewer",
+    "train-throughput": "leapbot_lite.policy.bench:bench_train_throughput",
+}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("name", choices=sorted(BENCHES))
+    parser.add_argument("--scale", default=None, help="toy | small | paper (default $LEAPBOT_SCALE)")
+    parser.add_argument("--seconds", type=float, default=None, help="time budget per measurement")
+    parser.add_argument("--json", action="store_true", help="end with one JSON line")
+
+
+def run(args: argparse.Namespace) -> int:
+    module, func = BENCHES[args.name].split(":")
+    result = getattr(importlib.import_module(module), func)(args)
+    if args.json:
+        print(json.dumps(result))
+    else:
+        for key, value in result.items():
+            print(f"{key:>24}: {value}")
+    return 0
