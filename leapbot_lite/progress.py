@@ -1,0 +1,23 @@
+"""Progress bars that work in terminals and notebooks alike (tqdm.auto), off when not wanted."""
+
+from __future__ import annotations
+
+import os
+import sys
+from typing import Iterable, TypeVar
+
+T = TypeVar("T")
+
+
+def progress_enabled(requested: bool = True) -> bool:
+    """Bars are drawn unless disabled by the caller or ``LEAPBOT_PROGRESS=0``."""
+    return requested and os.environ.get("LEAPBOT_PROGRESS", "1") != "0"
+
+
+def progress(iterable: Iterable[T] | None = None, *, total: int | None = None, desc: str = "",
+             enable: bool = True, **kwargs):
+    """``tqdm.auto.tqdm`` writing to stderr (so ``--json`` stdout stays one clean line)."""
+    from tqdm.auto import tqdm
+
+    return tqdm(iterable, total=total, desc=desc, disable=not progress_enabled(enable),
+                file=sys.stderr, dynamic_ncols=True, **kwargs)
