@@ -1,0 +1,203 @@
+"""Expert demonstrations: run the scripted expert and write an episode directory, resumably.
+
+``generate_demos(out_dir, cfg, episodes=N, seed=S)`` rolls out ``sim.Expert`` in
+``sim.make_env(cfg, perturb)`` for the episode seeds ``S, S+1, ..., S+N-1`` (episode ``i`` uses
+seed ``S + i``) and writes ``episode_{i:06d}.npz`` plus ``manifest.json`` (format in
+:mod:`leapbot_lite.data.episodes`).
+
+Policy on failures: **every** episode is stored, successful or not, with its ``success`` flag and
+``failure_reason``; the directory therefore always holds exactly the seeds ``S..S+N-1`` (so a
+dataset is a pure function of ``(cfg, N, S, perturb)``), and consumers choose: ``WindowDataset``
+and :func:`~leapbot_lite.data.windows.split_episodes` use the successful ones by default.
+
+Resume: an episode counts as done when its file is listed in the manifest with a matching
+SHA-256, or (killed between writing the file and updating the manifest) when the file reads
+back as a valid episode of the expected seed, perturbation and model. Done episodes are never
+rewritten; anything else (missing, truncated, corrupt) is regenerated. The manifest is rewritten
+atomically after every episode, and temporary files from a killed writer are ignored. Because
+each episode depends only on its own seed, an interrupted-and-resumed run produces the same
+bytes as an uninterrupted one. A directory generated with different settings (seed, world
+config, perturbation, MJCF) is refused with an error rather than mixed.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+from leapbot_lite.config import check, config_to_dict, diff_configs
+from leapbot_lite.data.episodes import (
+    IMAGE_KEYS,
+    MANIFEST,
+    EpisodeError,
+    episode_filename,
+    file_sha256,
+    new_manifest,
+    read_episode,
+    read_manifest,
+    write_episode,
+    write_manifest,
+)
+from leapbot_lite.progress import progress as progress_bar
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Backend:
+    """Where episodes come from: ``make_env(cfg, perturb=...)``, ``make_agent(env)`` and
+    ``rollout(env, agent, seed)`` (the ``leapbot_lite.sim`` contract). Tests swap in a synthetic
+    one (:mod:`leapbot_lite.data.synthetic`)."""
+
+    make_env: Callable[..., Any]
+    make_agent: Callable[[Any], Any]
+    rollout: Callable[..., dict]
+
+
+def sim_backend() -> Backend:
+    """The real world: ``sim.make_env``, ``sim.Expert``, ``sim.rollout`` (imports MuJoCo)."""
+    from leapbot_lite.sim import Expert, make_env, rollout
+
+    return Backend(make_env=make_env, make_agent=Expert, rollout=rollout)
+
+
+def _entry(index: int, ep_meta: dict, file_info: dict) -> dict:
+    return {
+        "index": index,
+        "file": episode_filename(index),
+        "seed": int(ep_meta["seed"]),
+        "steps": int(ep_meta["steps"]),
+        "success": bool(ep_meta["success"]),
+        "failure_reason": ep_meta.get("failure_reason"),
+        "instruction": ep_meta["instruction"],
+        **file_info,
+    }
+
+
+def _existing(out: Path, manifest: dict | None, index: int, seed: int, perturbation: dict,
+              signature: str) -> dict | None:
+    """The manifest entry of episode ``index`` if its file on disk is complete, else None."""
+    path = out / episode_filename(index)
+    if not path.is_file():
+        return None
+    listed = {e["index"]: e for e in (manifest or {}).get("episodes", [])}
+    entry = listed.get(index)
+    if entry is not None and entry.get("seed") == seed and entry.get("sha256") == file_sha256(path):
+        return entry
+    try:  # written but not yet recorded (killed before the manifest update), or altered
+        ep = read_episode(path, keys=("actions",))
+    except EpisodeError as e:
+        log.warning("regenerating %s: %s", path.name, e)
+        return None
+    meta = ep["meta"]
+    if (meta["seed"] != seed or meta["model_signature"] != signature
+            or meta.get("perturb_request", {}) != perturbation):
+        log.warning("regenerating %s: it was written with other settings", path.name)
+        return None
+    read_episode(path)  # full read: every member decompresses with a good CRC
+    return _entry(index, meta, {"bytes": path.stat().st_size, "sha256": file_sha256(path)})
+
+
+def generate_demos(
+    out_dir: str | Path,
+    cfg: Any,
+    episodes: int,
+    seed: int = 0,
+    perturb: dict[str, float] | None = None,
+    progress: bool = True,
+    backend: Backend | None = None,
+) -> dict:
+    """Write ``episodes`` expert episodes (seeds ``seed..seed+episodes-1``) into ``out_dir``.
+
+    ``cfg``: the world config (``sim.WorldConfig``); ``perturb``: axis -> severity in [0, 1],
+    applied to every episode. Resumes a partial directory (see module docstring).
+
+    Returns a JSON-able summary: ``episodes``, ``successes``, ``success_rate``,
+    ``failure_reasons`` (reason -> count), ``steps`` (control steps stored), ``frames``
+    (camera images stored = steps x 2 views), ``generated`` / ``skipped`` episodes this call,
+    ``seconds``, ``frames_per_s`` (images rendered and written per second by this call, null
+    when nothing was generated), ``bytes``, ``model_signature``, ``out``.
+    """
+    check(isinstance(episodes, int) and episodes >= 1, "episodes", "an int >= 1", episodes)
+    check(isinstance(seed, int) and seed >= 0, "seed", "a non-negative int", seed)
+    perturbation = {str(k): float(v) for k, v in sorted((perturb or {}).items())}
+    backend = backend or sim_backend()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+
+    env = backend.make_env(cfg, perturb=perturbation or None)
+    agent = backend.make_agent(env)
+    signature = str(env.model_signature())
+    generator = {"seed": seed, "perturbation": perturbation, "world": config_to_dict(cfg)}
+
+    manifest = read_manifest(out) if (out / MANIFEST).exists() else None
+    if manifest is not None:
+        diffs = diff_configs(config_to_dict(manifest.get("generator", {})), config_to_dict(generator))
+        if manifest.get("model_signature") != signature:
+            diffs.append(f"model_signature: {manifest.get('model_signature')!r} != {signature!r}")
+        if diffs:
+            raise EpisodeError(f"{out / MANIFEST}: this directory was generated with other settings "
+                               f"(stored != requested): {'; '.join(diffs[:6])}. Use another --out "
+                               f"or delete the directory.")
+    else:
+        manifest = new_manifest(generator, signature)
+    stored = {e["index"]: e for e in manifest["episodes"]}
+
+    t0 = time.perf_counter()
+    generated = skipped = new_steps = 0
+    bar = progress_bar(range(episodes), desc=f"demos -> {out.name}", enable=progress, unit="ep")
+    for i in bar:
+        entry = _existing(out, manifest, i, seed + i, perturbation, signature)
+        if entry is not None:
+            skipped += 1
+            if stored.get(i) != entry:  # adopt a file written just before an interruption
+                stored[i] = entry
+                write_manifest(out, {**manifest, "episodes": list(stored.values())})
+            continue
+        ep = backend.rollout(env, agent, seed + i)
+        # the env reports what it applied ("perturbation"); we also keep what was asked for
+        meta = {"perturbation": perturbation, **ep["meta"], "perturb_request": perturbation}
+        ep = {**ep, "meta": meta}
+        if meta.get("model_signature") != signature:
+            raise EpisodeError(f"rollout of seed {seed + i}: model_signature "
+                               f"{meta.get('model_signature')!r} != env's {signature!r}")
+        info = write_episode(out / episode_filename(i), ep)
+        stored[i] = _entry(i, {**meta, "steps": len(ep["actions"])}, info)
+        write_manifest(out, {**manifest, "episodes": list(stored.values())})
+        generated += 1
+        new_steps += len(ep["actions"])
+        done = [stored[j] for j in range(i + 1) if j in stored]
+        if hasattr(bar, "set_postfix"):
+            bar.set_postfix(success=f"{sum(e['success'] for e in done)}/{len(done)}")
+    seconds = time.perf_counter() - t0
+
+    entries = [stored[i] for i in range(episodes)]
+    extra = sorted(set(stored) - set(range(episodes)))
+    if extra:
+        log.info("%s also holds episodes %s from an earlier, longer run (kept)", out, extra)
+    steps = sum(e["steps"] for e in entries)
+    successes = sum(e["success"] for e in entries)
+    reasons = Counter(e["failure_reason"] or "unknown" for e in entries if not e["success"])
+    summary = {
+        "episodes": episodes,
+        "successes": successes,
+        "success_rate": successes / episodes,
+        "failure_reasons": dict(sorted(reasons.items())),
+        "steps": steps,
+        "frames": steps * len(IMAGE_KEYS),
+        "generated": generated,
+        "skipped": skipped,
+        "seconds": round(seconds, 3),
+        "frames_per_s": round(new_steps * len(IMAGE_KEYS) / seconds, 1) if generated else None,
+        "bytes": sum(e["bytes"] for e in entries),
+        "model_signature": signature,
+        "seed": seed,
+        "perturbation": perturbation,
+        "out": str(out),
+    }
+    log.info("demos: %s", summary)
+    return summary

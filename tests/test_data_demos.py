@@ -1,0 +1,111 @@
+"""Demo generation with the synthetic backend: resume, determinism, refusal to mix settings."""
+
+import json
+
+import pytest
+
+from leapbot_lite.data.demos import generate_demos
+from leapbot_lite.data.episodes import EpisodeDir, EpisodeError, episode_filename
+from leapbot_lite.data.synthetic import SyntheticConfig, synthetic_backend
+
+CFG = SyntheticConfig()
+
+
+def _gen(out, n, seed=0, **kw):
+    return generate_demos(out, CFG, episodes=n, seed=seed, progress=False,
+                          backend=synthetic_backend(), **kw)
+
+
+def _files(d):
+    return {p.name: p.read_bytes() for p in sorted(d.iterdir()) if p.is_file()}
+
+
+def test_generate_summary_and_directory(tmp_path):
+    s = _gen(tmp_path, 6, seed=10)
+    d = EpisodeDir(tmp_path)
+    assert len(d) == 6 and s["episodes"] == 6 and s["generated"] == 6 and s["skipped"] == 0
+    # every episode is stored; success follows the synthetic rule (seed % 4 == 0 fails)
+    assert [d.meta(i)["seed"] for i in range(6)] == list(range(10, 16))
+    assert d.successful() == [i for i in range(6) if (10 + i) % 4]
+    assert s["successes"] == len(d.successful())
+    assert s["success_rate"] == pytest.approx(len(d.successful()) / 6)
+    assert s["failure_reasons"] == {"timeout": 6 - s["successes"]}
+    assert s["steps"] == sum(d.lengths()) and s["frames"] == 2 * s["steps"]
+    assert s["frames_per_s"] > 0
+    ep = d.episode(2)
+    assert ep["meta"]["seed"] == 12 and len(ep["actions"]) == d.meta(2)["steps"]
+
+
+def test_resume_after_interruption_keeps_done_files(tmp_path):
+    _gen(tmp_path, 3)
+    before = _files(tmp_path)
+    mtimes = {i: (tmp_path / episode_filename(i)).stat().st_mtime_ns for i in range(3)}
+    # simulate a kill: a stray temp file from an in-flight write, and an episode file written
+    # after the last manifest update is lost half-way (truncated)
+    (tmp_path / ".episode_000003.npz.abc123.tmp").write_bytes(b"partial")
+    s = _gen(tmp_path, 5)
+    assert s["skipped"] == 3 and s["generated"] == 2
+    d = EpisodeDir(tmp_path)
+    assert len(d) == 5 and [d.meta(i)["seed"] for i in range(5)] == list(range(5))
+    for i in range(3):
+        assert (tmp_path / episode_filename(i)).read_bytes() == before[episode_filename(i)]
+        assert (tmp_path / episode_filename(i)).stat().st_mtime_ns == mtimes[i]
+    for i in range(5):
+        d.episode(i)  # all valid
+    # the resumed directory is byte-identical to an uninterrupted run
+    fresh = tmp_path.parent / "fresh"
+    _gen(fresh, 5)
+    got, want = _files(tmp_path), _files(fresh)
+    got.pop(".episode_000003.npz.abc123.tmp")
+    assert got == want
+
+
+def test_resume_regenerates_truncated_and_adopts_unlisted(tmp_path):
+    _gen(tmp_path, 4)
+    good = (tmp_path / episode_filename(3)).read_bytes()
+    # episode 1 got truncated; episode 3 was written but the manifest update was lost
+    p1 = tmp_path / episode_filename(1)
+    p1.write_bytes(p1.read_bytes()[:50])
+    m = json.loads((tmp_path / "manifest.json").read_text())
+    m["episodes"] = [e for e in m["episodes"] if e["index"] != 3]
+    (tmp_path / "manifest.json").write_text(json.dumps(m))
+    s = _gen(tmp_path, 4)
+    assert s["generated"] == 1 and s["skipped"] == 3
+    assert (tmp_path / episode_filename(3)).read_bytes() == good
+    d = EpisodeDir(tmp_path)
+    assert len(d) == 4
+    d.episode(1)
+
+
+def test_same_seed_same_bytes(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    _gen(a, 4, seed=7)
+    _gen(b, 4, seed=7)
+    assert _files(a) == _files(b)
+    c = tmp_path / "c"
+    _gen(c, 4, seed=8)
+    assert _files(c)[episode_filename(0)] != _files(a)[episode_filename(0)]
+
+
+def test_refuses_to_mix_settings(tmp_path):
+    _gen(tmp_path, 2, seed=0)
+    with pytest.raises(EpisodeError, match="other settings.*seed"):
+        _gen(tmp_path, 3, seed=1)
+    with pytest.raises(EpisodeError, match="perturbation"):
+        _gen(tmp_path, 3, seed=0, perturb={"lighting": 0.5})
+
+
+def test_perturbation_is_recorded(tmp_path):
+    _gen(tmp_path, 2, perturb={"lighting": 0.5, "camera": 1})
+    d = EpisodeDir(tmp_path)
+    assert d.manifest["generator"]["perturbation"] == {"camera": 1.0, "lighting": 0.5}
+    assert d.episode(0)["meta"]["perturb_request"] == {"camera": 1.0, "lighting": 0.5}
+
+
+def test_bad_arguments(tmp_path):
+    from leapbot_lite.config import ConfigError
+
+    with pytest.raises(ConfigError, match="episodes"):
+        _gen(tmp_path, 0)
+    with pytest.raises(ConfigError, match="seed"):
+        _gen(tmp_path, 1, seed=-1)
