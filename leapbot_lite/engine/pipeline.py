@@ -55,7 +55,10 @@ STAGES: dict[str, StageSpec] = {
     "policy": StageSpec(
         ("latents",), "leapbot_lite.policy.stages:policy_config", "leapbot_lite.policy.stages:build_policy"
     ),
+    # Demonstration stage for the engine's tests and docs (not part of the paper's pipeline).
+    "toy-regression": StageSpec((), "leapbot_lite.engine.toy:config", "leapbot_lite.engine.toy:build"),
 }
+PAPER_STAGES = tuple(s for s in STAGES if s != "toy-regression")
 
 
 @dataclass

@@ -1,0 +1,276 @@
+"""Atomic, verifiable training checkpoints and final-weight files.
+
+Layout of one checkpoint (``out_dir/checkpoints/step_00000100/``)::
+
+    model.safetensors   model tensors (shared tensors stored once, aliases in the metadata)
+    ema.safetensors     EMA weights (only with ``ema_decay``)
+    state.pt            optimiser, schedule, sampler, per-rank RNG states, step, config record,
+                        non-tensor model state - plain containers loadable with weights_only=True
+    meta.json           format tag, step and the SHA-256 of every file above (written last)
+
+The directory is assembled under a hidden temporary name (``.step_00000100.<pid>.tmp``),
+every file fsync'd, then renamed into place in one ``os.rename``; a crash at any point leaves
+either the complete checkpoint or a hidden temporary directory that readers never list and
+the next run deletes. Loading verifies the checksums, so a corrupt or foreign file raises
+:class:`CheckpointError` naming it instead of silently resuming from garbage.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import re
+import shutil
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
+from torch import nn
+
+from leapbot_lite.config import ConfigError
+
+log = logging.getLogger(__name__)
+
+FORMAT = "leapbot-lite-checkpoint"
+VERSION = 1
+WEIGHTS_FORMAT = "leapbot-lite-weights"
+_STEP_DIR = re.compile(r"^step_(\d{8})$")
+
+
+class CheckpointError(ConfigError):
+    """A checkpoint or weights file that is unreadable, corrupt, foreign or mismatched."""
+
+
+# --------------------------------------------------------------------------- tensors files
+
+
+def _split_state(state: dict[str, Any]) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+    tensors = {k: v for k, v in state.items() if isinstance(v, torch.Tensor)}
+    extra = {k: v for k, v in state.items() if not isinstance(v, torch.Tensor)}
+    return tensors, extra
+
+
+def save_tensors(path: Path, tensors: dict[str, torch.Tensor], kind: str, **meta: str) -> None:
+    """Write ``tensors`` as safetensors at ``path`` (not atomic by itself; callers rename).
+
+    Tensors sharing storage (tied weights) are stored once; the others are listed as aliases.
+    """
+    seen: dict[tuple, str] = {}
+    data: dict[str, torch.Tensor] = {}
+    aliases: dict[str, str] = {}
+    for k, v in tensors.items():
+        key = (v.device, v.untyped_storage().data_ptr(), v.storage_offset(), tuple(v.shape),
+               tuple(v.stride()), v.dtype) if v.numel() else None
+        if key is not None and key in seen:
+            aliases[k] = seen[key]
+            continue
+        if key is not None:
+            seen[key] = k
+        data[k] = v.detach().to("cpu").contiguous()
+    metadata = {"format": kind, "version": str(VERSION), "aliases": json.dumps(aliases), **meta}
+    save_file(data, str(path), metadata=metadata)
+
+
+def load_tensors(path: Path, kind: str | None = None) -> tuple[dict[str, torch.Tensor], dict]:
+    """Read a file written by :func:`save_tensors`; ``CheckpointError`` names the file."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such weights file")
+    try:
+        from safetensors import safe_open
+
+        with safe_open(str(path), framework="pt") as f:
+            metadata = f.metadata() or {}
+        tensors = load_file(str(path))
+    except (SafetensorError, OSError, ValueError, RuntimeError) as e:
+        raise CheckpointError(f"{path}: not a readable safetensors file ({e})") from e
+    if kind is not None and metadata.get("format") != kind:
+        raise CheckpointError(f"{path}: format: expected {kind!r}, got {metadata.get('format')!r} "
+                              "(a file not written by leapbot-lite?)")
+    for alias, target in json.loads(metadata.get("aliases", "{}")).items():
+        tensors[alias] = tensors[target]
+    return tensors, metadata
+
+
+def _load_into(model: nn.Module, tensors: dict[str, torch.Tensor], extra: dict, path: Path) -> None:
+    expected = model.state_dict()
+    missing = sorted(set(expected) - set(tensors) - set(extra))
+    unexpected = sorted((set(tensors) | set(extra)) - set(expected))
+    if missing or unexpected:
+        raise CheckpointError(f"{path}: does not match the model: missing keys {missing[:8]}, "
+                              f"unexpected keys {unexpected[:8]}")
+    for k, v in tensors.items():
+        if tuple(expected[k].shape) != tuple(v.shape):
+            raise CheckpointError(f"{path}: {k}: expected shape {tuple(expected[k].shape)}, "
+                                  f"got {tuple(v.shape)}")
+    model.load_state_dict({**tensors, **extra}, strict=True)
+
+
+def save_model_weights(model: nn.Module, path: str | os.PathLike, **meta: str) -> Path:
+    """Atomically write ``model``'s tensors to ``path`` (safetensors)."""
+    from leapbot_lite.io import atomic_path
+
+    tensors, extra = _split_state(model.state_dict())
+    if extra:
+        log.warning("%s: non-tensor model state %s is not stored in final weights", path, list(extra))
+    with atomic_path(path) as tmp:
+        save_tensors(tmp, tensors, WEIGHTS_FORMAT, **meta)
+    return Path(path)
+
+
+def load_model_weights(model: nn.Module, path: str | os.PathLike) -> nn.Module:
+    """Load final weights into ``model`` (strict).
+
+    ``path``: a ``.safetensors`` file, an artifact/output directory holding
+    ``model.safetensors``, or a checkpoint directory. Errors name the file and the keys or
+    shapes that differ.
+    """
+    path = Path(path)
+    if path.is_dir():
+        path = path / "model.safetensors"
+    tensors, meta = load_tensors(path)
+    if meta.get("format") not in (WEIGHTS_FORMAT, FORMAT):
+        raise CheckpointError(f"{path}: format: expected {WEIGHTS_FORMAT!r}, got "
+                              f"{meta.get('format')!r} (a file not written by leapbot-lite?)")
+    device = next((t.device for t in model.state_dict().values() if isinstance(t, torch.Tensor)), None)
+    if device is not None:
+        tensors = {k: v.to(device) for k, v in tensors.items()}
+    _load_into(model, tensors, {}, path)
+    return model
+
+
+# --------------------------------------------------------------------------- checkpoints
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _fsync(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def step_dir_name(step: int) -> str:
+    return f"step_{step:08d}"
+
+
+def list_checkpoints(root: str | os.PathLike) -> list[Path]:
+    """Complete checkpoint directories under ``root``, oldest first (temporaries never listed)."""
+    root = Path(root)
+    if not root.is_dir():
+        return []
+    found = [(int(m.group(1)), p) for p in root.iterdir()
+             if p.is_dir() and (m := _STEP_DIR.match(p.name))]
+    return [p for _, p in sorted(found)]
+
+
+def latest_checkpoint(root: str | os.PathLike) -> Path | None:
+    ckpts = list_checkpoints(root)
+    return ckpts[-1] if ckpts else None
+
+
+def remove_temporaries(root: str | os.PathLike) -> list[Path]:
+    """Delete half-written checkpoint directories left by a killed run; returns them."""
+    root = Path(root)
+    stale = [p for p in root.glob(".step_*.tmp")] if root.is_dir() else []
+    for p in stale:
+        log.warning("removing incomplete checkpoint %s (interrupted save)", p)
+        shutil.rmtree(p, ignore_errors=True)
+    return stale
+
+
+def save_checkpoint(root: str | os.PathLike, step: int, model_state: dict, state: dict,
+                    ema_state: dict | None = None, keep_last: int = 2) -> Path:
+    """Write checkpoint ``step`` under ``root`` atomically; keep the newest ``keep_last``.
+
+    ``state`` must hold only plain containers, numbers, strings and tensors (it is loaded back
+    with ``torch.load(weights_only=True)``).
+    """
+    root = Path(root)
+    root.mkdir(parents=True, exist_ok=True)
+    final = root / step_dir_name(step)
+    tmp = root / f".{final.name}.{os.getpid()}.tmp"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir()
+    tensors, extra = _split_state(model_state)
+    files = {"model.safetensors": lambda p: save_tensors(p, tensors, FORMAT, step=str(step))}
+    if ema_state is not None:
+        files["ema.safetensors"] = lambda p: save_tensors(p, ema_state, FORMAT, step=str(step))
+    payload = {"format": FORMAT, "version": VERSION, "step": step, "model_extra": extra, **state}
+    files["state.pt"] = lambda p: torch.save(payload, p)
+    digests = {}
+    for name, write in files.items():
+        write(tmp / name)
+        _fsync(tmp / name)
+        digests[name] = _sha256(tmp / name)
+    meta = {"format": FORMAT, "version": VERSION, "step": step, "sha256": digests}
+    (tmp / "meta.json").write_text(json.dumps(meta, indent=1, sort_keys=True) + "\n")
+    _fsync(tmp / "meta.json")
+    _fsync(tmp)
+    if final.exists():  # re-saving a step (e.g. after a resume at that step): swap out the old one
+        old = root / f".{final.name}.{os.getpid()}.old.tmp"
+        os.rename(final, old)
+        os.rename(tmp, final)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.rename(tmp, final)
+    _fsync(root)
+    for stale in list_checkpoints(root)[:-keep_last] if keep_last > 0 else []:
+        shutil.rmtree(stale, ignore_errors=True)
+    return final
+
+
+def load_checkpoint(path: str | os.PathLike) -> dict:
+    """Verify and read a checkpoint directory.
+
+    Returns ``dict(step, model_tensors, model_extra, ema (or None), state)``; raises
+    :class:`CheckpointError` naming the file that is missing, corrupt or foreign.
+    """
+    path = Path(path)
+    meta_path = path / "meta.json"
+    if not meta_path.is_file():
+        raise CheckpointError(f"{meta_path}: missing (not a leapbot-lite checkpoint directory)")
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise CheckpointError(f"{meta_path}: not valid JSON ({e})") from e
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise CheckpointError(f"{meta_path}: format: expected {FORMAT!r}, got "
+                              f"{meta.get('format') if isinstance(meta, dict) else meta!r}")
+    if meta.get("version") != VERSION:
+        raise CheckpointError(f"{meta_path}: version: expected {VERSION}, got {meta.get('version')!r}")
+    for name, digest in meta.get("sha256", {}).items():
+        f = path / name
+        if not f.is_file():
+            raise CheckpointError(f"{f}: missing from checkpoint")
+        if _sha256(f) != digest:
+            raise CheckpointError(f"{f}: checksum mismatch (corrupt or modified file)")
+    tensors, _ = load_tensors(path / "model.safetensors", FORMAT)
+    ema = load_tensors(path / "ema.safetensors", FORMAT)[0] if (path / "ema.safetensors").exists() else None
+    try:
+        state = torch.load(path / "state.pt", map_location="cpu", weights_only=True)
+    except Exception as e:  # unpickling errors come in many types
+        raise CheckpointError(f"{path / 'state.pt'}: not loadable with weights_only=True ({e})") from e
+    if not isinstance(state, dict) or state.get("format") != FORMAT:
+        raise CheckpointError(f"{path / 'state.pt'}: not a leapbot-lite training state")
+    return {"step": int(state["step"]), "model_tensors": tensors,
+            "model_extra": state.pop("model_extra", {}), "ema": ema, "state": state, "path": path}
+
+
+def restore_model(model: nn.Module, ckpt: dict) -> None:
+    device = next((t.device for t in model.state_dict().values() if isinstance(t, torch.Tensor)), None)
+    tensors = {k: v.to(device) for k, v in ckpt["model_tensors"].items()} if device else ckpt["model_tensors"]
+    _load_into(model, tensors, ckpt["model_extra"], ckpt["path"] / "model.safetensors")

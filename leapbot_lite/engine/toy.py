@@ -1,0 +1,110 @@
+"""``toy-regression``: a demonstration stage for the engine's tests and docs (not part of the paper).
+
+A small MLP (with dropout, so resume exactness covers the RNG) regresses a fixed random
+nonlinear function of Gaussian inputs. It runs in about a second on a CPU and exercises
+everything a real stage uses: a config with presets, the Trainer, checkpoints, ``--resume``,
+``--set`` overrides and DDP. Try::
+
+    leapbot train toy-regression --out /tmp/toy --steps 50 --json
+    torchrun --nproc_per_node 2 -m leapbot_lite.cli train toy-regression --out /tmp/toy2 --json
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from leapbot_lite.config import check, get_scale
+
+
+@dataclass
+class ToyRegressionConfig:
+    n_train: int = 256
+    n_eval: int = 64
+    dim: int = 8            # input width
+    hidden: int = 32
+    dropout: float = 0.1
+    noise: float = 0.05     # target noise std
+    data_seed: int = 0
+    # optimisation (picked up by TrainConfig.from_config)
+    steps: int = 40
+    batch_size: int = 16
+    lr: float = 3e-3
+    warmup_steps: int = 4
+    grad_accum: int = 1
+    ema_decay: float | None = 0.9
+    ckpt_every: int = 10
+    eval_every: int = 20
+    seed: int = 0
+
+    def __post_init__(self):
+        for name in ("n_train", "n_eval", "dim", "hidden"):
+            check(getattr(self, name) >= 1, name, ">= 1", getattr(self, name))
+        check(0 <= self.dropout < 1, "dropout", "in [0, 1)", self.dropout)
+
+    @classmethod
+    def preset(cls, scale: str | None = None) -> "ToyRegressionConfig":
+        scale = get_scale(scale)
+        if scale == "toy":
+            return cls()
+        if scale == "small":
+            return cls(n_train=4096, n_eval=512, hidden=128, steps=500, batch_size=64, ckpt_every=100,
+                       eval_every=100)
+        return cls(n_train=65536, n_eval=4096, hidden=512, steps=5000, batch_size=256,
+                   warmup_steps=500, ckpt_every=1000, eval_every=1000)
+
+
+class RegressionDataset:
+    """``{"x": (dim,), "y": ()}`` with ``y = sin(x @ w1) @ w2 + noise`` from a fixed seed."""
+
+    def __init__(self, n: int, dim: int, noise: float, seed: int):
+        g = torch.Generator().manual_seed(seed)
+        w = torch.Generator().manual_seed(12345)  # the function is the same for every split
+        w1, w2 = torch.randn(dim, dim, generator=w), torch.randn(dim, generator=w) / dim**0.5
+        self.x = torch.randn(n, dim, generator=g)
+        self.y = torch.sin(self.x @ w1) @ w2 + noise * torch.randn(n, generator=g)
+
+    def __len__(self) -> int:
+        return len(self.x)
+
+    def __getitem__(self, i: int) -> dict:
+        return {"x": self.x[i], "y": self.y[i]}
+
+
+class ToyRegressor(nn.Module):
+    """MLP ``(b, dim) -> (b,)``; ``loss`` is the mean squared error (+ its RMSE as a metric)."""
+
+    def __init__(self, dim: int, hidden: int, dropout: float):
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(dim, hidden), nn.GELU(), nn.Dropout(dropout),
+                                 nn.LayerNorm(hidden), nn.Linear(hidden, 1))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x).squeeze(-1)
+
+    def loss(self, batch: dict) -> tuple[torch.Tensor, dict]:
+        mse = ((self(batch["x"]) - batch["y"]) ** 2).mean()
+        return mse, {"mse": mse.detach(), "rmse": mse.detach().sqrt()}
+
+
+def config(scale: str, **overrides) -> ToyRegressionConfig:
+    import dataclasses
+
+    return dataclasses.replace(ToyRegressionConfig.preset(scale), **overrides)
+
+
+def build(ctx) -> dict:
+    from leapbot_lite.config import config_to_dict, seed_everything
+    from leapbot_lite.engine.trainer import TrainConfig, Trainer
+
+    c: ToyRegressionConfig = ctx.config
+    seed_everything(c.seed)
+    model = ToyRegressor(c.dim, c.hidden, c.dropout)
+    train = RegressionDataset(c.n_train, c.dim, c.noise, c.data_seed)
+    evald = RegressionDataset(c.n_eval, c.dim, c.noise, c.data_seed + 1)
+    tc = TrainConfig.from_config(c, steps=ctx.steps)
+    result = Trainer(model, train, tc, ctx.out_dir, eval_dataset=evald,
+                     config_record=config_to_dict(c)).fit(resume=ctx.resume, progress=ctx.progress)
+    return result.summary()

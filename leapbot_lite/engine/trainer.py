@@ -1,0 +1,455 @@
+"""One generic training loop for every stage (the trainer knows no model).
+
+A model exposes ``loss(batch) -> (scalar loss, dict[str, float])`` and optionally the hooks
+``on_step_start(step, total_steps)`` (before the batch of optimiser step ``step``) and
+``after_optimizer_step(step, total_steps)`` (e.g. a JEPA target EMA). The trainer owns the
+rest, following the paper's recipe (appendix, training hyper-parameters): AdamW (betas 0.9 /
+0.95, weight decay 0.05), cosine schedule with linear warm-up, gradient clipping at 1.0,
+bf16 autocast, plus optional weight EMA, gradient accumulation, periodic evaluation, JSON-lines
+metrics, atomic checkpoints with exact resume, and DDP under ``torchrun``.
+
+Batch semantics: ``batch_size`` is the *global* batch of one optimiser step (the paper's
+"global batch size 256"); it is split into ``grad_accum`` micro-batches on each of the
+``world_size`` processes, so ``batch_size`` must be divisible by ``grad_accum * world_size``.
+With a loss that is a per-sample mean, changing ``grad_accum`` or the number of processes
+leaves the update unchanged (up to float rounding).
+
+Precision ``"auto"`` is bf16 autocast on CUDA devices that support it and fp32 elsewhere:
+CPU bf16 autocast is slower than fp32 on most CPUs (no bf16 matrix units) and makes toy runs
+numerically noisier for no gain, while exact-resume tests want fp32. ``"bf16"`` forces it.
+
+Randomness: at the start of a fresh run the trainer calls ``seed_everything(seed + rank)``
+(rank 0 of a DDP run = the single-process run); the data order comes from
+:class:`~leapbot_lite.engine.sampler.StepSampler` seeded with ``seed``. Both, with every RNG
+state of every rank, are saved in checkpoints, so an interrupted and resumed run is
+bit-identical to an uninterrupted one on CPU.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import logging
+import math
+import random
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import torch
+from torch import nn
+
+from leapbot_lite.config import (EVAL_SEED_OFFSET, ConfigError, check, config_to_dict,
+                                 diff_configs, seed_everything)
+from leapbot_lite.engine import checkpoint as ckpt_io
+from leapbot_lite.engine import distributed as D
+from leapbot_lite.engine.optim import EMA, CosineSchedule, build_optimizer, trainable_parameters
+from leapbot_lite.engine.sampler import StepSampler, shard
+from leapbot_lite.io import atomic_write_bytes, atomic_write_json
+from leapbot_lite.progress import progress as progress_bar
+
+log = logging.getLogger(__name__)
+
+PRECISIONS = ("auto", "fp32", "bf16")
+# TrainConfig fields that may change between a run and its resume without changing the result.
+RESUME_IGNORED = ("ckpt_every", "keep_last", "eval_every", "eval_batch_size", "log_every", "device")
+
+
+@dataclass
+class TrainConfig:
+    """Optimisation settings of one training run (stages build it from their own presets)."""
+
+    steps: int                       # optimiser steps
+    batch_size: int                  # global batch per optimiser step (all ranks, all micro-batches)
+    lr: float = 1e-4                 # peak learning rate (paper: 1e-4)
+    weight_decay: float = 0.05       # AdamW decoupled decay on matrices (paper: 0.05)
+    betas: tuple[float, float] = (0.9, 0.95)  # paper: beta1 0.9, beta2 0.95
+    warmup_steps: int = 0            # linear warm-up (paper: 5k)
+    min_lr_ratio: float = 0.0        # cosine decays to lr * min_lr_ratio
+    grad_clip: float | None = 1.0    # max global grad norm (paper: 1.0); None disables
+    ema_decay: float | None = None   # EMA of weights (None: off)
+    grad_accum: int = 1              # micro-batches per optimiser step
+    ckpt_every: int = 0              # checkpoint every K steps (0: only at the end)
+    keep_last: int = 2               # checkpoints kept on disk
+    eval_every: int = 0              # evaluate every K steps (0: only at the end, if eval data)
+    eval_batch_size: int | None = None  # default: batch_size
+    log_every: int = 1               # metrics.jsonl line every K steps (and the last one)
+    precision: str = "auto"          # "auto" | "fp32" | "bf16"
+    seed: int = 0
+    shuffle: bool = True
+    device: str = "auto"             # "auto" (cuda:LOCAL_RANK if available) | "cpu" | "cuda[:i]"
+    find_unused_parameters: bool = False  # DDP option for models with conditionally unused params
+
+    def __post_init__(self):
+        self.betas = tuple(self.betas)
+        for name in ("steps", "batch_size", "grad_accum", "log_every", "keep_last"):
+            v = getattr(self, name)
+            check(isinstance(v, int) and v >= 1, name, "an int >= 1", v)
+        for name in ("warmup_steps", "ckpt_every", "eval_every", "seed"):
+            v = getattr(self, name)
+            check(isinstance(v, int) and v >= 0, name, "an int >= 0", v)
+        check(self.lr > 0, "lr", "> 0", self.lr)
+        check(self.weight_decay >= 0, "weight_decay", ">= 0", self.weight_decay)
+        check(len(self.betas) == 2 and all(0 <= b < 1 for b in self.betas), "betas",
+              "two values in [0, 1)", self.betas)
+        check(0 <= self.min_lr_ratio <= 1, "min_lr_ratio", "in [0, 1]", self.min_lr_ratio)
+        check(self.grad_clip is None or self.grad_clip > 0, "grad_clip", "None or > 0", self.grad_clip)
+        check(self.ema_decay is None or 0 < self.ema_decay < 1, "ema_decay", "None or in (0, 1)",
+              self.ema_decay)
+        check(self.batch_size % self.grad_accum == 0, "batch_size",
+              f"a multiple of grad_accum={self.grad_accum}", self.batch_size)
+        check(self.eval_batch_size is None or self.eval_batch_size >= 1, "eval_batch_size",
+              "None or >= 1", self.eval_batch_size)
+        check(self.precision in PRECISIONS, "precision", f"one of {PRECISIONS}", self.precision)
+        check(self.device == "auto" or self.device.split(":")[0] in ("cpu", "cuda"), "device",
+              "'auto', 'cpu' or 'cuda[:i]'", self.device)
+
+    @classmethod
+    def from_config(cls, cfg: Any, **overrides) -> "TrainConfig":
+        """Pick the TrainConfig fields present in a stage config (dataclass or dict).
+
+        ``overrides`` whose value is ``None`` are ignored, so ``from_config(c, steps=ctx.steps)``
+        keeps the preset's steps unless the CLI gave ``--steps``.
+        """
+        src = config_to_dict(cfg) if not isinstance(cfg, dict) else dict(cfg)
+        names = {f.name for f in dataclasses.fields(cls)}
+        values = {k: v for k, v in src.items() if k in names}
+        values.update({k: v for k, v in overrides.items() if v is not None})
+        unknown = sorted(set(values) - names)
+        check(not unknown, "TrainConfig", f"fields among {sorted(names)}", unknown)
+        return cls(**values)
+
+
+@dataclass
+class TrainResult:
+    steps: int
+    final_loss: float
+    history: list[dict] = field(default_factory=list)
+    model: nn.Module | None = None
+    final_eval: dict | None = None
+
+    @property
+    def losses(self) -> dict[str, float]:
+        """Final value of every metric of the last logged step (the stage summary's ``losses``)."""
+        if not self.history:
+            return {}
+        last = [h for h in self.history if "loss" in h][-1]
+        skip = {"step", "lr", "grad_norm", "epoch", "wall_s"}
+        return {k: v for k, v in last.items() if k not in skip and not k.startswith("eval/")}
+
+    def summary(self) -> dict:
+        """The JSON-able part a training stage returns: steps, final_loss, losses, eval."""
+        return {"steps": self.steps, "final_loss": self.final_loss, "losses": self.losses,
+                "eval": self.final_eval}
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def resolve_device(name: str, info: D.DistInfo) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda", info.local_rank) if torch.cuda.is_available() else torch.device("cpu")
+    if name == "cuda" and info.enabled:
+        return torch.device("cuda", info.local_rank)
+    return torch.device(name)
+
+
+def use_bf16(precision: str, device: torch.device) -> bool:
+    if precision == "bf16":
+        return True
+    return precision == "auto" and device.type == "cuda" and torch.cuda.is_bf16_supported()
+
+
+def to_device(batch: Any, device: torch.device) -> Any:
+    if isinstance(batch, torch.Tensor):
+        return batch.to(device, non_blocking=True)
+    if isinstance(batch, dict):
+        return {k: to_device(v, device) for k, v in batch.items()}
+    if isinstance(batch, (list, tuple)) and not isinstance(batch, str):
+        return type(batch)(to_device(v, device) for v in batch)
+    return batch
+
+
+def rng_state() -> dict:
+    """Every global RNG state as weights_only-loadable containers."""
+    np_state = np.random.get_state()
+    py_state = random.getstate()
+    return {
+        "torch": torch.get_rng_state(),
+        "cuda": [s for s in torch.cuda.get_rng_state_all()] if torch.cuda.is_available() else [],
+        "numpy": {"name": np_state[0], "keys": torch.from_numpy(np_state[1].astype(np.int64)),
+                  "pos": int(np_state[2]), "has_gauss": int(np_state[3]), "gauss": float(np_state[4])},
+        "python": {"version": py_state[0], "state": list(py_state[1]), "gauss": py_state[2]},
+    }
+
+
+def set_rng_state(state: dict) -> None:
+    torch.set_rng_state(state["torch"])
+    if torch.cuda.is_available() and state["cuda"]:
+        torch.cuda.set_rng_state_all(state["cuda"][: torch.cuda.device_count()])
+    n = state["numpy"]
+    np.random.set_state((n["name"], n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["gauss"]))
+    p = state["python"]
+    random.setstate((p["version"], tuple(p["state"]), p["gauss"]))
+
+
+def _as_float_tensor(v: Any, device: torch.device) -> torch.Tensor:
+    if isinstance(v, torch.Tensor):
+        return v.detach().float().reshape(())
+    return torch.tensor(float(v), device=device)
+
+
+def read_metrics(path: Path, max_step: int | None = None) -> list[dict]:
+    """Lines of a ``metrics.jsonl`` (up to ``max_step``); a torn last line is ignored."""
+    if not path.exists():
+        return []
+    out = []
+    for line in path.read_text().splitlines():
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if max_step is None or rec.get("step", 0) <= max_step:
+            out.append(rec)
+    return out
+
+
+# --------------------------------------------------------------------------- trainer
+
+
+class Trainer:
+    """``Trainer(model, train_dataset, cfg, out_dir, ...).fit(resume) -> TrainResult``.
+
+    Writes ``out_dir/metrics.jsonl`` (one JSON object per logged step), ``out_dir/checkpoints/``,
+    ``out_dir/config.json`` and the final ``out_dir/model.safetensors`` (+ ``ema.safetensors``).
+    ``train_dataset[i]`` items are combined by ``collate_fn`` (default: torch's
+    ``default_collate``); ``config_record`` (the model/stage config as a dict) is stored with
+    every checkpoint and compared on resume.
+    """
+
+    def __init__(self, model: nn.Module, train_dataset, cfg: TrainConfig, out_dir,
+                 eval_dataset=None, collate_fn: Callable | None = None,
+                 config_record: dict | None = None):
+        check(isinstance(cfg, TrainConfig), "cfg", "a TrainConfig", type(cfg).__name__)
+        check(callable(getattr(model, "loss", None)), "model", "an nn.Module with .loss(batch)",
+              type(model).__name__)
+        check(hasattr(train_dataset, "__len__") and hasattr(train_dataset, "__getitem__"),
+              "train_dataset", "a map-style dataset (__len__, __getitem__)", type(train_dataset).__name__)
+        self.model, self.train_dataset, self.cfg = model, train_dataset, cfg
+        self.eval_dataset, self.out_dir = eval_dataset, Path(out_dir)
+        if collate_fn is None:
+            from torch.utils.data import default_collate as collate_fn
+        self.collate_fn = collate_fn
+        self.config_record = config_to_dict(config_record or {})
+        self.ckpt_dir = self.out_dir / "checkpoints"
+        self.metrics_path = self.out_dir / "metrics.jsonl"
+
+    # ------------------------------------------------------------------ records
+
+    def run_record(self) -> dict:
+        """What a checkpoint must agree with to be resumed (JSON-normalised)."""
+        train = {k: v for k, v in config_to_dict(self.cfg).items() if k not in RESUME_IGNORED}
+        record = {"train": train, "model": self.config_record}
+        return json.loads(json.dumps(record, default=str))
+
+    def _check_record(self, saved: dict, path: Path) -> None:
+        saved = dict(saved)
+        saved["train"] = {k: v for k, v in saved.get("train", {}).items() if k not in RESUME_IGNORED}
+        diffs = diff_configs(saved, self.run_record())
+        if diffs:
+            raise ConfigError(f"{path}: config does not match this run (checkpoint != current): "
+                              + "; ".join(diffs) + " - use the same settings or start without resume")
+
+    # ------------------------------------------------------------------ pieces
+
+    def _batch(self, indices: list[int], device: torch.device):
+        return to_device(self.collate_fn([self.train_dataset[i] for i in indices]), device)
+
+    @torch.no_grad()
+    def evaluate(self, module: nn.Module, info: D.DistInfo, device: torch.device, bf16: bool) -> dict:
+        """Mean of every loss metric over ``eval_dataset`` (weighted by batch size), RNG forked.
+
+        Evaluation runs under a fixed seed (``seed + EVAL_SEED_OFFSET``) inside a forked RNG, so
+        it neither perturbs training nor varies between evaluations.
+        """
+        ds, bs = self.eval_dataset, self.cfg.eval_batch_size or self.cfg.batch_size
+        n = len(ds)
+        mine = list(range(info.rank, n, info.world_size))
+        was = self.model.training
+        self.model.eval()
+        sums: dict[str, torch.Tensor] = {}
+        count = torch.zeros((), device=device)
+        devices = [device.index or 0] if device.type == "cuda" else []
+        with torch.random.fork_rng(devices=devices):
+            torch.manual_seed(self.cfg.seed + EVAL_SEED_OFFSET + info.rank)
+            for start in range(0, len(mine), bs):
+                idx = mine[start:start + bs]
+                batch = to_device(self.collate_fn([ds[i] for i in idx]), device)
+                with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
+                    loss, metrics = self.model.loss(batch)
+                for k, v in {**metrics, "loss": loss}.items():
+                    sums[k] = sums.get(k, 0) + _as_float_tensor(v, device).to(device) * len(idx)
+                count += len(idx)
+        self.model.train(was)
+        keys = sorted(sums)
+        vec = torch.stack([sums[k] for k in keys] + [count]) if keys else count.reshape(1)
+        vec = D.all_reduce_sum(vec, info).tolist()
+        return {f"eval/{k}": vec[i] / max(vec[-1], 1.0) for i, k in enumerate(keys)}
+
+    def _save(self, step: int, optimizer, schedule, sampler, ema, info, last_loss: float) -> None:
+        rngs = D.all_gather_objects(rng_state(), info)
+        if info.is_main:
+            state = {"config": self.run_record(), "optimizer": optimizer.state_dict(),
+                     "schedule": schedule.state_dict(), "sampler": sampler.state_dict(),
+                     "rng": rngs, "world_size": info.world_size, "last_loss": float(last_loss)}
+            path = ckpt_io.save_checkpoint(self.ckpt_dir, step, self.model.state_dict(), state,
+                                           ema.state_dict() if ema else None, self.cfg.keep_last)
+            log.info("checkpoint %s", path)
+        D.barrier(info)
+
+    def _prepare_out_dir(self, resume: bool, info: D.DistInfo):
+        """Fresh runs clear old checkpoints/metrics; resumed runs pick the newest checkpoint."""
+        ckpt = None
+        if info.is_main:
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+            ckpt_io.remove_temporaries(self.ckpt_dir)
+            if not resume:
+                for old in ckpt_io.list_checkpoints(self.ckpt_dir):
+                    log.warning("fresh run: removing old checkpoint %s", old)
+                    import shutil
+
+                    shutil.rmtree(old)
+                if self.metrics_path.exists():
+                    self.metrics_path.unlink()
+            atomic_write_json(self.out_dir / "config.json", self.run_record())
+        D.barrier(info)
+        if resume:
+            latest = ckpt_io.latest_checkpoint(self.ckpt_dir)
+            if latest is not None:
+                ckpt = ckpt_io.load_checkpoint(latest)
+                self._check_record(ckpt["state"]["config"], latest / "state.pt")
+            else:
+                log.info("resume requested but no checkpoint in %s: starting fresh", self.ckpt_dir)
+        return ckpt
+
+    # ------------------------------------------------------------------ main loop
+
+    def fit(self, resume: bool = False, progress: bool = True) -> TrainResult:
+        cfg, model = self.cfg, self.model
+        info = D.init_distributed("cuda" if cfg.device.startswith("cuda") or (
+            cfg.device == "auto" and torch.cuda.is_available()) else "cpu")
+        check(cfg.batch_size % (cfg.grad_accum * info.world_size) == 0, "batch_size",
+              f"a multiple of grad_accum * world_size = {cfg.grad_accum * info.world_size}",
+              cfg.batch_size)
+        device = resolve_device(cfg.device, info)
+        bf16 = use_bf16(cfg.precision, device)
+        model.to(device)
+        model.train()
+        optimizer = build_optimizer(model, cfg.lr, cfg.weight_decay, cfg.betas)
+        schedule = CosineSchedule(optimizer, cfg.lr, cfg.steps, cfg.warmup_steps, cfg.min_lr_ratio)
+        sampler = StepSampler(len(self.train_dataset), cfg.batch_size, cfg.seed, cfg.shuffle)
+        ema = EMA(model, cfg.ema_decay) if cfg.ema_decay else None
+        params = [p for _, p in trainable_parameters(model)]
+
+        ckpt = self._prepare_out_dir(resume, info)
+        start, last_loss = 0, float("nan")
+        if ckpt is not None:
+            st = ckpt["state"]
+            ckpt_io.restore_model(model, ckpt)
+            optimizer.load_state_dict(st["optimizer"])
+            schedule.load_state_dict(st["schedule"])
+            sampler.load_state_dict(st["sampler"])
+            if ema is not None:
+                check(ckpt["ema"] is not None, "ema_decay", "an EMA state in the checkpoint", None)
+                ema.load_state_dict({k: v.to(device) for k, v in ckpt["ema"].items()})
+            rngs = st["rng"]
+            if len(rngs) != info.world_size:
+                log.warning("checkpoint from %d processes resumed on %d: RNG streams re-seeded",
+                            len(rngs), info.world_size)
+                seed_everything(cfg.seed + info.rank + 7919 * ckpt["step"])
+            else:
+                set_rng_state(rngs[info.rank])
+            start, last_loss = ckpt["step"], st["last_loss"]
+            log.info("resumed from %s at step %d", ckpt["path"], start)
+        else:
+            seed_everything(cfg.seed + info.rank)
+        history = read_metrics(self.metrics_path, start) if start else []
+        if info.is_main and start:  # drop lines logged after the checkpoint by the killed run
+            atomic_write_bytes(self.metrics_path, "".join(json.dumps(h) + "\n" for h in history).encode())
+
+        module = D.wrap_ddp(model, info, device, cfg.find_unused_parameters)
+        total, n_micro = cfg.steps, cfg.grad_accum
+        bar = progress_bar(total=total, initial=start, desc=f"train {self.out_dir.name}",
+                           enable=progress and info.is_main)
+        t0 = time.perf_counter()
+        final_eval = None
+        try:
+            for step in range(start, total):
+                lr = schedule.apply(step)
+                if hasattr(model, "on_step_start"):
+                    model.on_step_start(step, total)
+                indices = sampler.next_batch()
+                optimizer.zero_grad(set_to_none=True)
+                sums: dict[str, torch.Tensor] = {}
+                for a in range(n_micro):
+                    batch = self._batch(shard(indices, a, n_micro, info.rank, info.world_size), device)
+                    sync = contextlib.nullcontext()
+                    if info.enabled and a < n_micro - 1:
+                        sync = module.no_sync()
+                    with sync:
+                        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
+                            loss, metrics = module(batch)
+                        (loss / n_micro).backward()
+                    for k, v in {**metrics, "loss": loss}.items():
+                        sums[k] = sums.get(k, 0) + _as_float_tensor(v, device).to(device) / n_micro
+                if cfg.grad_clip is not None:
+                    grad_norm = torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
+                else:
+                    grad_norm = torch.nn.utils.clip_grad_norm_(params, float("inf"))
+                optimizer.step()
+                if ema is not None:
+                    ema.update(model)
+                if hasattr(model, "after_optimizer_step"):
+                    model.after_optimizer_step(step, total)
+                done = step + 1
+                is_last = done == total
+                do_eval = self.eval_dataset is not None and (
+                    is_last or (cfg.eval_every and done % cfg.eval_every == 0))
+                if is_last or done % cfg.log_every == 0 or do_eval:
+                    keys = sorted(sums)
+                    vals = D.all_reduce_mean(torch.stack([sums[k] for k in keys]), info).tolist()
+                    rec = {"step": done, **dict(zip(keys, vals)), "lr": lr,
+                           "grad_norm": float(grad_norm), "epoch": sampler.epoch,
+                           "wall_s": round(time.perf_counter() - t0, 3)}
+                    last_loss = rec["loss"]
+                    if not math.isfinite(last_loss):
+                        raise FloatingPointError(f"loss is {last_loss} at step {done} ({self.out_dir})")
+                    if do_eval:
+                        rec.update(self.evaluate(model, info, device, bf16))
+                        final_eval = {k: v for k, v in rec.items() if k.startswith("eval/")}
+                    history.append(rec)
+                    if info.is_main:
+                        with open(self.metrics_path, "a") as f:
+                            f.write(json.dumps(rec) + "\n")
+                    bar.set_postfix(loss=f"{last_loss:.4g}", lr=f"{lr:.2e}")
+                bar.update(1)
+                if is_last or (cfg.ckpt_every and done % cfg.ckpt_every == 0):
+                    self._save(done, optimizer, schedule, sampler, ema, info, last_loss)
+        finally:
+            bar.close()
+        if info.is_main:
+            ckpt_io.save_model_weights(model, self.out_dir / "model.safetensors", step=str(total))
+            if ema is not None:
+                ema_model = {k: v for k, v in ema.state_dict().items()}
+                from leapbot_lite.io import atomic_path
+
+                with atomic_path(self.out_dir / "ema.safetensors") as tmp:
+                    ckpt_io.save_tensors(tmp, ema_model, ckpt_io.WEIGHTS_FORMAT, step=str(total))
+        D.barrier(info)
+        if final_eval is None and history:
+            evals = [h for h in history if any(k.startswith("eval/") for k in h)]
+            final_eval = {k: v for k, v in evals[-1].items() if k.startswith("eval/")} if evals else None
+        return TrainResult(total, float(last_loss), history, model, final_eval)
