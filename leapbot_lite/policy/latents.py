@@ -1,0 +1,294 @@
+"""The latent dataset: demonstration windows encoded once by the frozen JEPA and the ISAE.
+
+Stage III trains the MoT in ISAE latent space with both encoders frozen (paper appendix,
+"Stage III: Asymmetric World-Action Co-Diffusion"), so images are encoded exactly once, here,
+and policy training never touches pixels.
+
+Format (``FORMAT_VERSION`` = 1), a directory written atomically (``latents.json`` last):
+
+``latents.safetensors``
+    ``frames        (F, v, t, h, w, d_z) f32``  ISAE mean ``mu`` of every demo frame, both views
+    ``frame_episode (F,) i64``, ``frame_step (F,) i64``
+    ``obs_frame (M,) i64``   row of ``frames`` holding window i's current observation
+    ``fut_frame (M,) i64``   row holding its future observation (k steps ahead, clamped)
+    ``actions (M, H, 7) f32`` raw (un-normalised) actions; ``action_mask (M, H) u8`` (0 = pad)
+    ``proprio (M, 7) f32``, ``episode (M,) i64``, ``step (M,) i64``, ``instruction_id (M,) i64``
+    ``text (U, n_text, text_dim) f32``, ``text_mask (U, n_text) u8``: instruction embeddings
+    from the mot text encoder, one row per distinct instruction string
+``latents.json``
+    ``format_version``, ``config`` (:class:`LatentsConfig`), ``sources`` (fingerprints of the
+    encoder, ISAE and demos directories: dir name, config hash, weight-file hashes),
+    ``text_encoder`` (its config), ``instructions`` (strings, by id), ``grid``, shapes, counts.
+
+Frames are stored once and windows index them (a window's future frame is another window's
+current frame), so the file is half the size of a window-major layout. :class:`LatentDataset`
+refuses a directory whose format version differs or whose recorded sources changed (a
+re-trained encoder or ISAE) with a :class:`~leapbot_lite.config.ConfigError` - a stale cache is
+never used silently.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from leapbot_lite.config import ConfigError, check, config_hash
+from leapbot_lite.io import atomic_path, atomic_write_json
+from leapbot_lite.policy.encode import embed_instructions, encode_frames
+from leapbot_lite.progress import progress
+
+log = logging.getLogger(__name__)
+
+FORMAT_VERSION = 1
+TENSORS = "latents.safetensors"
+META = "latents.json"
+
+
+# ---------------------------------------------------------------- fingerprints of the sources
+def _sha(path: Path, length: int = 16) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()[:length]
+
+
+def artifact_fingerprint(path: str | Path) -> dict:
+    """What identifies an upstream artifact: its dir name, config hash and weight-file hashes.
+
+    The config comes from ``done.json`` (pipeline stages) or ``config.json`` (engine runs); the
+    demos directory is identified by its ``manifest.json``.
+    """
+    path = Path(path)
+    check(path.is_dir(), "source artifact", "an existing directory", str(path))
+    fp: dict = {"dir": path.name}
+    for name in ("done.json", "config.json"):
+        if (path / name).exists():
+            rec = json.loads((path / name).read_text())
+            fp["config_hash"] = config_hash(rec.get("config", rec) if name == "done.json" else rec)
+            break
+    if (path / "manifest.json").exists():
+        fp["manifest"] = _sha(path / "manifest.json")
+    fp["weights"] = {p.name: _sha(p) for p in sorted(path.glob("*.safetensors"))}
+    return fp
+
+
+def check_sources(meta: dict, where: str) -> None:
+    """Raise ``ConfigError`` if a recorded source directory changed since the cache was built."""
+    for role, rec in meta.get("sources", {}).items():
+        src = Path(rec["path"])
+        if not src.exists():
+            log.warning("latent cache %s: source %s (%s) is gone; cannot re-verify", where, role, src)
+            continue
+        now = artifact_fingerprint(src)
+        if now != rec["fingerprint"]:
+            raise ConfigError(
+                f"stale latent cache {where}: source '{role}' ({src}) changed since it was built "
+                f"(expected fingerprint {rec['fingerprint']}, got {now}); rebuild the 'latents' stage")
+
+
+# ---------------------------------------------------------------------------- config + build
+@dataclasses.dataclass
+class LatentsConfig:
+    """Which windows to encode. ``horizon`` must equal the MoT's action chunk length H."""
+
+    horizon: int = 8
+    future_k: int = 8  # k: the anchor's target is the observation k steps ahead (end of chunk)
+    views: tuple[str, ...] = ("third", "wrist")
+    encode_batch: int = 64
+
+    def __post_init__(self):
+        check(isinstance(self.horizon, int) and self.horizon >= 1, "horizon", "int >= 1", self.horizon)
+        check(isinstance(self.future_k, int) and self.future_k >= 1, "future_k", "int >= 1",
+              self.future_k)
+        self.views = tuple(self.views)
+        check(len(self.views) >= 1 and all(v in ("third", "wrist") for v in self.views), "views",
+              "a non-empty subset of ('third', 'wrist')", self.views)
+        check(self.encode_batch >= 1, "encode_batch", ">= 1", self.encode_batch)
+
+    @classmethod
+    def preset(cls, scale: str) -> "LatentsConfig":
+        from leapbot_lite.mot import MoTConfig
+
+        H = MoTConfig.preset(scale).horizon
+        return cls(horizon=H, future_k=H, encode_batch={"toy": 64, "small": 64, "paper": 256}[scale])
+
+
+def build_latent_dataset(demos_dir, encoder_dir, isae_dir, out_dir, cfg: LatentsConfig,
+                         text_encoder, show_progress: bool = True, fx=None, isae=None) -> dict:
+    """Encode every window of ``demos_dir`` into ``out_dir`` (see module docstring); returns a summary.
+
+    ``text_encoder``: the mot text encoder (offline default) whose config is recorded. ``fx`` /
+    ``isae``: already-loaded encoders (default: loaded from ``encoder_dir`` / ``isae_dir``).
+    Per-episode frame latents are written to ``out_dir/parts/`` first, so an interrupted build
+    resumes where it stopped; the final files are written atomically, ``latents.json`` last.
+    """
+    from safetensors.torch import load_file, save_file
+
+    from leapbot_lite.data import EpisodeDir, WindowDataset
+
+    out_dir = Path(out_dir)
+    parts = out_dir / "parts"
+    parts.mkdir(parents=True, exist_ok=True)
+    sources = {role: {"path": str(Path(p).resolve()), "fingerprint": artifact_fingerprint(p)}
+               for role, p in (("encoder", encoder_dir), ("isae", isae_dir), ("demos", demos_dir))}
+    stamp = {"format_version": FORMAT_VERSION, "sources": sources, "config": dataclasses.asdict(cfg)}
+    stamp_path = parts / "stamp.json"
+    if stamp_path.exists() and json.loads(stamp_path.read_text()) != json.loads(json.dumps(stamp)):
+        log.info("latents: sources changed since the partial build; starting over")
+        for p in parts.glob("episode_*.safetensors"):
+            p.unlink()
+    atomic_write_json(stamp_path, stamp)
+
+    if fx is None:
+        from leapbot_lite.jepa import load_feature_extractor
+
+        fx = load_feature_extractor(encoder_dir)
+    if isae is None:
+        from leapbot_lite.isae import load_isae
+
+        isae = load_isae(isae_dir)
+    if hasattr(isae, "eval"):
+        isae.eval()
+    demos = EpisodeDir(demos_dir)
+    # views=(): the windows' actions, masks and proprio without decoding any image
+    windows = WindowDataset(demos_dir, horizon=cfg.horizon, future_k=cfg.future_k, views=())
+    episodes = list(windows.episodes)  # directory indices (successful episodes by default)
+
+    # 1) every frame of every episode through JEPA -> ISAE (mu), once; resumable per episode.
+    grid = None
+    for e in progress(episodes, desc="latents: encode", enable=show_progress):
+        part = parts / f"episode_{e:06d}.safetensors"
+        if part.exists():
+            continue
+        ep = demos.episode(e, keys=tuple(cfg.views))
+        z = torch.stack([encode_frames(fx, isae, ep[v], cfg.encode_batch) for v in cfg.views], 1)
+        with atomic_path(part) as tmp:
+            save_file({"z": z.contiguous()}, str(tmp))
+    frames, frame_ep, frame_step, offset, length = [], [], [], {}, {}
+    for e in episodes:
+        z = load_file(str(parts / f"episode_{e:06d}.safetensors"))["z"]  # (T, v, t, h, w, d_z)
+        offset[e], length[e] = sum(len(f) for f in frames), len(z)
+        frames.append(z)
+        frame_ep.append(torch.full((len(z),), e, dtype=torch.int64))
+        frame_step.append(torch.arange(len(z), dtype=torch.int64))
+    frames_t = torch.cat(frames)
+    grid = tuple(frames_t.shape[2:5])
+
+    # 2) windows: actions, mask, proprio, instruction, and the rows of their two frames.
+    cols = {k: [] for k in ("obs_frame", "fut_frame", "actions", "action_mask", "proprio",
+                            "episode", "step", "instruction_id")}
+    instructions: list[str] = []
+    for i in progress(range(len(windows)), desc="latents: windows", enable=show_progress):
+        w = windows[i]
+        e, s = int(w["episode"]), int(w["step"])
+        T = length[e]
+        check(0 <= s < T, f"window {i} step", f"in [0, {T})", s)
+        f = min(s + cfg.future_k, T - 1)
+        if w["instruction"] not in instructions:
+            instructions.append(w["instruction"])
+        cols["obs_frame"].append(offset[e] + s)
+        cols["fut_frame"].append(offset[e] + f)
+        cols["actions"].append(torch.as_tensor(np.asarray(w["actions"]), dtype=torch.float32))
+        cols["action_mask"].append(torch.as_tensor(np.asarray(w["action_mask"]), dtype=torch.uint8))
+        cols["proprio"].append(torch.as_tensor(np.asarray(w["proprio"]), dtype=torch.float32))
+        cols["episode"].append(e)
+        cols["step"].append(s)
+        cols["instruction_id"].append(instructions.index(w["instruction"]))
+    tensors = {k: (torch.stack(v) if isinstance(v[0], torch.Tensor) else torch.tensor(v))
+               for k, v in cols.items()}
+    text, text_mask = embed_instructions(text_encoder, instructions)
+    tensors.update(frames=frames_t.float().contiguous(), frame_episode=torch.cat(frame_ep),
+                   frame_step=torch.cat(frame_step), text=text.float().contiguous(),
+                   text_mask=text_mask.to(torch.uint8).contiguous())
+    with atomic_path(out_dir / TENSORS) as tmp:
+        save_file({k: v.contiguous() for k, v in tensors.items()}, str(tmp))
+    meta = {
+        "format_version": FORMAT_VERSION, "config": dataclasses.asdict(cfg), "sources": sources,
+        "text_encoder": _text_encoder_record(text_encoder), "instructions": instructions,
+        "grid": list(grid), "d_z": int(frames_t.shape[-1]), "n_windows": len(tensors["episode"]),
+        "n_frames": len(frames_t), "n_episodes": len(episodes), "episodes": episodes,
+        "shapes": {k: list(v.shape) for k, v in tensors.items()},
+    }
+    atomic_write_json(out_dir / META, meta)
+    for p in sorted(parts.glob("*")):
+        p.unlink()
+    parts.rmdir()
+    return {"n_windows": meta["n_windows"], "n_frames": meta["n_frames"],
+            "n_episodes": meta["n_episodes"], "grid": meta["grid"], "d_z": meta["d_z"],
+            "bytes": (out_dir / TENSORS).stat().st_size}
+
+
+def _text_encoder_record(enc) -> dict:
+    cfg = getattr(enc, "config", None)
+    rec = {"class": type(enc).__name__}
+    if dataclasses.is_dataclass(cfg):
+        rec["config"] = dataclasses.asdict(cfg)
+        rec["config_hash"] = config_hash(cfg)
+    return rec
+
+
+# ---------------------------------------------------------------------------------- reading
+def read_meta(path: str | Path) -> dict:
+    """``latents.json`` of a latent dataset, with the format version checked."""
+    path = Path(path)
+    check((path / META).exists(), "latent dataset", f"a directory with {META}", str(path))
+    meta = json.loads((path / META).read_text())
+    if meta.get("format_version") != FORMAT_VERSION:
+        raise ConfigError(f"stale latent cache {path}: format_version expected {FORMAT_VERSION}, "
+                          f"got {meta.get('format_version')!r}; rebuild the 'latents' stage")
+    return meta
+
+
+class LatentDataset(Dataset):
+    """Windows of a latent dataset, optionally restricted to some ``episodes``.
+
+    Item: ``z_obs, z_fut (v, t, h, w, d_z)``, ``actions (H, 7)`` raw units, ``action_mask (H,)``
+    bool, ``proprio (7,)``, ``text (n_text, text_dim)``, ``text_mask (n_text,)`` bool,
+    ``episode``, ``step`` (0-d int64). The whole file is held in memory (small by design).
+    """
+
+    def __init__(self, path: str | Path, episodes=None, verify_sources: bool = True):
+        from safetensors.torch import load_file
+
+        self.path = Path(path)
+        self.meta = read_meta(self.path)
+        if verify_sources:
+            check_sources(self.meta, str(self.path))
+        t = load_file(str(self.path / TENSORS))
+        self.frames, self.text = t["frames"], t["text"]
+        self.text_mask = t["text_mask"].bool()
+        rows = torch.arange(len(t["episode"]))
+        if episodes is not None:
+            wanted = torch.as_tensor(sorted(set(int(e) for e in episodes)), dtype=torch.int64)
+            known = set(t["episode"].tolist())
+            missing = [int(e) for e in wanted if int(e) not in known]
+            check(not missing, "episodes", f"episode ids in the latent dataset {sorted(known)[:5]}..",
+                  missing)
+            rows = rows[torch.isin(t["episode"], wanted)]
+        self.rows = rows
+        self.w = {k: t[k][rows] for k in ("obs_frame", "fut_frame", "actions", "proprio", "episode",
+                                          "step", "instruction_id")}
+        self.w["action_mask"] = t["action_mask"][rows].bool()
+
+    @property
+    def episodes(self) -> list[int]:
+        return sorted(set(self.w["episode"].tolist()))
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def __getitem__(self, i: int) -> dict:
+        w = {k: v[i] for k, v in self.w.items()}
+        u = int(w["instruction_id"])
+        return {"z_obs": self.frames[w["obs_frame"]], "z_fut": self.frames[w["fut_frame"]],
+                "actions": w["actions"], "action_mask": w["action_mask"], "proprio": w["proprio"],
+                "text": self.text[u], "text_mask": self.text_mask[u],
+                "episode": w["episode"], "step": w["step"]}

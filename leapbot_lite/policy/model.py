@@ -1,0 +1,237 @@
+"""The world-action model of Stage III: the asymmetric MoT + normalisers + flow-matching loss.
+
+Training objective (paper Sec. "Asymmetric Latent Dynamics Distillation" and appendix
+"Flow-Matching Objectives" / "Future Semantic Head"):
+
+    z^t = (1 - t_z) z_fut + t_z eps_z,      a^t = (1 - t_a) a + t_a eps_a,   eps ~ N(0, I)
+    L_action   = || u^a(a^t, z^t, c, t) - (eps_a - a) ||^2        (valid, un-padded steps only)
+    L_semantic = || u^s(z^t, c, t)     - (eps_z - z_fut) ||^2
+    L_future   = SmoothL1( LN(z_future_hat), LN(z_fut) )
+    L_train    = lambda_a L_action + lambda_s L_semantic + lambda_f L_future
+
+with ``a`` the normalised action chunk, ``z_fut`` the ISAE latents of the frames k steps ahead,
+``c`` the context (instruction tokens + proprioception). The two timesteps are drawn from
+independent schedulers, each ``t = s u / (1 + (s - 1) u)``, ``u ~ U(0, 1)``, shift ``s = 5``
+(appendix "Training Objectives and Optimization").
+
+Loss weights. The paper's training table and Sec. "Training Objectives" give
+``lambda_a = lambda_s = 1, lambda_f = 0`` (the "main experiments" values: the paper preset uses
+them). The paper is not consistent: its Stage III text sets ``lambda_act = 0.1`` and
+``lambda_jepa = 1.0`` (``L_total = lambda_act L_act + lambda_jepa L_jepa``), its Training
+section ``lambda_jepa = 0.1``, and its ablation table turns on future prediction with weight 0.2
+for the best row. Our toy/small presets use that best ablation row: ``lambda_f = 0.2``.
+
+``use_semantic=False`` is the ablation baseline of the paper's first ablation row: the action
+stream sees no semantic tokens (only its own tokens and the context), and no semantic loss is
+computed. Action and proprio normalisation: :mod:`leapbot_lite.policy.normalize`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from leapbot_lite.config import check, get_scale
+from leapbot_lite.policy.normalize import Normalizer, Normalizers
+
+log = logging.getLogger(__name__)
+
+MASK_VARIANTS = ("paper", "parity")
+LOSS_TERMS = ("action", "semantic", "future", "total")
+
+
+@dataclass
+class PolicyConfig:
+    """Stage III: loss weights, variant switches and training settings (engine ``TrainConfig``)."""
+
+    scale: str = "toy"
+    lambda_a: float = 1.0
+    lambda_s: float = 1.0
+    lambda_f: float = 0.2
+    mask_variant: str = "paper"
+    use_semantic: bool = True
+    # training (mapped onto the engine's TrainConfig)
+    steps: int = 300
+    batch_size: int = 32
+    lr: float = 1e-3
+    weight_decay: float = 0.05
+    warmup_steps: int = 20
+    grad_clip: float = 1.0
+    ckpt_every: int = 100
+    log_every: int = 10
+    seed: int = 0
+    # evaluation on held-out episodes
+    heldout_episodes: int = 2  # the last N episodes of the demos are never trained on
+    heldout_windows: int = 64  # windows sampled (evenly) for the held-out action MSE
+    euler_steps: int | None = None  # None: the MoT preset's value
+
+    def __post_init__(self):
+        self.scale = get_scale(self.scale)
+        for name in ("lambda_a", "lambda_s", "lambda_f", "lr", "weight_decay", "grad_clip"):
+            v = getattr(self, name)
+            check(isinstance(v, (int, float)) and v >= 0, name, "a number >= 0", v)
+        check(self.lambda_a > 0, "lambda_a", "> 0 (the policy must learn actions)", self.lambda_a)
+        check(self.mask_variant in MASK_VARIANTS, "mask_variant", f"one of {MASK_VARIANTS}",
+              self.mask_variant)
+        check(isinstance(self.use_semantic, bool), "use_semantic", "a bool", self.use_semantic)
+        for name in ("steps", "batch_size", "ckpt_every", "log_every", "heldout_episodes",
+                     "heldout_windows"):
+            v = getattr(self, name)
+            check(isinstance(v, int) and v >= 1, name, "an int >= 1", v)
+        check(self.euler_steps is None or self.euler_steps >= 1, "euler_steps", "None or >= 1",
+              self.euler_steps)
+
+    @classmethod
+    def preset(cls, scale: str, **overrides) -> "PolicyConfig":
+        scale = get_scale(scale)
+        base = {
+            "toy": dict(steps=300, batch_size=32, lr=1e-3, warmup_steps=20, ckpt_every=100,
+                        log_every=10, heldout_episodes=2, heldout_windows=64),
+            "small": dict(steps=4000, batch_size=64, lr=5e-4, warmup_steps=200, ckpt_every=500,
+                          log_every=25, heldout_episodes=10, heldout_windows=256),
+            # paper: training table verbatim (lambda_a = lambda_s = 1, lambda_f = 0; AdamW 1e-4,
+            # wd 0.05, betas (0.9, 0.95), 5k warmup, 400k steps, global batch 256, clip 1.0)
+            "paper": dict(steps=400_000, batch_size=256, lr=1e-4, warmup_steps=5000,
+                          ckpt_every=10_000, log_every=100, lambda_f=0.0, heldout_episodes=50,
+                          heldout_windows=1024),
+        }[scale]
+        base.update(overrides)
+        return cls(scale=scale, **base)
+
+    @property
+    def variant(self) -> str:
+        """A short name of the ablation row this config trains."""
+        if not self.use_semantic:
+            return "no-semantic"
+        return "semantic" if self.lambda_f == 0 else "semantic+future"
+
+
+def mot_config_for(cfg: PolicyConfig, d_z: int, grid, n_views: int, horizon: int, text_dim: int):
+    """The MoT preset of ``cfg.scale`` fitted to the latent dataset and the text encoder."""
+    from leapbot_lite.mot import MoTConfig
+
+    base = MoTConfig.preset(cfg.scale)
+    want = dict(d_z=int(d_z), grid=tuple(int(g) for g in grid), n_views=int(n_views),
+                horizon=int(horizon), text_dim=int(text_dim), mask_variant=cfg.mask_variant)
+    fields = {f.name for f in dataclasses.fields(base)}
+    return dataclasses.replace(base, **{k: v for k, v in want.items() if k in fields})
+
+
+def shifted_time(b: int, shift: float, generator=None, device=None) -> torch.Tensor:
+    """``t = s u / (1 + (s - 1) u)``, ``u ~ U(0, 1)``: the shift applied exactly once. ``(b,)``"""
+    u = torch.rand(b, generator=generator, device=device)
+    return shift * u / (1 + (shift - 1) * u)
+
+
+class WorldActionModel(nn.Module):
+    """``mot.WorldActionMoT`` + action/proprio normalisers + the Stage III loss and sampler.
+
+    Batch (from :class:`~leapbot_lite.policy.latents.LatentDataset`, collated): ``z_obs, z_fut
+    (b, v, t, h, w, d_z)``, ``actions (b, H, 7)`` raw, ``action_mask (b, H)``, ``proprio (b, 7)``
+    raw, ``text (b, n_text, text_dim)``, ``text_mask (b, n_text)``.
+    """
+
+    def __init__(self, cfg: PolicyConfig, mot_cfg, normalizers: Normalizers | None = None,
+                 text_encoder=None):
+        super().__init__()
+        from leapbot_lite.mot import WorldActionMoT
+
+        self.cfg, self.mot_cfg = cfg, mot_cfg
+        self.mot = WorldActionMoT(mot_cfg)
+        action_dim = getattr(mot_cfg, "action_dim", 7)
+        proprio_dim = getattr(mot_cfg, "proprio_dim", 7)
+        norms = normalizers or Normalizers(Normalizer(action_dim), Normalizer(proprio_dim))
+        self.action_norm, self.proprio_norm = norms.action, norms.proprio
+        self._text_encoder = text_encoder  # not a submodule: frozen, rebuilt from its config
+        self._text_cache: dict[str, tuple[torch.Tensor, torch.Tensor]] = {}
+
+    # ----------------------------------------------------------------------- helpers
+    @property
+    def normalizers(self) -> Normalizers:
+        return Normalizers(self.action_norm, self.proprio_norm)
+
+    def _context(self, batch: dict) -> dict:
+        return {"text": batch["text"].float(), "text_mask": batch["text_mask"].bool(),
+                "proprio": self.proprio_norm.normalize(batch["proprio"].float())}
+
+    def _semantic_kwargs(self) -> dict:
+        return {} if self.cfg.use_semantic else {"use_semantic": False}
+
+    # -------------------------------------------------------------------------- loss
+    def loss(self, batch: dict, generator: torch.Generator | None = None):
+        """Stage III loss (module docstring) -> ``(total, {action, semantic, future, total})``."""
+        z_obs, z_fut = batch["z_obs"].float(), batch["z_fut"].float()
+        a = self.action_norm.normalize(batch["actions"].float())  # (b, H, 7)
+        valid = batch["action_mask"].bool()  # (b, H)
+        b, dev = a.shape[0], a.device
+        shift = float(getattr(self.mot_cfg, "shift", 5.0))
+        t_z = shifted_time(b, shift, generator, dev)  # independent schedulers for z and a
+        t_a = shifted_time(b, shift, generator, dev)
+        eps_z = torch.randn(z_fut.shape, generator=generator, device=dev)
+        eps_a = torch.randn(a.shape, generator=generator, device=dev)
+        tz = t_z.view(b, *([1] * (z_fut.ndim - 1)))
+        z_t = (1 - tz) * z_fut + tz * eps_z
+        a_t = (1 - t_a.view(b, 1, 1)) * a + t_a.view(b, 1, 1) * eps_a
+        out = self.mot(z_obs, z_t, a_t, t_z, t_a, self._context(batch), **self._semantic_kwargs())
+
+        err_a = (out["v_a"] - (eps_a - a)).pow(2).mean(-1)  # (b, H)
+        l_action = (err_a * valid).sum() / valid.sum().clamp_min(1)
+        total = self.cfg.lambda_a * l_action
+        metrics = {"action": l_action}
+        if self.cfg.use_semantic:
+            l_sem = (out["v_s"] - (eps_z - z_fut)).pow(2).mean()
+            d = z_fut.shape[-1]
+            l_fut = F.smooth_l1_loss(F.layer_norm(out["z_future_hat"], (d,)),
+                                     F.layer_norm(z_fut, (d,)))
+            total = total + self.cfg.lambda_s * l_sem + self.cfg.lambda_f * l_fut
+            metrics.update(semantic=l_sem, future=l_fut)
+        metrics["total"] = total
+        return total, {k: float(v.detach()) for k, v in metrics.items()}
+
+    # ---------------------------------------------------------------------- sampling
+    def _embed(self, instructions: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
+        from leapbot_lite.policy.encode import embed_instructions
+
+        check(self._text_encoder is not None, "WorldActionModel.text_encoder",
+              "a text encoder (load the model with load_policy)", None)
+        missing = [s for s in dict.fromkeys(instructions) if s not in self._text_cache]
+        if missing:
+            text, mask = embed_instructions(self._text_encoder, missing)
+            for s, t, m in zip(missing, text, mask):
+                self._text_cache[s] = (t, m)
+        return (torch.stack([self._text_cache[s][0] for s in instructions]),
+                torch.stack([self._text_cache[s][1] for s in instructions]))
+
+    @torch.no_grad()
+    def sample_normalized(self, z_obs, context, generator=None, steps=None) -> torch.Tensor:
+        """Euler sampling with the static semantic cache -> normalised ``(b, H, 7)``."""
+        from leapbot_lite.mot import sample_actions
+
+        steps = steps or self.cfg.euler_steps or self.mot_cfg.euler_steps
+        return sample_actions(self.mot, z_obs, context, steps=steps, generator=generator,
+                              **self._semantic_kwargs())
+
+    @torch.no_grad()
+    def predict_chunk(self, latents_obs, proprio, instruction, generator=None, steps=None):
+        """Action chunk in real units (joint targets in rad, gripper in [0, 1]).
+
+        ``latents_obs (v, t, h, w, d_z)`` or batched ``(b, ...)``; ``proprio (7,)`` or ``(b, 7)``
+        raw; ``instruction`` str or list of b str. Returns ``(H, 7)`` or ``(b, H, 7)``.
+        """
+        z = torch.as_tensor(latents_obs, dtype=torch.float32)
+        single = z.ndim == 5
+        z = z[None] if single else z
+        check(z.ndim == 6, "latents_obs", "(v, t, h, w, d_z) or (b, v, t, h, w, d_z)",
+              tuple(z.shape))
+        p = torch.as_tensor(proprio, dtype=torch.float32).reshape(z.shape[0], -1)
+        instr = [instruction] * z.shape[0] if isinstance(instruction, str) else list(instruction)
+        check(len(instr) == z.shape[0], "instruction", f"{z.shape[0]} strings", len(instr))
+        text, mask = self._embed(instr)
+        ctx = self._context({"text": text, "text_mask": mask, "proprio": p})
+        a = self.action_norm.unnormalize(self.sample_normalized(z, ctx, generator, steps))
+        return a[0] if single else a

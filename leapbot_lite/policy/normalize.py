@@ -1,0 +1,109 @@
+"""Normalisation of actions and proprioception from dataset statistics.
+
+Flow matching corrupts data with unit Gaussian noise, ``x_t = (1 - t) x + t eps`` (appendix
+"Flow-Matching Objectives"), so the data should live on the same scale as the noise. We use
+**per-dimension mean / standard deviation** (z-scoring), computed on the *training* episodes only
+(held-out episodes never leak into the statistics):
+
+    x_norm = (x - mean) / max(std, std_floor)
+
+Why mean/std and not min/max: min/max maps to ``[-1, 1]`` and is dominated by rare extreme joint
+angles, while flow matching's noise is Gaussian; z-scoring gives every dimension unit variance,
+like the noise. ``std_floor`` keeps a (nearly) constant dimension - e.g. a gripper that never
+moves in a tiny toy dataset - from blowing up; such a dimension is then only centred.
+
+Action statistics use only the valid (un-padded) steps of each chunk (``action_mask``). The
+statistics live in the model as buffers (so they are saved in ``model.safetensors`` with the
+weights) and as JSON beside the checkpoint (``normalizer.json``) for humans and tools.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from leapbot_lite.config import check
+
+STD_FLOOR = 1e-2
+
+
+class Normalizer(nn.Module):
+    """Per-dimension z-scoring with stored statistics; ``normalize`` / ``unnormalize`` invert.
+
+    Buffers: ``mean (D,)``, ``std (D,)`` (already floored). Works on any tensor whose last axis
+    is ``D``.
+    """
+
+    def __init__(self, dim: int, std_floor: float = STD_FLOOR):
+        super().__init__()
+        check(isinstance(dim, int) and dim > 0, "Normalizer.dim", "a positive int", dim)
+        check(std_floor > 0, "Normalizer.std_floor", "> 0", std_floor)
+        self.dim = dim
+        self.std_floor = float(std_floor)
+        self.register_buffer("mean", torch.zeros(dim))
+        self.register_buffer("std", torch.ones(dim))
+
+    @torch.no_grad()
+    def fit(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> "Normalizer":
+        """Set mean/std from samples ``x (..., D)``; ``mask (...)`` bool selects valid rows."""
+        x = torch.as_tensor(x, dtype=torch.float32)
+        check(x.shape[-1] == self.dim, "Normalizer.fit x", f"last axis {self.dim}", tuple(x.shape))
+        rows = x.reshape(-1, self.dim)
+        if mask is not None:
+            mask = torch.as_tensor(mask, dtype=torch.bool)
+            check(tuple(mask.shape) == tuple(x.shape[:-1]), "Normalizer.fit mask",
+                  f"shape {tuple(x.shape[:-1])}", tuple(mask.shape))
+            rows = rows[mask.reshape(-1)]
+        check(rows.shape[0] >= 2, "Normalizer.fit samples", ">= 2 valid rows", rows.shape[0])
+        check(bool(torch.isfinite(rows).all()), "Normalizer.fit x", "finite values", "NaN/inf")
+        self.mean.copy_(rows.mean(0))
+        self.std.copy_(rows.std(0, unbiased=False).clamp_min(self.std_floor))
+        return self
+
+    def _check(self, x: torch.Tensor, name: str) -> None:
+        check(x.shape[-1] == self.dim, name, f"last axis {self.dim}", tuple(x.shape))
+
+    def normalize(self, x: torch.Tensor) -> torch.Tensor:
+        self._check(x, "normalize x")
+        return (x - self.mean.to(x)) / self.std.to(x)
+
+    def unnormalize(self, x: torch.Tensor) -> torch.Tensor:
+        self._check(x, "unnormalize x")
+        return x * self.std.to(x) + self.mean.to(x)
+
+    def to_dict(self) -> dict:
+        return {"kind": "mean_std", "std_floor": self.std_floor,
+                "mean": [float(v) for v in self.mean], "std": [float(v) for v in self.std]}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Normalizer":
+        check(d.get("kind") == "mean_std", "normalizer.kind", "'mean_std'", d.get("kind"))
+        n = cls(len(d["mean"]), d.get("std_floor", STD_FLOOR))
+        n.mean.copy_(torch.tensor(d["mean"], dtype=torch.float32))
+        n.std.copy_(torch.tensor(d["std"], dtype=torch.float32))
+        return n
+
+
+@dataclass
+class Normalizers:
+    """The two normalisers a policy needs, fitted together from training windows."""
+
+    action: Normalizer
+    proprio: Normalizer
+
+    @classmethod
+    def fit(cls, actions: torch.Tensor, action_mask: torch.Tensor, proprio: torch.Tensor,
+            std_floor: float = STD_FLOOR) -> "Normalizers":
+        """``actions (M, H, 7)``, ``action_mask (M, H)`` bool, ``proprio (M, 7)``."""
+        a = Normalizer(actions.shape[-1], std_floor).fit(actions, action_mask)
+        p = Normalizer(proprio.shape[-1], std_floor).fit(proprio)
+        return cls(a, p)
+
+    def to_dict(self) -> dict:
+        return {"action": self.action.to_dict(), "proprio": self.proprio.to_dict()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Normalizers":
+        return cls(Normalizer.from_dict(d["action"]), Normalizer.from_dict(d["proprio"]))

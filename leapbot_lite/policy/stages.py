@@ -1,0 +1,211 @@
+"""Pipeline stages ``latents`` and ``policy`` (registered in ``engine/pipeline.py``).
+
+* ``latents`` (deps ``jepa-lora``, ``isae``, ``demos``): encodes every demo window once, see
+  :mod:`leapbot_lite.policy.latents`.
+* ``policy`` (dep ``latents``): trains :class:`~leapbot_lite.policy.model.WorldActionModel` with
+  the engine's Trainer on all but the last ``heldout_episodes`` episodes, then measures the
+  held-out action MSE of sampled chunks (real units). Artifact: the Trainer's files
+  (``model.safetensors``, ``config.json``, ``metrics.jsonl``, ``checkpoints/``) plus
+  ``policy.json`` (everything :func:`load_policy` needs: configs, normalisers, encoder sources).
+
+``leapbot train policy --scale S [--lambda-s X] [--lambda-f Y] [--mask V] [--no-semantic]``
+maps those flags onto :class:`~leapbot_lite.policy.model.PolicyConfig` fields.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import typing
+from pathlib import Path
+
+import torch
+
+from leapbot_lite.config import check, config_to_dict, seed_everything
+from leapbot_lite.io import atomic_write_json
+from leapbot_lite.policy.latents import LatentDataset, LatentsConfig, build_latent_dataset, read_meta
+from leapbot_lite.policy.model import PolicyConfig, WorldActionModel, mot_config_for
+from leapbot_lite.policy.normalize import Normalizers
+
+log = logging.getLogger(__name__)
+
+POLICY_FILE = "policy.json"
+POLICY_FORMAT = 1
+
+
+def _coerce(cls, overrides: dict) -> dict:
+    """Turn CLI strings (``--set lambda_f=0.2``) into the field's type; unknown fields are errors."""
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    out = {}
+    for k, v in overrides.items():
+        check(k in names, f"{cls.__name__} field", f"one of {names}", k)
+        hint, kinds = hints[k], set(typing.get_args(hints[k])) or {hints[k]}
+        if isinstance(v, str):
+            if v.lower() == "none" and type(None) in kinds:
+                v = None
+            elif hint is bool:
+                check(v.lower() in ("true", "false", "1", "0"), k, "true or false", v)
+                v = v.lower() in ("true", "1")
+            elif int in kinds:
+                v = int(v)
+            elif float in kinds:
+                v = float(v)
+        out[k] = v
+    return out
+
+
+# ------------------------------------------------------------------------------- latents
+def latents_config(scale: str, **overrides) -> LatentsConfig:
+    return dataclasses.replace(LatentsConfig.preset(scale), **_coerce(LatentsConfig, overrides))
+
+
+def make_text_encoder(scale: str):
+    """The mot text encoder used for instructions (offline, deterministic default)."""
+    from leapbot_lite.mot import MoTConfig
+    from leapbot_lite.mot.text import OfflineTextEncoder
+
+    return OfflineTextEncoder(text_dim=MoTConfig.preset(scale).text_dim)
+
+
+def text_encoder_from_record(rec: dict):
+    from leapbot_lite.mot.text import OfflineTextEncoder
+
+    check(rec.get("class") == "OfflineTextEncoder", "text_encoder.class", "'OfflineTextEncoder'",
+          rec.get("class"))
+    return OfflineTextEncoder(**rec.get("kwargs", {}))
+
+
+def build_latents(ctx) -> dict:
+    return build_latent_dataset(ctx.deps["demos"], ctx.deps["jepa-lora"], ctx.deps["isae"],
+                                ctx.out_dir, ctx.config, make_text_encoder(ctx.scale),
+                                show_progress=ctx.progress)
+
+
+# -------------------------------------------------------------------------------- policy
+def policy_config(scale: str, **overrides) -> PolicyConfig:
+    return PolicyConfig.preset(scale, **_coerce(PolicyConfig, overrides))
+
+
+def split_episodes(episodes: list[int], heldout: int) -> tuple[list[int], list[int]]:
+    """The last ``heldout`` episode ids are held out; at least one remains for training."""
+    check(len(episodes) > heldout, "heldout_episodes", f"< number of episodes ({len(episodes)})",
+          heldout)
+    return episodes[:-heldout], episodes[-heldout:]
+
+
+def _fixed_batch(ds: LatentDataset, n: int) -> dict:
+    idx = torch.linspace(0, len(ds) - 1, min(n, len(ds))).round().long().unique()
+    items = [ds[int(i)] for i in idx]
+    return {k: torch.stack([it[k] for it in items]) for k in items[0]}
+
+
+@torch.no_grad()
+def fixed_losses(model: WorldActionModel, batch: dict, seed: int) -> dict:
+    """Every loss term on a fixed batch with fixed noise and timesteps (comparable across steps)."""
+    was = model.training
+    model.eval()
+    _, m = model.loss(batch, generator=torch.Generator().manual_seed(seed))
+    model.train(was)
+    return m
+
+
+@torch.no_grad()
+def heldout_action_mse(model: WorldActionModel, ds: LatentDataset, n: int, seed: int) -> dict:
+    """MSE between sampled chunks and the expert's on up to ``n`` held-out windows (valid steps)."""
+    model.eval()
+    batch = _fixed_batch(ds, n)
+    g = torch.Generator().manual_seed(seed)
+    ctx = model._context(batch)
+    pred = []
+    for i in range(0, len(batch["z_obs"]), 64):
+        c = {k: v[i:i + 64] for k, v in ctx.items()}
+        pred.append(model.sample_normalized(batch["z_obs"][i:i + 64], c, generator=g))
+    pred_n = torch.cat(pred)
+    pred_real = model.action_norm.unnormalize(pred_n)
+    valid = batch["action_mask"].bool()
+    a_n = model.action_norm.normalize(batch["actions"])
+
+    def mse(x, y):
+        return float(((x - y).pow(2).mean(-1) * valid).sum() / valid.sum())
+
+    return {"heldout_action_mse": mse(pred_real, batch["actions"]),
+            "heldout_action_mse_normalized": mse(pred_n, a_n), "heldout_windows": len(valid)}
+
+
+def build_policy(ctx) -> dict:
+    from leapbot_lite.engine import TrainConfig, Trainer
+
+    cfg: PolicyConfig = ctx.config
+    lat_dir = Path(ctx.deps["latents"])
+    meta = read_meta(lat_dir)
+    full = LatentDataset(lat_dir)  # checks format version and sources (stale cache -> error)
+    train_eps, held_eps = split_episodes(full.episodes, cfg.heldout_episodes)
+    train_ds = LatentDataset(lat_dir, episodes=train_eps, verify_sources=False)
+    held_ds = LatentDataset(lat_dir, episodes=held_eps, verify_sources=False)
+    norms = Normalizers.fit(train_ds.w["actions"], train_ds.w["action_mask"], train_ds.w["proprio"])
+
+    seed_everything(cfg.seed)
+    text_encoder = text_encoder_from_record(meta["text_encoder"])
+    mot_cfg = mot_config_for(cfg, meta["d_z"], meta["grid"], len(meta["config"]["views"]),
+                             meta["config"]["horizon"], full.text.shape[-1])
+    model = WorldActionModel(cfg, mot_cfg, norms, text_encoder)
+    record = policy_record(cfg, mot_cfg, norms, meta, lat_dir)
+    atomic_write_json(Path(ctx.out_dir) / POLICY_FILE, record)
+
+    probe_train, probe_held = _fixed_batch(train_ds, 64), _fixed_batch(held_ds, 64)
+    initial = fixed_losses(model, probe_train, cfg.seed + 1)
+    steps = ctx.steps if ctx.steps is not None else cfg.steps
+    tc = TrainConfig(steps=steps, batch_size=cfg.batch_size, lr=cfg.lr,
+                     weight_decay=cfg.weight_decay, betas=(0.9, 0.95),
+                     warmup_steps=min(cfg.warmup_steps, max(steps // 10, 1)),
+                     grad_clip=cfg.grad_clip, ckpt_every=min(cfg.ckpt_every, steps),
+                     eval_every=max(steps // 4, 1), log_every=min(cfg.log_every, steps),
+                     seed=cfg.seed)
+    result = Trainer(model, train_ds, tc, ctx.out_dir, eval_dataset=held_ds,
+                     config_record=record).fit(resume=ctx.resume, progress=ctx.progress)
+    model = result.model
+    summary = {"steps": int(result.steps), "final_loss": float(result.final_loss),
+               "variant": cfg.variant, "losses": fixed_losses(model, probe_train, cfg.seed + 1),
+               "initial_losses": initial,
+               "heldout_losses": fixed_losses(model, probe_held, cfg.seed + 2),
+               "train_episodes": len(train_eps), "heldout_episodes": len(held_eps),
+               "train_windows": len(train_ds)}
+    summary.update(heldout_action_mse(model, held_ds, cfg.heldout_windows, cfg.seed + 3))
+    return summary
+
+
+def policy_record(cfg, mot_cfg, norms: Normalizers, meta: dict, lat_dir: Path) -> dict:
+    return {"format_version": POLICY_FORMAT, "policy": config_to_dict(cfg),
+            "mot": config_to_dict(mot_cfg), "normalizers": norms.to_dict(),
+            "latents": {"path": str(lat_dir.resolve()), "sources": meta["sources"],
+                        "views": meta["config"]["views"], "horizon": meta["config"]["horizon"],
+                        "future_k": meta["config"]["future_k"], "grid": meta["grid"],
+                        "d_z": meta["d_z"], "instructions": meta["instructions"]},
+            "text_encoder": meta["text_encoder"]}
+
+
+def load_policy(artifact_dir: str | Path) -> WorldActionModel:
+    """Rebuild a trained :class:`WorldActionModel` (weights, normalisers, text encoder).
+
+    ``model.record["latents"]["sources"]`` names the JEPA and ISAE directories the policy was
+    trained with (``encoder``, ``isae``): closed-loop evaluation must encode with those.
+    """
+    from leapbot_lite.engine.checkpoint import load_model_weights
+    from leapbot_lite.mot import MoTConfig
+
+    artifact_dir = Path(artifact_dir)
+    path = artifact_dir / POLICY_FILE
+    check(path.exists(), "policy artifact", f"a directory with {POLICY_FILE}", str(artifact_dir))
+    rec = json.loads(path.read_text())
+    check(rec.get("format_version") == POLICY_FORMAT, f"{path} format_version", POLICY_FORMAT,
+          rec.get("format_version"))
+    cfg = PolicyConfig(**rec["policy"])
+    mot_kwargs = {k: tuple(v) if isinstance(v, list) else v for k, v in rec["mot"].items()}
+    model = WorldActionModel(cfg, MoTConfig(**mot_kwargs), Normalizers.from_dict(rec["normalizers"]),
+                             text_encoder_from_record(rec["text_encoder"]))
+    load_model_weights(model, artifact_dir / "model.safetensors")
+    model.record = rec
+    model.eval()
+    return model

@@ -1,0 +1,163 @@
+"""Latent dataset: built once from demo windows through (fake) JEPA + ISAE; stale caches refused."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from leapbot_lite.config import ConfigError
+from leapbot_lite.data.demos import Backend, generate_demos
+from leapbot_lite.data.synthetic import SyntheticAgent, SyntheticConfig, SyntheticEnv, synthetic_rollout
+from leapbot_lite.policy.latents import (FORMAT_VERSION, META, LatentDataset, LatentsConfig,
+                                         build_latent_dataset, read_meta)
+
+
+class FakeFX:
+    """JEPA stand-in: 2x2 patches of an 8x8 frame -> 16 tokens of 4 features (mean RGB + index)."""
+
+    grid = (1, 4, 4)
+    dim = 4
+
+    def encode(self, frames):  # (b, t, H, W, 3) uint8 -> (b, 1, 16, 4)
+        x = torch.as_tensor(frames).float()[:, 0]  # (b, 8, 8, 3)
+        b = x.shape[0]
+        p = x.reshape(b, 4, 2, 4, 2, 3).mean((2, 4)).reshape(b, 16, 3)
+        idx = x[:, 0, 0, 0].reshape(b, 1, 1).expand(b, 16, 1)  # synthetic frame index
+        return torch.cat([p, idx], -1)[:, None]
+
+
+class FakeISAE:
+    """ISAE stand-in: a fixed linear map 4 -> 3 (mu) and its pseudo-inverse as decoder."""
+
+    def __init__(self):
+        self.W = torch.arange(12, dtype=torch.float32).reshape(4, 3) / 10
+
+    def encode(self, F):
+        mu = F @ self.W
+        return mu, torch.zeros_like(mu)
+
+    def decode(self, z):
+        return z @ torch.linalg.pinv(self.W)
+
+
+class FakeText:
+    config = None
+
+    def encode(self, texts):
+        t = torch.stack([torch.full((3, 5), float(len(s))) for s in texts])
+        return t, torch.ones(len(texts), 3, dtype=torch.bool)
+
+
+def make_demos(tmp_path, n=4):
+    d = tmp_path / "demos"
+    backend = Backend(SyntheticEnv, SyntheticAgent, synthetic_rollout)
+    generate_demos(d, SyntheticConfig(image_size=8, fail_every=0), episodes=n, seed=1,
+                   progress=False, backend=backend)
+    return d
+
+
+def make_sources(tmp_path):
+    enc, isae = tmp_path / "jepa-lora-abc", tmp_path / "isae-def"
+    for d, c in ((enc, {"dim": 4}), (isae, {"d_z": 3})):
+        d.mkdir()
+        (d / "done.json").write_text(json.dumps({"config": c}))
+        (d / "model.safetensors").write_bytes(b"weights-" + d.name.encode())
+    return enc, isae
+
+
+@pytest.fixture()
+def built(tmp_path):
+    demos = make_demos(tmp_path)
+    enc, isae = make_sources(tmp_path)
+    out = tmp_path / "latents"
+    cfg = LatentsConfig(horizon=3, future_k=2)
+    summary = build_latent_dataset(demos, enc, isae, out, cfg, FakeText(), show_progress=False,
+                                   fx=FakeFX(), isae=FakeISAE())
+    return demos, enc, isae, out, summary
+
+
+def test_latents_match_direct_encoding(built):
+    from leapbot_lite.data.windows import WindowDataset
+
+    demos, enc, isae, out, summary = built
+    windows = WindowDataset(demos, horizon=3, future_k=2)
+    ds = LatentDataset(out)
+    assert len(ds) == len(windows) == summary["n_windows"] > 0
+    assert summary["grid"] == [1, 4, 4] and summary["d_z"] == 3
+    fx, isa = FakeFX(), FakeISAE()
+    for i in (0, 5, len(ds) - 1):
+        w, item = windows[i], ds[i]
+        assert item["z_obs"].shape == (2, 1, 4, 4, 3)
+        for v, view in enumerate(("third", "wrist")):
+            for key, zkey in ((view, "z_obs"), (f"future_{view}", "z_fut")):
+                mu, _ = isa.encode(fx.encode(w[key][None, None])[:, 0])
+                assert torch.allclose(item[zkey][v].reshape(16, 3), mu[0])
+        assert torch.equal(item["actions"], w["actions"])
+        assert torch.equal(item["action_mask"], w["action_mask"])
+        assert torch.equal(item["proprio"], w["proprio"])
+        assert item["text"][0, 0] == len(w["instruction"])
+        assert int(item["episode"]) == w["episode"] and int(item["step"]) == w["step"]
+    # padded steps exist at episode ends and are flagged
+    assert not bool(ds.w["action_mask"].all())
+
+
+def test_latents_episode_subset_and_meta(built):
+    demos, enc, isae, out, _ = built
+    meta = read_meta(out)
+    assert meta["format_version"] == FORMAT_VERSION
+    assert set(meta["sources"]) == {"encoder", "isae", "demos"}
+    ds = LatentDataset(out, episodes=[1, 3])
+    assert ds.episodes == [1, 3] and set(ds.w["episode"].tolist()) == {1, 3}
+    with pytest.raises(ConfigError, match="episodes"):
+        LatentDataset(out, episodes=[7])
+    assert not (out / "parts").exists()  # build temporaries removed
+
+
+def test_stale_cache_is_refused(built):
+    demos, enc, isae, out, _ = built
+    (isae / "model.safetensors").write_bytes(b"retrained")  # ISAE weights changed
+    with pytest.raises(ConfigError, match="stale latent cache.*isae"):
+        LatentDataset(out)
+    meta = json.loads((out / META).read_text())
+    meta["format_version"] = FORMAT_VERSION + 1
+    (out / META).write_text(json.dumps(meta))
+    with pytest.raises(ConfigError, match="format_version"):
+        LatentDataset(out, verify_sources=False)
+
+
+def test_build_resumes_from_parts(tmp_path):
+    demos = make_demos(tmp_path, n=3)
+    enc, isae = make_sources(tmp_path)
+    cfg = LatentsConfig(horizon=3, future_k=2)
+
+    class CountingFX(FakeFX):
+        calls = 0
+
+        def encode(self, frames):
+            CountingFX.calls += 1
+            if CountingFX.calls == 3:  # die while encoding the 2nd episode's first view
+                raise KeyboardInterrupt
+            return super().encode(frames)
+
+    out = tmp_path / "lat"
+    with pytest.raises(KeyboardInterrupt):
+        build_latent_dataset(demos, enc, isae, out, cfg, FakeText(), False, CountingFX(), FakeISAE())
+    assert len(list((out / "parts").glob("episode_*.safetensors"))) == 1
+    assert not (out / META).exists()
+    CountingFX.calls = 10  # past the failure point
+    build_latent_dataset(demos, enc, isae, out, cfg, FakeText(), False, CountingFX(), FakeISAE())
+    assert CountingFX.calls == 10 + 2 * 2  # only the two missing episodes (2 views each) encoded
+    ref = tmp_path / "ref"
+    build_latent_dataset(demos, enc, isae, ref, cfg, FakeText(), False, FakeFX(), FakeISAE())
+    a, b = LatentDataset(out), LatentDataset(ref)
+    assert torch.equal(a.frames, b.frames) and torch.equal(a.w["actions"], b.w["actions"])
+
+
+def test_latents_config_validation():
+    with pytest.raises(ConfigError, match="horizon"):
+        LatentsConfig(horizon=0)
+    with pytest.raises(ConfigError, match="views"):
+        LatentsConfig(views=("left",))
+    with pytest.raises(ConfigError, match="latent dataset"):
+        read_meta("/nonexistent-dir")
