@@ -1,0 +1,19 @@
+"""Demonstration datasets of the UR5 world (issue 2).
+
+* :mod:`~leapbot_lite.data.episodes` - the on-disk format (one ``.npz`` per episode + a
+  manifest), :func:`read_episode`, :class:`EpisodeDir`, :class:`EpisodeError`;
+* :mod:`~leapbot_lite.data.demos` - :func:`generate_demos` (scripted expert, resumable);
+* :mod:`~leapbot_lite.data.windows` - :class:`WindowDataset` (observation, action chunk with a
+  pad mask, future frames) and :func:`split_episodes`;
+* :mod:`~leapbot_lite.data.stages` - pipeline stage ``demos``; ``cli_demos`` - ``leapbot demos``;
+* :mod:`~leapbot_lite.data.plots` - figures of the notebook ``00_the_ur5_world``.
+
+Importing this package does not import MuJoCo (only generating demonstrations does).
+"""
+
+from leapbot_lite.data.demos import generate_demos
+from leapbot_lite.data.episodes import EpisodeDir, EpisodeError, read_episode
+from leapbot_lite.data.windows import WindowDataset, split_episodes
+
+__all__ = ["EpisodeDir", "EpisodeError", "WindowDataset", "generate_demos", "read_episode",
+           "split_episodes"]

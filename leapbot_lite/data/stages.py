@@ -1,0 +1,90 @@
+"""Pipeline stage ``demos``: expert demonstrations of the UR5 world (first stage of the pipeline).
+
+``config(scale, **overrides)`` returns a :class:`DemoConfig`; ``build(ctx)`` writes the episode
+directory (``manifest.json`` + ``episode_*.npz``) into ``ctx.out_dir`` and returns the summary
+of :func:`~leapbot_lite.data.demos.generate_demos`. Interrupted builds resume (``ensure`` only
+trusts a directory with ``done.json``; ``generate_demos`` skips the episodes already there).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+from leapbot_lite.config import ConfigError, check, get_scale
+
+# Episode counts per scale. toy: a notebook-sized set (~1 min on 2 cores); small: enough for a
+# policy that learns something, generated in a few minutes; paper: LIBERO's protocol of 50
+# expert demonstrations per task over the 40 LIBERO tasks the paper trains on (section
+# "Experiments", LIBERO & LIBERO-plus) = 2000 episodes (never generated here).
+EPISODES = {"toy": 20, "small": 200, "paper": 2000}
+
+
+@dataclass
+class DemoConfig:
+    """What the ``demos`` stage generates.
+
+    episodes: number of episodes (seeds ``seed .. seed + episodes - 1``; all are stored,
+        successful or not, see :mod:`leapbot_lite.data.demos`).
+    seed: first episode seed (demonstrations live below ``config.EVAL_SEED_OFFSET``).
+    perturb: axis -> severity in [0, 1] applied to every episode (empty = the clean world).
+    world: overrides of ``sim.WorldConfig.preset(scale)`` fields, e.g. ``{"image_size": 32}``.
+    scale: the scale whose world preset is used.
+    """
+
+    episodes: int
+    seed: int = 0
+    perturb: dict[str, float] = field(default_factory=dict)
+    world: dict[str, Any] = field(default_factory=dict)
+    scale: str = "toy"
+
+    def __post_init__(self):
+        from leapbot_lite.config import EVAL_SEED_OFFSET
+
+        check(isinstance(self.episodes, int) and self.episodes >= 1, "episodes", "an int >= 1",
+              self.episodes)
+        check(isinstance(self.seed, int) and 0 <= self.seed, "seed", "a non-negative int", self.seed)
+        check(self.seed + self.episodes <= EVAL_SEED_OFFSET, "seed + episodes",
+              f"<= EVAL_SEED_OFFSET ({EVAL_SEED_OFFSET}, evaluation seeds start there)",
+              self.seed + self.episodes)
+        check(isinstance(self.perturb, dict), "perturb", "a dict axis -> severity", self.perturb)
+        for axis, level in self.perturb.items():
+            check(isinstance(level, (int, float)) and 0.0 <= level <= 1.0, f"perturb.{axis}",
+                  "a severity in [0, 1]", level)
+        check(isinstance(self.world, dict), "world", "a dict of WorldConfig overrides", self.world)
+        get_scale(self.scale)
+
+    @classmethod
+    def preset(cls, scale: str) -> "DemoConfig":
+        scale = get_scale(scale)
+        return cls(episodes=EPISODES[scale], scale=scale)
+
+    def world_config(self):
+        """``sim.WorldConfig.preset(scale)`` with :attr:`world` applied (imports the sim)."""
+        from leapbot_lite.sim import WorldConfig
+
+        base = WorldConfig.preset(self.scale)
+        names = {f.name for f in dataclasses.fields(base)}
+        for key in self.world:
+            check(key in names, f"world.{key}", f"a WorldConfig field ({sorted(names)})", key)
+        return dataclasses.replace(base, **self.world)
+
+
+def config(scale: str, **overrides) -> DemoConfig:
+    """The ``demos`` preset for ``scale`` with field overrides (``episodes=50``, ``seed=3``...)."""
+    cfg = DemoConfig.preset(scale)
+    names = {f.name for f in dataclasses.fields(DemoConfig)}
+    for key in overrides:
+        if key not in names:
+            raise ConfigError(f"demos.{key}: expected one of {sorted(names)}, got {key!r}")
+    return dataclasses.replace(cfg, **overrides)
+
+
+def build(ctx) -> dict:
+    """Generate the demonstrations into ``ctx.out_dir``; returns the generation summary."""
+    from leapbot_lite.data.demos import generate_demos
+
+    cfg: DemoConfig = ctx.config
+    return generate_demos(ctx.out_dir, cfg.world_config(), episodes=cfg.episodes, seed=cfg.seed,
+                          perturb=cfg.perturb or None, progress=ctx.progress)
