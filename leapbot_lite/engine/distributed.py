@@ -12,10 +12,12 @@ that runs through its ``forward``; :class:`LossModule` is the one-line bridge.
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import logging
 import os
 from dataclasses import dataclass
+from typing import Iterator
 
 import torch
 import torch.distributed as dist
@@ -39,10 +41,34 @@ class DistInfo:
         return self.world_size > 1
 
 
-def init_distributed(device_type: str | None = None, timeout_s: float = 600.0) -> DistInfo:
-    """Join the process group described by ``torchrun``'s environment (no-op without it)."""
+LOCAL_ONLY_ENV = "LEAPBOT_LOCAL_ONLY"
+
+
+@contextlib.contextmanager
+def local_only() -> Iterator[None]:
+    """Inside this block the trainer runs single-process even under ``torchrun``.
+
+    Used by ``leapbot train`` to let rank 0 alone build prerequisite stages while the other
+    ranks wait; the process group (if any) is left untouched.
+    """
+    old = os.environ.get(LOCAL_ONLY_ENV)
+    os.environ[LOCAL_ONLY_ENV] = "1"
+    try:
+        yield
+    finally:
+        if old is None:
+            os.environ.pop(LOCAL_ONLY_ENV, None)
+        else:
+            os.environ[LOCAL_ONLY_ENV] = old
+
+
+def init_distributed(device_type: str | None = None, timeout_s: float = 6 * 3600.0) -> DistInfo:
+    """Join the process group described by ``torchrun``'s environment (no-op without it).
+
+    The long default timeout lets ranks wait at a barrier while rank 0 builds prerequisites.
+    """
     world = int(os.environ.get("WORLD_SIZE", "1"))
-    if world <= 1:
+    if world <= 1 or os.environ.get(LOCAL_ONLY_ENV):
         return DistInfo()
     rank, local_rank = int(os.environ["RANK"]), int(os.environ.get("LOCAL_RANK", "0"))
     if not dist.is_initialized():
@@ -58,7 +84,7 @@ def init_distributed(device_type: str | None = None, timeout_s: float = 600.0) -
 
 def current() -> DistInfo:
     """The rank / world size of an already-initialised process group (or single-process)."""
-    if dist.is_available() and dist.is_initialized():
+    if dist.is_available() and dist.is_initialized() and not os.environ.get(LOCAL_ONLY_ENV):
         return DistInfo(dist.get_rank(), dist.get_world_size(),
                         int(os.environ.get("LOCAL_RANK", "0")))
     return DistInfo()

@@ -17,11 +17,15 @@ A stage module provides two functions, named in ``STAGES``:
 from __future__ import annotations
 
 import dataclasses
+import fcntl
 import importlib
 import logging
+import os
+import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 from leapbot_lite.config import artifacts_root, check, config_hash, config_to_dict, get_scale
 from leapbot_lite.io import atomic_write_json
@@ -80,9 +84,50 @@ def _load(ref: str) -> Callable:
     return getattr(importlib.import_module(module), func)
 
 
+def apply_overrides(cfg: Any, overrides: dict[str, Any], where: str = "") -> Any:
+    """``dataclasses.replace`` with (possibly dotted, nested) field names; validates names.
+
+    ``apply_overrides(cfg, {"train.lr": 1e-3, "depth": 2})`` replaces ``cfg.train.lr`` and
+    ``cfg.depth``; the dataclasses' ``__post_init__`` validation runs again.
+    """
+    if not overrides:
+        return cfg
+    check(dataclasses.is_dataclass(cfg), where or "config", "a dataclass config to override",
+          type(cfg).__name__)
+    names = {f.name for f in dataclasses.fields(cfg)}
+    direct, nested = {}, {}
+    for key, value in overrides.items():
+        head, _, rest = key.partition(".")
+        check(head in names, f"{where}{head}", f"a field of {type(cfg).__name__} {sorted(names)}", key)
+        if rest:
+            nested.setdefault(head, {})[rest] = value
+        else:
+            direct[head] = value
+    for head, sub in nested.items():
+        direct[head] = apply_overrides(getattr(cfg, head), sub, f"{where}{head}.")
+    return dataclasses.replace(cfg, **direct)
+
+
 def stage_config(stage: str, scale: str | None = None, **overrides) -> Any:
+    """The config of ``stage`` at ``scale``: the stage's preset with ``overrides`` applied.
+
+    Plain field names are passed to the stage's ``config(scale, **overrides)`` (the contract);
+    dotted names (``"train.lr"``) are applied to nested dataclasses afterwards. Unknown names
+    raise ``ConfigError`` naming the field.
+    """
     check(stage in STAGES, "stage", f"one of {list(STAGES)}", stage)
-    return _load(STAGES[stage].config)(get_scale(scale), **overrides)
+    scale = get_scale(scale)
+    fn = _load(STAGES[stage].config)
+    flat = {k: v for k, v in overrides.items() if "." not in k}
+    dotted = {k: v for k, v in overrides.items() if "." in k}
+    if flat:
+        base = fn(scale)
+        if dataclasses.is_dataclass(base):
+            names = {f.name for f in dataclasses.fields(base)}
+            for k in flat:
+                check(k in names, f"{stage}.{k}", f"a field of {type(base).__name__} {sorted(names)}", k)
+    cfg = fn(scale, **flat)
+    return apply_overrides(cfg, dotted, f"{stage}.")
 
 
 def stage_key(stage: str, scale: str, overrides: dict[str, dict] | None = None) -> str:
@@ -94,8 +139,62 @@ def stage_key(stage: str, scale: str, overrides: dict[str, dict] | None = None) 
     return f"{stage}-{config_hash({'config': config_to_dict(cfg), 'deps': deps})}"
 
 
+def all_deps(stage: str) -> list[str]:
+    """Every transitive prerequisite of ``stage``, in build order."""
+    out: list[str] = []
+    for d in STAGES[stage].deps:
+        for x in all_deps(d) + [d]:
+            if x not in out:
+                out.append(x)
+    return out
+
+
 def is_done(path: Path) -> bool:
     return (Path(path) / "done.json").exists()
+
+
+def _rank() -> int:
+    return int(os.environ.get("RANK", "0"))
+
+
+def _distributed() -> bool:
+    return int(os.environ.get("WORLD_SIZE", "1")) > 1 and not os.environ.get(_LOCAL_ONLY_ENV)
+
+
+_LOCAL_ONLY_ENV = "LEAPBOT_LOCAL_ONLY"  # set by distributed.local_only(): one rank builds alone
+
+
+@contextmanager
+def stage_lock(out_dir: Path, timeout_s: float | None = None) -> Iterator[None]:
+    """An exclusive ``flock`` on ``<out_dir>.lock`` so two processes never build one stage.
+
+    Waits for the other process (logging once); under ``torchrun`` only rank 0 locks (all
+    ranks build a training stage together).
+    """
+    if _distributed() and _rank() != 0:
+        yield
+        return
+    out_dir = Path(out_dir)
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    lock_path = out_dir.parent / f".{out_dir.name}.lock"
+    with open(lock_path, "a+") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            log.info("waiting for another process building %s", out_dir)
+            t0 = time.monotonic()
+            while True:
+                try:
+                    fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                    break
+                except BlockingIOError:
+                    if timeout_s is not None and time.monotonic() - t0 > timeout_s:
+                        raise TimeoutError(f"{lock_path}: still locked after {timeout_s} s") from None
+                    time.sleep(0.2)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
 
 
 def ensure(
@@ -108,15 +207,21 @@ def ensure(
 
     ``overrides`` maps a stage name to keyword overrides of its config, e.g.
     ``{"isae": {"lambda_iso": 0.0}}`` for the no-SIGReg ablation; downstream hashes change.
+    An incomplete directory (no ``done.json``, e.g. a killed build) is resumed; a file lock
+    makes concurrent callers (two notebooks) wait for one build instead of racing.
     """
     scale = get_scale(scale)
     check(stage in STAGES, "stage", f"one of {list(STAGES)}", stage)
     overrides = overrides or {}
+    for name in overrides:
+        check(name in STAGES, "overrides", f"stage names among {list(STAGES)}", name)
     out = artifacts_root() / scale / stage_key(stage, scale, overrides)
     if is_done(out):
         return out
     deps = {d: ensure(d, scale, overrides, progress) for d in STAGES[stage].deps}
-    run_stage(stage, scale, out, deps, overrides.get(stage, {}), progress=progress)
+    with stage_lock(out):
+        if not is_done(out):  # another process may have finished it while we waited
+            run_stage(stage, scale, out, deps, overrides.get(stage, {}), resume=True, progress=progress)
     return out
 
 
@@ -130,10 +235,18 @@ def run_stage(
     resume: bool = True,
     progress: bool = True,
 ) -> dict:
-    """Build one stage into ``out_dir`` and mark it done; returns the stage's summary."""
+    """Build one stage into ``out_dir`` and mark it done; returns the stage's summary.
+
+    A stale ``done.json`` is removed first, so an interrupted rebuild is never mistaken for a
+    finished one. Under ``torchrun`` every rank runs ``build`` (the Trainer shards the work);
+    only rank 0 writes ``done.json``.
+    """
     cfg = stage_config(stage, scale, **(overrides or {}))
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    done = out_dir / "done.json"
+    if done.exists() and _rank() == 0:
+        done.unlink()
     log.info("building stage %s (%s) into %s", stage, scale, out_dir)
     ctx = StageContext(stage, scale, cfg, out_dir, deps, steps=steps, resume=resume, progress=progress)
     summary = _load(STAGES[stage].build)(ctx)
@@ -142,7 +255,9 @@ def run_stage(
         "scale": scale,
         "config": config_to_dict(cfg) if dataclasses.is_dataclass(cfg) else cfg,
         "deps": {k: str(v) for k, v in deps.items()},
+        "steps_override": steps,
         "summary": summary,
     }
-    atomic_write_json(out_dir / "done.json", record)
+    if _rank() == 0 or not _distributed():
+        atomic_write_json(done, record)
     return summary

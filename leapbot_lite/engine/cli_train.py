@@ -1,0 +1,164 @@
+"""``leapbot train STAGE``: train one pipeline stage (prerequisites built first, cached).
+
+    leapbot train isae --scale toy --out runs/isae [--steps N] [--resume] [--set field=value ...]
+                       [--seed N] [--json]
+    torchrun --nproc_per_node N -m leapbot_lite.cli train policy --out runs/policy --json
+
+``--set field=value`` overrides a field of STAGE's config (``train.lr=1e-3`` for a nested
+one, ``isae.lambda_iso=0`` for a prerequisite stage); values are parsed as JSON where possible
+and coerced to the field's type. Ablation aliases (CONTRACTS.md, "training stages"):
+``--no-sigreg`` (isae ``lambda_iso=0``), ``--lambda-s X``, ``--lambda-f Y``, ``--mask V``,
+``--no-semantic`` (policy ``lambda_s``, ``lambda_f``, ``mask_variant``, ``use_semantic=False``).
+With ``--json`` the command ends with one JSON line: the stage summary (``steps``,
+``final_loss``, ``losses``, ...) plus ``stage``, ``scale`` and ``out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import logging
+import sys
+from pathlib import Path
+from typing import Any
+
+from leapbot_lite.config import ConfigError, check, get_scale
+
+log = logging.getLogger(__name__)
+
+# alias dest -> (stage, field, fixed value or None = the option's argument)
+ALIASES: dict[str, tuple[str, str, Any]] = {
+    "no_sigreg": ("isae", "lambda_iso", 0.0),
+    "lambda_s": ("policy", "lambda_s", None),
+    "lambda_f": ("policy", "lambda_f", None),
+    "mask": ("policy", "mask_variant", None),
+    "no_semantic": ("policy", "use_semantic", False),
+}
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from leapbot_lite.engine.pipeline import STAGES
+
+    p.add_argument("stage", help=f"one of {', '.join(STAGES)}")
+    p.add_argument("--scale", default=None, help="toy | small | paper (default: $LEAPBOT_SCALE or toy)")
+    p.add_argument("--out", type=Path, default=None,
+                   help="output directory (default: the cached artifact directory of the stage)")
+    p.add_argument("--steps", type=int, default=None, help="override the preset's training steps")
+    p.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --out")
+    p.add_argument("--set", dest="sets", action="append", default=[], metavar="FIELD=VALUE",
+                   help="override a config field (repeatable; STAGE.FIELD for a prerequisite)")
+    p.add_argument("--seed", type=int, default=None, help="shorthand for --set seed=N")
+    p.add_argument("--no-sigreg", action="store_true", help="isae: lambda_iso=0 (ablation)")
+    p.add_argument("--lambda-s", type=float, default=None, help="policy: lambda_s")
+    p.add_argument("--lambda-f", type=float, default=None, help="policy: lambda_f")
+    p.add_argument("--mask", default=None, help="policy: mask_variant (paper | parity)")
+    p.add_argument("--no-semantic", action="store_true", help="policy: use_semantic=False")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--json", action="store_true", help="end with one JSON line on stdout")
+
+
+def parse_value(text: str, current: Any, field: str) -> Any:
+    """Parse ``text`` (JSON if possible, else a string) and coerce it to ``current``'s type."""
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError:
+        value = {"none": None, "null": None, "true": True, "false": False}.get(text.lower(), text)
+    if value is None or current is None:
+        return value
+    if isinstance(current, bool):
+        check(isinstance(value, bool), field, "true or false", text)
+    elif isinstance(current, int):
+        check(isinstance(value, int) and not isinstance(value, bool), field, "an int", text)
+    elif isinstance(current, float):
+        check(isinstance(value, (int, float)) and not isinstance(value, bool), field, "a number", text)
+        value = float(value)
+    elif isinstance(current, str):
+        value = text if not isinstance(value, str) else value
+    elif isinstance(current, (tuple, list)):
+        check(isinstance(value, list), field, "a JSON list, e.g. [1,2]", text)
+        value = type(current)(value)
+    return value
+
+
+def _current_value(cfg: Any, dotted: str, where: str) -> Any:
+    obj = cfg
+    for part in dotted.split("."):
+        names = [f.name for f in dataclasses.fields(obj)] if dataclasses.is_dataclass(obj) else []
+        check(part in names, f"{where}.{dotted}", f"a field of {type(obj).__name__} {sorted(names)}", part)
+        obj = getattr(obj, part)
+    return obj
+
+
+def build_overrides(args: argparse.Namespace, scale: str) -> dict[str, dict]:
+    """``{stage: {field: value}}`` from ``--set``, ``--seed`` and the ablation aliases."""
+    from leapbot_lite.engine.pipeline import STAGES, all_deps, stage_config
+
+    stage = args.stage
+    reachable = set(all_deps(stage)) | {stage}
+    raw: dict[str, dict[str, Any]] = {}
+
+    def put(target: str, field: str, value: Any, source: str) -> None:
+        check(target in reachable, source, f"an option for {stage} or its prerequisites "
+              f"{sorted(reachable - {stage})}", f"{target}.{field}")
+        raw.setdefault(target, {})[field] = value
+
+    for item in args.sets:
+        check("=" in item, "--set", "FIELD=VALUE", item)
+        key, text = item.split("=", 1)
+        head, _, rest = key.partition(".")
+        target, field = (head, rest) if rest and head in STAGES else (stage, key)
+        put(target, field, ("text", text), "--set")
+    if args.seed is not None:
+        put(stage, "seed", args.seed, "--seed")
+    for dest, (target, field, fixed) in ALIASES.items():
+        given = getattr(args, dest)
+        if given not in (None, False):
+            put(target, field, fixed if fixed is not None else ("text", str(given)),
+                "--" + dest.replace("_", "-"))
+    out: dict[str, dict] = {}
+    for target, fields in raw.items():
+        base = stage_config(target, scale)
+        out[target] = {}
+        for field, value in fields.items():
+            current = _current_value(base, field, target)
+            if isinstance(value, tuple) and len(value) == 2 and value[0] == "text":
+                value = parse_value(value[1], current, f"{target}.{field}")
+            out[target][field] = value
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    from leapbot_lite.config import artifacts_root, config_to_dict
+    from leapbot_lite.engine import distributed as D
+    from leapbot_lite.engine.pipeline import STAGES, ensure, run_stage, stage_key
+
+    logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s")
+    check(args.stage in STAGES, "stage", f"one of {list(STAGES)}", args.stage)
+    check(args.steps is None or args.steps >= 1, "--steps", "an int >= 1", args.steps)
+    scale = get_scale(args.scale)
+    overrides = build_overrides(args, scale)
+    if args.out is None:
+        check(args.steps is None, "--out", "a directory when --steps is given (the cache holds presets only)",
+              None)
+        out = artifacts_root() / scale / stage_key(args.stage, scale, overrides)
+    else:
+        out = args.out.expanduser().resolve()
+    progress = not args.no_progress
+
+    info = D.init_distributed()  # no-op without torchrun
+    deps: dict[str, Path] = {}
+    if info.is_main:
+        with D.local_only():  # prerequisites are built by rank 0 alone, cached for every rank
+            deps = {d: ensure(d, scale, overrides, progress) for d in STAGES[args.stage].deps}
+    deps = D.broadcast_object({k: str(v) for k, v in deps.items()}, info)
+    deps = {k: Path(v) for k, v in deps.items()}
+    summary = run_stage(args.stage, scale, out, deps, overrides.get(args.stage, {}),
+                        steps=args.steps, resume=args.resume, progress=progress)
+    for key in ("steps", "final_loss"):
+        if key not in summary:
+            raise ConfigError(f"stage {args.stage}: summary: expected a {key!r} entry, got {sorted(summary)}")
+    if args.json and info.is_main:
+        record = {"stage": args.stage, "scale": scale, "out": str(out), **config_to_dict(summary)}
+        print(json.dumps(record, default=str), flush=True)
+    return 0
