@@ -49,8 +49,8 @@ def encode_observation(fx, isae, obs: dict, views=("third", "wrist")) -> torch.T
 def embed_instructions(text_encoder, instructions: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
     """Instruction strings -> ``text (u, n_text, text_dim)`` float32, ``text_mask (u, n_text)`` bool."""
     check(len(instructions) >= 1, "instructions", "at least one string", instructions)
-    out = text_encoder.encode(list(instructions))
-    text, mask = (out["text"], out["text_mask"]) if isinstance(out, dict) else out
+    out = text_encoder(list(instructions))  # mot.text encoders: dict(text, text_mask)
+    text, mask = out["text"], out["text_mask"]
     text, mask = torch.as_tensor(text).float(), torch.as_tensor(mask).bool()
     check(text.ndim == 3 and text.shape[0] == len(instructions), "text embedding",
           f"({len(instructions)}, n_text, text_dim)", tuple(text.shape))

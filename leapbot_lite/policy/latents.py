@@ -122,10 +122,12 @@ class LatentsConfig:
 
 
 def build_latent_dataset(demos_dir, encoder_dir, isae_dir, out_dir, cfg: LatentsConfig,
-                         text_encoder, show_progress: bool = True, fx=None, isae=None) -> dict:
+                         text_encoder, show_progress: bool = True, fx=None, isae=None,
+                         text_record: dict | None = None) -> dict:
     """Encode every window of ``demos_dir`` into ``out_dir`` (see module docstring); returns a summary.
 
-    ``text_encoder``: the mot text encoder (offline default) whose config is recorded. ``fx`` /
+    ``text_encoder``: the mot text encoder (offline default); ``text_record`` (how to rebuild it,
+    see ``stages.make_text_encoder``) is stored in ``latents.json``. ``fx`` /
     ``isae``: already-loaded encoders (default: loaded from ``encoder_dir`` / ``isae_dir``).
     Per-episode frame latents are written to ``out_dir/parts/`` first, so an interrupted build
     resumes where it stopped; the final files are written atomically, ``latents.json`` last.
@@ -212,7 +214,7 @@ def build_latent_dataset(demos_dir, encoder_dir, isae_dir, out_dir, cfg: Latents
         save_file({k: v.contiguous() for k, v in tensors.items()}, str(tmp))
     meta = {
         "format_version": FORMAT_VERSION, "config": dataclasses.asdict(cfg), "sources": sources,
-        "text_encoder": _text_encoder_record(text_encoder), "instructions": instructions,
+        "text_encoder": dict(text_record or {"class": type(text_encoder).__name__}), "instructions": instructions,
         "grid": list(grid), "d_z": int(frames_t.shape[-1]), "n_windows": len(tensors["episode"]),
         "n_frames": len(frames_t), "n_episodes": len(episodes), "episodes": episodes,
         "shapes": {k: list(v.shape) for k, v in tensors.items()},
@@ -224,15 +226,6 @@ def build_latent_dataset(demos_dir, encoder_dir, isae_dir, out_dir, cfg: Latents
     return {"n_windows": meta["n_windows"], "n_frames": meta["n_frames"],
             "n_episodes": meta["n_episodes"], "grid": meta["grid"], "d_z": meta["d_z"],
             "bytes": (out_dir / TENSORS).stat().st_size}
-
-
-def _text_encoder_record(enc) -> dict:
-    cfg = getattr(enc, "config", None)
-    rec = {"class": type(enc).__name__}
-    if dataclasses.is_dataclass(cfg):
-        rec["config"] = dataclasses.asdict(cfg)
-        rec["config_hash"] = config_hash(cfg)
-    return rec
 
 
 # ---------------------------------------------------------------------------------- reading

@@ -21,6 +21,9 @@ them). The paper is not consistent: its Stage III text sets ``lambda_act = 0.1``
 section ``lambda_jepa = 0.1``, and its ablation table turns on future prediction with weight 0.2
 for the best row. Our toy/small presets use that best ablation row: ``lambda_f = 0.2``.
 
+The loss itself is the mot's ``flow.world_action_loss`` (interpolant, shifted schedulers,
+masked action MSE, future head); this module adds the normalisers, the variants and sampling.
+
 ``use_semantic=False`` is the ablation baseline of the paper's first ablation row: the action
 stream sees no semantic tokens (only its own tokens and the context), and no semantic loss is
 computed. Action and proprio normalisation: :mod:`leapbot_lite.policy.normalize`.
@@ -33,10 +36,10 @@ import logging
 from dataclasses import dataclass
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from leapbot_lite.config import check, get_scale
+from leapbot_lite.mot.masks import MaskVariant
 from leapbot_lite.policy.normalize import Normalizer, Normalizers
 
 log = logging.getLogger(__name__)
@@ -122,10 +125,27 @@ def mot_config_for(cfg: PolicyConfig, d_z: int, grid, n_views: int, horizon: int
     return dataclasses.replace(base, **{k: v for k, v in want.items() if k in fields})
 
 
-def shifted_time(b: int, shift: float, generator=None, device=None) -> torch.Tensor:
-    """``t = s u / (1 + (s - 1) u)``, ``u ~ U(0, 1)``: the shift applied exactly once. ``(b,)``"""
-    u = torch.rand(b, generator=generator, device=device)
-    return shift * u / (1 + (shift - 1) * u)
+NO_SEMANTIC = MaskVariant(
+    "no-semantic", ((True, False, False), (True, True, False), (False, False, True)),
+    "ablation baseline: action queries attend only action keys (no semantic context)")
+
+
+def _no_semantic_mot(mot_cfg):
+    """A ``WorldActionMoT`` whose action rows of M block every semantic key (the ablation).
+
+    Only the mask differs (the mot's mask variants are data, ``masks.MaskVariant``); weights,
+    tokens and the cache code are the mot's own. Cross-attention to the context (instruction +
+    proprio) is the action stream's only input besides its own tokens.
+    """
+    from leapbot_lite.mot import WorldActionMoT
+    from leapbot_lite.mot.masks import build_mask
+
+    class NoSemanticMoT(WorldActionMoT):
+        def mask(self, n_future: int):
+            c = self.cfg
+            return build_mask(NO_SEMANTIC, c.n_anchor, n_future, c.horizon)
+
+    return NoSemanticMoT(mot_cfg)
 
 
 class WorldActionModel(nn.Module):
@@ -142,7 +162,7 @@ class WorldActionModel(nn.Module):
         from leapbot_lite.mot import WorldActionMoT
 
         self.cfg, self.mot_cfg = cfg, mot_cfg
-        self.mot = WorldActionMoT(mot_cfg)
+        self.mot = WorldActionMoT(mot_cfg) if cfg.use_semantic else _no_semantic_mot(mot_cfg)
         action_dim = getattr(mot_cfg, "action_dim", 7)
         proprio_dim = getattr(mot_cfg, "proprio_dim", 7)
         norms = normalizers or Normalizers(Normalizer(action_dim), Normalizer(proprio_dim))
@@ -159,39 +179,27 @@ class WorldActionModel(nn.Module):
         return {"text": batch["text"].float(), "text_mask": batch["text_mask"].bool(),
                 "proprio": self.proprio_norm.normalize(batch["proprio"].float())}
 
-    def _semantic_kwargs(self) -> dict:
-        return {} if self.cfg.use_semantic else {"use_semantic": False}
-
     # -------------------------------------------------------------------------- loss
     def loss(self, batch: dict, generator: torch.Generator | None = None):
-        """Stage III loss (module docstring) -> ``(total, {action, semantic, future, total})``."""
-        z_obs, z_fut = batch["z_obs"].float(), batch["z_fut"].float()
-        a = self.action_norm.normalize(batch["actions"].float())  # (b, H, 7)
-        valid = batch["action_mask"].bool()  # (b, H)
-        b, dev = a.shape[0], a.device
-        shift = float(getattr(self.mot_cfg, "shift", 5.0))
-        t_z = shifted_time(b, shift, generator, dev)  # independent schedulers for z and a
-        t_a = shifted_time(b, shift, generator, dev)
-        eps_z = torch.randn(z_fut.shape, generator=generator, device=dev)
-        eps_a = torch.randn(a.shape, generator=generator, device=dev)
-        tz = t_z.view(b, *([1] * (z_fut.ndim - 1)))
-        z_t = (1 - tz) * z_fut + tz * eps_z
-        a_t = (1 - t_a.view(b, 1, 1)) * a + t_a.view(b, 1, 1) * eps_a
-        out = self.mot(z_obs, z_t, a_t, t_z, t_a, self._context(batch), **self._semantic_kwargs())
+        """Stage III loss (module docstring) -> ``(total, {action, semantic, future, total})``.
 
-        err_a = (out["v_a"] - (eps_a - a)).pow(2).mean(-1)  # (b, H)
-        l_action = (err_a * valid).sum() / valid.sum().clamp_min(1)
-        total = self.cfg.lambda_a * l_action
-        metrics = {"action": l_action}
-        if self.cfg.use_semantic:
-            l_sem = (out["v_s"] - (eps_z - z_fut)).pow(2).mean()
-            d = z_fut.shape[-1]
-            l_fut = F.smooth_l1_loss(F.layer_norm(out["z_future_hat"], (d,)),
-                                     F.layer_norm(z_fut, (d,)))
-            total = total + self.cfg.lambda_s * l_sem + self.cfg.lambda_f * l_fut
-            metrics.update(semantic=l_sem, future=l_fut)
-        metrics["total"] = total
-        return total, {k: float(v.detach()) for k, v in metrics.items()}
+        The no-semantic variant trains the action stream alone (no future latents, semantic
+        and future terms 0 and not reported).
+        """
+        from leapbot_lite.mot import world_action_loss
+
+        use_s = self.cfg.use_semantic
+        a = self.action_norm.normalize(batch["actions"].float())  # (b, H, 7)
+        total, terms = world_action_loss(
+            self.mot, batch["z_obs"].float(), batch["z_fut"].float() if use_s else None, a,
+            self._context(batch), batch["action_mask"].bool(), lambda_a=self.cfg.lambda_a,
+            lambda_s=self.cfg.lambda_s if use_s else 0.0,
+            lambda_f=self.cfg.lambda_f if use_s else 0.0, generator=generator)
+        metrics = {"action": terms["action"]}
+        if use_s:
+            metrics.update(semantic=terms["semantic"], future=terms["future"])
+        metrics["total"] = float(total.detach())
+        return total, metrics
 
     # ---------------------------------------------------------------------- sampling
     def _embed(self, instructions: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
@@ -209,12 +217,17 @@ class WorldActionModel(nn.Module):
 
     @torch.no_grad()
     def sample_normalized(self, z_obs, context, generator=None, steps=None) -> torch.Tensor:
-        """Euler sampling with the static semantic cache -> normalised ``(b, H, 7)``."""
-        from leapbot_lite.mot import sample_actions
+        """Euler sampling with the static semantic cache (``mot.sample_actions``): the anchor
+        runs once on ``z_obs``, then only the action stream steps -> normalised ``(b, H, 7)``."""
+        from leapbot_lite.mot import build_semantic_cache, sample_actions
 
         steps = steps or self.cfg.euler_steps or self.mot_cfg.euler_steps
+        cache = build_semantic_cache(self.mot, z_obs, context)
+        if not self.cfg.use_semantic:  # the cache's action rows of M must be the ablation's too
+            M, _ = self.mot.mask(0)
+            cache = dataclasses.replace(cache, action_mask=M[self.mot_cfg.n_anchor:].to(z_obs.device))
         return sample_actions(self.mot, z_obs, context, steps=steps, generator=generator,
-                              **self._semantic_kwargs())
+                              cache=cache)
 
     @torch.no_grad()
     def predict_chunk(self, latents_obs, proprio, instruction, generator=None, steps=None):

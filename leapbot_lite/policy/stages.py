@@ -61,12 +61,14 @@ def latents_config(scale: str, **overrides) -> LatentsConfig:
     return dataclasses.replace(LatentsConfig.preset(scale), **_coerce(LatentsConfig, overrides))
 
 
-def make_text_encoder(scale: str):
-    """The mot text encoder used for instructions (offline, deterministic default)."""
+def make_text_encoder(scale: str) -> tuple[object, dict]:
+    """The mot offline text encoder for instructions, and the record that rebuilds it."""
     from leapbot_lite.mot import MoTConfig
-    from leapbot_lite.mot.text import OfflineTextEncoder
 
-    return OfflineTextEncoder(text_dim=MoTConfig.preset(scale).text_dim)
+    m = MoTConfig.preset(scale)
+    rec = {"class": "OfflineTextEncoder",
+           "kwargs": {"text_dim": m.text_dim, "max_len": m.text_len, "vocab_size": 4096, "seed": 0}}
+    return text_encoder_from_record(rec), rec
 
 
 def text_encoder_from_record(rec: dict):
@@ -74,13 +76,14 @@ def text_encoder_from_record(rec: dict):
 
     check(rec.get("class") == "OfflineTextEncoder", "text_encoder.class", "'OfflineTextEncoder'",
           rec.get("class"))
-    return OfflineTextEncoder(**rec.get("kwargs", {}))
+    return OfflineTextEncoder(**rec["kwargs"])
 
 
 def build_latents(ctx) -> dict:
+    enc, rec = make_text_encoder(ctx.scale)
     return build_latent_dataset(ctx.deps["demos"], ctx.deps["jepa-lora"], ctx.deps["isae"],
-                                ctx.out_dir, ctx.config, make_text_encoder(ctx.scale),
-                                show_progress=ctx.progress)
+                                ctx.out_dir, ctx.config, enc, show_progress=ctx.progress,
+                                text_record=rec)
 
 
 # -------------------------------------------------------------------------------- policy

@@ -1,0 +1,119 @@
+"""WorldActionModel: loss terms, normalised <-> real units, the no-semantic ablation's isolation."""
+
+import dataclasses
+
+import pytest
+import torch
+
+from leapbot_lite.config import ConfigError
+from leapbot_lite.mot import MoTConfig, OfflineTextEncoder, sample_joint
+from leapbot_lite.mot.model import jitter_parameters_
+from leapbot_lite.policy.model import PolicyConfig, WorldActionModel, mot_config_for
+from leapbot_lite.policy.normalize import Normalizers
+
+B, H = 3, 8
+
+
+def make_model(**kw):
+    cfg = PolicyConfig.preset("toy", **kw)
+    mot = mot_config_for(cfg, d_z=8, grid=(1, 8, 8), n_views=2, horizon=H, text_dim=32)
+    g = torch.Generator().manual_seed(0)
+    acts, prop = torch.randn(40, H, 7, generator=g) * 2 + 1, torch.randn(40, 7, generator=g)
+    norms = Normalizers.fit(acts, torch.ones(40, H, dtype=torch.bool), prop)
+    torch.manual_seed(0)
+    model = WorldActionModel(cfg, mot, norms, OfflineTextEncoder(text_dim=32, max_len=8))
+    jitter_parameters_(model.mot, std=0.05, seed=1)  # AdaLN-Zero: a generic network, not identity
+    return model.eval()
+
+
+def make_batch(seed=0):
+    g = torch.Generator().manual_seed(seed)
+    text = OfflineTextEncoder(text_dim=32, max_len=8)(["put the apple in the bowl"] * B)
+    mask = torch.ones(B, H, dtype=torch.bool)
+    mask[0, 5:] = False
+    return {"z_obs": torch.randn(B, 2, 1, 8, 8, 8, generator=g),
+            "z_fut": torch.randn(B, 2, 1, 8, 8, 8, generator=g),
+            "actions": torch.randn(B, H, 7, generator=g) * 2 + 1, "action_mask": mask,
+            "proprio": torch.randn(B, 7, generator=g), **text}
+
+
+def test_loss_reports_every_term_and_is_deterministic_with_a_generator():
+    model, batch = make_model(), make_batch()
+    loss, m = model.loss(batch, generator=torch.Generator().manual_seed(3))
+    assert set(m) == {"action", "semantic", "future", "total"}
+    c = model.cfg
+    assert m["total"] == pytest.approx(c.lambda_a * m["action"] + c.lambda_s * m["semantic"]
+                                       + c.lambda_f * m["future"], rel=1e-5)
+    _, m2 = model.loss(batch, generator=torch.Generator().manual_seed(3))
+    assert m == m2
+    loss.backward()
+    assert model.mot.proj_a.weight.grad.abs().sum() > 0
+
+
+def test_padded_steps_do_not_enter_the_action_loss():
+    model, batch = make_model(lambda_s=0.0, lambda_f=0.0), make_batch()
+    g = lambda: torch.Generator().manual_seed(5)  # noqa: E731
+    _, m = model.loss(batch, generator=g())
+    batch["actions"][0, 5:] = 1e4  # garbage where the mask says padding
+    _, m2 = model.loss(batch, generator=g())
+    # the padded rows still enter as (noisy) input tokens, so the valid outputs move a little,
+    # but their 1e8-sized squared errors are not in the loss
+    assert m2["action"] == pytest.approx(m["action"], rel=1e-2)
+
+
+def test_no_semantic_action_stream_never_reads_the_observation():
+    model, batch = make_model(use_semantic=False), make_batch()
+    _, m = model.loss(batch, generator=torch.Generator().manual_seed(0))
+    assert set(m) == {"action", "total"}
+    other = {**batch, "z_obs": torch.randn_like(batch["z_obs"]) * 3}
+    ctx = model._context(batch)
+    g = lambda: torch.Generator().manual_seed(11)  # noqa: E731
+    a1 = model.sample_normalized(batch["z_obs"], ctx, generator=g(), steps=3)
+    a2 = model.sample_normalized(other["z_obs"], ctx, generator=g(), steps=3)
+    assert torch.equal(a1, a2)
+    # the cached path used the ablation's mask too: it equals the joint forward's sampler
+    a_joint, _ = sample_joint(model.mot, batch["z_obs"], ctx, steps=3,
+                              noise=torch.randn(B, H, 7, generator=g()))
+    a_cached = model.sample_normalized(batch["z_obs"], ctx, generator=g(), steps=3)
+    assert torch.allclose(a_cached, a_joint, atol=1e-5)
+    # while the full model's actions do depend on the observation
+    full = make_model()
+    b1 = full.sample_normalized(batch["z_obs"], full._context(batch), generator=g(), steps=3)
+    b2 = full.sample_normalized(other["z_obs"], full._context(batch), generator=g(), steps=3)
+    assert not torch.allclose(b1, b2, atol=1e-4)
+
+
+def test_predict_chunk_returns_real_units():
+    model, batch = make_model(mask_variant="parity"), make_batch()
+    g = lambda: torch.Generator().manual_seed(2)  # noqa: E731
+    chunk = model.predict_chunk(batch["z_obs"][0], batch["proprio"][0],
+                                "put the apple in the bowl", generator=g(), steps=3)
+    assert chunk.shape == (H, 7)
+    ctx = model._context({k: v[:1] for k, v in batch.items()})
+    norm = model.sample_normalized(batch["z_obs"][:1], ctx, generator=g(), steps=3)[0]
+    assert torch.allclose(chunk, norm * model.action_norm.std + model.action_norm.mean, atol=1e-5)
+    many = model.predict_chunk(batch["z_obs"], batch["proprio"], ["put the apple in the bowl"] * B,
+                               steps=2)
+    assert many.shape == (B, H, 7)
+    with pytest.raises(ConfigError, match="latents_obs"):
+        model.predict_chunk(batch["z_obs"][0, 0], batch["proprio"][0], "x")
+    with pytest.raises(ConfigError, match="instruction"):
+        model.predict_chunk(batch["z_obs"], batch["proprio"], ["a", "b"])
+
+
+def test_policy_config_presets_and_validation():
+    paper = PolicyConfig.preset("paper")
+    assert (paper.lambda_a, paper.lambda_s, paper.lambda_f) == (1.0, 1.0, 0.0)
+    assert (paper.lr, paper.batch_size, paper.steps, paper.warmup_steps) == (1e-4, 256, 400_000, 5000)
+    assert PolicyConfig.preset("toy").variant == "semantic+future"
+    assert PolicyConfig.preset("toy", lambda_f=0.0).variant == "semantic"
+    assert PolicyConfig.preset("toy", use_semantic=False).variant == "no-semantic"
+    with pytest.raises(ConfigError, match="mask_variant"):
+        PolicyConfig.preset("toy", mask_variant="full")
+    with pytest.raises(ConfigError, match="lambda_s"):
+        PolicyConfig.preset("toy", lambda_s=-1.0)
+    with pytest.raises(ConfigError, match="lambda_a"):
+        PolicyConfig.preset("toy", lambda_a=0.0)
+    mot = mot_config_for(PolicyConfig.preset("small", mask_variant="parity"), 16, (1, 8, 8), 2, 16, 64)
+    assert mot.mask_variant == "parity" and isinstance(mot, MoTConfig)
+    assert dataclasses.replace(mot).grid == (1, 8, 8)
