@@ -1,0 +1,299 @@
+"""The pick-and-place task: "put the <fruit> in the <container>" with a UR5e, in dm_control.
+
+``env.physics`` is a ``dm_control.mujoco.Physics`` built once from the MJCF of
+:mod:`leapbot_lite.sim.world`; a reset edits state and model fields only (no recompile).
+Action (7,) float32: 6 joint position targets (rad) + gripper in [0, 1] (1 = closed), held
+for ``1 / control_hz`` s. Observation: ``third``/``wrist`` uint8 (S, S, 3), ``proprio`` (7,) =
+6 joint angles + gripper opening in [0, 1] (1 = open), ``instruction``, ``qpos`` (nq,).
+Success: the named fruit rests inside the named container and is released (gripper open, no
+finger contact). Failures end the episode with a reason: ``timeout``, ``physics_diverged``,
+``dropped`` (fruit off the table), ``wrong_container``, ``invalid_action``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+from dataclasses import dataclass
+
+from leapbot_lite.config import ConfigError, check, get_scale
+
+import mujoco
+import numpy as np
+from dm_control import mujoco as dm_mujoco
+from dm_control.rl.control import PhysicsError
+
+from leapbot_lite.sim import props, ur5, world
+from leapbot_lite.sim.layout import sample_layout
+from leapbot_lite.sim.perturbations import (ModelPerturber, SensorNoise, axis_rng, instruction,
+                                            robot_init, validate_perturb)
+from leapbot_lite.sim.render import RENDER_MODES, CameraRenderer
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class WorldConfig:
+    """The simulated world. ``preset(scale)``: toy/small run here, paper = 384 px frames."""
+
+    image_size: int = 64
+    control_hz: int = 10
+    max_steps: int = 80
+    physics_timestep: float = 0.002
+    noslip_iterations: int = 0
+    fruits: tuple = ("banana", "orange", "apple", "starfruit")
+    containers: tuple = ("blue bowl", "basket", "plate")
+    render_mode: str = "fast"
+    robot: str = "builtin"
+
+    def __post_init__(self):
+        self.fruits, self.containers = tuple(self.fruits), tuple(self.containers)
+        check(isinstance(self.image_size, int) and 16 <= self.image_size <= 512, "image_size",
+              "an int in [16, 512]", self.image_size)
+        check(isinstance(self.control_hz, int) and 5 <= self.control_hz <= 50, "control_hz",
+              "an int in [5, 50]", self.control_hz)
+        check(isinstance(self.max_steps, int) and self.max_steps >= 1, "max_steps",
+              "a positive int", self.max_steps)
+        check(0 < self.physics_timestep <= 0.005, "physics_timestep", "in (0, 0.005] s",
+              self.physics_timestep)
+        n_sub = 1.0 / (self.control_hz * self.physics_timestep)
+        check(abs(n_sub - round(n_sub)) < 1e-6, "physics_timestep",
+              f"a divisor of 1/control_hz = {1 / self.control_hz} s", self.physics_timestep)
+        check(0 <= self.noslip_iterations <= 50, "noslip_iterations", "in [0, 50]",
+              self.noslip_iterations)
+        check(len(self.fruits) >= 1 and set(self.fruits) <= set(props.FRUITS), "fruits",
+              f"a non-empty subset of {tuple(props.FRUITS)}", self.fruits)
+        check(len(self.containers) >= 1 and set(self.containers) <= set(props.CONTAINERS),
+              "containers", f"a non-empty subset of {tuple(props.CONTAINERS)}", self.containers)
+        check(self.render_mode in RENDER_MODES, "render_mode", f"one of {RENDER_MODES}",
+              self.render_mode)
+        check(self.robot in ("builtin", "menagerie"), "robot", "'builtin' or 'menagerie'",
+              self.robot)
+
+    @property
+    def n_substeps(self) -> int:
+        return int(round(1.0 / (self.control_hz * self.physics_timestep)))
+
+    @classmethod
+    def preset(cls, scale: str | None = None) -> "WorldConfig":
+        scale = get_scale(scale)
+        if scale == "toy":
+            return cls(image_size=64, control_hz=10, max_steps=80)
+        if scale == "small":
+            return cls(image_size=96, control_hz=10, max_steps=100)
+        return cls(image_size=384, control_hz=10, max_steps=120)   # paper: 384x384 frames
+
+
+class UR5FruitEnv:
+    """dm_env-style wrapper around a dm_control Physics of the fruit world (see module doc)."""
+
+    def __init__(self, cfg: WorldConfig, perturb: dict | None = None):
+        self.cfg = cfg
+        self.perturb = validate_perturb(perturb)
+        if cfg.robot == "menagerie":
+            ur5.menagerie_ur5e_xml()   # raises ConfigError offline, naming the built-in model
+            raise ConfigError("robot: expected 'builtin' (the Menagerie meshes were found, but "
+                              "this release simulates the built-in primitive UR5e), got "
+                              "'menagerie'")
+        self.xml = world.scene_xml(cfg.image_size, cfg.physics_timestep, cfg.noslip_iterations,
+                                   cfg.fruits, cfg.containers)
+        self.physics = dm_mujoco.Physics.from_xml_string(self.xml)
+        m = self.model = self.physics.model.ptr
+        self.data = self.physics.data.ptr
+        self._sig = hashlib.sha256(self.xml.encode()).hexdigest()[:16]
+        self.arm_qadr = np.array([m.jnt_qposadr[m.joint(j).id] for j in ur5.ARM_JOINTS])
+        self.arm_dadr = np.array([m.jnt_dofadr[m.joint(j).id] for j in ur5.ARM_JOINTS])
+        self.finger_qadr = np.array([m.jnt_qposadr[m.joint(j).id] for j in ur5.FINGER_JOINTS])
+        self.tcp_site = m.site("tcp").id
+        self.flange_site = m.site("flange").id
+        self.pad_geoms = {m.geom("pad_left").id, m.geom("pad_right").id}
+        self.body = {n: m.body(props.body_name(n)).id
+                     for n in (*cfg.fruits, *cfg.containers, *props.DISTRACTORS)}
+        self.free_qadr = {n: m.jnt_qposadr[m.body_jntadr[self.body[n]]]
+                          for n in (*cfg.fruits, *props.DISTRACTORS)}
+        self.body_geoms = {n: set(np.flatnonzero(m.geom_bodyid == b)) for n, b in self.body.items()}
+        self.nominal_body_pos = m.body_pos.copy()
+        self.perturber = ModelPerturber(m, world.TABLE_MATERIALS, world.FLOOR_MATERIALS)
+        self._renderer: CameraRenderer | None = None
+        self._scratch = mujoco.MjData(m)
+        self.seed = None
+        self.fruit = self.container = self.instruction = None
+        self.t = 0
+        self.done = True
+
+    # ---------------------------------------------------------------- public helpers
+    def model_signature(self) -> str:
+        """Short SHA-256 of the MJCF string (stored in episodes, checked by the viewer)."""
+        return self._sig
+
+    def tcp_position(self) -> np.ndarray:
+        """(3,) tool centre point in the world frame."""
+        return self.data.site_xpos[self.tcp_site].copy()
+
+    def fk_tcp(self, qpos6) -> np.ndarray:
+        """(3,) TCP position for arm joints ``qpos6`` (6,), by MuJoCo kinematics."""
+        q = np.asarray(qpos6, dtype=np.float64)
+        check(q.shape == (6,), "qpos6", "shape (6,)", q.shape)
+        d = self._scratch
+        d.qpos[:] = self.data.qpos
+        d.qpos[self.arm_qadr] = q
+        mujoco.mj_kinematics(self.model, d)
+        return d.site_xpos[self.tcp_site].copy()
+
+    def gripper_opening(self) -> float:
+        """Opening fraction in [0, 1] (1 = fully open)."""
+        q = self.data.qpos[self.finger_qadr]
+        return float(np.clip(q.sum() / (2 * ur5.FINGER_STROKE), 0.0, 1.0))
+
+    def renderer(self) -> CameraRenderer:
+        if self._renderer is None:
+            s = self.cfg.image_size
+            self._renderer = CameraRenderer(self.model, s, s, self.cfg.render_mode)
+        return self._renderer
+
+    def object_pose(self, name: str) -> tuple[np.ndarray, float]:
+        """World position (3,) and yaw (rad) of a fruit/container/distractor body."""
+        b = self.body[name]
+        R = self.data.xmat[b].reshape(3, 3)
+        return self.data.xpos[b].copy(), float(np.arctan2(R[1, 0], R[0, 0]))
+
+    # ---------------------------------------------------------------- episode
+    def reset(self, seed: int, images: bool = True) -> dict:
+        check(isinstance(seed, (int, np.integer)) and seed >= 0, "seed", "a non-negative int", seed)
+        self.seed = int(seed)
+        m, d = self.model, self.data
+        rng = np.random.default_rng([self.seed, 0])
+        self.fruit = self.cfg.fruits[int(rng.integers(len(self.cfg.fruits)))]
+        self.container = self.cfg.containers[int(rng.integers(len(self.cfg.containers)))]
+        self.instruction = instruction(self.fruit, self.container, props.FRUITS[self.fruit].colour,
+                                       self.perturb.get("language", 0.0),
+                                       axis_rng(self.seed, "language"))
+        # Model-level axes (camera, lighting, background): edit fields in place.
+        self.perturber.apply(self.perturb, self.seed, world.THIRD_CAMERA_TARGET)
+        m.body_pos[:] = self.nominal_body_pos
+        mujoco.mj_resetData(m, d)
+        layout = sample_layout(self.cfg.fruits, self.cfg.containers, rng,
+                               self.perturb.get("layout", 0.0), axis_rng(self.seed, "layout"))
+        for name, (x, y, yaw) in layout["containers"].items():
+            m.body_pos[self.body[name]] = (x, y, 0.0)
+            m.body_quat[self.body[name]] = (np.cos(yaw / 2), 0, 0, np.sin(yaw / 2))
+        for name in props.DISTRACTORS:   # parked distractors float, invisible, without contacts
+            active = name in layout["free"]
+            m.body_gravcomp[self.body[name]] = 0.0 if active else 1.0
+            for g in self.body_geoms[name]:
+                m.geom_rgba[g, 3] = 1.0 if active else 0.0
+                m.geom_contype[g] = m.geom_conaffinity[g] = 1 if active else 0
+        for name, (x, y, z, yaw) in layout["free"].items():
+            a = self.free_qadr[name]
+            d.qpos[a:a + 3] = (x, y, z)
+            d.qpos[a + 3:a + 7] = (np.cos(yaw / 2), 0, 0, np.sin(yaw / 2))
+        q0 = robot_init(ur5.HOME_QPOS, self.perturb.get("robot", 0.0), self.seed)
+        q0 = np.clip(q0, ur5.JOINT_RANGES[:, 0], ur5.JOINT_RANGES[:, 1])
+        d.qpos[self.arm_qadr] = q0
+        d.qpos[self.finger_qadr] = ur5.FINGER_STROKE
+        d.ctrl[:6] = q0
+        d.ctrl[6] = ur5.gripper_ctrl(0.0)
+        mujoco.mj_forward(m, d)
+        mujoco.mj_step(m, d, 25)   # let contacts settle (0.05 s)
+        self.noise = SensorNoise(self.perturb.get("noise", 0.0), self.seed)
+        self._warnings = int(d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number)
+        self.t, self.done = 0, False
+        self.last_gripper = 0.0
+        return self.observation(images)
+
+    def observation(self, images: bool = True) -> dict:
+        d = self.data
+        proprio = np.concatenate([d.qpos[self.arm_qadr], [self.gripper_opening()]]).astype(np.float32)
+        obs = {"proprio": self.noise.proprio(proprio), "instruction": self.instruction,
+               "qpos": d.qpos.astype(np.float32)}
+        if images:
+            r = self.renderer()
+            obs["third"] = self.noise.image(r.render(d, "third"))
+            obs["wrist"] = self.noise.image(r.render(d, "wrist"))
+        return obs
+
+    def step(self, action, images: bool = True):
+        """Apply ``action`` (7,) for one control period -> ``(obs, reward, done, info)``."""
+        check(not self.done, "env.step", "a call after reset() and before the episode ends",
+              "a finished episode")
+        a = np.asarray(action, dtype=np.float64).reshape(-1)
+        check(a.shape == (7,), "action", "shape (7,)", np.asarray(action).shape)
+        self.t += 1
+        failure = None
+        if not np.all(np.isfinite(a)):
+            failure = "invalid_action"
+        else:
+            m, d = self.model, self.data
+            d.ctrl[:6] = np.clip(a[:6], m.actuator_ctrlrange[:6, 0], m.actuator_ctrlrange[:6, 1])
+            self.last_gripper = float(np.clip(a[6], 0.0, 1.0))
+            d.ctrl[6] = ur5.gripper_ctrl(self.last_gripper)
+            try:
+                with np.errstate(all="ignore"):
+                    mujoco.mj_step(m, d, self.cfg.n_substeps)
+            except (PhysicsError, mujoco.FatalError) as e:  # pragma: no cover - defensive
+                log.warning("physics error: %s", e)
+                failure = "physics_diverged"
+            if failure is None and self._diverged():
+                failure = "physics_diverged"
+        success, reason = (False, failure) if failure else self._evaluate()
+        if reason is None and self.t >= self.cfg.max_steps and not success:
+            reason = "timeout"
+        self.done = success or reason is not None
+        if failure == "physics_diverged":
+            mujoco.mj_resetData(self.model, self.data)   # keep rendering valid
+            mujoco.mj_forward(self.model, self.data)
+        info = {"success": bool(success), "failure_reason": reason, "step": self.t}
+        return self.observation(images), float(success), self.done, info
+
+    def _diverged(self) -> bool:
+        d = self.data
+        n = int(d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number)
+        bad = n > self._warnings or not np.all(np.isfinite(d.qpos)) or \
+            not np.all(np.isfinite(d.qvel)) or np.abs(d.qvel).max() > 1e3
+        self._warnings = n
+        return bool(bad)
+
+    def fruit_in_contact_with_pads(self, name: str | None = None) -> bool:
+        geoms = self.body_geoms[name or self.fruit]
+        d = self.data
+        for i in range(d.ncon):
+            g1, g2 = int(d.contact.geom1[i]), int(d.contact.geom2[i])
+            if (g1 in self.pad_geoms and g2 in geoms) or (g2 in self.pad_geoms and g1 in geoms):
+                return True
+        return False
+
+    def inside(self, fruit: str, container: str) -> bool:
+        """Is ``fruit`` within the footprint of ``container`` and below its rim (+2 cm)?"""
+        p, _ = self.object_pose(fruit)
+        c, yaw = self.object_pose(container)
+        spec = props.CONTAINERS[container]
+        rel = p[:2] - c[:2]
+        if spec.square:
+            cy, sy = np.cos(-yaw), np.sin(-yaw)
+            rel = np.array([cy * rel[0] - sy * rel[1], sy * rel[0] + cy * rel[1]])
+            ok_xy = np.abs(rel).max() < spec.inner_radius
+        else:
+            ok_xy = np.linalg.norm(rel) < spec.inner_radius
+        return bool(ok_xy and p[2] < c[2] + spec.rim_z + 0.02 and p[2] > c[2] - 0.01)
+
+    def _evaluate(self) -> tuple[bool, str | None]:
+        d = self.data
+        p, _ = self.object_pose(self.fruit)
+        b = self.body[self.fruit]
+        speed = float(np.linalg.norm(d.cvel[b][3:]))
+        if p[2] < -0.1 or np.any(np.abs(p[:2] - world.TABLE_CENTRE) > world.TABLE_HALF + 0.05):
+            return False, "dropped"
+        released = self.last_gripper < 0.5 and not self.fruit_in_contact_with_pads()
+        if not (released and speed < 0.05):
+            return False, None
+        if self.inside(self.fruit, self.container):
+            return True, None
+        for c in self.cfg.containers:
+            if c != self.container and self.inside(self.fruit, c):
+                return False, "wrong_container"
+        return False, None
+
+
+def make_env(cfg: WorldConfig | None = None, perturb: dict | None = None) -> UR5FruitEnv:
+    """The fruit world for ``cfg`` (default: ``WorldConfig.preset()``) under ``perturb``."""
+    return UR5FruitEnv(cfg or WorldConfig.preset(), perturb)
