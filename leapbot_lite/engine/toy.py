@@ -57,12 +57,13 @@ class ToyRegressionConfig:
 
 
 class RegressionDataset:
-    """``{"x": (dim,), "y": ()}`` with ``y = sin(x @ w1) @ w2 + noise`` from a fixed seed."""
+    """``{"x": (dim,), "y": ()}`` with ``y = sin(x @ w1) @ w2 + noise``, ``w1 ~ N(0, 1/dim)``, from fixed seeds."""
 
     def __init__(self, n: int, dim: int, noise: float, seed: int):
         g = torch.Generator().manual_seed(seed)
         w = torch.Generator().manual_seed(12345)  # the function is the same for every split
-        w1, w2 = torch.randn(dim, dim, generator=w), torch.randn(dim, generator=w) / dim**0.5
+        w1 = torch.randn(dim, dim, generator=w) / dim**0.5
+        w2 = torch.randn(dim, generator=w)
         self.x = torch.randn(n, dim, generator=g)
         self.y = torch.sin(self.x @ w1) @ w2 + noise * torch.randn(n, generator=g)
 
