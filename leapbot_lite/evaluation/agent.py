@@ -1,0 +1,98 @@
+"""The closed-loop LeapBot-WA policy: observation -> JEPA -> ISAE -> static semantic cache ->
+Action DiT -> action chunk, executed with a receding horizon (paper appendix "Training and
+Inference", *Inference*: execute the first R of H actions, then observe again).
+
+The agent follows the ``sim.rollout`` protocol (``reset(env, obs)``, ``act(obs)``,
+``step_info()``) so the expert and the learned policy are evaluated by the same code.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from leapbot_lite.config import check
+
+
+class WorldActionAgent:
+    """Wraps a trained ``policy`` artifact for closed-loop control.
+
+    Args:
+        policy_dir: artifact directory of the ``policy`` stage (``load_policy`` reads it); the
+            JEPA and ISAE it was trained with are found from its recorded latent sources.
+        execute: R, how many actions of each predicted chunk are executed (``None`` = H / 2).
+        steps: Euler steps per chunk (``None`` = the policy's default).
+        seed: seeds the sampler's noise for every episode (reset re-seeds it).
+    """
+
+    needs_images = True
+
+    def __init__(self, policy_dir: str | Path, execute: int | None = None,
+                 steps: int | None = None, seed: int = 0):
+        from leapbot_lite.isae import load_isae
+        from leapbot_lite.jepa import load_feature_extractor
+        from leapbot_lite.policy.stages import load_policy
+
+        self.model = load_policy(policy_dir)
+        sources = self.model.record["latents"]["sources"]
+        self.fx = load_feature_extractor(sources["encoder"]["path"])
+        self.isae = load_isae(sources["isae"]["path"])
+        self.horizon = int(self.model.mot_cfg.horizon)
+        self.execute = self.horizon // 2 if execute is None else int(execute)
+        check(1 <= self.execute <= self.horizon, "execute", f"in [1, H={self.horizon}]", execute)
+        self.steps, self.seed = steps, int(seed)
+        self._queue: list[np.ndarray] = []
+        self._info: dict = {}
+
+    @classmethod
+    def from_model(cls, model, fx, isae, execute: int | None = None, steps=None, seed: int = 0):
+        """Build from objects already in memory (notebooks, tests)."""
+        self = cls.__new__(cls)
+        self.model, self.fx, self.isae = model, fx, isae
+        self.horizon = int(model.mot_cfg.horizon)
+        self.execute = self.horizon // 2 if execute is None else int(execute)
+        self.steps, self.seed = steps, int(seed)
+        self._queue, self._info = [], {}
+        return self
+
+    def reset(self, env, obs) -> None:
+        self.env = env
+        self._queue = []
+        self._gen = torch.Generator().manual_seed(self.seed + int(getattr(env, "seed", 0) or 0))
+        self.n_chunks = 0
+
+    def predict(self, obs) -> np.ndarray:
+        """One action chunk ``(H, 7)`` in real units for observation ``obs``."""
+        from leapbot_lite.policy.encode import encode_observation
+
+        z_obs = encode_observation(self.fx, self.isae, obs)[0]  # (v, t', h, w, d_z)
+        chunk = self.model.predict_chunk(z_obs, obs["proprio"], obs["instruction"],
+                                         generator=self._gen, steps=self.steps)
+        return chunk.cpu().numpy().astype(np.float32)
+
+    def act(self, obs) -> np.ndarray:
+        new = not self._queue
+        if new:
+            chunk = self.predict(obs)
+            self._queue = list(chunk[: self.execute])
+            self.n_chunks += 1
+            # the tool path the chunk implies: FK of each predicted joint target (for the viewer)
+            tcp = np.stack([self.env.fk_tcp(a[:6]) for a in chunk]).astype(np.float32)
+            self._info = {"predicted_tcp": tcp.tolist(), "executed": self.execute}
+        self._new = new
+        return self._queue.pop(0)
+
+    def step_info(self) -> dict:
+        """Per step: the current chunk's predicted tool path, only on steps that made a chunk."""
+        return dict(self._info, new_chunk=True) if self._new else {"new_chunk": False}
+
+
+def predicted_paths(agent_info: list[dict]) -> list[tuple[int, np.ndarray, int]]:
+    """``rollout(...)["agent_info"]`` -> viewer's ``predicted_tcp``: ``(step, (H, 3), R)`` list."""
+    out = []
+    for step, info in enumerate(agent_info):
+        if info.get("new_chunk") and "predicted_tcp" in info:
+            out.append((step, np.asarray(info["predicted_tcp"], np.float32), int(info["executed"])))
+    return out

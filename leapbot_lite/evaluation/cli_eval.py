@@ -1,0 +1,60 @@
+"""``leapbot eval --checkpoint C --episodes N --seed S [--perturb AXIS=LEVEL ...] --json``.
+
+``C`` is a ``policy`` artifact directory, or ``expert`` to evaluate the scripted expert with the
+same code (a reference row for every table).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+
+from leapbot_lite.config import get_scale
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--checkpoint", required=True,
+                        help="policy artifact directory (stage 'policy'), or 'expert'")
+    parser.add_argument("--episodes", type=int, default=20)
+    parser.add_argument("--seed", type=int, default=0, help="evaluation seed (scene seeds "
+                        "start at 1e6 + seed, never overlapping the demonstrations)")
+    parser.add_argument("--perturb", action="append", metavar="AXIS=LEVEL",
+                        help="camera|robot|language|lighting|background|noise|layout = 0..1")
+    parser.add_argument("--scale", default=None, help="world preset (default $LEAPBOT_SCALE)")
+    parser.add_argument("--execute", type=int, default=None, help="R: actions executed per chunk")
+    parser.add_argument("--euler-steps", type=int, default=None)
+    parser.add_argument("--save", default=None, help="directory for the first rollouts (viewer)")
+    parser.add_argument("--save-episodes", type=int, default=4)
+    parser.add_argument("--json", action="store_true")
+
+
+def make_agent_factory(checkpoint: str, execute=None, euler_steps=None, seed: int = 0):
+    """A ``make_agent(env)`` for :func:`evaluate` (loads the policy once)."""
+    if checkpoint == "expert":
+        from leapbot_lite.sim import Expert
+
+        return Expert
+    from leapbot_lite.evaluation.agent import WorldActionAgent
+
+    agent = WorldActionAgent(checkpoint, execute=execute, steps=euler_steps, seed=seed)
+    return lambda env: agent
+
+
+def run(args: argparse.Namespace) -> int:
+    from leapbot_lite.evaluation.evaluate import evaluate, parse_perturb
+    from leapbot_lite.sim import WorldConfig
+
+    logging.basicConfig(level=logging.WARNING)
+    perturb = parse_perturb(args.perturb)
+    factory = make_agent_factory(args.checkpoint, args.execute, args.euler_steps, args.seed)
+    res = evaluate(factory, WorldConfig.preset(get_scale(args.scale)), args.episodes, args.seed,
+                   perturb, save_dir=args.save, save=args.save_episodes)
+    res["checkpoint"] = args.checkpoint
+    if args.json:
+        print(json.dumps(res))
+    else:
+        lo, hi = res["ci95"]
+        print(f"success {res['success_rate']:.3f} [{lo:.3f}, {hi:.3f}] over {res['episodes']} "
+              f"episodes; mean length {res['mean_length']:.1f}; failures {res['failure_reasons']}")
+    return 0

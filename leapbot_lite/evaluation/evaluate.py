@@ -1,0 +1,106 @@
+"""Closed-loop evaluation: success rate with a 95% Wilson interval, episode length, failures.
+
+Evaluation episode ``i`` uses the scene seed ``EVAL_SEED_OFFSET + seed + i``; demonstrations use
+seeds below ``EVAL_SEED_OFFSET``, so a policy is never judged on a scene it was trained on.
+The first ``save`` rollouts are written in the episode format (``leapbot view DIR`` plays them,
+with the predicted tool paths of a learned policy in ``agent_info``).
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from leapbot_lite.config import EVAL_SEED_OFFSET, check
+from leapbot_lite.evaluation.stats import wilson_interval
+from leapbot_lite.progress import progress
+
+
+def eval_seeds(seed: int, episodes: int) -> list[int]:
+    """Scene seeds of an evaluation: disjoint from every demonstration seed."""
+    check(isinstance(seed, int) and seed >= 0, "seed", "a non-negative int", seed)
+    check(seed + episodes <= EVAL_SEED_OFFSET, "seed + episodes", f"<= {EVAL_SEED_OFFSET}",
+          seed + episodes)
+    return [EVAL_SEED_OFFSET + seed + i for i in range(episodes)]
+
+
+def parse_perturb(items: list[str] | None) -> dict[str, float]:
+    """``["lighting=0.5", "camera=1"]`` -> ``{"lighting": 0.5, "camera": 1.0}`` (validated)."""
+    from leapbot_lite.sim.perturbations import PERTURBATION_AXES
+
+    out: dict[str, float] = {}
+    for item in items or []:
+        check("=" in item, "--perturb", "AXIS=LEVEL", item)
+        axis, level = item.split("=", 1)
+        check(axis in PERTURBATION_AXES, "--perturb axis", f"one of {PERTURBATION_AXES}", axis)
+        try:
+            value = float(level)
+        except ValueError:
+            value = float("nan")
+        check(0.0 <= value <= 1.0, f"--perturb {axis}", "a level in [0, 1]", level)
+        out[axis] = value
+    return out
+
+
+def evaluate(make_agent: Callable, world_cfg=None, episodes: int = 20, seed: int = 0,
+             perturb: dict | None = None, save_dir: str | Path | None = None, save: int = 4,
+             progress_bar: bool = True, desc: str = "eval") -> dict:
+    """Roll out ``make_agent(env)`` on ``episodes`` held-out scenes; return the figures.
+
+    Returns a JSON-able dict: ``success_rate``, ``ci95`` (Wilson), ``successes``, ``episodes``,
+    ``mean_length``, ``failure_reasons`` (counts), ``wall_s``, ``steps_per_s``, ``per_episode``
+    and ``saved`` (the rollout directory, when ``save_dir``).
+    """
+    from leapbot_lite.data.episodes import new_manifest, write_episode, write_manifest
+    from leapbot_lite.data.demos import _entry
+    from leapbot_lite.data.episodes import episode_filename
+    from leapbot_lite.sim import make_env, rollout
+
+    check(isinstance(episodes, int) and episodes >= 1, "episodes", "a positive int", episodes)
+    seeds = eval_seeds(seed, episodes)
+    env = make_env(world_cfg, perturb=perturb or {})
+    agent = make_agent(env)
+    manifest = None
+    if save_dir is not None and save > 0:
+        save_dir = Path(save_dir)
+        manifest = new_manifest({"kind": "evaluation", "seed": seed, "perturbation": perturb or {}},
+                                env.model_signature())
+    per_episode, steps, t0 = [], 0, time.perf_counter()
+    bar = progress(total=episodes, desc=desc, enable=progress_bar)
+    for i, s in enumerate(seeds):
+        keep = manifest is not None and i < save
+        ep = rollout(env, agent, s, record=keep)
+        meta = ep["meta"]
+        steps += meta["steps"]
+        per_episode.append({"seed": s, "success": meta["success"], "steps": meta["steps"],
+                            "failure_reason": meta["failure_reason"],
+                            "instruction": meta["instruction"]})
+        if keep:
+            info = write_episode(save_dir / episode_filename(i), ep)
+            manifest["episodes"].append(_entry(i, meta, info))
+            write_manifest(save_dir, manifest)
+        bar.update(1)
+        bar.set_postfix(success=f"{np.mean([e['success'] for e in per_episode]):.2f}")
+    bar.close()
+    wall = time.perf_counter() - t0
+    n_ok = sum(e["success"] for e in per_episode)
+    lo, hi = wilson_interval(n_ok, episodes)
+    return {
+        "episodes": episodes,
+        "successes": n_ok,
+        "success_rate": n_ok / episodes,
+        "ci95": [round(lo, 4), round(hi, 4)],
+        "mean_length": float(np.mean([e["steps"] for e in per_episode])),
+        "failure_reasons": dict(Counter(e["failure_reason"] for e in per_episode
+                                        if not e["success"])),
+        "perturbation": perturb or {},
+        "seeds": [seeds[0], seeds[-1]],
+        "wall_s": round(wall, 2),
+        "steps_per_s": round(steps / max(wall, 1e-9), 1),
+        "per_episode": per_episode,
+        "saved": str(save_dir) if manifest is not None else None,
+    }
