@@ -103,10 +103,10 @@ def _load_into(model: nn.Module, tensors: dict[str, torch.Tensor], extra: dict, 
     if missing or unexpected:
         raise CheckpointError(f"{path}: does not match the model: missing keys {missing[:8]}, "
                               f"unexpected keys {unexpected[:8]}")
-    for k, v in tensors.items():
-        if tuple(expected[k].shape) != tuple(v.shape):
+    for k in expected:  # model order: the first mismatching parameter is reported
+        if k in tensors and tuple(expected[k].shape) != tuple(tensors[k].shape):
             raise CheckpointError(f"{path}: {k}: expected shape {tuple(expected[k].shape)}, "
-                                  f"got {tuple(v.shape)}")
+                                  f"got {tuple(tensors[k].shape)}")
     model.load_state_dict({**tensors, **extra}, strict=True)
 
 
