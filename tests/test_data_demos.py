@@ -109,3 +109,12 @@ def test_bad_arguments(tmp_path):
         _gen(tmp_path, 0)
     with pytest.raises(ConfigError, match="seed"):
         _gen(tmp_path, 1, seed=-1)
+
+
+def test_parallel_workers_write_the_same_bytes(tmp_path):
+    a, b = tmp_path / "serial", tmp_path / "parallel"
+    _gen(a, 5, seed=3)
+    _gen(b, 2, seed=3)  # a partial directory, finished by two worker processes
+    s = _gen(b, 5, seed=3, workers=2)
+    assert s["generated"] == 3 and s["skipped"] == 2
+    assert _files(a) == _files(b)

@@ -6,7 +6,7 @@ import pytest
 from leapbot_lite.config import ConfigError
 from leapbot_lite.data.demos import generate_demos
 from leapbot_lite.data.episodes import EpisodeDir
-from leapbot_lite.data.plots import dataset_stats, filmstrip, filmstrip_indices, tile
+from leapbot_lite.data.plots import dataset_stats, filmstrip, filmstrip_indices, side_by_side, tile
 from leapbot_lite.data.synthetic import SyntheticConfig, synthetic_backend
 
 
@@ -28,6 +28,9 @@ def test_tile_layout():
     assert out[0, 0, 0] == 1 and out[5, 6, 0] == 12 and out[4, 0, 0] == 255  # pad row
     with pytest.raises(ConfigError, match="images"):
         tile(np.zeros((3, 4, 5, 3)))
+    a, b = np.zeros((4, 5, 3), np.uint8), np.ones((4, 5, 3), np.uint8)
+    row = side_by_side(a, b, pad=3)
+    assert row.shape == (4, 13, 3) and row[0, 4, 0] == 0 and row[0, 6, 0] == 255 and row[0, 8, 0] == 1
 
 
 def test_filmstrip_and_stats(tmp_path):

@@ -8,12 +8,23 @@
 * :mod:`~leapbot_lite.data.stages` - pipeline stage ``demos``; ``cli_demos`` - ``leapbot demos``;
 * :mod:`~leapbot_lite.data.plots` - figures of the notebook ``00_the_ur5_world``.
 
-Importing this package does not import MuJoCo (only generating demonstrations does).
+Importing this package imports neither MuJoCo (only generating demonstrations does) nor
+torch (only :class:`WindowDataset` does).
 """
 
-from leapbot_lite.data.demos import generate_demos
 from leapbot_lite.data.episodes import EpisodeDir, EpisodeError, read_episode
-from leapbot_lite.data.windows import WindowDataset, split_episodes
+
+_LAZY = {"generate_demos": "leapbot_lite.data.demos", "WindowDataset": "leapbot_lite.data.windows",
+         "split_episodes": "leapbot_lite.data.windows"}
+
+
+def __getattr__(name):  # torch is imported only when WindowDataset is used (fast worker start)
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'leapbot_lite.data' has no attribute {name!r}")
+
 
 __all__ = ["EpisodeDir", "EpisodeError", "WindowDataset", "generate_demos", "read_episode",
            "split_episodes"]

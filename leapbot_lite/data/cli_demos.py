@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 from pathlib import Path
 
 from leapbot_lite.config import ConfigError, SCALES, artifacts_root, get_scale
@@ -65,13 +66,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="perturbation severities in [0, 1] applied to every episode")
     p.add_argument("--set", dest="world", nargs="*", default=[], metavar="FIELD=VALUE",
                    help="WorldConfig overrides, e.g. image_size=32")
+    p.add_argument("--workers", type=int, default=None,
+                   help="rollout processes (default $LEAPBOT_DEMO_WORKERS or min(2, cpus); same bytes)")
     p.add_argument("--json", action="store_true", help="end with one JSON line on stdout")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def run(args: argparse.Namespace) -> int:
     from leapbot_lite.data.demos import generate_demos
-    from leapbot_lite.data.stages import config
+    from leapbot_lite.data.stages import config, default_workers
 
     logging.basicConfig(level=logging.INFO if not args.json else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
@@ -82,6 +85,10 @@ def run(args: argparse.Namespace) -> int:
         overrides["episodes"] = args.episodes
     cfg = config(scale, **overrides)
     progress = not args.no_progress
+    if args.workers is not None:
+        if args.workers < 1:
+            raise ConfigError(f"--workers: expected an int >= 1, got {args.workers}")
+        os.environ["LEAPBOT_DEMO_WORKERS"] = str(args.workers)  # read by the stage's build
     if args.out is None:
         from leapbot_lite.engine.pipeline import run_stage, stage_key
 
@@ -89,7 +96,8 @@ def run(args: argparse.Namespace) -> int:
         summary = run_stage("demos", scale, out, {}, overrides, progress=progress)
     else:
         summary = generate_demos(args.out, cfg.world_config(), episodes=cfg.episodes,
-                                 seed=cfg.seed, perturb=cfg.perturb or None, progress=progress)
+                                 seed=cfg.seed, perturb=cfg.perturb or None, progress=progress,
+                                 workers=default_workers())
     summary = {"scale": scale, **summary}
     if args.json:
         print(json.dumps(summary, sort_keys=True))

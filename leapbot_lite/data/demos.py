@@ -23,6 +23,7 @@ config, perturbation, MJCF) is refused with an error rather than mixed.
 from __future__ import annotations
 
 import logging
+import multiprocessing
 import time
 from collections import Counter
 from dataclasses import dataclass
@@ -102,6 +103,32 @@ def _existing(out: Path, manifest: dict | None, index: int, seed: int, perturbat
     return _entry(index, meta, {"bytes": path.stat().st_size, "sha256": file_sha256(path)})
 
 
+_W: dict = {}  # per-process worker state: env, agent, settings
+
+
+def _worker_init(backend: Backend, cfg: Any, perturbation: dict, signature: str, out: str,
+                 env: Any = None, agent: Any = None) -> None:
+    if env is None:
+        env = backend.make_env(cfg, perturb=perturbation or None)
+        agent = backend.make_agent(env)
+    _W.update(backend=backend, env=env, agent=agent, perturbation=perturbation,
+              signature=signature, out=Path(out))
+
+
+def _worker_episode(job: tuple[int, int]) -> tuple[int, dict]:
+    """Roll out episode ``index`` (seed ``seed``) and write its file; returns its entry."""
+    index, seed = job
+    env, perturbation, signature = _W["env"], _W["perturbation"], _W["signature"]
+    ep = _W["backend"].rollout(env, _W["agent"], seed)
+    # the env reports what it applied ("perturbation"); we also keep what was asked for
+    meta = {"perturbation": perturbation, **ep["meta"], "perturb_request": perturbation}
+    if meta.get("model_signature") != signature:
+        raise EpisodeError(f"rollout of seed {seed}: model_signature "
+                           f"{meta.get('model_signature')!r} != {signature!r}")
+    info = write_episode(_W["out"] / episode_filename(index), {**ep, "meta": meta})
+    return index, _entry(index, {**meta, "steps": len(ep["actions"])}, info)
+
+
 def generate_demos(
     out_dir: str | Path,
     cfg: Any,
@@ -110,11 +137,14 @@ def generate_demos(
     perturb: dict[str, float] | None = None,
     progress: bool = True,
     backend: Backend | None = None,
+    workers: int = 1,
 ) -> dict:
     """Write ``episodes`` expert episodes (seeds ``seed..seed+episodes-1``) into ``out_dir``.
 
     ``cfg``: the world config (``sim.WorldConfig``); ``perturb``: axis -> severity in [0, 1],
     applied to every episode. Resumes a partial directory (see module docstring).
+    ``workers > 1`` rolls out episodes in that many processes (same bytes as ``workers=1``:
+    each episode depends only on its seed).
 
     Returns a JSON-able summary: ``episodes``, ``successes``, ``success_rate``,
     ``failure_reasons`` (reason -> count), ``steps`` (control steps stored), ``frames``
@@ -124,6 +154,7 @@ def generate_demos(
     """
     check(isinstance(episodes, int) and episodes >= 1, "episodes", "an int >= 1", episodes)
     check(isinstance(seed, int) and seed >= 0, "seed", "a non-negative int", seed)
+    check(isinstance(workers, int) and workers >= 1, "workers", "an int >= 1", workers)
     perturbation = {str(k): float(v) for k, v in sorted((perturb or {}).items())}
     backend = backend or sim_backend()
     out = Path(out_dir)
@@ -148,31 +179,43 @@ def generate_demos(
     stored = {e["index"]: e for e in manifest["episodes"]}
 
     t0 = time.perf_counter()
-    generated = skipped = new_steps = 0
-    bar = progress_bar(range(episodes), desc=f"demos -> {out.name}", enable=progress, unit="ep")
-    for i in bar:
+    skipped = 0
+    todo = []
+    for i in range(episodes):  # keep finished episodes (adopt files the manifest missed)
         entry = _existing(out, manifest, i, seed + i, perturbation, signature)
-        if entry is not None:
-            skipped += 1
-            if stored.get(i) != entry:  # adopt a file written just before an interruption
-                stored[i] = entry
-                write_manifest(out, {**manifest, "episodes": list(stored.values())})
+        if entry is None:
+            todo.append(i)
             continue
-        ep = backend.rollout(env, agent, seed + i)
-        # the env reports what it applied ("perturbation"); we also keep what was asked for
-        meta = {"perturbation": perturbation, **ep["meta"], "perturb_request": perturbation}
-        ep = {**ep, "meta": meta}
-        if meta.get("model_signature") != signature:
-            raise EpisodeError(f"rollout of seed {seed + i}: model_signature "
-                               f"{meta.get('model_signature')!r} != env's {signature!r}")
-        info = write_episode(out / episode_filename(i), ep)
-        stored[i] = _entry(i, {**meta, "steps": len(ep["actions"])}, info)
-        write_manifest(out, {**manifest, "episodes": list(stored.values())})
-        generated += 1
-        new_steps += len(ep["actions"])
-        done = [stored[j] for j in range(i + 1) if j in stored]
-        if hasattr(bar, "set_postfix"):
-            bar.set_postfix(success=f"{sum(e['success'] for e in done)}/{len(done)}")
+        skipped += 1
+        if stored.get(i) != entry:
+            stored[i] = entry
+            write_manifest(out, {**manifest, "episodes": list(stored.values())})
+    generated = new_steps = 0
+    bar = progress_bar(total=episodes, initial=skipped, desc=f"demos -> {out.name}",
+                       enable=progress, unit="ep")
+    if workers > 1 and len(todo) > 1:
+        ctx = multiprocessing.get_context("spawn")  # fresh GL contexts, no forked MuJoCo state
+        pool = ctx.Pool(min(workers, len(todo)), initializer=_worker_init,
+                        initargs=(backend, cfg, perturbation, signature, str(out)))
+        results = pool.imap_unordered(_worker_episode, [(i, seed + i) for i in todo])
+    else:
+        pool = None
+        _worker_init(backend, cfg, perturbation, signature, str(out), env, agent)
+        results = (_worker_episode((i, seed + i)) for i in todo)
+    try:
+        for i, entry in results:
+            stored[i] = entry
+            write_manifest(out, {**manifest, "episodes": list(stored.values())})
+            generated += 1
+            new_steps += entry["steps"]
+            bar.update(1)
+            ok = sum(e["success"] for e in stored.values())
+            bar.set_postfix(success=f"{ok}/{len(stored)}")
+    finally:
+        bar.close()
+        if pool is not None:
+            pool.terminate()
+            pool.join()
     seconds = time.perf_counter() - t0
 
     entries = [stored[i] for i in range(episodes)]

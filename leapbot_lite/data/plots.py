@@ -39,6 +39,11 @@ def tile(images: np.ndarray, pad: int = 2, value: int = 255) -> np.ndarray:
     return out
 
 
+def side_by_side(*images: np.ndarray, pad: int = 2) -> np.ndarray:
+    """Equal-sized ``(H, W, 3)`` images in one row, ``pad`` white pixels apart."""
+    return tile(np.stack([np.stack(images)]), pad=pad)
+
+
 def filmstrip(episode: dict, n: int = 8, views: tuple[str, ...] = ("third", "wrist"),
               pad: int = 2) -> tuple[np.ndarray, list[int]]:
     """One row per view of ``n`` evenly spaced frames: ``(image, frame indices)``."""

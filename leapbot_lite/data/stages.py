@@ -9,6 +9,7 @@ trusts a directory with ``done.json``; ``generate_demos`` skips the episodes alr
 from __future__ import annotations
 
 import dataclasses
+import os
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -81,10 +82,21 @@ def config(scale: str, **overrides) -> DemoConfig:
     return dataclasses.replace(cfg, **overrides)
 
 
+def default_workers() -> int:
+    """Rollout processes: ``$LEAPBOT_DEMO_WORKERS``, else ``min(2, cpu count)``. The bytes
+    written do not depend on it (each episode depends only on its seed)."""
+    value = os.environ.get("LEAPBOT_DEMO_WORKERS")
+    if value is None:
+        return max(1, min(2, os.cpu_count() or 1))
+    check(value.isdigit() and int(value) >= 1, "LEAPBOT_DEMO_WORKERS", "an int >= 1", value)
+    return int(value)
+
+
 def build(ctx) -> dict:
     """Generate the demonstrations into ``ctx.out_dir``; returns the generation summary."""
     from leapbot_lite.data.demos import generate_demos
 
     cfg: DemoConfig = ctx.config
     return generate_demos(ctx.out_dir, cfg.world_config(), episodes=cfg.episodes, seed=cfg.seed,
-                          perturb=cfg.perturb or None, progress=ctx.progress)
+                          perturb=cfg.perturb or None, progress=ctx.progress,
+                          workers=default_workers())

@@ -79,5 +79,4 @@ def synthetic_rollout(env: SyntheticEnv, agent: SyntheticAgent, seed: int, max_s
 
 
 def synthetic_backend() -> Backend:
-    return Backend(make_env=lambda cfg, perturb=None: SyntheticEnv(cfg, perturb),
-                   make_agent=SyntheticAgent, rollout=synthetic_rollout)
+    return Backend(make_env=SyntheticEnv, make_agent=SyntheticAgent, rollout=synthetic_rollout)
