@@ -1,0 +1,61 @@
+"""``leapbot bench jepa``: feature-extraction throughput, batched vs one clip at a time.
+
+Both measurements run in the same process on the same encoder (the scale's ``JEPAConfig``,
+randomly initialised: throughput does not depend on the weights) and the same frames, both
+through :meth:`FeatureExtractor.encode` (uint8 in, float32 tokens out, no gradients). The
+result is ``frames/s`` for each and their ``ratio``; nothing is asserted about the speed.
+"""
+
+from __future__ import annotations
+
+import time
+
+import torch
+
+from leapbot_lite.config import ConfigError, get_scale, seed_everything
+from leapbot_lite.jepa.features import FeatureExtractor
+from leapbot_lite.jepa.vit import Encoder, JEPAConfig, count_params
+
+
+def _rate(fn, frames_per_call: int, seconds: float) -> tuple[float, int]:
+    fn()  # warm-up (allocations, kernels)
+    n, t0 = 0, time.perf_counter()
+    while True:
+        fn()
+        n += 1
+        dt = time.perf_counter() - t0
+        if dt >= seconds:
+            return n * frames_per_call / dt, n
+
+
+def bench_features(args) -> dict:
+    """frames/s of ``encode`` with a batch of clips vs a loop over single clips, and the ratio."""
+    scale = get_scale(getattr(args, "scale", None))
+    seconds = float(getattr(args, "seconds", None) or 2.0)
+    batch = int(getattr(args, "batch", None) or 64)
+    device = "cuda" if torch.cuda.is_available() else "cpu"
+    if scale == "paper" and device == "cpu":
+        raise ConfigError("scale: expected toy or small on CPU (the paper's ViT-G is "
+                          "meta-device only here), got 'paper'")
+    seed_everything(0)
+    cfg = JEPAConfig.preset(scale)
+    fx = FeatureExtractor(Encoder(cfg), device=device, batch_size=batch)
+    g = torch.Generator().manual_seed(0)
+    s, t = cfg.image_size, cfg.frames_per_clip
+    frames = torch.randint(0, 256, (batch, t, s, s, 3), dtype=torch.uint8, generator=g)
+
+    def batched():
+        fx.encode(frames, batch_size=batch)
+
+    def single():
+        for i in range(batch):
+            fx.encode(frames[i:i + 1], batch_size=1)
+
+    fps_b, calls_b = _rate(batched, batch * t, seconds)
+    fps_1, calls_1 = _rate(single, batch * t, seconds)
+    return {"scale": scale, "device": device, "threads": torch.get_num_threads(),
+            "encoder_params": count_params(fx.encoder), "clip_frames": t, "batch": batch,
+            "tokens_per_clip": cfg.grid[0] * cfg.grid[1] * cfg.grid[2],
+            "frames_per_s_batched": round(fps_b, 1), "frames_per_s_single": round(fps_1, 1),
+            "ratio": round(fps_b / fps_1, 2), "calls": {"batched": calls_b, "single": calls_1},
+            "seconds_each": seconds}

@@ -1,0 +1,172 @@
+"""JEPA: context encoder + predictor, regressing the EMA target encoder's LayerNorm'd tokens.
+
+One training step (V-JEPA ``app/vjepa/train.py``, re-implemented):
+
+1. ``h = LN(f_target(x))`` on *all* tokens, without gradient (``F.layer_norm``, no affine);
+2. ``z = f_context(x, keep=ctx)``: only the context tokens go through the context encoder;
+3. ``p = g(z, ctx, tgt)``: the predictor fills in the target positions;
+4. ``L = mean |p - h[tgt]|`` (V-JEPA's L1 regression, ``loss_exp = 1``), averaged over the
+   mask generators, each of which has its own share of the batch.
+
+After each optimiser step ``after_optimizer_step`` moves the target towards the context
+encoder, ``theta_bar <- m theta_bar + (1 - m) theta``, with ``m`` rising linearly from
+``ema[0]`` to ``ema[1]`` over training (V-JEPA's momentum schedule). The target encoder has
+``requires_grad=False`` everywhere, so the Trainer never optimises it.
+
+Frames enter as uint8 ``(b, t, H, W, 3)`` (the dataset format) or float ``(b, t, 3, H, W)``
+already normalised; :func:`preprocess` converts the former with ImageNet statistics.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from leapbot_lite.config import ConfigError, check
+from leapbot_lite.jepa.masks import MaskConfig, sample_mask_set
+from leapbot_lite.jepa.vit import Encoder, JEPAConfig, Predictor, gather_tokens
+
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+
+
+def preprocess(frames: torch.Tensor, cfg: JEPAConfig, field_name: str = "frames") -> torch.Tensor:
+    """uint8 (b, t, H, W, 3) -> float (b, t, 3, H, W) normalised (ImageNet mean/std).
+
+    Clear errors for the wrong dtype, rank, channel order or size. A clip shorter than the
+    tubelet is repeated in time (as transformers' V-JEPA 2 does for a single image).
+    """
+    if isinstance(frames, np.ndarray):
+        frames = torch.from_numpy(frames)
+    check(isinstance(frames, torch.Tensor), field_name, "a uint8 tensor or array", type(frames))
+    check(frames.dtype == torch.uint8, f"{field_name}.dtype", "uint8 (0..255 RGB)", frames.dtype)
+    check(frames.ndim == 5, f"{field_name}.shape", "(B, T, H, W, 3)", tuple(frames.shape))
+    b, t, h, w, c = frames.shape
+    if c != 3 and frames.shape[2] == 3:
+        raise ConfigError(f"{field_name}.shape: expected channels last (B, T, H, W, 3), got "
+                          f"{tuple(frames.shape)} (channels first?)")
+    check(c == 3, f"{field_name}.shape[-1]", "3 (RGB)", c)
+    s = cfg.image_size
+    check((h, w) == (s, s), f"{field_name}.shape[2:4]", f"({s}, {s}) (JEPAConfig.image_size)",
+          (h, w))
+    if t % cfg.tubelet:
+        check(t < cfg.tubelet, f"{field_name}.shape[1]",
+              f"a multiple of tubelet={cfg.tubelet} (or 1 frame)", t)
+        frames = frames.repeat_interleave(cfg.tubelet // t, dim=1)
+    x = frames.permute(0, 1, 4, 2, 3).float().div_(255.0)  # (b, t, 3, H, W)
+    mean = torch.tensor(IMAGENET_MEAN, device=x.device).view(1, 1, 3, 1, 1)
+    std = torch.tensor(IMAGENET_STD, device=x.device).view(1, 1, 3, 1, 1)
+    return (x - mean) / std
+
+
+@dataclass
+class EMAConfig:
+    """Momentum schedule of the target encoder: linear from ``start`` to ``end``."""
+
+    start: float = 0.996
+    end: float = 1.0
+
+    def __post_init__(self):
+        check(0.0 <= self.start <= self.end <= 1.0, "ema", "0 <= start <= end <= 1",
+              (self.start, self.end))
+
+
+@dataclass
+class JEPAObjective:
+    """Everything about the masked objective that is not the architecture."""
+
+    mask: MaskConfig = field(default_factory=MaskConfig)
+    ema: EMAConfig = field(default_factory=EMAConfig)
+    seed: int = 0
+
+
+class JEPA(nn.Module):
+    """Context encoder, EMA target encoder and predictor; ``loss(batch)`` for the Trainer."""
+
+    def __init__(self, cfg: JEPAConfig, objective: JEPAObjective | None = None):
+        super().__init__()
+        self.cfg = cfg
+        self.objective = objective or JEPAObjective()
+        self.encoder = Encoder(cfg)
+        self.predictor = Predictor(cfg)
+        self.target_encoder = copy.deepcopy(self.encoder)
+        self.target_encoder.requires_grad_(False)
+        self._step = 0
+        self.momentum = self.objective.ema.start
+
+    # -- Trainer hooks -----------------------------------------------------------------------
+    def on_step_start(self, step: int, total_steps: int) -> None:
+        self._step = int(step)  # masks are drawn from (seed, step): same data on resume
+
+    @torch.no_grad()
+    def after_optimizer_step(self, step: int, total_steps: int) -> None:
+        """EMA update of the target encoder (V-JEPA momentum schedule)."""
+        e = self.objective.ema
+        frac = min(1.0, (step + 1) / max(total_steps, 1))
+        self.momentum = e.start + (e.end - e.start) * frac
+        ema_update(self.target_encoder, self.encoder, self.momentum)
+        self._step = int(step) + 1
+
+    # -- objective ---------------------------------------------------------------------------
+    def inputs(self, batch) -> torch.Tensor:
+        """The clip tensor of a batch: dict with ``"video"`` or a tensor; -> (b, t, 3, H, W)."""
+        x = batch["video"] if isinstance(batch, dict) else batch
+        device = next(self.parameters()).device
+        if x.dtype == torch.uint8:
+            x = preprocess(x.to(device), self.cfg, "batch['video']")
+        return x.to(device)
+
+    @torch.no_grad()
+    def targets(self, x: torch.Tensor) -> torch.Tensor:
+        """h = LN(f_target(x)) over all tokens: (b, n, d), no gradient."""
+        h = self.target_encoder(x)
+        return F.layer_norm(h, (h.shape[-1],))
+
+    def loss(self, batch) -> tuple[torch.Tensor, dict[str, float]]:
+        x = self.inputs(batch)
+        b = x.shape[0]
+        grid = self.encoder.grid_for(x.shape[1], x.shape[3], x.shape[4])
+        rng = np.random.default_rng([self.objective.seed, self._step])
+        h = self.targets(x)
+        total, terms = 0.0, {}
+        parts = sample_mask_set(rng, b, grid, self.objective.mask)
+        for i, (sl, m) in enumerate(parts):
+            ctx, tgt = m.ctx.to(x.device), m.tgt.to(x.device)
+            z = self.encoder(x[sl], keep=ctx)  # (b_i, n_c, d)
+            p = self.predictor(z, ctx, tgt, grid)  # (b_i, n_t, d)
+            li = (p - gather_tokens(h[sl], tgt)).abs().mean()
+            total = total + li / len(parts)
+            terms[f"l1_mask{i}"] = float(li.detach())
+            terms[f"ctx_frac{i}"] = ctx.shape[1] / h.shape[1]
+        terms["momentum"] = float(self.momentum)
+        self._step += 1  # advanced again by the hooks when the Trainer calls them
+        return total, terms
+
+    @torch.no_grad()
+    def features(self, x: torch.Tensor, target: bool = True) -> torch.Tensor:
+        """All tokens of a normalised clip (b, t, 3, H, W) -> (b, n, d) (target encoder)."""
+        enc = self.target_encoder if target else self.encoder
+        return enc(x)
+
+
+@torch.no_grad()
+def ema_update(target: nn.Module, online: nn.Module, m: float) -> None:
+    """theta_bar <- m * theta_bar + (1 - m) * theta for the online encoder's *trainable* tensors.
+
+    Frozen tensors (the base weights under LoRA) are identical in both encoders and are left
+    bit-for-bit untouched.
+    """
+    for pt, po in zip(target.parameters(), online.parameters()):
+        if po.requires_grad:
+            pt.mul_(m).add_(po.detach(), alpha=1.0 - m)
+
+
+def param_groups_changed(before: dict[str, torch.Tensor], model: nn.Module) -> set[str]:
+    """Names of parameters whose values differ from a ``state_dict`` snapshot (for tests)."""
+    now = dict(model.named_parameters())
+    return {k for k, v in before.items() if k in now and not torch.equal(v, now[k].detach())}

@@ -1,0 +1,293 @@
+"""Pipeline stages ``suite`` -> ``jepa`` (base JEPA) -> ``jepa-lora`` (Stage I adaptation).
+
+* ``suite``: dm_control-suite videos (:mod:`~leapbot_lite.jepa.suite_videos`), the stand-in for
+  V-JEPA 2's web-scale pretraining video;
+* ``jepa``: a JEPA trained from scratch on them with the engine's Trainer; the artifact holds
+  the Trainer's files (``model.safetensors`` = context + target encoder + predictor) and the
+  frozen feature encoder (``encoder.safetensors``, the EMA target; see :mod:`.features`);
+* ``jepa-lora``: paper Stage I. The base encoder is frozen, LoRA residuals on the attention
+  projections and the predictor are trained with the same masked objective on UR5 frames from
+  both cameras at 7:3; the exported encoder has LoRA merged.
+
+Every config has ``preset(scale)``; ``--set field=value`` overrides reach nested fields by
+name (``dim=96``, ``rank=4``) or by path (``model.dim=96``).
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import json
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from leapbot_lite.config import ConfigError, check, config_to_dict, seed_everything
+from leapbot_lite.jepa.lora import LoRAConfig
+from leapbot_lite.jepa.masks import MaskConfig
+from leapbot_lite.jepa.suite_videos import SuiteConfig
+from leapbot_lite.jepa.vit import JEPAConfig
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class JEPAStageConfig:
+    """Stage ``jepa``: architecture, masks, EMA schedule and optimisation of the base JEPA."""
+
+    model: JEPAConfig = field(default_factory=JEPAConfig)
+    mask: MaskConfig = field(default_factory=MaskConfig)
+    ema_start: float = 0.996
+    ema_end: float = 1.0
+    clip_stride: int = 1  # frame step inside a training clip
+    steps: int = 600
+    batch_size: int = 32
+    lr: float = 1e-3
+    weight_decay: float = 0.05
+    warmup_steps: int = 50
+    min_lr_ratio: float = 0.05
+    grad_clip: float | None = 1.0
+    log_every: int = 10
+    ckpt_every: int = 200
+    seed: int = 0
+
+    def __post_init__(self):
+        check(0 <= self.ema_start <= self.ema_end <= 1, "ema_start/ema_end",
+              "0 <= ema_start <= ema_end <= 1", (self.ema_start, self.ema_end))
+        check(self.clip_stride >= 1, "clip_stride", ">= 1", self.clip_stride)
+        check(self.batch_size >= len(self.mask.specs), "batch_size",
+              f">= number of mask generators ({len(self.mask.specs)})", self.batch_size)
+
+    @classmethod
+    def preset(cls, scale: str) -> "JEPAStageConfig":
+        m, k = JEPAConfig.preset(scale), MaskConfig.preset(scale)
+        if scale == "toy":
+            return cls(m, k, ema_start=0.99, steps=40, batch_size=16, warmup_steps=5,
+                       log_every=5, ckpt_every=20)
+        if scale == "small":
+            return cls(m, k, ema_start=0.996, steps=700, batch_size=32, warmup_steps=50)
+        if scale == "paper":
+            # The paper starts from the released V-JEPA 2.1 ViT-G checkpoint (no base training
+            # of its own); these are the appendix's optimiser values (AdamW 1e-4, wd 0.05,
+            # batch 256, 5k warm-up) and V-JEPA's EMA 0.998 -> 1. Steps are not stated.
+            return cls(m, k, ema_start=0.998, steps=200_000, batch_size=256, lr=1e-4,
+                       warmup_steps=5000, min_lr_ratio=0.0, log_every=100, ckpt_every=5000)
+        raise ConfigError(f"scale: expected one of ('toy', 'small', 'paper'), got {scale!r}")
+
+
+@dataclass
+class LoRAStageConfig:
+    """Stage ``jepa-lora`` (paper Stage I): LoRA + predictor on UR5 frames, 7:3 views."""
+
+    lora: LoRAConfig = field(default_factory=LoRAConfig)
+    mask: MaskConfig = field(default_factory=MaskConfig)
+    view_ratio: tuple[int, int] = (7, 3)  # third-person : wrist (paper, Stage I)
+    held_out: float = 0.2  # demos episodes kept out of Stage I (the probes test on them)
+    split_seed: int = 0
+    max_episodes: int = 100  # demos episodes loaded for Stage I (memory)
+    start_stride: int = 1
+    ema_start: float = 0.98
+    ema_end: float = 1.0
+    steps: int = 400
+    batch_size: int = 32
+    lr: float = 2e-3
+    weight_decay: float = 0.0
+    warmup_steps: int = 20
+    min_lr_ratio: float = 0.05
+    grad_clip: float | None = 1.0
+    log_every: int = 10
+    ckpt_every: int = 200
+    seed: int = 0
+
+    def __post_init__(self):
+        self.view_ratio = tuple(self.view_ratio)
+        check(len(self.view_ratio) == 2 and self.view_ratio[0] > 0 and self.view_ratio[1] >= 0,
+              "view_ratio", "(third > 0, wrist >= 0)", self.view_ratio)
+        check(0 <= self.held_out < 1, "held_out", "a fraction in [0, 1)", self.held_out)
+        check(self.max_episodes >= 1, "max_episodes", ">= 1", self.max_episodes)
+        check(0 <= self.ema_start <= self.ema_end <= 1, "ema_start/ema_end",
+              "0 <= ema_start <= ema_end <= 1", (self.ema_start, self.ema_end))
+
+    @classmethod
+    def preset(cls, scale: str) -> "LoRAStageConfig":
+        lo, k = LoRAConfig.preset(scale), MaskConfig.preset(scale)
+        if scale == "toy":
+            return cls(lo, k, max_episodes=12, ema_start=0.9, steps=30, batch_size=16,
+                       warmup_steps=3, log_every=5, ckpt_every=15)
+        if scale == "small":
+            return cls(lo, k, max_episodes=100, start_stride=2, ema_start=0.98, steps=400,
+                       batch_size=32)
+        if scale == "paper":
+            # Stage I: frozen ViT-G + LoRA + predictor, 7:3 views; appendix optimiser values.
+            return cls(lo, k, max_episodes=2000, ema_start=0.998, steps=100_000, batch_size=256,
+                       lr=1e-4, weight_decay=0.05, warmup_steps=5000, min_lr_ratio=0.0,
+                       log_every=100, ckpt_every=5000)
+        raise ConfigError(f"scale: expected one of ('toy', 'small', 'paper'), got {scale!r}")
+
+
+# --------------------------------------------------------------------------- overrides
+
+
+def _coerce(old, value):
+    if isinstance(value, str) and not isinstance(old, str):
+        try:
+            value = json.loads(value)
+        except json.JSONDecodeError:
+            pass
+    if isinstance(old, tuple) and isinstance(value, list):
+        value = tuple(value)
+    if isinstance(old, float) and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    return value
+
+
+def apply_overrides(cfg, overrides: dict, prefix: str = ""):
+    """A copy of dataclass ``cfg`` with ``overrides`` (``name`` or ``sub.name``) applied."""
+    cfg = copy.deepcopy(cfg)
+    for key, value in overrides.items():
+        path = key.split(".")
+        if len(path) == 1:
+            target = _find_owner(cfg, key)
+            if target is None:
+                raise ConfigError(f"{prefix}{key}: expected a field of {type(cfg).__name__} "
+                                  f"({sorted(_all_fields(cfg))}), got {key!r}")
+            obj, name = target
+        else:
+            obj = cfg
+            for p in path[:-1]:
+                check(dataclasses.is_dataclass(obj) and hasattr(obj, p), f"{prefix}{key}",
+                      "a path of config fields", key)
+                obj = getattr(obj, p)
+            name = path[-1]
+            check(dataclasses.is_dataclass(obj) and name in {f.name for f in dataclasses.fields(obj)},
+                  f"{prefix}{key}", "a path of config fields", key)
+        setattr(obj, name, _coerce(getattr(obj, name), value))
+    return _revalidate(cfg)
+
+
+def _all_fields(cfg) -> set[str]:
+    names = set()
+    for f in dataclasses.fields(cfg):
+        names.add(f.name)
+        v = getattr(cfg, f.name)
+        if dataclasses.is_dataclass(v):
+            names |= _all_fields(v)
+    return names
+
+
+def _find_owner(cfg, name: str):
+    if name in {f.name for f in dataclasses.fields(cfg)}:
+        return cfg, name
+    for f in dataclasses.fields(cfg):
+        v = getattr(cfg, f.name)
+        if dataclasses.is_dataclass(v):
+            hit = _find_owner(v, name)
+            if hit is not None:
+                return hit
+    return None
+
+
+def _revalidate(cfg):
+    """Re-run ``__post_init__`` bottom-up so overridden values are checked."""
+    for f in dataclasses.fields(cfg):
+        v = getattr(cfg, f.name)
+        if dataclasses.is_dataclass(v):
+            _revalidate(v)
+    if hasattr(cfg, "__post_init__"):
+        cfg.__post_init__()
+    return cfg
+
+
+def suite_config(scale: str, **overrides) -> SuiteConfig:
+    return apply_overrides(SuiteConfig.preset(scale), overrides, "suite.")
+
+
+def jepa_config(scale: str, **overrides) -> JEPAStageConfig:
+    return apply_overrides(JEPAStageConfig.preset(scale), overrides, "jepa.")
+
+
+def lora_config(scale: str, **overrides) -> LoRAStageConfig:
+    return apply_overrides(LoRAStageConfig.preset(scale), overrides, "jepa-lora.")
+
+
+# --------------------------------------------------------------------------- builds
+
+
+def build_suite(ctx) -> dict:
+    from leapbot_lite.jepa.suite_videos import build_suite_videos
+
+    return build_suite_videos(ctx.config, ctx.out_dir, show_progress=ctx.progress)
+
+
+def _train(model, dataset, cfg, ctx):
+    from leapbot_lite.engine import TrainConfig, Trainer
+
+    tc = TrainConfig.from_config(cfg, steps=ctx.steps)
+    trainer = Trainer(model, dataset, tc, ctx.out_dir, config_record=config_to_dict(cfg))
+    return trainer.fit(resume=ctx.resume, progress=ctx.progress)
+
+
+def build_jepa(ctx) -> dict:
+    """Train the base JEPA on the suite videos; export the EMA target encoder."""
+    from leapbot_lite.jepa.features import save_encoder
+    from leapbot_lite.jepa.model import JEPA, EMAConfig, JEPAObjective
+    from leapbot_lite.jepa.suite_videos import ClipDataset, load_suite_videos
+    from leapbot_lite.jepa.vit import count_params
+
+    cfg: JEPAStageConfig = ctx.config
+    videos, _ = load_suite_videos(ctx.deps["suite"])
+    check(videos.shape[2] == cfg.model.image_size, "suite.image_size",
+          f"the JEPA's image_size {cfg.model.image_size}", videos.shape[2])
+    ds = ClipDataset(videos, cfg.model.frames_per_clip, cfg.clip_stride)
+    seed_everything(cfg.seed)
+    model = JEPA(cfg.model, JEPAObjective(cfg.mask, EMAConfig(cfg.ema_start, cfg.ema_end), cfg.seed))
+    res = _train(model, ds, cfg, ctx)
+    save_encoder(res.model.target_encoder, ctx.out_dir,
+                 {"kind": "base", "stage": "jepa", "steps": res.steps})
+    return {**res.summary(), "clips": len(ds), "encoder_params": count_params(model.encoder),
+            "predictor_params": count_params(model.predictor)}
+
+
+def load_base_jepa(artifact_dir: Path):
+    """The full base JEPA (context + target encoder + predictor) of a ``jepa`` artifact."""
+    from leapbot_lite.engine.checkpoint import load_model_weights
+    from leapbot_lite.jepa.model import JEPA
+
+    info = json.loads((Path(artifact_dir) / "encoder.json").read_text())
+    model = JEPA(JEPAConfig(**info["jepa"]))
+    return load_model_weights(model, artifact_dir)
+
+
+def robot_dataset(cfg: LoRAStageConfig, demos_dir: Path, frames_per_clip: int):
+    """Stage I data: the non-held-out demos episodes, both cameras at ``view_ratio``."""
+    from leapbot_lite.data import EpisodeDir, split_episodes
+    from leapbot_lite.jepa.robot_frames import RobotClipDataset, load_view_frames
+
+    d = EpisodeDir(demos_dir)
+    train, _ = split_episodes(d, held_out=cfg.held_out, seed=cfg.split_seed, only_success=False)
+    train = train[: cfg.max_episodes]
+    frames = load_view_frames(d, train)
+    return RobotClipDataset(frames, frames_per_clip, cfg.view_ratio, cfg.start_stride, cfg.seed)
+
+
+def build_lora(ctx) -> dict:
+    """Stage I: LoRA + predictor on UR5 frames (7:3 views); export the merged encoder."""
+    from leapbot_lite.jepa.features import save_encoder
+    from leapbot_lite.jepa.lora import adapt_jepa, lora_parameter_names, merge_lora
+    from leapbot_lite.jepa.model import EMAConfig, JEPAObjective
+
+    cfg: LoRAStageConfig = ctx.config
+    base = load_base_jepa(ctx.deps["jepa"])
+    ds = robot_dataset(cfg, ctx.deps["demos"], base.cfg.frames_per_clip)
+    seed_everything(cfg.seed)
+    model = adapt_jepa(base, cfg.lora)
+    model.objective = JEPAObjective(cfg.mask, EMAConfig(cfg.ema_start, cfg.ema_end), cfg.seed)
+    trainable = sum(p.numel() for p in model.parameters() if p.requires_grad)
+    res = _train(model, ds, cfg, ctx)
+    merged = merge_lora(copy.deepcopy(res.model.target_encoder))
+    save_encoder(merged, ctx.out_dir, {"kind": "lora", "stage": "jepa-lora", "steps": res.steps,
+                                       "lora": config_to_dict(cfg.lora)})
+    third, wrist = ds.view_counts()
+    return {**res.summary(), "clips": len(ds), "clips_third": third, "clips_wrist": wrist,
+            "trainable_params": trainable,
+            "lora_tensors": len(lora_parameter_names(model.encoder))}

@@ -1,0 +1,140 @@
+"""The real predictive anchor: transformers' ``VJEPA2Model`` behind the feature-extractor API.
+
+Optional extra ``vjepa2`` (``pip install "leapbot-lite[vjepa2]"``, i.e. ``transformers``).
+:class:`VJEPA2FeatureExtractor` has the interface of :class:`~leapbot_lite.jepa.features.
+FeatureExtractor`: ``encode(frames uint8 (b, t, H, W, 3)) -> float32 (b, t', n, d)``, ``grid``,
+``dim``. Frames must already be ``crop_size x crop_size`` (transformers' RoPE derives the h/w
+positions from ``crop_size // patch_size``, so another size would silently get wrong
+positions; method.md 6.1 pitfall 2): resize them first.
+
+Public checkpoints (Hugging Face Hub, ``facebook/``), V-JEPA 2 (ViT patch 16, tubelet 2):
+
+=================================  =======  ========  =====  =======================
+name                               params   crop      d      tokens per tubelet
+=================================  =======  ========  =====  =======================
+``facebook/vjepa2-vitl-fpc64-256``  0.3 B   256       1024   256 (16 x 16)
+``facebook/vjepa2-vith-fpc64-256``  0.65 B  256       1280   256
+``facebook/vjepa2-vitg-fpc64-256``  1 B     256       1408   256
+``facebook/vjepa2-vitg-fpc64-384``  1 B     384       1408   576 (24 x 24)
+=================================  =======  ========  =====  =======================
+
+The paper's anchor is V-JEPA 2.1 ViT-G/16 at 384 px (d = 1664, 576 tokens per frame). 2.1 is
+distributed by ``facebookresearch/vjepa2`` (torch.hub entries, e.g. ``vjepa2_1_vit_gigantic_384``)
+and community ports on the Hub that need ``trust_remote_code``; transformers' ``VJEPA2Model``
+implements 2.0 (method.md 6.1). The 2.0 ``vitg-fpc64-384`` is the closest drop-in here.
+
+On a GPU (nothing is downloaded at run time in this project, so fetch the weights once, on a
+machine with network, into the Hugging Face cache)::
+
+    fx = VJEPA2FeatureExtractor.from_pretrained("facebook/vjepa2-vitg-fpc64-384",
+                                                device="cuda", dtype=torch.bfloat16)
+    tokens = fx.encode(frames_uint8)          # (b, t/2, 576, 1408), float32 on CPU
+
+ViT-g in bf16 needs about 2 GB of weights plus activations (~10 GB for batch 32 of
+2-frame clips at 384 px); use ``batch_size`` to bound memory.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from leapbot_lite.config import ConfigError, check
+from leapbot_lite.jepa.model import IMAGENET_MEAN, IMAGENET_STD
+
+CHECKPOINTS = {
+    "facebook/vjepa2-vitl-fpc64-256": {"crop_size": 256, "dim": 1024},
+    "facebook/vjepa2-vith-fpc64-256": {"crop_size": 256, "dim": 1280},
+    "facebook/vjepa2-vitg-fpc64-256": {"crop_size": 256, "dim": 1408},
+    "facebook/vjepa2-vitg-fpc64-384": {"crop_size": 384, "dim": 1408},
+}
+
+
+def require_transformers():
+    """Import transformers' V-JEPA 2 classes, or explain how to install the extra."""
+    try:
+        from transformers import VJEPA2Config, VJEPA2Model
+    except ImportError as e:  # pragma: no cover - depends on the environment
+        raise ImportError("leapbot_lite.jepa.vjepa2 needs the optional extra 'vjepa2': "
+                          "pip install 'leapbot-lite[vjepa2]' (transformers >= 4.53)") from e
+    return VJEPA2Config, VJEPA2Model
+
+
+def tiny_config(crop_size: int = 64, **overrides):
+    """A tiny random ``VJEPA2Config`` (offline tests, notebooks): d = 96, 2 layers, patch 16."""
+    VJEPA2Config, _ = require_transformers()
+    kw = dict(crop_size=crop_size, patch_size=16, tubelet_size=2, frames_per_clip=2,
+              hidden_size=96, num_attention_heads=4, num_hidden_layers=2, mlp_ratio=2.0,
+              pred_hidden_size=48, pred_num_attention_heads=4, pred_num_hidden_layers=1)
+    kw.update(overrides)
+    return VJEPA2Config(**kw)
+
+
+class VJEPA2FeatureExtractor:
+    """``encode(frames uint8 (b, t, H, W, 3)) -> float32 (b, t', n, d)`` with a V-JEPA 2 model."""
+
+    def __init__(self, model, device: str | torch.device = "cpu", dtype: torch.dtype = torch.float32,
+                 batch_size: int = 8):
+        cfg = model.config
+        self.model = model.eval().requires_grad_(False).to(device=device, dtype=dtype)
+        self.config = cfg
+        self.device, self.dtype, self.batch_size = torch.device(device), dtype, batch_size
+        self.crop, self.patch, self.tubelet = int(cfg.crop_size), int(cfg.patch_size), int(cfg.tubelet_size)
+
+    @classmethod
+    def from_config(cls, config, **kw) -> "VJEPA2FeatureExtractor":
+        """A randomly initialised model (no download): for tests and shape checks."""
+        _, VJEPA2Model = require_transformers()
+        return cls(VJEPA2Model(config), **kw)
+
+    @classmethod
+    def from_pretrained(cls, name: str, device: str = "cuda", dtype: torch.dtype = torch.bfloat16,
+                        batch_size: int = 8, **hf_kwargs) -> "VJEPA2FeatureExtractor":
+        """Load a Hub checkpoint (see the module docstring for names); needs cached weights."""
+        _, VJEPA2Model = require_transformers()
+        model = VJEPA2Model.from_pretrained(name, dtype=dtype, **hf_kwargs)
+        return cls(model, device=device, dtype=dtype, batch_size=batch_size)
+
+    @property
+    def dim(self) -> int:
+        return int(self.config.hidden_size)
+
+    @property
+    def grid(self) -> tuple[int, int, int]:
+        g = self.crop // self.patch
+        return (1, g, g)  # per 2-frame tubelet (a single image is repeated to one tubelet)
+
+    def check_frames(self, frames) -> torch.Tensor:
+        """Validate dtype, rank, channel order and size; returns a uint8 tensor."""
+        x = frames if isinstance(frames, torch.Tensor) else torch.from_numpy(np.asarray(frames))
+        check(x.dtype == torch.uint8, "frames.dtype", "uint8 RGB in 0..255 (normalisation is "
+              "done here)", x.dtype)
+        check(x.ndim == 5, "frames.shape", "(B, T, H, W, 3)", tuple(x.shape))
+        if x.shape[-1] != 3 and x.shape[2] == 3:
+            raise ConfigError(f"frames.shape: expected channels last (B, T, H, W, 3), got "
+                              f"{tuple(x.shape)} (channels first? use x.permute(0, 1, 3, 4, 2))")
+        check(x.shape[-1] == 3, "frames.shape[-1]", "3 (RGB)", x.shape[-1])
+        check(tuple(x.shape[2:4]) == (self.crop, self.crop), "frames.shape[2:4]",
+              f"({self.crop}, {self.crop}) = config.crop_size (resize first; other sizes give "
+              "wrong RoPE positions)", tuple(x.shape[2:4]))
+        t = x.shape[1]
+        check(t == 1 or t % self.tubelet == 0, "frames.shape[1]",
+              f"1 or a multiple of tubelet_size={self.tubelet}", t)
+        return x
+
+    @torch.inference_mode()
+    def encode(self, frames, batch_size: int | None = None) -> torch.Tensor:
+        x = self.check_frames(frames)
+        b, t = x.shape[:2]
+        mean = torch.tensor(IMAGENET_MEAN, device=self.device).view(1, 1, 3, 1, 1)
+        std = torch.tensor(IMAGENET_STD, device=self.device).view(1, 1, 3, 1, 1)
+        bs = batch_size or self.batch_size
+        outs = []
+        for i in range(0, b, bs):
+            xi = x[i:i + bs].to(self.device).permute(0, 1, 4, 2, 3).float().div(255.0)
+            xi = ((xi - mean) / std).to(self.dtype)  # (b, t, 3, H, W), frames first
+            outs.append(self.model.get_vision_features(xi).float().cpu())
+        z = torch.cat(outs)  # (b, t'*n, d), frame-major
+        g = self.crop // self.patch
+        t_out = max(t // self.tubelet, 1)
+        return z.view(b, t_out, g * g, self.dim)
