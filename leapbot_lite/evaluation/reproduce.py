@@ -1,0 +1,185 @@
+"""``leapbot reproduce``: the whole pipeline, stage by stage through the engine's cache.
+
+    demos -> suite -> base JEPA -> LoRA adaptation -> ISAE -> latents -> policy -> evaluation
+
+then the tables (closed-loop success, seven-axis perturbations, ablations) and the efficiency
+figure, written to ``OUT/results.json``, ``OUT/*.md`` and ``OUT/*.png``. Every stage is cached
+by config hash (``engine.pipeline.ensure``) and every evaluation is recorded in
+``results.json`` as soon as it finishes, so an interrupted run resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import time
+from pathlib import Path
+
+from leapbot_lite.config import check, get_scale
+from leapbot_lite.io import atomic_write_json
+
+log = logging.getLogger(__name__)
+
+RESULTS_VERSION = 1
+
+# Ablation variants as pipeline overrides (flags of the same code path, never code copies).
+VARIANTS: dict[str, dict] = {
+    "full": {},
+    "no_semantic": {"policy": {"use_semantic": False}},          # (a) no semantic context
+    "no_future": {"policy": {"lambda_s": 0.0, "lambda_f": 0.0}},  # (b) context, no future prediction
+    "no_sigreg": {"isae": {"lambda_iso": 0.0}},                   # ISAE without SIGReg
+    "base_jepa": {"isae": {"encoder": "jepa"}, "latents": {"encoder": "jepa"}},  # no Stage I
+}
+VARIANT_LABELS = {
+    "full": "full model (semantic context + anchor dynamics, SIGReg ISAE, adapted JEPA)",
+    "no_semantic": "(a) no semantic context",
+    "no_future": "(b) semantic context, no future prediction (lambda_s = lambda_f = 0)",
+    "no_sigreg": "ISAE without SIGReg",
+    "base_jepa": "base JEPA (no Stage I LoRA adaptation)",
+}
+
+
+@dataclasses.dataclass
+class ReproduceConfig:
+    """How much evaluation a reproduction runs at each scale."""
+
+    episodes: int = 10            # clean closed-loop episodes of the full model
+    perturb_episodes: int = 4     # episodes per perturbation axis
+    perturb_level: float = 0.5    # one severity for the seven-axis table
+    ablation_episodes: int = 10   # episodes per ablation variant
+    bench_seconds: float = 2.0    # per latency measurement of the efficiency figure
+    seed: int = 0
+
+    def __post_init__(self):
+        for name in ("episodes", "perturb_episodes", "ablation_episodes"):
+            check(getattr(self, name) >= 1, name, ">= 1", getattr(self, name))
+        check(0.0 < self.perturb_level <= 1.0, "perturb_level", "in (0, 1]", self.perturb_level)
+
+    @classmethod
+    def preset(cls, scale: str | None = None) -> "ReproduceConfig":
+        scale = get_scale(scale)
+        if scale == "toy":
+            return cls(episodes=10, perturb_episodes=3, ablation_episodes=6, bench_seconds=1.0)
+        if scale == "small":
+            return cls(episodes=100, perturb_episodes=20, ablation_episodes=50, bench_seconds=4.0)
+        return cls(episodes=500, perturb_episodes=100, ablation_episodes=200, bench_seconds=10.0)
+
+
+class Results:
+    """``results.json``, rewritten atomically after every step (the resume record)."""
+
+    def __init__(self, path: Path, header: dict):
+        self.path = path
+        old = json.loads(path.read_text()) if path.exists() else {}
+        same = {k: old.get(k) for k in header} == header
+        self.data = old if same else dict(header)
+        if old and not same:
+            log.warning("%s was written with other settings; starting a fresh record", path)
+        self.data.setdefault("evaluations", {})
+        self.save()
+
+    def get(self, key: str):
+        return self.data["evaluations"].get(key)
+
+    def put(self, key: str, value: dict) -> None:
+        self.data["evaluations"][key] = value
+        self.save()
+
+    def save(self) -> None:
+        atomic_write_json(self.path, self.data)
+
+
+def policy_for(variant: str, scale: str, progress: bool = True) -> Path:
+    from leapbot_lite.engine.pipeline import ensure
+
+    return ensure("policy", scale, overrides=VARIANTS[variant], progress=progress)
+
+
+def _evaluate_cached(results: Results, key: str, policy_dir: Path, scale: str, episodes: int,
+                     seed: int, perturb: dict | None, save_dir: Path | None, progress: bool) -> dict:
+    from leapbot_lite.evaluation.cli_eval import make_agent_factory
+    from leapbot_lite.evaluation.evaluate import evaluate
+    from leapbot_lite.sim import WorldConfig
+
+    prior = results.get(key)
+    if prior and prior.get("policy") == policy_dir.name and prior.get("episodes") == episodes:
+        return prior
+    res = evaluate(make_agent_factory(str(policy_dir), seed=seed), WorldConfig.preset(scale),
+                   episodes, seed, perturb, save_dir=save_dir, progress_bar=progress,
+                   desc=key)
+    res.pop("per_episode", None) if episodes > 200 else None
+    res["policy"] = policy_dir.name
+    results.put(key, res)
+    return res
+
+
+def _evaluate_expert(results: Results, scale: str, episodes: int, seed: int, progress: bool):
+    """The scripted expert on the same held-out seeds: the ceiling of every table."""
+    from leapbot_lite.evaluation.evaluate import evaluate
+    from leapbot_lite.sim import Expert, WorldConfig
+
+    prior = results.get("expert/clean")
+    if prior and prior.get("episodes") == episodes:
+        return prior
+    res = evaluate(Expert, WorldConfig.preset(scale), episodes, seed, None,
+                   progress_bar=progress, desc="expert/clean")
+    results.put("expert/clean", res)
+    return res
+
+
+def reproduce(scale: str | None = None, out: str | Path = "runs/reproduce", ablations: bool = False,
+              cfg: ReproduceConfig | None = None, progress: bool = True) -> dict:
+    """Run the pipeline and the evaluations; return the ``results.json`` content."""
+    from leapbot_lite.engine.pipeline import ensure
+    from leapbot_lite.evaluation import tables
+    from leapbot_lite.sim.perturbations import PERTURBATION_AXES
+
+    scale = get_scale(scale)
+    check(scale in ("toy", "small"), "scale", "toy or small (paper is meta-device only)", scale)
+    cfg = cfg or ReproduceConfig.preset(scale)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    results = Results(out / "results.json", {"version": RESULTS_VERSION, "scale": scale,
+                                             "config": dataclasses.asdict(cfg)})
+    timings = results.data.setdefault("stage_wall_s", {})
+
+    t0 = time.perf_counter()
+    for stage in ("demos", "suite", "jepa", "jepa-lora", "isae", "latents", "policy"):
+        ts = time.perf_counter()
+        path = ensure(stage, scale, progress=progress)
+        timings.setdefault(stage, round(time.perf_counter() - ts, 1))
+        results.data.setdefault("artifacts", {})[stage] = str(path)
+        results.save()
+    full = Path(results.data["artifacts"]["policy"])
+    summary = json.loads((full / "done.json").read_text())["summary"]
+    results.data["policy_summary"] = {k: v for k, v in summary.items() if k != "history"}
+
+    main = _evaluate_cached(results, "full/clean", full, scale, cfg.episodes, cfg.seed, None,
+                            out / "rollouts" / "full", progress)
+    log.info("full model: success %.3f %s", main["success_rate"], main["ci95"])
+    _evaluate_expert(results, scale, cfg.episodes, cfg.seed, progress)
+
+    variants = ["full"] + (["no_semantic"] if ablations else [])
+    for variant in variants:
+        pdir = full if variant == "full" else policy_for(variant, scale, progress)
+        for axis in PERTURBATION_AXES:
+            _evaluate_cached(results, f"{variant}/perturb/{axis}", pdir, scale,
+                             cfg.perturb_episodes, cfg.seed, {axis: cfg.perturb_level}, None,
+                             progress)
+    if ablations:
+        for variant in VARIANTS:
+            if variant == "full":
+                continue
+            pdir = policy_for(variant, scale, progress)
+            _evaluate_cached(results, f"{variant}/clean", pdir, scale, cfg.ablation_episodes,
+                             cfg.seed, None, None, progress)
+        _evaluate_cached(results, "full/clean-ablation-budget", full, scale,
+                         cfg.ablation_episodes, cfg.seed, None, None, progress)
+
+    if "efficiency" not in results.data:
+        results.data["efficiency"] = tables.efficiency_measurements(cfg.bench_seconds)
+    results.data["wall_s"] = round(results.data.get("wall_s", 0) + time.perf_counter() - t0, 1)
+    results.save()
+    tables.write_all(results.data, out)
+    return results.data

@@ -1,0 +1,164 @@
+"""Tables and figures of a reproduction, each beside the paper's matching numbers."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+from leapbot_lite.evaluation import paper_numbers as paper
+from leapbot_lite.io import atomic_write_bytes
+
+log = logging.getLogger(__name__)
+
+AXES = ("camera", "robot", "language", "lighting", "background", "noise", "layout")
+
+
+def _pct(res: dict | None) -> str:
+    if not res:
+        return "not run"
+    lo, hi = res["ci95"]
+    return f"{100 * res['success_rate']:.1f} [{100 * lo:.0f}, {100 * hi:.0f}] (n={res['episodes']})"
+
+
+def _write(path: Path, text: str) -> None:
+    atomic_write_bytes(path, text.encode())
+
+
+def main_table(r: dict) -> str:
+    ev = r["evaluations"]
+    full, expert = ev.get("full/clean"), ev.get("expert/clean")
+    lines = [f"# Closed-loop success ({r['scale']} scale)", "",
+             "Success rate in % with the 95% Wilson interval, held-out scene seeds (>= 1e6).", "",
+             "| agent | success | mean length | failures |", "|---|---|---|---|"]
+    for name, res in (("LeapBot-lite full model", full), ("scripted expert (reference)", expert)):
+        if res:
+            lines.append(f"| {name} | {_pct(res)} | {res['mean_length']:.1f} | "
+                         f"{res['failure_reasons'] or '-'} |")
+    return "\n".join(lines) + "\n"
+
+
+def perturbation_table(r: dict) -> str:
+    ev = r["evaluations"]
+    level = r["config"]["perturb_level"]
+    head = "| model | " + " | ".join(a.capitalize() for a in AXES) + " | Avg. |"
+    lines = [f"# Seven-axis perturbations at severity {level} ({r['scale']} scale)", "",
+             "Analog of the paper's Table 3 (LIBERO-Plus). Ours: success % over "
+             f"{r['config']['perturb_episodes']} episodes per axis (small n: wide intervals).", "",
+             head, "|" + "---|" * (len(AXES) + 2)]
+    for variant, label in (("full", "ours: full model"), ("no_semantic", "ours: no semantic")):
+        rows = [ev.get(f"{variant}/perturb/{a}") for a in AXES]
+        if not any(rows):
+            continue
+        vals = [100 * x["success_rate"] if x else float("nan") for x in rows]
+        done = [v for v in vals if v == v]
+        cells = [f"{v:.0f}" if v == v else "-" for v in vals]
+        lines.append(f"| {label} | " + " | ".join(cells) + f" | {sum(done) / len(done):.1f} |")
+    for label, row in (("paper: LeapBot-WA", paper.LIBERO_PLUS),
+                       ("paper: Fast-WAM", paper.LIBERO_PLUS_FASTWAM)):
+        lines.append(f"| {label} | " + " | ".join(f"{row[a]:.1f}" for a in AXES)
+                     + f" | {row['avg']:.1f} |")
+    return "\n".join(lines) + "\n"
+
+
+def ablation_table(r: dict) -> str:
+    from leapbot_lite.evaluation.reproduce import VARIANT_LABELS
+
+    ev = r["evaluations"]
+    paper_row = {"full": f"{paper.MAIN_ABLATION['full']}",
+                 "no_sigreg": f"{paper.MAIN_ABLATION['isae_no_sigreg']}",
+                 "base_jepa": f"{paper.MAIN_ABLATION['base_jepa_no_isae']} (no ISAE either)"}
+    lines = [f"# Ablations ({r['scale']} scale, same data and budget)", "",
+             "Ours: closed-loop success % [95% Wilson]. Paper: LIBERO average success of the "
+             "matching row of Table 4 (`tab:main_ablation`); '-' where the paper has no such row.",
+             "", "| variant | ours | paper |", "|---|---|---|"]
+    full = ev.get("full/clean-ablation-budget")
+    for v, label in VARIANT_LABELS.items():
+        res = full if v == "full" else ev.get(f"{v}/clean")
+        lines.append(f"| {label} | {_pct(res)} | {paper_row.get(v, '-')} |")
+    return "\n".join(lines) + "\n"
+
+
+def efficiency_measurements(seconds: float) -> dict:
+    """Parameters and per-chunk latency (joint vs cached) at toy and small size + paper params."""
+    import torch
+
+    from leapbot_lite.mot import MoTConfig, WorldActionMoT
+    from leapbot_lite.mot.bench import measure
+    from leapbot_lite.mot.model import count_parameters
+
+    out = {}
+    for scale in ("toy", "small"):
+        m = measure(MoTConfig.preset(scale), seconds)
+        out[scale] = {"params_total": m["params"]["total"],
+                      "params_inference": m["params"]["inference_path"],
+                      "joint_ms": m["joint_ms"], "cached_ms": m["cached_ms"], "ratio": m["ratio"],
+                      "ideal_ratio": m["ideal_ratio"], "threads": m["threads"]}
+    with torch.device("meta"):
+        p = count_parameters(WorldActionMoT(MoTConfig.preset("paper")))
+    out["paper"] = {"params_total": p["total"], "params_inference": p["inference_path"],
+                    "paper_reported_params": paper.EFFICIENCY["params"],
+                    "paper_reported_latency_ms": paper.EFFICIENCY["latency_ms"]}
+    return out
+
+
+def efficiency_table(r: dict) -> str:
+    e = r["efficiency"]
+    lines = ["# Efficiency: parameters vs per-chunk latency (10 Euler steps, batch 1, CPU)", "",
+             "| size | params (total) | params (inference path) | joint ms | cached ms | "
+             "cached/joint | ideal |", "|---|---|---|---|---|---|---|"]
+    for s in ("toy", "small"):
+        x = e[s]
+        lines.append(f"| {s} | {x['params_total']:,} | {x['params_inference']:,} | "
+                     f"{x['joint_ms']:.1f} | {x['cached_ms']:.1f} | {x['ratio']:.3f} | "
+                     f"{x['ideal_ratio']:.3f} |")
+    p = e["paper"]
+    lines.append(f"| paper preset (meta device) | {p['params_total']:,} | "
+                 f"{p['params_inference']:,} | - | - | - | - |")
+    lines += ["", f"The paper reports {p['paper_reported_params'] / 1e9:.1f}B parameters and "
+              f"{p['paper_reported_latency_ms']:.0f} ms per inference on its hardware."]
+    return "\n".join(lines) + "\n"
+
+
+def efficiency_figure(r: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    e = r["efficiency"]
+    fig, ax = plt.subplots(figsize=(5.5, 3.8))
+    for s, marker in (("toy", "o"), ("small", "s")):
+        x = e[s]
+        ax.scatter(x["params_total"], x["joint_ms"], marker=marker, c="tab:red",
+                   label=f"{s}: joint denoising")
+        ax.scatter(x["params_inference"], x["cached_ms"], marker=marker, c="tab:blue",
+                   label=f"{s}: cached (anchor pruned)")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("parameters used")
+    ax.set_ylabel("per-chunk latency (ms, CPU)")
+    ax.set_title("Static semantic cache: cost per action chunk")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def write_all(r: dict, out: Path) -> list[Path]:
+    """Write every table (markdown) and figure (png) of ``results.json`` into ``out``."""
+    out = Path(out)
+    written = []
+    for name, fn in (("main", main_table), ("perturbation", perturbation_table),
+                     ("ablations", ablation_table), ("efficiency", efficiency_table)):
+        if name == "efficiency" and "efficiency" not in r:
+            continue
+        if name == "ablations" and not any(k.endswith("/clean") and not k.startswith(("full", "expert"))
+                                           for k in r["evaluations"]):
+            continue
+        _write(out / f"{name}.md", fn(r))
+        written.append(out / f"{name}.md")
+    if "efficiency" in r:
+        efficiency_figure(r, out / "efficiency.png")
+        written.append(out / "efficiency.png")
+    return written
