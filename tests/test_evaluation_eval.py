@@ -1,0 +1,67 @@
+import json
+
+import pytest
+
+from leapbot_lite.config import EVAL_SEED_OFFSET, ConfigError
+from leapbot_lite.evaluation.evaluate import eval_seeds, evaluate, parse_perturb
+from leapbot_lite.evaluation import tables
+
+
+def test_eval_seeds_never_overlap_demos():
+    seeds = eval_seeds(0, 5)
+    assert seeds[0] == EVAL_SEED_OFFSET and len(set(seeds)) == 5
+    with pytest.raises(ConfigError, match="seed"):
+        eval_seeds(-1, 3)
+
+
+def test_parse_perturb_validates():
+    assert parse_perturb(["lighting=0.5", "camera=1"]) == {"lighting": 0.5, "camera": 1.0}
+    with pytest.raises(ConfigError, match="axis"):
+        parse_perturb(["gravity=0.5"])
+    with pytest.raises(ConfigError, match="lighting"):
+        parse_perturb(["lighting=2"])
+    with pytest.raises(ConfigError, match="AXIS=LEVEL"):
+        parse_perturb(["lighting"])
+
+
+def test_evaluate_expert_saves_viewable_rollouts(tmp_path):
+    from leapbot_lite.data import EpisodeDir
+    from leapbot_lite.sim import Expert, WorldConfig
+
+    res = evaluate(Expert, WorldConfig.preset("toy"), episodes=2, seed=0, save_dir=tmp_path,
+                   save=1, progress_bar=False)
+    assert res["episodes"] == 2 and 0.0 <= res["success_rate"] <= 1.0
+    lo, hi = res["ci95"]
+    assert lo <= res["success_rate"] <= hi
+    assert sum(res["failure_reasons"].values()) == 2 - res["successes"]
+    d = EpisodeDir(tmp_path)
+    assert len(d) == 1 and d.episode(0)["meta"]["seed"] == EVAL_SEED_OFFSET
+    json.dumps(res)  # JSON-able
+
+
+def _fake_results():
+    ev = {"full/clean": {"success_rate": 0.8, "ci95": [0.6, 0.9], "episodes": 10,
+                         "mean_length": 50.0, "failure_reasons": {"timeout": 2}},
+          "expert/clean": {"success_rate": 1.0, "ci95": [0.7, 1.0], "episodes": 10,
+                           "mean_length": 45.0, "failure_reasons": {}}}
+    for a in tables.AXES:
+        ev[f"full/perturb/{a}"] = {"success_rate": 0.5, "ci95": [0.2, 0.8], "episodes": 4}
+    ev["no_sigreg/clean"] = {"success_rate": 0.6, "ci95": [0.3, 0.8], "episodes": 10}
+    eff = {s: {"params_total": 1000, "params_inference": 500, "joint_ms": 10.0,
+               "cached_ms": 2.0, "ratio": 0.2, "ideal_ratio": 0.1, "threads": 1}
+           for s in ("toy", "small")}
+    eff["paper"] = {"params_total": 5e9, "params_inference": 2.5e9,
+                    "paper_reported_params": 2.9e9, "paper_reported_latency_ms": 546.0}
+    return {"scale": "toy", "config": {"perturb_level": 0.5, "perturb_episodes": 4},
+            "evaluations": ev, "efficiency": eff}
+
+
+def test_tables_show_ours_beside_paper(tmp_path):
+    r = _fake_results()
+    written = tables.write_all(r, tmp_path)
+    names = {p.name for p in written}
+    assert {"main.md", "perturbation.md", "ablations.md", "efficiency.md", "efficiency.png"} <= names
+    pert = (tmp_path / "perturbation.md").read_text()
+    assert "| ours: full model | 50 | 50 |" in pert and "73.1" in pert  # paper avg beside ours
+    abl = (tmp_path / "ablations.md").read_text()
+    assert "60.0 [30, 80] (n=10)" in abl and "91.4" in abl and "not run" in abl
