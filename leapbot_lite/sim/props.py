@@ -2,8 +2,9 @@
 
 Fruits are free bodies (each body frame sits at the fruit's grasp point): a curved banana (a
 chain of three capsules), an orange and an apple (spheres), and a starfruit whose cross-section
-is a six-pointed star (three boxes around a cylinder). Containers are static bodies (moved per
-episode by editing ``body_pos``, no recompile): a blue bowl, a wicker basket and a white plate.
+is a six-pointed star (three boxes around a cylinder). Containers are heavy free bodies (so that
+an episode's whole layout lives in ``qpos``, which the viewer replays): a blue bowl, a wicker
+basket and a white plate.
 Distractors are free bodies parked off the table unless the ``layout`` perturbation uses them.
 """
 
@@ -45,6 +46,7 @@ CONTAINERS = {
     "plate": Container("plate", 0.090, False, 0.01, 0.02, 0.105),
 }
 DISTRACTORS = ("cube", "can", "ball")
+CONTAINER_MASS = 1.5   # kg: heavy enough not to move when a fruit drops in
 
 
 def body_name(obj: str) -> str:
@@ -130,7 +132,9 @@ def container_xml(name: str) -> str:
         parts += _ring(b, 0.102, 10, 0.005, 0.015, 0.004, rgba)
     else:
         raise KeyError(name)
-    return f'<body name="{b}" pos="0 0 0">{"".join(parts)}</body>'
+    return (f'<body name="{b}" pos="0 0 0"><freejoint name="{b}_joint"/>'
+            f'<inertial pos="0 0 0.01" mass="{CONTAINER_MASS}" diaginertia="0.01 0.01 0.02"/>'
+            f'{"".join(parts)}</body>')
 
 
 def distractor_xml(i: int, name: str) -> str:

@@ -16,6 +16,9 @@ import numpy as np
 from leapbot_lite.config import check
 
 RENDER_MODES = ("fast", "pretty")
+# Tessellation of the built-in meshes (spheres, capsules, cylinders) baked into a GL context:
+# on llvmpipe vertex work dominates at 64x64, so the fast mode uses coarse meshes.
+FAST_QUALITY = {"numslices": 8, "numstacks": 4, "numquads": 1}
 
 
 def _set_flags(scene: mujoco.MjvScene, mode: str) -> None:
@@ -55,7 +58,16 @@ class CameraRenderer:
     def _renderer(self, cam: str) -> mujoco.Renderer:
         r = self._renderers.get(cam)
         if r is None:
-            r = mujoco.Renderer(self.model, self.height, self.width)
+            q = self.model.vis.quality
+            saved = {k: getattr(q, k) for k in FAST_QUALITY}
+            if self.mode == "fast":
+                for k, v in FAST_QUALITY.items():
+                    setattr(q, k, v)
+            try:
+                r = mujoco.Renderer(self.model, self.height, self.width)
+            finally:
+                for k, v in saved.items():
+                    setattr(q, k, v)
             _set_flags(r.scene, self.mode)
             self._renderers[cam] = r
         return r

@@ -80,7 +80,7 @@ class WorldConfig:
         if scale == "toy":
             return cls(image_size=64, control_hz=10, max_steps=80)
         if scale == "small":
-            return cls(image_size=96, control_hz=10, max_steps=100)
+            return cls(image_size=64, control_hz=10, max_steps=100)   # JEPA works on 64x64 frames
         return cls(image_size=384, control_hz=10, max_steps=120)   # paper: 384x384 frames
 
 
@@ -110,9 +110,8 @@ class UR5FruitEnv:
         self.body = {n: m.body(props.body_name(n)).id
                      for n in (*cfg.fruits, *cfg.containers, *props.DISTRACTORS)}
         self.free_qadr = {n: m.jnt_qposadr[m.body_jntadr[self.body[n]]]
-                          for n in (*cfg.fruits, *props.DISTRACTORS)}
+                          for n in (*cfg.fruits, *cfg.containers, *props.DISTRACTORS)}
         self.body_geoms = {n: set(np.flatnonzero(m.geom_bodyid == b)) for n, b in self.body.items()}
-        self.nominal_body_pos = m.body_pos.copy()
         self.perturber = ModelPerturber(m, world.TABLE_MATERIALS, world.FLOOR_MATERIALS)
         self._renderer: CameraRenderer | None = None
         self._scratch = mujoco.MjData(m)
@@ -170,13 +169,11 @@ class UR5FruitEnv:
                                        axis_rng(self.seed, "language"))
         # Model-level axes (camera, lighting, background): edit fields in place.
         self.perturber.apply(self.perturb, self.seed, world.THIRD_CAMERA_TARGET)
-        m.body_pos[:] = self.nominal_body_pos
         mujoco.mj_resetData(m, d)
         layout = sample_layout(self.cfg.fruits, self.cfg.containers, rng,
                                self.perturb.get("layout", 0.0), axis_rng(self.seed, "layout"))
         for name, (x, y, yaw) in layout["containers"].items():
-            m.body_pos[self.body[name]] = (x, y, 0.0)
-            m.body_quat[self.body[name]] = (np.cos(yaw / 2), 0, 0, np.sin(yaw / 2))
+            layout["free"][name] = (x, y, 0.0, yaw)
         for name in props.DISTRACTORS:   # parked distractors float, invisible, without contacts
             active = name in layout["free"]
             m.body_gravcomp[self.body[name]] = 0.0 if active else 1.0
@@ -263,7 +260,8 @@ class UR5FruitEnv:
         return False
 
     def inside(self, fruit: str, container: str) -> bool:
-        """Is ``fruit`` within the footprint of ``container`` and below its rim (+2 cm)?"""
+        """Is ``fruit`` within the footprint of ``container`` and low (resting on its floor or
+        no higher than its rim, +2 cm)?"""
         p, _ = self.object_pose(fruit)
         c, yaw = self.object_pose(container)
         spec = props.CONTAINERS[container]
@@ -274,7 +272,9 @@ class UR5FruitEnv:
             ok_xy = np.abs(rel).max() < spec.inner_radius
         else:
             ok_xy = np.linalg.norm(rel) < spec.inner_radius
-        return bool(ok_xy and p[2] < c[2] + spec.rim_z + 0.02 and p[2] > c[2] - 0.01)
+        top = max(spec.rim_z, spec.floor_z + props.FRUITS[fruit].rest_z if fruit in props.FRUITS
+                  else spec.rim_z) + 0.02
+        return bool(ok_xy and c[2] - 0.01 < p[2] < c[2] + top)
 
     def _evaluate(self) -> tuple[bool, str | None]:
         d = self.data

@@ -67,7 +67,7 @@ def scene_xml(image_size: int, timestep: float, noslip_iterations: int,
   <size memory="20M"/>
   <visual>
     <global offwidth="{off}" offheight="{off}" fovy="45"/>
-    <quality shadowsize="2048" numslices="14" numstacks="6" numquads="1"/>
+    <quality shadowsize="2048" numslices="28" numstacks="16" numquads="4"/>
     <headlight ambient="0.35 0.35 0.35" diffuse="0.45 0.45 0.45" specular="0.1 0.1 0.1"/>
     <map znear="0.01" zfar="20"/>
   </visual>
@@ -97,7 +97,7 @@ def scene_xml(image_size: int, timestep: float, noslip_iterations: int,
   <default>
     {ur5.robot_defaults_xml()}
     <default class="fruit">
-      <geom contype="1" conaffinity="1" condim="4" friction="1.0 0.02 0.001" solref="0.004 1"
+      <geom contype="1" conaffinity="1" condim="6" friction="1.0 0.02 0.002" solref="0.004 1"
             solimp="0.95 0.99 0.001"/>
     </default>
     <default class="container">

@@ -1,0 +1,97 @@
+"""``leapbot bench render``: our fast renderer against dm_control's plain ``physics.render``.
+
+Both render the same states of the same scene (the frames of one expert episode, replayed from
+``qpos``) from both cameras at the preset's image size, in the same process and run:
+
+* ours: :class:`~leapbot_lite.sim.render.CameraRenderer` in ``fast`` mode (one reused
+  ``mujoco.Renderer`` per camera, no shadows/reflections/skybox, preallocated output);
+* baseline: ``physics.render(S, S, camera_id=cam)`` with dm_control's defaults, i.e. the
+  "pretty" look with shadows and reflections.
+
+Prints ``fps`` (frames/s, both views counted), ``baseline_fps``, ``ratio`` and the facts.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+
+def _states(env, seed: int = 0, n: int = 40) -> np.ndarray:
+    from leapbot_lite.sim.expert import Expert, rollout
+
+    ep = rollout(env, Expert(env), seed, max_steps=n, record=False)
+    return ep["qpos"].astype(np.float64)
+
+
+def _timed(render_one, states, seconds: float, min_frames: int = 20) -> tuple[float, int, float]:
+    """(frames/s, frames, CPU ms/frame of this process incl. llvmpipe threads) of
+    ``render_one(qpos, cam)`` over both cameras for about ``seconds``."""
+    render_one(states[0], "third")   # warm-up (context, textures, shaders)
+    render_one(states[0], "wrist")
+    frames, t0, c0 = 0, time.perf_counter(), time.process_time()
+    i = 0
+    while True:
+        q = states[i % len(states)]
+        render_one(q, "third")
+        render_one(q, "wrist")
+        frames += 2
+        i += 1
+        dt = time.perf_counter() - t0
+        if dt >= seconds and frames >= min_frames:
+            return frames / dt, frames, (time.process_time() - c0) / frames * 1e3
+
+
+def bench_render(args) -> dict:
+    """Measure fast-vs-baseline rendering fps; returns the JSON-able result dict."""
+    import mujoco
+
+    from leapbot_lite.config import get_scale
+    from leapbot_lite.sim.render import CameraRenderer
+    from leapbot_lite.sim.task import WorldConfig, make_env
+
+    scale = get_scale(getattr(args, "scale", None))
+    seconds = float(getattr(args, "seconds", None) or 3.0)
+    cfg = WorldConfig.preset(scale)
+    env = make_env(cfg)
+    states = _states(env)
+    m, d, S = env.model, env.data, cfg.image_size
+
+    fast = CameraRenderer(m, S, S, mode="fast")
+    out = np.empty((S, S, 3), np.uint8)
+
+    def ours(q, cam):
+        d.qpos[:] = q
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_camlight(m, d)
+        fast.render(d, cam, out=out)
+
+    physics = env.physics
+
+    def baseline(q, cam):
+        d.qpos[:] = q
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_camlight(m, d)
+        physics.render(S, S, camera_id=cam)
+
+    # Interleave so that load from other processes hits both measurements alike.
+    fps_a, n_a, cpu_a = _timed(ours, states, seconds / 2)
+    base_a, nb_a, bcpu_a = _timed(baseline, states, seconds / 2)
+    fps_b, n_b, cpu_b = _timed(ours, states, seconds / 2)
+    base_b, nb_b, bcpu_b = _timed(baseline, states, seconds / 2)
+    fps = (n_a + n_b) / (n_a / fps_a + n_b / fps_b)
+    base = (nb_a + nb_b) / (nb_a / base_a + nb_b / base_b)
+    img_ours, img_base = fast.render(d, "third"), physics.render(S, S, camera_id="third")
+    fast.close()
+    return {"fps": round(fps, 1), "baseline_fps": round(base, 1), "ratio": round(fps / base, 2),
+            "cpu_ms_per_frame": round((cpu_a * n_a + cpu_b * n_b) / (n_a + n_b), 3),
+            "baseline_cpu_ms_per_frame": round((bcpu_a * nb_a + bcpu_b * nb_b) / (nb_a + nb_b), 3),
+            "load_avg_1min": round(__import__("os").getloadavg()[0], 2), "image_size": S, "views": 2, "frames": n_a + n_b, "baseline_frames": nb_a + nb_b,
+            "seconds_per_measurement": seconds / 2, "scale": scale,
+            "mean_abs_pixel_diff": round(float(np.abs(img_ours.astype(int) - img_base).mean()), 2),
+            "baseline": "dm_control physics.render (default flags: shadows, reflections)",
+            "gl": __import__("os").environ.get("MUJOCO_GL")}
