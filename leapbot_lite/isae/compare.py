@@ -1,0 +1,175 @@
+"""The three-way isotropy comparison behind paper Table 4 (``tab:main_ablation``), on numbers.
+
+Same held-out JEPA tokens, three latent sets of the same width ``d_z``:
+
+1. **raw**: the tokens standardised per channel, then a *random orthonormal projection* to
+   ``d_z`` (seeded). A projection rather than PCA: PCA would sort the variance onto the first
+   axes by construction and make the baseline look worse than the geometry of the tokens is;
+   an orthonormal map keeps the average variance at 1, so the N(0, I) tests compare like with
+   like. (The full-width standardised tokens are reported as an extra row.)
+2. **ISAE, KL only** (``lambda_iso = 0``, the "No SIGReg" row of Table 4): deterministic ``mu``;
+3. **ISAE, KL + SIGReg**: deterministic ``mu``.
+
+The latents the downstream flow model sees are ``mu`` (the CONTRACTS ``isae.encode``
+convention), so the diagnostics are computed on ``mu``. Reconstruction quality is the mean
+per-token cosine of ``decode(mu)`` against the tokens (standardised units).
+
+Command line (writes ``<out>.md`` and ``<out>.json``)::
+
+    python -m leapbot_lite.isae.compare --scale small --out figures/isae_isotropy_small
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import torch
+
+from leapbot_lite.config import check
+from leapbot_lite.io import atomic_write_bytes, atomic_write_json
+from leapbot_lite.isae.isotropy import isotropy_report, summary
+from leapbot_lite.isae.model import ISAE
+
+RAW = "raw tokens (standardised, random orthonormal projection to d_z)"
+RAW_FULL = "raw tokens (standardised, all D channels)"
+KL = "ISAE, KL only (lambda_iso=0)"
+SIG = "ISAE, KL + SIGReg"
+
+
+def random_projection(d: int, d_z: int, seed: int = 0) -> torch.Tensor:
+    """A ``(d, d_z)`` matrix with orthonormal columns (QR of a seeded Gaussian)."""
+    g = torch.Generator().manual_seed(seed + 31337)
+    q, _ = torch.linalg.qr(torch.randn(d, d_z, generator=g, dtype=torch.float64))
+    return q
+
+
+def standardised_rows(tokens: torch.Tensor) -> torch.Tensor:
+    """``(clips, n, D) -> (clips * n, D)``, each channel z-scored on these tokens."""
+    x = tokens.reshape(-1, tokens.shape[-1]).double()
+    return (x - x.mean(0)) / x.std(0).clamp_min(1e-6)
+
+
+@torch.no_grad()
+def latent_rows(isae: ISAE, tokens: torch.Tensor, batch: int = 64) -> torch.Tensor:
+    """Deterministic latents ``mu`` of ``tokens`` ``(clips, n, D)`` as rows ``(clips * n, d_z)``."""
+    isae.eval()
+    mus = [isae.encode(tokens[i:i + batch])[0] for i in range(0, len(tokens), batch)]
+    return torch.cat(mus).reshape(-1, isae.cfg.d_z).double()
+
+
+def three_way(tokens: torch.Tensor, isae_kl: ISAE, isae_sig: ISAE, seed: int = 0,
+              max_rows: int = 8192, num_directions: int = 256) -> dict:
+    """Isotropy reports of the three latent sets (+ full-width raw) and both reconstructions."""
+    check(tokens.dim() == 3, "tokens.shape", "(clips, n, D)", tuple(tokens.shape))
+    check(isae_kl.cfg.d_z == isae_sig.cfg.d_z, "d_z", f"equal for both ISAEs ({isae_sig.cfg.d_z})",
+          isae_kl.cfg.d_z)
+    d_z = isae_sig.cfg.d_z
+    raw = standardised_rows(tokens)
+    sets = {RAW: raw @ random_projection(raw.shape[1], d_z, seed), KL: latent_rows(isae_kl, tokens),
+            SIG: latent_rows(isae_sig, tokens)}
+    kw = dict(num_directions=num_directions, seed=seed, max_rows=max_rows)
+    reports = {name: isotropy_report(x, **kw) for name, x in sets.items()}
+    reports[RAW_FULL] = isotropy_report(raw, **kw)
+    rows = {name: summary(r) for name, r in reports.items()}
+    for name, model in ((KL, isae_kl), (SIG, isae_sig)):
+        rows[name].update(model.reconstruction_cosine(tokens))
+    return {"d_z": d_z, "tokens_shape": list(tokens.shape), "rows": rows, "reports": reports,
+            "verdict": verdict(rows)}
+
+
+def verdict(rows: dict) -> dict:
+    """The issue's criteria: SIGReg vs KL-only isotropy, at a reconstruction cosine within 0.05."""
+    k, s = rows[KL], rows[SIG]
+    out = {
+        "higher_effective_rank": s["effective_rank"] > k["effective_rank"],
+        "lower_epps_pulley": s["epps_pulley"] < k["epps_pulley"],
+        "lower_condition_number": s["condition_number"] < k["condition_number"],
+        "cos_gap": k["cos_std"] - s["cos_std"],
+    }
+    out["cos_within_0.05"] = out["cos_gap"] <= 0.05
+    out["all"] = all(v for key, v in out.items() if key != "cos_gap")
+    return out
+
+
+COLUMNS = (("effective_rank", "eff. rank", "{:.2f}"), ("condition_number", "cond.", "{:.2f}"),
+           ("epps_pulley", "Epps-Pulley", "{:.1f}"), ("epps_pulley_rescaled", "EP (RMS-rescaled)", "{:.1f}"),
+           ("sliced_wasserstein", "SW2 to N(0,I)", "{:.3f}"), ("skew_mean_abs", "|skew|", "{:.3f}"),
+           ("excess_kurtosis_mean_abs", "|ex. kurt.|", "{:.3f}"), ("mean_std", "mean std", "{:.3f}"),
+           ("cos_std", "rec. cos", "{:.4f}"))
+
+
+def markdown(result: dict, command: str, title: str, notes: str = "") -> str:
+    """The comparison as a markdown table with its command, references and verdict."""
+    rows, v = result["rows"], result["verdict"]
+    any_rep = next(iter(result["reports"].values()))
+    lines = [f"# {title}", "", f"Command: `{command}`", "",
+             f"Held-out JEPA tokens {result['tokens_shape']} (clips, tokens, D); d_z = {result['d_z']}; "
+             f"diagnostics on {any_rep['n']} rows (seeded subsample), fresh directions.", "",
+             "| latents | " + " | ".join(c[1] for c in COLUMNS) + " |",
+             "|---|" + "---|" * len(COLUMNS)]
+    for name, r in rows.items():
+        cells = [fmt.format(r[key]) if key in r else "-" for key, _, fmt in COLUMNS]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    ref = result["reports"][SIG]
+    lines += ["", f"N(0, I) references at the same n and d_z: Epps-Pulley {ref['epps_pulley_gaussian_ref']:.2f} "
+              f"(expected floor {ref['epps_pulley_floor']:.3f}), SW2 {ref['sliced_wasserstein_gaussian_ref']:.3f}, "
+              f"effective rank {ref['gaussian_ref_effective_rank']:.2f} of {result['d_z']}, condition number "
+              f"{ref['gaussian_ref_condition_number']:.2f}.", "",
+              "Epps-Pulley is the N-scaled sliced statistic (floor ~1.05 for truly Gaussian data, grows "
+              "linearly with n otherwise); 'RMS-rescaled' divides the samples by their overall RMS first "
+              "(shape only, not scale). 'rec. cos' = mean per-token cosine of decode(mu) vs the tokens "
+              "(standardised units).", "",
+              "Verdict (SIGReg vs KL only): " + ", ".join(f"{k}={v if isinstance(v, bool) else round(v, 4)}"
+                                                       for k, v in v.items())]
+    if notes:
+        lines += ["", notes]
+    return "\n".join(lines) + "\n"
+
+
+def write_table(result: dict, out: str | Path, command: str, title: str, notes: str = "") -> tuple[Path, Path]:
+    """Write ``<out>.md`` and ``<out>.json`` (the JSON holds the rows, verdict and full reports)."""
+    out = Path(out)
+    md, js = out.with_suffix(".md"), out.with_suffix(".json")
+    atomic_write_bytes(md, markdown(result, command, title, notes).encode())
+    atomic_write_json(js, {"command": command, **result})
+    return md, js
+
+
+def compare_artifacts(sig_dir, kl_dir, split: str = "eval", seed: int = 0) -> dict:
+    """Three-way comparison of two ``isae`` artifacts trained on the same tokens."""
+    from safetensors.torch import load_file
+
+    from leapbot_lite.isae.stages import load_isae
+
+    tok_s = load_file(str(Path(sig_dir) / "tokens.safetensors"))[split]
+    tok_k = load_file(str(Path(kl_dir) / "tokens.safetensors"))[split]
+    check(tok_s.shape == tok_k.shape and torch.equal(tok_s, tok_k), "tokens",
+          "the same JEPA tokens in both artifacts", f"{tuple(tok_s.shape)} vs {tuple(tok_k.shape)}")
+    result = three_way(tok_s, load_isae(kl_dir), load_isae(sig_dir), seed=seed)
+    result["artifacts"] = {"sigreg": str(sig_dir), "kl_only": str(kl_dir)}
+    return result
+
+
+def main(argv=None) -> int:
+    from leapbot_lite.engine.pipeline import ensure
+
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--scale", default=None)
+    p.add_argument("--out", required=True, help="output path without suffix (writes .md and .json)")
+    p.add_argument("--set", action="append", default=[], help="isae override field=value (both runs)")
+    a = p.parse_args(argv)
+    over = dict(s.split("=", 1) for s in a.set)
+    sig = ensure("isae", a.scale, overrides={"isae": over})
+    kl = ensure("isae", a.scale, overrides={"isae": {**over, "lambda_iso": 0.0}})
+    result = compare_artifacts(sig, kl)
+    command = "python -m leapbot_lite.isae.compare " + " ".join(argv if argv is not None else sys.argv[1:])
+    md, js = write_table(result, a.out, command, f"ISAE isotropy, scale={a.scale or 'env'}")
+    print(json.dumps({"md": str(md), "json": str(js), "verdict": result["verdict"]}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,286 @@
+"""Pipeline stage ``isae`` (paper Stage II, "Generative Alignment via ISAE").
+
+``build(ctx)`` encodes the demonstration frames of *both* camera views with the frozen,
+LoRA-merged JEPA (``ctx.deps["jepa-lora"]``, contract ``load_feature_extractor``), caches the
+tokens in ``out_dir/tokens.safetensors`` (train / eval clips; resumable), fits the token
+standardisation, and trains one shared-weight :class:`~leapbot_lite.isae.model.ISAE` on the
+engine's Trainer. Outputs: ``model.safetensors``, ``isae_config.json``, ``metrics.jsonl``,
+``tokens.safetensors``; :func:`load_isae` reads them back.
+
+``config(scale, **overrides)`` routes each override to the model (``lambda_iso``, ``d_z``,
+``beta_max`` ...) or to the stage/optimisation fields (``steps``, ``lr`` ...), so the ablation
+``leapbot train isae --no-sigreg`` is ``config(scale, lambda_iso=0)``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from leapbot_lite.config import ConfigError, check, config_to_dict, get_scale, seed_everything
+from leapbot_lite.io import atomic_path, atomic_write_json
+from leapbot_lite.isae.model import ISAE, ISAEConfig
+
+log = logging.getLogger(__name__)
+
+VIEWS = ("third", "wrist")
+
+
+@dataclass
+class ISAEStageConfig:
+    """The ``isae`` stage: model (``ISAEConfig``), token extraction and optimisation."""
+
+    model: ISAEConfig = field(default_factory=ISAEConfig)
+    views: tuple[str, ...] = VIEWS  # every view goes through the same ISAE (no view weights)
+    clip_stride: int = 4  # frames between the starts of consecutive clips of an episode
+    max_clips: int = 256  # clips per view kept (evenly spaced over all episodes)
+    eval_fraction: float = 0.125  # last episodes held out for evaluation / the comparison
+    feature_batch: int = 16  # clips per JEPA forward pass
+    # optimisation (TrainConfig.from_config picks these)
+    steps: int = 300
+    batch_size: int = 16
+    lr: float = 1e-3
+    weight_decay: float = 0.05
+    warmup_steps: int = 20
+    grad_clip: float = 1.0
+    log_every: int = 5
+    ckpt_every: int = 100
+    eval_every: int = 100
+    seed: int = 0
+
+    def __post_init__(self):
+        if isinstance(self.model, dict):
+            self.model = ISAEConfig(**self.model)
+        self.views = tuple(self.views)
+        check(len(self.views) >= 1 and all(v in VIEWS for v in self.views), "views",
+              f"a non-empty subset of {VIEWS}", self.views)
+        for name in ("clip_stride", "max_clips", "feature_batch", "steps", "batch_size"):
+            check(int(getattr(self, name)) >= 1, name, ">= 1", getattr(self, name))
+        check(0.0 < self.eval_fraction < 1.0, "eval_fraction", "in (0, 1)", self.eval_fraction)
+
+    @classmethod
+    def preset(cls, scale: str | None = None) -> "ISAEStageConfig":
+        scale = get_scale(scale)
+        model = ISAEConfig.preset(scale)
+        if scale == "toy":
+            return cls(model=model, max_clips=96, steps=200, batch_size=16, lr=1e-3, warmup_steps=10,
+                       ckpt_every=100, eval_every=100)
+        if scale == "small":
+            return cls(model=model, max_clips=512, steps=1200, batch_size=16, lr=5e-4, warmup_steps=50,
+                       ckpt_every=300, eval_every=300, log_every=10)
+        # paper appendix "Training hyperparameters": 200k steps, batch 256, lr 1e-4, 5k warm-up
+        return cls(model=model, max_clips=10**6, steps=200_000, batch_size=256, lr=1e-4,
+                   warmup_steps=5000, ckpt_every=5000, eval_every=5000, log_every=50)
+
+
+def _coerce(value, like):
+    """``--set`` values may arrive as strings: cast them to the type of the preset's value."""
+    if not isinstance(value, str) or isinstance(like, str):
+        return value
+    if isinstance(like, bool):
+        check(value.lower() in ("true", "false", "1", "0"), "value", "a boolean", value)
+        return value.lower() in ("true", "1")
+    if isinstance(like, (tuple, list)):
+        return tuple(v for v in value.split(",") if v)
+    return type(like)(value)
+
+
+def config(scale: str, **overrides) -> ISAEStageConfig:
+    """The ``isae`` preset with overrides; model fields (e.g. ``lambda_iso=0``) go to ``model``."""
+    cfg = ISAEStageConfig.preset(scale)
+    model_names = {f.name for f in dataclasses.fields(ISAEConfig)}
+    stage_names = {f.name for f in dataclasses.fields(ISAEStageConfig)} - {"model"}
+    m_over, s_over = {}, {}
+    for key, value in overrides.items():
+        if key in model_names:
+            m_over[key] = _coerce(value, getattr(cfg.model, key))
+        elif key in stage_names:
+            s_over[key] = _coerce(value, getattr(cfg, key))
+        else:
+            raise ConfigError(f"isae.{key}: expected one of {sorted(model_names | stage_names)}, got {key!r}")
+    model = dataclasses.replace(cfg.model, **m_over)
+    return dataclasses.replace(cfg, model=model, **s_over)
+
+
+# --------------------------------------------------------------------------- tokens
+
+
+def clip_length(fx) -> int:
+    """Frames per clip the feature extractor expects (``fx.config`` field, else the grid's t')."""
+    for name in ("frames", "num_frames", "clip_frames", "clip_len", "frames_per_clip"):
+        value = getattr(getattr(fx, "config", None), name, None)
+        if isinstance(value, int) and value >= 1:
+            return value
+    tubelet = getattr(getattr(fx, "config", None), "tubelet", 1)
+    return int(fx.grid[0]) * int(tubelet if isinstance(tubelet, int) else 1)
+
+
+def clip_starts(lengths: list[int], clip: int, stride: int) -> list[tuple[int, int]]:
+    """``(episode, first frame)`` of every full clip (one clip at 0 for episodes shorter than ``clip``)."""
+    out = []
+    for e, n in enumerate(lengths):
+        starts = list(range(0, max(1, n - clip + 1), stride))
+        out += [(e, s) for s in starts]
+    return out
+
+
+def _even_subset(items: list, k: int) -> list:
+    if len(items) <= k:
+        return items
+    idx = np.linspace(0, len(items) - 1, k).round().astype(int)
+    return [items[i] for i in idx]
+
+
+@torch.no_grad()
+def extract_tokens(fx, episodes, views=VIEWS, clip_stride: int = 4, max_clips: int = 256,
+                   feature_batch: int = 16, progress: bool = True) -> torch.Tensor:
+    """JEPA tokens of demonstration clips: ``(clips * V, t' * h * w, D)`` float32.
+
+    ``episodes``: an :class:`~leapbot_lite.data.EpisodeDir` (or a list of episode dicts with
+    ``"third"`` / ``"wrist"`` uint8 ``(T, H, W, 3)``). Frames past an episode's end repeat the
+    last frame. Views are stacked as separate samples: the ISAE is shared across views.
+    """
+    from leapbot_lite.progress import progress as bar
+
+    if hasattr(episodes, "episode"):
+        def get(e):
+            return episodes.episode(e, keys=tuple(views))
+    else:
+        get = episodes.__getitem__
+    lengths = episodes.lengths() if hasattr(episodes, "lengths") else [len(e[views[0]]) for e in episodes]
+    check(len(lengths) >= 1, "episodes", "at least one episode", len(lengths))
+    clip = clip_length(fx)
+    starts = _even_subset(clip_starts(lengths, clip, clip_stride), max_clips)
+    out, cache = [], {}
+    for b0 in bar(range(0, len(starts), feature_batch), desc="isae: JEPA tokens", enable=progress):
+        chunk = starts[b0:b0 + feature_batch]
+        frames = {view: [] for view in views}
+        for e, s in chunk:
+            if e not in cache:
+                cache.clear()
+                cache[e] = get(e)
+            for view in views:
+                video = np.asarray(cache[e][view])
+                frames[view].append(video[np.clip(np.arange(s, s + clip), 0, len(video) - 1)])
+        for view in views:
+            F = torch.as_tensor(fx.encode(np.stack(frames[view])))  # (b, t', n, D)
+            check(F.dim() == 4 and F.shape[-1] == fx.dim, "fx.encode output", f"(b, t', n, D={fx.dim})",
+                  tuple(F.shape))
+            out.append(F.reshape(F.shape[0], -1, F.shape[-1]).float())
+    return torch.cat(out)
+
+
+def _split_episodes(n: int, eval_fraction: float) -> tuple[list[int], list[int]]:
+    n_eval = max(1, int(round(n * eval_fraction))) if n > 1 else 0
+    return list(range(n - n_eval)), list(range(n - n_eval, n))
+
+
+class TokenDataset:
+    """``dataset[i] -> {"tokens": (n, D)}`` over a ``(clips, n, D)`` tensor."""
+
+    def __init__(self, tokens: torch.Tensor):
+        check(tokens.dim() == 3, "tokens.shape", "(clips, n, D)", tuple(tokens.shape))
+        self.tokens = tokens
+
+    def __len__(self) -> int:
+        return len(self.tokens)
+
+    def __getitem__(self, i: int) -> dict:
+        return {"tokens": self.tokens[i]}
+
+
+class _Subset:
+    def __init__(self, base, idx):
+        self.base, self.idx = base, list(idx)
+
+    def __len__(self):
+        return len(self.idx)
+
+    def episode(self, i, keys=None):
+        return self.base.episode(self.idx[i], keys=keys)
+
+    def lengths(self):
+        full = self.base.lengths()
+        return [full[i] for i in self.idx]
+
+
+def load_or_extract_tokens(ctx_out: Path, fx, demos, c: ISAEStageConfig, progress: bool = True) -> dict:
+    """``{"train": (clips, n, D), "eval": ...}``, cached atomically in ``tokens.safetensors``."""
+    from safetensors.torch import load_file, save_file
+
+    path = Path(ctx_out) / "tokens.safetensors"
+    if path.exists():
+        return load_file(str(path))
+    train_idx, eval_idx = _split_episodes(len(demos), c.eval_fraction)
+    n_eval_clips = max(8, int(c.max_clips * c.eval_fraction))
+    tokens = {
+        "train": extract_tokens(fx, _Subset(demos, train_idx), c.views, c.clip_stride, c.max_clips,
+                                c.feature_batch, progress),
+        "eval": extract_tokens(fx, _Subset(demos, eval_idx or train_idx[-1:]), c.views, c.clip_stride,
+                               n_eval_clips, c.feature_batch, progress),
+    }
+    with atomic_path(path) as tmp:
+        save_file({k: v.contiguous() for k, v in tokens.items()}, str(tmp))
+    return tokens
+
+
+def train_isae(model_cfg: ISAEConfig, c: ISAEStageConfig, tokens: dict, out_dir, steps: int | None = None,
+               resume: bool = True, progress: bool = True) -> tuple[ISAE, dict]:
+    """Fit the standardisation on the train tokens and train on the engine's Trainer."""
+    from leapbot_lite.engine.trainer import TrainConfig, Trainer
+
+    seed_everything(c.seed)
+    model = ISAE(model_cfg)
+    model.fit_token_stats(tokens["train"])
+    out_dir = Path(out_dir)
+    atomic_write_json(out_dir / "isae_config.json", config_to_dict(model_cfg))
+    tc = TrainConfig.from_config({k: v for k, v in config_to_dict(c).items() if k != "model"}, steps=steps)
+    result = Trainer(model, TokenDataset(tokens["train"]), tc, out_dir, eval_dataset=TokenDataset(tokens["eval"]),
+                     config_record={"isae": config_to_dict(model_cfg), "stage": config_to_dict(c)}
+                     ).fit(resume=resume, progress=progress)
+    model.eval()
+    summary = result.summary()
+    summary["reconstruction"] = model.reconstruction_cosine(tokens["eval"])
+    return model, summary
+
+
+def build(ctx) -> dict:
+    """Stage ``isae``: JEPA tokens of the demos (both views) -> trained ISAE in ``ctx.out_dir``."""
+    from leapbot_lite.data import EpisodeDir
+    from leapbot_lite.isae.isotropy import isotropy_report, summary as iso_summary
+    from leapbot_lite.jepa import load_feature_extractor
+
+    c: ISAEStageConfig = ctx.config
+    fx = load_feature_extractor(ctx.deps["jepa-lora"])
+    demos = EpisodeDir(ctx.deps["demos"])
+    tokens = load_or_extract_tokens(ctx.out_dir, fx, demos, c, ctx.progress)
+    model_cfg = c.model
+    if model_cfg.d != fx.dim:
+        log.info("isae: token width d=%d taken from the feature extractor (preset %d)", fx.dim, model_cfg.d)
+        model_cfg = dataclasses.replace(model_cfg, d=int(fx.dim))
+    model, summary = train_isae(model_cfg, c, tokens, ctx.out_dir, ctx.steps, ctx.resume, ctx.progress)
+    with torch.no_grad():
+        mu = model.encode(tokens["eval"])[0].reshape(-1, model_cfg.d_z)
+    summary["isotropy_eval"] = iso_summary(isotropy_report(mu))
+    summary["tokens"] = {k: list(v.shape) for k, v in tokens.items()}
+    summary["grid"] = list(fx.grid)
+    return summary
+
+
+def load_isae(artifact_dir) -> ISAE:
+    """The trained ISAE of an ``isae`` artifact directory (eval mode, weights verified)."""
+    from leapbot_lite.engine.checkpoint import load_model_weights
+
+    artifact_dir = Path(artifact_dir)
+    cfg_path = artifact_dir / "isae_config.json"
+    if not cfg_path.exists():
+        raise ConfigError(f"{cfg_path}: expected an isae artifact (isae_config.json), file missing")
+    model = ISAE(ISAEConfig(**json.loads(cfg_path.read_text())))
+    load_model_weights(model, artifact_dir / "model.safetensors")
+    return model.eval()
