@@ -101,7 +101,9 @@ def build_overrides(args: argparse.Namespace, scale: str) -> dict[str, dict]:
     def put(target: str, field: str, value: Any, source: str) -> None:
         check(target in reachable, source, f"an option for {stage} or its prerequisites "
               f"{sorted(reachable - {stage})}", f"{target}.{field}")
-        raw.setdefault(target, {})[field] = value
+        fields = raw.setdefault(target, {})
+        check(field not in fields, f"{target}.{field}", "given once", f"again by {source}")
+        fields[field] = value
 
     for item in args.sets:
         check("=" in item, "--set", "FIELD=VALUE", item)
