@@ -54,6 +54,8 @@ from leapbot_lite.progress import progress as progress_bar
 log = logging.getLogger(__name__)
 
 PRECISIONS = ("auto", "fp32", "bf16")
+# Called as listener(out_dir, record) for every logged step on rank 0 (see live_plot.py).
+LOG_LISTENERS: list[Callable[[Path, dict], None]] = []
 # TrainConfig fields that may change between a run and its resume without changing the result.
 RESUME_IGNORED = ("ckpt_every", "keep_last", "eval_every", "eval_batch_size", "log_every", "device")
 
@@ -227,12 +229,14 @@ class Trainer:
     ``out_dir/config.json`` and the final ``out_dir/model.safetensors`` (+ ``ema.safetensors``).
     ``train_dataset[i]`` items are combined by ``collate_fn`` (default: torch's
     ``default_collate``); ``config_record`` (the model/stage config as a dict) is stored with
-    every checkpoint and compared on resume.
+    every checkpoint and compared on resume; ``on_log(out_dir, record)`` is called for every
+    logged step on rank 0 (as are the global ``LOG_LISTENERS``, used by ``live_plot``).
     """
 
     def __init__(self, model: nn.Module, train_dataset, cfg: TrainConfig, out_dir,
                  eval_dataset=None, collate_fn: Callable | None = None,
-                 config_record: dict | None = None):
+                 config_record: dict | None = None,
+                 on_log: Callable[[Path, dict], None] | None = None):
         check(isinstance(cfg, TrainConfig), "cfg", "a TrainConfig", type(cfg).__name__)
         check(callable(getattr(model, "loss", None)), "model", "an nn.Module with .loss(batch)",
               type(model).__name__)
@@ -246,6 +250,7 @@ class Trainer:
         self.config_record = config_to_dict(config_record or {})
         self.ckpt_dir = self.out_dir / "checkpoints"
         self.metrics_path = self.out_dir / "metrics.jsonl"
+        self.on_log = on_log
 
     # ------------------------------------------------------------------ records
 
@@ -434,6 +439,8 @@ class Trainer:
                     if info.is_main:
                         with open(self.metrics_path, "a") as f:
                             f.write(json.dumps(rec) + "\n")
+                        for listener in ([self.on_log] if self.on_log else []) + LOG_LISTENERS:
+                            listener(self.out_dir, rec)
                     bar.set_postfix(loss=f"{last_loss:.4g}", lr=f"{lr:.2e}")
                 bar.update(1)
                 if is_last or (cfg.ckpt_every and done % cfg.ckpt_every == 0):
