@@ -1,0 +1,357 @@
+"""Play an episode in viser: the robot, the two camera frustums, the predicted tool path.
+
+:class:`EpisodePlayer` draws one episode into a server's scene and applies frame ``t``
+(``apply_frame``): body poses from ``qpos[t]``, the camera frustums at the model's ``third`` and
+``wrist`` cameras showing the logged images, the TCP marker, and the predicted action chunk in
+force at ``t`` as the tool path it implies (executed part green, the rest orange: receding
+horizon). It has no GUI, so the recorder (``record.py``) uses it as is.
+
+:class:`EpisodeViewer` adds a server and the GUI: timeline slider, play/pause, speed, loop, an
+episode picker for a dataset directory, the instruction and outcome, and the camera images.
+
+Scene tree: ``/world/<body>/<geom>`` (robot and props), ``/cameras/{third,wrist}``,
+``/overlay/tcp``, ``/overlay/tcp_path``, ``/overlay/plan/d<step>/{executed,planned}``, ``/info``.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+
+import numpy as np
+
+from leapbot_lite.viewer.episodes import (EpisodeSource, active_plan, check_episode,
+                                          episode_image_size, normalize_plan, world_model)
+from leapbot_lite.viewer.scene import MujocoScene, set_pose
+
+log = logging.getLogger(__name__)
+
+VIEWS = ("third", "wrist")
+EXECUTED_RGB, PLANNED_RGB, TCP_RGB = (40, 180, 60), (245, 140, 20), (120, 120, 130)
+SPEEDS = ("0.25x", "0.5x", "1x", "2x", "4x")
+
+
+def _remember_missing_image_codecs() -> None:
+    """viser encodes images with OpenCV if ``import cv2`` works, else with imageio, whose
+    Pillow plugin tries ``import pillow_heif``; when absent, both imports are retried for every
+    image, a scan of ``sys.path`` costing ~1 ms. Record each miss once (``sys.modules[name] =
+    None`` makes later imports fail at once, as they would anyway)."""
+    import importlib.util
+    import sys
+
+    for name in ("cv2", "pillow_heif"):
+        if name not in sys.modules and importlib.util.find_spec(name) is None:
+            sys.modules[name] = None
+
+
+_remember_missing_image_codecs()
+
+
+class EpisodePlayer:
+    """One episode in ``server``'s scene; ``apply_frame(t)`` shows step ``t``."""
+
+    def __init__(self, server, model, jpeg_quality: int = 80, frustum_scale: float = 0.08):
+        self.server, self.model = server, model
+        self.scene = MujocoScene(server, model)
+        self.jpeg_quality, self.frustum_scale = jpeg_quality, frustum_scale
+        self.cameras = {v: self.scene.camera_id(v) for v in VIEWS}
+        self.ep: dict | None = None
+        self.T, self.step = 0, -1
+        self.plan: list = []
+        self._nodes: list = []  # per-episode nodes (removed on the next load)
+        self._frustums: dict = {}
+        self._plan_nodes: list = []
+        self._active = -1
+        self.show_plan = True
+        self._set_initial_camera()
+
+    def _set_initial_camera(self) -> None:
+        """Start where the model's ``overview`` camera looks from, else from ``model.stat``."""
+        center, extent = self.scene.view_bounds()
+        cam = self.server.initial_camera
+        ov = self.scene.camera_id("overview")
+        if ov >= 0:
+            self.scene.set_qpos(self.model.qpos0)
+            pos, _ = self.scene.camera_pose(ov)
+            forward = self.scene.data.cam_xmat[ov].reshape(3, 3)[:, 2] * -1.0
+            cam.position = tuple(pos)
+            cam.look_at = tuple(pos + forward * float(np.linalg.norm(center - pos)))
+        else:
+            cam.position = tuple(center + extent * np.array([0.9, 1.2, 0.8]))
+            cam.look_at = tuple(center)
+
+    # ------------------------------------------------------------------ loading
+    def load(self, ep: dict, predicted_tcp=None, signature: str | None = None,
+             where: str = "<episode>") -> None:
+        """Show episode ``ep`` (checked against the model / ``signature``) at step 0."""
+        self.T = check_episode(ep, self.model, signature, where)
+        self.plan = normalize_plan(predicted_tcp, self.T, ep.get("agent_info"))
+        for h in self._nodes:
+            h.remove()
+        self._nodes, self._frustums, self._plan_nodes = [], {}, []
+        self.ep, self.step, self._active = ep, -1, -1
+        s = self.server.scene
+        with self.server.atomic():
+            if ep.get("tcp") is not None:
+                tcp = np.asarray(ep["tcp"], np.float64)
+                if len(tcp) > 1:
+                    seg = np.stack([tcp[:-1], tcp[1:]], axis=1)
+                    self._nodes.append(s.add_line_segments("/overlay/tcp_path", seg, TCP_RGB,
+                                                           thickness=0.003))
+                self._tcp = s.add_icosphere("/overlay/tcp", radius=0.012, color=(230, 40, 200),
+                                            position=tcp[0])
+                self._nodes.append(self._tcp)
+            for k, (step, pos, R) in enumerate(self.plan):
+                self._plan_nodes.append(self._add_plan(step, pos, R))
+            self._nodes += self._plan_nodes
+            for view, cam in self.cameras.items():
+                img = ep.get(view)
+                if cam < 0 or img is None:
+                    continue
+                h, w = np.asarray(img).shape[1:3]
+                self._frustums[view] = s.add_camera_frustum(
+                    f"/cameras/{view}", fov=self.scene.camera_fovy(cam), aspect=w / h,
+                    scale=self.frustum_scale, image=np.asarray(img[0]), format="jpeg",
+                    jpeg_quality=self.jpeg_quality, color=(30, 30, 30), thickness=0.003)
+            self._nodes += list(self._frustums.values())
+            self._nodes.append(s.add_label("/info", info_text(ep.get("meta") or {}),
+                                           position=self._label_position()))
+        self.apply_frame(0)
+
+    def _add_plan(self, step: int, pos: np.ndarray, R: int):
+        s = self.server.scene
+        root = s.add_frame(f"/overlay/plan/d{step:04d}", show_axes=False, visible=False)
+        if R >= 2:
+            seg = np.stack([pos[:R - 1], pos[1:R]], axis=1)
+            s.add_line_segments(f"/overlay/plan/d{step:04d}/executed", seg, EXECUTED_RGB,
+                                thickness=0.006)
+        rest = pos[max(R - 1, 0):]
+        if len(rest) >= 2:
+            seg = np.stack([rest[:-1], rest[1:]], axis=1)
+            s.add_line_segments(f"/overlay/plan/d{step:04d}/planned", seg, PLANNED_RGB,
+                                thickness=0.004)
+        colors = np.array([EXECUTED_RGB if i < R else PLANNED_RGB for i in range(len(pos))],
+                          np.uint8)
+        s.add_point_cloud(f"/overlay/plan/d{step:04d}/points", pos.astype(np.float32), colors,
+                          point_size=0.012)
+        return root
+
+    def _label_position(self) -> tuple:
+        center, extent = self.scene.view_bounds()
+        return tuple(center + np.array([0.0, 0.0, 0.6 * extent]))
+
+    # ------------------------------------------------------------------ frames
+    def apply_frame(self, t: int) -> None:
+        """Show step ``t``: poses, frustums and images, TCP marker, the plan in force."""
+        assert self.ep is not None, "load() an episode first"
+        t = int(np.clip(t, 0, self.T - 1))
+        ep = self.ep
+        with self.server.atomic():
+            self.scene.set_qpos(ep["qpos"][t])
+            for view, h in self._frustums.items():
+                pos, wxyz = self.scene.camera_pose(self.cameras[view])
+                if not (np.allclose(pos, h.position, rtol=0, atol=1e-7)
+                        and np.allclose(wxyz, h.wxyz, rtol=0, atol=1e-7)):
+                    set_pose(h, pos, wxyz)  # (the third camera never moves)
+                h.image = np.asarray(ep[view][t])
+            if ep.get("tcp") is not None:
+                self._tcp.position = np.asarray(ep["tcp"][t], np.float64)
+            k = active_plan([p[0] for p in self.plan], t) if self.show_plan else -1
+            if k != self._active:
+                if self._active >= 0:
+                    self._plan_nodes[self._active].visible = False
+                if k >= 0:
+                    self._plan_nodes[k].visible = True
+                self._active = k
+        self.step = t
+
+    def set_show_plan(self, show: bool) -> None:
+        self.show_plan = bool(show)
+        if self.ep is not None:
+            self.apply_frame(max(self.step, 0))
+
+
+def info_text(meta: dict) -> str:
+    """One-line instruction and outcome of an episode."""
+    if meta.get("success"):
+        outcome = "success"
+    else:
+        outcome = f"failure ({meta.get('failure_reason') or 'unknown'})"
+    return f"\"{meta.get('instruction', '')}\" - {outcome}"
+
+
+def info_markdown(meta: dict, T: int) -> str:
+    pert = meta.get("perturbation") or {}
+    pert_s = ", ".join(f"{k}={v}" for k, v in pert.items()) or "none"
+    return (f"**Instruction:** {meta.get('instruction', '')}  \n"
+            f"**Outcome:** {info_text(meta).split(' - ')[-1]}  \n"
+            f"seed {meta.get('seed', '?')} · {T} steps · {meta.get('control_hz', '?')} Hz · "
+            f"perturbation: {pert_s}")
+
+
+class EpisodeViewer:
+    """A viser server playing episodes of a dataset directory, an episode file or dict.
+
+    ``EpisodeViewer(path).serve()`` blocks (Ctrl-C stops); ``start()`` returns at once (tests,
+    notebooks). ``model``/``signature`` default to the world of ``leapbot_lite.sim``.
+    ``predicted_tcp``: the contract's list of ``(step, (H, 3), R)`` for a single episode, or a
+    dict ``{episode index: list}``. Binds ``127.0.0.1`` unless told otherwise; ``port=0`` picks
+    a free port (``viewer.port``, ``viewer.url``).
+    """
+
+    def __init__(self, path, host: str = "127.0.0.1", port: int = 0, *, model=None,
+                 signature: str | None = None, predicted_tcp=None, episode: int = 0):
+        import viser
+
+        self.source = EpisodeSource(path)
+        if model is None:
+            model, signature = world_model(image_size=episode_image_size(self.source.load(episode)))
+        self.model, self.signature = model, signature
+        self._plans = predicted_tcp if isinstance(predicted_tcp, dict) else {0: predicted_tcp}
+        self.server = viser.ViserServer(host=host, port=port, label="leapbot viewer",
+                                        verbose=False)
+        self.server.scene.set_up_direction("+z")
+        self.player = EpisodePlayer(self.server, model)
+        self._lock = threading.RLock()
+        self._playing = threading.Event()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.episode = -1
+        self._build_gui()
+        self.select_episode(episode)
+
+    @property
+    def port(self) -> int:
+        return self.server.get_port()
+
+    @property
+    def url(self) -> str:
+        host = self.server.get_host()
+        host = "127.0.0.1" if host in ("0.0.0.0", "") else host
+        return f"http://{host}:{self.port}"
+
+    # ------------------------------------------------------------------ GUI
+    def _build_gui(self) -> None:
+        import viser
+
+        gui = self.server.gui
+        with gui.add_folder("Episode"):
+            self.picker = gui.add_dropdown("episode", self.source.labels,
+                                           initial_value=self.source.labels[0])
+            self.info = gui.add_markdown("")
+        with gui.add_folder("Playback"):
+            self.slider = gui.add_slider("step", min=0, max=1, step=1, initial_value=0)
+            self.play_button = gui.add_button("Play", icon=viser.Icon.PLAYER_PLAY)
+            self.speed = gui.add_dropdown("speed", SPEEDS, initial_value="1x")
+            self.loop = gui.add_checkbox("loop", initial_value=True)
+            self.plan_box = gui.add_checkbox("predicted tool path", initial_value=True)
+        blank = np.zeros((8, 8, 3), np.uint8)
+        with gui.add_folder("Cameras"):
+            self.images = {v: gui.add_image(blank, label=v, format="jpeg") for v in VIEWS}
+
+        @self.picker.on_update
+        def _(_event) -> None:
+            self.select_episode(self.source.labels.index(self.picker.value))
+
+        @self.slider.on_update
+        def _(_event) -> None:
+            if int(self.slider.value) != self.player.step:
+                self.set_step(int(self.slider.value))
+
+        @self.play_button.on_click
+        def _(_event) -> None:
+            self.pause() if self._playing.is_set() else self.play()
+
+        @self.plan_box.on_update
+        def _(_event) -> None:
+            with self._lock:
+                self.player.set_show_plan(self.plan_box.value)
+
+    # ------------------------------------------------------------------ control
+    def select_episode(self, i: int) -> None:
+        """Load episode ``i`` of the source (clear error for a bad file or another model)."""
+        ep = self.source.load(i)
+        with self._lock:
+            self.player.load(ep, self._plans.get(i), self.signature, self.source.file(i))
+            self.episode = i
+            if self.picker.value != self.source.labels[i]:
+                self.picker.value = self.source.labels[i]
+            self.slider.max = max(self.player.T - 1, 1)
+            self.slider.value = 0
+            self.info.content = info_markdown(ep.get("meta") or {}, self.player.T)
+            self._update_gui_images(0)
+
+    def set_step(self, t: int) -> None:
+        """Show step ``t`` (clipped) and move the timeline there."""
+        with self._lock:
+            self.player.apply_frame(t)
+            self._update_gui_images(self.player.step)
+            if int(self.slider.value) != self.player.step:
+                self.slider.value = self.player.step
+
+    def _update_gui_images(self, t: int) -> None:
+        for view, h in self.images.items():
+            img = self.player.ep.get(view)
+            if img is not None:
+                h.image = np.asarray(img[t])
+
+    def play(self) -> None:
+        self._playing.set()
+        self.play_button.label, self.play_button.icon = "Pause", "player-pause"
+
+    def pause(self) -> None:
+        self._playing.clear()
+        self.play_button.label, self.play_button.icon = "Play", "player-play"
+
+    @property
+    def playing(self) -> bool:
+        return self._playing.is_set()
+
+    def _loop(self) -> None:
+        while not self._stop.is_set():
+            hz = float((self.player.ep.get("meta") or {}).get("control_hz", 10) or 10)
+            dt = 1.0 / (hz * float(self.speed.value.rstrip("x")))
+            if not self._playing.wait(timeout=0.2):
+                continue
+            t0 = time.perf_counter()
+            nxt = self.player.step + 1
+            if nxt >= self.player.T:
+                if not self.loop.value:
+                    self.pause()
+                    continue
+                nxt = 0
+            self.set_step(nxt)
+            self._stop.wait(max(0.0, dt - (time.perf_counter() - t0)))
+
+    def start(self) -> "EpisodeViewer":
+        """Start the playback thread and return (the server already listens)."""
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._loop, name="leapbot-viewer", daemon=True)
+            self._thread.start()
+        return self
+
+    def serve(self) -> None:
+        """Serve until Ctrl-C."""
+        self.start()
+        try:
+            while not self._stop.wait(3600):
+                pass
+        except KeyboardInterrupt:
+            pass
+        finally:
+            self.stop()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._playing.clear()
+        if self._thread is not None:
+            self._thread.join(timeout=5)
+            self._thread = None
+        self.server.stop()
+
+    def __enter__(self) -> "EpisodeViewer":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()

@@ -1,0 +1,139 @@
+"""MuJoCo -> viser scene: geom types, colours, one node per body, poses from qpos."""
+
+import mujoco
+import numpy as np
+import pytest
+import viser
+
+from leapbot_lite.config import ConfigError
+from leapbot_lite.viewer import scene as scene_mod
+from leapbot_lite.viewer.fixtures import synthetic_episode, toy_arm_model
+from leapbot_lite.viewer.scene import MujocoScene, capsule_mesh, geom_rgba, node_name, set_pose
+
+
+@pytest.fixture()
+def server():
+    s = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    yield s
+    s.stop()
+
+
+def test_every_geom_type_becomes_its_viser_primitive(server):
+    m = toy_arm_model()
+    sc = MujocoScene(server, m)
+    get = server.scene.get_handle_by_name
+    expected = {"floor": "BoxHandle", "table": "BoxHandle", "base_cyl": "CylinderHandle",
+                "link1_cap": "MeshHandle", "link3_ell": "IcosphereHandle",
+                "tip": "IcosphereHandle", "tip_mesh": "MeshHandle", "cube_geom": "BoxHandle"}
+    for geom, kind in expected.items():
+        body = m.body(m.geom(geom).bodyid[0]).name
+        h = get(f"/world/{body}/{geom}")
+        assert h is not None, geom
+        assert type(h).__name__ == kind, (geom, type(h).__name__)
+    assert get("/world/world/collision_only") is None  # group 3 (collision) is not drawn
+    assert sc.skipped_geoms == []
+    # one node per body, geoms are children at their static local pose
+    assert [get(f"/world/{m.body(b).name}") is not None for b in range(m.nbody)] == [True] * 6
+    ell = get("/world/link3/link3_ell")
+    np.testing.assert_allclose(ell.position, m.geom("link3_ell").pos)
+    np.testing.assert_allclose(np.asarray(ell.scale), m.geom("link3_ell").size)
+    box = get("/world/cube/cube_geom")
+    np.testing.assert_allclose(box.dimensions, 2 * m.geom("cube_geom").size)
+    cyl = get("/world/base/base_cyl")
+    assert cyl.height == pytest.approx(2 * m.geom("base_cyl").size[1])
+
+
+def test_colours_come_from_geom_rgba_or_material(server):
+    m = toy_arm_model()
+    MujocoScene(server, m)
+    get = server.scene.get_handle_by_name
+    np.testing.assert_array_equal(get("/world/link1/link1_cap").color, (51, 115, 204))
+    table = m.geom("table").id
+    np.testing.assert_allclose(geom_rgba(m, table), [0.55, 0.4, 0.25, 1.0], atol=1e-6)
+    np.testing.assert_array_equal(get("/world/world/table").color, (140, 102, 64))
+
+
+def test_capsule_mesh_extent_matches_mujoco_size():
+    v, f = capsule_mesh(0.04, 0.15)
+    np.testing.assert_allclose(v.max(0) - v.min(0), [0.08, 0.08, 0.38], atol=2e-3)
+    assert f.shape[1] == 3 and f.max() < len(v)
+
+
+def test_qpos_poses_match_forward_kinematics_and_only_moved_bodies_are_sent(server):
+    m = toy_arm_model()
+    sc = MujocoScene(server, m)
+    ep = synthetic_episode(m, steps=10)
+    d = mujoco.MjData(m)
+    for t in (3, 7):
+        sc.set_qpos(ep["qpos"][t])
+        d.qpos[:] = ep["qpos"][t]
+        mujoco.mj_kinematics(m, d)
+        for b in range(m.nbody):
+            h = sc.body_nodes[b]
+            np.testing.assert_allclose(h.position, d.xpos[b], atol=1e-6)
+            np.testing.assert_allclose(h.wxyz, d.xquat[b], atol=1e-6)
+    assert set(sc.moving) == {m.body(n).id for n in ("link1", "link2", "link3", "cube")}
+    assert sc.set_qpos(ep["qpos"][7]) == 0          # nothing moved
+    q = ep["qpos"][7].copy()
+    q[m.jnt_qposadr[m.joint("j3").id]] += 0.3      # only the last link moves
+    assert sc.set_qpos(q) == 1
+    with pytest.raises(ConfigError, match="qpos"):
+        sc.set_qpos(np.zeros(m.nq + 1))
+
+
+def test_body_poses_directly(server):
+    m = toy_arm_model()
+    sc = MujocoScene(server, m)
+    xpos = np.zeros((m.nbody, 3))
+    xpos[:, 2] = np.arange(m.nbody)
+    xquat = np.tile([1.0, 0, 0, 0], (m.nbody, 1))
+    assert sc.set_body_poses(xpos, xquat) == len(sc.moving)
+    np.testing.assert_allclose(sc.body_nodes[m.body("cube").id].position, [0, 0, 5])
+    with pytest.raises(ConfigError, match="xquat"):
+        sc.set_body_poses(xpos, xquat[:, :3])
+
+
+def test_camera_pose_is_in_viser_camera_convention(server):
+    m = toy_arm_model()
+    sc = MujocoScene(server, m)
+    sc.set_qpos(m.qpos0)
+    cam = sc.camera_id("wrist")
+    assert cam == m.camera("wrist").id and sc.camera_id("nonexistent") == -1
+    pos, wxyz = sc.camera_pose(cam)
+    R = np.zeros(9)
+    mujoco.mju_quat2Mat(R, wxyz)
+    R = R.reshape(3, 3)
+    mj = sc.data.cam_xmat[cam].reshape(3, 3)
+    np.testing.assert_allclose(R[:, 2], -mj[:, 2], atol=1e-9)   # viewing direction
+    np.testing.assert_allclose(R[:, 1], -mj[:, 1], atol=1e-9)   # image y down
+    np.testing.assert_allclose(pos, sc.data.cam_xpos[cam])
+    assert sc.camera_fovy(cam) == pytest.approx(np.deg2rad(60))
+
+
+def test_names_with_slashes_stay_one_node():
+    assert node_name("arm/shoulder link") == "arm.shoulder_link"
+
+
+def test_fast_pose_path_matches_public_setters(server):
+    assert scene_mod.FAST_POSES, "viser internals changed: the fast pose path is off"
+    a = server.scene.add_frame("/a", show_axes=False)
+    b = server.scene.add_frame("/b", show_axes=False)
+    rec = server.get_scene_serializer()
+    pos, quat = np.array([0.1, 0.2, 0.3]), np.array([0.5, 0.5, 0.5, 0.5])
+    set_pose(a, pos, quat, fast=True)
+    set_pose(b, pos, quat, fast=False)
+    np.testing.assert_allclose(a.position, b.position)
+    np.testing.assert_allclose(a.wxyz, b.wxyz)
+    import msgspec
+    import zstandard
+
+    raw = rec.serialize()
+    inner = zstandard.ZstdDecompressor().decompress(
+        raw[8:], max_output_size=int.from_bytes(raw[:8], "little"))
+    n = int.from_bytes(inner[:8], "little")
+    msgs = [m for _, m in msgspec.msgpack.decode(inner[8:8 + n])["messages"]
+            if m.get("name") in ("/a", "/b")
+            and m["type"] in ("SetPositionMessage", "SetOrientationMessage")]
+    by_node = {name: sorted((m["type"], tuple(m.get("position", m.get("wxyz", ()))))
+                            for m in msgs if m["name"] == name) for name in ("/a", "/b")}
+    assert by_node["/a"] == by_node["/b"] and len(by_node["/a"]) == 2
