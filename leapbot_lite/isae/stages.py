@@ -33,10 +33,10 @@ VIEWS = ("third", "wrist")
 
 
 @dataclass
-class ISAEStageConfig:
-    """The ``isae`` stage: model (``ISAEConfig``), token extraction and optimisation."""
+class ISAEStageConfig(ISAEConfig):
+    """The ``isae`` stage: every :class:`ISAEConfig` field (flat, so ``--set lambda_iso=0`` and
+    ``--no-sigreg`` reach the model) plus token extraction and optimisation fields."""
 
-    model: ISAEConfig = field(default_factory=ISAEConfig)
     views: tuple[str, ...] = VIEWS  # every view goes through the same ISAE (no view weights)
     clip_stride: int = 4  # frames between the starts of consecutive clips of an episode
     max_clips: int = 256  # clips per view kept (evenly spaced over all episodes)
@@ -55,8 +55,7 @@ class ISAEStageConfig:
     seed: int = 0
 
     def __post_init__(self):
-        if isinstance(self.model, dict):
-            self.model = ISAEConfig(**self.model)
+        super().__post_init__()
         self.views = tuple(self.views)
         check(len(self.views) >= 1 and all(v in VIEWS for v in self.views), "views",
               f"a non-empty subset of {VIEWS}", self.views)
@@ -65,47 +64,32 @@ class ISAEStageConfig:
         check(0.0 < self.eval_fraction < 1.0, "eval_fraction", "in (0, 1)", self.eval_fraction)
 
     @classmethod
-    def preset(cls, scale: str | None = None) -> "ISAEStageConfig":
+    def preset(cls, scale: str | None = None, **overrides) -> "ISAEStageConfig":
         scale = get_scale(scale)
-        model = ISAEConfig.preset(scale)
-        if scale == "toy":
-            return cls(model=model, max_clips=96, steps=200, batch_size=16, lr=1e-3, warmup_steps=10,
-                       ckpt_every=100, eval_every=100)
-        if scale == "small":
-            return cls(model=model, max_clips=512, steps=1200, batch_size=16, lr=5e-4, warmup_steps=50,
-                       ckpt_every=300, eval_every=300, log_every=10)
-        # paper appendix "Training hyperparameters": 200k steps, batch 256, lr 1e-4, 5k warm-up
-        return cls(model=model, max_clips=10**6, steps=200_000, batch_size=256, lr=1e-4,
-                   warmup_steps=5000, ckpt_every=5000, eval_every=5000, log_every=50)
+        train = {
+            "toy": dict(max_clips=96, steps=200, batch_size=16, lr=1e-3, warmup_steps=10, ckpt_every=100,
+                        eval_every=100),
+            "small": dict(max_clips=512, steps=1200, batch_size=16, lr=5e-4, warmup_steps=50, ckpt_every=300,
+                          eval_every=300, log_every=10),
+            # paper appendix "Training hyperparameters": 200k steps, batch 256, lr 1e-4, 5k warm-up
+            "paper": dict(max_clips=10**6, steps=200_000, batch_size=256, lr=1e-4, warmup_steps=5000,
+                          ckpt_every=5000, eval_every=5000, log_every=50),
+        }[scale]
+        return super().preset(scale, **{**train, **overrides})
 
-
-def _coerce(value, like):
-    """``--set`` values may arrive as strings: cast them to the type of the preset's value."""
-    if not isinstance(value, str) or isinstance(like, str):
-        return value
-    if isinstance(like, bool):
-        check(value.lower() in ("true", "false", "1", "0"), "value", "a boolean", value)
-        return value.lower() in ("true", "1")
-    if isinstance(like, (tuple, list)):
-        return tuple(v for v in value.split(",") if v)
-    return type(like)(value)
+    def model_config(self, **overrides) -> ISAEConfig:
+        """The :class:`ISAEConfig` part (what ``isae_config.json`` stores)."""
+        names = [f.name for f in dataclasses.fields(ISAEConfig)]
+        return ISAEConfig(**{**{n: getattr(self, n) for n in names}, **overrides})
 
 
 def config(scale: str, **overrides) -> ISAEStageConfig:
-    """The ``isae`` preset with overrides; model fields (e.g. ``lambda_iso=0``) go to ``model``."""
-    cfg = ISAEStageConfig.preset(scale)
-    model_names = {f.name for f in dataclasses.fields(ISAEConfig)}
-    stage_names = {f.name for f in dataclasses.fields(ISAEStageConfig)} - {"model"}
-    m_over, s_over = {}, {}
-    for key, value in overrides.items():
-        if key in model_names:
-            m_over[key] = _coerce(value, getattr(cfg.model, key))
-        elif key in stage_names:
-            s_over[key] = _coerce(value, getattr(cfg, key))
-        else:
-            raise ConfigError(f"isae.{key}: expected one of {sorted(model_names | stage_names)}, got {key!r}")
-    model = dataclasses.replace(cfg.model, **m_over)
-    return dataclasses.replace(cfg, model=model, **s_over)
+    """The ``isae`` preset for ``scale`` with field overrides (``lambda_iso=0`` = no SIGReg)."""
+    names = {f.name for f in dataclasses.fields(ISAEStageConfig)}
+    for key in overrides:
+        if key not in names:
+            raise ConfigError(f"isae.{key}: expected one of {sorted(names)}, got {key!r}")
+    return ISAEStageConfig.preset(scale, **overrides)
 
 
 # --------------------------------------------------------------------------- tokens
@@ -240,7 +224,7 @@ def train_isae(model_cfg: ISAEConfig, c: ISAEStageConfig, tokens: dict, out_dir,
     model.fit_token_stats(tokens["train"])
     out_dir = Path(out_dir)
     atomic_write_json(out_dir / "isae_config.json", config_to_dict(model_cfg))
-    tc = TrainConfig.from_config({k: v for k, v in config_to_dict(c).items() if k != "model"}, steps=steps)
+    tc = TrainConfig.from_config(c, steps=steps)
     result = Trainer(model, TokenDataset(tokens["train"]), tc, out_dir, eval_dataset=TokenDataset(tokens["eval"]),
                      config_record={"isae": config_to_dict(model_cfg), "stage": config_to_dict(c)}
                      ).fit(resume=resume, progress=progress)
@@ -260,10 +244,9 @@ def build(ctx) -> dict:
     fx = load_feature_extractor(ctx.deps["jepa-lora"])
     demos = EpisodeDir(ctx.deps["demos"])
     tokens = load_or_extract_tokens(ctx.out_dir, fx, demos, c, ctx.progress)
-    model_cfg = c.model
-    if model_cfg.d != fx.dim:
-        log.info("isae: token width d=%d taken from the feature extractor (preset %d)", fx.dim, model_cfg.d)
-        model_cfg = dataclasses.replace(model_cfg, d=int(fx.dim))
+    if c.d != fx.dim:
+        log.info("isae: token width d=%d taken from the feature extractor (preset %d)", fx.dim, c.d)
+    model_cfg = c.model_config(d=int(fx.dim))
     model, summary = train_isae(model_cfg, c, tokens, ctx.out_dir, ctx.steps, ctx.resume, ctx.progress)
     with torch.no_grad():
         mu = model.encode(tokens["eval"])[0].reshape(-1, model_cfg.d_z)
