@@ -175,3 +175,19 @@ def test_non_finite_loss_is_an_error(tmp_path):
 
     with pytest.raises(FloatingPointError, match="step 1"):
         Trainer(Bad(4, 8, 0.0), RegressionDataset(8, 4, 0.0, 0), cfg(steps=2), tmp_path).fit(progress=False)
+
+
+def test_resume_before_first_checkpoint_and_after_the_end(tmp_path):
+    model, train, evald = make()
+    ref = Trainer(model, train, cfg(), tmp_path / "ref", eval_dataset=evald).fit(progress=False)
+    torch.manual_seed(0)
+    crashing = StopAt(4, 16, 0.1)
+    crashing.stop = 2  # dies before the first checkpoint (step 4): resume starts over
+    with pytest.raises(Interrupt):
+        Trainer(crashing, train, cfg(), tmp_path / "run", eval_dataset=evald).fit(progress=False)
+    r = Trainer(make()[0], train, cfg(), tmp_path / "run", eval_dataset=evald).fit(resume=True, progress=False)
+    assert r.final_loss == ref.final_loss and len(r.history) == 12
+    assert len((tmp_path / "run" / "metrics.jsonl").read_text().splitlines()) == 12
+    # resuming a finished run trains nothing and reports the same summary
+    again = Trainer(make()[0], train, cfg(), tmp_path / "run", eval_dataset=evald).fit(resume=True)
+    assert again.summary() == r.summary() and max_diff(again.model, ref.model) == 0.0

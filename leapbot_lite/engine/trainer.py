@@ -382,7 +382,7 @@ class Trainer:
         else:
             seed_everything(cfg.seed + info.rank)
         history = read_metrics(self.metrics_path, start) if start else []
-        if info.is_main and start:  # drop lines logged after the checkpoint by the killed run
+        if info.is_main and self.metrics_path.exists():  # drop lines logged after the checkpoint
             atomic_write_bytes(self.metrics_path, "".join(json.dumps(h) + "\n" for h in history).encode())
 
         module = D.wrap_ddp(model, info, device, cfg.find_unused_parameters)
