@@ -56,6 +56,7 @@ def bench_render(args) -> dict:
 
     scale = get_scale(getattr(args, "scale", None))
     seconds = float(getattr(args, "seconds", None) or 3.0)
+    min_frames = int(getattr(args, "min_frames", None) or 20)
     cfg = WorldConfig.preset(scale)
     env = make_env(cfg)
     states = _states(env)
@@ -79,10 +80,10 @@ def bench_render(args) -> dict:
         physics.render(S, S, camera_id=cam)
 
     # Interleave so that load from other processes hits both measurements alike.
-    fps_a, n_a, cpu_a = _timed(ours, states, seconds / 2)
-    base_a, nb_a, bcpu_a = _timed(baseline, states, seconds / 2)
-    fps_b, n_b, cpu_b = _timed(ours, states, seconds / 2)
-    base_b, nb_b, bcpu_b = _timed(baseline, states, seconds / 2)
+    fps_a, n_a, cpu_a = _timed(ours, states, seconds / 2, min_frames)
+    base_a, nb_a, bcpu_a = _timed(baseline, states, seconds / 2, min_frames)
+    fps_b, n_b, cpu_b = _timed(ours, states, seconds / 2, min_frames)
+    base_b, nb_b, bcpu_b = _timed(baseline, states, seconds / 2, min_frames)
     fps = (n_a + n_b) / (n_a / fps_a + n_b / fps_b)
     base = (nb_a + nb_b) / (nb_a / base_a + nb_b / base_b)
     img_ours, img_base = fast.render(d, "third"), physics.render(S, S, camera_id="third")

@@ -121,6 +121,10 @@ class UR5FruitEnv:
         self.done = True
 
     # ---------------------------------------------------------------- public helpers
+    def set_perturbation(self, perturb: dict | None) -> None:
+        """Change the perturbation (axis -> severity); takes effect at the next ``reset``."""
+        self.perturb = validate_perturb(perturb)
+
     def model_signature(self) -> str:
         """Short SHA-256 of the MJCF string (stored in episodes, checked by the viewer)."""
         return self._sig
@@ -193,7 +197,7 @@ class UR5FruitEnv:
         mujoco.mj_forward(m, d)
         mujoco.mj_step(m, d, 25)   # let contacts settle (0.05 s)
         self.noise = SensorNoise(self.perturb.get("noise", 0.0), self.seed)
-        self._warnings = int(d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number)
+        self._warnings = self._bad_warnings()
         self.t, self.done = 0, False
         self.last_gripper = 0.0
         return self.observation(images)
@@ -242,9 +246,16 @@ class UR5FruitEnv:
         info = {"success": bool(success), "failure_reason": reason, "step": self.t}
         return self.observation(images), float(success), self.done, info
 
+    _BAD = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
+            mujoco.mjtWarning.mjWARN_BADQACC)
+
+    def _bad_warnings(self) -> int:
+        """MuJoCo's instability counters (it resets the state itself when one fires)."""
+        return int(sum(self.data.warning[w].number for w in self._BAD))
+
     def _diverged(self) -> bool:
         d = self.data
-        n = int(d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number)
+        n = self._bad_warnings()
         bad = n > self._warnings or not np.all(np.isfinite(d.qpos)) or \
             not np.all(np.isfinite(d.qvel)) or np.abs(d.qvel).max() > 1e3
         self._warnings = n
