@@ -31,7 +31,7 @@ class FakeISAE:
     """ISAE stand-in: a fixed linear map 4 -> 3 (mu) and its pseudo-inverse as decoder."""
 
     def __init__(self):
-        self.W = torch.arange(12, dtype=torch.float32).reshape(4, 3) / 10
+        self.W = torch.arange(12, dtype=torch.float32).reshape(4, 3) / 1000
 
     def encode(self, F):
         mu = F @ self.W
@@ -42,11 +42,9 @@ class FakeISAE:
 
 
 class FakeText:
-    config = None
-
-    def encode(self, texts):
+    def __call__(self, texts):
         t = torch.stack([torch.full((3, 5), float(len(s))) for s in texts])
-        return t, torch.ones(len(texts), 3, dtype=torch.bool)
+        return {"text": t, "text_mask": torch.ones(len(texts), 3, dtype=torch.bool)}
 
 
 def make_demos(tmp_path, n=4):

@@ -1,0 +1,98 @@
+"""Stage 'policy' on a (fake-encoder) latent dataset: trains, every loss term drops, resumes
+bit-identically from a checkpoint, held-out MSE reported, artifact reloads via load_policy."""
+
+import json
+import shutil
+
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from leapbot_lite.config import ConfigError
+from leapbot_lite.engine.pipeline import run_stage, stage_config
+from leapbot_lite.policy.latents import LatentsConfig, build_latent_dataset
+from leapbot_lite.policy.stages import load_policy, make_text_encoder
+from test_policy_latents import FakeFX, FakeISAE, make_demos, make_sources
+
+STEPS = 30
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_thread():
+    """Tiny models on a shared 2-core box: intra-op threads only add contention."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+@pytest.fixture(scope="module")
+def latents(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("policy_stage")
+    demos = make_demos(tmp, n=6)
+    enc, isae = make_sources(tmp)
+    text, rec = make_text_encoder("toy")
+    out = tmp / "latents"
+    build_latent_dataset(demos, enc, isae, out, LatentsConfig(horizon=8, future_k=8), text,
+                         show_progress=False, fx=FakeFX(), isae=FakeISAE(), text_record=rec)
+    return out
+
+
+def train(latents, out, overrides=None, steps=STEPS, resume=True):
+    ov = {"heldout_episodes": 2, "heldout_windows": 16, "batch_size": 16, "ckpt_every": 10,
+          "euler_steps": 3, **(overrides or {})}
+    return run_stage("policy", "toy", out, {"latents": latents}, ov, steps=steps, resume=resume,
+                     progress=False)
+
+
+@pytest.fixture(scope="module")
+def trained(latents, tmp_path_factory):
+    out = tmp_path_factory.mktemp("trained") / "p"
+    return out, train(latents, out)
+
+
+def test_policy_trains_every_loss_term_drops_and_reloads(trained):
+    out, s = trained
+    assert s["steps"] == STEPS and s["variant"] == "semantic+future"
+    assert set(s["losses"]) == {"action", "semantic", "future", "total"}
+    for k, v in s["losses"].items():
+        assert v < s["initial_losses"][k], (k, v, s["initial_losses"][k])
+    assert s["heldout_action_mse"] > 0 and s["heldout_windows"] == 16
+    assert s["train_episodes"] == 4 and s["heldout_episodes"] == 2
+    done = json.loads((out / "done.json").read_text())
+    assert done["summary"]["losses"] == s["losses"]
+    model = load_policy(out)
+    rec = model.record
+    assert rec["latents"]["sources"]["encoder"]["path"].endswith("jepa-lora-abc")
+    z = torch.zeros(2, 1, 4, 4, 3)
+    chunk = model.predict_chunk(z, torch.zeros(7), rec["latents"]["instructions"][0], steps=2)
+    assert chunk.shape == (8, 7) and torch.isfinite(chunk).all()
+    # normalisers are stored with the weights and in policy.json
+    assert torch.equal(model.action_norm.mean,
+                       torch.tensor(rec["normalizers"]["action"]["mean"], dtype=torch.float32))
+
+
+def test_policy_resumes_bit_identically(latents, trained, tmp_path):
+    full, _ = trained
+    part = tmp_path / "part"
+    shutil.copytree(full, part)
+    # a run killed after the step-20 checkpoint: no final weights, no step-30 checkpoint
+    (part / "model.safetensors").unlink()
+    (part / "done.json").unlink()
+    ckpts = sorted((part / "checkpoints").iterdir())
+    shutil.rmtree(ckpts[-1])
+    s = train(latents, part)
+    a, b = load_file(str(full / "model.safetensors")), load_file(str(part / "model.safetensors"))
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert s["steps"] == STEPS
+
+
+def test_no_semantic_variant_and_cli_style_overrides(latents, tmp_path):
+    s = train(latents, tmp_path / "ns", {"use_semantic": "false", "lambda_s": "0.5"}, steps=4)
+    assert s["variant"] == "no-semantic" and set(s["losses"]) == {"action", "total"}
+    cfg = stage_config("policy", "toy", mask_variant="parity", lambda_f="0")
+    assert cfg.mask_variant == "parity" and cfg.lambda_f == 0.0
+    with pytest.raises(ConfigError, match="lambda_x"):
+        stage_config("policy", "toy", lambda_x=1)
+    with pytest.raises(ConfigError, match="heldout_episodes"):
+        train(latents, tmp_path / "bad", {"heldout_episodes": 6}, steps=2)
