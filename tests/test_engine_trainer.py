@@ -4,6 +4,7 @@ import json
 
 import pytest
 import torch
+from safetensors.torch import load_file
 from torch import nn
 
 from leapbot_lite.config import ConfigError
@@ -145,8 +146,8 @@ def test_interrupted_then_resumed_equals_uninterrupted(tmp_path):
     assert [h["loss"] for h in r.history] == pytest.approx([h["loss"] for h in ref.history], abs=1e-6)
     lines = (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()
     assert [json.loads(x)["step"] for x in lines] == list(range(1, 13))  # no duplicated steps
-    ema_ref = (tmp_path / "ref" / "ema.safetensors").read_bytes()
-    assert (tmp_path / "run" / "ema.safetensors").read_bytes() == ema_ref
+    ema_ref, ema = (load_file(str(tmp_path / d / "ema.safetensors")) for d in ("ref", "run"))
+    assert ema.keys() == ema_ref.keys() and all(torch.equal(ema[k], ema_ref[k]) for k in ema)
 
 
 def test_resume_with_other_config_names_the_field(tmp_path):
