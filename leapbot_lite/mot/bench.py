@@ -1,0 +1,133 @@
+"""``leapbot bench inference``: cached inference against joint denoising of both streams.
+
+Same model, same Euler step count (``cfg.euler_steps`` = 10), same run, batch 1 (one chunk
+per control step). Measurements alternate between the two paths until the time budget is
+spent; the figures are the median per-chunk latencies (``ratio`` of medians; ``ratio_best``
+is the ratio of the minima, the least disturbed by other processes on a shared machine).
+
+* cached: ``build_semantic_cache`` (semantic stream once, anchor tokens only) + 10 action-only
+  steps (``sample_actions``);
+* joint: 10 full joint forwards over [anchor; future; action] (``sample_joint``).
+
+``ideal_ratio`` is the token-count prediction ``(n_anchor + steps * n_a) / (steps * (n_anchor +
+n_future + n_a))`` (both streams have the same width, so a token costs the same in either);
+``ideal_ratio_flops`` also counts attention and context cross-attention FLOPs. The measured
+ratio exceeds them when fixed per-call costs (Python, kernel launches, small matmuls) dominate,
+i.e. at toy size: each action-only step then costs nearly as much as a joint step.
+Single-threaded by default (see ``measure``); ``LEAPBOT_BENCH_THREADS`` overrides.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import statistics
+import time
+
+import torch
+
+from leapbot_lite.config import get_scale, seed_everything
+from leapbot_lite.mot.cache import build_semantic_cache, sample_actions, sample_joint
+from leapbot_lite.mot.config import MoTConfig
+from leapbot_lite.mot.model import WorldActionMoT, count_parameters
+from leapbot_lite.mot.synthetic import synthetic_inputs
+
+log = logging.getLogger(__name__)
+
+
+def ideal_ratios(cfg: MoTConfig, steps: int) -> dict[str, float]:
+    """Predicted cost ratio cached / joint from token counts, and from a FLOP model."""
+    n_o, n_f, n_a, n_c = cfg.n_anchor, cfg.n_future, cfg.horizon, cfg.n_context
+    tokens = (n_o + steps * n_a) / (steps * (n_o + n_f + n_a))
+    d, inner = cfg.d_model, cfg.inner_dim
+    hidden = round(cfg.mlp_ratio * d)
+    per_token = 2 * (3 * d * inner + 3 * inner * d + 2 * d * hidden)  # qkv, o, cross q/o, ffn
+
+    def attn(n_q: int, n_k: int) -> int:  # QK^T and AV, plus cross-attention to n_c tokens
+        return 4 * n_q * (n_k + n_c) * inner
+
+    ctx_kv = 2 * n_c * d * 2 * inner  # one stream's cross K/V of the context
+    # joint step: both streams' tokens, masked dense attention over all S keys, both ctx K/V
+    S = n_o + n_f + n_a
+    joint = steps * (S * per_token + attn(S, S) + 2 * ctx_kv)
+    cached = (n_o * per_token + attn(n_o, n_o) + 2 * ctx_kv
+              + steps * (n_a * per_token + attn(n_a, n_o + n_a)))
+    return {"ideal_ratio": tokens, "ideal_ratio_flops": cached / joint}
+
+
+def measure(cfg: MoTConfig, seconds: float = 4.0, seed: int = 0, threads: int = 1) -> dict:
+    """Median per-chunk latency (ms) of cached vs joint inference, alternating, same model.
+
+    Runs with ``threads`` intra-op threads (default 1: on the shared 2-core machine OpenMP
+    barriers of a 2-thread run stall whenever another process holds a core, which swamps
+    the measurement; both paths get the same setting).
+    """
+    previous = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        return _measure(cfg, seconds, seed)
+    finally:
+        torch.set_num_threads(previous)
+
+
+def _measure(cfg: MoTConfig, seconds: float, seed: int) -> dict:
+    seed_everything(seed)
+    model = WorldActionMoT(cfg).eval()
+    batch = synthetic_inputs(cfg, batch=1, seed=seed)
+    z_obs, context = batch["z_obs"], batch["context"]
+    g = torch.Generator().manual_seed(seed + 1)
+    noise = torch.randn(1, cfg.horizon, cfg.action_dim, generator=g)
+    noise_z = torch.randn(z_obs.shape, generator=g)
+    steps = cfg.euler_steps
+
+    def cached() -> None:
+        cache = build_semantic_cache(model, z_obs, context)
+        sample_actions(model, z_obs, context, steps=steps, cache=cache, noise=noise)
+
+    def joint() -> None:
+        sample_joint(model, z_obs, context, steps=steps, noise=noise, noise_z=noise_z)
+
+    times: dict[str, list[float]] = {"cached": [], "joint": []}
+    with torch.inference_mode():
+        for fn in (cached, joint, cached, joint):  # warm-up
+            fn()
+        start = time.perf_counter()
+        while time.perf_counter() - start < seconds or len(times["joint"]) < 3:
+            for name, fn in (("cached", cached), ("joint", joint)):
+                t0 = time.perf_counter()
+                fn()
+                times[name].append(time.perf_counter() - t0)
+    ms = {k: 1000 * statistics.median(v) for k, v in times.items()}
+    best = {k: 1000 * min(v) for k, v in times.items()}
+    out = {
+        "cached_ms": round(ms["cached"], 3),
+        "joint_ms": round(ms["joint"], 3),
+        "ratio": round(ms["cached"] / ms["joint"], 4),
+        "ratio_best": round(best["cached"] / best["joint"], 4),  # from minima: least interference
+        **{k: round(v, 4) for k, v in ideal_ratios(cfg, steps).items()},
+        "euler_steps": steps,
+        "repeats": len(times["joint"]),
+        "tokens": {"anchor": cfg.n_anchor, "future": cfg.n_future, "action": cfg.horizon,
+                   "context": cfg.n_context},
+        "params": count_parameters(model),
+        "threads": torch.get_num_threads(),
+    }
+    return out
+
+
+def bench_inference(args) -> dict:
+    """Benchmark entry point (``leapbot bench inference --scale small --json``)."""
+    scale = get_scale(getattr(args, "scale", None))
+    seconds = getattr(args, "seconds", None) or (2.0 if scale == "toy" else 6.0)
+    cfg = MoTConfig.preset(scale)
+    if scale == "paper":
+        from leapbot_lite.config import ConfigError
+
+        raise ConfigError("scale: expected toy or small for a timed run (the paper preset is "
+                          "only instantiated on the meta device), got 'paper'")
+    out = {"bench": "inference", "scale": scale, "mask_variant": cfg.mask_variant,
+           **measure(cfg, seconds, threads=int(os.environ.get("LEAPBOT_BENCH_THREADS", "1")))}
+    out["note"] = ("ratio = cached / joint per-chunk latency; above ideal_ratio when per-call "
+                   "overhead dominates the tiny action-only steps (toy)")
+    log.info("inference bench: %s", out)
+    return out

@@ -1,0 +1,140 @@
+"""Inference with a static semantic cache, and joint denoising of both streams (the baseline).
+
+Appendix "Inference with Static Semantic Cache": ``H_s,cache = f_sem(o_0, c)`` is computed
+once per observation; every Euler step then runs the action stream only, with
+``MHA(Q_a, [K_s,cache; K_a], [V_s,cache; V_a])``.
+
+``build_semantic_cache`` runs the semantic stream on the anchor tokens alone (t = 0, no future
+tokens) and keeps, per layer, the anchor keys/values after RoPE, plus the action stream's
+cross-attention keys/values of the context (also constant over the Euler steps). The cache is
+an immutable tuple of tensors; steps build ``torch.cat([K_cache, K_a])`` afresh and never
+write into it (the in-place ``DynamicCache`` bugs, method.md 3.3).
+
+Anchor tokens attend only to anchor tokens and are modulated with t = 0, so their per-layer
+K/V are the same as in any joint forward: with the ``parity`` mask the action stream then
+reads exactly the keys it read in training and cached inference equals the joint forward
+(``tests/test_mot_cache.py``). With the ``paper`` mask the action stream also read the future
+tokens during training; at inference they are absent, so the two differ by design.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+
+from leapbot_lite.config import check
+from leapbot_lite.mot.flow import FlowScheduler, euler_sample, randn_like
+from leapbot_lite.mot.masks import ANCHOR, build_mask
+
+
+@dataclass(frozen=True)
+class SemanticCache:
+    """Per-layer anchor K/V (b, heads, n_anchor, dh) and action cross-attention K/V of C."""
+
+    kv: tuple[tuple[torch.Tensor, torch.Tensor], ...]
+    ctx_kv: tuple[tuple[torch.Tensor, torch.Tensor], ...]
+    ctx_mask: torch.Tensor           # (b, n_c) bool
+    action_mask: torch.Tensor        # (n_a, n_anchor + n_a) bool: rows of M the actions use
+
+    @property
+    def batch(self) -> int:
+        return self.ctx_mask.shape[0]
+
+
+def build_semantic_cache(model, z_obs: torch.Tensor, context: dict) -> SemanticCache:
+    """Run the semantic stream once on the current observation; keep its per-layer K/V.
+
+    z_obs (b, V, t, h, w, d_z), context as in ``WorldActionMoT.forward``.
+    """
+    cfg = model.cfg
+    model.check_latents(z_obs, "z_obs")
+    b = z_obs.shape[0]
+    model.check_context(context, b)
+    C, ctx_mask = model.encode_context(context)
+    H_s = model.embed_semantic(z_obs, ANCHOR)
+    c_s = model.semantic_conditions(None, b, z_obs.device)  # t = 0 for anchor tokens
+    M, _ = build_mask(cfg.mask_variant, cfg.n_anchor, 0, cfg.horizon)
+    M = M.to(z_obs.device)
+    M_ss = M[: cfg.n_anchor, : cfg.n_anchor]
+    kv, ctx_kv = [], []
+    for i, blk in enumerate(model.blocks):
+        m_s = blk.s.modulation(c_s, None)
+        q, k, v = blk.s.qkv(H_s, m_s[0], m_s[1], model.rope_anchor)
+        kv.append((k, v))
+        ctx_kv.append(blk.a.context_kv(C))
+        if i < len(model.blocks) - 1:  # the last layer's semantic update is never read
+            O = F.scaled_dot_product_attention(q, k, v, attn_mask=M_ss)
+            H_s = blk.s.after_attention(H_s, O, m_s[2])
+            H_s = blk.s.cross(H_s, blk.s.context_kv(C), ctx_mask)
+            H_s = blk.s.feed_forward(H_s, *m_s[3:])
+    return SemanticCache(tuple(kv), tuple(ctx_kv), ctx_mask, M[cfg.n_anchor:])
+
+
+def action_velocity(model, cache: SemanticCache, a_t: torch.Tensor,
+                    t_a: torch.Tensor) -> torch.Tensor:
+    """u^a(a^t, H_s,cache, c, t): the action stream alone against the cache -> (b, H, A)."""
+    cfg = model.cfg
+    b = cache.batch
+    check(tuple(a_t.shape) == (b, cfg.horizon, cfg.action_dim), "a_t",
+          f"shape ({b}, {cfg.horizon}, {cfg.action_dim})", tuple(a_t.shape))
+    c_a = model.t_embed_a(t_a)[:, None]
+    H_a = model.proj_a(a_t)
+    for blk, (k_s, v_s), ckv in zip(model.blocks, cache.kv, cache.ctx_kv):
+        m_a = blk.a.modulation(c_a, None)
+        q_a, k_a, v_a = blk.a.qkv(H_a, m_a[0], m_a[1], model.rope_a)
+        O = F.scaled_dot_product_attention(q_a, torch.cat([k_s, k_a], 2),
+                                           torch.cat([v_s, v_a], 2), attn_mask=cache.action_mask)
+        H_a = blk.a.after_attention(H_a, O, m_a[2])
+        H_a = blk.a.cross(H_a, ckv, cache.ctx_mask)
+        H_a = blk.a.feed_forward(H_a, *m_a[3:])
+    return model.final_a(H_a, c_a)
+
+
+def _noise(shape, generator, device) -> torch.Tensor:
+    return randn_like(torch.empty(shape, device=device), generator)
+
+
+@torch.no_grad()
+def sample_actions(model, z_obs: torch.Tensor, context: dict, steps: int | None = None,
+                   generator: torch.Generator | None = None, cache: SemanticCache | None = None,
+                   noise: torch.Tensor | None = None) -> torch.Tensor:
+    """Cached inference: build (or reuse) the cache, then ``steps`` action-only Euler steps.
+
+    Returns the normalised action chunk (b, H, A). ``noise`` (b, H, A) overrides the initial
+    Gaussian draw (otherwise from ``generator``).
+    """
+    cfg = model.cfg
+    steps = cfg.euler_steps if steps is None else steps
+    cache = cache if cache is not None else build_semantic_cache(model, z_obs, context)
+    b = cache.batch
+    x = noise if noise is not None else _noise((b, cfg.horizon, cfg.action_dim), generator,
+                                               z_obs.device)
+    grid = FlowScheduler(cfg.shift).grid(steps, z_obs.device)
+    return euler_sample(lambda a, t: action_velocity(model, cache, a, t), x, grid)
+
+
+@torch.no_grad()
+def sample_joint(model, z_obs: torch.Tensor, context: dict, steps: int | None = None,
+                 generator: torch.Generator | None = None, noise: torch.Tensor | None = None,
+                 noise_z: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Joint denoising of both streams (no cache): every step runs the full joint forward.
+
+    The future latents and the actions start from noise at t = 1 and share the grid. Returns
+    (actions (b, H, A), z_future (b, V, t, h, w, d_z)). This is the cost baseline of the
+    cached path, and with the ``parity`` mask it yields the same actions.
+    """
+    cfg = model.cfg
+    steps = cfg.euler_steps if steps is None else steps
+    b = z_obs.shape[0]
+    a = noise if noise is not None else _noise((b, cfg.horizon, cfg.action_dim), generator,
+                                               z_obs.device)
+    z = noise_z if noise_z is not None else _noise(z_obs.shape, generator, z_obs.device)
+    grid = FlowScheduler(cfg.shift).grid(steps, z_obs.device)
+    for k in range(steps):
+        t = grid[k].expand(b)
+        out = model(z_obs, z, a, t, t, context)
+        dt = grid[k + 1] - grid[k]
+        a, z = a + dt * out["v_a"], z + dt * out["v_s"]
+    return a, z

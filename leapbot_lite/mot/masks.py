@@ -1,0 +1,138 @@
+"""The asymmetric attention mask M as data: variants, token-type labels, drawing.
+
+Appendix "Asymmetric Joint Self-Attention" writes the mask over ``H = [H_s; H_a]`` as
+
+    M = [[0 (N_s x N_s), -inf (N_s x N_a)],
+         [0 (N_a x N_s),    0 (N_a x N_a)]]
+
+so semantic queries never see action keys. The semantic sequence here has two kinds of token,
+the current-observation **anchor** tokens (clean, t = 0) and the noisy **future** tokens, and
+every variant adds the rule *anchor tokens see only anchor tokens* (method.md 9): that makes
+the anchor keys/values independent of the future tokens and of the diffusion time, which is
+the precondition of the static semantic cache (``cache.py``). (The paper's upper-left block is
+all zeros; letting anchors see future tokens would make a cache computed from ``o_0`` alone
+differ from training by construction, so we do not offer that.)
+
+Variants (query type -> key types it may attend):
+
+| variant  | anchor  | future           | action                   |
+|----------|---------|------------------|--------------------------|
+| paper    | anchor  | anchor, future   | anchor, future, action   |
+| parity   | anchor  | anchor, future   | anchor, action           |
+
+``paper`` is the paper's M (action attends every semantic token). ``parity`` lets action
+queries read only current-observation tokens, so training and cached inference (where future
+tokens are absent) see exactly the same keys: cached inference then equals the joint forward.
+
+Booleans here mean "may attend" (True), the convention of ``F.scaled_dot_product_attention``;
+``additive_mask`` gives the paper's 0 / -inf form.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from leapbot_lite.config import check
+
+ANCHOR, FUTURE, ACTION = 0, 1, 2
+TOKEN_NAMES = ("anchor", "future", "action")
+
+
+@dataclass(frozen=True)
+class MaskVariant:
+    """Which key types each query type may attend; ``table[q][k]`` over (anchor, future, action)."""
+
+    name: str
+    table: tuple[tuple[bool, bool, bool], ...]
+    description: str
+
+    def __post_init__(self) -> None:
+        check(not self.table[ANCHOR][FUTURE] and not self.table[ANCHOR][ACTION],
+              f"{self.name}.table[anchor]", "anchor queries to see only anchor keys",
+              self.table[ANCHOR])
+        check(not self.table[FUTURE][ACTION], f"{self.name}.table[future]",
+              "semantic queries never to see action keys", self.table[FUTURE])
+
+
+MASK_VARIANTS: dict[str, MaskVariant] = {
+    "paper": MaskVariant(
+        "paper",
+        ((True, False, False), (True, True, False), (True, True, True)),
+        "paper-faithful: action attends every semantic token (anchor and future)"),
+    "parity": MaskVariant(
+        "parity",
+        ((True, False, False), (True, True, False), (True, False, True)),
+        "parity-exact: action attends only current-observation (anchor) tokens"),
+}
+
+
+def get_variant(name: str) -> MaskVariant:
+    check(name in MASK_VARIANTS, "mask_variant", f"one of {tuple(MASK_VARIANTS)}", name)
+    return MASK_VARIANTS[name]
+
+
+def token_types(n_anchor: int, n_future: int, n_action: int) -> torch.Tensor:
+    """Labels (S,) long: ANCHOR for the first ``n_anchor`` tokens, then FUTURE, then ACTION."""
+    for name, n in (("n_anchor", n_anchor), ("n_future", n_future), ("n_action", n_action)):
+        check(isinstance(n, int) and n >= 0, name, "a non-negative int", n)
+    return torch.cat([torch.full((n_anchor,), ANCHOR), torch.full((n_future,), FUTURE),
+                      torch.full((n_action,), ACTION)]).long()
+
+
+def build_mask(variant: str | MaskVariant, n_anchor: int, n_future: int,
+               n_action: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The boolean mask M (S, S) (True = query row may attend key column) and token types (S,).
+
+    ``S = n_anchor + n_future + n_action`` in the model's sequence order [anchor; future; action].
+    """
+    v = variant if isinstance(variant, MaskVariant) else get_variant(variant)
+    types = token_types(n_anchor, n_future, n_action)
+    table = torch.tensor(v.table, dtype=torch.bool)
+    return table[types[:, None], types[None, :]], types
+
+
+def additive_mask(M: torch.Tensor) -> torch.Tensor:
+    """The paper's additive form: 0 where allowed, -inf where blocked (float32, same shape)."""
+    return torch.zeros(M.shape).masked_fill(~M, float("-inf"))
+
+
+def allowed_keys(M: torch.Tensor, types: torch.Tensor, query: int) -> dict[str, list[int]]:
+    """For query token ``query``: the indices of the keys it may attend, grouped by token type."""
+    check(0 <= query < M.shape[0], "query", f"an index in [0, {M.shape[0]})", query)
+    keys = torch.nonzero(M[query]).flatten()
+    return {name: [int(k) for k in keys if types[k] == i] for i, name in enumerate(TOKEN_NAMES)}
+
+
+def draw_mask(M: torch.Tensor, types: torch.Tensor, ax=None, query: int | None = None,
+              title: str | None = None):
+    """Draw M as an image (rows = queries, columns = keys) with the type blocks outlined.
+
+    With ``query`` the row of that token is highlighted. Returns the matplotlib axes.
+    """
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import ListedColormap
+
+    if ax is None:
+        _, ax = plt.subplots(figsize=(4.5, 4.5))
+    # Colour each allowed cell by the key's type; blocked cells white.
+    img = torch.where(M, types[None, :] + 1, torch.zeros_like(types[None, :])).numpy()
+    cmap = ListedColormap(["white", "tab:blue", "tab:orange", "tab:green"])
+    ax.imshow(img, cmap=cmap, vmin=0, vmax=3, interpolation="nearest")
+    edges = [int((types < i).sum()) for i in (FUTURE, ACTION)]
+    for e in edges:
+        ax.axhline(e - 0.5, color="k", lw=0.8)
+        ax.axvline(e - 0.5, color="k", lw=0.8)
+    ticks = [int((types < i).sum()) + int((types == i).sum()) / 2 - 0.5 for i in range(3)]
+    present = [i for i in range(3) if int((types == i).sum()) > 0]
+    ax.set_xticks([ticks[i] for i in present], [TOKEN_NAMES[i] for i in present])
+    ax.set_yticks([ticks[i] for i in present], [TOKEN_NAMES[i] for i in present], rotation=90,
+                  va="center")
+    ax.set_xlabel("key")
+    ax.set_ylabel("query")
+    if query is not None:
+        ax.add_patch(plt.Rectangle((-0.5, query - 0.5), M.shape[1], 1, fill=False, ec="red",
+                                   lw=2))
+    ax.set_title(title or f"M ({M.shape[0]} tokens; coloured = may attend)")
+    return ax

@@ -1,0 +1,138 @@
+"""Frozen text encoders for the instruction: an offline deterministic default and T5.
+
+The paper conditions on "a task-language embedding pre-computed via a frozen T5 encoder".
+Nothing can be downloaded at run time here, so the default is a **stand-in**:
+
+``OfflineTextEncoder``: words (lower-cased ``[a-z0-9]+`` runs) are hashed (BLAKE2b) into a
+vocabulary of ``vocab_size`` ids (0 = padding); each id looks up a row of a fixed table drawn
+from ``torch.Generator().manual_seed(seed)``; a sinusoidal position code is added. Same
+string, same seed -> bitwise the same tokens on every machine. It carries word identity and
+order but no meaning (synonyms are unrelated vectors) - enough to tell this project's
+instructions apart, not a language model.
+
+``T5TextEncoder``: ``transformers.T5EncoderModel`` + its tokenizer, frozen, for online use
+(``T5TextEncoder.from_pretrained("google-t5/t5-base")``); ``from_config`` builds a randomly
+initialised one (tests, offline). Both return ``dict(text (b, L, D) float32, text_mask (b, L)
+bool)``, the ``context`` entries ``WorldActionMoT`` expects.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import re
+
+import torch
+
+from leapbot_lite.config import check
+
+_WORD = re.compile(r"[a-z0-9]+")
+
+
+def hash_tokens(text: str, vocab_size: int) -> list[int]:
+    """Word ids in [1, vocab_size) of ``text`` (0 is reserved for padding)."""
+    ids = []
+    for word in _WORD.findall(text.lower()):
+        h = int.from_bytes(hashlib.blake2b(word.encode(), digest_size=8).digest(), "little")
+        ids.append(1 + h % (vocab_size - 1))
+    return ids
+
+
+def sinusoid_positions(n: int, dim: int) -> torch.Tensor:
+    """(n, dim) sin/cos position code (Transformer style)."""
+    pos = torch.arange(n, dtype=torch.float64)[:, None]
+    freq = torch.exp(-math.log(10000.0) * torch.arange(0, dim, 2, dtype=torch.float64) / dim)
+    out = torch.zeros(n, dim, dtype=torch.float64)
+    out[:, 0::2] = torch.sin(pos * freq)
+    out[:, 1::2] = torch.cos(pos * freq)[:, : dim // 2]
+    return out.float()
+
+
+class OfflineTextEncoder:
+    """Deterministic hashed-vocabulary text encoder (a stand-in for frozen T5; no weights)."""
+
+    def __init__(self, text_dim: int, max_len: int, vocab_size: int = 4096, seed: int = 0):
+        for name, v in (("text_dim", text_dim), ("max_len", max_len)):
+            check(isinstance(v, int) and v >= 1, name, "a positive int", v)
+        check(isinstance(vocab_size, int) and vocab_size >= 2, "vocab_size", "an int >= 2",
+              vocab_size)
+        self.text_dim, self.max_len, self.vocab_size = text_dim, max_len, vocab_size
+        g = torch.Generator().manual_seed(seed)
+        self.table = torch.randn(vocab_size, text_dim, generator=g)
+        self.table[0] = 0.0
+        self.positions = sinusoid_positions(max_len, text_dim)
+
+    def tokenize(self, texts: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
+        """ids (b, max_len) long and mask (b, max_len) bool; words past max_len are dropped."""
+        check(isinstance(texts, (list, tuple)) and all(isinstance(t, str) for t in texts),
+              "texts", "a list of str", type(texts).__name__)
+        ids = torch.zeros(len(texts), self.max_len, dtype=torch.long)
+        for i, text in enumerate(texts):
+            row = hash_tokens(text, self.vocab_size)[: self.max_len]
+            ids[i, : len(row)] = torch.tensor(row, dtype=torch.long)
+        return ids, ids > 0
+
+    def __call__(self, texts: list[str]) -> dict[str, torch.Tensor]:
+        """texts (b,) -> dict(text (b, max_len, text_dim), text_mask (b, max_len))."""
+        ids, mask = self.tokenize(texts)
+        emb = (self.table[ids] + self.positions[None]) * mask[..., None]
+        return {"text": emb, "text_mask": mask}
+
+
+class T5TextEncoder:
+    """Frozen ``transformers.T5EncoderModel`` (needs transformers; weights from the hub or disk)."""
+
+    def __init__(self, model, tokenizer, max_len: int = 64, device: str | torch.device = "cpu"):
+        self.model = model.to(device).eval().requires_grad_(False)
+        self.tokenizer = tokenizer
+        self.max_len = max_len
+        self.device = torch.device(device)
+        self.text_dim = int(model.config.d_model)
+
+    @classmethod
+    def from_pretrained(cls, name_or_path: str = "google-t5/t5-base", max_len: int = 64,
+                        device: str | torch.device = "cpu", **kwargs) -> "T5TextEncoder":
+        """Load encoder weights and tokenizer (online, or a local directory / HF cache)."""
+        from transformers import AutoTokenizer, T5EncoderModel
+
+        model = T5EncoderModel.from_pretrained(name_or_path, **kwargs)
+        tokenizer = AutoTokenizer.from_pretrained(name_or_path, **kwargs)
+        return cls(model, tokenizer, max_len, device)
+
+    @classmethod
+    def from_config(cls, config, tokenizer, max_len: int = 64, seed: int = 0,
+                    device: str | torch.device = "cpu") -> "T5TextEncoder":
+        """A randomly initialised encoder from a ``T5Config`` (offline tests)."""
+        from transformers import T5EncoderModel
+
+        torch.manual_seed(seed)
+        return cls(T5EncoderModel(config), tokenizer, max_len, device)
+
+    @torch.no_grad()
+    def __call__(self, texts: list[str]) -> dict[str, torch.Tensor]:
+        tok = self.tokenizer(list(texts), padding="max_length", truncation=True,
+                             max_length=self.max_len, return_tensors="pt")
+        ids = tok["input_ids"].to(self.device)
+        mask = tok["attention_mask"].to(self.device).bool()
+        hidden = self.model(input_ids=ids, attention_mask=mask.long()).last_hidden_state
+        return {"text": hidden.float() * mask[..., None], "text_mask": mask}
+
+
+class HashTokenizer:
+    """A tokenizer with the call signature ``T5TextEncoder`` uses, built on ``hash_tokens``.
+
+    Lets a randomly initialised T5 run offline (tests); id 1 is appended as end-of-sequence.
+    """
+
+    def __init__(self, vocab_size: int):
+        check(vocab_size >= 3, "vocab_size", "an int >= 3", vocab_size)
+        self.vocab_size = vocab_size
+
+    def __call__(self, texts, padding="max_length", truncation=True, max_length=64,
+                 return_tensors="pt"):
+        ids = torch.zeros(len(texts), max_length, dtype=torch.long)
+        for i, text in enumerate(texts):
+            row = [2 + j % (self.vocab_size - 2) for j in hash_tokens(text, 1 << 30)]
+            row = (row[: max_length - 1] if truncation else row) + [1]
+            ids[i, : len(row)] = torch.tensor(row)
+        return {"input_ids": ids, "attention_mask": (ids > 0).long()}

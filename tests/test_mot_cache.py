@@ -1,0 +1,95 @@
+"""Static semantic cache: equals the joint forward (parity), differs by design (paper), immutable."""
+
+import pytest
+import torch
+
+from leapbot_lite.config import ConfigError
+from leapbot_lite.mot import (MoTConfig, WorldActionMoT, action_velocity, build_semantic_cache,
+                              sample_actions, sample_joint)
+from leapbot_lite.mot.model import jitter_parameters_
+from leapbot_lite.mot.synthetic import synthetic_inputs
+
+
+@pytest.fixture(autouse=True)
+def _single_thread():
+    """Tiny toy models: one intra-op thread avoids OpenMP stalls on the shared 2-core box."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def _model(variant, scale="toy"):
+    cfg = MoTConfig.preset(scale)
+    cfg.mask_variant = variant
+    torch.manual_seed(0)
+    return jitter_parameters_(WorldActionMoT(cfg).eval(), std=0.1, seed=2), cfg
+
+
+def test_parity_cache_equals_joint_forward():
+    model, cfg = _model("parity")
+    x = synthetic_inputs(cfg, batch=3, seed=0)
+    t_z, t_a = torch.tensor([0.2, 0.5, 0.95]), torch.tensor([0.7, 0.1, 0.4])
+    with torch.no_grad():
+        cache = build_semantic_cache(model, x["z_obs"], x["context"])
+        v_cached = action_velocity(model, cache, x["actions"], t_a)
+        v_joint = model(x["z_obs"], x["z_fut"], x["actions"], t_z, t_a, x["context"])["v_a"]
+        v_nofut = model(x["z_obs"], None, x["actions"], None, t_a, x["context"])["v_a"]
+    assert v_cached.abs().max() > 0.1  # a non-trivial network
+    assert torch.allclose(v_cached, v_joint, atol=1e-5, rtol=0)
+    assert torch.allclose(v_cached, v_nofut, atol=1e-5, rtol=0)
+
+
+def test_paper_cache_differs_when_future_tokens_present():
+    model, cfg = _model("paper")
+    x = synthetic_inputs(cfg, batch=2, seed=1)
+    t = torch.tensor([0.3, 0.6])
+    with torch.no_grad():
+        cache = build_semantic_cache(model, x["z_obs"], x["context"])
+        v_cached = action_velocity(model, cache, x["actions"], t)
+        v_joint = model(x["z_obs"], x["z_fut"], x["actions"], t, t, x["context"])["v_a"]
+        v_nofut = model(x["z_obs"], None, x["actions"], None, t, x["context"])["v_a"]
+    assert (v_cached - v_joint).abs().max() > 1e-3       # the action stream read future keys
+    assert torch.allclose(v_cached, v_nofut, atol=1e-5, rtol=0)  # same keys -> same output
+
+
+def test_parity_cached_sampling_equals_joint_denoising_and_cache_is_immutable():
+    model, cfg = _model("parity")
+    x = synthetic_inputs(cfg, batch=2, seed=5)
+    noise = torch.randn(2, cfg.horizon, cfg.action_dim, generator=torch.Generator().manual_seed(9))
+    cache = build_semantic_cache(model, x["z_obs"], x["context"])
+    versions = [(k._version, v._version) for k, v in cache.kv]
+    snapshot = [(k.clone(), v.clone()) for k, v in cache.kv]
+    a_cached = sample_actions(model, x["z_obs"], x["context"], cache=cache, noise=noise)
+    a_joint, z_future = sample_joint(model, x["z_obs"], x["context"], noise=noise,
+                                     generator=torch.Generator().manual_seed(3))
+
+
+    assert a_cached.shape == (2, cfg.horizon, cfg.action_dim)
+    assert z_future.shape == x["z_obs"].shape
+    assert torch.allclose(a_cached, a_joint, atol=1e-5, rtol=0)
+    assert [(k._version, v._version) for k, v in cache.kv] == versions
+    assert all(torch.equal(k, k0) and torch.equal(v, v0)
+               for (k, v), (k0, v0) in zip(cache.kv, snapshot))
+    # the cache is reusable: a second chunk from the same cache gives the same answer
+    again = sample_actions(model, x["z_obs"], x["context"], cache=cache, noise=noise)
+    assert torch.equal(again, a_cached)
+
+
+def test_sample_actions_deterministic_with_generator():
+    model, cfg = _model("paper")
+    x = synthetic_inputs(cfg, batch=2, seed=6)
+    a1 = sample_actions(model, x["z_obs"], x["context"], generator=torch.Generator().manual_seed(1))
+    a2 = sample_actions(model, x["z_obs"], x["context"], generator=torch.Generator().manual_seed(1))
+    a3 = sample_actions(model, x["z_obs"], x["context"], generator=torch.Generator().manual_seed(2))
+    assert torch.equal(a1, a2) and not torch.allclose(a1, a3)
+
+
+def test_cache_bad_shapes():
+    model, cfg = _model("parity")
+    x = synthetic_inputs(cfg, batch=2, seed=0)
+    with pytest.raises(ConfigError, match="z_obs"):
+        build_semantic_cache(model, x["z_obs"][:, :1], x["context"])
+    cache = build_semantic_cache(model, x["z_obs"], x["context"])
+    with pytest.raises(ConfigError, match="a_t"):
+        action_velocity(model, cache, x["actions"][:1], torch.zeros(1))
