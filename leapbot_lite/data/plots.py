@@ -98,19 +98,18 @@ def perturbation_grid(cfg, seed: int = 0, levels=(0.0, 0.5, 1.0), axes=None, vie
     from leapbot_lite.sim import PERTURBATION_AXES, make_env
 
     axes = tuple(PERTURBATION_AXES if axes is None else axes)
+    env = make_env(cfg)  # one env (one GL context); the perturbation changes at each reset
     images, texts = [], []
     for axis in axes:
         row, row_text = [], []
         for level in levels:
-            env = make_env(cfg, perturb={axis: float(level)} if level > 0 else None)
+            env.set_perturbation({axis: float(level)} if level > 0 else None)
             obs = env.reset(seed)
             row.append(obs[view])
             row_text.append(obs["instruction"])
-            close = getattr(env, "close", None)
-            if close:
-                close()
         images.append(np.stack(row))
         texts.append(row_text)
+    env.set_perturbation(None)
     return np.stack(images), texts, axes
 
 
@@ -181,7 +180,10 @@ def plot_dataset_stats(stats: dict, action_names=None):
     for j in range(counts.shape[0]):
         ax = fig.add_subplot(gs[1, j])
         ax.stairs(counts[j], edges[j], fill=True)
-        ax.set_title(names[j] if j < len(names) else f"a{j}", fontsize=9)
+        name = names[j] if j < len(names) else f"a{j}"
+        ax.set_title(f"{name}\n[{edges[j][0]:.2f}, {edges[j][-1]:.2f}]", fontsize=8)
+        ax.ticklabel_format(axis="x", useOffset=False)
+        ax.set_xticks([])
         ax.set_yticks([])
         ax.tick_params(labelsize=7)
     fig.tight_layout()
