@@ -3,8 +3,8 @@
 Both render the same states of the same scene (the frames of one expert episode, replayed from
 ``qpos``) from both cameras at the preset's image size, in the same process and run:
 
-* ours: :class:`~leapbot_lite.sim.render.CameraRenderer` in ``fast`` mode (one reused
-  ``mujoco.Renderer`` per camera, no shadows/reflections/skybox, preallocated output);
+* ours: :class:`~leapbot_lite.sim.render.MultiViewRenderer` in ``fast`` mode (both views in
+  one pass of one reused context, coarse meshes, no shadows/reflections/skybox);
 * baseline: ``physics.render(S, S, camera_id=cam)`` with dm_control's defaults, i.e. the
   "pretty" look with shadows and reflections.
 
@@ -28,17 +28,14 @@ def _states(env, seed: int = 0, n: int = 40) -> np.ndarray:
     return ep["qpos"].astype(np.float64)
 
 
-def _timed(render_one, states, seconds: float, min_frames: int = 20) -> tuple[float, int, float]:
+def _timed(render_both, states, seconds: float, min_frames: int = 20) -> tuple[float, int, float]:
     """(frames/s, frames, CPU ms/frame of this process incl. llvmpipe threads) of
-    ``render_one(qpos, cam)`` over both cameras for about ``seconds``."""
-    render_one(states[0], "third")   # warm-up (context, textures, shaders)
-    render_one(states[0], "wrist")
+    ``render_both(qpos)`` (both cameras: 2 frames) for about ``seconds``."""
+    render_both(states[0])   # warm-up (context, textures, shaders)
     frames, t0, c0 = 0, time.perf_counter(), time.process_time()
     i = 0
     while True:
-        q = states[i % len(states)]
-        render_one(q, "third")
-        render_one(q, "wrist")
+        render_both(states[i % len(states)])
         frames += 2
         i += 1
         dt = time.perf_counter() - t0
@@ -51,7 +48,7 @@ def bench_render(args) -> dict:
     import mujoco
 
     from leapbot_lite.config import get_scale
-    from leapbot_lite.sim.render import CameraRenderer
+    from leapbot_lite.sim.render import MultiViewRenderer
     from leapbot_lite.sim.task import WorldConfig, make_env
 
     scale = get_scale(getattr(args, "scale", None))
@@ -62,22 +59,22 @@ def bench_render(args) -> dict:
     states = _states(env)
     m, d, S = env.model, env.data, cfg.image_size
 
-    fast = CameraRenderer(m, S, S, mode="fast")
-    out = np.empty((S, S, 3), np.uint8)
+    fast = MultiViewRenderer(m, S, mode="fast")
 
-    def ours(q, cam):
+    def ours(q):
         d.qpos[:] = q
         mujoco.mj_kinematics(m, d)
         mujoco.mj_camlight(m, d)
-        fast.render(d, cam, out=out)
+        fast.render(d, copy=False)
 
     physics = env.physics
 
-    def baseline(q, cam):
+    def baseline(q):
         d.qpos[:] = q
         mujoco.mj_kinematics(m, d)
         mujoco.mj_camlight(m, d)
-        physics.render(S, S, camera_id=cam)
+        physics.render(S, S, camera_id="third")
+        physics.render(S, S, camera_id="wrist")
 
     # Interleave so that load from other processes hits both measurements alike.
     fps_a, n_a, cpu_a = _timed(ours, states, seconds / 2, min_frames)
@@ -86,7 +83,7 @@ def bench_render(args) -> dict:
     base_b, nb_b, bcpu_b = _timed(baseline, states, seconds / 2, min_frames)
     fps = (n_a + n_b) / (n_a / fps_a + n_b / fps_b)
     base = (nb_a + nb_b) / (nb_a / base_a + nb_b / base_b)
-    img_ours, img_base = fast.render(d, "third"), physics.render(S, S, camera_id="third")
+    img_ours, img_base = fast.render(d)["third"], physics.render(S, S, camera_id="third")
     fast.close()
     return {"fps": round(fps, 1), "baseline_fps": round(base, 1), "ratio": round(fps / base, 2),
             "cpu_ms_per_frame": round((cpu_a * n_a + cpu_b * n_b) / (n_a + n_b), 3),

@@ -1,8 +1,9 @@
 """Cameras to pixels: a fast renderer for datasets and a "pretty" one for figures.
 
-Fast mode (dataset generation, evaluation): one reused ``mujoco.Renderer`` per camera (scene and
-GL context built once), shadows, reflections and skybox switched off, a small viewport, frames
-written into preallocated buffers. Pretty mode keeps shadows and reflections (figures, the
+Fast mode (dataset generation, evaluation): :class:`MultiViewRenderer` draws both cameras into
+side-by-side viewports of one small offscreen buffer (GL context, scene and coarse meshes built
+once, one pixel read-back per step), shadows, reflections and skybox off. :class:`CameraRenderer`
+(one reused ``mujoco.Renderer`` per camera) serves single views at any size. Pretty mode keeps shadows and reflections (figures, the
 notebook). ``MUJOCO_GL`` is chosen by :mod:`leapbot_lite.config` before mujoco is imported.
 """
 
@@ -28,6 +29,86 @@ def _set_flags(scene: mujoco.MjvScene, mode: str) -> None:
     scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = 0 if fast else 1
 
 
+class MultiViewRenderer:
+    """All dataset views in one pass: one GL context, one scene, one viewport per camera side by
+    side in a single offscreen buffer, one ``glReadPixels`` for all of them.
+
+    ``render(data)`` -> dict camera -> uint8 (S, S, 3) (views of one preallocated buffer;
+    copied unless ``copy=False``). Needs ``offwidth >= len(cameras) * S``.
+    """
+
+    def __init__(self, model: mujoco.MjModel, size: int, mode: str = "fast",
+                 cameras: tuple[str, ...] = ("third", "wrist")):
+        from mujoco import gl_context
+
+        check(mode in RENDER_MODES, "render_mode", f"one of {RENDER_MODES}", mode)
+        n = len(cameras)
+        check(isinstance(size, int) and 8 <= size and n * size <= model.vis.global_.offwidth
+              and size <= model.vis.global_.offheight, "size",
+              f"an int with {n} * size <= offwidth={model.vis.global_.offwidth}", size)
+        self.model, self.size, self.mode, self.cameras = model, size, mode, tuple(cameras)
+        self._cams = []
+        for name in cameras:
+            cid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, name)
+            check(cid >= 0, "camera", "a camera of the model", name)
+            cam = mujoco.MjvCamera()
+            cam.type, cam.fixedcamid = mujoco.mjtCamera.mjCAMERA_FIXED, cid
+            self._cams.append(cam)
+        self._gl = gl_context.GLContext(n * size, size)
+        self._gl.make_current()
+        q = model.vis.quality
+        saved = {k: getattr(q, k) for k in FAST_QUALITY}
+        if mode == "fast":
+            for k, v in FAST_QUALITY.items():
+                setattr(q, k, v)
+        try:
+            self._con = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150)
+        finally:
+            for k, v in saved.items():
+                setattr(q, k, v)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._con)
+        self._scene = mujoco.MjvScene(model, maxgeom=1000)
+        _set_flags(self._scene, mode)
+        self._opt, self._pert = _default_option(), mujoco.MjvPerturb()
+        self._rects = [mujoco.MjrRect(i * size, 0, size, size) for i in range(n)]
+        self._full = mujoco.MjrRect(0, 0, n * size, size)
+        self._buf = np.empty((size, n * size, 3), np.uint8)
+
+    def render(self, data: mujoco.MjData, copy: bool = True) -> dict[str, np.ndarray]:
+        self._gl.make_current()
+        m = self.model
+        for cam, rect in zip(self._cams, self._rects):
+            mujoco.mjv_updateScene(m, data, self._opt, self._pert, cam,
+                                   mujoco.mjtCatBit.mjCAT_ALL, self._scene)
+            mujoco.mjr_render(rect, self._scene, self._con)
+        mujoco.mjr_readPixels(self._buf, None, self._full, self._con)
+        img = self._buf[::-1]
+        S = self.size
+        return {name: (img[:, i * S:(i + 1) * S].copy() if copy else img[:, i * S:(i + 1) * S])
+                for i, name in enumerate(self.cameras)}
+
+    def close(self) -> None:
+        if getattr(self, "_gl", None) is not None:
+            self._gl.make_current()
+            self._con.free()
+            self._gl.free()
+            self._gl = None
+
+    def __del__(self):  # pragma: no cover - best effort GL cleanup
+        try:
+            self.close()
+        except Exception:  # noqa: BLE001
+            pass
+
+
+def _default_option() -> mujoco.MjvOption:
+    opt = mujoco.MjvOption()
+    for g in range(6):
+        opt.geomgroup[g] = 1 if g < 3 else 0
+        opt.sitegroup[g] = 0
+    return opt
+
+
 class CameraRenderer:
     """Renders named cameras of one model at ``(height, width)``.
 
@@ -50,10 +131,7 @@ class CameraRenderer:
             cid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, cam)
             check(cid >= 0, "camera", f"a camera of the model ({cameras})", cam)
             self._cam_ids[cam] = cid
-        self._option = mujoco.MjvOption()
-        for g in range(6):
-            self._option.geomgroup[g] = 1 if g < 3 else 0
-            self._option.sitegroup[g] = 0
+        self._option = _default_option()
 
     def _renderer(self, cam: str) -> mujoco.Renderer:
         r = self._renderers.get(cam)

@@ -27,7 +27,7 @@ from leapbot_lite.sim import props, ur5, world
 from leapbot_lite.sim.layout import sample_layout
 from leapbot_lite.sim.perturbations import (ModelPerturber, SensorNoise, axis_rng, instruction,
                                             robot_init, validate_perturb)
-from leapbot_lite.sim.render import RENDER_MODES, CameraRenderer
+from leapbot_lite.sim.render import RENDER_MODES, CameraRenderer, MultiViewRenderer
 
 log = logging.getLogger(__name__)
 
@@ -148,11 +148,20 @@ class UR5FruitEnv:
         q = self.data.qpos[self.finger_qadr]
         return float(np.clip(q.sum() / (2 * ur5.FINGER_STROKE), 0.0, 1.0))
 
-    def renderer(self) -> CameraRenderer:
+    def renderer(self) -> MultiViewRenderer:
+        """The observation renderer (both views per call), created on first use."""
         if self._renderer is None:
-            s = self.cfg.image_size
-            self._renderer = CameraRenderer(self.model, s, s, self.cfg.render_mode)
+            self._renderer = MultiViewRenderer(self.model, self.cfg.image_size,
+                                               self.cfg.render_mode)
         return self._renderer
+
+    def render(self, camera: str = "third", size: int = 240, mode: str = "pretty") -> np.ndarray:
+        """A single (size, size, 3) uint8 frame of any camera (figures; not the observation)."""
+        key = (camera, size, mode)
+        cache = self.__dict__.setdefault("_figure_renderers", {})
+        if key not in cache:
+            cache[key] = CameraRenderer(self.model, size, size, mode, cameras=(camera,))
+        return cache[key].render(self.data, camera)
 
     def object_pose(self, name: str) -> tuple[np.ndarray, float]:
         """World position (3,) and yaw (rad) of a fruit/container/distractor body."""
@@ -208,9 +217,9 @@ class UR5FruitEnv:
         obs = {"proprio": self.noise.proprio(proprio), "instruction": self.instruction,
                "qpos": d.qpos.astype(np.float32)}
         if images:
-            r = self.renderer()
-            obs["third"] = self.noise.image(r.render(d, "third"))
-            obs["wrist"] = self.noise.image(r.render(d, "wrist"))
+            views = self.renderer().render(d)
+            obs["third"] = self.noise.image(views["third"])
+            obs["wrist"] = self.noise.image(views["wrist"])
         return obs
 
     def step(self, action, images: bool = True):

@@ -11,8 +11,8 @@ import numpy as np
 
 from leapbot_lite.sim import props, ur5
 
-THIRD_CAMERA_POS = np.array([0.05, 1.32, 0.72])
-THIRD_CAMERA_TARGET = np.array([-0.06, 0.42, 0.02])
+THIRD_CAMERA_POS = np.array([0.0, 1.12, 0.62])
+THIRD_CAMERA_TARGET = np.array([-0.1, 0.4, 0.04])
 TABLE_CENTRE, TABLE_HALF = np.array([-0.05, 0.38]), np.array([0.7, 0.55])
 TABLE_MATERIALS = ("table_wood", "table_checker", "table_grid", "table_plain")
 FLOOR_MATERIALS = ("floor_tiles", "floor_plain", "floor_gradient")
@@ -48,7 +48,7 @@ def _fmt(v) -> str:
 def scene_xml(image_size: int, timestep: float, noslip_iterations: int,
               fruits: tuple[str, ...], containers: tuple[str, ...]) -> str:
     """The complete MJCF string of the world."""
-    off = max(640, int(image_size))
+    off = max(640, 2 * int(image_size))   # two views side by side (render.MultiViewRenderer)
     cam_xy = look_at_xyaxes(THIRD_CAMERA_POS, THIRD_CAMERA_TARGET)
     tx, ty = TABLE_CENTRE
     hx, hy = TABLE_HALF
@@ -115,7 +115,7 @@ def scene_xml(image_size: int, timestep: float, noslip_iterations: int,
           material="table_wood" rgba="0.95 0.95 0.95 1" contype="1" conaffinity="1"
           condim="3" friction="0.8 0.01 0.0001"/>
     {legs}
-    <camera name="third" pos="{_fmt(THIRD_CAMERA_POS)}" xyaxes="{_fmt(cam_xy)}" fovy="50"/>
+    <camera name="third" pos="{_fmt(THIRD_CAMERA_POS)}" xyaxes="{_fmt(cam_xy)}" fovy="52"/>
     <camera name="overview" pos="1.3 1.5 1.1" xyaxes="{_fmt(look_at_xyaxes([1.3, 1.5, 1.1],
                                                        [-0.05, 0.3, 0.15]))}" fovy="45"/>
     {ur5.arm_bodies_xml()}
