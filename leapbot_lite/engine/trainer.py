@@ -18,6 +18,11 @@ Precision ``"auto"`` is bf16 autocast on CUDA devices that support it and fp32 e
 CPU bf16 autocast is slower than fp32 on most CPUs (no bf16 matrix units) and makes toy runs
 numerically noisier for no gain, while exact-resume tests want fp32. ``"bf16"`` forces it.
 
+Logged metrics are averaged over micro-batches and ranks: exact for per-sample means (MSE,
+cross-entropy), approximate for non-linear summaries (an RMSE averages per-shard RMSEs), so
+report such metrics from the loss terms. ``log_every > 1`` logs the step's value (no window
+average).
+
 Randomness: at the start of a fresh run the trainer calls ``seed_everything(seed + rank)``
 (rank 0 of a DDP run = the single-process run); the data order comes from
 :class:`~leapbot_lite.engine.sampler.StepSampler` seeded with ``seed``. Both, with every RNG
