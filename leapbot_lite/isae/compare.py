@@ -60,23 +60,27 @@ def latent_rows(isae: ISAE, tokens: torch.Tensor, batch: int = 64) -> torch.Tens
     return torch.cat(mus).reshape(-1, isae.cfg.d_z).double()
 
 
-def three_way(tokens: torch.Tensor, isae_kl: ISAE, isae_sig: ISAE, seed: int = 0,
-              max_rows: int = 8192, num_directions: int = 256) -> dict:
-    """Isotropy reports of the three latent sets (+ full-width raw) and both reconstructions."""
+def latent_sets(tokens: torch.Tensor, isae_kl: ISAE, isae_sig: ISAE, seed: int = 0) -> dict[str, torch.Tensor]:
+    """The three ``(clips * n, d_z)`` latent sets of the comparison (raw projection, KL, SIGReg)."""
     check(tokens.dim() == 3, "tokens.shape", "(clips, n, D)", tuple(tokens.shape))
     check(isae_kl.cfg.d_z == isae_sig.cfg.d_z, "d_z", f"equal for both ISAEs ({isae_sig.cfg.d_z})",
           isae_kl.cfg.d_z)
-    d_z = isae_sig.cfg.d_z
     raw = standardised_rows(tokens)
-    sets = {RAW: raw @ random_projection(raw.shape[1], d_z, seed), KL: latent_rows(isae_kl, tokens),
+    return {RAW: raw @ random_projection(raw.shape[1], isae_sig.cfg.d_z, seed), KL: latent_rows(isae_kl, tokens),
             SIG: latent_rows(isae_sig, tokens)}
+
+
+def three_way(tokens: torch.Tensor, isae_kl: ISAE, isae_sig: ISAE, seed: int = 0,
+              max_rows: int = 8192, num_directions: int = 256) -> dict:
+    """Isotropy reports of the three latent sets (+ full-width raw) and both reconstructions."""
+    sets = latent_sets(tokens, isae_kl, isae_sig, seed)
     kw = dict(num_directions=num_directions, seed=seed, max_rows=max_rows)
     reports = {name: isotropy_report(x, **kw) for name, x in sets.items()}
-    reports[RAW_FULL] = isotropy_report(raw, **kw)
+    reports[RAW_FULL] = isotropy_report(standardised_rows(tokens), **kw)
     rows = {name: summary(r) for name, r in reports.items()}
     for name, model in ((KL, isae_kl), (SIG, isae_sig)):
         rows[name].update(model.reconstruction_cosine(tokens))
-    return {"d_z": d_z, "tokens_shape": list(tokens.shape), "rows": rows, "reports": reports,
+    return {"d_z": isae_sig.cfg.d_z, "tokens_shape": list(tokens.shape), "rows": rows, "reports": reports,
             "verdict": verdict(rows)}
 
 
@@ -138,8 +142,8 @@ def write_table(result: dict, out: str | Path, command: str, title: str, notes: 
     return md, js
 
 
-def compare_artifacts(sig_dir, kl_dir, split: str = "eval", seed: int = 0) -> dict:
-    """Three-way comparison of two ``isae`` artifacts trained on the same tokens."""
+def load_pair(sig_dir, kl_dir, split: str = "eval") -> tuple[torch.Tensor, ISAE, ISAE]:
+    """``(tokens, isae_kl, isae_sig)`` of two ``isae`` artifacts, checked to share the tokens."""
     from safetensors.torch import load_file
 
     from leapbot_lite.isae.stages import load_isae
@@ -148,7 +152,13 @@ def compare_artifacts(sig_dir, kl_dir, split: str = "eval", seed: int = 0) -> di
     tok_k = load_file(str(Path(kl_dir) / "tokens.safetensors"))[split]
     check(tok_s.shape == tok_k.shape and torch.equal(tok_s, tok_k), "tokens",
           "the same JEPA tokens in both artifacts", f"{tuple(tok_s.shape)} vs {tuple(tok_k.shape)}")
-    result = three_way(tok_s, load_isae(kl_dir), load_isae(sig_dir), seed=seed)
+    return tok_s, load_isae(kl_dir), load_isae(sig_dir)
+
+
+def compare_artifacts(sig_dir, kl_dir, split: str = "eval", seed: int = 0) -> dict:
+    """Three-way comparison of two ``isae`` artifacts trained on the same tokens."""
+    tokens, kl, sig = load_pair(sig_dir, kl_dir, split)
+    result = three_way(tokens, kl, sig, seed=seed)
     result["artifacts"] = {"sigreg": str(sig_dir), "kl_only": str(kl_dir)}
     return result
 

@@ -86,10 +86,12 @@ class ISAEConfig:
     def preset(cls, scale: str | None = None, **overrides) -> "ISAEConfig":
         scale = get_scale(scale)
         base = {
+            # toy / small: fewer slices than the paper's 1024 (d_z is 8 / 16; the statistic's
+            # cost is rows x slices x knots and dominates a CPU step)
             "toy": dict(d=64, d_z=8, width=64, enc_layers=1, dec_layers=1, heads=4, ffn=128,
-                        sigreg_slices=256, sigreg_max_rows=1024),
+                        sigreg_slices=128, sigreg_max_rows=512),
             "small": dict(d=128, d_z=16, width=128, enc_layers=2, dec_layers=2, heads=4, ffn=256,
-                          sigreg_slices=512, sigreg_max_rows=1024),
+                          sigreg_slices=256, sigreg_max_rows=1024),
             # Appendix Table "Architecture hyperparameters": d_z 96, 3 + 3 blocks, 16 heads,
             # FFN 2048, V-JEPA width 1664; SIGReg 1024 projections. Width 1024 = 16 heads x 64 is ours.
             "paper": dict(d=1664, d_z=96, width=1024, enc_layers=3, dec_layers=3, heads=16, ffn=2048,
