@@ -149,6 +149,8 @@ def run(args: argparse.Namespace) -> int:
     progress = not args.no_progress
 
     info = D.init_distributed()  # no-op without torchrun
+    if not info.is_main:  # rank-0-only logging: other ranks report warnings and errors only
+        logging.getLogger().setLevel(logging.WARNING)
     deps: dict[str, Path] = {}
     if info.is_main:
         with D.local_only():  # prerequisites are built by rank 0 alone, cached for every rank
