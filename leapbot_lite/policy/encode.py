@@ -20,12 +20,14 @@ from leapbot_lite.config import check
 def encode_frames(fx, isae, frames, batch: int = 64) -> torch.Tensor:
     """``frames (b, H, W, 3)`` uint8 of one view -> ISAE ``mu`` as ``(b, t', h, w, d_z)`` float32.
 
-    Each frame is one observation (a clip of length 1 given to the JEPA as ``(b, 1, H, W, 3)``).
+    Each frame is one observation, given to the JEPA as a clip of length 1 ``(b, 1, H, W, 3)``
+    (the JEPA repeats it to one tubelet). This matches the data contract (a window holds the
+    current frame of each view) and what the closed-loop policy has at every decision step.
     """
     frames = torch.as_tensor(np.asarray(frames))
     check(frames.ndim == 4 and frames.shape[-1] == 3, "frames", "(b, H, W, 3)", tuple(frames.shape))
     check(frames.dtype == torch.uint8, "frames dtype", "uint8", frames.dtype)
-    t_, h, w = fx.grid
+    t_, h, w = fx.grid_for(1) if hasattr(fx, "grid_for") else fx.grid
     out = []
     for i in range(0, len(frames), batch):
         chunk = frames[i:i + batch]
