@@ -192,3 +192,20 @@ def test_resume_before_first_checkpoint_and_after_the_end(tmp_path):
     # resuming a finished run trains nothing and reports the same summary
     again = Trainer(make()[0], train, cfg(), tmp_path / "run", eval_dataset=evald).fit(resume=True)
     assert again.summary() == r.summary() and max_diff(again.model, ref.model) == 0.0
+
+
+def test_dataloader_workers_give_the_same_run(tmp_path):
+    runs = []
+    for workers in (0, 2):
+        model, train, _ = make()
+        runs.append(Trainer(model, train, cfg(steps=6, grad_accum=2, num_workers=workers),
+                            tmp_path / str(workers)).fit(progress=False))
+    assert runs[0].final_loss == runs[1].final_loss and max_diff(runs[0].model, runs[1].model) == 0.0
+    torch.manual_seed(0)
+    crashing = StopAt(4, 16, 0.1)
+    crashing.stop = 5
+    with pytest.raises(Interrupt):
+        Trainer(crashing, make()[1], cfg(steps=6, grad_accum=2, num_workers=2), tmp_path / "r").fit(progress=False)
+    r = Trainer(make()[0], make()[1], cfg(steps=6, grad_accum=2, num_workers=2), tmp_path / "r").fit(
+        resume=True, progress=False)
+    assert r.final_loss == runs[0].final_loss and max_diff(r.model, runs[0].model) == 0.0

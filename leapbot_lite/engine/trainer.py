@@ -33,6 +33,7 @@ bit-identical to an uninterrupted one on CPU.
 from __future__ import annotations
 
 import contextlib
+import copy
 import dataclasses
 import json
 import logging
@@ -62,7 +63,8 @@ PRECISIONS = ("auto", "fp32", "bf16")
 # Called as listener(out_dir, record) for every logged step on rank 0 (see live_plot.py).
 LOG_LISTENERS: list[Callable[[Path, dict], None]] = []
 # TrainConfig fields that may change between a run and its resume without changing the result.
-RESUME_IGNORED = ("ckpt_every", "keep_last", "eval_every", "eval_batch_size", "log_every", "device")
+RESUME_IGNORED = ("ckpt_every", "keep_last", "eval_every", "eval_batch_size", "log_every", "device",
+                  "num_workers")
 
 
 @dataclass
@@ -89,13 +91,14 @@ class TrainConfig:
     shuffle: bool = True
     device: str = "auto"             # "auto" (cuda:LOCAL_RANK if available) | "cpu" | "cuda[:i]"
     find_unused_parameters: bool = False  # DDP option for models with conditionally unused params
+    num_workers: int = 0             # DataLoader worker processes prefetching batches (0: in-process)
 
     def __post_init__(self):
         self.betas = tuple(self.betas)
         for name in ("steps", "batch_size", "grad_accum", "log_every", "keep_last"):
             v = getattr(self, name)
             check(isinstance(v, int) and v >= 1, name, "an int >= 1", v)
-        for name in ("warmup_steps", "ckpt_every", "eval_every", "seed"):
+        for name in ("warmup_steps", "ckpt_every", "eval_every", "seed", "num_workers"):
             v = getattr(self, name)
             check(isinstance(v, int) and v >= 0, name, "an int >= 0", v)
         check(self.lr > 0, "lr", "> 0", self.lr)
@@ -224,6 +227,22 @@ def read_metrics(path: Path, max_step: int | None = None) -> list[dict]:
     return out
 
 
+class _MicroBatchPlan:
+    """Batch sampler: this rank's micro-batch index lists for ``steps`` optimiser steps."""
+
+    def __init__(self, sampler: StepSampler, steps: int, n_micro: int, info: D.DistInfo):
+        self.sampler, self.steps, self.n_micro, self.info = sampler, steps, n_micro, info
+
+    def __len__(self) -> int:
+        return self.steps * self.n_micro
+
+    def __iter__(self):
+        for _ in range(self.steps):
+            indices = self.sampler.next_batch()
+            for a in range(self.n_micro):
+                yield shard(indices, a, self.n_micro, self.info.rank, self.info.world_size)
+
+
 # --------------------------------------------------------------------------- trainer
 
 
@@ -309,6 +328,23 @@ class Trainer:
         vec = D.all_reduce_sum(vec, info).tolist()
         return {f"eval/{k}": vec[i] / max(vec[-1], 1.0) for i, k in enumerate(keys)}
 
+    def _loader(self, sampler: StepSampler, start: int, info: D.DistInfo, device: torch.device):
+        """With ``num_workers > 0``: an iterator of this rank's micro-batches from step ``start``.
+
+        The plan of indices comes from a copy of the sampler, so the order is the same as
+        in-process loading; the DataLoader draws its worker seeds from its own generator, so the
+        global RNG stream is untouched. Resume stays exact as long as ``dataset[i]`` itself is
+        deterministic (worker-side randomness restarts with the workers).
+        """
+        if self.cfg.num_workers == 0:
+            return None
+        from torch.utils.data import DataLoader
+
+        plan = _MicroBatchPlan(copy.deepcopy(sampler), self.cfg.steps - start, self.cfg.grad_accum, info)
+        g = torch.Generator().manual_seed(self.cfg.seed + 1 + start)
+        return iter(DataLoader(self.train_dataset, batch_sampler=plan, num_workers=self.cfg.num_workers,
+                               collate_fn=self.collate_fn, pin_memory=device.type == "cuda", generator=g))
+
     def _save(self, step: int, optimizer, schedule, sampler, ema, info, last_loss: float) -> None:
         rngs = D.all_gather_objects(rng_state(), info)
         if info.is_main:
@@ -391,6 +427,7 @@ class Trainer:
             atomic_write_bytes(self.metrics_path, "".join(json.dumps(h) + "\n" for h in history).encode())
 
         module = D.wrap_ddp(model, info, device, cfg.find_unused_parameters)
+        loader = self._loader(sampler, start, info, device)
         total, n_micro = cfg.steps, cfg.grad_accum
         bar = progress_bar(total=total, initial=start, desc=f"train {self.out_dir.name}",
                            enable=progress and info.is_main)
@@ -405,7 +442,10 @@ class Trainer:
                 optimizer.zero_grad(set_to_none=True)
                 sums: dict[str, torch.Tensor] = {}
                 for a in range(n_micro):
-                    batch = self._batch(shard(indices, a, n_micro, info.rank, info.world_size), device)
+                    if loader is not None:
+                        batch = to_device(next(loader), device)
+                    else:
+                        batch = self._batch(shard(indices, a, n_micro, info.rank, info.world_size), device)
                     sync = contextlib.nullcontext()
                     if info.enabled and a < n_micro - 1:
                         sync = module.no_sync()
