@@ -14,6 +14,7 @@ Prints ``fps`` (frames/s, both views counted), ``baseline_fps``, ``ratio`` and t
 from __future__ import annotations
 
 import logging
+import os
 import time
 
 import numpy as np
@@ -81,15 +82,17 @@ def bench_render(args) -> dict:
     base_a, nb_a, bcpu_a = _timed(baseline, states, seconds / 2, min_frames)
     fps_b, n_b, cpu_b = _timed(ours, states, seconds / 2, min_frames)
     base_b, nb_b, bcpu_b = _timed(baseline, states, seconds / 2, min_frames)
-    fps = (n_a + n_b) / (n_a / fps_a + n_b / fps_b)
+    fps = (n_a + n_b) / (n_a / fps_a + n_b / fps_b)    # frames over total time
     base = (nb_a + nb_b) / (nb_a / base_a + nb_b / base_b)
     img_ours, img_base = fast.render(d)["third"], physics.render(S, S, camera_id="third")
     fast.close()
+    cpu = (cpu_a * n_a + cpu_b * n_b) / (n_a + n_b)
+    bcpu = (bcpu_a * nb_a + bcpu_b * nb_b) / (nb_a + nb_b)
     return {"fps": round(fps, 1), "baseline_fps": round(base, 1), "ratio": round(fps / base, 2),
-            "cpu_ms_per_frame": round((cpu_a * n_a + cpu_b * n_b) / (n_a + n_b), 3),
-            "baseline_cpu_ms_per_frame": round((bcpu_a * nb_a + bcpu_b * nb_b) / (nb_a + nb_b), 3),
-            "load_avg_1min": round(__import__("os").getloadavg()[0], 2), "image_size": S, "views": 2, "frames": n_a + n_b, "baseline_frames": nb_a + nb_b,
+            "cpu_ms_per_frame": round(cpu, 3), "baseline_cpu_ms_per_frame": round(bcpu, 3),
+            "load_avg_1min": round(os.getloadavg()[0], 2), "cpu_count": os.cpu_count(),
+            "image_size": S, "views": 2, "frames": n_a + n_b, "baseline_frames": nb_a + nb_b,
             "seconds_per_measurement": seconds / 2, "scale": scale,
             "mean_abs_pixel_diff": round(float(np.abs(img_ours.astype(int) - img_base).mean()), 2),
             "baseline": "dm_control physics.render (default flags: shadows, reflections)",
-            "gl": __import__("os").environ.get("MUJOCO_GL")}
+            "gl": os.environ.get("MUJOCO_GL")}

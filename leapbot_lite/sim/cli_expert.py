@@ -24,7 +24,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="first episode seed")
     parser.add_argument("--perturb", action="append", default=[], metavar="AXIS=LEVEL",
                         help="perturbation axis and severity in [0, 1] (repeatable)")
-    parser.add_argument("--scale", default=None, help="toy | small | paper (default $LEAPBOT_SCALE)")
+    parser.add_argument("--scale", default=None,
+                        help="toy | small | paper (default $LEAPBOT_SCALE)")
     parser.add_argument("--json", action="store_true", help="end with one JSON line")
 
 

@@ -113,7 +113,8 @@ class ModelPerturber:
         self.model.vis.headlight.diffuse[:] = self.nominal_headlight[1]
 
     def apply(self, perturb: dict[str, float], seed: int, cam_target: np.ndarray) -> None:
-        """Restore nominal fields, then apply the model-level axes (camera, lighting, background)."""
+        """Restore nominal fields, then apply the model-level axes (camera, lighting,
+        background)."""
         self.restore()
         if "camera" in perturb:
             self._camera(perturb["camera"], axis_rng(seed, "camera"), cam_target)
@@ -136,7 +137,8 @@ class ModelPerturber:
         aim = target + s * rng.uniform(-0.05, 0.05, 3)
         m.cam_pos[self.cam] = new
         m.cam_quat[self.cam] = look_at_quat(new, aim)
-        m.cam_fovy[self.cam] = self.nominal["cam_fovy"][self.cam] + s * CAMERA_FOVY * rng.uniform(-1, 1)
+        fovy = self.nominal["cam_fovy"][self.cam]
+        m.cam_fovy[self.cam] = fovy + s * CAMERA_FOVY * rng.uniform(-1, 1)
 
     def _lighting(self, s: float, rng: np.random.Generator) -> None:
         m = self.model
@@ -151,7 +153,8 @@ class ModelPerturber:
             m.light_dir[i] = d / np.linalg.norm(d)
         amb = 1.0 + s * rng.uniform(-0.7, 0.5)
         m.vis.headlight.ambient[:] = np.clip(self.nominal_headlight[0] * amb, 0, 1)
-        m.vis.headlight.diffuse[:] = np.clip(self.nominal_headlight[1] * (1 + s * rng.uniform(-0.7, 0.5)), 0, 1)
+        dif = 1.0 + s * rng.uniform(-0.7, 0.5)
+        m.vis.headlight.diffuse[:] = np.clip(self.nominal_headlight[1] * dif, 0, 1)
 
     def _background(self, s: float, rng: np.random.Generator) -> None:
         m = self.model

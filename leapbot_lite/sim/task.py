@@ -213,7 +213,8 @@ class UR5FruitEnv:
 
     def observation(self, images: bool = True) -> dict:
         d = self.data
-        proprio = np.concatenate([d.qpos[self.arm_qadr], [self.gripper_opening()]]).astype(np.float32)
+        proprio = np.concatenate([d.qpos[self.arm_qadr], [self.gripper_opening()]])
+        proprio = proprio.astype(np.float32)
         obs = {"proprio": self.noise.proprio(proprio), "instruction": self.instruction,
                "qpos": d.qpos.astype(np.float32)}
         if images:
@@ -303,7 +304,8 @@ class UR5FruitEnv:
         speed = float(np.linalg.norm(d.cvel[b][3:]))
         if p[2] < -0.1 or np.any(np.abs(p[:2] - world.TABLE_CENTRE) > world.TABLE_HALF + 0.05):
             return False, "dropped"
-        released = self.last_gripper < 0.5 and not self.fruit_in_contact_with_pads()
+        released = (self.last_gripper < 0.5 and self.gripper_opening() > 0.5
+                    and not self.fruit_in_contact_with_pads())
         if not (released and speed < 0.05):
             return False, None
         if self.inside(self.fruit, self.container):

@@ -54,7 +54,8 @@ def scene_xml(image_size: int, timestep: float, noslip_iterations: int,
     hx, hy = TABLE_HALF
     legs = "".join(
         f'<geom name="table_leg{i}" type="box" size="0.03 0.03 0.37" '
-        f'pos="{tx + sx * (hx - 0.06):.3f} {ty + sy * (hy - 0.06):.3f} -0.41" rgba="0.3 0.25 0.2 1" '
+        f'pos="{tx + sx * (hx - 0.06):.3f} {ty + sy * (hy - 0.06):.3f} -0.41" '
+        'rgba="0.3 0.25 0.2 1" '
         'contype="0" conaffinity="0"/>'
         for i, (sx, sy) in enumerate(((1, 1), (1, -1), (-1, 1), (-1, -1))))
     fruit_bodies = "\n".join(props.fruit_xml(f) for f in fruits)
@@ -84,7 +85,8 @@ def scene_xml(image_size: int, timestep: float, noslip_iterations: int,
              width="256" height="256"/>
     <texture name="tex_gradient" type="2d" builtin="gradient" rgb1="0.8 0.6 0.4" rgb2="0.2 0.2 0.5"
              width="128" height="128"/>
-    <texture name="skybox" type="skybox" builtin="gradient" rgb1="0.55 0.65 0.8" rgb2="0.15 0.15 0.2"
+    <texture name="skybox" type="skybox" builtin="gradient" rgb1="0.55 0.65 0.8"
+             rgb2="0.15 0.15 0.2"
              width="64" height="64"/>
     <material name="table_wood" texture="tex_wood" texrepeat="3 3" reflectance="0.15"/>
     <material name="table_checker" texture="tex_checker" texrepeat="6 6" reflectance="0.15"/>
