@@ -26,7 +26,7 @@ import torch.nn.functional as F
 
 from leapbot_lite.config import check
 from leapbot_lite.mot.flow import FlowScheduler, euler_sample, randn_like
-from leapbot_lite.mot.masks import ANCHOR, build_mask
+from leapbot_lite.mot.masks import ANCHOR
 
 
 @dataclass(frozen=True)
@@ -55,7 +55,7 @@ def build_semantic_cache(model, z_obs: torch.Tensor, context: dict) -> SemanticC
     C, ctx_mask = model.encode_context(context)
     H_s = model.embed_semantic(z_obs, ANCHOR)
     c_s = model.semantic_conditions(None, b, z_obs.device)  # t = 0 for anchor tokens
-    M, _ = build_mask(cfg.mask_variant, cfg.n_anchor, 0, cfg.horizon)
+    M, _ = model.mask(0)  # the model's own mask (a subclass may override it), no future tokens
     M = M.to(z_obs.device)
     M_ss = M[: cfg.n_anchor, : cfg.n_anchor]
     kv, ctx_kv = [], []
