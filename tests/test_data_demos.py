@@ -12,8 +12,9 @@ CFG = SyntheticConfig()
 
 
 def _gen(out, n, seed=0, **kw):
-    return generate_demos(out, CFG, episodes=n, seed=seed, progress=False,
-                          backend=synthetic_backend(), **kw)
+    return generate_demos(
+        out, CFG, episodes=n, seed=seed, progress=False, backend=synthetic_backend(), **kw
+    )
 
 
 def _files(d):

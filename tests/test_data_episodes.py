@@ -1,4 +1,4 @@
-"""Episode format: round trip, reproducible bytes, clear errors for bad files (synthetic episodes)."""
+"""Episode format: round trip, reproducible bytes, clear errors for bad files."""
 
 import io
 import json
@@ -18,7 +18,12 @@ from leapbot_lite.data.episodes import (
     read_manifest,
     write_episode,
 )
-from leapbot_lite.data.synthetic import SyntheticAgent, SyntheticConfig, SyntheticEnv, synthetic_rollout
+from leapbot_lite.data.synthetic import (
+    SyntheticAgent,
+    SyntheticConfig,
+    SyntheticEnv,
+    synthetic_rollout,
+)
 
 
 def _ep(seed=3):
@@ -119,7 +124,8 @@ def test_manifest_errors(tmp_path):
     (tmp_path / "manifest.json").write_text(json.dumps({"format": "x", "episodes": []}))
     with pytest.raises(EpisodeError, match="not a leapbot-episodes manifest"):
         EpisodeDir(tmp_path)
-    (tmp_path / "manifest.json").write_text(json.dumps({"format": FORMAT_NAME, "format_version": 99,
-                                                        "episodes": []}))
+    (tmp_path / "manifest.json").write_text(
+        json.dumps({"format": FORMAT_NAME, "format_version": 99, "episodes": []})
+    )
     with pytest.raises(EpisodeError, match="format_version"):
         EpisodeDir(tmp_path)

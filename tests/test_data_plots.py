@@ -30,12 +30,15 @@ def test_tile_layout():
         tile(np.zeros((3, 4, 5, 3)))
     a, b = np.zeros((4, 5, 3), np.uint8), np.ones((4, 5, 3), np.uint8)
     row = side_by_side(a, b, pad=3)
-    assert row.shape == (4, 13, 3) and row[0, 4, 0] == 0 and row[0, 6, 0] == 255 and row[0, 8, 0] == 1
+    assert (
+        row.shape == (4, 13, 3) and row[0, 4, 0] == 0 and row[0, 6, 0] == 255 and row[0, 8, 0] == 1
+    )
 
 
 def test_filmstrip_and_stats(tmp_path):
-    generate_demos(tmp_path, SyntheticConfig(), episodes=5, seed=0, progress=False,
-                   backend=synthetic_backend())
+    generate_demos(
+        tmp_path, SyntheticConfig(), episodes=5, seed=0, progress=False, backend=synthetic_backend()
+    )
     d = EpisodeDir(tmp_path)
     ep = d.episode(1)
     img, idx = filmstrip(ep, n=4, pad=0)

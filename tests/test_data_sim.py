@@ -8,8 +8,8 @@ import pytest
 
 sim = pytest.importorskip("leapbot_lite.sim")
 
-from leapbot_lite.data import EpisodeDir, WindowDataset, generate_demos  # noqa: E402
-from leapbot_lite.data.episodes import episode_filename  # noqa: E402
+from leapbot_lite.data import EpisodeDir, WindowDataset, generate_demos
+from leapbot_lite.data.episodes import episode_filename
 
 
 @pytest.fixture(scope="module")
@@ -43,9 +43,25 @@ def test_cli_json_line(cfg, tmp_path, capsys):
     from leapbot_lite.cli import main
 
     out = tmp_path / "d"
-    rc = main(["demos", "--episodes", "1", "--seed", "0", "--out", str(out), "--set",
-               "image_size=32", "--perturb", "lighting=0.5", "--workers", "1", "--json",
-               "--no-progress"])
+    rc = main(
+        [
+            "demos",
+            "--episodes",
+            "1",
+            "--seed",
+            "0",
+            "--out",
+            str(out),
+            "--set",
+            "image_size=32",
+            "--perturb",
+            "lighting=0.5",
+            "--workers",
+            "1",
+            "--json",
+            "--no-progress",
+        ]
+    )
     assert rc == 0
     lines = capsys.readouterr().out.strip().splitlines()
     summary = json.loads(lines[-1])

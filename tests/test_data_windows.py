@@ -14,8 +14,9 @@ from leapbot_lite.data.windows import WindowDataset, action_chunk, future_index,
 @pytest.fixture(scope="module")
 def demo_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("demos")
-    generate_demos(out, SyntheticConfig(), episodes=8, seed=1, progress=False,
-                   backend=synthetic_backend())
+    generate_demos(
+        out, SyntheticConfig(), episodes=8, seed=1, progress=False, backend=synthetic_backend()
+    )
     return out
 
 
@@ -57,8 +58,9 @@ def test_windows_cover_every_step_with_masks(demo_dir):
 
 
 def test_views_episodes_and_collate(demo_dir):
-    ds = WindowDataset(demo_dir, horizon=2, future_k=1, views=("wrist",), episodes=[0, 2],
-                       cache_episodes=1)
+    ds = WindowDataset(
+        demo_dir, horizon=2, future_k=1, views=("wrist",), episodes=[0, 2], cache_episodes=1
+    )
     w = ds[0]
     assert "third" not in w and "future_wrist" in w
     assert {ds.locate(i)[0] for i in range(len(ds))} == {0, 2}
@@ -68,8 +70,12 @@ def test_views_episodes_and_collate(demo_dir):
 
 
 def test_bad_arguments(demo_dir):
-    for kw, field in [({"horizon": 0}, "horizon"), ({"future_k": -1}, "future_k"),
-                      ({"views": ("top",)}, "views"), ({"episodes": [99]}, "episodes")]:
+    for kw, field in [
+        ({"horizon": 0}, "horizon"),
+        ({"future_k": -1}, "future_k"),
+        ({"views": ("top",)}, "views"),
+        ({"episodes": [99]}, "episodes"),
+    ]:
         with pytest.raises(ConfigError, match=field):
             WindowDataset(demo_dir, **kw)
 

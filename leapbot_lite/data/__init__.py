@@ -14,8 +14,11 @@ torch (only :class:`WindowDataset` does).
 
 from leapbot_lite.data.episodes import EpisodeDir, EpisodeError, read_episode
 
-_LAZY = {"generate_demos": "leapbot_lite.data.demos", "WindowDataset": "leapbot_lite.data.windows",
-         "split_episodes": "leapbot_lite.data.windows"}
+_LAZY = {
+    "generate_demos": "leapbot_lite.data.demos",
+    "WindowDataset": "leapbot_lite.data.windows",
+    "split_episodes": "leapbot_lite.data.windows",
+}
 
 
 def __getattr__(name):  # torch is imported only when WindowDataset is used (fast worker start)
@@ -26,5 +29,11 @@ def __getattr__(name):  # torch is imported only when WindowDataset is used (fas
     raise AttributeError(f"module 'leapbot_lite.data' has no attribute {name!r}")
 
 
-__all__ = ["EpisodeDir", "EpisodeError", "WindowDataset", "generate_demos", "read_episode",
-           "split_episodes"]
+__all__ = [
+    "EpisodeDir",
+    "EpisodeError",
+    "WindowDataset",
+    "generate_demos",
+    "read_episode",
+    "split_episodes",
+]

@@ -26,9 +26,10 @@ import logging
 import multiprocessing
 import time
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from leapbot_lite.config import check, config_to_dict, diff_configs
 from leapbot_lite.data.episodes import (
@@ -79,8 +80,9 @@ def _entry(index: int, ep_meta: dict, file_info: dict) -> dict:
     }
 
 
-def _existing(out: Path, manifest: dict | None, index: int, seed: int, perturbation: dict,
-              signature: str) -> dict | None:
+def _existing(
+    out: Path, manifest: dict | None, index: int, seed: int, perturbation: dict, signature: str
+) -> dict | None:
     """The manifest entry of episode ``index`` if its file on disk is complete, else None."""
     path = out / episode_filename(index)
     if not path.is_file():
@@ -95,8 +97,11 @@ def _existing(out: Path, manifest: dict | None, index: int, seed: int, perturbat
         log.warning("regenerating %s: %s", path.name, e)
         return None
     meta = ep["meta"]
-    if (meta["seed"] != seed or meta["model_signature"] != signature
-            or meta.get("perturb_request", {}) != perturbation):
+    if (
+        meta["seed"] != seed
+        or meta["model_signature"] != signature
+        or meta.get("perturb_request", {}) != perturbation
+    ):
         log.warning("regenerating %s: it was written with other settings", path.name)
         return None
     read_episode(path)  # full read: every member decompresses with a good CRC
@@ -106,13 +111,26 @@ def _existing(out: Path, manifest: dict | None, index: int, seed: int, perturbat
 _W: dict = {}  # per-process worker state: env, agent, settings
 
 
-def _worker_init(backend: Backend, cfg: Any, perturbation: dict, signature: str, out: str,
-                 env: Any = None, agent: Any = None) -> None:
+def _worker_init(
+    backend: Backend,
+    cfg: Any,
+    perturbation: dict,
+    signature: str,
+    out: str,
+    env: Any = None,
+    agent: Any = None,
+) -> None:
     if env is None:
         env = backend.make_env(cfg, perturb=perturbation or None)
         agent = backend.make_agent(env)
-    _W.update(backend=backend, env=env, agent=agent, perturbation=perturbation,
-              signature=signature, out=Path(out))
+    _W.update(
+        backend=backend,
+        env=env,
+        agent=agent,
+        perturbation=perturbation,
+        signature=signature,
+        out=Path(out),
+    )
 
 
 def _worker_episode(job: tuple[int, int]) -> tuple[int, dict]:
@@ -123,8 +141,10 @@ def _worker_episode(job: tuple[int, int]) -> tuple[int, dict]:
     # the env reports what it applied ("perturbation"); we also keep what was asked for
     meta = {"perturbation": perturbation, **ep["meta"], "perturb_request": perturbation}
     if meta.get("model_signature") != signature:
-        raise EpisodeError(f"rollout of seed {seed}: model_signature "
-                           f"{meta.get('model_signature')!r} != {signature!r}")
+        raise EpisodeError(
+            f"rollout of seed {seed}: model_signature "
+            f"{meta.get('model_signature')!r} != {signature!r}"
+        )
     info = write_episode(_W["out"] / episode_filename(index), {**ep, "meta": meta})
     return index, _entry(index, {**meta, "steps": len(ep["actions"])}, info)
 
@@ -167,13 +187,17 @@ def generate_demos(
 
     manifest = read_manifest(out) if (out / MANIFEST).exists() else None
     if manifest is not None:
-        diffs = diff_configs(config_to_dict(manifest.get("generator", {})), config_to_dict(generator))
+        diffs = diff_configs(
+            config_to_dict(manifest.get("generator", {})), config_to_dict(generator)
+        )
         if manifest.get("model_signature") != signature:
             diffs.append(f"model_signature: {manifest.get('model_signature')!r} != {signature!r}")
         if diffs:
-            raise EpisodeError(f"{out / MANIFEST}: this directory was generated with other settings "
-                               f"(stored != requested): {'; '.join(diffs[:6])}. Use another --out "
-                               f"or delete the directory.")
+            raise EpisodeError(
+                f"{out / MANIFEST}: this directory was generated with other settings "
+                f"(stored != requested): {'; '.join(diffs[:6])}. Use another --out "
+                f"or delete the directory."
+            )
     else:
         manifest = new_manifest(generator, signature)
     stored = {e["index"]: e for e in manifest["episodes"]}
@@ -191,12 +215,16 @@ def generate_demos(
             stored[i] = entry
             write_manifest(out, {**manifest, "episodes": list(stored.values())})
     generated = new_steps = 0
-    bar = progress_bar(total=episodes, initial=skipped, desc=f"demos -> {out.name}",
-                       enable=progress, unit="ep")
+    bar = progress_bar(
+        total=episodes, initial=skipped, desc=f"demos -> {out.name}", enable=progress, unit="ep"
+    )
     if workers > 1 and len(todo) > 1:
         ctx = multiprocessing.get_context("spawn")  # fresh GL contexts, no forked MuJoCo state
-        pool = ctx.Pool(min(workers, len(todo)), initializer=_worker_init,
-                        initargs=(backend, cfg, perturbation, signature, str(out)))
+        pool = ctx.Pool(
+            min(workers, len(todo)),
+            initializer=_worker_init,
+            initargs=(backend, cfg, perturbation, signature, str(out)),
+        )
         results = pool.imap_unordered(_worker_episode, [(i, seed + i) for i in todo])
     else:
         pool = None

@@ -76,8 +76,16 @@ _SPEC: dict[str, tuple[np.dtype, tuple]] = {
     "qpos": (np.dtype(np.float32), (None,)),
     "tcp": (np.dtype(np.float32), (3,)),
 }
-META_KEYS = ("instruction", "success", "failure_reason", "seed", "perturbation",
-             "model_signature", "control_hz", "format_version")
+META_KEYS = (
+    "instruction",
+    "success",
+    "failure_reason",
+    "seed",
+    "perturbation",
+    "model_signature",
+    "control_hz",
+    "format_version",
+)
 
 
 class EpisodeError(ConfigError):
@@ -110,7 +118,7 @@ def dumps(obj: Any) -> str:
 def episode_meta(ep: dict) -> dict:
     """The ``meta`` dict stored in a file, from a ``sim.rollout`` result (``ep["meta"]``)."""
     meta = json.loads(dumps(dict(ep.get("meta", {}))))  # plain JSON types only
-    meta.update(format=FORMAT_NAME, format_version=FORMAT_VERSION, steps=int(len(ep["actions"])))
+    meta.update(format=FORMAT_NAME, format_version=FORMAT_VERSION, steps=len(ep["actions"]))
     missing = [k for k in META_KEYS if k not in meta]
     if missing:
         raise EpisodeError(f"episode meta: expected keys {list(META_KEYS)}, missing {missing}")
@@ -141,8 +149,12 @@ def encode_episode(ep: dict) -> bytes:
             np.lib.format.write_array(member, arr, allow_pickle=False)
             zinfo = zipfile.ZipInfo(f"{key}.npy", date_time=_ZIP_TIME)
             zinfo.external_attr = 0o644 << 16
-            zf.writestr(zinfo, member.getvalue(), compress_type=zipfile.ZIP_DEFLATED,
-                        compresslevel=COMPRESS_LEVEL)
+            zf.writestr(
+                zinfo,
+                member.getvalue(),
+                compress_type=zipfile.ZIP_DEFLATED,
+                compresslevel=COMPRESS_LEVEL,
+            )
     return buf.getvalue()
 
 
@@ -162,15 +174,18 @@ def _validate(arrays: dict, meta: dict, where: str) -> None:
         dtype, trail = _SPEC[key]
         if arr.dtype != dtype:
             raise EpisodeError(f"{where}: {key!r}: expected dtype {dtype}, got {arr.dtype}")
-        ok = arr.ndim == 1 + len(trail) and all(s is None or s == a for s, a in zip(trail, arr.shape[1:]))
+        ok = arr.ndim == 1 + len(trail) and all(
+            s is None or s == a for s, a in zip(trail, arr.shape[1:])
+        )
         if not ok:
             want = "(T, " + ", ".join("*" if s is None else str(s) for s in trail) + ")"
             raise EpisodeError(f"{where}: {key!r}: expected shape {want}, got {arr.shape}")
         if T is None:
             T = arr.shape[0]
         elif arr.shape[0] != T:
-            raise EpisodeError(f"{where}: {key!r}: expected {T} rows like the other arrays, "
-                               f"got {arr.shape[0]}")
+            raise EpisodeError(
+                f"{where}: {key!r}: expected {T} rows like the other arrays, got {arr.shape[0]}"
+            )
     views = [arrays[k].shape[1:] for k in IMAGE_KEYS if k in arrays]
     if len(views) == 2 and views[0] != views[1]:
         raise EpisodeError(f"{where}: third and wrist images differ in size: {views}")
@@ -186,8 +201,10 @@ def _check_meta(meta: Any, where: str) -> dict:
         raise EpisodeError(f"{where}: not a {FORMAT_NAME} file (format={fmt!r})")
     version = meta.get("format_version")
     if not isinstance(version, int) or version > FORMAT_VERSION:
-        raise EpisodeError(f"{where}: format_version: expected <= {FORMAT_VERSION} "
-                           f"(upgrade leapbot-lite?), got {version!r}")
+        raise EpisodeError(
+            f"{where}: format_version: expected <= {FORMAT_VERSION} "
+            f"(upgrade leapbot-lite?), got {version!r}"
+        )
     missing = [k for k in META_KEYS if k not in meta]
     if missing:
         raise EpisodeError(f"{where}: meta is missing keys {missing}")
@@ -209,14 +226,18 @@ def read_episode(path: str | Path, keys: tuple[str, ...] | None = None) -> dict:
     if not path.is_file():
         raise EpisodeError(f"{where}: episode file does not exist")
     if not zipfile.is_zipfile(path):
-        raise EpisodeError(f"{where}: not a {FORMAT_NAME} file (not a zip/.npz archive, or "
-                           f"truncated: no zip directory at its end)")
+        raise EpisodeError(
+            f"{where}: not a {FORMAT_NAME} file (not a zip/.npz archive, or "
+            f"truncated: no zip directory at its end)"
+        )
     try:
         with np.load(path, allow_pickle=False) as npz:
             names = set(npz.files)
             if "meta" not in names:
-                raise EpisodeError(f"{where}: not a {FORMAT_NAME} file (no 'meta' entry; "
-                                   f"entries: {sorted(names)[:8]})")
+                raise EpisodeError(
+                    f"{where}: not a {FORMAT_NAME} file (no 'meta' entry; "
+                    f"entries: {sorted(names)[:8]})"
+                )
             meta = _check_meta(json.loads(str(npz["meta"][()])), where)
             missing = [k for k in keys if k not in names]
             if missing:
@@ -229,8 +250,9 @@ def read_episode(path: str | Path, keys: tuple[str, ...] | None = None) -> dict:
     except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError, json.JSONDecodeError) as e:
         # BadZipFile: truncated (no central directory) or bad CRC; ValueError: a bad .npy
         # header or a non-zip file numpy tried to unpickle; zlib errors are OSError/zlib.error.
-        raise EpisodeError(f"{where}: truncated or corrupt episode file "
-                           f"({type(e).__name__}: {e})") from e
+        raise EpisodeError(
+            f"{where}: truncated or corrupt episode file ({type(e).__name__}: {e})"
+        ) from e
     except Exception as e:  # zlib.error and friends
         raise EpisodeError(f"{where}: unreadable episode file ({type(e).__name__}: {e})") from e
     _validate({k: out[k] for k in keys}, meta, where)
@@ -250,16 +272,23 @@ def file_sha256(path: str | Path) -> str:
 
 
 def new_manifest(generator: dict, model_signature: str) -> dict:
-    return {"format": FORMAT_NAME, "format_version": FORMAT_VERSION, "generator": generator,
-            "model_signature": model_signature, "episodes": []}
+    return {
+        "format": FORMAT_NAME,
+        "format_version": FORMAT_VERSION,
+        "generator": generator,
+        "model_signature": model_signature,
+        "episodes": [],
+    }
 
 
 def read_manifest(directory: str | Path) -> dict:
     """Load and check ``DIR/manifest.json`` (:class:`EpisodeError` naming it when bad)."""
     path = Path(directory) / MANIFEST
     if not path.is_file():
-        raise EpisodeError(f"{path}: no manifest (not an episode directory, or no episode "
-                           f"was ever completed there)")
+        raise EpisodeError(
+            f"{path}: no manifest (not an episode directory, or no episode "
+            f"was ever completed there)"
+        )
     try:
         manifest = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
@@ -271,8 +300,9 @@ def read_manifest(directory: str | Path) -> dict:
     if not isinstance(version, int) or version > FORMAT_VERSION:
         raise EpisodeError(f"{path}: format_version: expected <= {FORMAT_VERSION}, got {version!r}")
     if not isinstance(manifest.get("episodes"), list):
-        raise EpisodeError(f"{path}: 'episodes': expected a list, got "
-                           f"{type(manifest.get('episodes')).__name__}")
+        raise EpisodeError(
+            f"{path}: 'episodes': expected a list, got {type(manifest.get('episodes')).__name__}"
+        )
     return manifest
 
 
@@ -303,7 +333,8 @@ class EpisodeDir:
         return len(self.entries)
 
     def __repr__(self) -> str:
-        return f"EpisodeDir({str(self.path)!r}, episodes={len(self)}, success={len(self.successful())})"
+        n_ok = len(self.successful())
+        return f"EpisodeDir({str(self.path)!r}, episodes={len(self)}, success={n_ok})"
 
     def _entry(self, i: int) -> dict:
         if not (isinstance(i, (int, np.integer)) and 0 <= i < len(self)):
@@ -322,8 +353,10 @@ class EpisodeDir:
         ep = read_episode(self.file(i), keys)
         sig = self.manifest.get("model_signature")
         if sig and ep["meta"].get("model_signature") != sig:
-            raise EpisodeError(f"{self.file(i)}: model_signature {ep['meta'].get('model_signature')!r}"
-                               f" differs from the manifest's {sig!r}")
+            raise EpisodeError(
+                f"{self.file(i)}: model_signature {ep['meta'].get('model_signature')!r}"
+                f" differs from the manifest's {sig!r}"
+            )
         return ep
 
     def lengths(self) -> list[int]:

@@ -30,12 +30,14 @@ def filmstrip_indices(T: int, n: int) -> list[int]:
 def tile(images: np.ndarray, pad: int = 2, value: int = 255) -> np.ndarray:
     """``(R, C, H, W, 3)`` uint8 -> one ``(R*H + (R-1)*pad, C*W + (C-1)*pad, 3)`` image."""
     images = np.asarray(images)
-    check(images.ndim == 5 and images.shape[-1] == 3, "images", "shape (R, C, H, W, 3)", images.shape)
+    check(
+        images.ndim == 5 and images.shape[-1] == 3, "images", "shape (R, C, H, W, 3)", images.shape
+    )
     R, C, H, W, _ = images.shape
     out = np.full((R * H + (R - 1) * pad, C * W + (C - 1) * pad, 3), value, images.dtype)
     for r in range(R):
         for c in range(C):
-            out[r * (H + pad): r * (H + pad) + H, c * (W + pad): c * (W + pad) + W] = images[r, c]
+            out[r * (H + pad) : r * (H + pad) + H, c * (W + pad) : c * (W + pad) + W] = images[r, c]
     return out
 
 
@@ -44,8 +46,9 @@ def side_by_side(*images: np.ndarray, pad: int = 2) -> np.ndarray:
     return tile(np.stack([np.stack(images)]), pad=pad)
 
 
-def filmstrip(episode: dict, n: int = 8, views: tuple[str, ...] = ("third", "wrist"),
-              pad: int = 2) -> tuple[np.ndarray, list[int]]:
+def filmstrip(
+    episode: dict, n: int = 8, views: tuple[str, ...] = ("third", "wrist"), pad: int = 2
+) -> tuple[np.ndarray, list[int]]:
     """One row per view of ``n`` evenly spaced frames: ``(image, frame indices)``."""
     T = len(episode["actions"])
     idx = filmstrip_indices(T, n)
@@ -63,8 +66,9 @@ def dataset_stats(directory: str | Path | EpisodeDir, bins: int = 30) -> dict:
     d = directory if isinstance(directory, EpisodeDir) else EpisodeDir(directory)
     lengths = np.array(d.lengths(), dtype=int)
     success = np.array([d.meta(i)["success"] for i in range(len(d))], dtype=bool)
-    reasons = Counter(d.meta(i)["failure_reason"] or "unknown" for i in range(len(d))
-                      if not success[i])
+    reasons = Counter(
+        d.meta(i)["failure_reason"] or "unknown" for i in range(len(d)) if not success[i]
+    )
     instructions = Counter(d.meta(i)["instruction"] for i in range(len(d)))
     actions = np.concatenate([d.episode(i, keys=("actions",))["actions"] for i in range(len(d))])
     counts, edges = [], []
@@ -129,14 +133,21 @@ def show_image(img: np.ndarray, title: str = "", width: float = 10.0):
     return fig
 
 
-def show_grid(images: np.ndarray, row_labels=(), col_labels=(), title: str = "",
-              cell: float = 1.6, captions=None):
+def show_grid(
+    images: np.ndarray,
+    row_labels=(),
+    col_labels=(),
+    title: str = "",
+    cell: float = 1.6,
+    captions=None,
+):
     """A labelled grid of ``(R, C, H, W, 3)`` images; ``captions[r][c]`` under each cell."""
     import matplotlib.pyplot as plt
 
     R, C = images.shape[:2]
-    fig, axs = plt.subplots(R, C, figsize=(cell * C, cell * R * (1.25 if captions else 1.0)),
-                            squeeze=False)
+    fig, axs = plt.subplots(
+        R, C, figsize=(cell * C, cell * R * (1.25 if captions else 1.0)), squeeze=False
+    )
     for r in range(R):
         for c in range(C):
             ax = axs[r, c]
@@ -165,16 +176,24 @@ def plot_dataset_stats(stats: dict, action_names=None):
     ax = fig.add_subplot(gs[0, :4])
     L, s = stats["lengths"], stats["success"]
     bins = np.arange(L.min(), L.max() + 2) if L.max() - L.min() < 40 else 20
-    ax.hist([L[s], L[~s]], bins=bins, stacked=True, label=["success", "failure"],
-            color=["tab:green", "tab:red"])
+    ax.hist(
+        [L[s], L[~s]],
+        bins=bins,
+        stacked=True,
+        label=["success", "failure"],
+        color=["tab:green", "tab:red"],
+    )
     ax.set_xlabel("episode length (control steps)")
     ax.set_ylabel("episodes")
     ax.legend()
     ax.set_title(f"{stats['episodes']} episodes, success rate {stats['success_rate']:.2f}")
     ax = fig.add_subplot(gs[0, 4:])
     reasons = {"success": int(s.sum()), **stats["failure_reasons"]}
-    ax.bar(list(reasons), list(reasons.values()),
-           color=["tab:green"] + ["tab:red"] * (len(reasons) - 1))
+    ax.bar(
+        list(reasons),
+        list(reasons.values()),
+        color=["tab:green"] + ["tab:red"] * (len(reasons) - 1),
+    )
     ax.set_title("outcomes")
     counts, edges = stats["action_hist"]
     for j in range(counts.shape[0]):
@@ -190,7 +209,9 @@ def plot_dataset_stats(stats: dict, action_names=None):
     return fig
 
 
-def animation_html(frames: np.ndarray, fps: int = 10, max_frames: int = 60, scale: float = 3.0) -> str:
+def animation_html(
+    frames: np.ndarray, fps: int = 10, max_frames: int = 60, scale: float = 3.0
+) -> str:
     """An inline HTML/JS player of ``(T, H, W, 3)`` frames (subsampled to ``max_frames``)."""
     import matplotlib.pyplot as plt
     from matplotlib import animation

@@ -37,8 +37,9 @@ class SyntheticAgent:
         self.env = env
 
 
-def synthetic_rollout(env: SyntheticEnv, agent: SyntheticAgent, seed: int, max_steps=None,
-                      record: bool = True) -> dict:
+def synthetic_rollout(
+    env: SyntheticEnv, agent: SyntheticAgent, seed: int, max_steps=None, record: bool = True
+) -> dict:
     """A rollout-shaped dict whose content is a deterministic function of ``seed``."""
     c = env.cfg
     rng = np.random.default_rng(seed)

@@ -45,8 +45,12 @@ def action_chunk(actions: np.ndarray, t: int, H: int) -> tuple[np.ndarray, np.nd
     return actions[np.minimum(idx, T - 1)].copy(), mask
 
 
-def split_episodes(directory: str | Path | EpisodeDir, held_out: float = 0.1, seed: int = 0,
-                   only_success: bool = True) -> tuple[list[int], list[int]]:
+def split_episodes(
+    directory: str | Path | EpisodeDir,
+    held_out: float = 0.1,
+    seed: int = 0,
+    only_success: bool = True,
+) -> tuple[list[int], list[int]]:
     """Split episode indices into ``(train, held_out)`` by episode, reproducibly.
 
     ``held_out``: fraction in [0, 1) of the (successful, if ``only_success``) episodes; at least
@@ -55,7 +59,7 @@ def split_episodes(directory: str | Path | EpisodeDir, held_out: float = 0.1, se
     check(0.0 <= held_out < 1.0, "held_out", "a fraction in [0, 1)", held_out)
     d = directory if isinstance(directory, EpisodeDir) else EpisodeDir(directory)
     pool = d.successful() if only_success else list(range(len(d)))
-    n_out = int(round(held_out * len(pool)))
+    n_out = round(held_out * len(pool))
     if held_out > 0 and len(pool) >= 2:
         n_out = min(max(n_out, 1), len(pool) - 1)
     perm = np.random.default_rng(seed).permutation(len(pool))
@@ -72,16 +76,31 @@ class WindowDataset(Dataset):
     ``cache_episodes`` decoded episodes (None = keep all) per process / DataLoader worker.
     """
 
-    def __init__(self, path: str | Path, horizon: int = 8, future_k: int = 4,
-                 views: tuple[str, ...] = IMAGE_KEYS, episodes: list[int] | None = None,
-                 only_success: bool = True, cache_episodes: int | None = 64):
+    def __init__(
+        self,
+        path: str | Path,
+        horizon: int = 8,
+        future_k: int = 4,
+        views: tuple[str, ...] = IMAGE_KEYS,
+        episodes: list[int] | None = None,
+        only_success: bool = True,
+        cache_episodes: int | None = 64,
+    ):
         check(isinstance(horizon, int) and horizon >= 1, "horizon", "an int >= 1", horizon)
         check(isinstance(future_k, int) and future_k >= 0, "future_k", "an int >= 0", future_k)
         views = tuple(views)
-        check(all(v in IMAGE_KEYS for v in views) and len(set(views)) == len(views), "views",
-              f"distinct names from {IMAGE_KEYS}", views)
-        check(cache_episodes is None or cache_episodes >= 1, "cache_episodes", "None or >= 1",
-              cache_episodes)
+        check(
+            all(v in IMAGE_KEYS for v in views) and len(set(views)) == len(views),
+            "views",
+            f"distinct names from {IMAGE_KEYS}",
+            views,
+        )
+        check(
+            cache_episodes is None or cache_episodes >= 1,
+            "cache_episodes",
+            "None or >= 1",
+            cache_episodes,
+        )
         self.dir = EpisodeDir(path)
         if episodes is None:
             episodes = self.dir.successful() if only_success else list(range(len(self.dir)))
