@@ -1,11 +1,17 @@
-"""Static semantic cache: equals the joint forward (parity), differs by design (paper), immutable."""
+"""Static semantic cache: equals the joint forward (parity), differs (paper), immutable."""
 
 import pytest
 import torch
 
 from leapbot_lite.config import ConfigError
-from leapbot_lite.mot import (MoTConfig, WorldActionMoT, action_velocity, build_semantic_cache,
-                              sample_actions, sample_joint)
+from leapbot_lite.mot import (
+    MoTConfig,
+    WorldActionMoT,
+    action_velocity,
+    build_semantic_cache,
+    sample_actions,
+    sample_joint,
+)
 from leapbot_lite.mot.model import jitter_parameters_
 from leapbot_lite.mot.synthetic import synthetic_inputs
 

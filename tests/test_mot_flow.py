@@ -1,4 +1,4 @@
-"""Flow matching: shift formula (applied once), schedulers, interpolant, loss, Euler on a 2-D mixture."""
+"""Flow matching: shift (applied once), schedulers, interpolant, loss, Euler on a 2-D mixture."""
 
 import math
 
@@ -7,8 +7,14 @@ import torch
 
 from leapbot_lite.config import ConfigError
 from leapbot_lite.mot import MoTConfig, WorldActionMoT
-from leapbot_lite.mot.flow import (FlowScheduler, euler_sample, interpolate, shift_time,
-                                   velocity_target, world_action_loss)
+from leapbot_lite.mot.flow import (
+    FlowScheduler,
+    euler_sample,
+    interpolate,
+    shift_time,
+    velocity_target,
+    world_action_loss,
+)
 from leapbot_lite.mot.model import jitter_parameters_
 from leapbot_lite.mot.synthetic import synthetic_inputs
 
@@ -98,7 +104,8 @@ def test_euler_recovers_the_mixture():
 
 def test_euler_sample_zero_velocity_is_identity():
     x = torch.randn(5, 3)
-    assert torch.equal(euler_sample(lambda a, t: torch.zeros_like(a), x, FlowScheduler().grid(7)), x)
+    still = euler_sample(lambda a, t: torch.zeros_like(a), x, FlowScheduler().grid(7))
+    assert torch.equal(still, x)
 
 
 # --- the world-action loss -------------------------------------------------------------------
@@ -113,8 +120,9 @@ def test_loss_terms_weights_and_pad_mask():
     model, cfg = _model()
     x = synthetic_inputs(cfg, batch=3, seed=0)
     args = (model, x["z_obs"], x["z_fut"], x["actions"], x["context"])
-    gen = lambda: torch.Generator().manual_seed(7)  # noqa: E731
-    loss, terms = world_action_loss(*args, lambda_a=1.0, lambda_s=0.5, lambda_f=2.0, generator=gen())
+    gen = lambda: torch.Generator().manual_seed(7)
+    weights = {"lambda_a": 1.0, "lambda_s": 0.5, "lambda_f": 2.0}
+    loss, terms = world_action_loss(*args, **weights, generator=gen())
     assert set(terms) == {"action", "semantic", "future", "loss"}
     assert loss.item() == pytest.approx(terms["action"] + 0.5 * terms["semantic"]
                                         + 2.0 * terms["future"], rel=1e-5)

@@ -5,8 +5,17 @@ import torch
 
 from leapbot_lite.config import ConfigError
 from leapbot_lite.mot import MoTConfig, WorldActionMoT, world_action_loss
-from leapbot_lite.mot.masks import (ACTION, ANCHOR, FUTURE, MASK_VARIANTS, MaskVariant,
-                                    additive_mask, allowed_keys, build_mask, draw_mask)
+from leapbot_lite.mot.masks import (
+    ACTION,
+    ANCHOR,
+    FUTURE,
+    MASK_VARIANTS,
+    MaskVariant,
+    additive_mask,
+    allowed_keys,
+    build_mask,
+    draw_mask,
+)
 from leapbot_lite.mot.model import jitter_parameters_
 from leapbot_lite.mot.synthetic import synthetic_inputs
 
@@ -90,9 +99,9 @@ def test_gradients_respect_the_mask(variant):
     out = model(x["z_obs"], z_fut_t, a_t, t, t, x["context"])
     # semantic loss -> no gradient into action tokens or any Action-DiT weight
     L_sem = out["v_s"].square().mean() + out["z_future_hat"].square().mean()
-    g_a, *g_w = torch.autograd.grad(L_sem, [a_t] + [p for n, p in model.named_parameters()
-                                                    if ".a." in n or n.startswith(("proj_a", "t_embed_a", "final_a"))],
-                                    allow_unused=True)
+    action_w = [p for n, p in model.named_parameters()
+                if ".a." in n or n.startswith(("proj_a", "t_embed_a", "final_a"))]
+    g_a, *g_w = torch.autograd.grad(L_sem, [a_t, *action_w], allow_unused=True)
     assert g_a is None or torch.count_nonzero(g_a) == 0
     assert all(g is None or torch.count_nonzero(g) == 0 for g in g_w)
     # action loss -> reaches anchor-path weights (allowed), reaches future tokens only in "paper"

@@ -4,8 +4,14 @@ import pytest
 import torch
 
 from leapbot_lite.config import ConfigError
-from leapbot_lite.mot.rope import (apply_rope, axis_split, rope_1d_angles, rope_3d_angles,
-                                   rope_tables, semantic_positions)
+from leapbot_lite.mot.rope import (
+    apply_rope,
+    axis_split,
+    rope_1d_angles,
+    rope_3d_angles,
+    rope_tables,
+    semantic_positions,
+)
 
 
 def _dot(q, k, table_q, table_k):

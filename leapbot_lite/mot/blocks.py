@@ -60,7 +60,7 @@ class TimestepEmbedder(nn.Module):
 
 
 def select_conditions(mod: torch.Tensor, select: torch.Tensor | None) -> torch.Tensor:
-    """Per-token modulation: mod (b, k, m) and select (n,) in [0, k) -> (b, n, m); None -> (b, k, m)."""
+    """Per-token modulation: mod (b, k, m), select (n,) in [0, k) -> (b, n, m); None: (b, k, m)."""
     return mod if select is None else mod[:, select]
 
 
@@ -80,7 +80,7 @@ class StreamLayer(nn.Module):
         self.W_kv_x = nn.Linear(d, 2 * inner)
         self.W_o_x = nn.Linear(inner, d)
         self.norm2 = nn.LayerNorm(d, elementwise_affine=False, eps=1e-6)
-        hidden = int(round(cfg.mlp_ratio * d))
+        hidden = round(cfg.mlp_ratio * d)
         self.ffn = nn.Sequential(nn.Linear(d, hidden), nn.GELU(approximate="tanh"),
                                  nn.Linear(hidden, d))
         nn.init.zeros_(self.adaLN[1].weight)  # AdaLN-Zero: identity block at init

@@ -105,7 +105,7 @@ class MoTConfig:
         return self.text_len + 1
 
     @classmethod
-    def preset(cls, scale: str) -> "MoTConfig":
+    def preset(cls, scale: str) -> MoTConfig:
         if scale == "toy":
             # 2 views x 2x2 tokens (8x8 latents merged 4x4) -> 8 anchor + 8 future + 8 actions.
             return cls(d_model=32, depth=2, heads=2, d_z=8, grid=(1, 8, 8), patch=(4, 4),

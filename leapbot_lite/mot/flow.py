@@ -15,8 +15,8 @@ times fall below 0.5. The semantic latents z and the actions a have independent 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import torch
 import torch.nn.functional as F
@@ -137,7 +137,8 @@ def world_action_loss(model, z_obs: torch.Tensor, z_fut: torch.Tensor | None,
     err_a = (out["v_a"] - velocity_target(actions, eps_a)) ** 2
     L_action = (err_a * w).sum() / (w.sum() * actions.shape[-1]).clamp_min(1.0)
     zero = actions.new_zeros(())
-    L_semantic = F.mse_loss(out["v_s"], velocity_target(z_fut, eps_z)) if z_fut is not None else zero
+    L_semantic = (F.mse_loss(out["v_s"], velocity_target(z_fut, eps_z)) if z_fut is not None
+                  else zero)
     L_future = (F.smooth_l1_loss(layer_norm(out["z_future_hat"]), layer_norm(z_fut))
                 if z_fut is not None else zero)
     loss = lambda_a * L_action + lambda_s * L_semantic + lambda_f * L_future

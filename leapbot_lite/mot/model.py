@@ -71,8 +71,8 @@ class WorldActionMoT(nn.Module):
                              ("rope_future", rope_3d_angles(pos_fut, hd, theta)),
                              ("rope_a", rope_1d_angles(torch.arange(cfg.horizon), hd, theta))):
             self.register_buffer(name, rope_tables(angles), persistent=False)  # (2, n, dh / 2)
-        self.register_buffer("view_index", torch.arange(cfg.n_views).repeat_interleave(n // cfg.n_views),
-                             persistent=False)
+        view_index = torch.arange(cfg.n_views).repeat_interleave(n // cfg.n_views)
+        self.register_buffer("view_index", view_index, persistent=False)
         self.register_buffer("frame_index", pos_obs[:, 0].clone(), persistent=False)
 
     # ------------------------------------------------------------------------------------------
@@ -112,7 +112,7 @@ class WorldActionMoT(nn.Module):
         return C, ctx_mask
 
     def patchify(self, z: torch.Tensor) -> torch.Tensor:
-        """(b, V, t, h, w, d_z) -> (b, V*t*h'*w', ph*pw*d_z), token order (view, frame, row, col)."""
+        """(b, V, t, h, w, d_z) -> (b, V*t*h'*w', ph*pw*d_z); tokens in (view, frame, row, col)."""
         b, V, t, h, w, dz = z.shape
         ph, pw = self.cfg.patch
         z = z.reshape(b, V, t, h // ph, ph, w // pw, pw, dz).permute(0, 1, 2, 3, 5, 4, 6, 7)

@@ -91,7 +91,7 @@ class T5TextEncoder:
 
     @classmethod
     def from_pretrained(cls, name_or_path: str = "google-t5/t5-base", max_len: int = 64,
-                        device: str | torch.device = "cpu", **kwargs) -> "T5TextEncoder":
+                        device: str | torch.device = "cpu", **kwargs) -> T5TextEncoder:
         """Load encoder weights and tokenizer (online, or a local directory / HF cache)."""
         from transformers import AutoTokenizer, T5EncoderModel
 
@@ -101,7 +101,7 @@ class T5TextEncoder:
 
     @classmethod
     def from_config(cls, config, tokenizer, max_len: int = 64, seed: int = 0,
-                    device: str | torch.device = "cpu") -> "T5TextEncoder":
+                    device: str | torch.device = "cpu") -> T5TextEncoder:
         """A randomly initialised encoder from a ``T5Config`` (offline tests)."""
         from transformers import T5EncoderModel
 
