@@ -92,3 +92,14 @@ def test_bench_render_reports_both_measurements():
     assert res["fps"] > 0 and res["baseline_fps"] > 0
     assert res["ratio"] == pytest.approx(res["fps"] / res["baseline_fps"], rel=0.02)
     assert res["image_size"] == 64 and res["views"] == 2
+
+
+def test_expert_act_without_explicit_reset(env):
+    ex = Expert(env)
+    obs = env.reset(2, images=False)
+    for _ in range(12):
+        obs, *_ = env.step(ex.act(obs), images=False)
+    assert ex.phase != "approach" or ex.phase_steps > 0
+    obs = env.reset(3, images=False)      # new episode: the expert restarts by itself
+    a = ex.act(obs)
+    assert a.shape == (7,) and a.dtype == np.float32 and ex.phase == "approach"

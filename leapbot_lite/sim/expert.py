@@ -44,6 +44,7 @@ class Expert:
         self._scratch = mujoco.MjData(env.model)
         self._jac = np.zeros((6, env.model.nv))
         self.phase = None
+        self._last_t = -1
 
     # ------------------------------------------------------------------ IK
     def ik(self, q0: np.ndarray, pos: np.ndarray, R: np.ndarray, iters: int = 15) -> np.ndarray:
@@ -83,6 +84,7 @@ class Expert:
         self.yaw_cmd = math.atan2(R[1, 0], R[0, 0])
         self.grip = 0.0
         self.retries = 0
+        self._last_t = env.t - 1
         self._enter("approach")
 
     def _enter(self, phase: str) -> None:
@@ -150,6 +152,9 @@ class Expert:
     def act(self, obs=None) -> np.ndarray:
         """(7,) float32 action: joint targets for the next commanded tool pose + gripper."""
         env = self.env
+        if self.phase is None or env.t <= self._last_t:   # a new episode without reset()
+            self.reset()
+        self._last_t = env.t
         target, yaw, grip = self._waypoint()
         dt = 1.0 / env.cfg.control_hz
         delta = target - self.p_cmd
