@@ -97,9 +97,11 @@ def test_bench_render_reports_both_measurements():
 def test_expert_act_without_explicit_reset(env):
     ex = Expert(env)
     obs = env.reset(2, images=False)
+    fruit = env.object_pose(env.fruit)[0][:2]
+    d0 = np.linalg.norm(env.tcp_position()[:2] - fruit)
     for _ in range(12):
         obs, *_ = env.step(ex.act(obs), images=False)
-    assert ex.phase != "approach" or ex.phase_steps > 0
+    assert np.linalg.norm(env.tcp_position()[:2] - fruit) < 0.3 * d0   # it went to the fruit
     obs = env.reset(3, images=False)      # new episode: the expert restarts by itself
     a = ex.act(obs)
     assert a.shape == (7,) and a.dtype == np.float32 and ex.phase == "approach"
