@@ -96,3 +96,25 @@ def test_no_semantic_variant_and_cli_style_overrides(latents, tmp_path):
         stage_config("policy", "toy", lambda_x=1)
     with pytest.raises(ConfigError, match="heldout_episodes"):
         train(latents, tmp_path / "bad", {"heldout_episodes": 6}, steps=2)
+
+
+def test_notebook_analysis_helpers(trained):
+    from leapbot_lite.policy import analysis
+
+    out, s = trained
+    curves = analysis.read_curves(out)
+    assert {"action", "semantic", "future", "total", "eval/action"} <= set(curves)
+    assert curves["action"][-1][0] == STEPS
+    model = load_policy(out)
+    held = analysis.heldout_dataset(model)
+    assert held.episodes == model.record["split"]["heldout"] and len(held.episodes) == 2
+    ch = analysis.heldout_chunks(model, held, n=3)
+    assert ch["pred"].shape == ch["expert"].shape == (3, 8, 7)
+    fut = analysis.imagined_future(model, held, n=2)
+    assert fut["z_hat"].shape == fut["z_fut"].shape == (2, 2, 1, 4, 4, 3)
+    # rescaled to the current observation's per-token statistics
+    assert torch.allclose(fut["z_hat"].mean(-1), fut["z_obs"].mean(-1), atol=1e-4)
+    imgs = analysis.token_pca_images(FakeISAE(), [fut["z_obs"][0, 0], fut["z_hat"][0, 0]], (1, 4, 4))
+    assert imgs[0].shape == (4, 4, 3) and 0 <= float(imgs[0].min()) <= float(imgs[0].max()) <= 1
+    now, later = analysis.frames_for(model, fut["episode"][0], fut["step"][0])
+    assert now.shape == later.shape == (8, 8, 3)

@@ -155,6 +155,7 @@ def build_policy(ctx) -> dict:
                              meta["config"]["horizon"], full.text.shape[-1])
     model = WorldActionModel(cfg, mot_cfg, norms, text_encoder)
     record = policy_record(cfg, mot_cfg, norms, meta, lat_dir)
+    record["split"] = {"train": train_eps, "heldout": held_eps}
     atomic_write_json(Path(ctx.out_dir) / POLICY_FILE, record)
 
     probe_train, probe_held = _fixed_batch(train_ds, 64), _fixed_batch(held_ds, 64)

@@ -1,0 +1,152 @@
+"""What notebook 04 shows about a trained policy: loss curves, sampled chunks against the
+expert's, and the anchor's imagined future decoded back to JEPA tokens (as token-PCA images).
+
+* :func:`read_curves` / :func:`plot_curves`: every loss term of ``metrics.jsonl`` (train and
+  held-out ``eval/``) against the step.
+* :func:`heldout_chunks`: sampled action chunks (cached inference, real units) and the expert's
+  chunks on evenly spaced held-out windows; :func:`plot_chunks` draws them joint by joint.
+* :func:`imagined_future`: the future head's ``z_future_hat`` (appendix "Future Semantic
+  Head") from the anchor tokens of the current observation. ``L_future`` compares
+  ``LN(z_future_hat)`` with ``LN(z_fut)``, so the head is trained only up to a per-token
+  offset and scale; we give it the current observation's per-token mean and std before
+  decoding (no information from the true future is used). :func:`token_pca_images` decodes
+  latents with the ISAE decoder and maps tokens to RGB with one PCA basis shared by all panels.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+
+from leapbot_lite.config import check
+
+TERMS = ("action", "semantic", "future", "total")
+
+
+def read_curves(policy_dir: str | Path) -> dict[str, list[tuple[int, float]]]:
+    """``{term: [(step, value)]}`` and ``{"eval/term": ...}`` from a policy's ``metrics.jsonl``."""
+    path = Path(policy_dir) / "metrics.jsonl"
+    check(path.exists(), "policy_dir", "a trained policy (metrics.jsonl)", str(policy_dir))
+    curves: dict[str, list[tuple[int, float]]] = {}
+    for line in path.read_text().splitlines():
+        rec = json.loads(line)
+        for k, v in rec.items():
+            if k.split("/")[-1] in TERMS:
+                curves.setdefault(k, []).append((rec["step"], float(v)))
+    return curves
+
+
+def plot_curves(curves: dict, axes=None, label: str = ""):
+    """One panel per loss term (log scale), train solid, held-out dashed."""
+    import matplotlib.pyplot as plt
+
+    terms = [t for t in TERMS if t in curves]
+    if axes is None:
+        _, axes = plt.subplots(1, len(terms), figsize=(3.2 * len(terms), 2.8))
+    for ax, t in zip(axes, terms):
+        for key, style in ((t, "-"), (f"eval/{t}", "--")):
+            if key in curves:
+                s, v = zip(*curves[key])
+                ax.plot(s, v, style, label=f"{label} {'held-out' if '/' in key else 'train'}".strip())
+        ax.set_title(f"L_{t}" if t != "total" else "L_train (weighted sum)")
+        ax.set_xlabel("step")
+        ax.set_yscale("log")
+    axes[0].legend(fontsize=7)
+    return axes
+
+
+def heldout_dataset(model):
+    """The held-out windows of a policy loaded with ``load_policy`` (never trained on)."""
+    from leapbot_lite.policy.latents import LatentDataset
+
+    rec = model.record
+    return LatentDataset(rec["latents"]["path"], episodes=rec["split"]["heldout"])
+
+
+def frames_for(model, episode: int, step: int, view: str = "third"):
+    """The demo frames of a window: current ``(H, W, 3)`` and future (k steps ahead, clamped)."""
+    from leapbot_lite.data import EpisodeDir
+
+    rec = model.record["latents"]
+    video = EpisodeDir(rec["sources"]["demos"]["path"]).episode(int(episode), keys=(view,))[view]
+    return video[int(step)], video[min(int(step) + rec["future_k"], len(video) - 1)]
+
+
+def _batch(ds, n: int) -> dict:
+    idx = torch.linspace(0, len(ds) - 1, min(n, len(ds))).round().long().unique()
+    items = [ds[int(i)] for i in idx]
+    return {k: torch.stack([it[k] for it in items]) for k in items[0]}
+
+
+@torch.no_grad()
+def heldout_chunks(model, ds, n: int = 4, seed: int = 0) -> dict:
+    """Sampled (cached inference) vs expert chunks on ``n`` evenly spaced windows of ``ds``.
+
+    Returns ``pred, expert (n, H, 7)`` real units, ``mask (n, H)``, ``episode``, ``step``.
+    """
+    b = _batch(ds, n)
+    z = model.sample_normalized(b["z_obs"], model._context(b),
+                                generator=torch.Generator().manual_seed(seed))
+    return {"pred": model.action_norm.unnormalize(z), "expert": b["actions"],
+            "mask": b["action_mask"], "episode": b["episode"], "step": b["step"]}
+
+
+def plot_chunks(chunks: dict, joints=range(7)):
+    """Rows = windows, columns = action dimensions; expert solid, sampled dashed."""
+    import matplotlib.pyplot as plt
+
+    joints = list(joints)
+    n = len(chunks["pred"])
+    fig, axes = plt.subplots(n, len(joints), figsize=(1.9 * len(joints), 1.5 * n), squeeze=False)
+    names = [f"q{j}" for j in range(6)] + ["grip"]
+    for i in range(n):
+        valid = chunks["mask"][i]
+        for c, j in enumerate(joints):
+            ax = axes[i, c]
+            ax.plot(chunks["expert"][i, valid, j], "k-", lw=1.5, label="expert")
+            ax.plot(chunks["pred"][i, valid, j], "C1--", lw=1.5, label="sampled")
+            ax.tick_params(labelsize=6)
+            if i == 0:
+                ax.set_title(names[j], fontsize=8)
+        axes[i, 0].set_ylabel(f"ep {int(chunks['episode'][i])}\nt={int(chunks['step'][i])}",
+                              fontsize=7)
+    axes[0, 0].legend(fontsize=6)
+    fig.tight_layout()
+    return fig
+
+
+@torch.no_grad()
+def imagined_future(model, ds, n: int = 3) -> dict:
+    """The anchor's predicted future latents for ``n`` windows of ``ds``, in latent units.
+
+    Returns ``z_obs, z_fut, z_hat (n, v, t, h, w, d_z)`` (``z_hat`` rescaled per token to the
+    current observation's mean/std, see module docstring), ``episode``, ``step``.
+    """
+    b = _batch(ds, n)
+    mot = model.mot
+    a = torch.zeros(len(b["z_obs"]), mot.cfg.horizon, mot.cfg.action_dim)
+    t = torch.zeros(len(b["z_obs"]))
+    out = mot(b["z_obs"], None, a, None, t, model._context(b))  # anchors see only anchors
+    z_obs = b["z_obs"]
+    mu, sd = z_obs.mean(-1, keepdim=True), z_obs.std(-1, keepdim=True, unbiased=False)
+    z_hat = F.layer_norm(out["z_future_hat"], out["z_future_hat"].shape[-1:]) * sd + mu
+    return {"z_obs": z_obs, "z_fut": b["z_fut"], "z_hat": z_hat, "episode": b["episode"],
+            "step": b["step"]}
+
+
+@torch.no_grad()
+def token_pca_images(isae, latents: list[torch.Tensor], grid) -> list[torch.Tensor]:
+    """Decode each ``(t, h, w, d_z)`` latent with the ISAE, project its JEPA tokens on the
+    first 3 principal components of *all* panels together -> RGB images ``(h, w, 3)`` in [0, 1]."""
+    t, h, w = grid
+    toks = [isae.decode(z.reshape(1, t * h * w, -1).float())[0] for z in latents]  # (n, D)
+    allt = torch.cat(toks)
+    mean = allt.mean(0)
+    _, _, V = torch.pca_lowrank(allt - mean, q=3, center=False)
+    proj = [(x - mean) @ V[:, :3] for x in toks]
+    cat = torch.cat(proj)
+    lo, hi = cat.quantile(0.02, dim=0), cat.quantile(0.98, dim=0)
+    return [((p - lo) / (hi - lo).clamp_min(1e-6)).clamp(0, 1).reshape(t, h, w, 3)[0] for p in proj]
