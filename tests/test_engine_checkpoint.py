@@ -8,9 +8,14 @@ from safetensors.torch import save_file
 from torch import nn
 
 from leapbot_lite.engine import TrainConfig, Trainer
-from leapbot_lite.engine.checkpoint import (CheckpointError, list_checkpoints, load_checkpoint,
-                                            load_model_weights, remove_temporaries,
-                                            save_model_weights)
+from leapbot_lite.engine.checkpoint import (
+    CheckpointError,
+    list_checkpoints,
+    load_checkpoint,
+    load_model_weights,
+    remove_temporaries,
+    save_model_weights,
+)
 from leapbot_lite.engine.toy import RegressionDataset, ToyRegressor
 
 
@@ -47,7 +52,9 @@ def test_temporary_directories_are_never_listed_and_get_cleaned(tmp_path):
 def _resume(out):
     torch.manual_seed(0)
     tc = TrainConfig(steps=6, batch_size=4, ckpt_every=2)
-    return Trainer(ToyRegressor(4, 8, 0.0), RegressionDataset(16, 4, 0.0, 0), tc, out).fit(resume=True)
+    return Trainer(ToyRegressor(4, 8, 0.0), RegressionDataset(16, 4, 0.0, 0), tc, out).fit(
+        resume=True
+    )
 
 
 def test_corrupt_checkpoint_names_the_file(tmp_path):
@@ -56,7 +63,9 @@ def test_corrupt_checkpoint_names_the_file(tmp_path):
     data = bytearray((last / "model.safetensors").read_bytes())
     data[-3] ^= 0xFF  # flip bits inside a tensor: still parses, checksum catches it
     (last / "model.safetensors").write_bytes(bytes(data))
-    with pytest.raises(CheckpointError, match=r"step_00000006/model\.safetensors: checksum mismatch"):
+    with pytest.raises(
+        CheckpointError, match=r"step_00000006/model\.safetensors: checksum mismatch"
+    ):
         _resume(tmp_path)
 
 
@@ -78,7 +87,9 @@ def test_foreign_checkpoint_directory(tmp_path):
     root = tmp_path / "checkpoints" / "step_00000003"
     root.mkdir(parents=True)
     (root / "meta.json").write_text(json.dumps({"format": "someone-elses", "step": 3}))
-    with pytest.raises(CheckpointError, match=r"meta\.json: format: expected 'leapbot-lite-checkpoint'"):
+    with pytest.raises(
+        CheckpointError, match=r"meta\.json: format: expected 'leapbot-lite-checkpoint'"
+    ):
         _resume(tmp_path)
 
 
@@ -86,8 +97,12 @@ def test_load_model_weights_round_trip_and_errors(tmp_path):
     model = train(tmp_path / "run")
     other = ToyRegressor(4, 8, 0.0)
     load_model_weights(other, tmp_path / "run")  # directory -> model.safetensors
-    assert all(torch.equal(a, b) for a, b in zip(model.state_dict().values(), other.state_dict().values()))
-    with pytest.raises(CheckpointError, match=r"net\.0\.weight: expected shape \(16, 4\), got \(8, 4\)"):
+    assert all(
+        torch.equal(a, b) for a, b in zip(model.state_dict().values(), other.state_dict().values())
+    )
+    with pytest.raises(
+        CheckpointError, match=r"net\.0\.weight: expected shape \(16, 4\), got \(8, 4\)"
+    ):
         load_model_weights(ToyRegressor(4, 16, 0.0), tmp_path / "run" / "model.safetensors")
     with pytest.raises(CheckpointError, match="missing keys"):
         load_model_weights(nn.Sequential(nn.Linear(4, 8)), tmp_path / "run")
@@ -97,7 +112,9 @@ def test_load_model_weights_round_trip_and_errors(tmp_path):
         load_model_weights(other, foreign)
     junk = tmp_path / "junk.safetensors"
     junk.write_bytes(b"\x00" * 64)
-    with pytest.raises(CheckpointError, match=r"junk\.safetensors: not a readable safetensors file"):
+    with pytest.raises(
+        CheckpointError, match=r"junk\.safetensors: not a readable safetensors file"
+    ):
         load_model_weights(other, junk)
     with pytest.raises(CheckpointError, match="no such weights file"):
         load_model_weights(other, tmp_path / "nowhere.safetensors")

@@ -19,7 +19,7 @@ from leapbot_lite.engine.checkpoint import list_checkpoints
 # Runs `leapbot train ...` in a subprocess with a test-only patch applied first:
 #   slow          - 50 ms per loss call, so the test can SIGKILL the run from outside
 #   kill-in-save  - the process SIGKILLs itself after writing half of the step-20 state.pt
-WRAPPER = r'''
+WRAPPER = r"""
 import os, signal, sys, time
 from pathlib import Path
 import torch
@@ -43,7 +43,7 @@ elif mode == "kill-in-save":
             os.kill(os.getpid(), signal.SIGKILL)
     torch.save = save
 sys.exit(cli.main(sys.argv[2:]))
-'''
+"""
 
 ARGS = ["train", "toy-regression", "--steps", "40", "--json", "--no-progress"]
 
@@ -57,8 +57,12 @@ def start(tmp_path, mode, out) -> subprocess.Popen:
     script = tmp_path / "wrapper.py"
     script.write_text(WRAPPER)
     env = {**os.environ, "LEAPBOT_PROGRESS": "0"}
-    return subprocess.Popen([sys.executable, str(script), mode, *ARGS, "--out", str(out)],
-                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    return subprocess.Popen(
+        [sys.executable, str(script), mode, *ARGS, "--out", str(out)],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
 
 
 def weights_diff(a: Path, b: Path) -> float:
@@ -77,7 +81,11 @@ def test_sigkill_after_first_checkpoint_then_resume(tmp_path, capsys):
     proc.send_signal(signal.SIGKILL)
     _, err = proc.communicate()
     assert proc.returncode == -signal.SIGKILL, err.decode()[-2000:]
-    assert first.exists() and not (out / "done.json").exists() and not (out / "model.safetensors").exists()
+    assert (
+        first.exists()
+        and not (out / "done.json").exists()
+        and not (out / "model.safetensors").exists()
+    )
 
     ref = run_inprocess(capsys, "--out", str(tmp_path / "ref"))
     resumed = run_inprocess(capsys, "--out", str(out), "--resume")
@@ -86,7 +94,10 @@ def test_sigkill_after_first_checkpoint_then_resume(tmp_path, capsys):
     assert weights_diff(out, tmp_path / "ref") < 1e-6
     steps = [json.loads(x)["step"] for x in (out / "metrics.jsonl").read_text().splitlines()]
     assert steps == list(range(1, 41))
-    assert json.loads((out / "done.json").read_text())["summary"]["final_loss"] == resumed["final_loss"]
+    assert (
+        json.loads((out / "done.json").read_text())["summary"]["final_loss"]
+        == resumed["final_loss"]
+    )
 
 
 def test_kill_during_checkpoint_save_leaves_no_half_checkpoint(tmp_path, capsys):
@@ -107,20 +118,50 @@ def test_kill_during_checkpoint_save_leaves_no_half_checkpoint(tmp_path, capsys)
 
 
 def test_set_overrides_and_errors(tmp_path, capsys):
-    res = run_inprocess(capsys, "--out", str(tmp_path / "a"), "--steps", "3", "--set", "hidden=4",
-                        "--set", "lr=1e-2", "--seed", "3")
+    res = run_inprocess(
+        capsys,
+        "--out",
+        str(tmp_path / "a"),
+        "--steps",
+        "3",
+        "--set",
+        "hidden=4",
+        "--set",
+        "lr=1e-2",
+        "--seed",
+        "3",
+    )
     done = json.loads((tmp_path / "a" / "done.json").read_text())
     assert (done["config"]["hidden"], done["config"]["lr"], done["config"]["seed"]) == (4, 0.01, 3)
     assert res["steps"] == 3 and set(res["losses"]) >= {"loss", "mse"}
-    assert cli.main([*ARGS, "--out", str(tmp_path / "a"), "--steps", "3", "--set", "hidden=4.5"]) == 2
+    assert (
+        cli.main([*ARGS, "--out", str(tmp_path / "a"), "--steps", "3", "--set", "hidden=4.5"]) == 2
+    )
     assert "toy-regression.hidden: expected an int, got '4.5'" in capsys.readouterr().err
     assert cli.main([*ARGS, "--out", str(tmp_path / "a"), "--set", "hiden=4"]) == 2
     assert "hiden" in capsys.readouterr().err
     assert cli.main([*ARGS, "--out", str(tmp_path / "a"), "--no-sigreg"]) == 2
     assert "--no-sigreg" in capsys.readouterr().err
     # resuming with a different config says which field differs
-    assert cli.main([*ARGS, "--out", str(tmp_path / "a"), "--steps", "3", "--set", "hidden=4",
-                     "--set", "lr=2e-2", "--seed", "3", "--resume"]) == 2
+    assert (
+        cli.main(
+            [
+                *ARGS,
+                "--out",
+                str(tmp_path / "a"),
+                "--steps",
+                "3",
+                "--set",
+                "hidden=4",
+                "--set",
+                "lr=2e-2",
+                "--seed",
+                "3",
+                "--resume",
+            ]
+        )
+        == 2
+    )
     assert "train.lr: 0.01 != 0.02" in capsys.readouterr().err
 
 
@@ -140,18 +181,37 @@ def test_aliases_route_to_prerequisite_stages(monkeypatch):
     from leapbot_lite.engine import cli_train, pipeline
 
     calls = []
-    monkeypatch.setattr(pipeline, "stage_config", lambda stage, scale=None, **o: calls.append(stage)
-                        or FakeConfig())
+    monkeypatch.setattr(
+        pipeline, "stage_config", lambda stage, scale=None, **o: calls.append(stage) or FakeConfig()
+    )
     monkeypatch.setattr(pipeline, "all_deps", lambda stage: ["isae", "latents"])
     import argparse
 
     parser = argparse.ArgumentParser()
     cli_train.add_arguments(parser)
-    args = parser.parse_args(["policy", "--no-sigreg", "--lambda-s", "0.5", "--mask", "parity",
-                              "--no-semantic", "--set", "lambda_f=0.1", "--set", "isae.seed=2"])
+    args = parser.parse_args(
+        [
+            "policy",
+            "--no-sigreg",
+            "--lambda-s",
+            "0.5",
+            "--mask",
+            "parity",
+            "--no-semantic",
+            "--set",
+            "lambda_f=0.1",
+            "--set",
+            "isae.seed=2",
+        ]
+    )
     assert cli_train.build_overrides(args, "toy") == {
         "isae": {"seed": 2, "lambda_iso": 0.0},
-        "policy": {"lambda_f": 0.1, "lambda_s": 0.5, "mask_variant": "parity", "use_semantic": False},
+        "policy": {
+            "lambda_f": 0.1,
+            "lambda_s": 0.5,
+            "mask_variant": "parity",
+            "use_semantic": False,
+        },
     }
     args = parser.parse_args(["policy", "--no-sigreg", "--set", "isae.lambda_iso=0.25"])
     with pytest.raises(ConfigError, match=r"isae\.lambda_iso.*given once"):

@@ -13,8 +13,20 @@ from safetensors.torch import load_file
 
 from leapbot_lite import cli
 
-ARGS = ["train", "toy-regression", "--steps", "12", "--set", "dropout=0.0", "--set", "ckpt_every=6",
-        "--set", "grad_accum=2", "--json", "--no-progress"]
+ARGS = [
+    "train",
+    "toy-regression",
+    "--steps",
+    "12",
+    "--set",
+    "dropout=0.0",
+    "--set",
+    "ckpt_every=6",
+    "--set",
+    "grad_accum=2",
+    "--json",
+    "--no-progress",
+]
 
 
 def free_port() -> int:
@@ -28,14 +40,35 @@ def max_diff(a: Path, b: Path, name: str) -> float:
     return max((wa[k] - wb[k]).abs().max().item() for k in wa)
 
 
-@pytest.mark.skipif(shutil.which("torchrun") is None and not Path(sys.executable).with_name("torchrun").exists(),
-                    reason="torchrun not installed")
+@pytest.mark.skipif(
+    shutil.which("torchrun") is None and not Path(sys.executable).with_name("torchrun").exists(),
+    reason="torchrun not installed",
+)
 def test_two_processes_match_one(tmp_path, capsys):
     torchrun = shutil.which("torchrun") or str(Path(sys.executable).with_name("torchrun"))
-    env = {**os.environ, "LEAPBOT_PROGRESS": "0", "GLOO_SOCKET_IFNAME": "lo", "OMP_NUM_THREADS": "1"}
-    cmd = [torchrun, "--nnodes", "1", "--nproc_per_node", "2", "--master_addr", "127.0.0.1",
-           "--master_port", str(free_port()), "-m", "leapbot_lite.cli", *ARGS, "--out", str(tmp_path / "ddp")]
-    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    env = {
+        **os.environ,
+        "LEAPBOT_PROGRESS": "0",
+        "GLOO_SOCKET_IFNAME": "lo",
+        "OMP_NUM_THREADS": "1",
+    }
+    cmd = [
+        torchrun,
+        "--nnodes",
+        "1",
+        "--nproc_per_node",
+        "2",
+        "--master_addr",
+        "127.0.0.1",
+        "--master_port",
+        str(free_port()),
+        "-m",
+        "leapbot_lite.cli",
+        *ARGS,
+        "--out",
+        str(tmp_path / "ddp"),
+    ]
+    proc = subprocess.run(cmd, check=False, env=env, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     lines = proc.stdout.strip().splitlines()
     assert len(lines) == 1  # rank 0 alone prints the JSON line
@@ -49,5 +82,7 @@ def test_two_processes_match_one(tmp_path, capsys):
     assert max_diff(tmp_path / "ddp", tmp_path / "one", "model.safetensors") < 1e-5
     assert max_diff(tmp_path / "ddp", tmp_path / "one", "ema.safetensors") < 1e-5
     # rank 0 alone wrote the checkpoints (every 6 steps)
-    assert sorted(p.name for p in (tmp_path / "ddp" / "checkpoints").iterdir()) == ["step_00000006",
-                                                                                  "step_00000012"]
+    assert sorted(p.name for p in (tmp_path / "ddp" / "checkpoints").iterdir()) == [
+        "step_00000006",
+        "step_00000012",
+    ]

@@ -4,18 +4,24 @@ import matplotlib
 
 matplotlib.use("Agg")
 
-import torch  # noqa: E402
+import torch
 
-from leapbot_lite.engine import TrainConfig, Trainer  # noqa: E402
-from leapbot_lite.engine.live_plot import LivePlot, in_notebook, live_loss_plot, plot_metrics  # noqa: E402
-from leapbot_lite.engine.toy import RegressionDataset, ToyRegressor  # noqa: E402
+from leapbot_lite.engine import TrainConfig, Trainer
+from leapbot_lite.engine.live_plot import LivePlot, in_notebook, live_loss_plot, plot_metrics
+from leapbot_lite.engine.toy import RegressionDataset, ToyRegressor
 
 
 def run(out, **kw):
     torch.manual_seed(0)
     tc = TrainConfig(steps=6, batch_size=4, eval_every=3)
-    return Trainer(ToyRegressor(4, 8, 0.0), RegressionDataset(16, 4, 0.0, 0), tc, out,
-                   eval_dataset=RegressionDataset(8, 4, 0.0, 1), **kw).fit(progress=False)
+    return Trainer(
+        ToyRegressor(4, 8, 0.0),
+        RegressionDataset(16, 4, 0.0, 0),
+        tc,
+        out,
+        eval_dataset=RegressionDataset(8, 4, 0.0, 1),
+        **kw,
+    ).fit(progress=False)
 
 
 def test_plot_metrics_from_run_directory(tmp_path):

@@ -9,7 +9,14 @@ import pytest
 
 from leapbot_lite.config import ConfigError
 from leapbot_lite.engine import pipeline
-from leapbot_lite.engine.pipeline import StageSpec, ensure, is_done, run_stage, stage_config, stage_key
+from leapbot_lite.engine.pipeline import (
+    StageSpec,
+    ensure,
+    is_done,
+    run_stage,
+    stage_config,
+    stage_key,
+)
 
 BUILDS: list[tuple[str, bool]] = []  # (stage, resume flag) per build call
 FAIL_ONCE: set[str] = set()
@@ -43,8 +50,16 @@ def fake_build(ctx):
         FAIL_ONCE.discard(ctx.name)
         raise RuntimeError("killed")
     time.sleep(0.2)
-    deps = {k: json.loads((v / "done.json").read_text())["summary"]["x"] for k, v in ctx.deps.items()}
-    return {"x": ctx.config.x, "deps": deps, "resumed_from": resumed_from, "steps": 1, "final_loss": 0.0}
+    deps = {
+        k: json.loads((v / "done.json").read_text())["summary"]["x"] for k, v in ctx.deps.items()
+    }
+    return {
+        "x": ctx.config.x,
+        "deps": deps,
+        "resumed_from": resumed_from,
+        "steps": 1,
+        "final_loss": 0.0,
+    }
 
 
 REF = (f"{__name__}:fake_config", f"{__name__}:fake_build")
@@ -53,8 +68,11 @@ REF = (f"{__name__}:fake_config", f"{__name__}:fake_build")
 @pytest.fixture(autouse=True)
 def fake_stages(monkeypatch, tmp_path):
     monkeypatch.setenv("LEAPBOT_ARTIFACTS", str(tmp_path / "artifacts"))
-    monkeypatch.setattr(pipeline, "STAGES", {"a": StageSpec((), *REF), "b": StageSpec(("a",), *REF),
-                                             "c": StageSpec(("a", "b"), *REF)})
+    monkeypatch.setattr(
+        pipeline,
+        "STAGES",
+        {"a": StageSpec((), *REF), "b": StageSpec(("a",), *REF), "c": StageSpec(("a", "b"), *REF)},
+    )
     BUILDS.clear()
     FAIL_ONCE.clear()
 
@@ -62,7 +80,9 @@ def fake_stages(monkeypatch, tmp_path):
 def test_ensure_builds_prerequisites_once_and_caches(tmp_path):
     out = ensure("c", "toy", progress=False)
     assert [s for s, _ in BUILDS] == ["a", "b", "c"]
-    assert out.parent == tmp_path / "artifacts" / "toy" and out.name.startswith("c-") and is_done(out)
+    assert (
+        out.parent == tmp_path / "artifacts" / "toy" and out.name.startswith("c-") and is_done(out)
+    )
     assert json.loads((out / "done.json").read_text())["summary"]["deps"] == {"a": 1, "b": 1}
     assert ensure("c", "toy") == out and len(BUILDS) == 3  # cached: nothing rebuilt
     assert pipeline.all_deps("c") == ["a", "b"]

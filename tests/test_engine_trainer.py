@@ -1,5 +1,6 @@
 """Trainer: optimisation recipe, hooks, evaluation, metrics and exact in-process resume."""
 
+import itertools
 import json
 
 import pytest
@@ -15,11 +16,16 @@ from leapbot_lite.engine.toy import RegressionDataset, ToyRegressor
 
 def make(dropout=0.1, seed=0):
     torch.manual_seed(seed)
-    return ToyRegressor(4, 16, dropout), RegressionDataset(48, 4, 0.05, 0), RegressionDataset(16, 4, 0.05, 1)
+    return (
+        ToyRegressor(4, 16, dropout),
+        RegressionDataset(48, 4, 0.05, 0),
+        RegressionDataset(16, 4, 0.05, 1),
+    )
 
 
 def cfg(**kw):
-    base = dict(steps=12, batch_size=8, lr=1e-2, warmup_steps=3, ckpt_every=4, ema_decay=0.9)
+    base = {"steps": 12, "batch_size": 8, "lr": 1e-2, "warmup_steps": 3, "ckpt_every": 4}
+    base["ema_decay"] = 0.9
     return TrainConfig(**{**base, **kw})
 
 
@@ -60,7 +66,7 @@ def test_config_validation_names_field():
 def test_cosine_schedule_with_warmup():
     f = [cosine_lr_factor(s, 100, 10, 0.1) for s in range(100)]
     assert f[0] == pytest.approx(0.1) and f[9] == pytest.approx(1.0)
-    assert all(a >= b for a, b in zip(f[10:], f[11:]))  # monotone decay after warm-up
+    assert all(a >= b for a, b in itertools.pairwise(f[10:]))  # monotone decay after warm-up
     assert f[10] == pytest.approx(1.0) and f[-1] == pytest.approx(0.1, abs=1e-3)
     assert cosine_lr_factor(55, 100, 10, 0.0) == pytest.approx(0.5)  # half-way down the cosine
 
@@ -78,8 +84,14 @@ def test_no_weight_decay_on_vectors_and_frozen_params_excluded():
 
 def test_learns_and_writes_outputs(tmp_path):
     model, train, evald = make()
-    r = Trainer(model, train, cfg(steps=40, eval_every=20), tmp_path, eval_dataset=evald,
-                config_record={"hidden": 16}).fit(progress=False)
+    r = Trainer(
+        model,
+        train,
+        cfg(steps=40, eval_every=20),
+        tmp_path,
+        eval_dataset=evald,
+        config_record={"hidden": 16},
+    ).fit(progress=False)
     lines = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     assert [x["step"] for x in lines] == list(range(1, 41)) and r.history == lines
     assert r.final_loss == lines[-1]["loss"] < 0.5 * lines[0]["loss"]
@@ -114,7 +126,9 @@ def test_grad_accum_matches_single_batch(tmp_path):
     runs = []
     for accum in (1, 4):
         model, train, _ = make(dropout=0.0)
-        runs.append(Trainer(model, train, cfg(grad_accum=accum), tmp_path / str(accum)).fit(progress=False))
+        runs.append(
+            Trainer(model, train, cfg(grad_accum=accum), tmp_path / str(accum)).fit(progress=False)
+        )
     assert abs(runs[0].final_loss - runs[1].final_loss) < 1e-6
     assert max_diff(runs[0].model, runs[1].model) < 1e-6
 
@@ -124,26 +138,41 @@ def test_evaluation_does_not_perturb_training(tmp_path):
     results = []
     for every in (0, 2):
         model, train, evald = make(dropout=0.3)
-        results.append(Trainer(model, train, cfg(eval_every=every), tmp_path / str(every),
-                               eval_dataset=evald if every else None).fit(progress=False))
+        results.append(
+            Trainer(
+                model,
+                train,
+                cfg(eval_every=every),
+                tmp_path / str(every),
+                eval_dataset=evald if every else None,
+            ).fit(progress=False)
+        )
     assert max_diff(results[0].model, results[1].model) == 0.0
 
 
 def test_interrupted_then_resumed_equals_uninterrupted(tmp_path):
     model, train, evald = make()
-    ref = Trainer(model, train, cfg(eval_every=5), tmp_path / "ref", eval_dataset=evald).fit(progress=False)
+    ref = Trainer(model, train, cfg(eval_every=5), tmp_path / "ref", eval_dataset=evald).fit(
+        progress=False
+    )
 
     torch.manual_seed(0)
     crashing = StopAt(4, 16, 0.1)
     crashing.stop = 10  # checkpoints at 4 and 8; steps 8, 9 are lost and redone
     with pytest.raises(Interrupt):
-        Trainer(crashing, train, cfg(eval_every=5), tmp_path / "run", eval_dataset=evald).fit(progress=False)
+        Trainer(crashing, train, cfg(eval_every=5), tmp_path / "run", eval_dataset=evald).fit(
+            progress=False
+        )
     torch.manual_seed(123)  # a different init: everything must come from the checkpoint
     fresh = ToyRegressor(4, 16, 0.1)
-    r = Trainer(fresh, train, cfg(eval_every=5), tmp_path / "run", eval_dataset=evald).fit(resume=True, progress=False)
+    r = Trainer(fresh, train, cfg(eval_every=5), tmp_path / "run", eval_dataset=evald).fit(
+        resume=True, progress=False
+    )
     assert r.steps == 12 and abs(r.final_loss - ref.final_loss) < 1e-6
     assert max_diff(r.model, ref.model) < 1e-6
-    assert [h["loss"] for h in r.history] == pytest.approx([h["loss"] for h in ref.history], abs=1e-6)
+    assert [h["loss"] for h in r.history] == pytest.approx(
+        [h["loss"] for h in ref.history], abs=1e-6
+    )
     lines = (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()
     assert [json.loads(x)["step"] for x in lines] == list(range(1, 13))  # no duplicated steps
     ema_ref, ema = (load_file(str(tmp_path / d / "ema.safetensors")) for d in ("ref", "run"))
@@ -154,12 +183,15 @@ def test_resume_with_other_config_names_the_field(tmp_path):
     model, train, _ = make()
     Trainer(model, train, cfg(), tmp_path, config_record={"hidden": 16}).fit(progress=False)
     with pytest.raises(ConfigError, match=r"train\.lr: 0\.01 != 0\.02"):
-        Trainer(make()[0], train, cfg(lr=0.02), tmp_path, config_record={"hidden": 16}).fit(resume=True)
+        Trainer(make()[0], train, cfg(lr=0.02), tmp_path, config_record={"hidden": 16}).fit(
+            resume=True
+        )
     with pytest.raises(ConfigError, match=r"model\.hidden: 16 != 32"):
         Trainer(make()[0], train, cfg(), tmp_path, config_record={"hidden": 32}).fit(resume=True)
     # logging / checkpoint cadence may change between a run and its resume
-    r = Trainer(make()[0], train, cfg(log_every=5, ckpt_every=6), tmp_path,
-                config_record={"hidden": 16}).fit(resume=True, progress=False)
+    r = Trainer(
+        make()[0], train, cfg(log_every=5, ckpt_every=6), tmp_path, config_record={"hidden": 16}
+    ).fit(resume=True, progress=False)
     assert r.steps == 12
 
 
@@ -175,7 +207,9 @@ def test_non_finite_loss_is_an_error(tmp_path):
             return super().loss(batch)[0] * float("nan"), {}
 
     with pytest.raises(FloatingPointError, match="step 1"):
-        Trainer(Bad(4, 8, 0.0), RegressionDataset(8, 4, 0.0, 0), cfg(steps=2), tmp_path).fit(progress=False)
+        Trainer(Bad(4, 8, 0.0), RegressionDataset(8, 4, 0.0, 0), cfg(steps=2), tmp_path).fit(
+            progress=False
+        )
 
 
 def test_resume_before_first_checkpoint_and_after_the_end(tmp_path):
@@ -186,7 +220,9 @@ def test_resume_before_first_checkpoint_and_after_the_end(tmp_path):
     crashing.stop = 2  # dies before the first checkpoint (step 4): resume starts over
     with pytest.raises(Interrupt):
         Trainer(crashing, train, cfg(), tmp_path / "run", eval_dataset=evald).fit(progress=False)
-    r = Trainer(make()[0], train, cfg(), tmp_path / "run", eval_dataset=evald).fit(resume=True, progress=False)
+    r = Trainer(make()[0], train, cfg(), tmp_path / "run", eval_dataset=evald).fit(
+        resume=True, progress=False
+    )
     assert r.final_loss == ref.final_loss and len(r.history) == 12
     assert len((tmp_path / "run" / "metrics.jsonl").read_text().splitlines()) == 12
     # resuming a finished run trains nothing and reports the same summary
@@ -198,14 +234,25 @@ def test_dataloader_workers_give_the_same_run(tmp_path):
     runs = []
     for workers in (0, 2):
         model, train, _ = make()
-        runs.append(Trainer(model, train, cfg(steps=6, grad_accum=2, num_workers=workers),
-                            tmp_path / str(workers)).fit(progress=False))
-    assert runs[0].final_loss == runs[1].final_loss and max_diff(runs[0].model, runs[1].model) == 0.0
+        runs.append(
+            Trainer(
+                model,
+                train,
+                cfg(steps=6, grad_accum=2, num_workers=workers),
+                tmp_path / str(workers),
+            ).fit(progress=False)
+        )
+    assert (
+        runs[0].final_loss == runs[1].final_loss and max_diff(runs[0].model, runs[1].model) == 0.0
+    )
     torch.manual_seed(0)
     crashing = StopAt(4, 16, 0.1)
     crashing.stop = 5
     with pytest.raises(Interrupt):
-        Trainer(crashing, make()[1], cfg(steps=6, grad_accum=2, num_workers=2), tmp_path / "r").fit(progress=False)
-    r = Trainer(make()[0], make()[1], cfg(steps=6, grad_accum=2, num_workers=2), tmp_path / "r").fit(
-        resume=True, progress=False)
+        Trainer(crashing, make()[1], cfg(steps=6, grad_accum=2, num_workers=2), tmp_path / "r").fit(
+            progress=False
+        )
+    r = Trainer(
+        make()[0], make()[1], cfg(steps=6, grad_accum=2, num_workers=2), tmp_path / "r"
+    ).fit(resume=True, progress=False)
     assert r.final_loss == runs[0].final_loss and max_diff(r.model, runs[0].model) == 0.0

@@ -63,8 +63,18 @@ def save_tensors(path: Path, tensors: dict[str, torch.Tensor], kind: str, **meta
     data: dict[str, torch.Tensor] = {}
     aliases: dict[str, str] = {}
     for k, v in tensors.items():
-        key = (v.device, v.untyped_storage().data_ptr(), v.storage_offset(), tuple(v.shape),
-               tuple(v.stride()), v.dtype) if v.numel() else None
+        key = (
+            (
+                v.device,
+                v.untyped_storage().data_ptr(),
+                v.storage_offset(),
+                tuple(v.shape),
+                tuple(v.stride()),
+                v.dtype,
+            )
+            if v.numel()
+            else None
+        )
         if key is not None and key in seen:
             aliases[k] = seen[key]
             continue
@@ -89,8 +99,10 @@ def load_tensors(path: Path, kind: str | None = None) -> tuple[dict[str, torch.T
     except (SafetensorError, OSError, ValueError, RuntimeError) as e:
         raise CheckpointError(f"{path}: not a readable safetensors file ({e})") from e
     if kind is not None and metadata.get("format") != kind:
-        raise CheckpointError(f"{path}: format: expected {kind!r}, got {metadata.get('format')!r} "
-                              "(a file not written by leapbot-lite?)")
+        raise CheckpointError(
+            f"{path}: format: expected {kind!r}, got {metadata.get('format')!r} "
+            "(a file not written by leapbot-lite?)"
+        )
     for alias, target in json.loads(metadata.get("aliases", "{}")).items():
         tensors[alias] = tensors[target]
     return tensors, metadata
@@ -101,12 +113,16 @@ def _load_into(model: nn.Module, tensors: dict[str, torch.Tensor], extra: dict, 
     missing = sorted(set(expected) - set(tensors) - set(extra))
     unexpected = sorted((set(tensors) | set(extra)) - set(expected))
     if missing or unexpected:
-        raise CheckpointError(f"{path}: does not match the model: missing keys {missing[:8]}, "
-                              f"unexpected keys {unexpected[:8]}")
+        raise CheckpointError(
+            f"{path}: does not match the model: missing keys {missing[:8]}, "
+            f"unexpected keys {unexpected[:8]}"
+        )
     for k in expected:  # model order: the first mismatching parameter is reported
         if k in tensors and tuple(expected[k].shape) != tuple(tensors[k].shape):
-            raise CheckpointError(f"{path}: {k}: expected shape {tuple(expected[k].shape)}, "
-                                  f"got {tuple(tensors[k].shape)}")
+            raise CheckpointError(
+                f"{path}: {k}: expected shape {tuple(expected[k].shape)}, "
+                f"got {tuple(tensors[k].shape)}"
+            )
     model.load_state_dict({**tensors, **extra}, strict=True)
 
 
@@ -116,7 +132,9 @@ def save_model_weights(model: nn.Module, path: str | os.PathLike, **meta: str) -
 
     tensors, extra = _split_state(model.state_dict())
     if extra:
-        log.warning("%s: non-tensor model state %s is not stored in final weights", path, list(extra))
+        log.warning(
+            "%s: non-tensor model state %s is not stored in final weights", path, list(extra)
+        )
     with atomic_path(path) as tmp:
         save_tensors(tmp, tensors, WEIGHTS_FORMAT, **meta)
     return Path(path)
@@ -134,9 +152,13 @@ def load_model_weights(model: nn.Module, path: str | os.PathLike) -> nn.Module:
         path = path / "model.safetensors"
     tensors, meta = load_tensors(path)
     if meta.get("format") not in (WEIGHTS_FORMAT, FORMAT):
-        raise CheckpointError(f"{path}: format: expected {WEIGHTS_FORMAT!r}, got "
-                              f"{meta.get('format')!r} (a file not written by leapbot-lite?)")
-    device = next((t.device for t in model.state_dict().values() if isinstance(t, torch.Tensor)), None)
+        raise CheckpointError(
+            f"{path}: format: expected {WEIGHTS_FORMAT!r}, got "
+            f"{meta.get('format')!r} (a file not written by leapbot-lite?)"
+        )
+    device = next(
+        (t.device for t in model.state_dict().values() if isinstance(t, torch.Tensor)), None
+    )
     if device is not None:
         tensors = {k: v.to(device) for k, v in tensors.items()}
     _load_into(model, tensors, {}, path)
@@ -171,8 +193,11 @@ def list_checkpoints(root: str | os.PathLike) -> list[Path]:
     root = Path(root)
     if not root.is_dir():
         return []
-    found = [(int(m.group(1)), p) for p in root.iterdir()
-             if p.is_dir() and (m := _STEP_DIR.match(p.name))]
+    found = [
+        (int(m.group(1)), p)
+        for p in root.iterdir()
+        if p.is_dir() and (m := _STEP_DIR.match(p.name))
+    ]
     return [p for _, p in sorted(found)]
 
 
@@ -191,8 +216,14 @@ def remove_temporaries(root: str | os.PathLike) -> list[Path]:
     return stale
 
 
-def save_checkpoint(root: str | os.PathLike, step: int, model_state: dict, state: dict,
-                    ema_state: dict | None = None, keep_last: int = 2) -> Path:
+def save_checkpoint(
+    root: str | os.PathLike,
+    step: int,
+    model_state: dict,
+    state: dict,
+    ema_state: dict | None = None,
+    keep_last: int = 2,
+) -> Path:
     """Write checkpoint ``step`` under ``root`` atomically; keep the newest ``keep_last``.
 
     ``state`` must hold only plain containers, numbers, strings and tensors (it is loaded back
@@ -248,10 +279,14 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise CheckpointError(f"{meta_path}: not valid JSON ({e})") from e
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-        raise CheckpointError(f"{meta_path}: format: expected {FORMAT!r}, got "
-                              f"{meta.get('format') if isinstance(meta, dict) else meta!r}")
+        raise CheckpointError(
+            f"{meta_path}: format: expected {FORMAT!r}, got "
+            f"{meta.get('format') if isinstance(meta, dict) else meta!r}"
+        )
     if meta.get("version") != VERSION:
-        raise CheckpointError(f"{meta_path}: version: expected {VERSION}, got {meta.get('version')!r}")
+        raise CheckpointError(
+            f"{meta_path}: version: expected {VERSION}, got {meta.get('version')!r}"
+        )
     for name, digest in meta.get("sha256", {}).items():
         f = path / name
         if not f.is_file():
@@ -259,18 +294,36 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
         if _sha256(f) != digest:
             raise CheckpointError(f"{f}: checksum mismatch (corrupt or modified file)")
     tensors, _ = load_tensors(path / "model.safetensors", FORMAT)
-    ema = load_tensors(path / "ema.safetensors", FORMAT)[0] if (path / "ema.safetensors").exists() else None
+    ema = (
+        load_tensors(path / "ema.safetensors", FORMAT)[0]
+        if (path / "ema.safetensors").exists()
+        else None
+    )
     try:
         state = torch.load(path / "state.pt", map_location="cpu", weights_only=True)
     except Exception as e:  # unpickling errors come in many types
-        raise CheckpointError(f"{path / 'state.pt'}: not loadable with weights_only=True ({e})") from e
+        raise CheckpointError(
+            f"{path / 'state.pt'}: not loadable with weights_only=True ({e})"
+        ) from e
     if not isinstance(state, dict) or state.get("format") != FORMAT:
         raise CheckpointError(f"{path / 'state.pt'}: not a leapbot-lite training state")
-    return {"step": int(state["step"]), "model_tensors": tensors,
-            "model_extra": state.pop("model_extra", {}), "ema": ema, "state": state, "path": path}
+    return {
+        "step": int(state["step"]),
+        "model_tensors": tensors,
+        "model_extra": state.pop("model_extra", {}),
+        "ema": ema,
+        "state": state,
+        "path": path,
+    }
 
 
 def restore_model(model: nn.Module, ckpt: dict) -> None:
-    device = next((t.device for t in model.state_dict().values() if isinstance(t, torch.Tensor)), None)
-    tensors = {k: v.to(device) for k, v in ckpt["model_tensors"].items()} if device else ckpt["model_tensors"]
+    device = next(
+        (t.device for t in model.state_dict().values() if isinstance(t, torch.Tensor)), None
+    )
+    tensors = (
+        {k: v.to(device) for k, v in ckpt["model_tensors"].items()}
+        if device
+        else ckpt["model_tensors"]
+    )
     _load_into(model, tensors, ckpt["model_extra"], ckpt["path"] / "model.safetensors")

@@ -41,13 +41,27 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     from leapbot_lite.engine.pipeline import STAGES
 
     p.add_argument("stage", help=f"one of {', '.join(STAGES)}")
-    p.add_argument("--scale", default=None, help="toy | small | paper (default: $LEAPBOT_SCALE or toy)")
-    p.add_argument("--out", type=Path, default=None,
-                   help="output directory (default: the cached artifact directory of the stage)")
+    p.add_argument(
+        "--scale", default=None, help="toy | small | paper (default: $LEAPBOT_SCALE or toy)"
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="output directory (default: the cached artifact directory of the stage)",
+    )
     p.add_argument("--steps", type=int, default=None, help="override the preset's training steps")
-    p.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --out")
-    p.add_argument("--set", dest="sets", action="append", default=[], metavar="FIELD=VALUE",
-                   help="override a config field (repeatable; STAGE.FIELD for a prerequisite)")
+    p.add_argument(
+        "--resume", action="store_true", help="continue from the newest checkpoint in --out"
+    )
+    p.add_argument(
+        "--set",
+        dest="sets",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="override a config field (repeatable; STAGE.FIELD for a prerequisite)",
+    )
     p.add_argument("--seed", type=int, default=None, help="shorthand for --set seed=N")
     p.add_argument("--no-sigreg", action="store_true", help="isae: lambda_iso=0 (ablation)")
     p.add_argument("--lambda-s", type=float, default=None, help="policy: lambda_s")
@@ -71,7 +85,9 @@ def parse_value(text: str, current: Any, field: str) -> Any:
     elif isinstance(current, int):
         check(isinstance(value, int) and not isinstance(value, bool), field, "an int", text)
     elif isinstance(current, float):
-        check(isinstance(value, (int, float)) and not isinstance(value, bool), field, "a number", text)
+        check(
+            isinstance(value, (int, float)) and not isinstance(value, bool), field, "a number", text
+        )
         value = float(value)
     elif isinstance(current, str):
         value = text if not isinstance(value, str) else value
@@ -85,7 +101,12 @@ def _current_value(cfg: Any, dotted: str, where: str) -> Any:
     obj = cfg
     for part in dotted.split("."):
         names = [f.name for f in dataclasses.fields(obj)] if dataclasses.is_dataclass(obj) else []
-        check(part in names, f"{where}.{dotted}", f"a field of {type(obj).__name__} {sorted(names)}", part)
+        check(
+            part in names,
+            f"{where}.{dotted}",
+            f"a field of {type(obj).__name__} {sorted(names)}",
+            part,
+        )
         obj = getattr(obj, part)
     return obj
 
@@ -99,8 +120,12 @@ def build_overrides(args: argparse.Namespace, scale: str) -> dict[str, dict]:
     raw: dict[str, dict[str, Any]] = {}
 
     def put(target: str, field: str, value: Any, source: str) -> None:
-        check(target in reachable, source, f"an option for {stage} or its prerequisites "
-              f"{sorted(reachable - {stage})}", f"{target}.{field}")
+        check(
+            target in reachable,
+            source,
+            f"an option for {stage} or its prerequisites {sorted(reachable - {stage})}",
+            f"{target}.{field}",
+        )
         fields = raw.setdefault(target, {})
         check(field not in fields, f"{target}.{field}", "given once", f"again by {source}")
         fields[field] = value
@@ -116,8 +141,12 @@ def build_overrides(args: argparse.Namespace, scale: str) -> dict[str, dict]:
     for dest, (target, field, fixed) in ALIASES.items():
         given = getattr(args, dest)
         if given not in (None, False):
-            put(target, field, fixed if fixed is not None else ("text", str(given)),
-                "--" + dest.replace("_", "-"))
+            put(
+                target,
+                field,
+                fixed if fixed is not None else ("text", str(given)),
+                "--" + dest.replace("_", "-"),
+            )
     out: dict[str, dict] = {}
     for target, fields in raw.items():
         base = stage_config(target, scale)
@@ -135,14 +164,20 @@ def run(args: argparse.Namespace) -> int:
     from leapbot_lite.engine import distributed as D
     from leapbot_lite.engine.pipeline import STAGES, ensure, run_stage, stage_key
 
-    logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(
+        level=logging.INFO, stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s"
+    )
     check(args.stage in STAGES, "stage", f"one of {list(STAGES)}", args.stage)
     check(args.steps is None or args.steps >= 1, "--steps", "an int >= 1", args.steps)
     scale = get_scale(args.scale)
     overrides = build_overrides(args, scale)
     if args.out is None:
-        check(args.steps is None, "--out", "a directory when --steps is given (the cache holds presets only)",
-              None)
+        check(
+            args.steps is None,
+            "--out",
+            "a directory when --steps is given (the cache holds presets only)",
+            None,
+        )
         out = artifacts_root() / scale / stage_key(args.stage, scale, overrides)
     else:
         out = args.out.expanduser().resolve()
@@ -157,11 +192,21 @@ def run(args: argparse.Namespace) -> int:
             deps = {d: ensure(d, scale, overrides, progress) for d in STAGES[args.stage].deps}
     deps = D.broadcast_object({k: str(v) for k, v in deps.items()}, info)
     deps = {k: Path(v) for k, v in deps.items()}
-    summary = run_stage(args.stage, scale, out, deps, overrides.get(args.stage, {}),
-                        steps=args.steps, resume=args.resume, progress=progress)
+    summary = run_stage(
+        args.stage,
+        scale,
+        out,
+        deps,
+        overrides.get(args.stage, {}),
+        steps=args.steps,
+        resume=args.resume,
+        progress=progress,
+    )
     for key in ("steps", "final_loss"):
         if key not in summary:
-            raise ConfigError(f"stage {args.stage}: summary: expected a {key!r} entry, got {sorted(summary)}")
+            raise ConfigError(
+                f"stage {args.stage}: summary: expected a {key!r} entry, got {sorted(summary)}"
+            )
     if args.json and info.is_main:
         record = {"stage": args.stage, "scale": scale, "out": str(out), **config_to_dict(summary)}
         print(json.dumps(record, default=str), flush=True)

@@ -16,8 +16,8 @@ import contextlib
 import datetime
 import logging
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import Iterator
 
 import torch
 import torch.distributed as dist
@@ -85,8 +85,9 @@ def init_distributed(device_type: str | None = None, timeout_s: float = 6 * 3600
 def current() -> DistInfo:
     """The rank / world size of an already-initialised process group (or single-process)."""
     if dist.is_available() and dist.is_initialized() and not os.environ.get(LOCAL_ONLY_ENV):
-        return DistInfo(dist.get_rank(), dist.get_world_size(),
-                        int(os.environ.get("LOCAL_RANK", "0")))
+        return DistInfo(
+            dist.get_rank(), dist.get_world_size(), int(os.environ.get("LOCAL_RANK", "0"))
+        )
     return DistInfo()
 
 
@@ -140,8 +141,9 @@ class LossModule(nn.Module):
         return self.model.loss(batch)
 
 
-def wrap_ddp(model: nn.Module, info: DistInfo, device: torch.device,
-             find_unused_parameters: bool = False) -> nn.Module:
+def wrap_ddp(
+    model: nn.Module, info: DistInfo, device: torch.device, find_unused_parameters: bool = False
+) -> nn.Module:
     """A module whose ``forward(batch)`` returns ``model.loss(batch)``, DDP-wrapped when distributed."""
     module = LossModule(model)
     if not info.enabled:

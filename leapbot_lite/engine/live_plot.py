@@ -21,8 +21,8 @@ from __future__ import annotations
 import contextlib
 import os
 import time
+from collections.abc import Iterable, Iterator
 from pathlib import Path
-from typing import Iterable, Iterator
 
 from leapbot_lite.engine import trainer as _trainer
 
@@ -53,7 +53,9 @@ def default_keys(history: Iterable[dict]) -> list[str]:
     return keys
 
 
-def plot_metrics(source, keys: list[str] | None = None, ax=None, logy: bool = True, title: str = ""):
+def plot_metrics(
+    source, keys: list[str] | None = None, ax=None, logy: bool = True, title: str = ""
+):
     """Plot ``keys`` (default: ``loss`` and ``eval/loss``) against the step; returns the figure."""
     import matplotlib.pyplot as plt
 
@@ -68,8 +70,13 @@ def plot_metrics(source, keys: list[str] | None = None, ax=None, logy: bool = Tr
         pts = [(h["step"], h[k]) for h in history if k in h]
         if pts:
             xs, ys = zip(*pts)
-            ax.plot(xs, ys, marker="o" if len(pts) < 30 or k.startswith("eval/") else None,
-                    markersize=3, label=k)
+            ax.plot(
+                xs,
+                ys,
+                marker="o" if len(pts) < 30 or k.startswith("eval/") else None,
+                markersize=3,
+                label=k,
+            )
     positive = all(h[k] > 0 for h in history for k in keys if k in h)
     if logy and positive and any(k in h for h in history for k in keys):
         ax.set_yscale("log")
@@ -87,8 +94,12 @@ def plot_metrics(source, keys: list[str] | None = None, ax=None, logy: bool = Tr
 class LivePlot:
     """Collects logged records (per run directory) and redraws one figure in place."""
 
-    def __init__(self, keys: list[str] | None = None, min_interval_s: float = 0.5,
-                 display: bool | None = None):
+    def __init__(
+        self,
+        keys: list[str] | None = None,
+        min_interval_s: float = 0.5,
+        display: bool | None = None,
+    ):
         self.keys, self.min_interval_s = keys, min_interval_s
         self.display = in_notebook() if display is None else display
         self.runs: dict[str, list[dict]] = {}
@@ -122,8 +133,9 @@ class LivePlot:
 
 
 @contextlib.contextmanager
-def live_loss_plot(keys: list[str] | None = None, min_interval_s: float = 0.5,
-                   display: bool | None = None) -> Iterator[LivePlot]:
+def live_loss_plot(
+    keys: list[str] | None = None, min_interval_s: float = 0.5, display: bool | None = None
+) -> Iterator[LivePlot]:
     """Show a live loss plot for every Trainer that runs inside the block."""
     plot = LivePlot(keys, min_interval_s, display)
     _trainer.LOG_LISTENERS.append(plot.update)

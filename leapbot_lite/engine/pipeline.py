@@ -22,10 +22,11 @@ import importlib
 import logging
 import os
 import time
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any
 
 from leapbot_lite.config import artifacts_root, check, config_hash, config_to_dict, get_scale
 from leapbot_lite.io import atomic_write_json
@@ -43,10 +44,16 @@ class StageSpec:
 # name -> spec. Order is topological.
 STAGES: dict[str, StageSpec] = {
     "demos": StageSpec((), "leapbot_lite.data.stages:config", "leapbot_lite.data.stages:build"),
-    "suite": StageSpec((), "leapbot_lite.jepa.stages:suite_config", "leapbot_lite.jepa.stages:build_suite"),
-    "jepa": StageSpec(("suite",), "leapbot_lite.jepa.stages:jepa_config", "leapbot_lite.jepa.stages:build_jepa"),
+    "suite": StageSpec(
+        (), "leapbot_lite.jepa.stages:suite_config", "leapbot_lite.jepa.stages:build_suite"
+    ),
+    "jepa": StageSpec(
+        ("suite",), "leapbot_lite.jepa.stages:jepa_config", "leapbot_lite.jepa.stages:build_jepa"
+    ),
     "jepa-lora": StageSpec(
-        ("jepa", "demos"), "leapbot_lite.jepa.stages:lora_config", "leapbot_lite.jepa.stages:build_lora"
+        ("jepa", "demos"),
+        "leapbot_lite.jepa.stages:lora_config",
+        "leapbot_lite.jepa.stages:build_lora",
     ),
     "isae": StageSpec(
         ("jepa-lora", "demos"), "leapbot_lite.isae.stages:config", "leapbot_lite.isae.stages:build"
@@ -57,10 +64,14 @@ STAGES: dict[str, StageSpec] = {
         "leapbot_lite.policy.stages:build_latents",
     ),
     "policy": StageSpec(
-        ("latents",), "leapbot_lite.policy.stages:policy_config", "leapbot_lite.policy.stages:build_policy"
+        ("latents",),
+        "leapbot_lite.policy.stages:policy_config",
+        "leapbot_lite.policy.stages:build_policy",
     ),
     # Demonstration stage for the engine's tests and docs (not part of the paper's pipeline).
-    "toy-regression": StageSpec((), "leapbot_lite.engine.toy:config", "leapbot_lite.engine.toy:build"),
+    "toy-regression": StageSpec(
+        (), "leapbot_lite.engine.toy:config", "leapbot_lite.engine.toy:build"
+    ),
 }
 PAPER_STAGES = tuple(s for s in STAGES if s != "toy-regression")
 
@@ -92,13 +103,19 @@ def apply_overrides(cfg: Any, overrides: dict[str, Any], where: str = "") -> Any
     """
     if not overrides:
         return cfg
-    check(dataclasses.is_dataclass(cfg), where or "config", "a dataclass config to override",
-          type(cfg).__name__)
+    check(
+        dataclasses.is_dataclass(cfg),
+        where or "config",
+        "a dataclass config to override",
+        type(cfg).__name__,
+    )
     names = {f.name for f in dataclasses.fields(cfg)}
     direct, nested = {}, {}
     for key, value in overrides.items():
         head, _, rest = key.partition(".")
-        check(head in names, f"{where}{head}", f"a field of {type(cfg).__name__} {sorted(names)}", key)
+        check(
+            head in names, f"{where}{head}", f"a field of {type(cfg).__name__} {sorted(names)}", key
+        )
         if rest:
             nested.setdefault(head, {})[rest] = value
         else:
@@ -125,7 +142,12 @@ def stage_config(stage: str, scale: str | None = None, **overrides) -> Any:
         if dataclasses.is_dataclass(base):
             names = {f.name for f in dataclasses.fields(base)}
             for k in flat:
-                check(k in names, f"{stage}.{k}", f"a field of {type(base).__name__} {sorted(names)}", k)
+                check(
+                    k in names,
+                    f"{stage}.{k}",
+                    f"a field of {type(base).__name__} {sorted(names)}",
+                    k,
+                )
     cfg = fn(scale, **flat)
     return apply_overrides(cfg, dotted, f"{stage}.")
 
@@ -189,7 +211,9 @@ def stage_lock(out_dir: Path, timeout_s: float | None = None) -> Iterator[None]:
                     break
                 except BlockingIOError:
                     if timeout_s is not None and time.monotonic() - t0 > timeout_s:
-                        raise TimeoutError(f"{lock_path}: still locked after {timeout_s} s") from None
+                        raise TimeoutError(
+                            f"{lock_path}: still locked after {timeout_s} s"
+                        ) from None
                     time.sleep(0.2)
         try:
             yield
@@ -221,7 +245,9 @@ def ensure(
     deps = {d: ensure(d, scale, overrides, progress) for d in STAGES[stage].deps}
     with stage_lock(out):
         if not is_done(out):  # another process may have finished it while we waited
-            run_stage(stage, scale, out, deps, overrides.get(stage, {}), resume=True, progress=progress)
+            run_stage(
+                stage, scale, out, deps, overrides.get(stage, {}), resume=True, progress=progress
+            )
     return out
 
 
@@ -248,7 +274,9 @@ def run_stage(
     if done.exists() and _rank() == 0:
         done.unlink()
     log.info("building stage %s (%s) into %s", stage, scale, out_dir)
-    ctx = StageContext(stage, scale, cfg, out_dir, deps, steps=steps, resume=resume, progress=progress)
+    ctx = StageContext(
+        stage, scale, cfg, out_dir, deps, steps=steps, resume=resume, progress=progress
+    )
     summary = _load(STAGES[stage].build)(ctx)
     record = {
         "stage": stage,

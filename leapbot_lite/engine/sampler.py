@@ -36,7 +36,7 @@ class StepSampler:
         out: list[int] = []
         while len(out) < self.batch_size:
             take = min(self.batch_size - len(out), self.n - self.pos)
-            out += self._perm[self.pos:self.pos + take]
+            out += self._perm[self.pos : self.pos + take]
             self.pos += take
             if self.pos == self.n:
                 self.epoch, self.pos = self.epoch + 1, 0
@@ -44,13 +44,23 @@ class StepSampler:
         return out
 
     def state_dict(self) -> dict:
-        return {"n": self.n, "batch_size": self.batch_size, "seed": self.seed,
-                "shuffle": self.shuffle, "epoch": self.epoch, "pos": self.pos}
+        return {
+            "n": self.n,
+            "batch_size": self.batch_size,
+            "seed": self.seed,
+            "shuffle": self.shuffle,
+            "epoch": self.epoch,
+            "pos": self.pos,
+        }
 
     def load_state_dict(self, state: dict) -> None:
         for key in ("n", "batch_size", "seed", "shuffle"):
-            check(state[key] == getattr(self, key), f"sampler.{key}",
-                  f"{getattr(self, key)!r} (this run)", f"{state[key]!r} in the checkpoint")
+            check(
+                state[key] == getattr(self, key),
+                f"sampler.{key}",
+                f"{getattr(self, key)!r} (this run)",
+                f"{state[key]!r} in the checkpoint",
+            )
         self.epoch, self.pos = int(state["epoch"]), int(state["pos"])
         self._perm = self._permutation(self.epoch)
 
@@ -62,4 +72,4 @@ def shard(indices: list[int], micro_step: int, n_micro: int, rank: int, world: i
     """
     m = len(indices) // (n_micro * world)
     start = (micro_step * world + rank) * m
-    return indices[start:start + m]
+    return indices[start : start + m]

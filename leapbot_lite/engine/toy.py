@@ -23,10 +23,10 @@ from leapbot_lite.config import check, get_scale
 class ToyRegressionConfig:
     n_train: int = 256
     n_eval: int = 64
-    dim: int = 8            # input width
+    dim: int = 8  # input width
     hidden: int = 32
     dropout: float = 0.1
-    noise: float = 0.05     # target noise std
+    noise: float = 0.05  # target noise std
     data_seed: int = 0
     # optimisation (picked up by TrainConfig.from_config)
     steps: int = 40
@@ -45,15 +45,30 @@ class ToyRegressionConfig:
         check(0 <= self.dropout < 1, "dropout", "in [0, 1)", self.dropout)
 
     @classmethod
-    def preset(cls, scale: str | None = None) -> "ToyRegressionConfig":
+    def preset(cls, scale: str | None = None) -> ToyRegressionConfig:
         scale = get_scale(scale)
         if scale == "toy":
             return cls()
         if scale == "small":
-            return cls(n_train=4096, n_eval=512, hidden=128, steps=500, batch_size=64, ckpt_every=100,
-                       eval_every=100)
-        return cls(n_train=65536, n_eval=4096, hidden=512, steps=5000, batch_size=256,
-                   warmup_steps=500, ckpt_every=1000, eval_every=1000)
+            return cls(
+                n_train=4096,
+                n_eval=512,
+                hidden=128,
+                steps=500,
+                batch_size=64,
+                ckpt_every=100,
+                eval_every=100,
+            )
+        return cls(
+            n_train=65536,
+            n_eval=4096,
+            hidden=512,
+            steps=5000,
+            batch_size=256,
+            warmup_steps=500,
+            ckpt_every=1000,
+            eval_every=1000,
+        )
 
 
 class RegressionDataset:
@@ -79,8 +94,13 @@ class ToyRegressor(nn.Module):
 
     def __init__(self, dim: int, hidden: int, dropout: float):
         super().__init__()
-        self.net = nn.Sequential(nn.Linear(dim, hidden), nn.GELU(), nn.Dropout(dropout),
-                                 nn.LayerNorm(hidden), nn.Linear(hidden, 1))
+        self.net = nn.Sequential(
+            nn.Linear(dim, hidden),
+            nn.GELU(),
+            nn.Dropout(dropout),
+            nn.LayerNorm(hidden),
+            nn.Linear(hidden, 1),
+        )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.net(x).squeeze(-1)
@@ -106,6 +126,7 @@ def build(ctx) -> dict:
     train = RegressionDataset(c.n_train, c.dim, c.noise, c.data_seed)
     evald = RegressionDataset(c.n_eval, c.dim, c.noise, c.data_seed + 1)
     tc = TrainConfig.from_config(c, steps=ctx.steps)
-    result = Trainer(model, train, tc, ctx.out_dir, eval_dataset=evald,
-                     config_record=config_to_dict(c)).fit(resume=ctx.resume, progress=ctx.progress)
+    result = Trainer(
+        model, train, tc, ctx.out_dir, eval_dataset=evald, config_record=config_to_dict(c)
+    ).fit(resume=ctx.resume, progress=ctx.progress)
     return result.summary()

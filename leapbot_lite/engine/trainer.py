@@ -40,16 +40,23 @@ import logging
 import math
 import random
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 import torch
 from torch import nn
 
-from leapbot_lite.config import (EVAL_SEED_OFFSET, ConfigError, check, config_to_dict,
-                                 diff_configs, seed_everything)
+from leapbot_lite.config import (
+    EVAL_SEED_OFFSET,
+    ConfigError,
+    check,
+    config_to_dict,
+    diff_configs,
+    seed_everything,
+)
 from leapbot_lite.engine import checkpoint as ckpt_io
 from leapbot_lite.engine import distributed as D
 from leapbot_lite.engine.optim import EMA, CosineSchedule, build_optimizer, trainable_parameters
@@ -63,35 +70,42 @@ PRECISIONS = ("auto", "fp32", "bf16")
 # Called as listener(out_dir, record) for every logged step on rank 0 (see live_plot.py).
 LOG_LISTENERS: list[Callable[[Path, dict], None]] = []
 # TrainConfig fields that may change between a run and its resume without changing the result.
-RESUME_IGNORED = ("ckpt_every", "keep_last", "eval_every", "eval_batch_size", "log_every", "device",
-                  "num_workers")
+RESUME_IGNORED = (
+    "ckpt_every",
+    "keep_last",
+    "eval_every",
+    "eval_batch_size",
+    "log_every",
+    "device",
+    "num_workers",
+)
 
 
 @dataclass
 class TrainConfig:
     """Optimisation settings of one training run (stages build it from their own presets)."""
 
-    steps: int                       # optimiser steps
-    batch_size: int                  # global batch per optimiser step (all ranks, all micro-batches)
-    lr: float = 1e-4                 # peak learning rate (paper: 1e-4)
-    weight_decay: float = 0.05       # AdamW decoupled decay on matrices (paper: 0.05)
+    steps: int  # optimiser steps
+    batch_size: int  # global batch per optimiser step (all ranks, all micro-batches)
+    lr: float = 1e-4  # peak learning rate (paper: 1e-4)
+    weight_decay: float = 0.05  # AdamW decoupled decay on matrices (paper: 0.05)
     betas: tuple[float, float] = (0.9, 0.95)  # paper: beta1 0.9, beta2 0.95
-    warmup_steps: int = 0            # linear warm-up (paper: 5k)
-    min_lr_ratio: float = 0.0        # cosine decays to lr * min_lr_ratio
-    grad_clip: float | None = 1.0    # max global grad norm (paper: 1.0); None disables
-    ema_decay: float | None = None   # EMA of weights (None: off)
-    grad_accum: int = 1              # micro-batches per optimiser step
-    ckpt_every: int = 0              # checkpoint every K steps (0: only at the end)
-    keep_last: int = 2               # checkpoints kept on disk
-    eval_every: int = 0              # evaluate every K steps (0: only at the end, if eval data)
+    warmup_steps: int = 0  # linear warm-up (paper: 5k)
+    min_lr_ratio: float = 0.0  # cosine decays to lr * min_lr_ratio
+    grad_clip: float | None = 1.0  # max global grad norm (paper: 1.0); None disables
+    ema_decay: float | None = None  # EMA of weights (None: off)
+    grad_accum: int = 1  # micro-batches per optimiser step
+    ckpt_every: int = 0  # checkpoint every K steps (0: only at the end)
+    keep_last: int = 2  # checkpoints kept on disk
+    eval_every: int = 0  # evaluate every K steps (0: only at the end, if eval data)
     eval_batch_size: int | None = None  # default: batch_size
-    log_every: int = 1               # metrics.jsonl line every K steps (and the last one)
-    precision: str = "auto"          # "auto" | "fp32" | "bf16"
+    log_every: int = 1  # metrics.jsonl line every K steps (and the last one)
+    precision: str = "auto"  # "auto" | "fp32" | "bf16"
     seed: int = 0
     shuffle: bool = True
-    device: str = "auto"             # "auto" (cuda:LOCAL_RANK if available) | "cpu" | "cuda[:i]"
+    device: str = "auto"  # "auto" (cuda:LOCAL_RANK if available) | "cpu" | "cuda[:i]"
     find_unused_parameters: bool = False  # DDP option for models with conditionally unused params
-    num_workers: int = 0             # DataLoader worker processes prefetching batches (0: in-process)
+    num_workers: int = 0  # DataLoader worker processes prefetching batches (0: in-process)
 
     def __post_init__(self):
         self.betas = tuple(self.betas)
@@ -103,22 +117,44 @@ class TrainConfig:
             check(isinstance(v, int) and v >= 0, name, "an int >= 0", v)
         check(self.lr > 0, "lr", "> 0", self.lr)
         check(self.weight_decay >= 0, "weight_decay", ">= 0", self.weight_decay)
-        check(len(self.betas) == 2 and all(0 <= b < 1 for b in self.betas), "betas",
-              "two values in [0, 1)", self.betas)
+        check(
+            len(self.betas) == 2 and all(0 <= b < 1 for b in self.betas),
+            "betas",
+            "two values in [0, 1)",
+            self.betas,
+        )
         check(0 <= self.min_lr_ratio <= 1, "min_lr_ratio", "in [0, 1]", self.min_lr_ratio)
-        check(self.grad_clip is None or self.grad_clip > 0, "grad_clip", "None or > 0", self.grad_clip)
-        check(self.ema_decay is None or 0 < self.ema_decay < 1, "ema_decay", "None or in (0, 1)",
-              self.ema_decay)
-        check(self.batch_size % self.grad_accum == 0, "batch_size",
-              f"a multiple of grad_accum={self.grad_accum}", self.batch_size)
-        check(self.eval_batch_size is None or self.eval_batch_size >= 1, "eval_batch_size",
-              "None or >= 1", self.eval_batch_size)
+        check(
+            self.grad_clip is None or self.grad_clip > 0, "grad_clip", "None or > 0", self.grad_clip
+        )
+        check(
+            self.ema_decay is None or 0 < self.ema_decay < 1,
+            "ema_decay",
+            "None or in (0, 1)",
+            self.ema_decay,
+        )
+        check(
+            self.batch_size % self.grad_accum == 0,
+            "batch_size",
+            f"a multiple of grad_accum={self.grad_accum}",
+            self.batch_size,
+        )
+        check(
+            self.eval_batch_size is None or self.eval_batch_size >= 1,
+            "eval_batch_size",
+            "None or >= 1",
+            self.eval_batch_size,
+        )
         check(self.precision in PRECISIONS, "precision", f"one of {PRECISIONS}", self.precision)
-        check(self.device == "auto" or self.device.split(":")[0] in ("cpu", "cuda"), "device",
-              "'auto', 'cpu' or 'cuda[:i]'", self.device)
+        check(
+            self.device == "auto" or self.device.split(":")[0] in ("cpu", "cuda"),
+            "device",
+            "'auto', 'cpu' or 'cuda[:i]'",
+            self.device,
+        )
 
     @classmethod
-    def from_config(cls, cfg: Any, **overrides) -> "TrainConfig":
+    def from_config(cls, cfg: Any, **overrides) -> TrainConfig:
         """Pick the TrainConfig fields present in a stage config (dataclass or dict).
 
         ``overrides`` whose value is ``None`` are ignored, so ``from_config(c, steps=ctx.steps)``
@@ -152,8 +188,12 @@ class TrainResult:
 
     def summary(self) -> dict:
         """The JSON-able part a training stage returns: steps, final_loss, losses, eval."""
-        return {"steps": self.steps, "final_loss": self.final_loss, "losses": self.losses,
-                "eval": self.final_eval}
+        return {
+            "steps": self.steps,
+            "final_loss": self.final_loss,
+            "losses": self.losses,
+            "eval": self.final_eval,
+        }
 
 
 # --------------------------------------------------------------------------- helpers
@@ -161,7 +201,11 @@ class TrainResult:
 
 def resolve_device(name: str, info: D.DistInfo) -> torch.device:
     if name == "auto":
-        return torch.device("cuda", info.local_rank) if torch.cuda.is_available() else torch.device("cpu")
+        return (
+            torch.device("cuda", info.local_rank)
+            if torch.cuda.is_available()
+            else torch.device("cpu")
+        )
     if name == "cuda" and info.enabled:
         return torch.device("cuda", info.local_rank)
     return torch.device(name)
@@ -190,8 +234,13 @@ def rng_state() -> dict:
     return {
         "torch": torch.get_rng_state(),
         "cuda": [s for s in torch.cuda.get_rng_state_all()] if torch.cuda.is_available() else [],
-        "numpy": {"name": np_state[0], "keys": torch.from_numpy(np_state[1].astype(np.int64)),
-                  "pos": int(np_state[2]), "has_gauss": int(np_state[3]), "gauss": float(np_state[4])},
+        "numpy": {
+            "name": np_state[0],
+            "keys": torch.from_numpy(np_state[1].astype(np.int64)),
+            "pos": int(np_state[2]),
+            "has_gauss": int(np_state[3]),
+            "gauss": float(np_state[4]),
+        },
         "python": {"version": py_state[0], "state": list(py_state[1]), "gauss": py_state[2]},
     }
 
@@ -201,7 +250,9 @@ def set_rng_state(state: dict) -> None:
     if torch.cuda.is_available() and state["cuda"]:
         torch.cuda.set_rng_state_all(state["cuda"][: torch.cuda.device_count()])
     n = state["numpy"]
-    np.random.set_state((n["name"], n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["gauss"]))
+    np.random.set_state(
+        (n["name"], n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["gauss"])
+    )
     p = state["python"]
     random.setstate((p["version"], tuple(p["state"]), p["gauss"]))
 
@@ -257,15 +308,30 @@ class Trainer:
     logged step on rank 0 (as are the global ``LOG_LISTENERS``, used by ``live_plot``).
     """
 
-    def __init__(self, model: nn.Module, train_dataset, cfg: TrainConfig, out_dir,
-                 eval_dataset=None, collate_fn: Callable | None = None,
-                 config_record: dict | None = None,
-                 on_log: Callable[[Path, dict], None] | None = None):
+    def __init__(
+        self,
+        model: nn.Module,
+        train_dataset,
+        cfg: TrainConfig,
+        out_dir,
+        eval_dataset=None,
+        collate_fn: Callable | None = None,
+        config_record: dict | None = None,
+        on_log: Callable[[Path, dict], None] | None = None,
+    ):
         check(isinstance(cfg, TrainConfig), "cfg", "a TrainConfig", type(cfg).__name__)
-        check(callable(getattr(model, "loss", None)), "model", "an nn.Module with .loss(batch)",
-              type(model).__name__)
-        check(hasattr(train_dataset, "__len__") and hasattr(train_dataset, "__getitem__"),
-              "train_dataset", "a map-style dataset (__len__, __getitem__)", type(train_dataset).__name__)
+        check(
+            callable(getattr(model, "loss", None)),
+            "model",
+            "an nn.Module with .loss(batch)",
+            type(model).__name__,
+        )
+        check(
+            hasattr(train_dataset, "__len__") and hasattr(train_dataset, "__getitem__"),
+            "train_dataset",
+            "a map-style dataset (__len__, __getitem__)",
+            type(train_dataset).__name__,
+        )
         self.model, self.train_dataset, self.cfg = model, train_dataset, cfg
         self.eval_dataset, self.out_dir = eval_dataset, Path(out_dir)
         if collate_fn is None:
@@ -286,11 +352,16 @@ class Trainer:
 
     def _check_record(self, saved: dict, path: Path) -> None:
         saved = dict(saved)
-        saved["train"] = {k: v for k, v in saved.get("train", {}).items() if k not in RESUME_IGNORED}
+        saved["train"] = {
+            k: v for k, v in saved.get("train", {}).items() if k not in RESUME_IGNORED
+        }
         diffs = diff_configs(saved, self.run_record())
         if diffs:
-            raise ConfigError(f"{path}: config does not match this run (checkpoint != current): "
-                              + "; ".join(diffs) + " - use the same settings or start without resume")
+            raise ConfigError(
+                f"{path}: config does not match this run (checkpoint != current): "
+                + "; ".join(diffs)
+                + " - use the same settings or start without resume"
+            )
 
     # ------------------------------------------------------------------ pieces
 
@@ -298,7 +369,9 @@ class Trainer:
         return to_device(self.collate_fn([self.train_dataset[i] for i in indices]), device)
 
     @torch.no_grad()
-    def evaluate(self, module: nn.Module, info: D.DistInfo, device: torch.device, bf16: bool) -> dict:
+    def evaluate(
+        self, module: nn.Module, info: D.DistInfo, device: torch.device, bf16: bool
+    ) -> dict:
         """Mean of every loss metric over ``eval_dataset`` (weighted by batch size), RNG forked.
 
         Evaluation runs under a fixed seed (``seed + EVAL_SEED_OFFSET``) inside a forked RNG, so
@@ -315,7 +388,7 @@ class Trainer:
         with torch.random.fork_rng(devices=devices):
             torch.manual_seed(self.cfg.seed + EVAL_SEED_OFFSET + info.rank)
             for start in range(0, len(mine), bs):
-                idx = mine[start:start + bs]
+                idx = mine[start : start + bs]
                 batch = to_device(self.collate_fn([ds[i] for i in idx]), device)
                 with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
                     loss, metrics = self.model.loss(batch)
@@ -340,19 +413,41 @@ class Trainer:
             return None
         from torch.utils.data import DataLoader
 
-        plan = _MicroBatchPlan(copy.deepcopy(sampler), self.cfg.steps - start, self.cfg.grad_accum, info)
+        plan = _MicroBatchPlan(
+            copy.deepcopy(sampler), self.cfg.steps - start, self.cfg.grad_accum, info
+        )
         g = torch.Generator().manual_seed(self.cfg.seed + 1 + start)
-        return iter(DataLoader(self.train_dataset, batch_sampler=plan, num_workers=self.cfg.num_workers,
-                               collate_fn=self.collate_fn, pin_memory=device.type == "cuda", generator=g))
+        return iter(
+            DataLoader(
+                self.train_dataset,
+                batch_sampler=plan,
+                num_workers=self.cfg.num_workers,
+                collate_fn=self.collate_fn,
+                pin_memory=device.type == "cuda",
+                generator=g,
+            )
+        )
 
     def _save(self, step: int, optimizer, schedule, sampler, ema, info, last_loss: float) -> None:
         rngs = D.all_gather_objects(rng_state(), info)
         if info.is_main:
-            state = {"config": self.run_record(), "optimizer": optimizer.state_dict(),
-                     "schedule": schedule.state_dict(), "sampler": sampler.state_dict(),
-                     "rng": rngs, "world_size": info.world_size, "last_loss": float(last_loss)}
-            path = ckpt_io.save_checkpoint(self.ckpt_dir, step, self.model.state_dict(), state,
-                                           ema.state_dict() if ema else None, self.cfg.keep_last)
+            state = {
+                "config": self.run_record(),
+                "optimizer": optimizer.state_dict(),
+                "schedule": schedule.state_dict(),
+                "sampler": sampler.state_dict(),
+                "rng": rngs,
+                "world_size": info.world_size,
+                "last_loss": float(last_loss),
+            }
+            path = ckpt_io.save_checkpoint(
+                self.ckpt_dir,
+                step,
+                self.model.state_dict(),
+                state,
+                ema.state_dict() if ema else None,
+                self.cfg.keep_last,
+            )
             log.info("checkpoint %s", path)
         D.barrier(info)
 
@@ -385,11 +480,17 @@ class Trainer:
 
     def fit(self, resume: bool = False, progress: bool = True) -> TrainResult:
         cfg, model = self.cfg, self.model
-        info = D.init_distributed("cuda" if cfg.device.startswith("cuda") or (
-            cfg.device == "auto" and torch.cuda.is_available()) else "cpu")
-        check(cfg.batch_size % (cfg.grad_accum * info.world_size) == 0, "batch_size",
-              f"a multiple of grad_accum * world_size = {cfg.grad_accum * info.world_size}",
-              cfg.batch_size)
+        info = D.init_distributed(
+            "cuda"
+            if cfg.device.startswith("cuda") or (cfg.device == "auto" and torch.cuda.is_available())
+            else "cpu"
+        )
+        check(
+            cfg.batch_size % (cfg.grad_accum * info.world_size) == 0,
+            "batch_size",
+            f"a multiple of grad_accum * world_size = {cfg.grad_accum * info.world_size}",
+            cfg.batch_size,
+        )
         device = resolve_device(cfg.device, info)
         bf16 = use_bf16(cfg.precision, device)
         model.to(device)
@@ -413,8 +514,11 @@ class Trainer:
                 ema.load_state_dict({k: v.to(device) for k, v in ckpt["ema"].items()})
             rngs = st["rng"]
             if len(rngs) != info.world_size:
-                log.warning("checkpoint from %d processes resumed on %d: RNG streams re-seeded",
-                            len(rngs), info.world_size)
+                log.warning(
+                    "checkpoint from %d processes resumed on %d: RNG streams re-seeded",
+                    len(rngs),
+                    info.world_size,
+                )
                 seed_everything(cfg.seed + info.rank + 7919 * ckpt["step"])
             else:
                 set_rng_state(rngs[info.rank])
@@ -424,13 +528,19 @@ class Trainer:
             seed_everything(cfg.seed + info.rank)
         history = read_metrics(self.metrics_path, start) if start else []
         if info.is_main and self.metrics_path.exists():  # drop lines logged after the checkpoint
-            atomic_write_bytes(self.metrics_path, "".join(json.dumps(h) + "\n" for h in history).encode())
+            atomic_write_bytes(
+                self.metrics_path, "".join(json.dumps(h) + "\n" for h in history).encode()
+            )
 
         module = D.wrap_ddp(model, info, device, cfg.find_unused_parameters)
         loader = self._loader(sampler, start, info, device)
         total, n_micro = cfg.steps, cfg.grad_accum
-        bar = progress_bar(total=total, initial=start, desc=f"train {self.out_dir.name}",
-                           enable=progress and info.is_main)
+        bar = progress_bar(
+            total=total,
+            initial=start,
+            desc=f"train {self.out_dir.name}",
+            enable=progress and info.is_main,
+        )
         t0 = time.perf_counter()
         final_eval = None
         try:
@@ -445,7 +555,9 @@ class Trainer:
                     if loader is not None:
                         batch = to_device(next(loader), device)
                     else:
-                        batch = self._batch(shard(indices, a, n_micro, info.rank, info.world_size), device)
+                        batch = self._batch(
+                            shard(indices, a, n_micro, info.rank, info.world_size), device
+                        )
                     sync = contextlib.nullcontext()
                     if info.enabled and a < n_micro - 1:
                         sync = module.no_sync()
@@ -467,16 +579,24 @@ class Trainer:
                 done = step + 1
                 is_last = done == total
                 do_eval = self.eval_dataset is not None and (
-                    is_last or (cfg.eval_every and done % cfg.eval_every == 0))
+                    is_last or (cfg.eval_every and done % cfg.eval_every == 0)
+                )
                 if is_last or done % cfg.log_every == 0 or do_eval:
                     keys = sorted(sums)
                     vals = D.all_reduce_mean(torch.stack([sums[k] for k in keys]), info).tolist()
-                    rec = {"step": done, **dict(zip(keys, vals)), "lr": lr,
-                           "grad_norm": float(grad_norm), "epoch": sampler.epoch,
-                           "wall_s": round(time.perf_counter() - t0, 3)}
+                    rec = {
+                        "step": done,
+                        **dict(zip(keys, vals)),
+                        "lr": lr,
+                        "grad_norm": float(grad_norm),
+                        "epoch": sampler.epoch,
+                        "wall_s": round(time.perf_counter() - t0, 3),
+                    }
                     last_loss = rec["loss"]
                     if not math.isfinite(last_loss):
-                        raise FloatingPointError(f"loss is {last_loss} at step {done} ({self.out_dir})")
+                        raise FloatingPointError(
+                            f"loss is {last_loss} at step {done} ({self.out_dir})"
+                        )
                     if do_eval:
                         rec.update(self.evaluate(model, info, device, bf16))
                         final_eval = {k: v for k, v in rec.items() if k.startswith("eval/")}
@@ -503,5 +623,7 @@ class Trainer:
         D.barrier(info)
         if final_eval is None and history:
             evals = [h for h in history if any(k.startswith("eval/") for k in h)]
-            final_eval = {k: v for k, v in evals[-1].items() if k.startswith("eval/")} if evals else None
+            final_eval = (
+                {k: v for k, v in evals[-1].items() if k.startswith("eval/")} if evals else None
+            )
         return TrainResult(total, float(last_loss), history, model, final_eval)
