@@ -216,3 +216,13 @@ def test_aliases_route_to_prerequisite_stages(monkeypatch):
     args = parser.parse_args(["policy", "--no-sigreg", "--set", "isae.lambda_iso=0.25"])
     with pytest.raises(ConfigError, match=r"isae\.lambda_iso.*given once"):
         cli_train.build_overrides(args, "toy")
+
+
+def test_second_train_into_the_same_directory_is_refused(tmp_path, capsys):
+    from leapbot_lite.engine.pipeline import stage_lock
+
+    out = tmp_path / "busy"
+    with stage_lock(out):  # stands in for a running `leapbot train --out busy`
+        assert cli.main([*ARGS, "--out", str(out), "--steps", "2"]) == 2
+        assert "another process is building it" in capsys.readouterr().err
+    assert cli.main([*ARGS, "--out", str(out), "--steps", "2"]) == 0  # free again

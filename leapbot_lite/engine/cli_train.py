@@ -16,6 +16,7 @@ With ``--json`` the command ends with one JSON line: the stage summary (``steps`
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import logging
@@ -162,7 +163,7 @@ def build_overrides(args: argparse.Namespace, scale: str) -> dict[str, dict]:
 def run(args: argparse.Namespace) -> int:
     from leapbot_lite.config import artifacts_root, config_to_dict
     from leapbot_lite.engine import distributed as D
-    from leapbot_lite.engine.pipeline import STAGES, ensure, run_stage, stage_key
+    from leapbot_lite.engine.pipeline import STAGES, ensure, run_stage, stage_key, stage_lock
 
     logging.basicConfig(
         level=logging.INFO, stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s"
@@ -192,16 +193,27 @@ def run(args: argparse.Namespace) -> int:
             deps = {d: ensure(d, scale, overrides, progress) for d in STAGES[args.stage].deps}
     deps = D.broadcast_object({k: str(v) for k, v in deps.items()}, info)
     deps = {k: Path(v) for k, v in deps.items()}
-    summary = run_stage(
-        args.stage,
-        scale,
-        out,
-        deps,
-        overrides.get(args.stage, {}),
-        steps=args.steps,
-        resume=args.resume,
-        progress=progress,
-    )
+    with contextlib.ExitStack() as stack:
+        # one `leapbot train` per output directory; every rank learns whether rank 0 got it
+        error = None
+        if info.is_main:
+            try:
+                stack.enter_context(stage_lock(out, wait=False))
+            except ConfigError as e:
+                error = str(e)
+        error = D.broadcast_object(error, info)
+        if error is not None:
+            raise ConfigError(error)
+        summary = run_stage(
+            args.stage,
+            scale,
+            out,
+            deps,
+            overrides.get(args.stage, {}),
+            steps=args.steps,
+            resume=args.resume,
+            progress=progress,
+        )
     for key in ("steps", "final_loss"):
         if key not in summary:
             raise ConfigError(

@@ -28,7 +28,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from leapbot_lite.config import artifacts_root, check, config_hash, config_to_dict, get_scale
+from leapbot_lite.config import (
+    ConfigError,
+    artifacts_root,
+    check,
+    config_hash,
+    config_to_dict,
+    get_scale,
+)
 from leapbot_lite.io import atomic_write_json
 
 log = logging.getLogger(__name__)
@@ -187,11 +194,12 @@ _LOCAL_ONLY_ENV = "LEAPBOT_LOCAL_ONLY"  # set by distributed.local_only(): one r
 
 
 @contextmanager
-def stage_lock(out_dir: Path, timeout_s: float | None = None) -> Iterator[None]:
-    """An exclusive ``flock`` on ``<out_dir>.lock`` so two processes never build one stage.
+def stage_lock(out_dir: Path, timeout_s: float | None = None, wait: bool = True) -> Iterator[None]:
+    """An exclusive ``flock`` on ``.<name>.lock`` beside ``out_dir``: one builder per stage.
 
-    Waits for the other process (logging once); under ``torchrun`` only rank 0 locks (all
-    ranks build a training stage together).
+    Waits for the other process (logging once), or with ``wait=False`` raises ``ConfigError``
+    at once; under ``torchrun`` only rank 0 locks (all ranks build a training stage together).
+    The OS releases the lock when its process dies, so a killed build never blocks a rerun.
     """
     if _distributed() and _rank() != 0:
         yield
@@ -203,6 +211,10 @@ def stage_lock(out_dir: Path, timeout_s: float | None = None) -> Iterator[None]:
         try:
             fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
+            if not wait:
+                raise ConfigError(
+                    f"{out_dir}: another process is building it (lock {lock_path} held)"
+                ) from None
             log.info("waiting for another process building %s", out_dir)
             t0 = time.monotonic()
             while True:
