@@ -163,6 +163,14 @@ class UR5FruitEnv:
             cache[key] = CameraRenderer(self.model, size, size, mode, cameras=(camera,))
         return cache[key].render(self.data, camera)
 
+    def close(self) -> None:
+        """Free the GL contexts of the renderers (the env stays usable; they are re-created)."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        for r in self.__dict__.pop("_figure_renderers", {}).values():
+            r.close()
+
     def object_pose(self, name: str) -> tuple[np.ndarray, float]:
         """World position (3,) and yaw (rad) of a fruit/container/distractor body."""
         b = self.body[name]
