@@ -27,7 +27,12 @@ import time
 import torch
 
 from leapbot_lite.config import get_scale, seed_everything
-from leapbot_lite.mot.cache import build_semantic_cache, sample_actions, sample_joint
+from leapbot_lite.mot.cache import (
+    action_velocity,
+    build_semantic_cache,
+    sample_actions,
+    sample_joint,
+)
 from leapbot_lite.mot.config import MoTConfig
 from leapbot_lite.mot.model import WorldActionMoT, count_parameters
 from leapbot_lite.mot.synthetic import synthetic_inputs
@@ -97,6 +102,7 @@ def _measure(cfg: MoTConfig, seconds: float, seed: int) -> dict:
                 t0 = time.perf_counter()
                 fn()
                 times[name].append(time.perf_counter() - t0)
+        parts = _decompose(model, z_obs, context, noise, noise_z)
     ms = {k: 1000 * statistics.median(v) for k, v in times.items()}
     best = {k: 1000 * min(v) for k, v in times.items()}
     out = {
@@ -105,6 +111,7 @@ def _measure(cfg: MoTConfig, seconds: float, seed: int) -> dict:
         "ratio": round(ms["cached"] / ms["joint"], 4),
         "ratio_best": round(best["cached"] / best["joint"], 4),  # from minima: least interference
         **{k: round(v, 4) for k, v in ideal_ratios(cfg, steps).items()},
+        **parts,
         "euler_steps": steps,
         "repeats": len(times["joint"]),
         "tokens": {"anchor": cfg.n_anchor, "future": cfg.n_future, "action": cfg.horizon,
@@ -113,6 +120,37 @@ def _measure(cfg: MoTConfig, seconds: float, seed: int) -> dict:
         "threads": torch.get_num_threads(),
     }
     return out
+
+
+def _decompose(model, z_obs, context, noise, noise_z, reps: int = 7) -> dict:
+    """Best-of-``reps`` ms of the pieces: cache build, one action-only step, one joint forward
+    (minima: the least disturbed by other processes).
+
+    ``ratio_from_parts`` = (build + steps * step) / (steps * joint); an action-only step would
+    cost ``action_step_token_share`` (n_a / S) of a joint step if only tokens counted, and costs
+    ``action_step_ms / joint_step_ms`` of it: the excess is fixed per-call cost.
+    """
+    cfg = model.cfg
+    t = torch.full((1,), 0.5)
+    cache = build_semantic_cache(model, z_obs, context)
+
+    def best(fn) -> float:
+        ts = []
+        for _ in range(reps):
+            t0 = time.perf_counter()
+            fn()
+            ts.append(time.perf_counter() - t0)
+        return 1000 * min(ts)
+
+    build = best(lambda: build_semantic_cache(model, z_obs, context))
+    step = best(lambda: action_velocity(model, cache, noise, t))
+    joint = best(lambda: model(z_obs, noise_z, noise, t, t, context))
+    steps = cfg.euler_steps
+    return {"cache_build_ms": round(build, 3), "action_step_ms": round(step, 3),
+            "joint_step_ms": round(joint, 3),
+            "ratio_from_parts": round((build + steps * step) / (steps * joint), 4),
+            "action_step_token_share": round(cfg.horizon / (cfg.n_anchor + cfg.n_future
+                                                            + cfg.horizon), 4)}
 
 
 def bench_inference(args) -> dict:
@@ -127,7 +165,9 @@ def bench_inference(args) -> dict:
                           "only instantiated on the meta device), got 'paper'")
     out = {"bench": "inference", "scale": scale, "mask_variant": cfg.mask_variant,
            **measure(cfg, seconds, threads=int(os.environ.get("LEAPBOT_BENCH_THREADS", "1")))}
-    out["note"] = ("ratio = cached / joint per-chunk latency; above ideal_ratio when per-call "
-                   "overhead dominates the tiny action-only steps (toy)")
+    out["note"] = ("ratio = cached / joint per-chunk latency; it exceeds ideal_ratio because an "
+                   "action-only step costs more than its token share of a joint step "
+                   "(action_step_ms / joint_step_ms > action_step_token_share): fixed per-call "
+                   "cost of ~100 small kernel calls, which dominates at toy size")
     log.info("inference bench: %s", out)
     return out
