@@ -27,3 +27,11 @@ def test_overrides_and_validation():
         config("toy", seed=EVAL_SEED_OFFSET - 1)
     with pytest.raises(ConfigError, match="scale"):
         DemoConfig(episodes=1, scale="huge")
+
+
+def test_sim_source_keys_the_cache():
+    from leapbot_lite.data.stages import sim_fingerprint
+
+    fp = sim_fingerprint()
+    assert len(fp) == 12 and config("toy").sim_source == fp == config("small").sim_source
+    assert config("toy") == config("toy")  # deterministic preset, hence a stable stage key

@@ -9,8 +9,10 @@ trusts a directory with ``done.json``; ``generate_demos`` skips the episodes alr
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import os
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from leapbot_lite.config import ConfigError, check, get_scale
@@ -20,6 +22,19 @@ from leapbot_lite.config import ConfigError, check, get_scale
 # expert demonstrations per task over the 40 LIBERO tasks the paper trains on (section
 # "Experiments", LIBERO & LIBERO-plus) = 2000 episodes (never generated here).
 EPISODES = {"toy": 20, "small": 200, "paper": 2000}
+
+
+def sim_fingerprint() -> str:
+    """Hash of the simulator's source (``leapbot_lite/sim/*.py``), without importing MuJoCo.
+
+    Part of :class:`DemoConfig`, hence of the stage's cache key: a changed world, renderer or
+    expert invalidates cached demonstrations and everything trained on them.
+    """
+    sim_dir = Path(__file__).resolve().parent.parent / "sim"
+    h = hashlib.sha256()
+    for path in sorted(sim_dir.glob("*.py")):
+        h.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
+    return h.hexdigest()[:12]
 
 
 @dataclass
@@ -32,6 +47,7 @@ class DemoConfig:
     perturb: axis -> severity in [0, 1] applied to every episode (empty = the clean world).
     world: overrides of ``sim.WorldConfig.preset(scale)`` fields, e.g. ``{"image_size": 32}``.
     scale: the scale whose world preset is used.
+    sim_source: :func:`sim_fingerprint` when the preset was made (keys the artifact cache).
     """
 
     episodes: int
@@ -39,6 +55,7 @@ class DemoConfig:
     perturb: dict[str, float] = field(default_factory=dict)
     world: dict[str, Any] = field(default_factory=dict)
     scale: str = "toy"
+    sim_source: str = ""
 
     def __post_init__(self):
         from leapbot_lite.config import EVAL_SEED_OFFSET
@@ -72,7 +89,7 @@ class DemoConfig:
     @classmethod
     def preset(cls, scale: str) -> DemoConfig:
         scale = get_scale(scale)
-        return cls(episodes=EPISODES[scale], scale=scale)
+        return cls(episodes=EPISODES[scale], scale=scale, sim_source=sim_fingerprint())
 
     def world_config(self):
         """``sim.WorldConfig.preset(scale)`` with :attr:`world` applied (imports the sim)."""
