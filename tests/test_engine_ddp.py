@@ -24,6 +24,8 @@ ARGS = [
     "ckpt_every=6",
     "--set",
     "grad_accum=2",
+    "--set",
+    "n_eval=1",  # rank 1 holds no eval item: the reduction must still agree
     "--json",
     "--no-progress",
 ]

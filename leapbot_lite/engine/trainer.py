@@ -396,8 +396,10 @@ class Trainer:
                     sums[k] = sums.get(k, 0) + _as_float_tensor(v, device).to(device) * len(idx)
                 count += len(idx)
         self.model.train(was)
-        keys = sorted(sums)
-        vec = torch.stack([sums[k] for k in keys] + [count]) if keys else count.reshape(1)
+        # a rank may have seen no eval item (tiny eval set): agree on the keys before reducing
+        keys = sorted(set().union(*D.all_gather_objects(sorted(sums), info)))
+        zero = torch.zeros((), device=device)
+        vec = torch.stack([sums.get(k, zero) for k in keys] + [count])
         vec = D.all_reduce_sum(vec, info).tolist()
         return {f"eval/{k}": vec[i] / max(vec[-1], 1.0) for i, k in enumerate(keys)}
 
