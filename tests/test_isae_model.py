@@ -148,8 +148,8 @@ def test_input_errors_name_the_field():
         m.decode(torch.full((1, 2, 4), float("inf")))
 
 
-def test_sigreg_on_mu_option():
-    cfg = dataclasses.replace(tiny(), sigreg_input="mu")
+def test_sigreg_on_z_option():
+    cfg = dataclasses.replace(tiny(), sigreg_input="z")
     m = ISAE(cfg).eval()
     F = structured_tokens(2, 8, 24, seed=4)
     _, met = m.loss(F)

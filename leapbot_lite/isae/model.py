@@ -20,10 +20,18 @@ Conventions (the paper leaves them open; chosen here and documented): the tokens
 standardised per channel with statistics stored as buffers ``token_mean`` / ``token_std``
 (``(d,)``, applied inside :meth:`ISAE.encode` / :meth:`ISAE.decode`); ``L_rec`` is computed on
 standardised tokens with the squared error *averaged* over channels; ``L_KL`` is summed over the
-``d_z`` latent channels and averaged over tokens; SIGReg sees the sampled ``z`` of every token,
-flattened to ``(b * n, d_z)`` rows (``sigreg_input="mu"`` regularises the deterministic latent
-instead). ``beta_max``, ``lambda_cos``, ``lambda_iso`` and the transformer width are not given in
-the paper; the values below are this project's.
+``d_z`` latent channels and averaged over tokens; SIGReg sees the rows of every token, flattened
+to ``(b * n, d_z)``. ``beta_max``, ``lambda_cos``, ``lambda_iso`` and the transformer width are not
+given in the paper; the values below are this project's.
+
+**Which latent SIGReg sees** (``sigreg_input``). The paper writes ``R_SIGReg(z)`` with the
+*sampled* ``z``; the default here is ``"mu"``, the deterministic latent the downstream flow model
+is trained on (CONTRACTS: "deterministic latent = mu"). Measured on toy-scale real JEPA tokens
+(d_z = 8, 200 steps): with ``"z"`` the encoder satisfies SIGReg by keeping a large posterior noise
+(mean sigma 0.65, SIGReg on ``z`` 1.2, at its floor) while ``mu`` stays anisotropic (Epps-Pulley of
+``mu`` 93, condition number 13.8) and reconstruction drops (cos 0.80 vs 0.87 KL-only); with
+``"mu"``: Epps-Pulley 4.6, condition number 1.45, effective rank 7.94 / 8, cos 0.84.
+``sigreg_input="z"`` reproduces the paper's literal formula.
 """
 
 from __future__ import annotations
@@ -55,7 +63,7 @@ class ISAEConfig:
     beta_max: float = 1e-3
     kl_warmup_frac: float = 0.2  # paper: first 20 % of training
     lambda_iso: float = 0.05
-    sigreg_input: str = "z"  # "z" (paper: R_SIGReg(z)) or "mu"
+    sigreg_input: str = "mu"  # "mu" (the deterministic latent, default) or "z" (paper's literal R(z))
     sigreg_slices: int = 256  # paper: 1024
     sigreg_knots: int = 17
     sigreg_t_max: float = 3.0
