@@ -32,6 +32,7 @@ def test_real_episodes_round_trip_and_resume(cfg, tmp_path):
     for k in ("third", "wrist", "proprio", "actions", "qpos", "tcp"):
         np.testing.assert_array_equal(ep[k], ref[k])
     assert ep["third"].shape[1:] == (32, 32, 3)
+    assert ep.get("agent_info", []) == json.loads(json.dumps(ref["agent_info"]))  # expert phases
     for k in ("instruction", "success", "failure_reason", "seed", "model_signature", "control_hz"):
         assert ep["meta"][k] == ref["meta"][k]
     assert s["success_rate"] == np.mean([d.meta(i)["success"] for i in range(2)])
