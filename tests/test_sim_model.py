@@ -95,4 +95,4 @@ def test_world_config_validation_names_field(field, value):
 def test_presets():
     toy, small, paper = (WorldConfig.preset(s) for s in ("toy", "small", "paper"))
     assert toy.image_size == 64 and toy.control_hz == 10 and paper.image_size == 384
-    assert toy.n_substeps == 50 and small.max_steps >= toy.max_steps
+    assert toy.n_substeps == 25 and small.max_steps >= toy.max_steps

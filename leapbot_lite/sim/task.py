@@ -39,7 +39,7 @@ class WorldConfig:
     image_size: int = 64
     control_hz: int = 10
     max_steps: int = 80
-    physics_timestep: float = 0.002
+    physics_timestep: float = 0.004   # 25 substeps per 10 Hz control step
     noslip_iterations: int = 0
     fruits: tuple = ("banana", "orange", "apple", "starfruit")
     containers: tuple = ("blue bowl", "basket", "plate")
@@ -113,7 +113,7 @@ class UR5FruitEnv:
                           for n in (*cfg.fruits, *cfg.containers, *props.DISTRACTORS)}
         self.body_geoms = {n: set(np.flatnonzero(m.geom_bodyid == b)) for n, b in self.body.items()}
         self.perturber = ModelPerturber(m, world.TABLE_MATERIALS, world.FLOOR_MATERIALS)
-        self._renderer: CameraRenderer | None = None
+        self._renderer: MultiViewRenderer | None = None
         self._scratch = mujoco.MjData(m)
         self.seed = None
         self.fruit = self.container = self.instruction = None

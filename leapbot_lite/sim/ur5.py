@@ -7,7 +7,7 @@ the ``flange`` site pose of the MuJoCo model up to Menagerie's ~1 mm rounding of
 lengths. The gripper is a simplified Robotiq 2F-85: two fingers on slide joints (0-42.5 mm
 each, 85 mm stroke) coupled by a joint equality and driven by one position actuator on a fixed
 tendon; pads use grasp-friendly contact settings (condim 4, high friction, priority, stiff
-``solref``), the world uses an elliptic cone with ``impratio=10`` and noslip iterations.
+``solref``), the world uses an elliptic cone with ``impratio=10`` (noslip iterations optional).
 
 ``robot="menagerie"`` asks for the official meshes through ``robot_descriptions`` /
 ``mujoco_menagerie``; offline this fails at once with a :class:`ConfigError` that names the
@@ -157,8 +157,10 @@ def gripper_xml() -> str:
       </body>"""
 
 
-def robot_defaults_xml() -> str:
-    """Default classes: Menagerie actuator gains (kp/kv 2000/400 and 500/100), pads, fingers."""
+def robot_defaults_xml(contact_timeconst: float = 0.004) -> str:
+    """Default classes: Menagerie actuator gains (kp/kv 2000/400 and 500/100), pads, fingers.
+
+    ``contact_timeconst``: pad ``solref`` time constant (>= 2 physics timesteps)."""
     return f"""
     <default class="ur5e">
       <joint axis="0 1 0" range="-6.28319 6.28319" armature="0.1"/>
@@ -181,7 +183,7 @@ def robot_defaults_xml() -> str:
       </default>
       <default class="pad">
         <geom contype="1" conaffinity="1" condim="4" friction="1.6 0.03 0.001" priority="1"
-              solref="0.004 1" solimp="0.95 0.99 0.001" rgba="0.12 0.12 0.12 1"/>
+              solref="{contact_timeconst:g} 1" solimp="0.95 0.99 0.001" rgba="0.12 0.12 0.12 1"/>
       </default>
     </default>"""
 
@@ -199,7 +201,7 @@ def robot_actuators_xml() -> str:
   </tendon>
   <equality>
     <joint name="finger_coupling" joint1="finger_left" joint2="finger_right"
-           polycoef="0 1 0 0 0" solref="0.005 1"/>
+           polycoef="0 1 0 0 0" solref="0.01 1"/>
   </equality>
   <actuator>
 {arm}

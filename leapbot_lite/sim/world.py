@@ -48,6 +48,7 @@ def _fmt(v) -> str:
 def scene_xml(image_size: int, timestep: float, noslip_iterations: int,
               fruits: tuple[str, ...], containers: tuple[str, ...]) -> str:
     """The complete MJCF string of the world."""
+    tc = max(0.004, 2 * timestep)   # contact solref time constant: stiff, but >= 2 timesteps
     off = max(640, 2 * int(image_size))   # two views side by side (render.MultiViewRenderer)
     cam_xy = look_at_xyaxes(THIRD_CAMERA_POS, THIRD_CAMERA_TARGET)
     tx, ty = TABLE_CENTRE
@@ -97,9 +98,9 @@ def scene_xml(image_size: int, timestep: float, noslip_iterations: int,
     <material name="floor_gradient" texture="tex_gradient" texrepeat="2 2" reflectance="0.1"/>
   </asset>
   <default>
-    {ur5.robot_defaults_xml()}
+    {ur5.robot_defaults_xml(tc)}
     <default class="fruit">
-      <geom contype="1" conaffinity="1" condim="6" friction="1.0 0.02 0.002" solref="0.004 1"
+      <geom contype="1" conaffinity="1" condim="6" friction="1.0 0.02 0.002" solref="{tc:g} 1"
             solimp="0.95 0.99 0.001"/>
     </default>
     <default class="container">
