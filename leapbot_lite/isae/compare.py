@@ -14,7 +14,8 @@ The latents the downstream flow model sees are ``mu`` (the CONTRACTS ``isae.enco
 convention), so the diagnostics are computed on ``mu``. Reconstruction quality is the mean
 per-token cosine of ``decode(mu)`` against the tokens (standardised units).
 
-Command line (writes ``<out>.md`` and ``<out>.json``)::
+Command line (writes ``<out>.md`` and ``<out>.json``; builds or reuses the cached stages, or
+compares two existing runs with ``--sig-dir`` / ``--kl-dir``)::
 
     python -m leapbot_lite.isae.compare --scale small --out figures/isae_isotropy_small
 """
@@ -164,19 +165,32 @@ def compare_artifacts(sig_dir, kl_dir, split: str = "eval", seed: int = 0) -> di
 
 
 def main(argv=None) -> int:
-    from leapbot_lite.engine.pipeline import ensure
+    """Build (or reuse) both ISAEs and write the table; ``--sig-dir/--kl-dir`` use existing runs."""
+    import logging
 
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--scale", default=None)
     p.add_argument("--out", required=True, help="output path without suffix (writes .md and .json)")
     p.add_argument("--set", action="append", default=[], help="isae override field=value (both runs)")
+    p.add_argument("--sig-dir", default=None, help="an existing isae artifact trained with SIGReg")
+    p.add_argument("--kl-dir", default=None, help="an existing isae artifact trained with lambda_iso=0")
+    p.add_argument("--threads", type=int, default=None, help="torch intra-op threads")
+    p.add_argument("--notes", default="", help="text appended to the markdown")
     a = p.parse_args(argv)
-    over = dict(s.split("=", 1) for s in a.set)
-    sig = ensure("isae", a.scale, overrides={"isae": over})
-    kl = ensure("isae", a.scale, overrides={"isae": {**over, "lambda_iso": 0.0}})
+    logging.basicConfig(level=logging.INFO, stream=sys.stderr)
+    if a.threads:
+        torch.set_num_threads(a.threads)
+    if a.sig_dir and a.kl_dir:
+        sig, kl = Path(a.sig_dir), Path(a.kl_dir)
+    else:
+        from leapbot_lite.engine.pipeline import ensure
+
+        over = dict(s.split("=", 1) for s in a.set)
+        sig = ensure("isae", a.scale, overrides={"isae": over})
+        kl = ensure("isae", a.scale, overrides={"isae": {**over, "lambda_iso": 0.0}})
     result = compare_artifacts(sig, kl)
     command = "python -m leapbot_lite.isae.compare " + " ".join(argv if argv is not None else sys.argv[1:])
-    md, js = write_table(result, a.out, command, f"ISAE isotropy, scale={a.scale or 'env'}")
+    md, js = write_table(result, a.out, command, f"ISAE isotropy, scale={a.scale or 'env'}", a.notes)
     print(json.dumps({"md": str(md), "json": str(js), "verdict": result["verdict"]}))
     return 0
 
