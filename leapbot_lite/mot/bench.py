@@ -3,7 +3,9 @@
 Same model, same Euler step count (``cfg.euler_steps`` = 10), same run, batch 1 (one chunk
 per control step). Measurements alternate between the two paths until the time budget is
 spent; the figures are the median per-chunk latencies (``ratio`` of medians; ``ratio_best``
-is the ratio of the minima, the least disturbed by other processes on a shared machine).
+is the ratio of the minima, the least disturbed by other processes on a shared machine), and
+the median CPU time of the (single) computing thread, ``ratio_cpu``, which does not count time
+the thread spent preempted by other processes (on an idle machine it equals the latency).
 
 * cached: ``build_semantic_cache`` (semantic stream once, anchor tokens only) + 10 action-only
   steps (``sample_actions``);
@@ -93,23 +95,29 @@ def _measure(cfg: MoTConfig, seconds: float, seed: int) -> dict:
         sample_joint(model, z_obs, context, steps=steps, noise=noise, noise_z=noise_z)
 
     times: dict[str, list[float]] = {"cached": [], "joint": []}
+    cpu: dict[str, list[float]] = {"cached": [], "joint": []}
     with torch.inference_mode():
         for fn in (cached, joint, cached, joint):  # warm-up
             fn()
         start = time.perf_counter()
         while time.perf_counter() - start < seconds or len(times["joint"]) < 3:
             for name, fn in (("cached", cached), ("joint", joint)):
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.thread_time()
                 fn()
                 times[name].append(time.perf_counter() - t0)
+                cpu[name].append(time.thread_time() - c0)
         parts = _decompose(model, z_obs, context, noise, noise_z)
     ms = {k: 1000 * statistics.median(v) for k, v in times.items()}
     best = {k: 1000 * min(v) for k, v in times.items()}
+    cpu_ms = {k: 1000 * statistics.median(v) for k, v in cpu.items()}
     out = {
         "cached_ms": round(ms["cached"], 3),
         "joint_ms": round(ms["joint"], 3),
         "ratio": round(ms["cached"] / ms["joint"], 4),
         "ratio_best": round(best["cached"] / best["joint"], 4),  # from minima: least interference
+        "cached_cpu_ms": round(cpu_ms["cached"], 3),
+        "joint_cpu_ms": round(cpu_ms["joint"], 3),
+        "ratio_cpu": round(cpu_ms["cached"] / cpu_ms["joint"], 4),
         **{k: round(v, 4) for k, v in ideal_ratios(cfg, steps).items()},
         **parts,
         "euler_steps": steps,
@@ -165,9 +173,11 @@ def bench_inference(args) -> dict:
                           "only instantiated on the meta device), got 'paper'")
     out = {"bench": "inference", "scale": scale, "mask_variant": cfg.mask_variant,
            **measure(cfg, seconds, threads=int(os.environ.get("LEAPBOT_BENCH_THREADS", "1")))}
-    out["note"] = ("ratio = cached / joint per-chunk latency; it exceeds ideal_ratio because an "
+    out["note"] = ("ratio = cached / joint per-chunk latency (ratio_cpu: thread CPU time, immune "
+                   "to preemption on a shared machine); both exceed ideal_ratio because an "
                    "action-only step costs more than its token share of a joint step "
-                   "(action_step_ms / joint_step_ms > action_step_token_share): fixed per-call "
-                   "cost of ~100 small kernel calls, which dominates at toy size")
+                   "(action_step_ms / joint_step_ms > action_step_token_share): ~200 small "
+                   "kernel calls per step run far below peak rate; at toy size this fixed "
+                   "per-call cost dominates")
     log.info("inference bench: %s", out)
     return out

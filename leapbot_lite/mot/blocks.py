@@ -98,8 +98,10 @@ class StreamLayer(nn.Module):
             rope: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """H (b, n, d) -> Q, K, V (b, heads, n, dh), RoPE on Q and K."""
         x = modulate(self.norm1(H), shift, scale)
-        q, k, v = (self._heads(y) for y in self.W_qkv(x).chunk(3, dim=-1))
-        return apply_rope(q, rope), apply_rope(k, rope), v
+        b, n, _ = x.shape
+        qkv = self.W_qkv(x).view(b, n, 3, self.heads, self.dim_head).permute(2, 0, 3, 1, 4)
+        qk = apply_rope(qkv[:2], rope)  # Q and K rotated in one call: (2, b, heads, n, dh)
+        return qk[0], qk[1], qkv[2]
 
     def merge(self, O: torch.Tensor) -> torch.Tensor:  # (b, heads, n, dh) -> (b, n, inner)
         b, _, n, _ = O.shape
