@@ -124,3 +124,9 @@ def test_timeout():
     assert infos[-1]["failure_reason"] == "timeout" and env.done
     with pytest.raises(ConfigError, match="env.step"):
         env.step(HOME)
+
+
+def test_model_signature_ignores_image_size_but_not_physics():
+    base = make_env(WorldConfig(image_size=64)).model_signature()
+    assert make_env(WorldConfig(image_size=96)).model_signature() == base
+    assert make_env(WorldConfig(physics_timestep=0.002)).model_signature() != base

@@ -17,9 +17,10 @@ import numpy as np
 from leapbot_lite.config import check
 
 RENDER_MODES = ("fast", "pretty")
-# Tessellation of the built-in meshes (spheres, capsules, cylinders) baked into a GL context:
-# on llvmpipe vertex work dominates at 64x64, so the fast mode uses coarse meshes.
-FAST_QUALITY = {"numslices": 8, "numstacks": 4, "numquads": 1}
+# Baked into a GL context at creation: the tessellation of the built-in meshes (spheres,
+# capsules, cylinders) and the multisampling of the offscreen buffer. On llvmpipe at 64x64
+# vertex work and 4x MSAA dominate, so the fast mode uses coarse meshes and no MSAA.
+FAST_QUALITY = {"numslices": 8, "numstacks": 4, "numquads": 1, "offsamples": 0}
 
 
 def _set_flags(scene: mujoco.MjvScene, mode: str) -> None:

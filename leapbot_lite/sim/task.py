@@ -95,8 +95,8 @@ class UR5FruitEnv:
             raise ConfigError("robot: expected 'builtin' (the Menagerie meshes were found, but "
                               "this release simulates the built-in primitive UR5e), got "
                               "'menagerie'")
-        self.xml = world.scene_xml(cfg.image_size, cfg.physics_timestep, cfg.noslip_iterations,
-                                   cfg.fruits, cfg.containers)
+        self.xml = world.scene_xml(cfg.physics_timestep, cfg.noslip_iterations, cfg.fruits,
+                                   cfg.containers)
         self.physics = dm_mujoco.Physics.from_xml_string(self.xml)
         m = self.model = self.physics.model.ptr
         self.data = self.physics.data.ptr

@@ -45,11 +45,13 @@ def _fmt(v) -> str:
     return " ".join(f"{float(x):.5g}" for x in v)
 
 
-def scene_xml(image_size: int, timestep: float, noslip_iterations: int,
+def scene_xml(timestep: float, noslip_iterations: int,
               fruits: tuple[str, ...], containers: tuple[str, ...]) -> str:
     """The complete MJCF string of the world."""
     tc = max(0.004, 2 * timestep)   # contact solref time constant: stiff, but >= 2 timesteps
-    off = max(640, 2 * int(image_size))   # two views side by side (render.MultiViewRenderer)
+    # Offscreen buffer: fixed (so the model signature does not depend on the image size), wide
+    # enough for two 512 px views side by side (render.MultiViewRenderer).
+    off = 1024
     cam_xy = look_at_xyaxes(THIRD_CAMERA_POS, THIRD_CAMERA_TARGET)
     tx, ty = TABLE_CENTRE
     hx, hy = TABLE_HALF
