@@ -256,3 +256,28 @@ def test_dataloader_workers_give_the_same_run(tmp_path):
         make()[0], make()[1], cfg(steps=6, grad_accum=2, num_workers=2), tmp_path / "r"
     ).fit(resume=True, progress=False)
     assert r.final_loss == runs[0].final_loss and max_diff(r.model, runs[0].model) == 0.0
+
+
+def test_model_optim_groups_hook_scales_lr():
+    from leapbot_lite.engine.optim import CosineSchedule, build_optimizer
+
+    class Adapted(ToyRegressor):
+        def optim_groups(self):
+            head = list(self.net[4].parameters())
+            rest = [p for p in self.parameters() if all(p is not h for h in head)]
+            return [
+                {"params": rest, "name": "base"},
+                {"params": head, "lr_scale": 10.0, "weight_decay": 0.0, "name": "head"},
+            ]
+
+    opt = build_optimizer(Adapted(4, 8, 0.0), 1e-3, 0.05, (0.9, 0.95))
+    CosineSchedule(opt, 1e-3, total_steps=10, warmup_steps=0).apply(0)
+    lrs = {g["name"]: (g["lr"], g["weight_decay"]) for g in opt.param_groups}
+    assert lrs == {"base": (pytest.approx(1e-3), 0.05), "head": (pytest.approx(1e-2), 0.0)}
+
+    class Incomplete(ToyRegressor):
+        def optim_groups(self):
+            return [{"params": list(self.net[0].parameters())}]
+
+    with pytest.raises(ConfigError, match="every trainable parameter in a group"):
+        build_optimizer(Incomplete(4, 8, 0.0), 1e-3, 0.05, (0.9, 0.95))
