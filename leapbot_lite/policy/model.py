@@ -95,8 +95,10 @@ class PolicyConfig:
         base = {
             "toy": dict(steps=300, batch_size=32, lr=1e-3, warmup_steps=20, ckpt_every=100,
                         log_every=10, heldout_episodes=2, heldout_windows=64),
-            "small": dict(steps=4000, batch_size=64, lr=5e-4, warmup_steps=200, ckpt_every=500,
-                          log_every=25, heldout_episodes=10, heldout_windows=256),
+            # small: ~600 x 32 windows ~ one pass over 200 demos; one step of the small MoT
+            # (272 tokens, batch 32) is ~85 GFLOP fwd+bwd, so ~1.5-2.5 s on 2 free cores.
+            "small": dict(steps=600, batch_size=32, lr=5e-4, warmup_steps=50, ckpt_every=100,
+                          log_every=10, heldout_episodes=10, heldout_windows=256),
             # paper: training table verbatim (lambda_a = lambda_s = 1, lambda_f = 0; AdamW 1e-4,
             # wd 0.05, betas (0.9, 0.95), 5k warmup, 400k steps, global batch 256, clip 1.0)
             "paper": dict(steps=400_000, batch_size=256, lr=1e-4, warmup_steps=5000,
