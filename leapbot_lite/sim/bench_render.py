@@ -93,6 +93,8 @@ def bench_render(args) -> dict:
             "load_avg_1min": round(os.getloadavg()[0], 2), "cpu_count": os.cpu_count(),
             "image_size": S, "views": 2, "frames": n_a + n_b, "baseline_frames": nb_a + nb_b,
             "seconds_per_measurement": seconds / 2, "scale": scale,
-            "mean_abs_pixel_diff": round(float(np.abs(img_ours.astype(int) - img_base).mean()), 2),
+            # fast vs pretty look of the same state (shadows, reflections, MSAA, mesh detail)
+            "fast_vs_pretty_mean_abs_diff": round(float(np.abs(img_ours.astype(int) - img_base)
+                                                        .mean()), 2),
             "baseline": "dm_control physics.render (default flags: shadows, reflections)",
             "gl": os.environ.get("MUJOCO_GL")}
