@@ -85,11 +85,10 @@ class PerGeomBaseline:
 
 def bench_viewer(args) -> dict:
     import mujoco
-    import viser
 
     from leapbot_lite.data.episodes import encode_episode
     from leapbot_lite.viewer.fixtures import synthetic_plan
-    from leapbot_lite.viewer.player import EpisodePlayer, EpisodeViewer
+    from leapbot_lite.viewer.player import EpisodePlayer, EpisodeViewer, start_server, stop_server
     from leapbot_lite.viewer.record import client_html_bytes, record_bytes
 
     ep, model, signature, source = bench_episode(STEPS)
@@ -103,7 +102,7 @@ def bench_viewer(args) -> dict:
     npz_bytes = len(encode_episode(ep))
     client = client_html_bytes()
 
-    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    server = start_server("127.0.0.1", 0)
     try:
         player = EpisodePlayer(server, model)
         player.load(ep, plan, signature)
@@ -120,7 +119,7 @@ def bench_viewer(args) -> dict:
 
         kinematics = _timed(kin, T)
     finally:
-        server.stop()
+        stop_server(server)
     viewer = EpisodeViewer(ep, model=model, signature=signature, predicted_tcp=plan)
     try:
         gui = _timed(lambda i: viewer.set_step(i % T), T)

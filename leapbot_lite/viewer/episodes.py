@@ -115,13 +115,6 @@ def check_episode(ep: dict, model, signature: str | None, where: str) -> int:
     if not isinstance(ep, dict) or "qpos" not in ep:
         got = sorted(ep)[:8] if isinstance(ep, dict) else type(ep).__name__
         raise ConfigError(f"{where}: expected an episode with a 'qpos' array, got keys {got}")
-    qpos = np.asarray(ep["qpos"])
-    check(qpos.ndim == 2 and qpos.shape[1] == model.nq and len(qpos) >= 1,
-          f"{where}: qpos", f"shape (T>=1, nq={model.nq}) for this world model", qpos.shape)
-    T = len(qpos)
-    if "tcp" in ep:
-        tcp = np.asarray(ep["tcp"])
-        check(tcp.shape == (T, 3), f"{where}: tcp", f"shape ({T}, 3)", tcp.shape)
     meta = ep.get("meta") or {}
     check(isinstance(meta, dict), f"{where}: meta", "a dict", type(meta).__name__)
     if signature is not None:
@@ -130,6 +123,13 @@ def check_episode(ep: dict, model, signature: str | None, where: str) -> int:
             raise ConfigError(
                 f"{where}: model_signature: expected {signature!r} (the world this viewer "
                 f"builds), got {got!r}: the episode was recorded with another model")
+    qpos = np.asarray(ep["qpos"])
+    check(qpos.ndim == 2 and qpos.shape[1] == model.nq and len(qpos) >= 1,
+          f"{where}: qpos", f"shape (T>=1, nq={model.nq}) for this world model", qpos.shape)
+    T = len(qpos)
+    if "tcp" in ep:
+        tcp = np.asarray(ep["tcp"])
+        check(tcp.shape == (T, 3), f"{where}: tcp", f"shape ({T}, 3)", tcp.shape)
     for view in ("third", "wrist"):
         if view in ep and ep[view] is not None:
             img = np.asarray(ep[view])

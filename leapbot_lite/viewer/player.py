@@ -48,6 +48,28 @@ def _remember_missing_image_codecs() -> None:
 _remember_missing_image_codecs()
 
 
+def start_server(host: str = "127.0.0.1", port: int = 0, label: str = "leapbot viewer"):
+    """A ``viser.ViserServer`` whose console banner goes to stderr (stdout stays for --json)."""
+    import contextlib
+    import sys
+
+    import viser
+
+    with contextlib.redirect_stdout(sys.stderr):
+        server = viser.ViserServer(host=host, port=port, label=label, verbose=False)
+    server.scene.set_up_direction("+z")
+    return server
+
+
+def stop_server(server) -> None:
+    """``server.stop()`` with its "Server stopped" line on stderr."""
+    import contextlib
+    import sys
+
+    with contextlib.redirect_stdout(sys.stderr):
+        server.stop()
+
+
 class EpisodePlayer:
     """One episode in ``server``'s scene; ``apply_frame(t)`` shows step ``t``."""
 
@@ -75,8 +97,9 @@ class EpisodePlayer:
             self.scene.set_qpos(self.model.qpos0)
             pos, _ = self.scene.camera_pose(ov)
             forward = self.scene.data.cam_xmat[ov].reshape(3, 3)[:, 2] * -1.0
-            cam.position = tuple(pos)
-            cam.look_at = tuple(pos + forward * float(np.linalg.norm(center - pos)))
+            target = pos + forward * float(np.linalg.norm(center - pos))
+            cam.position = tuple(target + 0.7 * (pos - target))  # a little closer in
+            cam.look_at = tuple(target)
         else:
             cam.position = tuple(center + extent * np.array([0.9, 1.2, 0.8]))
             cam.look_at = tuple(center)
@@ -125,21 +148,24 @@ class EpisodePlayer:
         if R >= 2:
             seg = np.stack([pos[:R - 1], pos[1:R]], axis=1)
             s.add_line_segments(f"/overlay/plan/d{step:04d}/executed", seg, EXECUTED_RGB,
-                                thickness=0.006)
+                                thickness=0.008)
         rest = pos[max(R - 1, 0):]
         if len(rest) >= 2:
             seg = np.stack([rest[:-1], rest[1:]], axis=1)
             s.add_line_segments(f"/overlay/plan/d{step:04d}/planned", seg, PLANNED_RGB,
-                                thickness=0.004)
+                                thickness=0.006)
         colors = np.array([EXECUTED_RGB if i < R else PLANNED_RGB for i in range(len(pos))],
                           np.uint8)
         s.add_point_cloud(f"/overlay/plan/d{step:04d}/points", pos.astype(np.float32), colors,
-                          point_size=0.012)
+                          point_size=0.016)
         return root
 
     def _label_position(self) -> tuple:
-        center, extent = self.scene.view_bounds()
-        return tuple(center + np.array([0.0, 0.0, 0.6 * extent]))
+        """40 cm above the middle of the bodies that move (the robot and its props)."""
+        sc = self.scene
+        sc.set_qpos(self.ep["qpos"][0])
+        pts = sc.data.xpos[sc.moving] if len(sc.moving) else sc.data.xpos
+        return tuple(pts.mean(axis=0) + np.array([0.0, 0.0, 0.4]))
 
     # ------------------------------------------------------------------ frames
     def apply_frame(self, t: int) -> None:
@@ -202,16 +228,12 @@ class EpisodeViewer:
 
     def __init__(self, path, host: str = "127.0.0.1", port: int = 0, *, model=None,
                  signature: str | None = None, predicted_tcp=None, episode: int = 0):
-        import viser
-
         self.source = EpisodeSource(path)
         if model is None:
             model, signature = world_model(image_size=episode_image_size(self.source.load(episode)))
         self.model, self.signature = model, signature
         self._plans = predicted_tcp if isinstance(predicted_tcp, dict) else {0: predicted_tcp}
-        self.server = viser.ViserServer(host=host, port=port, label="leapbot viewer",
-                                        verbose=False)
-        self.server.scene.set_up_direction("+z")
+        self.server = start_server(host, port)
         self.player = EpisodePlayer(self.server, model)
         self._lock = threading.RLock()
         self._playing = threading.Event()
@@ -348,7 +370,7 @@ class EpisodeViewer:
         if self._thread is not None:
             self._thread.join(timeout=5)
             self._thread = None
-        self.server.stop()
+        stop_server(self.server)
 
     def __enter__(self) -> "EpisodeViewer":
         return self.start()

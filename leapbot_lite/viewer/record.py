@@ -28,7 +28,7 @@ from pathlib import Path
 from leapbot_lite.config import check
 from leapbot_lite.io import atomic_write_bytes
 from leapbot_lite.viewer.episodes import EpisodeSource, episode_image_size, world_model
-from leapbot_lite.viewer.player import EpisodePlayer
+from leapbot_lite.viewer.player import EpisodePlayer, start_server, stop_server
 
 log = logging.getLogger(__name__)
 
@@ -60,17 +60,14 @@ def record_bytes(episode_path_or_dict, predicted_tcp=None, *, episode: int = 0, 
                  signature: str | None = None, images: bool = True,
                  dark_mode: bool = False) -> dict:
     """The recording in memory: ``{"viser": bytes, "html": str, "steps": T}``."""
-    import viser
-
     source = EpisodeSource(episode_path_or_dict)
     ep = source.load(episode)
     if model is None:
         model, signature = world_model(image_size=episode_image_size(ep))
     if not images:
         ep = {k: v for k, v in ep.items() if k not in ("third", "wrist")}
-    server = viser.ViserServer(host="127.0.0.1", port=0, label="leapbot recording", verbose=False)
+    server = start_server("127.0.0.1", 0, label="leapbot recording")
     try:
-        server.scene.set_up_direction("+z")
         player = EpisodePlayer(server, model)
         player.load(ep, predicted_tcp, signature, source.file(episode))
         hz = float((ep.get("meta") or {}).get("control_hz") or 10)
@@ -86,7 +83,7 @@ def record_bytes(episode_path_or_dict, predicted_tcp=None, *, episode: int = 0, 
         viser_bytes = recorders[0].serialize()
         page = recorders[1].as_html(dark_mode=dark_mode)
     finally:
-        server.stop()
+        stop_server(server)
     return {"viser": viser_bytes, "html": page, "steps": player.T}
 
 
@@ -107,5 +104,7 @@ def show_recording(path, height: int = 520):
     check(path.is_file(), "path", "a recorded .html file (record_episode output)", str(path))
     page = path.read_text(encoding="utf-8")
     escaped = html_module.escape(page, quote=True)
-    return HTML(f'<iframe srcdoc="{escaped}" width="100%" height="{int(height)}" '
-                f'style="border:1px solid #ddd" title="{html_module.escape(path.name)}"></iframe>')
+    # (wrapped in a div: IPython warns about a bare <iframe> in HTML)
+    return HTML(f'<div><iframe srcdoc="{escaped}" width="100%" height="{int(height)}" '
+                f'style="border:1px solid #ddd" title="{html_module.escape(path.name)}">'
+                f'</iframe></div>')

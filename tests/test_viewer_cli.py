@@ -1,0 +1,88 @@
+"""``leapbot view``: record, serve (URL, port 0, host warning), clear errors for bad input."""
+
+import json
+
+import pytest
+
+from leapbot_lite import cli
+from leapbot_lite.data.episodes import write_episode
+from leapbot_lite.viewer import cli_view
+from leapbot_lite.viewer.fixtures import synthetic_episode, toy_arm_model
+
+
+@pytest.fixture(scope="module")
+def world_episode(tmp_path_factory):
+    """A 5-step expert episode of the real world (leapbot_lite.sim), written to disk."""
+    from leapbot_lite.sim import Expert, WorldConfig, make_env, rollout
+
+    env = make_env(WorldConfig.preset("toy"))
+    ep = rollout(env, Expert(env), seed=0, max_steps=5)
+    path = tmp_path_factory.mktemp("view") / "episode_000000.npz"
+    write_episode(path, ep)
+    return path
+
+
+def test_record_writes_html_and_viser(world_episode, tmp_path, capsys):
+    out = tmp_path / "ep.html"
+    assert cli.main(["view", str(world_episode), "--record", str(out), "--json"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    info = json.loads(lines[-1])
+    assert info["html"] == str(out) and out.is_file()
+    assert (tmp_path / "ep.viser").stat().st_size == info["viser_bytes"] > 1000
+
+
+def test_serve_prints_url_on_a_free_port(world_episode, capsys, monkeypatch):
+    from leapbot_lite.viewer.player import EpisodeViewer
+
+    seen = {}
+
+    def fake_serve(self):                     # return at once instead of blocking
+        seen["port"], seen["host"] = self.port, self.server.get_host()
+        self.stop()
+
+    monkeypatch.setattr(EpisodeViewer, "serve", fake_serve)
+    assert cli.main(["view", str(world_episode), "--port", "0"]) == 0
+    captured = capsys.readouterr()
+    assert f"http://127.0.0.1:{seen['port']}" in captured.out and seen["port"] > 0
+    assert seen["host"] == "127.0.0.1" and "warning" not in captured.err
+
+
+def test_non_loopback_host_warns(world_episode, capsys, monkeypatch):
+    calls = {}
+
+    class FakeViewer:                          # never bind a public interface in a test
+        def __init__(self, path, host, port, episode):
+            calls.update(host=host, port=port)
+            self.port, self.url, self.source = 8080, "http://0.0.0.0:8080", [0]
+
+        def serve(self):
+            calls["served"] = True
+
+    import leapbot_lite.viewer.player as player
+
+    monkeypatch.setattr(player, "EpisodeViewer", FakeViewer)
+    assert cli.main(["view", str(world_episode), "--host", "0.0.0.0", "--port", "8080"]) == 0
+    err = capsys.readouterr().err
+    assert "warning" in err and "0.0.0.0" in err and calls == {"host": "0.0.0.0", "port": 8080,
+                                                              "served": True}
+    assert cli_view.is_loopback("127.0.0.1") and cli_view.is_loopback("localhost")
+    assert cli_view.is_loopback("::1") and not cli_view.is_loopback("192.168.1.4")
+
+
+def test_bad_input_is_a_clear_error(tmp_path, capsys):
+    missing = tmp_path / "missing.npz"
+    assert cli.main(["view", str(missing)]) == 2
+    assert "missing.npz" in capsys.readouterr().err
+    corrupt = tmp_path / "corrupt.npz"
+    corrupt.write_bytes(b"not a zip at all")
+    assert cli.main(["view", str(corrupt), "--record", str(tmp_path / "x.html")]) == 2
+    err = capsys.readouterr().err
+    assert "corrupt.npz" in err and "error" in err
+    # an episode of another model (the toy arm) against the world the viewer builds
+    other = tmp_path / "other.npz"
+    write_episode(other, synthetic_episode(toy_arm_model(), steps=3))
+    assert cli.main(["view", str(other), "--record", str(tmp_path / "y.html")]) == 2
+    err = capsys.readouterr().err
+    assert "model_signature" in err and "another model" in err
+    assert cli.main(["view", str(other), "--port", "70000"]) == 2
+    assert "--port" in capsys.readouterr().err
