@@ -1,7 +1,13 @@
-"""Shared test settings: toy scale, headless backends, a private artifacts root per session."""
+"""Shared test settings: toy scale, headless backends, one intra-op thread per test process.
+
+One thread: the suite runs as two pytest-xdist workers on a 2-core machine (see .ci/run), and
+the models are small enough that OpenMP barriers cost more than a second thread gains.
+"""
 
 import os
 
 os.environ.setdefault("LEAPBOT_SCALE", "toy")
 os.environ.setdefault("MPLBACKEND", "Agg")
 os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("LEAPBOT_PROGRESS", "0")
