@@ -103,6 +103,7 @@ class LatentsConfig:
     future_k: int = 8  # k: the anchor's target is the observation k steps ahead (end of chunk)
     views: tuple[str, ...] = ("third", "wrist")
     encode_batch: int = 64
+    encoder: str = "jepa-lora"  # "jepa-lora" (Stage I adapted) | "jepa" (base: the ablation)
 
     def __post_init__(self):
         check(isinstance(self.horizon, int) and self.horizon >= 1, "horizon", "int >= 1", self.horizon)
@@ -112,6 +113,7 @@ class LatentsConfig:
         check(len(self.views) >= 1 and all(v in ("third", "wrist") for v in self.views), "views",
               "a non-empty subset of ('third', 'wrist')", self.views)
         check(self.encode_batch >= 1, "encode_batch", ">= 1", self.encode_batch)
+        check(self.encoder in ("jepa-lora", "jepa"), "encoder", "'jepa-lora' or 'jepa'", self.encoder)
 
     @classmethod
     def preset(cls, scale: str) -> "LatentsConfig":

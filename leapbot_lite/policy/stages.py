@@ -79,9 +79,21 @@ def text_encoder_from_record(rec: dict):
     return OfflineTextEncoder(**rec["kwargs"])
 
 
+def encoder_dir(ctx) -> Path:
+    """The JEPA artifact to encode with: the adapted one, or (``encoder="jepa"``, the no-Stage-I
+    ablation) the base JEPA that ``jepa-lora`` was adapted from (its recorded prerequisite)."""
+    lora = Path(ctx.deps["jepa-lora"])
+    if ctx.config.encoder == "jepa-lora":
+        return lora
+    done = json.loads((lora / "done.json").read_text()) if (lora / "done.json").exists() else {}
+    base = done.get("deps", {}).get("jepa")
+    check(base is not None, f"{lora}/done.json deps.jepa", "the base JEPA directory", None)
+    return Path(base)
+
+
 def build_latents(ctx) -> dict:
     enc, rec = make_text_encoder(ctx.scale)
-    return build_latent_dataset(ctx.deps["demos"], ctx.deps["jepa-lora"], ctx.deps["isae"],
+    return build_latent_dataset(ctx.deps["demos"], encoder_dir(ctx), ctx.deps["isae"],
                                 ctx.out_dir, ctx.config, enc, show_progress=ctx.progress,
                                 text_record=rec)
 
