@@ -107,6 +107,8 @@ def test_latents_episode_subset_and_meta(built):
     assert set(meta["sources"]) == {"encoder", "isae", "demos"}
     ds = LatentDataset(out, episodes=[1, 3])
     assert ds.episodes == [1, 3] and set(ds.w["episode"].tolist()) == {1, 3}
+    sub = LatentDataset(out).subset([1, 3])
+    assert sub.frames.data_ptr() != 0 and torch.equal(sub.w["actions"], ds.w["actions"])
     with pytest.raises(ConfigError, match="episodes"):
         LatentDataset(out, episodes=[7])
     assert not (out / "parts").exists()  # build temporaries removed

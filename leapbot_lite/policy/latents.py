@@ -250,14 +250,16 @@ class LatentDataset(Dataset):
     ``episode``, ``step`` (0-d int64). The whole file is held in memory (small by design).
     """
 
-    def __init__(self, path: str | Path, episodes=None, verify_sources: bool = True):
+    def __init__(self, path: str | Path, episodes=None, verify_sources: bool = True,
+                 _tensors: dict | None = None):
         from safetensors.torch import load_file
 
         self.path = Path(path)
         self.meta = read_meta(self.path)
-        if verify_sources:
+        if verify_sources and _tensors is None:
             check_sources(self.meta, str(self.path))
-        t = load_file(str(self.path / TENSORS))
+        t = _tensors if _tensors is not None else load_file(str(self.path / TENSORS))
+        self._t = t
         self.frames, self.text = t["frames"], t["text"]
         self.text_mask = t["text_mask"].bool()
         rows = torch.arange(len(t["episode"]))
@@ -272,6 +274,10 @@ class LatentDataset(Dataset):
         self.w = {k: t[k][rows] for k in ("obs_frame", "fut_frame", "actions", "proprio", "episode",
                                           "step", "instruction_id")}
         self.w["action_mask"] = t["action_mask"][rows].bool()
+
+    def subset(self, episodes) -> "LatentDataset":
+        """The windows of some ``episodes``, sharing this dataset's tensors (no re-read)."""
+        return LatentDataset(self.path, episodes, verify_sources=False, _tensors=self._t)
 
     @property
     def episodes(self) -> list[int]:

@@ -157,8 +157,7 @@ def build_policy(ctx) -> dict:
     meta = read_meta(lat_dir)
     full = LatentDataset(lat_dir)  # checks format version and sources (stale cache -> error)
     train_eps, held_eps = split_episodes(full.episodes, cfg.heldout_episodes)
-    train_ds = LatentDataset(lat_dir, episodes=train_eps, verify_sources=False)
-    held_ds = LatentDataset(lat_dir, episodes=held_eps, verify_sources=False)
+    train_ds, held_ds = full.subset(train_eps), full.subset(held_eps)
     norms = Normalizers.fit(train_ds.w["actions"], train_ds.w["action_mask"], train_ds.w["proprio"])
 
     seed_everything(cfg.seed)
