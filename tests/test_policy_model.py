@@ -61,6 +61,17 @@ def test_padded_steps_do_not_enter_the_action_loss():
     assert m2["action"] == pytest.approx(m["action"], rel=1e-2)
 
 
+def test_static_semantic_variant_uses_no_future_tokens():
+    model, batch = make_model(lambda_s=0.0, lambda_f=0.0), make_batch()
+    g = lambda: torch.Generator().manual_seed(4)  # noqa: E731
+    _, m = model.loss(batch, generator=g())
+    assert set(m) == {"action", "total"}
+    _, m2 = model.loss({**batch, "z_fut": torch.randn_like(batch["z_fut"])}, generator=g())
+    assert m2 == m
+    _, m3 = model.loss({**batch, "z_obs": torch.randn_like(batch["z_obs"])}, generator=g())
+    assert m3 != m  # ...but it does read the current observation
+
+
 def test_no_semantic_action_stream_never_reads_the_observation():
     model, batch = make_model(use_semantic=False), make_batch()
     _, m = model.loss(batch, generator=torch.Generator().manual_seed(0))
@@ -105,8 +116,9 @@ def test_policy_config_presets_and_validation():
     paper = PolicyConfig.preset("paper")
     assert (paper.lambda_a, paper.lambda_s, paper.lambda_f) == (1.0, 1.0, 0.0)
     assert (paper.lr, paper.batch_size, paper.steps, paper.warmup_steps) == (1e-4, 256, 400_000, 5000)
-    assert PolicyConfig.preset("toy").variant == "semantic+future"
-    assert PolicyConfig.preset("toy", lambda_f=0.0).variant == "semantic"
+    assert PolicyConfig.preset("toy").variant == "semantic+world+future"
+    assert PolicyConfig.preset("toy", lambda_f=0.0).variant == "semantic+world"
+    assert PolicyConfig.preset("toy", lambda_f=0.0, lambda_s=0.0).variant == "semantic-static"
     assert PolicyConfig.preset("toy", use_semantic=False).variant == "no-semantic"
     with pytest.raises(ConfigError, match="mask_variant"):
         PolicyConfig.preset("toy", mask_variant="full")

@@ -53,7 +53,7 @@ def trained(latents, tmp_path_factory):
 
 def test_policy_trains_every_loss_term_drops_and_reloads(trained):
     out, s = trained
-    assert s["steps"] == STEPS and s["variant"] == "semantic+future"
+    assert s["steps"] == STEPS and s["variant"] == "semantic+world+future"
     assert set(s["losses"]) == {"action", "semantic", "future", "total"}
     for k, v in s["losses"].items():
         assert v < s["initial_losses"][k], (k, v, s["initial_losses"][k])

@@ -112,8 +112,10 @@ class PolicyConfig:
     def variant(self) -> str:
         """A short name of the ablation row this config trains."""
         if not self.use_semantic:
-            return "no-semantic"
-        return "semantic" if self.lambda_f == 0 else "semantic+future"
+            return "no-semantic"  # ablation row 1: no semantic context
+        if self.lambda_s == 0 and self.lambda_f == 0:
+            return "semantic-static"  # current-observation tokens only, no world-model loss
+        return "semantic+world" if self.lambda_f == 0 else "semantic+world+future"
 
 
 def mot_config_for(cfg: PolicyConfig, d_z: int, grid, n_views: int, horizon: int, text_dim: int):
@@ -185,12 +187,15 @@ class WorldActionModel(nn.Module):
     def loss(self, batch: dict, generator: torch.Generator | None = None):
         """Stage III loss (module docstring) -> ``(total, {action, semantic, future, total})``.
 
-        The no-semantic variant trains the action stream alone (no future latents, semantic
-        and future terms 0 and not reported).
+        The no-semantic variant trains the action stream alone. With ``lambda_s = lambda_f = 0``
+        (semantic context without future prediction: the current observation's tokens as static
+        inputs) no future tokens enter the sequence at all. In both cases only ``action`` and
+        ``total`` are reported.
         """
         from leapbot_lite.mot import world_action_loss
 
-        use_s = self.cfg.use_semantic
+        c = self.cfg
+        use_s = c.use_semantic and (c.lambda_s > 0 or c.lambda_f > 0)
         a = self.action_norm.normalize(batch["actions"].float())  # (b, H, 7)
         total, terms = world_action_loss(
             self.mot, batch["z_obs"].float(), batch["z_fut"].float() if use_s else None, a,
