@@ -73,7 +73,8 @@ def test_frustums_follow_the_model_cameras(model):
         np.testing.assert_allclose(get("/cameras/third").position, third0)   # fixed camera
         assert np.linalg.norm(np.array(get("/cameras/wrist").position) - wrist0) > 1e-3
         cam = model.camera("wrist").id
-        np.testing.assert_allclose(get("/cameras/wrist").position, v.player.scene.data.cam_xpos[cam])
+        np.testing.assert_allclose(get("/cameras/wrist").position,
+                                   v.player.scene.data.cam_xpos[cam])
         assert get("/cameras/wrist").aspect == pytest.approx(1.0)
     finally:
         v.stop()
@@ -157,3 +158,35 @@ def test_bad_inputs_are_clear_errors(tmp_path, model, dataset):
     ep["qpos"] = ep["qpos"][:, :4]
     with pytest.raises(ConfigError, match="qpos"):
         _viewer(ep, model)
+
+
+def test_preencoded_frames_reach_the_image_fields(model):
+    import io
+
+    from PIL import Image
+
+    from leapbot_lite.viewer.player import set_image
+
+    ep = synthetic_episode(model, steps=6, image_size=32)
+    ramp = np.linspace(0, 120, 32)[None, :, None] + np.zeros((32, 32, 3))
+    for view in ("third", "wrist"):   # smooth frames (JPEG-friendly), each brighter by 25
+        ep[view] = np.stack([ramp + 25 * t for t in range(6)]).astype(np.uint8)
+    v = _viewer(ep, model)
+    try:
+        v.set_step(4)
+        for handle, field in ((v.player._frustums["wrist"], "_image_data"),
+                              (v.images["third"], "_data")):
+            view = "wrist" if field == "_image_data" else "third"
+            data = getattr(handle, field)
+            assert data == v.player.jpegs[view][4]
+            decoded = np.asarray(Image.open(io.BytesIO(data)).convert("RGB"), np.float64)
+            assert decoded.shape == ep[view][4].shape
+            err = np.abs(decoded - ep[view][4]).mean()      # frame 4, not a neighbour
+            assert err < 3 and np.abs(decoded - ep[view][3]).mean() > 15
+        # the public-setter fallback (no jpeg given) also shows the frame
+        h = v.player._frustums["third"]
+        set_image(h, ep["third"][2])
+        np.testing.assert_array_equal(h.image, ep["third"][2])
+        assert h._image_data != v.player.jpegs["third"][4]
+    finally:
+        v.stop()

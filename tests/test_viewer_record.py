@@ -64,7 +64,8 @@ def test_images_can_be_left_out_and_dataset_episode_is_picked(tmp_path, model):
     assert any(m.get("name") == "/cameras/wrist" for _, m in a["messages"])
     assert not any(m.get("name") == "/cameras/wrist" for _, m in b["messages"])
     assert "put fruit 1 in the bowl" in str(a["messages"])
-    assert no_img.with_suffix(".viser").stat().st_size < with_img.with_suffix(".viser").stat().st_size
+    size = {p: p.with_suffix(".viser").stat().st_size for p in (with_img, no_img)}
+    assert size[no_img] < size[with_img]
 
 
 def test_bad_recording_inputs(tmp_path, model):

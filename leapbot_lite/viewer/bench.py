@@ -12,8 +12,12 @@ like a policy's chunks). Figures, all measured in this run:
   plan overlay), median / p95 wall time and median CPU time of the calling thread, against
   the 5 ms limit; ``gui_frame_ms`` adds the GUI (slider, camera images) of ``EpisodeViewer``.
 * baseline ``per_geom_frame_ms``: the same poses sent the naive way, one node per geom at its
-  world pose (``geom_xpos`` / ``geom_xmat``), every geom every frame; and ``kinematics_ms``
+  world pose (``geom_xpos`` / ``geom_xmat``), every geom every frame, through viser's public
+  pose setters (no images: a lower bound for that approach); and ``kinematics_ms``
   (``mj_kinematics`` alone), the floor.
+
+Wall times on a shared machine include waiting for the CPU; ``frame_cpu_ms`` (CPU time of the
+thread applying the frame) is the cost itself.
 """
 
 from __future__ import annotations

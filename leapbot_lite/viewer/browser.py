@@ -102,7 +102,7 @@ def image_stats(pixels: np.ndarray) -> dict:
             "colours": int(len(np.unique(flat[:: max(1, len(flat) // 50_000)], axis=0)))}
 
 
-def screenshot_episode(out_png, step_fraction: float = 0.45, viewport=(1280, 760)) -> dict:
+def screenshot_episode(out_png, step_fraction: float = 0.7, viewport=(1280, 760)) -> dict:
     """Serve a scripted-expert episode of the real world, move to ``step_fraction`` of it in the
     browser (GUI step input), and save a screenshot of the page to ``out_png``.
 

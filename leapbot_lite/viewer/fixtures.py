@@ -69,7 +69,7 @@ def toy_arm_model():
 
 
 def toy_arm_signature() -> str:
-    """A stable signature of the stand-in model (hash of its XML), like ``env.model_signature()``."""
+    """A stable signature of the stand-in model (hash of its XML), as ``env.model_signature()``."""
     return hashlib.sha256(TOY_ARM_XML.encode()).hexdigest()[:16]
 
 

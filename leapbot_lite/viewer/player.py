@@ -48,6 +48,38 @@ def _remember_missing_image_codecs() -> None:
 _remember_missing_image_codecs()
 
 
+def encode_jpeg(image: np.ndarray, quality: int = 80) -> bytes:
+    """JPEG bytes of an RGB ``(H, W, 3)`` uint8 image (Pillow)."""
+    import io
+
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray(np.ascontiguousarray(image, dtype=np.uint8)).save(buf, format="JPEG",
+                                                                      quality=quality)
+    return buf.getvalue()
+
+
+def set_image(handle, image: np.ndarray, jpeg: bytes | None = None) -> None:
+    """Show ``image`` on a frustum or GUI image handle, from pre-encoded ``jpeg`` when given.
+
+    ``handle.image = image`` re-encodes on every call (~0.5 ms with viser's imageio path);
+    an episode's frames are encoded once at load instead (``EpisodePlayer.load``) and the
+    bytes assigned to the handle's image field (``_image_data`` on frustums, ``_data`` on GUI
+    images: what viser's own setter assigns), falling back to the setter if those fields are
+    not there.
+    """
+    hints = getattr(handle, "_prop_hints", {})
+    field = "_image_data" if "_image_data" in hints else "_data" if "_data" in hints else None
+    if jpeg is None or field is None or "_format" not in hints:
+        handle.image = image
+        return
+    handle._image = image
+    if handle._format != "jpeg":
+        handle._format = "jpeg"
+    setattr(handle, field, jpeg)
+
+
 def start_server(host: str = "127.0.0.1", port: int = 0, label: str = "leapbot viewer"):
     """A ``viser.ViserServer`` whose console banner goes to stderr (stdout stays for --json)."""
     import contextlib
@@ -67,7 +99,10 @@ def stop_server(server) -> None:
     import sys
 
     with contextlib.redirect_stdout(sys.stderr):
-        server.stop()
+        server.stop()   # joins its thread for 1 s; under load the banner can come later
+        thread = getattr(getattr(server, "_websock_server", None), "_server_thread", None)
+        if thread is not None:
+            thread.join(timeout=10)
 
 
 class EpisodePlayer:
@@ -114,6 +149,8 @@ class EpisodePlayer:
             h.remove()
         self._nodes, self._frustums, self._plan_nodes = [], {}, []
         self.ep, self.step, self._active = ep, -1, -1
+        self.jpegs = {v: [encode_jpeg(f, self.jpeg_quality) for f in np.asarray(ep[v])]
+                      for v in VIEWS if ep.get(v) is not None}
         s = self.server.scene
         with self.server.atomic():
             if ep.get("tcp") is not None:
@@ -180,7 +217,7 @@ class EpisodePlayer:
                 if not (np.allclose(pos, h.position, rtol=0, atol=1e-7)
                         and np.allclose(wxyz, h.wxyz, rtol=0, atol=1e-7)):
                     set_pose(h, pos, wxyz)  # (the third camera never moves)
-                h.image = np.asarray(ep[view][t])
+                set_image(h, np.asarray(ep[view][t]), self.jpegs[view][t])
             if ep.get("tcp") is not None:
                 self._tcp.position = np.asarray(ep["tcp"][t], np.float64)
             k = active_plan([p[0] for p in self.plan], t) if self.show_plan else -1
@@ -233,15 +270,19 @@ class EpisodeViewer:
             model, signature = world_model(image_size=episode_image_size(self.source.load(episode)))
         self.model, self.signature = model, signature
         self._plans = predicted_tcp if isinstance(predicted_tcp, dict) else {0: predicted_tcp}
-        self.server = start_server(host, port)
-        self.player = EpisodePlayer(self.server, model)
         self._lock = threading.RLock()
         self._playing = threading.Event()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.episode = -1
-        self._build_gui()
-        self.select_episode(episode)
+        self.server = start_server(host, port)
+        try:
+            self.player = EpisodePlayer(self.server, model)
+            self._build_gui()
+            self.select_episode(episode)
+        except BaseException:   # a bad episode: do not leave the server running
+            stop_server(self.server)
+            raise
 
     @property
     def port(self) -> int:
@@ -316,7 +357,7 @@ class EpisodeViewer:
         for view, h in self.images.items():
             img = self.player.ep.get(view)
             if img is not None:
-                h.image = np.asarray(img[t])
+                set_image(h, np.asarray(img[t]), self.player.jpegs[view][t])
 
     def play(self) -> None:
         self._playing.set()
