@@ -118,3 +118,16 @@ def test_notebook_analysis_helpers(trained):
     assert imgs[0].shape == (4, 4, 3) and 0 <= float(imgs[0].min()) <= float(imgs[0].max()) <= 1
     now, later = analysis.frames_for(model, fut["episode"][0], fut["step"][0])
     assert now.shape == later.shape == (8, 8, 3)
+
+
+def test_compare_table_from_artifacts(trained, tmp_path):
+    from leapbot_lite.policy import compare
+
+    out, s = trained
+    res = compare.run("toy", dirs=[out, out])
+    r0, r1 = res["rows"]
+    # recomputed from the weights with the stage's own function and seed: same number
+    assert r0["heldout_action_mse"] == pytest.approx(s["heldout_action_mse"], rel=1e-5)
+    assert r0["heldout_action_mse"] == r1["heldout_action_mse"] and res["full_lower"] is False
+    md = compare.to_markdown(res)
+    assert "--policies" in md and "NOT lower" in md and md.count("\n|") >= 4

@@ -142,11 +142,17 @@ def heldout_action_mse(model: WorldActionModel, ds: LatentDataset, n: int, seed:
     valid = batch["action_mask"].bool()
     a_n = model.action_norm.normalize(batch["actions"])
 
-    def mse(x, y):
-        return float(((x - y).pow(2).mean(-1) * valid).sum() / valid.sum())
+    def mse(x, y, dims=slice(None)):
+        return float(((x - y)[..., dims].pow(2).mean(-1) * valid).sum() / valid.sum())
 
+    # reference: "hold still" (every joint target = the current joint position), joints only
+    hold = batch["proprio"][:, None, :].expand_as(batch["actions"])
+    joints = slice(0, 6)
     return {"heldout_action_mse": mse(pred_real, batch["actions"]),
-            "heldout_action_mse_normalized": mse(pred_n, a_n), "heldout_windows": len(valid)}
+            "heldout_action_mse_normalized": mse(pred_n, a_n),
+            "heldout_joint_mse": mse(pred_real, batch["actions"], joints),
+            "hold_baseline_joint_mse": mse(hold, batch["actions"], joints),
+            "heldout_windows": len(valid)}
 
 
 def build_policy(ctx) -> dict:
