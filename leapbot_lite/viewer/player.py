@@ -403,7 +403,10 @@ class EpisodeViewer:
         except KeyboardInterrupt:
             pass
         finally:
-            self.stop()
+            try:
+                self.stop()
+            except KeyboardInterrupt:  # a second Ctrl-C while shutting down
+                pass
 
     def stop(self) -> None:
         self._stop.set()
