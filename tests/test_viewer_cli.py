@@ -86,3 +86,25 @@ def test_bad_input_is_a_clear_error(tmp_path, capsys):
     assert "model_signature" in err and "another model" in err
     assert cli.main(["view", str(other), "--port", "70000"]) == 2
     assert "--port" in capsys.readouterr().err
+
+
+def test_perturbed_camera_frustum_sits_where_the_images_were_taken():
+    import numpy as np
+
+    from leapbot_lite.sim import Expert, WorldConfig, make_env, rollout
+    from leapbot_lite.viewer.player import EpisodeViewer
+
+    env = make_env(WorldConfig.preset("toy"), perturb={"camera": 1.0})
+    ep = rollout(env, Expert(env), seed=3, max_steps=3)
+    cam = env.model.camera("third").id
+    recorded_at = env.data.cam_xpos[cam].copy()
+    nominal = make_env(WorldConfig.preset("toy"))
+    nominal.reset(3, images=False)
+    assert np.linalg.norm(recorded_at - nominal.data.cam_xpos[cam]) > 1e-3  # it did move
+    v = EpisodeViewer(ep)
+    try:
+        frustum = v.server.scene.get_handle_by_name("/cameras/third")
+        np.testing.assert_allclose(frustum.position, recorded_at, atol=1e-6)
+        assert v.player.scene.camera_fovy(cam) == np.deg2rad(env.model.cam_fovy[cam])
+    finally:
+        v.stop()

@@ -110,6 +110,36 @@ def world_model(scale: str | None = None, image_size: int | None = None):
     return model, str(env.model_signature())
 
 
+CAMERA_FIELDS = ("cam_pos", "cam_quat", "cam_fovy")
+
+
+def perturbed_cameras(meta: dict, image_size: int | None = None) -> dict | None:
+    """The camera fields (``cam_pos``, ``cam_quat``, ``cam_fovy``) an episode was recorded with.
+
+    The world's camera perturbation moves the third-person camera per episode (from the seed),
+    without changing the model signature; the episode stores only the severity. Rebuilding the
+    world with the episode's ``perturbation`` and ``reset(seed)`` reproduces the camera, so the
+    frustum sits where the images were taken. ``None`` when there is no camera perturbation.
+    """
+    pert = dict(meta.get("perturbation") or {})
+    if not pert.get("camera") or meta.get("seed") is None:
+        return None
+    import dataclasses
+
+    from leapbot_lite.sim import WorldConfig, make_env
+
+    cfg = WorldConfig.preset(get_scale())
+    if image_size is not None and image_size != cfg.image_size:
+        cfg = dataclasses.replace(cfg, image_size=int(image_size))
+    env = make_env(cfg, perturb=pert)
+    env.reset(int(meta["seed"]), images=False)
+    m = getattr(env.physics.model, "ptr", env.physics.model)
+    out = {f: np.array(getattr(m, f), copy=True) for f in CAMERA_FIELDS}
+    if hasattr(env, "close"):
+        env.close()
+    return out
+
+
 def check_episode(ep: dict, model, signature: str | None, where: str) -> int:
     """Check ``ep`` can be played on ``model``; returns its number of steps ``T``."""
     if not isinstance(ep, dict) or "qpos" not in ep:

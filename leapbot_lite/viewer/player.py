@@ -21,8 +21,9 @@ import time
 
 import numpy as np
 
-from leapbot_lite.viewer.episodes import (EpisodeSource, active_plan, check_episode,
-                                          episode_image_size, normalize_plan, world_model)
+from leapbot_lite.viewer.episodes import (CAMERA_FIELDS, EpisodeSource, active_plan,
+                                          check_episode, episode_image_size, normalize_plan,
+                                          perturbed_cameras, world_model)
 from leapbot_lite.viewer.scene import MujocoScene, set_pose
 
 log = logging.getLogger(__name__)
@@ -141,9 +142,15 @@ class EpisodePlayer:
 
     # ------------------------------------------------------------------ loading
     def load(self, ep: dict, predicted_tcp=None, signature: str | None = None,
-             where: str = "<episode>") -> None:
-        """Show episode ``ep`` (checked against the model / ``signature``) at step 0."""
+             where: str = "<episode>", cameras: dict | None = None) -> None:
+        """Show episode ``ep`` (checked against the model / ``signature``) at step 0.
+
+        ``cameras``: camera fields of the model the episode was recorded with (see
+        ``episodes.perturbed_cameras``); default: the model's own."""
         self.T = check_episode(ep, self.model, signature, where)
+        m = self.scene.model
+        for f in CAMERA_FIELDS:
+            getattr(m, f)[:] = (cameras or {}).get(f, getattr(self.model, f))
         self.plan = normalize_plan(predicted_tcp, self.T, ep.get("agent_info"))
         for h in self._nodes:
             h.remove()
@@ -266,6 +273,7 @@ class EpisodeViewer:
     def __init__(self, path, host: str = "127.0.0.1", port: int = 0, *, model=None,
                  signature: str | None = None, predicted_tcp=None, episode: int = 0):
         self.source = EpisodeSource(path)
+        self._world = model is None   # the sim's world: perturbed cameras can be rebuilt
         if model is None:
             model, signature = world_model(image_size=episode_image_size(self.source.load(episode)))
         self.model, self.signature = model, signature
@@ -335,8 +343,11 @@ class EpisodeViewer:
     def select_episode(self, i: int) -> None:
         """Load episode ``i`` of the source (clear error for a bad file or another model)."""
         ep = self.source.load(i)
+        cams = None
+        if self._world:
+            cams = perturbed_cameras(ep.get("meta") or {}, episode_image_size(ep))
         with self._lock:
-            self.player.load(ep, self._plans.get(i), self.signature, self.source.file(i))
+            self.player.load(ep, self._plans.get(i), self.signature, self.source.file(i), cams)
             self.episode = i
             if self.picker.value != self.source.labels[i]:
                 self.picker.value = self.source.labels[i]

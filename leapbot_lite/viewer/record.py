@@ -27,7 +27,8 @@ from pathlib import Path
 
 from leapbot_lite.config import check
 from leapbot_lite.io import atomic_write_bytes
-from leapbot_lite.viewer.episodes import EpisodeSource, episode_image_size, world_model
+from leapbot_lite.viewer.episodes import (EpisodeSource, episode_image_size, perturbed_cameras,
+                                          world_model)
 from leapbot_lite.viewer.player import EpisodePlayer, start_server, stop_server
 
 log = logging.getLogger(__name__)
@@ -62,14 +63,16 @@ def record_bytes(episode_path_or_dict, predicted_tcp=None, *, episode: int = 0, 
     """The recording in memory: ``{"viser": bytes, "html": str, "steps": T}``."""
     source = EpisodeSource(episode_path_or_dict)
     ep = source.load(episode)
+    cams = None
     if model is None:
         model, signature = world_model(image_size=episode_image_size(ep))
+        cams = perturbed_cameras(ep.get("meta") or {}, episode_image_size(ep))
     if not images:
         ep = {k: v for k, v in ep.items() if k not in ("third", "wrist")}
     server = start_server("127.0.0.1", 0, label="leapbot recording")
     try:
         player = EpisodePlayer(server, model)
-        player.load(ep, predicted_tcp, signature, source.file(episode))
+        player.load(ep, predicted_tcp, signature, source.file(episode), cams)
         hz = float((ep.get("meta") or {}).get("control_hz") or 10)
         # Two serializers see the same messages: one becomes the .viser file, the other the
         # HTML page (a serializer can be consumed once).

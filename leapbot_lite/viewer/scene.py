@@ -129,8 +129,11 @@ class MujocoScene:
     def __init__(self, server, model, root: str = "/world", groups=DEFAULT_GROUPS):
         import mujoco
 
+        import copy
+
         self.server, self.scene = server, server.scene
-        self.model, self.root = model, root.rstrip("/")
+        # a private copy: episodes may set their own camera fields (perturbed cameras)
+        self.model, self.root = copy.copy(model), root.rstrip("/")
         self.data = mujoco.MjData(model)
         self.groups = tuple(int(g) for g in groups)
         self._lock = threading.RLock()
