@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import sys
 from pathlib import Path
 
@@ -99,7 +100,7 @@ def verdict(rows: dict) -> dict:
     return out
 
 
-COLUMNS = (("effective_rank", "eff. rank", "{:.2f}"), ("condition_number", "cond.", "{:.2f}"),
+COLUMNS = (("effective_rank", "eff. rank", "{:.2f}"), ("condition_number", "cond.", "{:.3g}"),
            ("epps_pulley", "Epps-Pulley", "{:.1f}"), ("epps_pulley_rescaled", "EP (RMS-rescaled)", "{:.1f}"),
            ("sliced_wasserstein", "SW2 to N(0,I)", "{:.3f}"), ("skew_mean_abs", "|skew|", "{:.3f}"),
            ("excess_kurtosis_mean_abs", "|ex. kurt.|", "{:.3f}"), ("mean_std", "mean std", "{:.3f}"),
@@ -189,7 +190,11 @@ def main(argv=None) -> int:
         sig = ensure("isae", a.scale, overrides={"isae": over})
         kl = ensure("isae", a.scale, overrides={"isae": {**over, "lambda_iso": 0.0}})
     result = compare_artifacts(sig, kl)
-    command = "python -m leapbot_lite.isae.compare " + " ".join(argv if argv is not None else sys.argv[1:])
+    args = list(argv if argv is not None else sys.argv[1:])
+    if "--notes" in args:  # the notes are printed under the table, not in the command line
+        i = args.index("--notes")
+        args = args[:i] + args[i + 2:]
+    command = "python -m leapbot_lite.isae.compare " + shlex.join(args)
     md, js = write_table(result, a.out, command, f"ISAE isotropy, scale={a.scale or 'env'}", a.notes)
     print(json.dumps({"md": str(md), "json": str(js), "verdict": result["verdict"]}))
     return 0
