@@ -7,8 +7,16 @@ import torch
 
 from leapbot_lite.config import ConfigError
 from leapbot_lite.isae import compare
-from leapbot_lite.isae.isotropy import (condition_number, effective_rank, isotropy_report, projection_moments,
-                                        qq_data, sliced_wasserstein, spectrum, summary)
+from leapbot_lite.isae.isotropy import (
+    condition_number,
+    effective_rank,
+    isotropy_report,
+    projection_moments,
+    qq_data,
+    sliced_wasserstein,
+    spectrum,
+    summary,
+)
 from leapbot_lite.isae.model import ISAE, ISAEConfig
 from leapbot_lite.isae.synthetic import structured_tokens
 
@@ -63,7 +71,10 @@ def test_report_gaussian_vs_structured():
     s = isotropy_report(toks, max_rows=2048)
     assert s["n"] == 2048 and len(s["eigenvalues"]) == 16 and len(s["std"]) == 16
     assert s["epps_pulley"] > 50 * g["epps_pulley"]
-    assert s["effective_rank"] < g["effective_rank"] and s["condition_number"] > 10 * g["condition_number"]
+    assert (
+        s["effective_rank"] < g["effective_rank"]
+        and s["condition_number"] > 10 * g["condition_number"]
+    )
     assert set(summary(s)) <= set(s)
     json.dumps(s)  # JSON-able
 
@@ -92,8 +103,14 @@ def test_three_way_table_written(tmp_path):
     # raw projection keeps the average variance near 1 (orthonormal map of z-scored tokens)
     assert 0.3 < result["rows"][compare.RAW]["mean_std"] < 1.5
     v = result["verdict"]
-    assert set(v) == {"higher_effective_rank", "lower_epps_pulley", "lower_condition_number", "cos_gap",
-                      "cos_within_0.05", "all"}
+    assert set(v) == {
+        "higher_effective_rank",
+        "lower_epps_pulley",
+        "lower_condition_number",
+        "cos_gap",
+        "cos_within_0.05",
+        "all",
+    }
     md, js = compare.write_table(result, tmp_path / "cmp", "cmd --x", "title")
     text = md.read_text()
     assert "cmd --x" in text and compare.SIG in text and "Verdict" in text
@@ -101,8 +118,20 @@ def test_three_way_table_written(tmp_path):
 
 
 def test_verdict_logic():
-    rows = {compare.KL: dict(effective_rank=5, epps_pulley=100, condition_number=9, cos_std=0.95),
-            compare.SIG: dict(effective_rank=7, epps_pulley=3, condition_number=2, cos_std=0.91)}
+    rows = {
+        compare.KL: {
+            "effective_rank": 5,
+            "epps_pulley": 100,
+            "condition_number": 9,
+            "cos_std": 0.95,
+        },
+        compare.SIG: {
+            "effective_rank": 7,
+            "epps_pulley": 3,
+            "condition_number": 2,
+            "cos_std": 0.91,
+        },
+    }
     v = compare.verdict(rows)
     assert v["all"] and v["cos_gap"] == pytest.approx(0.04)
     rows[compare.SIG]["cos_std"] = 0.85

@@ -1,6 +1,7 @@
 """ISAE model: shapes, standardisation buffers, loss terms, KL warm-up, gradients, input errors."""
 
 import dataclasses
+import itertools
 
 import pytest
 import torch
@@ -8,6 +9,7 @@ import torch
 from leapbot_lite.config import ConfigError
 from leapbot_lite.isae.model import ISAE, ISAEConfig, beta_at
 from leapbot_lite.isae.synthetic import structured_tokens
+
 
 @pytest.fixture(autouse=True)
 def _one_thread():
@@ -18,16 +20,29 @@ def _one_thread():
     torch.set_num_threads(old)
 
 
-
 def tiny(**kw) -> ISAEConfig:
-    base = dict(d=24, d_z=4, width=32, heads=4, ffn=64, sigreg_slices=32, sigreg_max_rows=256)
+    base = {
+        "d": 24,
+        "d_z": 4,
+        "width": 32,
+        "heads": 4,
+        "ffn": 64,
+        "sigreg_slices": 32,
+        "sigreg_max_rows": 256,
+    }
     return ISAEConfig.preset("toy", **{**base, **kw})
 
 
 def test_presets_and_paper_values():
     toy, small, paper = (ISAEConfig.preset(s) for s in ("toy", "small", "paper"))
     assert (toy.d_z, small.d_z, paper.d_z) == (8, 16, 96)
-    assert (paper.enc_layers, paper.dec_layers, paper.heads, paper.ffn, paper.d) == (3, 3, 16, 2048, 1664)
+    assert (paper.enc_layers, paper.dec_layers, paper.heads, paper.ffn, paper.d) == (
+        3,
+        3,
+        16,
+        2048,
+        1664,
+    )
     assert paper.sigreg_slices == 1024 and paper.sigreg_knots == 17 and paper.sigreg_t_max == 3.0
     assert paper.kl_warmup_frac == 0.2
     with torch.device("meta"):  # the paper preset is only instantiated on the meta device
@@ -59,7 +74,7 @@ def test_beta_warmup_schedule():
         m.on_step_start(step, 50)
         seen.append(m.beta)
     assert seen[0] == 0.0 and seen[5] == pytest.approx(0.05) and seen[10] == pytest.approx(0.1)
-    assert all(b2 >= b1 for b1, b2 in zip(seen, seen[1:])) and max(seen) == pytest.approx(0.1)
+    assert all(b2 >= b1 for b1, b2 in itertools.pairwise(seen)) and max(seen) == pytest.approx(0.1)
     assert m.sigreg.step == 49
     assert ISAE(tiny(kl_warmup_frac=0.0, beta_max=0.3)).beta == 0.3
 
@@ -88,10 +103,23 @@ def test_loss_has_every_term_and_finite_gradients():
     m.fit_token_stats(F)
     m.on_step_start(30, 100)
     loss, met = m.loss({"tokens": F})
-    for key in ("loss", "rec", "mse", "one_minus_cos", "cos_sim", "kl", "beta", "beta_kl", "sigreg",
-                "lambda_iso_sigreg", "sigreg_floor"):
+    for key in (
+        "loss",
+        "rec",
+        "mse",
+        "one_minus_cos",
+        "cos_sim",
+        "kl",
+        "beta",
+        "beta_kl",
+        "sigreg",
+        "lambda_iso_sigreg",
+        "sigreg_floor",
+    ):
         assert key in met and isinstance(met[key], float)
-    assert met["loss"] == pytest.approx(met["rec"] + met["beta_kl"] + met["lambda_iso_sigreg"], rel=1e-5)
+    assert met["loss"] == pytest.approx(
+        met["rec"] + met["beta_kl"] + met["lambda_iso_sigreg"], rel=1e-5
+    )
     assert met["rec"] == pytest.approx(met["mse"] + met["one_minus_cos"], rel=1e-5)
     loss.backward()
     grads = [p.grad for p in m.parameters() if p.requires_grad]
@@ -103,7 +131,7 @@ def test_no_sigreg_still_logs_the_statistic_without_gradient():
     F = structured_tokens(2, 8, 24, seed=2)
     m0 = ISAE(tiny(lambda_iso=0.0))
     m0.fit_token_stats(F)
-    loss0, met0 = m0.loss(F)
+    _loss0, met0 = m0.loss(F)
     assert met0["sigreg"] > 0 and met0["lambda_iso_sigreg"] == 0.0
     assert met0["loss"] == pytest.approx(met0["rec"] + met0["beta_kl"], rel=1e-5)
 
@@ -118,7 +146,7 @@ def test_training_reduces_reconstruction_and_is_deterministic():
         curve = []
         for step in range(40):
             m.on_step_start(step, 40)
-            loss, met = m.loss(F[(step * 8) % 32:(step * 8) % 32 + 8])
+            loss, met = m.loss(F[(step * 8) % 32 : (step * 8) % 32 + 8])
             opt.zero_grad()
             loss.backward()
             opt.step()

@@ -4,8 +4,16 @@ import pytest
 import torch
 
 from leapbot_lite.config import ConfigError
-from leapbot_lite.isae.sigreg import (SIGReg, SIGRegConfig, epps_pulley, gaussian_floor, quadrature,
-                                      random_directions, step_generator)
+from leapbot_lite.isae.sigreg import (
+    SIGReg,
+    SIGRegConfig,
+    epps_pulley,
+    gaussian_floor,
+    quadrature,
+    random_directions,
+    step_generator,
+)
+
 
 @pytest.fixture(autouse=True)
 def _one_thread():
@@ -14,7 +22,6 @@ def _one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(old)
-
 
 
 def test_quadrature_17_knots_on_0_3_and_floor_value():
@@ -29,21 +36,29 @@ def test_near_floor_on_gaussian_samples_for_any_n():
     reg = SIGReg(SIGRegConfig(num_slices=128, max_rows=4096, seed=3))
     g = torch.Generator().manual_seed(0)
     for n in (128, 2048):
-        vals = torch.tensor([float(reg(torch.randn(n, 16, generator=g), step=s)) for s in range(12)])
+        vals = torch.tensor(
+            [float(reg(torch.randn(n, 16, generator=g), step=s)) for s in range(12)]
+        )
         assert 0.7 < float(vals.mean()) < 1.5, (n, vals.mean())
         assert float(vals.mean()) == pytest.approx(reg.floor(), abs=0.35)
 
 
-@pytest.mark.parametrize("transform", ["scale_half", "scale_two", "shift", "anisotropic", "two_clusters"])
+@pytest.mark.parametrize(
+    "transform", ["scale_half", "scale_two", "shift", "anisotropic", "two_clusters"]
+)
 def test_large_off_gaussian(transform):
     g = torch.Generator().manual_seed(1)
     z = torch.randn(1024, 16, generator=g)
-    z = {"scale_half": z * 0.5, "scale_two": z * 2.0, "shift": z + 3.0,
-         "anisotropic": z * torch.linspace(0.1, 3.0, 16),
-         # two clusters at +-3 along the first axis. (Independent uniform coordinates would NOT be
-         # caught in 16-d: projections on random directions mix many independent coordinates and
-         # are nearly Gaussian by the central limit theorem - a limit of any sliced test.)
-         "two_clusters": z + 3.0 * torch.sign(torch.randn(1024, 1, generator=g)) * torch.eye(16)[0]}[transform]
+    z = {
+        "scale_half": z * 0.5,
+        "scale_two": z * 2.0,
+        "shift": z + 3.0,
+        "anisotropic": z * torch.linspace(0.1, 3.0, 16),
+        # two clusters at +-3 along the first axis. (Independent uniform coordinates would NOT be
+        # caught in 16-d: projections on random directions mix many independent coordinates and
+        # are nearly Gaussian by the central limit theorem - a limit of any sliced test.)
+        "two_clusters": z + 3.0 * torch.sign(torch.randn(1024, 1, generator=g)) * torch.eye(16)[0],
+    }[transform]
     stat = float(SIGReg(SIGRegConfig(num_slices=256))(z, step=0))
     assert stat > 8 * gaussian_floor(), stat
     if transform == "shift":

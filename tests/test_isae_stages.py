@@ -50,7 +50,9 @@ class FakeFX:
 @pytest.fixture(scope="module")
 def demos(tmp_path_factory):
     out = tmp_path_factory.mktemp("demos")
-    generate_demos(out, SyntheticConfig(image_size=8), episodes=6, progress=False, backend=synthetic_backend())
+    generate_demos(
+        out, SyntheticConfig(image_size=8), episodes=6, progress=False, backend=synthetic_backend()
+    )
     return out
 
 
@@ -79,13 +81,31 @@ def test_clip_starts_and_extract_tokens(demos):
 
 
 def test_build_trains_saves_and_loads(demos, tmp_path, monkeypatch):
-    import leapbot_lite.jepa as jepa
+    from leapbot_lite import jepa
 
     monkeypatch.setattr(jepa, "load_feature_extractor", lambda path: FakeFX())
-    cfg = stages.config("toy", d_z=4, width=16, heads=2, ffn=32, sigreg_slices=16, max_clips=12, steps=12,
-                        batch_size=4, log_every=1, ckpt_every=6, eval_every=6)
-    ctx = StageContext("isae", "toy", cfg, tmp_path / "isae", {"jepa-lora": tmp_path, "demos": demos},
-                       progress=False)
+    cfg = stages.config(
+        "toy",
+        d_z=4,
+        width=16,
+        heads=2,
+        ffn=32,
+        sigreg_slices=16,
+        max_clips=12,
+        steps=12,
+        batch_size=4,
+        log_every=1,
+        ckpt_every=6,
+        eval_every=6,
+    )
+    ctx = StageContext(
+        "isae",
+        "toy",
+        cfg,
+        tmp_path / "isae",
+        {"jepa-lora": tmp_path, "demos": demos},
+        progress=False,
+    )
     summary = stages.build(ctx)
     assert summary["steps"] == 12 and np.isfinite(summary["final_loss"])
     for term in ("mse", "one_minus_cos", "kl", "beta", "sigreg", "lambda_iso_sigreg"):
@@ -99,7 +119,7 @@ def test_build_trains_saves_and_loads(demos, tmp_path, monkeypatch):
     assert betas[0] == 0.0 and betas == sorted(betas)  # linear warm-up from 0
     model = stages.load_isae(out)
     toks = stages.load_or_extract_tokens(out, None, None, cfg)  # cached: no extractor needed
-    mu, logvar = model.encode(toks["eval"][:2])
+    mu, _logvar = model.encode(toks["eval"][:2])
     assert mu.shape == (2, 4, 4)
     assert torch.allclose(model.token_mean, toks["train"].reshape(-1, 16).mean(0), atol=1e-5)
     assert float(model.token_std.min()) > 0 and not torch.allclose(model.token_std, torch.ones(16))

@@ -13,5 +13,14 @@ from leapbot_lite.isae.model import ISAE, ISAEConfig, beta_at
 from leapbot_lite.isae.sigreg import SIGReg, SIGRegConfig, epps_pulley, gaussian_floor
 from leapbot_lite.isae.stages import load_isae
 
-__all__ = ["ISAE", "ISAEConfig", "SIGReg", "SIGRegConfig", "beta_at", "epps_pulley", "gaussian_floor",
-           "isotropy_report", "load_isae"]
+__all__ = [
+    "ISAE",
+    "ISAEConfig",
+    "SIGReg",
+    "SIGRegConfig",
+    "beta_at",
+    "epps_pulley",
+    "gaussian_floor",
+    "isotropy_report",
+    "load_isae",
+]

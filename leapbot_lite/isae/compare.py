@@ -58,32 +58,52 @@ def standardised_rows(tokens: torch.Tensor) -> torch.Tensor:
 def latent_rows(isae: ISAE, tokens: torch.Tensor, batch: int = 64) -> torch.Tensor:
     """Deterministic latents ``mu`` of ``tokens`` ``(clips, n, D)`` as rows ``(clips * n, d_z)``."""
     isae.eval()
-    mus = [isae.encode(tokens[i:i + batch])[0] for i in range(0, len(tokens), batch)]
+    mus = [isae.encode(tokens[i : i + batch])[0] for i in range(0, len(tokens), batch)]
     return torch.cat(mus).reshape(-1, isae.cfg.d_z).double()
 
 
-def latent_sets(tokens: torch.Tensor, isae_kl: ISAE, isae_sig: ISAE, seed: int = 0) -> dict[str, torch.Tensor]:
+def latent_sets(
+    tokens: torch.Tensor, isae_kl: ISAE, isae_sig: ISAE, seed: int = 0
+) -> dict[str, torch.Tensor]:
     """The three ``(clips * n, d_z)`` latent sets of the comparison (raw projection, KL, SIGReg)."""
     check(tokens.dim() == 3, "tokens.shape", "(clips, n, D)", tuple(tokens.shape))
-    check(isae_kl.cfg.d_z == isae_sig.cfg.d_z, "d_z", f"equal for both ISAEs ({isae_sig.cfg.d_z})",
-          isae_kl.cfg.d_z)
+    check(
+        isae_kl.cfg.d_z == isae_sig.cfg.d_z,
+        "d_z",
+        f"equal for both ISAEs ({isae_sig.cfg.d_z})",
+        isae_kl.cfg.d_z,
+    )
     raw = standardised_rows(tokens)
-    return {RAW: raw @ random_projection(raw.shape[1], isae_sig.cfg.d_z, seed), KL: latent_rows(isae_kl, tokens),
-            SIG: latent_rows(isae_sig, tokens)}
+    return {
+        RAW: raw @ random_projection(raw.shape[1], isae_sig.cfg.d_z, seed),
+        KL: latent_rows(isae_kl, tokens),
+        SIG: latent_rows(isae_sig, tokens),
+    }
 
 
-def three_way(tokens: torch.Tensor, isae_kl: ISAE, isae_sig: ISAE, seed: int = 0,
-              max_rows: int = 8192, num_directions: int = 256) -> dict:
+def three_way(
+    tokens: torch.Tensor,
+    isae_kl: ISAE,
+    isae_sig: ISAE,
+    seed: int = 0,
+    max_rows: int = 8192,
+    num_directions: int = 256,
+) -> dict:
     """Isotropy reports of the three latent sets (+ full-width raw) and both reconstructions."""
     sets = latent_sets(tokens, isae_kl, isae_sig, seed)
-    kw = dict(num_directions=num_directions, seed=seed, max_rows=max_rows)
+    kw = {"num_directions": num_directions, "seed": seed, "max_rows": max_rows}
     reports = {name: isotropy_report(x, **kw) for name, x in sets.items()}
     reports[RAW_FULL] = isotropy_report(standardised_rows(tokens), **kw)
     rows = {name: summary(r) for name, r in reports.items()}
     for name, model in ((KL, isae_kl), (SIG, isae_sig)):
         rows[name].update(model.reconstruction_cosine(tokens))
-    return {"d_z": isae_sig.cfg.d_z, "tokens_shape": list(tokens.shape), "rows": rows, "reports": reports,
-            "verdict": verdict(rows)}
+    return {
+        "d_z": isae_sig.cfg.d_z,
+        "tokens_shape": list(tokens.shape),
+        "rows": rows,
+        "reports": reports,
+        "verdict": verdict(rows),
+    }
 
 
 def verdict(rows: dict) -> dict:
@@ -100,42 +120,67 @@ def verdict(rows: dict) -> dict:
     return out
 
 
-COLUMNS = (("effective_rank", "eff. rank", "{:.2f}"), ("condition_number", "cond.", "{:.3g}"),
-           ("epps_pulley", "Epps-Pulley", "{:.1f}"), ("epps_pulley_rescaled", "EP (RMS-rescaled)", "{:.1f}"),
-           ("sliced_wasserstein", "SW2 to N(0,I)", "{:.3f}"), ("skew_mean_abs", "|skew|", "{:.3f}"),
-           ("excess_kurtosis_mean_abs", "|ex. kurt.|", "{:.3f}"), ("mean_std", "mean std", "{:.3f}"),
-           ("cos_std", "rec. cos", "{:.4f}"))
+COLUMNS = (
+    ("effective_rank", "eff. rank", "{:.2f}"),
+    ("condition_number", "cond.", "{:.3g}"),
+    ("epps_pulley", "Epps-Pulley", "{:.1f}"),
+    ("epps_pulley_rescaled", "EP (RMS-rescaled)", "{:.1f}"),
+    ("sliced_wasserstein", "SW2 to N(0,I)", "{:.3f}"),
+    ("skew_mean_abs", "|skew|", "{:.3f}"),
+    ("excess_kurtosis_mean_abs", "|ex. kurt.|", "{:.3f}"),
+    ("mean_std", "mean std", "{:.3f}"),
+    ("cos_std", "rec. cos", "{:.4f}"),
+)
 
 
 def markdown(result: dict, command: str, title: str, notes: str = "") -> str:
     """The comparison as a markdown table with its command, references and verdict."""
     rows, v = result["rows"], result["verdict"]
     any_rep = next(iter(result["reports"].values()))
-    lines = [f"# {title}", "", f"Command: `{command}`", "",
-             f"Held-out JEPA tokens {result['tokens_shape']} (clips, tokens, D); d_z = {result['d_z']}; "
-             f"diagnostics on {any_rep['n']} rows (seeded subsample), fresh directions.", "",
-             "| latents | " + " | ".join(c[1] for c in COLUMNS) + " |",
-             "|---|" + "---|" * len(COLUMNS)]
+    lines = [
+        f"# {title}",
+        "",
+        f"Command: `{command}`",
+        "",
+        (
+            f"Held-out JEPA tokens {result['tokens_shape']} (clips, tokens, D); d_z = {result['d_z']}; "
+            f"diagnostics on {any_rep['n']} rows (seeded subsample), fresh directions."
+        ),
+        "",
+        "| latents | " + " | ".join(c[1] for c in COLUMNS) + " |",
+        "|---|" + "---|" * len(COLUMNS),
+    ]
     for name, r in rows.items():
         cells = [fmt.format(r[key]) if key in r else "-" for key, _, fmt in COLUMNS]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     ref = result["reports"][SIG]
-    lines += ["", f"N(0, I) references at the same n and d_z: Epps-Pulley {ref['epps_pulley_gaussian_ref']:.2f} "
-              f"(expected floor {ref['epps_pulley_floor']:.3f}), SW2 {ref['sliced_wasserstein_gaussian_ref']:.3f}, "
-              f"effective rank {ref['gaussian_ref_effective_rank']:.2f} of {result['d_z']}, condition number "
-              f"{ref['gaussian_ref_condition_number']:.2f}.", "",
-              "Epps-Pulley is the N-scaled sliced statistic (floor ~1.05 for truly Gaussian data, grows "
-              "linearly with n otherwise); 'RMS-rescaled' divides the samples by their overall RMS first "
-              "(shape only, not scale). 'rec. cos' = mean per-token cosine of decode(mu) vs the tokens "
-              "(standardised units).", "",
-              "Verdict (SIGReg vs KL only): " + ", ".join(f"{k}={v if isinstance(v, bool) else round(v, 4)}"
-                                                       for k, v in v.items())]
+    lines += [
+        "",
+        (
+            f"N(0, I) references at the same n and d_z: Epps-Pulley {ref['epps_pulley_gaussian_ref']:.2f} "
+            f"(expected floor {ref['epps_pulley_floor']:.3f}), SW2 {ref['sliced_wasserstein_gaussian_ref']:.3f}, "
+            f"effective rank {ref['gaussian_ref_effective_rank']:.2f} of {result['d_z']}, condition number "
+            f"{ref['gaussian_ref_condition_number']:.2f}."
+        ),
+        "",
+        (
+            "Epps-Pulley is the N-scaled sliced statistic (floor ~1.05 for truly Gaussian data, grows "
+            "linearly with n otherwise); 'RMS-rescaled' divides the samples by their overall RMS first "
+            "(shape only, not scale). 'rec. cos' = mean per-token cosine of decode(mu) vs the tokens "
+            "(standardised units)."
+        ),
+        "",
+        "Verdict (SIGReg vs KL only): "
+        + ", ".join(f"{k}={v if isinstance(v, bool) else round(v, 4)}" for k, v in v.items()),
+    ]
     if notes:
         lines += ["", notes]
     return "\n".join(lines) + "\n"
 
 
-def write_table(result: dict, out: str | Path, command: str, title: str, notes: str = "") -> tuple[Path, Path]:
+def write_table(
+    result: dict, out: str | Path, command: str, title: str, notes: str = ""
+) -> tuple[Path, Path]:
     """Write ``<out>.md`` and ``<out>.json`` (the JSON holds the rows, verdict and full reports)."""
     out = Path(out)
     md, js = out.with_suffix(".md"), out.with_suffix(".json")
@@ -152,8 +197,12 @@ def load_pair(sig_dir, kl_dir, split: str = "eval") -> tuple[torch.Tensor, ISAE,
 
     tok_s = load_file(str(Path(sig_dir) / "tokens.safetensors"))[split]
     tok_k = load_file(str(Path(kl_dir) / "tokens.safetensors"))[split]
-    check(tok_s.shape == tok_k.shape and torch.equal(tok_s, tok_k), "tokens",
-          "the same JEPA tokens in both artifacts", f"{tuple(tok_s.shape)} vs {tuple(tok_k.shape)}")
+    check(
+        tok_s.shape == tok_k.shape and torch.equal(tok_s, tok_k),
+        "tokens",
+        "the same JEPA tokens in both artifacts",
+        f"{tuple(tok_s.shape)} vs {tuple(tok_k.shape)}",
+    )
     return tok_s, load_isae(kl_dir), load_isae(sig_dir)
 
 
@@ -172,9 +221,13 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--scale", default=None)
     p.add_argument("--out", required=True, help="output path without suffix (writes .md and .json)")
-    p.add_argument("--set", action="append", default=[], help="isae override field=value (both runs)")
+    p.add_argument(
+        "--set", action="append", default=[], help="isae override field=value (both runs)"
+    )
     p.add_argument("--sig-dir", default=None, help="an existing isae artifact trained with SIGReg")
-    p.add_argument("--kl-dir", default=None, help="an existing isae artifact trained with lambda_iso=0")
+    p.add_argument(
+        "--kl-dir", default=None, help="an existing isae artifact trained with lambda_iso=0"
+    )
     p.add_argument("--threads", type=int, default=None, help="torch intra-op threads")
     p.add_argument("--notes", default="", help="text appended to the markdown")
     a = p.parse_args(argv)
@@ -193,9 +246,11 @@ def main(argv=None) -> int:
     args = list(argv if argv is not None else sys.argv[1:])
     if "--notes" in args:  # the notes are printed under the table, not in the command line
         i = args.index("--notes")
-        args = args[:i] + args[i + 2:]
+        args = args[:i] + args[i + 2 :]
     command = "python -m leapbot_lite.isae.compare " + shlex.join(args)
-    md, js = write_table(result, a.out, command, f"ISAE isotropy, scale={a.scale or 'env'}", a.notes)
+    md, js = write_table(
+        result, a.out, command, f"ISAE isotropy, scale={a.scale or 'env'}", a.notes
+    )
     print(json.dumps({"md": str(md), "json": str(js), "verdict": result["verdict"]}))
     return 0
 

@@ -18,11 +18,16 @@ Used to read the ISAE ablation (paper Table 4 ``tab:main_ablation``: "ISAE (No S
 
 from __future__ import annotations
 
-
 import torch
 
 from leapbot_lite.config import check
-from leapbot_lite.isae.sigreg import _check_samples, epps_pulley, gaussian_floor, random_directions, step_generator
+from leapbot_lite.isae.sigreg import (
+    _check_samples,
+    epps_pulley,
+    gaussian_floor,
+    random_directions,
+    step_generator,
+)
 
 
 def _samples(x) -> torch.Tensor:
@@ -93,12 +98,16 @@ def epps_pulley_vs_reference(x, num_directions: int = 256, seed: int = 0) -> dic
     a = directions(d, num_directions, seed)
     g = torch.Generator().manual_seed(seed + 99991)
     ref = torch.randn(n, d, generator=g, dtype=torch.float64)
-    return {"epps_pulley": float(epps_pulley((x @ a).float()).mean()),
-            "epps_pulley_gaussian_ref": float(epps_pulley((ref @ a).float()).mean()),
-            "epps_pulley_floor": gaussian_floor()}
+    return {
+        "epps_pulley": float(epps_pulley((x @ a).float()).mean()),
+        "epps_pulley_gaussian_ref": float(epps_pulley((ref @ a).float()).mean()),
+        "epps_pulley_floor": gaussian_floor(),
+    }
 
 
-def isotropy_report(x, num_directions: int = 256, seed: int = 0, max_rows: int | None = 8192) -> dict:
+def isotropy_report(
+    x, num_directions: int = 256, seed: int = 0, max_rows: int | None = 8192
+) -> dict:
     """All diagnostics of ``x`` ``(n, d)`` in one JSON-able dict (lists for the spectrum and stds).
 
     ``max_rows`` caps the rows (a seeded subsample) so the Epps-Pulley numbers of different
@@ -121,12 +130,14 @@ def isotropy_report(x, num_directions: int = 256, seed: int = 0, max_rows: int |
     g = torch.Generator().manual_seed(seed + 7)
     ref = torch.randn(n, d, generator=g, dtype=torch.float64)
     return {
-        "n": n, "d": d,
+        "n": n,
+        "d": d,
         "eigenvalues": eig.tolist(),
         "effective_rank": effective_rank(eig),
         "effective_rank_frac": effective_rank(eig) / d,
         "condition_number": condition_number(eig),
-        "mean": x.mean(0).tolist(), "std": x.std(0).tolist(),
+        "mean": x.mean(0).tolist(),
+        "std": x.std(0).tolist(),
         "mean_abs_mean": float(x.mean(0).abs().mean()),
         "mean_std": float(x.std(0).mean()),
         **ep,
@@ -141,8 +152,17 @@ def isotropy_report(x, num_directions: int = 256, seed: int = 0, max_rows: int |
     }
 
 
-SUMMARY_KEYS = ("effective_rank", "condition_number", "epps_pulley", "epps_pulley_rescaled",
-                "sliced_wasserstein", "skew_mean_abs", "excess_kurtosis_mean_abs", "mean_abs_mean", "mean_std")
+SUMMARY_KEYS = (
+    "effective_rank",
+    "condition_number",
+    "epps_pulley",
+    "epps_pulley_rescaled",
+    "sliced_wasserstein",
+    "skew_mean_abs",
+    "excess_kurtosis_mean_abs",
+    "mean_abs_mean",
+    "mean_std",
+)
 
 
 def summary(report: dict) -> dict[str, float]:
@@ -150,5 +170,16 @@ def summary(report: dict) -> dict[str, float]:
     return {k: report[k] for k in SUMMARY_KEYS}
 
 
-__all__ = ["condition_number", "directions", "effective_rank", "epps_pulley_vs_reference", "isotropy_report",
-           "normal_quantiles", "projection_moments", "qq_data", "sliced_wasserstein", "spectrum", "summary"]
+__all__ = [
+    "condition_number",
+    "directions",
+    "effective_rank",
+    "epps_pulley_vs_reference",
+    "isotropy_report",
+    "normal_quantiles",
+    "projection_moments",
+    "qq_data",
+    "sliced_wasserstein",
+    "spectrum",
+    "summary",
+]

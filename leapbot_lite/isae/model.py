@@ -63,7 +63,9 @@ class ISAEConfig:
     beta_max: float = 1e-3
     kl_warmup_frac: float = 0.2  # paper: first 20 % of training
     lambda_iso: float = 0.05
-    sigreg_input: str = "mu"  # "mu" (the deterministic latent, default) or "z" (paper's literal R(z))
+    sigreg_input: str = (
+        "mu"  # "mu" (the deterministic latent, default) or "z" (paper's literal R(z))
+    )
     sigreg_slices: int = 256  # paper: 1024
     sigreg_knots: int = 17
     sigreg_t_max: float = 3.0
@@ -75,35 +77,73 @@ class ISAEConfig:
     def __post_init__(self):
         for name in ("d", "d_z", "width", "enc_layers", "dec_layers", "heads", "ffn"):
             check(int(getattr(self, name)) >= 1, name, ">= 1", getattr(self, name))
-        check(self.width % self.heads == 0, "width", f"a multiple of heads={self.heads}", self.width)
+        check(
+            self.width % self.heads == 0, "width", f"a multiple of heads={self.heads}", self.width
+        )
         check(self.d_z <= self.d, "d_z", f"<= d={self.d} (a bottleneck)", self.d_z)
         check(0.0 <= self.dropout < 1.0, "dropout", "in [0, 1)", self.dropout)
         for name in ("lambda_cos", "beta_max", "lambda_iso"):
             check(getattr(self, name) >= 0, name, ">= 0", getattr(self, name))
         check(0.0 <= self.kl_warmup_frac <= 1.0, "kl_warmup_frac", "in [0, 1]", self.kl_warmup_frac)
         check(self.sigreg_input in ("z", "mu"), "sigreg_input", "'z' or 'mu'", self.sigreg_input)
-        check(self.logvar_min < self.logvar_max, "logvar_min", f"< logvar_max={self.logvar_max}",
-              self.logvar_min)
+        check(
+            self.logvar_min < self.logvar_max,
+            "logvar_min",
+            f"< logvar_max={self.logvar_max}",
+            self.logvar_min,
+        )
         self.sigreg_config()  # validates the SIGReg fields
 
     def sigreg_config(self) -> SIGRegConfig:
-        return SIGRegConfig(num_slices=self.sigreg_slices, knots=self.sigreg_knots, t_max=self.sigreg_t_max,
-                            max_rows=self.sigreg_max_rows, seed=self.sigreg_seed)
+        return SIGRegConfig(
+            num_slices=self.sigreg_slices,
+            knots=self.sigreg_knots,
+            t_max=self.sigreg_t_max,
+            max_rows=self.sigreg_max_rows,
+            seed=self.sigreg_seed,
+        )
 
     @classmethod
-    def preset(cls, scale: str | None = None, **overrides) -> "ISAEConfig":
+    def preset(cls, scale: str | None = None, **overrides) -> ISAEConfig:
         scale = get_scale(scale)
         base = {
             # toy / small: fewer slices than the paper's 1024 (d_z is 8 / 16; the statistic's
             # cost is rows x slices x knots and dominates a CPU step)
-            "toy": dict(d=64, d_z=8, width=64, enc_layers=1, dec_layers=1, heads=4, ffn=128,
-                        sigreg_slices=128, sigreg_max_rows=512),
-            "small": dict(d=128, d_z=16, width=128, enc_layers=2, dec_layers=2, heads=4, ffn=256,
-                          sigreg_slices=256, sigreg_max_rows=1024),
+            "toy": {
+                "d": 64,
+                "d_z": 8,
+                "width": 64,
+                "enc_layers": 1,
+                "dec_layers": 1,
+                "heads": 4,
+                "ffn": 128,
+                "sigreg_slices": 128,
+                "sigreg_max_rows": 512,
+            },
+            "small": {
+                "d": 128,
+                "d_z": 16,
+                "width": 128,
+                "enc_layers": 2,
+                "dec_layers": 2,
+                "heads": 4,
+                "ffn": 256,
+                "sigreg_slices": 256,
+                "sigreg_max_rows": 1024,
+            },
             # Appendix Table "Architecture hyperparameters": d_z 96, 3 + 3 blocks, 16 heads,
             # FFN 2048, V-JEPA width 1664; SIGReg 1024 projections. Width 1024 = 16 heads x 64 is ours.
-            "paper": dict(d=1664, d_z=96, width=1024, enc_layers=3, dec_layers=3, heads=16, ffn=2048,
-                          sigreg_slices=1024, sigreg_max_rows=4096),
+            "paper": {
+                "d": 1664,
+                "d_z": 96,
+                "width": 1024,
+                "enc_layers": 3,
+                "dec_layers": 3,
+                "heads": 16,
+                "ffn": 2048,
+                "sigreg_slices": 1024,
+                "sigreg_max_rows": 4096,
+            },
         }[scale]
         names = {f.name for f in fields(cls)}
         for k in overrides:
@@ -123,17 +163,22 @@ def sinusoidal_positions(n: int, width: int, device=None) -> torch.Tensor:
     """Fixed 1-D sinusoidal encoding ``(n, width)`` of the flattened token index."""
     pos = torch.arange(n, dtype=torch.float32, device=device)[:, None]
     half = width // 2
-    freq = torch.exp(-math.log(10000.0) * torch.arange(half, dtype=torch.float32, device=device) / max(1, half))
+    freq = torch.exp(
+        -math.log(10000.0) * torch.arange(half, dtype=torch.float32, device=device) / max(1, half)
+    )
     enc = torch.zeros(n, width, device=device)
-    enc[:, 0:2 * half:2] = torch.sin(pos * freq)
-    enc[:, 1:2 * half:2] = torch.cos(pos * freq)
+    enc[:, 0 : 2 * half : 2] = torch.sin(pos * freq)
+    enc[:, 1 : 2 * half : 2] = torch.cos(pos * freq)
     return enc
 
 
 def _stack(width: int, heads: int, ffn: int, layers: int, dropout: float) -> nn.TransformerEncoder:
-    layer = nn.TransformerEncoderLayer(width, heads, ffn, dropout=dropout, activation="gelu",
-                                       batch_first=True, norm_first=True)
-    return nn.TransformerEncoder(layer, layers, norm=nn.LayerNorm(width), enable_nested_tensor=False)
+    layer = nn.TransformerEncoderLayer(
+        width, heads, ffn, dropout=dropout, activation="gelu", batch_first=True, norm_first=True
+    )
+    return nn.TransformerEncoder(
+        layer, layers, norm=nn.LayerNorm(width), enable_nested_tensor=False
+    )
 
 
 class ISAE(nn.Module):
@@ -169,10 +214,16 @@ class ISAE(nn.Module):
     def _check_tokens(self, F: torch.Tensor, name: str, min_dim: int = 3) -> torch.Tensor:
         check(isinstance(F, torch.Tensor), name, "a torch.Tensor", type(F).__name__)
         ok = F.dim() == 3 if min_dim == 3 else F.dim() >= 2
-        check(ok and F.shape[-1] == self.cfg.d, f"{name}.shape",
-              f"(b, n, d={self.cfg.d})" if min_dim == 3 else f"(..., d={self.cfg.d})", tuple(F.shape))
+        check(
+            ok and F.shape[-1] == self.cfg.d,
+            f"{name}.shape",
+            f"(b, n, d={self.cfg.d})" if min_dim == 3 else f"(..., d={self.cfg.d})",
+            tuple(F.shape),
+        )
         if not torch.isfinite(F).all():
-            raise ConfigError(f"{name}: expected finite values, got {int((~torch.isfinite(F)).sum())} NaN/inf")
+            raise ConfigError(
+                f"{name}: expected finite values, got {int((~torch.isfinite(F)).sum())} NaN/inf"
+            )
         return F.float()
 
     def standardise(self, F: torch.Tensor) -> torch.Tensor:
@@ -194,8 +245,12 @@ class ISAE(nn.Module):
 
     def decode(self, z: torch.Tensor) -> torch.Tensor:
         """``z`` ``(b, n, d_z)`` -> reconstructed raw JEPA tokens ``(b, n, d)`` (eq. ISAE-2)."""
-        check(isinstance(z, torch.Tensor) and z.dim() == 3 and z.shape[-1] == self.cfg.d_z, "z.shape",
-              f"(b, n, d_z={self.cfg.d_z})", tuple(z.shape) if isinstance(z, torch.Tensor) else type(z).__name__)
+        check(
+            isinstance(z, torch.Tensor) and z.dim() == 3 and z.shape[-1] == self.cfg.d_z,
+            "z.shape",
+            f"(b, n, d_z={self.cfg.d_z})",
+            tuple(z.shape) if isinstance(z, torch.Tensor) else type(z).__name__,
+        )
         if not torch.isfinite(z).all():
             raise ConfigError("z: expected finite values, got NaN/inf")
         return self._decode_std(z.float()) * self.token_std + self.token_mean
@@ -231,11 +286,18 @@ class ISAE(nn.Module):
                 iso = self.sigreg(iso_in.detach(), step=self._step)
         total = rec + self.beta * kl + self.cfg.lambda_iso * iso  # eq. ISAE-6
         metrics = {
-            "loss": float(total.detach()), "rec": float(rec.detach()), "mse": float(mse.detach()),
-            "cos_sim": float(cos_sim.detach()), "one_minus_cos": float(1.0 - cos_sim.detach()),
-            "kl": float(kl.detach()), "beta": float(self.beta), "beta_kl": float(self.beta * kl.detach()),
-            "sigreg": float(iso.detach()), "lambda_iso_sigreg": float(self.cfg.lambda_iso * iso.detach()),
-            "sigreg_floor": self.sigreg.floor(), "mu_std": float(mu.detach().std()),
+            "loss": float(total.detach()),
+            "rec": float(rec.detach()),
+            "mse": float(mse.detach()),
+            "cos_sim": float(cos_sim.detach()),
+            "one_minus_cos": float(1.0 - cos_sim.detach()),
+            "kl": float(kl.detach()),
+            "beta": float(self.beta),
+            "beta_kl": float(self.beta * kl.detach()),
+            "sigreg": float(iso.detach()),
+            "lambda_iso_sigreg": float(self.cfg.lambda_iso * iso.detach()),
+            "sigreg_floor": self.sigreg.floor(),
+            "mu_std": float(mu.detach().std()),
             "sigma_mean": float(std.detach().mean()),
         }
         return total, metrics
@@ -246,6 +308,8 @@ class ISAE(nn.Module):
         mu, _ = self.encode(F)
         F_hat = self.decode(mu)
         Fn, Hn = self.standardise(F.float()), self.standardise(F_hat)
-        return {"cos_std": float(nnf.cosine_similarity(Hn, Fn, dim=-1).mean()),
-                "cos_raw": float(nnf.cosine_similarity(F_hat, F.float(), dim=-1).mean()),
-                "mse_std": float((Hn - Fn).pow(2).mean())}
+        return {
+            "cos_std": float(nnf.cosine_similarity(Hn, Fn, dim=-1).mean()),
+            "cos_raw": float(nnf.cosine_similarity(F_hat, F.float(), dim=-1).mean()),
+            "mse_std": float((Hn - Fn).pow(2).mean()),
+        }

@@ -15,9 +15,14 @@ from leapbot_lite.isae.isotropy import directions, normal_quantiles
 from leapbot_lite.isae.sigreg import gaussian_floor
 
 # (metric key, title, log-scale y)
-LOSS_TERMS = (("loss", "L_ISAE (total, eq. ISAE-6)", True), ("mse", "MSE (eq. ISAE-3)", True),
-              ("one_minus_cos", "1 - cos (eq. ISAE-3)", True), ("kl", "KL (eq. ISAE-4)", False),
-              ("beta", "beta(step): linear warm-up", False), ("sigreg", "SIGReg (eq. ISAE-5), floor ~1.05", True))
+LOSS_TERMS = (
+    ("loss", "L_ISAE (total, eq. ISAE-6)", True),
+    ("mse", "MSE (eq. ISAE-3)", True),
+    ("one_minus_cos", "1 - cos (eq. ISAE-3)", True),
+    ("kl", "KL (eq. ISAE-4)", False),
+    ("beta", "beta(step): linear warm-up", False),
+    ("sigreg", "SIGReg (eq. ISAE-5), floor ~1.05", True),
+)
 
 
 def read_history(artifact_dir) -> list[dict]:
@@ -55,8 +60,13 @@ def plot_spectra(reports: dict[str, dict]):
     for name, rep in reports.items():
         eig = torch.tensor(rep["eigenvalues"])
         eig = eig / eig.mean().clamp_min(1e-12)
-        ax.semilogy(range(1, len(eig) + 1), eig.clamp_min(1e-8), marker="o", ms=3,
-                    label=f"{name} (eff. rank {rep['effective_rank']:.1f}/{rep['d']})")
+        ax.semilogy(
+            range(1, len(eig) + 1),
+            eig.clamp_min(1e-8),
+            marker="o",
+            ms=3,
+            label=f"{name} (eff. rank {rep['effective_rank']:.1f}/{rep['d']})",
+        )
     ax.axhline(1.0, color="k", ls="--", lw=1, label="isotropic")
     ax.set_xlabel("eigenvalue index")
     ax.set_ylabel("eigenvalue / mean")
@@ -71,8 +81,13 @@ def _projection(x: torch.Tensor, direction: int, num_directions: int, seed: int)
     return (x.double() @ a[:, direction % num_directions]).sort().values
 
 
-def plot_qq(sets: dict[str, torch.Tensor], direction: int = 0, num_directions: int = 64, seed: int = 0,
-            max_rows: int = 4000):
+def plot_qq(
+    sets: dict[str, torch.Tensor],
+    direction: int = 0,
+    num_directions: int = 64,
+    seed: int = 0,
+    max_rows: int = 4000,
+):
     """Q-Q plot of each set's projection on fresh direction ``direction`` against N(0, 1)."""
     import matplotlib.pyplot as plt
 
@@ -91,8 +106,13 @@ def plot_qq(sets: dict[str, torch.Tensor], direction: int = 0, num_directions: i
     return fig
 
 
-def plot_projection_hist(sets: dict[str, torch.Tensor], direction: int = 0, num_directions: int = 64,
-                         seed: int = 0, bins: int = 60):
+def plot_projection_hist(
+    sets: dict[str, torch.Tensor],
+    direction: int = 0,
+    num_directions: int = 64,
+    seed: int = 0,
+    bins: int = 60,
+):
     """Histogram of each set's projection on one fresh direction, with the N(0, 1) density."""
     import matplotlib.pyplot as plt
 

@@ -78,7 +78,9 @@ def gaussian_floor(knots: int = 17, t_max: float = 3.0) -> float:
     return float((w * (1.0 - torch.exp(-(t**2)))).sum())
 
 
-def epps_pulley(h: torch.Tensor, knots: int = 17, t_max: float = 3.0, scale_by_n: bool = True) -> torch.Tensor:
+def epps_pulley(
+    h: torch.Tensor, knots: int = 17, t_max: float = 3.0, scale_by_n: bool = True
+) -> torch.Tensor:
     """Epps-Pulley statistic of each column of ``h`` ``(n, M)`` against N(0, 1) -> ``(M,)``.
 
     ``scale_by_n=True`` multiplies by ``n`` (floor ~1.05, see module docstring); ``False`` gives
@@ -103,8 +105,10 @@ def _check_samples(z: torch.Tensor, name: str) -> torch.Tensor:
     z = z.reshape(-1, z.shape[-1])
     check(z.shape[0] >= 2, f"{name} rows", ">= 2 samples", z.shape[0])
     if not torch.isfinite(z.detach()).all():
-        raise ConfigError(f"{name}: expected finite values, got {int((~torch.isfinite(z.detach())).sum())} "
-                          "NaN/inf entries")
+        raise ConfigError(
+            f"{name}: expected finite values, got {int((~torch.isfinite(z.detach())).sum())} "
+            "NaN/inf entries"
+        )
     return z
 
 
@@ -144,7 +148,11 @@ class SIGReg(torch.nn.Module):
 
     def directions(self, d: int, step: int | None = None) -> torch.Tensor:
         """The ``(d, M)`` unit directions used at ``step``."""
-        return random_directions(d, self.cfg.num_slices, step_generator(self.cfg.seed, self.step if step is None else step))
+        return random_directions(
+            d,
+            self.cfg.num_slices,
+            step_generator(self.cfg.seed, self.step if step is None else step),
+        )
 
     def forward(self, z: torch.Tensor, step: int | None = None) -> torch.Tensor:
         z = _check_samples(z, "z")
@@ -164,13 +172,22 @@ class SIGReg(torch.nn.Module):
         return gaussian_floor(self.cfg.knots, self.cfg.t_max)
 
 
-def sliced_epps_pulley(z: torch.Tensor, num_slices: int = 1024, seed: int = 0, knots: int = 17,
-                       t_max: float = 3.0) -> torch.Tensor:
+def sliced_epps_pulley(
+    z: torch.Tensor, num_slices: int = 1024, seed: int = 0, knots: int = 17, t_max: float = 3.0
+) -> torch.Tensor:
     """Per-slice statistics ``(M,)`` of ``z`` ``(n, d)`` on fresh directions from ``seed`` (no cap)."""
     z = _check_samples(z, "z")
     a = random_directions(z.shape[1], num_slices, step_generator(seed, 0)).to(z.device)
     return epps_pulley(z.float() @ a, knots, t_max)
 
 
-__all__ = ["SIGReg", "SIGRegConfig", "epps_pulley", "gaussian_floor", "quadrature", "random_directions",
-           "sliced_epps_pulley", "step_generator"]
+__all__ = [
+    "SIGReg",
+    "SIGRegConfig",
+    "epps_pulley",
+    "gaussian_floor",
+    "quadrature",
+    "random_directions",
+    "sliced_epps_pulley",
+    "step_generator",
+]

@@ -17,7 +17,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -57,23 +57,50 @@ class ISAEStageConfig(ISAEConfig):
     def __post_init__(self):
         super().__post_init__()
         self.views = tuple(self.views)
-        check(len(self.views) >= 1 and all(v in VIEWS for v in self.views), "views",
-              f"a non-empty subset of {VIEWS}", self.views)
+        check(
+            len(self.views) >= 1 and all(v in VIEWS for v in self.views),
+            "views",
+            f"a non-empty subset of {VIEWS}",
+            self.views,
+        )
         for name in ("clip_stride", "max_clips", "feature_batch", "steps", "batch_size"):
             check(int(getattr(self, name)) >= 1, name, ">= 1", getattr(self, name))
         check(0.0 < self.eval_fraction < 1.0, "eval_fraction", "in (0, 1)", self.eval_fraction)
 
     @classmethod
-    def preset(cls, scale: str | None = None, **overrides) -> "ISAEStageConfig":
+    def preset(cls, scale: str | None = None, **overrides) -> ISAEStageConfig:
         scale = get_scale(scale)
         train = {
-            "toy": dict(max_clips=96, steps=200, batch_size=16, lr=1e-3, warmup_steps=10, ckpt_every=100,
-                        eval_every=100),
-            "small": dict(max_clips=512, steps=1200, batch_size=16, lr=5e-4, warmup_steps=50, ckpt_every=300,
-                          eval_every=300, log_every=10),
+            "toy": {
+                "max_clips": 96,
+                "steps": 200,
+                "batch_size": 16,
+                "lr": 1e-3,
+                "warmup_steps": 10,
+                "ckpt_every": 100,
+                "eval_every": 100,
+            },
+            "small": {
+                "max_clips": 512,
+                "steps": 1200,
+                "batch_size": 16,
+                "lr": 5e-4,
+                "warmup_steps": 50,
+                "ckpt_every": 300,
+                "eval_every": 300,
+                "log_every": 10,
+            },
             # paper appendix "Training hyperparameters": 200k steps, batch 256, lr 1e-4, 5k warm-up
-            "paper": dict(max_clips=10**6, steps=200_000, batch_size=256, lr=1e-4, warmup_steps=5000,
-                          ckpt_every=5000, eval_every=5000, log_every=50),
+            "paper": {
+                "max_clips": 10**6,
+                "steps": 200_000,
+                "batch_size": 256,
+                "lr": 1e-4,
+                "warmup_steps": 5000,
+                "ckpt_every": 5000,
+                "eval_every": 5000,
+                "log_every": 50,
+            },
         }[scale]
         return super().preset(scale, **{**train, **overrides})
 
@@ -122,8 +149,15 @@ def _even_subset(items: list, k: int) -> list:
 
 
 @torch.no_grad()
-def extract_tokens(fx, episodes, views=VIEWS, clip_stride: int = 4, max_clips: int = 256,
-                   feature_batch: int = 16, progress: bool = True) -> torch.Tensor:
+def extract_tokens(
+    fx,
+    episodes,
+    views=VIEWS,
+    clip_stride: int = 4,
+    max_clips: int = 256,
+    feature_batch: int = 16,
+    progress: bool = True,
+) -> torch.Tensor:
     """JEPA tokens of demonstration clips: ``(clips * V, t' * h * w, D)`` float32.
 
     ``episodes``: an :class:`~leapbot_lite.data.EpisodeDir` (or a list of episode dicts with
@@ -133,17 +167,20 @@ def extract_tokens(fx, episodes, views=VIEWS, clip_stride: int = 4, max_clips: i
     from leapbot_lite.progress import progress as bar
 
     if hasattr(episodes, "episode"):
+
         def get(e):
             return episodes.episode(e, keys=tuple(views))
     else:
         get = episodes.__getitem__
-    lengths = episodes.lengths() if hasattr(episodes, "lengths") else [len(e[views[0]]) for e in episodes]
+    lengths = (
+        episodes.lengths() if hasattr(episodes, "lengths") else [len(e[views[0]]) for e in episodes]
+    )
     check(len(lengths) >= 1, "episodes", "at least one episode", len(lengths))
     clip = clip_length(fx)
     starts = _even_subset(clip_starts(lengths, clip, clip_stride), max_clips)
     out, cache = [], {}
     for b0 in bar(range(0, len(starts), feature_batch), desc="isae: JEPA tokens", enable=progress):
-        chunk = starts[b0:b0 + feature_batch]
+        chunk = starts[b0 : b0 + feature_batch]
         frames = {view: [] for view in views}
         for e, s in chunk:
             if e not in cache:
@@ -154,14 +191,18 @@ def extract_tokens(fx, episodes, views=VIEWS, clip_stride: int = 4, max_clips: i
                 frames[view].append(video[np.clip(np.arange(s, s + clip), 0, len(video) - 1)])
         for view in views:
             F = torch.as_tensor(fx.encode(np.stack(frames[view])))  # (b, t', n, D)
-            check(F.dim() == 4 and F.shape[-1] == fx.dim, "fx.encode output", f"(b, t', n, D={fx.dim})",
-                  tuple(F.shape))
+            check(
+                F.dim() == 4 and F.shape[-1] == fx.dim,
+                "fx.encode output",
+                f"(b, t', n, D={fx.dim})",
+                tuple(F.shape),
+            )
             out.append(F.reshape(F.shape[0], -1, F.shape[-1]).float())
     return torch.cat(out)
 
 
 def _split_episodes(n: int, eval_fraction: float) -> tuple[list[int], list[int]]:
-    n_eval = max(1, int(round(n * eval_fraction))) if n > 1 else 0
+    n_eval = max(1, round(n * eval_fraction)) if n > 1 else 0
     return list(range(n - n_eval)), list(range(n - n_eval, n))
 
 
@@ -194,7 +235,9 @@ class _Subset:
         return [full[i] for i in self.idx]
 
 
-def load_or_extract_tokens(ctx_out: Path, fx, demos, c: ISAEStageConfig, progress: bool = True) -> dict:
+def load_or_extract_tokens(
+    ctx_out: Path, fx, demos, c: ISAEStageConfig, progress: bool = True
+) -> dict:
     """``{"train": (clips, n, D), "eval": ...}``, cached atomically in ``tokens.safetensors``."""
     from safetensors.torch import load_file, save_file
 
@@ -204,18 +247,39 @@ def load_or_extract_tokens(ctx_out: Path, fx, demos, c: ISAEStageConfig, progres
     train_idx, eval_idx = _split_episodes(len(demos), c.eval_fraction)
     n_eval_clips = max(8, int(c.max_clips * c.eval_fraction))
     tokens = {
-        "train": extract_tokens(fx, _Subset(demos, train_idx), c.views, c.clip_stride, c.max_clips,
-                                c.feature_batch, progress),
-        "eval": extract_tokens(fx, _Subset(demos, eval_idx or train_idx[-1:]), c.views, c.clip_stride,
-                               n_eval_clips, c.feature_batch, progress),
+        "train": extract_tokens(
+            fx,
+            _Subset(demos, train_idx),
+            c.views,
+            c.clip_stride,
+            c.max_clips,
+            c.feature_batch,
+            progress,
+        ),
+        "eval": extract_tokens(
+            fx,
+            _Subset(demos, eval_idx or train_idx[-1:]),
+            c.views,
+            c.clip_stride,
+            n_eval_clips,
+            c.feature_batch,
+            progress,
+        ),
     }
     with atomic_path(path) as tmp:
         save_file({k: v.contiguous() for k, v in tokens.items()}, str(tmp))
     return tokens
 
 
-def train_isae(model_cfg: ISAEConfig, c: ISAEStageConfig, tokens: dict, out_dir, steps: int | None = None,
-               resume: bool = True, progress: bool = True) -> tuple[ISAE, dict]:
+def train_isae(
+    model_cfg: ISAEConfig,
+    c: ISAEStageConfig,
+    tokens: dict,
+    out_dir,
+    steps: int | None = None,
+    resume: bool = True,
+    progress: bool = True,
+) -> tuple[ISAE, dict]:
     """Fit the standardisation on the train tokens and train on the engine's Trainer."""
     from leapbot_lite.engine.trainer import TrainConfig, Trainer
 
@@ -225,9 +289,14 @@ def train_isae(model_cfg: ISAEConfig, c: ISAEStageConfig, tokens: dict, out_dir,
     out_dir = Path(out_dir)
     atomic_write_json(out_dir / "isae_config.json", config_to_dict(model_cfg))
     tc = TrainConfig.from_config(c, steps=steps)
-    result = Trainer(model, TokenDataset(tokens["train"]), tc, out_dir, eval_dataset=TokenDataset(tokens["eval"]),
-                     config_record={"isae": config_to_dict(model_cfg), "stage": config_to_dict(c)}
-                     ).fit(resume=resume, progress=progress)
+    result = Trainer(
+        model,
+        TokenDataset(tokens["train"]),
+        tc,
+        out_dir,
+        eval_dataset=TokenDataset(tokens["eval"]),
+        config_record={"isae": config_to_dict(model_cfg), "stage": config_to_dict(c)},
+    ).fit(resume=resume, progress=progress)
     model.eval()
     summary = result.summary()
     summary["reconstruction"] = model.reconstruction_cosine(tokens["eval"])
@@ -237,7 +306,8 @@ def train_isae(model_cfg: ISAEConfig, c: ISAEStageConfig, tokens: dict, out_dir,
 def build(ctx) -> dict:
     """Stage ``isae``: JEPA tokens of the demos (both views) -> trained ISAE in ``ctx.out_dir``."""
     from leapbot_lite.data import EpisodeDir
-    from leapbot_lite.isae.isotropy import isotropy_report, summary as iso_summary
+    from leapbot_lite.isae.isotropy import isotropy_report
+    from leapbot_lite.isae.isotropy import summary as iso_summary
     from leapbot_lite.jepa import load_feature_extractor
 
     c: ISAEStageConfig = ctx.config
@@ -247,7 +317,9 @@ def build(ctx) -> dict:
     if c.d != fx.dim:
         log.info("isae: token width d=%d taken from the feature extractor (preset %d)", fx.dim, c.d)
     model_cfg = c.model_config(d=int(fx.dim))
-    model, summary = train_isae(model_cfg, c, tokens, ctx.out_dir, ctx.steps, ctx.resume, ctx.progress)
+    model, summary = train_isae(
+        model_cfg, c, tokens, ctx.out_dir, ctx.steps, ctx.resume, ctx.progress
+    )
     with torch.no_grad():
         mu = model.encode(tokens["eval"])[0].reshape(-1, model_cfg.d_z)
     summary["isotropy_eval"] = iso_summary(isotropy_report(mu))

@@ -15,8 +15,15 @@ import torch
 from leapbot_lite.config import check
 
 
-def structured_tokens(b: int, n: int, d: int, factors: int = 6, clusters: int = 5, seed: int = 0,
-                      anisotropy: float = 1.5) -> torch.Tensor:
+def structured_tokens(
+    b: int,
+    n: int,
+    d: int,
+    factors: int = 6,
+    clusters: int = 5,
+    seed: int = 0,
+    anisotropy: float = 1.5,
+) -> torch.Tensor:
     """Float32 tokens ``(b, n, d)``: low intrinsic dimension, clustered, anisotropic, per-position mean."""
     for name, v in (("b", b), ("n", n), ("d", d), ("factors", factors), ("clusters", clusters)):
         check(isinstance(v, int) and v >= 1, name, "an int >= 1", v)
