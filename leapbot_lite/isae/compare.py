@@ -214,6 +214,31 @@ def compare_artifacts(sig_dir, kl_dir, split: str = "eval", seed: int = 0) -> di
     return result
 
 
+def save_figure(result: dict, sig_dir, kl_dir, path: Path) -> Path:
+    """Spectra of the three latent sets and their projection on one direction, as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from leapbot_lite.io import atomic_path
+    from leapbot_lite.isae import plots
+
+    tokens, kl, sig = load_pair(sig_dir, kl_dir)
+    sets = latent_sets(tokens, kl, sig)
+    fig, axes = plt.subplots(1, 4, figsize=(18, 3.8))
+    plots.plot_spectra({k: result["reports"][k] for k in sets}, ax=axes[0])
+    plots.plot_projection_hist(sets, direction=0, axes=axes[1:])
+    for ax in axes[1:]:
+        ax.title.set_fontsize(8)
+    axes[0].legend(fontsize=6)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=110)
+    plt.close("all")
+    return path
+
+
 def main(argv=None) -> int:
     """Build (or reuse) both ISAEs and write the table; ``--sig-dir/--kl-dir`` use existing runs."""
     import logging
@@ -230,6 +255,9 @@ def main(argv=None) -> int:
     )
     p.add_argument("--threads", type=int, default=None, help="torch intra-op threads")
     p.add_argument("--notes", default="", help="text appended to the markdown")
+    p.add_argument(
+        "--png", action="store_true", help="also write <out>.png (spectra + projections)"
+    )
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, stream=sys.stderr)
     if a.threads:
@@ -251,7 +279,10 @@ def main(argv=None) -> int:
     md, js = write_table(
         result, a.out, command, f"ISAE isotropy, scale={a.scale or 'env'}", a.notes
     )
-    print(json.dumps({"md": str(md), "json": str(js), "verdict": result["verdict"]}))
+    files = {"md": str(md), "json": str(js)}
+    if a.png:
+        files["png"] = str(save_figure(result, sig, kl, Path(a.out).with_suffix(".png")))
+    print(json.dumps({**files, "verdict": result["verdict"]}))
     return 0
 
 

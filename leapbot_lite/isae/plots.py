@@ -52,11 +52,13 @@ def plot_loss_curves(histories: dict[str, list[dict]]):
     return fig
 
 
-def plot_spectra(reports: dict[str, dict]):
+def plot_spectra(reports: dict[str, dict], ax=None):
     """Covariance eigenvalues (descending, normalised to mean 1) of each latent set."""
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6.5, 4))
+    if ax is None:
+        _, ax = plt.subplots(figsize=(6.5, 4))
+    fig = ax.figure
     for name, rep in reports.items():
         eig = torch.tensor(rep["eigenvalues"])
         eig = eig / eig.mean().clamp_min(1e-12)
@@ -112,11 +114,18 @@ def plot_projection_hist(
     num_directions: int = 64,
     seed: int = 0,
     bins: int = 60,
+    axes=None,
 ):
-    """Histogram of each set's projection on one fresh direction, with the N(0, 1) density."""
+    """Histogram of each set's projection on one fresh direction, with the N(0, 1) density.
+
+    ``axes``: optional sequence of ``len(sets)`` matplotlib axes to draw into."""
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(sets), figsize=(4 * len(sets), 3.4), squeeze=False)
+    if axes is None:
+        fig, axes = plt.subplots(1, len(sets), figsize=(4 * len(sets), 3.4), squeeze=False)
+    else:
+        fig = axes[0].figure
+        axes = [list(axes)]
     grid = torch.linspace(-4, 4, 200)
     dens = torch.exp(-0.5 * grid**2) / math.sqrt(2 * math.pi)
     for ax, (name, x) in zip(axes[0], sets.items()):
