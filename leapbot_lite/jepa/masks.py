@@ -151,12 +151,10 @@ def coverage(cfg: MaskConfig, grid: tuple[int, int, int], draws: int, seed: int 
     Used by the coverage-bias test and by notebook 01 (as an image).
     """
     rng = np.random.default_rng(seed)
-    t, g_h, g_w = grid
-    tgt = np.zeros(g_h * g_w)
-    ctx = np.zeros(g_h * g_w)
+    _, g_h, g_w = grid
+    tgt = np.zeros((g_h, g_w))
     spec = cfg.specs[spec_index]
-    for _ in range(draws):
-        m = sample_masks(rng, 1, (1, g_h, g_w), spec, cfg)
-        tgt[m.tgt[0].numpy()] += 1
-        ctx[m.ctx[0].numpy()] += 1
-    return (tgt / draws).reshape(g_h, g_w), (ctx / draws).reshape(g_h, g_w)
+    for _ in range(draws):  # one sample per draw: no batch truncation, target = spatial mask
+        tgt += sample_spatial_mask(rng, g_h, g_w, spec, cfg)
+    tgt /= draws
+    return tgt, 1.0 - tgt

@@ -69,7 +69,7 @@ class ProbeConfig:
     def preset(cls, scale: str) -> "ProbeConfig":
         if scale == "toy":
             return cls(pool=2, max_train_episodes=12, max_test_episodes=4)
-        return cls()
+        return cls(max_train_episodes=40, max_test_episodes=20, step_stride=2)
 
 
 # --------------------------------------------------------------------------- features
@@ -89,9 +89,12 @@ def pool_tokens(z: torch.Tensor, grid_hw: tuple[int, int], pool: int) -> torch.T
     return F.adaptive_avg_pool2d(z, pool).flatten(1)
 
 
-def episode_features(encode, ep: dict, frames_per_clip: int, pool: int) -> np.ndarray:
-    """(L, 2 * pool^2 * d) features of every step of an episode (both views)."""
+def episode_features(encode, ep: dict, frames_per_clip: int, pool: int,
+                     rows: np.ndarray | None = None) -> np.ndarray:
+    """(len(rows), 2 * pool^2 * d) features of the given steps (default all) of an episode."""
     idx = clip_indices(len(ep["third"]), frames_per_clip)
+    if rows is not None:
+        idx = idx[rows]
     feats = []
     for view in ("third", "wrist"):
         clips = ep[view][idx]  # (L, t, H, W, 3)
@@ -117,6 +120,13 @@ def episode_targets(ep: dict) -> dict[str, np.ndarray]:
 # --------------------------------------------------------------------------- ridge
 
 
+def effective_rank(x: np.ndarray) -> float:
+    """exp(entropy) of the normalised singular-value energy of centred rows (collapse check)."""
+    s = np.linalg.svd(x - x.mean(0), compute_uv=False) ** 2
+    p = s / max(s.sum(), 1e-12)
+    return float(np.exp(-(p * np.log(p + 1e-12)).sum()))
+
+
 class Standardiser:
     def __init__(self, x: np.ndarray):
         self.mean = x.mean(0)
@@ -128,17 +138,20 @@ class Standardiser:
 
 
 def ridge_path(x: np.ndarray, y: np.ndarray, lambdas) -> list[np.ndarray]:
-    """Ridge weights (f+1, k) for each lambda (penalty lambda * n, bias unpenalised)."""
+    """Ridge weights (f+1, k) for each lambda (penalty lambda * n, bias unpenalised).
+
+    One thin SVD of the centred features serves every lambda and every target column:
+    ``W = V diag(s / (s^2 + lambda n)) U^T Y`` (cheap whether rows or features dominate).
+    """
     xt = torch.from_numpy(x).double()
     yt = torch.from_numpy(y).double()
-    n, f = xt.shape
+    n = xt.shape[0]
     xm, ym = xt.mean(0), yt.mean(0)
-    xc, yc = xt - xm, yt - ym
-    evals, evecs = torch.linalg.eigh(xc.T @ xc)
-    proj = evecs.T @ (xc.T @ yc)  # (f, k)
+    u, sv, vh = torch.linalg.svd(xt - xm, full_matrices=False)
+    uty = u.T @ (yt - ym)  # (r, k)
     out = []
     for lam in lambdas:
-        w = evecs @ (proj / (evals.clamp_min(0) + lam * n)[:, None])
+        w = vh.T @ (uty * (sv / (sv ** 2 + lam * n))[:, None])
         b = ym - xm @ w
         out.append(torch.cat([w, b[None]]).numpy())
     return out
@@ -148,19 +161,33 @@ def predict(x: np.ndarray, w: np.ndarray) -> np.ndarray:
     return x @ w[:-1] + w[-1]
 
 
-def fit_probe(x_tr, y_tr, groups_tr, x_te, y_te, cfg: ProbeConfig, seed: int = 0) -> dict:
-    """Choose lambda on validation episodes, refit on all training rows, MSE on the test rows."""
-    xs, ys = Standardiser(x_tr), Standardiser(y_tr)
-    x_tr, x_te, y_tr, y_te = xs(x_tr), xs(x_te), ys(y_tr), ys(y_te)
+def fit_probes(x_tr, ys_tr: dict, groups_tr, x_te, ys_te: dict, cfg: ProbeConfig,
+               seed: int = 0) -> dict:
+    """All targets at once: lambda per target on validation episodes, refit, test MSE.
+
+    Returns ``{target: {mse, lambda, train_mse}}`` (standardised targets, see module doc).
+    """
+    xs = Standardiser(x_tr)
+    x_tr, x_te = xs(x_tr), xs(x_te)
+    names = list(ys_tr)
+    stds = [Standardiser(ys_tr[k]) for k in names]
+    y_tr = np.concatenate([s(ys_tr[k]) for s, k in zip(stds, names)], 1)
+    y_te = np.concatenate([s(ys_te[k]) for s, k in zip(stds, names)], 1)
+    cols = np.cumsum([0] + [ys_tr[k].shape[1] for k in names])
     eps = np.unique(groups_tr)
-    val_eps = np.random.default_rng(seed).permutation(eps)[: max(1, int(len(eps) * cfg.val_fraction))]
-    val = np.isin(groups_tr, val_eps)
+    n_val = max(1, int(len(eps) * cfg.val_fraction))
+    val = np.isin(groups_tr, np.random.default_rng(seed).permutation(eps)[:n_val])
     path = ridge_path(x_tr[~val], y_tr[~val], cfg.lambdas)
-    val_mse = [float(((predict(x_tr[val], w) - y_tr[val]) ** 2).mean()) for w in path]
-    best = int(np.argmin(val_mse))
-    w = ridge_path(x_tr, y_tr, [cfg.lambdas[best]])[0]
-    return {"mse": float(((predict(x_te, w) - y_te) ** 2).mean()), "lambda": cfg.lambdas[best],
-            "train_mse": float(((predict(x_tr, w) - y_tr) ** 2).mean())}
+    err_val = [((predict(x_tr[val], w) - y_tr[val]) ** 2) for w in path]  # per lambda (n_val, k)
+    out = {}
+    for j, k in enumerate(names):
+        c = slice(cols[j], cols[j + 1])
+        best = int(np.argmin([e[:, c].mean() for e in err_val]))
+        w = ridge_path(x_tr, y_tr[:, c], [cfg.lambdas[best]])[0]
+        out[k] = {"mse": float(((predict(x_te, w) - y_te[:, c]) ** 2).mean()),
+                  "lambda": cfg.lambdas[best],
+                  "train_mse": float(((predict(x_tr, w) - y_tr[:, c]) ** 2).mean())}
+    return out
 
 
 def probe_encoder(encode, frames_per_clip: int, source, train_eps, test_eps,
@@ -170,10 +197,9 @@ def probe_encoder(encode, frames_per_clip: int, source, train_eps, test_eps,
         xs, ys, gs = [], {k: [] for k in TARGETS}, []
         for i in eps:
             ep = source.episode(int(i))
-            x = episode_features(encode, ep, frames_per_clip, cfg.pool)[:-1]
             tg = episode_targets(ep)
-            rows = np.arange(0, len(x), cfg.step_stride)
-            xs.append(x[rows])
+            rows = np.arange(0, len(ep["third"]) - 1, cfg.step_stride)  # steps with a next state
+            xs.append(episode_features(encode, ep, frames_per_clip, cfg.pool, rows))
             for k in TARGETS:
                 ys[k].append(tg[k][rows])
             gs.append(np.full(len(rows), i))
@@ -181,8 +207,9 @@ def probe_encoder(encode, frames_per_clip: int, source, train_eps, test_eps,
 
     x_tr, y_tr, g_tr = collect(train_eps)
     x_te, y_te, _ = collect(test_eps)
-    res = {k: fit_probe(x_tr, y_tr[k], g_tr, x_te, y_te[k], cfg) for k in TARGETS}
+    res = fit_probes(x_tr, y_tr, g_tr, x_te, y_te, cfg)
     res["features"] = int(x_tr.shape[1])
+    res["effective_rank"] = round(effective_rank(x_tr), 2)
     res["rows"] = {"train": int(len(x_tr)), "test": int(len(x_te))}
     return res
 
@@ -218,15 +245,16 @@ def run_probes(base_dir, lora_dir, demos_dir, cfg: ProbeConfig, with_pixels: boo
 def format_table(res: dict) -> str:
     """Markdown table: ours (standardised MSE) beside the paper's numbers."""
     def row(name, r):
-        return f"| {name} | " + " | ".join(f"{r[k]['mse']:.4f}" for k in TARGETS) + " |"
+        return (f"| {name} | " + " | ".join(f"{r[k]['mse']:.4f}" for k in TARGETS)
+                + f" | {r['effective_rank']:.1f} |")
 
     p, imp, pimp = res["paper"], res["improvement"], res["paper"]["improvement"]
-    lines = ["| Encoder (leapbot-lite, standardised MSE) | Act. | Dyn. | Prop. |",
-             "|---|---|---|---|", row("Base JEPA (suite videos)", res["base"]),
+    lines = ["| Encoder (leapbot-lite, standardised MSE) | Act. | Dyn. | Prop. | feature eff. rank |",
+             "|---|---|---|---|---|", row("Base JEPA (suite videos)", res["base"]),
              row("+ Stage I LoRA (UR5, 7:3 views)", res["adapted"])]
     if "pixels" in res:
         lines.append(row("reference: raw pixels 8x8", res["pixels"]))
-    lines += ["| Relative improvement (ours) | " + " | ".join(f"{100 * imp[k]:.1f}%" for k in TARGETS) + " |",
+    lines += ["| Relative improvement (ours) | " + " | ".join(f"{100 * imp[k]:.1f}%" for k in TARGETS) + " | |",
               "", "| Paper (Table tab:probe_ablation, its own units) | Act. | Dyn. | Prop. |",
               "|---|---|---|---|",
               "| Base JEPA | " + " | ".join(f"{p['base'][k]:.3g}" for k in TARGETS) + " |",
@@ -235,19 +263,41 @@ def format_table(res: dict) -> str:
     return "\n".join(lines)
 
 
+def lora_with_demos(scale: str, base_dir: Path, demos_dir: Path, show: bool) -> Path:
+    """Stage ``jepa-lora`` on an explicit demos directory (cached by config + inputs)."""
+    from leapbot_lite.config import artifacts_root, config_hash, config_to_dict
+    from leapbot_lite.engine.pipeline import is_done, run_stage, stage_config
+
+    check((demos_dir / "done.json").exists(), "--demos", "a complete demos artifact (done.json)",
+          str(demos_dir))
+    key = config_hash({"config": config_to_dict(stage_config("jepa-lora", scale)),
+                       "deps": {"jepa": base_dir.name, "demos": demos_dir.resolve().name}})
+    out = artifacts_root() / scale / f"jepa-lora-{key}"
+    if not is_done(out):
+        run_stage("jepa-lora", scale, out, {"jepa": base_dir, "demos": demos_dir}, progress=show)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m leapbot_lite.jepa.probes", description=__doc__.split("\n")[0])
     ap.add_argument("--scale", default=None)
     ap.add_argument("--out", default=None, help="write <out>.md and <out>.json")
     ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--demos", default=None,
+                    help="use this complete demos directory instead of ensure('demos', scale)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, stream=sys.stderr)
     from leapbot_lite.config import get_scale
     from leapbot_lite.engine.pipeline import ensure
 
     scale = get_scale(args.scale)
-    lora_dir = ensure("jepa-lora", scale, progress=not args.no_progress)
-    base_dir, demos_dir = ensure("jepa", scale), ensure("demos", scale)
+    show = not args.no_progress
+    base_dir = ensure("jepa", scale, progress=show)
+    if args.demos is None:
+        lora_dir, demos_dir = ensure("jepa-lora", scale, progress=show), ensure("demos", scale)
+    else:
+        demos_dir, lora_dir = Path(args.demos).resolve(), lora_with_demos(scale, base_dir,
+                                                                             Path(args.demos), show)
     res = run_probes(base_dir, lora_dir, demos_dir, ProbeConfig.preset(scale))
     cmd = "python -m leapbot_lite.jepa.probes " + " ".join(argv if argv is not None else sys.argv[1:])
     res.update({"scale": scale, "command": cmd.strip(),

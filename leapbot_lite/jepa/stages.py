@@ -65,7 +65,7 @@ class JEPAStageConfig:
             return cls(m, k, ema_start=0.99, steps=40, batch_size=16, warmup_steps=5,
                        log_every=5, ckpt_every=20)
         if scale == "small":
-            return cls(m, k, ema_start=0.996, steps=700, batch_size=32, warmup_steps=50)
+            return cls(m, k, ema_start=0.996, steps=300, batch_size=32, warmup_steps=30)
         if scale == "paper":
             # The paper starts from the released V-JEPA 2.1 ViT-G checkpoint (no base training
             # of its own); these are the appendix's optimiser values (AdamW 1e-4, wd 0.05,
@@ -115,7 +115,7 @@ class LoRAStageConfig:
             return cls(lo, k, max_episodes=12, ema_start=0.9, steps=30, batch_size=16,
                        warmup_steps=3, log_every=5, ckpt_every=15)
         if scale == "small":
-            return cls(lo, k, max_episodes=100, start_stride=2, ema_start=0.98, steps=400,
+            return cls(lo, k, max_episodes=100, start_stride=2, ema_start=0.98, steps=200,
                        batch_size=32)
         if scale == "paper":
             # Stage I: frozen ViT-G + LoRA + predictor, 7:3 views; appendix optimiser values.
