@@ -285,6 +285,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-progress", action="store_true")
     ap.add_argument("--demos", default=None,
                     help="use this complete demos directory instead of ensure('demos', scale)")
+    ap.add_argument("--lora", default=None,
+                    help="use this complete jepa-lora artifact (built from the same jepa and demos)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, stream=sys.stderr)
     from leapbot_lite.config import get_scale
@@ -295,6 +297,12 @@ def main(argv: list[str] | None = None) -> int:
     base_dir = ensure("jepa", scale, progress=show)
     if args.demos is None:
         lora_dir, demos_dir = ensure("jepa-lora", scale, progress=show), ensure("demos", scale)
+    elif args.lora is not None:
+        demos_dir, lora_dir = Path(args.demos).resolve(), Path(args.lora).resolve()
+        rec = json.loads((lora_dir / "done.json").read_text())
+        check(Path(rec["deps"]["jepa"]).name == base_dir.name
+              and Path(rec["deps"]["demos"]).name == demos_dir.name, "--lora",
+              f"an artifact built from {base_dir.name} and {demos_dir.name}", rec["deps"])
     else:
         demos_dir, lora_dir = Path(args.demos).resolve(), lora_with_demos(scale, base_dir,
                                                                              Path(args.demos), show)

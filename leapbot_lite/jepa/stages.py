@@ -9,8 +9,9 @@
   projections and the predictor are trained with the same masked objective on UR5 frames from
   both cameras at 7:3; the exported encoder has LoRA merged.
 
-Every config has ``preset(scale)``; ``--set field=value`` overrides reach nested fields by
-name (``dim=96``, ``rank=4``) or by path (``model.dim=96``).
+Every config has ``preset(scale)``; ``--set field=value`` overrides top-level fields and, by
+path, nested ones (``--set model.dim=96``, ``--set lora.rank=4``; the pipeline applies dotted
+names). Called directly, ``jepa_config(scale, dim=96)`` also finds a nested field by name.
 """
 
 from __future__ import annotations

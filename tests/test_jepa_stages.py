@@ -1,0 +1,70 @@
+"""Stages suite -> jepa -> jepa-lora end to end at a tiny size (synthetic demos), overrides."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from leapbot_lite.config import ConfigError
+from leapbot_lite.jepa.stages import jepa_config, lora_config, suite_config
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def test_overrides_reach_nested_fields_and_are_validated():
+    c = jepa_config("toy", dim=32, heads=2, **{"model.depth": 1, "steps": "7"})
+    assert (c.model.dim, c.model.depth, c.steps) == (32, 1, 7)
+    assert lora_config("toy", rank=2).lora.rank == 2
+    with pytest.raises(ConfigError, match="jepa.nope"):
+        jepa_config("toy", nope=1)
+    with pytest.raises(ConfigError, match="dim"):
+        jepa_config("toy", dim=30)  # not divisible by heads: re-validated after the override
+    with pytest.raises(ConfigError, match="domains"):
+        suite_config("toy", domains=["mars"])
+    p = jepa_config("paper").model
+    assert (p.image_size, p.dim, p.grid) == (384, 1664, (1, 24, 24))
+
+
+def test_suite_jepa_lora_end_to_end(tmp_path):
+    from leapbot_lite.data.demos import generate_demos
+    from leapbot_lite.data.synthetic import SyntheticConfig, synthetic_backend
+    from leapbot_lite.engine.pipeline import run_stage
+    from leapbot_lite.jepa import load_feature_extractor
+
+    small = {f"model.{k}": v for k, v in dict(dim=32, heads=2, pred_dim=16, pred_heads=2, depth=1,
+                                                pred_depth=1).items()}  # nested: dotted names
+    ov = {"suite": dict(domains=["cartpole"], videos_per_domain=2, frames_per_video=4),
+          "jepa": dict(batch_size=4, log_every=1, ckpt_every=0, **small),
+          "jepa-lora": dict(batch_size=4, log_every=1, ckpt_every=0, max_episodes=2, **{"lora.rank": 2})}
+    suite = run_stage("suite", "toy", tmp_path / "suite", {}, ov["suite"], progress=False)
+    with np.load(tmp_path / "suite" / "cartpole.npz") as z:
+        v = z["videos"]
+    assert v.shape == (2, 4, 64, 64, 3) and v.dtype == np.uint8 and v.std() > 1  # rendered
+    assert suite["frames"] == 8
+
+    runs = []
+    for k in range(2):  # same seed -> same loss curve
+        s = run_stage("jepa", "toy", tmp_path / f"jepa{k}", {"suite": tmp_path / "suite"}, ov["jepa"],
+                      steps=3, resume=False, progress=False)
+        runs.append([json.loads(line)["loss"] for line in open(tmp_path / f"jepa{k}" / "metrics.jsonl")])
+    assert runs[0] == runs[1] and len(runs[0]) == 3
+    assert s["steps"] == 3 and np.isfinite(s["final_loss"]) and "l1_mask0" in s["losses"]
+
+    demos = tmp_path / "demos"
+    generate_demos(demos, SyntheticConfig(image_size=64, min_steps=6, max_steps=8), episodes=4,
+                   progress=False, backend=synthetic_backend())
+    s = run_stage("jepa-lora", "toy", tmp_path / "lora", {"jepa": tmp_path / "jepa0", "demos": demos},
+                  ov["jepa-lora"], steps=2, resume=False, progress=False)
+    assert s["steps"] == 2 and s["clips_third"] > s["clips_wrist"] > 0
+    assert s["trainable_params"] < sum(p.numel() for p in load_feature_extractor(tmp_path / "jepa0").encoder.parameters())
+    for d in ("jepa0", "lora"):
+        fx = load_feature_extractor(tmp_path / d)
+        assert fx.encode(np.zeros((2, 2, 64, 64, 3), np.uint8)).shape == (2, 1, 64, 32)
+    assert load_feature_extractor(tmp_path / "lora").info["kind"] == "lora"
