@@ -75,19 +75,24 @@ def frames_for(model, episode: int, step: int, view: str = "third"):
     return video[int(step)], video[min(int(step) + rec["future_k"], len(video) - 1)]
 
 
-def _batch(ds, n: int) -> dict:
-    idx = torch.linspace(0, len(ds) - 1, min(n, len(ds))).round().long().unique()
+def _batch(ds, n: int, full_chunks: bool = False) -> dict:
+    """``n`` evenly spaced windows (with ``full_chunks``: only windows with no padded step)."""
+    pool = torch.arange(len(ds))
+    if full_chunks and bool(ds.w["action_mask"].all(1).any()):
+        pool = pool[ds.w["action_mask"].all(1)]
+    idx = pool[torch.linspace(0, len(pool) - 1, min(n, len(pool))).round().long().unique()]
     items = [ds[int(i)] for i in idx]
     return {k: torch.stack([it[k] for it in items]) for k in items[0]}
 
 
 @torch.no_grad()
 def heldout_chunks(model, ds, n: int = 4, seed: int = 0) -> dict:
-    """Sampled (cached inference) vs expert chunks on ``n`` evenly spaced windows of ``ds``.
+    """Sampled (cached inference) vs expert chunks on ``n`` evenly spaced windows of ``ds``
+    whose chunk has no padding.
 
     Returns ``pred, expert (n, H, 7)`` real units, ``mask (n, H)``, ``episode``, ``step``.
     """
-    b = _batch(ds, n)
+    b = _batch(ds, n, full_chunks=True)
     z = model.sample_normalized(b["z_obs"], model._context(b),
                                 generator=torch.Generator().manual_seed(seed))
     return {"pred": model.action_norm.unnormalize(z), "expert": b["actions"],
@@ -106,8 +111,8 @@ def plot_chunks(chunks: dict, joints=range(7)):
         valid = chunks["mask"][i]
         for c, j in enumerate(joints):
             ax = axes[i, c]
-            ax.plot(chunks["expert"][i, valid, j], "k-", lw=1.5, label="expert")
-            ax.plot(chunks["pred"][i, valid, j], "C1--", lw=1.5, label="sampled")
+            ax.plot(chunks["expert"][i, valid, j], "k.-", lw=1.5, ms=3, label="expert")
+            ax.plot(chunks["pred"][i, valid, j], "C1.--", lw=1.5, ms=3, label="sampled")
             ax.tick_params(labelsize=6)
             if i == 0:
                 ax.set_title(names[j], fontsize=8)
