@@ -285,6 +285,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-progress", action="store_true")
     ap.add_argument("--demos", default=None,
                     help="use this complete demos directory instead of ensure('demos', scale)")
+    ap.add_argument("--pool", type=int, default=None,
+                    help="override ProbeConfig.pool (tokens pooled to pool x pool per view)")
     ap.add_argument("--lora", default=None,
                     help="use this complete jepa-lora artifact (built from the same jepa and demos)")
     args = ap.parse_args(argv)
@@ -306,7 +308,10 @@ def main(argv: list[str] | None = None) -> int:
     else:
         demos_dir, lora_dir = Path(args.demos).resolve(), lora_with_demos(scale, base_dir,
                                                                              Path(args.demos), show)
-    res = run_probes(base_dir, lora_dir, demos_dir, ProbeConfig.preset(scale))
+    pcfg = ProbeConfig.preset(scale)
+    if args.pool is not None:
+        pcfg = ProbeConfig(**{**asdict(pcfg), "pool": args.pool})
+    res = run_probes(base_dir, lora_dir, demos_dir, pcfg)
     cmd = "python -m leapbot_lite.jepa.probes " + " ".join(argv if argv is not None else sys.argv[1:])
     res.update({"scale": scale, "command": cmd.strip(),
                 "artifacts": {"jepa": base_dir.name, "jepa-lora": lora_dir.name, "demos": demos_dir.name}})
@@ -317,7 +322,8 @@ def main(argv: list[str] | None = None) -> int:
 
         out = Path(args.out)
         atomic_write_json(out.with_suffix(".json"), res)
-        md = (f"# Linear probes at scale {scale}\n\nCommand: `{res['command']}`\n\n{table}\n\n"
+        md = (f"# Linear probes at scale {scale} (pool {pcfg.pool}x{pcfg.pool} per view)\n\n"
+              f"Command: `{res['command']}`\n\n{table}\n\n"
               "Targets are standardised per dimension with the training episodes' statistics "
               "(MSE 1.0 = predicting the mean), so the three MSEs are comparable; only the "
               "relative improvement is comparable with the paper's absolute MSEs.\n")
