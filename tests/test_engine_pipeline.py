@@ -142,3 +142,38 @@ def test_stage_config_overrides_are_validated():
         stage_config("zzz", "toy")
     with pytest.raises(ConfigError, match="overrides"):
         ensure("a", "toy", {"nope": {"x": 1}})
+
+
+def test_substitute_feeds_consumers_another_prerequisite(tmp_path, monkeypatch):
+    """The no-Stage-I ablation: consumers of 'b' get 'a' in its place, under a new key."""
+    import dataclasses as dc
+
+    from leapbot_lite.engine import pipeline as pl
+
+    @dc.dataclass
+    class Cfg:
+        x: int = 0
+
+    built = {}
+
+    def build(ctx):
+        built[ctx.name] = {k: str(v) for k, v in ctx.deps.items()}
+        return {}
+
+    monkeypatch.setitem(pl.__dict__, "_load", lambda ref: {"cfg": lambda scale, **kw: Cfg(**kw),
+                                                            "build": build}[ref])
+    monkeypatch.setattr(pl, "STAGES", {"a": pl.StageSpec((), "cfg", "build"),
+                                       "b": pl.StageSpec(("a",), "cfg", "build"),
+                                       "c": pl.StageSpec(("b",), "cfg", "build")})
+    monkeypatch.setenv("LEAPBOT_ARTIFACTS", str(tmp_path))
+    normal = pl.ensure("c", "toy")
+    sub = {"substitute": {"b": "a"}}
+    other = pl.ensure("c", "toy", overrides=sub)
+    assert normal != other
+    assert pl.stage_key("a", "toy") in built["c"]["b"]  # c's 'b' is the 'a' artifact
+    import pytest
+
+    from leapbot_lite.config import ConfigError
+
+    with pytest.raises(ConfigError, match="substitute"):
+        pl.ensure("c", "toy", overrides={"substitute": {"b": "nope"}})

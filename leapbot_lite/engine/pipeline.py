@@ -164,8 +164,22 @@ def stage_key(stage: str, scale: str, overrides: dict[str, dict] | None = None) 
     overrides = overrides or {}
     spec = STAGES[stage]
     cfg = stage_config(stage, scale, **overrides.get(stage, {}))
-    deps = {d: stage_key(d, scale, overrides) for d in spec.deps}
+    deps = {d: stage_key(dep_source(d, overrides), scale, overrides) for d in spec.deps}
     return f"{stage}-{config_hash({'config': config_to_dict(cfg), 'deps': deps})}"
+
+
+SUBSTITUTE = "substitute"  # overrides key: {prerequisite: stage built in its place}
+
+
+def dep_source(dep: str, overrides: dict | None) -> str:
+    """The stage that provides prerequisite ``dep`` under ``overrides``.
+
+    ``overrides={"substitute": {"jepa-lora": "jepa"}}`` feeds every consumer of the adapted
+    encoder the base encoder instead (the "no Stage I" ablation): the consumers' ``ctx.deps``
+    keep the name ``"jepa-lora"`` but point at the ``jepa`` artifact, and their keys change.
+    """
+    sub = (overrides or {}).get(SUBSTITUTE, {})
+    return sub.get(dep, dep)
 
 
 def all_deps(stage: str) -> list[str]:
@@ -250,11 +264,16 @@ def ensure(
     check(stage in STAGES, "stage", f"one of {list(STAGES)}", stage)
     overrides = overrides or {}
     for name in overrides:
-        check(name in STAGES, "overrides", f"stage names among {list(STAGES)}", name)
+        check(name in STAGES or name == SUBSTITUTE, "overrides",
+              f"stage names among {list(STAGES)} or {SUBSTITUTE!r}", name)
+    for dep, src in overrides.get(SUBSTITUTE, {}).items():
+        check(dep in STAGES and src in STAGES, f"overrides.{SUBSTITUTE}",
+              "a mapping of stage names to stage names", {dep: src})
     out = artifacts_root() / scale / stage_key(stage, scale, overrides)
     if is_done(out):
         return out
-    deps = {d: ensure(d, scale, overrides, progress) for d in STAGES[stage].deps}
+    deps = {d: ensure(dep_source(d, overrides), scale, overrides, progress)
+            for d in STAGES[stage].deps}
     with stage_lock(out):
         if not is_done(out):  # another process may have finished it while we waited
             run_stage(

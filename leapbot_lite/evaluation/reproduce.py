@@ -29,7 +29,7 @@ VARIANTS: dict[str, dict] = {
     "no_semantic": {"policy": {"use_semantic": False}},          # (a) no semantic context
     "no_future": {"policy": {"lambda_s": 0.0, "lambda_f": 0.0}},  # (b) context, no future prediction
     "no_sigreg": {"isae": {"lambda_iso": 0.0}},                   # ISAE without SIGReg
-    "base_jepa": {"isae": {"encoder": "jepa"}, "latents": {"encoder": "jepa"}},  # no Stage I
+    "base_jepa": {"substitute": {"jepa-lora": "jepa"}},           # no Stage I adaptation
 }
 VARIANT_LABELS = {
     "full": "full model (semantic context + anchor dynamics, SIGReg ISAE, adapted JEPA)",
