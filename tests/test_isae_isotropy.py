@@ -21,13 +21,6 @@ from leapbot_lite.isae.model import ISAE, ISAEConfig
 from leapbot_lite.isae.synthetic import structured_tokens
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
-
 
 def gauss(n=4000, d=8, seed=0):
     return torch.randn(n, d, generator=torch.Generator().manual_seed(seed), dtype=torch.float64)

@@ -11,14 +11,6 @@ from leapbot_lite.isae.model import ISAE, ISAEConfig, beta_at
 from leapbot_lite.isae.synthetic import structured_tokens
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """One intra-op thread: tiny tensors, and 2 threads on a loaded 2-core box spin badly."""
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
-
 
 def tiny(**kw) -> ISAEConfig:
     base = {

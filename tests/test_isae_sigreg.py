@@ -15,14 +15,6 @@ from leapbot_lite.isae.sigreg import (
 )
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """One intra-op thread: tiny tensors, and 2 threads on a loaded 2-core box spin badly."""
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
-
 
 def test_quadrature_17_knots_on_0_3_and_floor_value():
     t, w = quadrature()

@@ -18,13 +18,6 @@ from leapbot_lite.engine.pipeline import StageContext
 from leapbot_lite.isae import stages
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
-
 
 class FakeFX:
     """2x2 patches of 2-frame clips -> 16-d nonlinear features; grid (1, 2, 2)."""

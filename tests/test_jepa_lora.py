@@ -14,13 +14,6 @@ from leapbot_lite.jepa.robot_frames import RobotClipDataset, load_view_frames
 from leapbot_lite.jepa.vit import Encoder, JEPAConfig
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
 
 CFG = JEPAConfig(dim=32, depth=2, heads=2, pred_dim=16, pred_depth=1, pred_heads=2)
 

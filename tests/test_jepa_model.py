@@ -12,14 +12,6 @@ from leapbot_lite.jepa.model import JEPA, EMAConfig, JEPAObjective, preprocess
 from leapbot_lite.jepa.vit import Encoder, JEPAConfig, Predictor, gather_tokens
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Tiny models: one intra-op thread is faster (and far faster on a shared machine)."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
 
 def tiny(**kw):
     base = dict(dim=32, depth=2, heads=2, pred_dim=16, pred_depth=1, pred_heads=2)

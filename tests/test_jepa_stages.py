@@ -4,18 +4,10 @@ import json
 
 import numpy as np
 import pytest
-import torch
 
 from leapbot_lite.config import ConfigError
 from leapbot_lite.jepa.stages import jepa_config, lora_config, suite_config
 
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 def test_overrides_reach_nested_fields_and_are_validated():

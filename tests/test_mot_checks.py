@@ -11,14 +11,6 @@ from leapbot_lite.mot.model import jitter_parameters_
 from leapbot_lite.mot.synthetic import synthetic_inputs
 
 
-@pytest.fixture(autouse=True)
-def _single_thread():
-    """Tiny toy models: one intra-op thread avoids OpenMP stalls on the shared 2-core box."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
 
 @pytest.mark.parametrize("variant", ["paper", "parity"])
 def test_checks(variant):

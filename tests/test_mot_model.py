@@ -13,14 +13,6 @@ from leapbot_lite.mot.synthetic import synthetic_inputs
 PAPER_TOTAL = 2.9e9  # section "Analysis of Hardware Efficiency"
 
 
-@pytest.fixture(autouse=True)
-def _single_thread():
-    """Tiny toy models: one intra-op thread avoids OpenMP stalls on the shared 2-core box."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
 
 @pytest.mark.parametrize("scale", ["toy", "small", "paper"])
 def test_presets_validate(scale):

@@ -15,14 +15,6 @@ from leapbot_lite.policy.attention import factorised, factorised_attention
 from leapbot_lite.policy.bench import bench_train_throughput
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Tiny models on a shared 2-core box: intra-op threads only add contention."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
 
 @pytest.mark.parametrize("variant", ["paper", "parity"])
 def test_factorised_forward_and_grads_equal_joint(variant):
