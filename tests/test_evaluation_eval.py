@@ -65,3 +65,15 @@ def test_tables_show_ours_beside_paper(tmp_path):
     assert "| ours: full model | 50 | 50 |" in pert and "73.1" in pert  # paper avg beside ours
     abl = (tmp_path / "ablations.md").read_text()
     assert "60.0 [30, 80] (n=10)" in abl and "91.4" in abl and "not run" in abl
+
+
+def test_ablation_variant_selection():
+    from leapbot_lite.config import ConfigError
+    from leapbot_lite.evaluation.reproduce import VARIANTS, ablation_variants
+
+    everything = [v for v in VARIANTS if v != "full"]
+    assert ablation_variants(False) == ablation_variants(None) == []
+    assert ablation_variants(True) == ablation_variants("all") == everything
+    assert ablation_variants(["no_future", "no_semantic"]) == ["no_semantic", "no_future"]
+    with pytest.raises(ConfigError, match="ablation variant"):
+        ablation_variants(["full"])

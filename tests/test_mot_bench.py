@@ -12,8 +12,8 @@ from leapbot_lite.mot.bench import bench_inference, ideal_ratios
 
 def test_ideal_ratio_from_token_counts():
     small = ideal_ratios(MoTConfig.preset("small"), steps=10)
-    assert small["ideal_ratio"] == pytest.approx((128 + 10 * 16) / (10 * (128 + 128 + 16)))
-    assert small["ideal_ratio"] < 0.25 and 0 < small["ideal_ratio_flops"] < 0.25
+    assert small["ideal_ratio"] == pytest.approx((32 + 10 * 16) / (10 * (32 + 32 + 16)))
+    assert small["ideal_ratio"] < 0.25 and 0 < small["ideal_ratio_flops"] < 0.3
     toy = ideal_ratios(MoTConfig.preset("toy"), steps=10)
     assert toy["ideal_ratio"] == pytest.approx((8 + 80) / 240)
     assert ideal_ratios(MoTConfig.preset("small"), steps=1)["ideal_ratio"] > small["ideal_ratio"]

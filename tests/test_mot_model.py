@@ -67,6 +67,20 @@ def test_patchify_roundtrip():
     assert torch.equal(model.unpatchify(tokens), z)
 
 
+@pytest.mark.parametrize("abs_pos", [True, False])
+def test_absolute_positions_tell_tokens_apart(abs_pos):
+    """The same latent at every place: with ``abs_pos`` each token's embedding (and so the value
+    an action token reads from it) differs by position; without, all tokens of a view are equal
+    (RoPE alone rotates queries and keys only)."""
+    cfg = dataclasses.replace(MoTConfig.preset("small"), abs_pos=abs_pos)
+    model = WorldActionMoT(cfg)
+    z = torch.randn(cfg.d_z).expand(1, cfg.n_views, *cfg.grid, cfg.d_z)
+    H = model.embed_semantic(z, 0)[0, : cfg.n_anchor // cfg.n_views]  # view 0 tokens
+    distinct = torch.unique(H.round(decimals=5), dim=0).shape[0]
+    assert distinct == (H.shape[0] if abs_pos else 1)
+    assert "pos_s" not in model.state_dict()  # fixed table: old checkpoints load unchanged
+
+
 def test_bad_inputs_name_the_argument():
     cfg = MoTConfig.preset("toy")
     model = WorldActionMoT(cfg)

@@ -129,3 +129,19 @@ def test_policy_config_presets_and_validation():
     mot = mot_config_for(PolicyConfig.preset("small", mask_variant="parity"), 16, (1, 8, 8), 2, 16, 64)
     assert mot.mask_variant == "parity" and isinstance(mot, MoTConfig)
     assert dataclasses.replace(mot).grid == (1, 8, 8)
+
+
+def test_tokenisation_fields_reach_the_mot_and_the_cache_key():
+    from leapbot_lite.engine.pipeline import stage_key
+
+    mot = mot_config_for(PolicyConfig.preset("small", patch=4, abs_pos=True), 16, (1, 8, 8), 2,
+                         16, 64)
+    assert mot.patch == (4, 4) and mot.abs_pos is True and mot.n_anchor == 2 * 4
+    assert mot_config_for(PolicyConfig.preset("toy"), 8, (1, 8, 8), 2, H, 32).patch == \
+        MoTConfig.preset("toy").patch  # None: the MoT preset's own merge
+    keys = {stage_key("policy", "toy", {"policy": o}) for o in ({}, {"patch": 2}, {"abs_pos": True})}
+    assert len(keys) == 3
+    with pytest.raises(ConfigError, match="patch"):
+        PolicyConfig.preset("toy", patch=0)
+    with pytest.raises(ConfigError, match="patch"):
+        mot_config_for(PolicyConfig.preset("small", patch=3), 16, (1, 8, 8), 2, 16, 64)

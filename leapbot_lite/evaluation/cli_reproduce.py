@@ -1,4 +1,4 @@
-"""``leapbot reproduce --scale toy|small --out DIR [--ablations] [--json]``."""
+"""``leapbot reproduce --scale toy|small --out DIR [--ablations [V1,V2,...]] [--json]``."""
 
 from __future__ import annotations
 
@@ -10,8 +10,10 @@ import logging
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scale", default=None, help="toy | small (default $LEAPBOT_SCALE)")
     parser.add_argument("--out", default=None, help="output directory (default runs/<scale>)")
-    parser.add_argument("--ablations", action="store_true",
-                        help="also train and evaluate every ablation variant (hours at small)")
+    parser.add_argument("--ablations", nargs="?", const="all", default=None, metavar="V1,V2",
+                        help="also train and evaluate ablation variants: all (default; hours at "
+                             "small) or a comma list of no_semantic, no_future, no_sigreg, "
+                             "base_jepa")
     parser.add_argument("--episodes", type=int, default=None, help="override clean episodes")
     parser.add_argument("--json", action="store_true", help="end with one JSON summary line")
 
@@ -26,7 +28,10 @@ def run(args: argparse.Namespace) -> int:
     if args.episodes:
         cfg.episodes = args.episodes
     out = args.out or f"runs/{scale}"
-    r = reproduce(scale, out, ablations=args.ablations, cfg=cfg)
+    ablations = args.ablations
+    if ablations not in (None, "all"):
+        ablations = [v.strip() for v in ablations.split(",") if v.strip()]
+    r = reproduce(scale, out, ablations=ablations, cfg=cfg)
     full = r["evaluations"]["full/clean"]
     summary = {"scale": scale, "out": out, "success_rate": full["success_rate"],
                "ci95": full["ci95"], "episodes": full["episodes"], "wall_s": r["wall_s"],

@@ -128,9 +128,25 @@ def _evaluate_expert(results: Results, scale: str, episodes: int, seed: int, pro
     return res
 
 
-def reproduce(scale: str | None = None, out: str | Path = "runs/reproduce", ablations: bool = False,
+def ablation_variants(ablations) -> list[str]:
+    """``False``/``None`` -> [], ``True``/``"all"`` -> every variant but ``full``, or a list of
+    names (validated) in the order of ``VARIANTS``."""
+    others = [v for v in VARIANTS if v != "full"]
+    if not ablations:
+        return []
+    if ablations is True or ablations == "all":
+        return others
+    names = [ablations] if isinstance(ablations, str) else list(ablations)
+    for name in names:
+        check(name in others, "ablation variant", f"one of {others}", name)
+    return [v for v in others if v in names]
+
+
+def reproduce(scale: str | None = None, out: str | Path = "runs/reproduce", ablations=False,
               cfg: ReproduceConfig | None = None, progress: bool = True) -> dict:
-    """Run the pipeline and the evaluations; return the ``results.json`` content."""
+    """Run the pipeline and the evaluations; return the ``results.json`` content.
+
+    ``ablations``: ``False`` (none), ``True`` / ``"all"``, or a list of variant names."""
     from leapbot_lite.engine.pipeline import ensure
     from leapbot_lite.evaluation import tables
     from leapbot_lite.sim.perturbations import PERTURBATION_AXES
@@ -160,17 +176,16 @@ def reproduce(scale: str | None = None, out: str | Path = "runs/reproduce", abla
     log.info("full model: success %.3f %s", main["success_rate"], main["ci95"])
     _evaluate_expert(results, scale, cfg.episodes, cfg.seed, progress)
 
-    variants = ["full"] + (["no_semantic"] if ablations else [])
+    chosen = ablation_variants(ablations)
+    variants = ["full"] + (["no_semantic"] if "no_semantic" in chosen else [])
     for variant in variants:
         pdir = full if variant == "full" else policy_for(variant, scale, progress)
         for axis in PERTURBATION_AXES:
             _evaluate_cached(results, f"{variant}/perturb/{axis}", pdir, scale,
                              cfg.perturb_episodes, cfg.seed, {axis: cfg.perturb_level}, None,
                              progress)
-    if ablations:
-        for variant in VARIANTS:
-            if variant == "full":
-                continue
+    if chosen:
+        for variant in chosen:
             pdir = policy_for(variant, scale, progress)
             _evaluate_cached(results, f"{variant}/clean", pdir, scale, cfg.ablation_episodes,
                              cfg.seed, None, None, progress)

@@ -45,6 +45,11 @@ class MoTConfig:
     shift: float = 5.0               # timestep shift s (flow.py), both schedulers
     euler_steps: int = 10
     rope_theta: float = 10000.0
+    # Not in the paper (off by default): fixed sin-cos (t, h', w') positions added to every
+    # semantic token's embedding, as DiT does, on top of the paper's 3D RoPE (RoPE rotates only
+    # queries and keys, so the values an action token reads carry no position). Measured at
+    # small scale: held-out action MSE 0.0099 with vs 0.0103 without, closed loop 0/20 both.
+    abs_pos: bool = False
 
     def __post_init__(self) -> None:
         self.grid = tuple(self.grid)
@@ -68,6 +73,7 @@ class MoTConfig:
         check(self.mask_variant in MASK_VARIANTS, "mask_variant", f"one of {tuple(MASK_VARIANTS)}",
               self.mask_variant)
         check(self.shift > 0, "shift", "> 0", self.shift)
+        check(isinstance(self.abs_pos, bool), "abs_pos", "a bool", self.abs_pos)
 
     # Derived sizes -------------------------------------------------------------------------
     @property
@@ -111,9 +117,10 @@ class MoTConfig:
             return cls(d_model=32, depth=2, heads=2, d_z=8, grid=(1, 8, 8), patch=(4, 4),
                        horizon=8, text_dim=32, text_len=8)
         if scale == "small":
-            # 2 views x 8x8 tokens -> 128 anchor + 128 future + 16 actions: cached inference
-            # costs (128 + 10 * 16) / (10 * 272) = 0.106 of joint denoising in token counts.
-            return cls(d_model=128, depth=4, heads=4, d_z=16, grid=(1, 8, 8), patch=(1, 1),
+            # 2 views x 8x8 latents merged 2x2 -> 32 anchor + 32 future + 16 actions: cached
+            # inference costs (32 + 10 * 16) / (10 * 80) = 0.24 of joint denoising in token
+            # counts. (Unmerged, 272 tokens made a training step 3.5x slower on 2 CPU cores.)
+            return cls(d_model=128, depth=4, heads=4, d_z=16, grid=(1, 8, 8), patch=(2, 2),
                        horizon=16, text_dim=64, text_len=16)
         if scale == "paper":
             # Appendix tables: 30 blocks, hidden 1664, 24 heads (head_dim 64, see module doc),

@@ -10,8 +10,9 @@ Inputs (shape letters from ``leapbot_lite/__init__.py``; ``V`` views, grid ``(t,
 
 Tokens:
 
-* semantic: ``H_s = Proj(Norm(z)) + e_view + e_type`` (eq. "View-Aware Residual
+* semantic: ``H_s = Proj(Norm(z)) + e_view + e_type (+ P)`` (eq. "View-Aware Residual
   Conditioning"; ``e_type`` tells anchor from future, method.md 9.2), 3D RoPE inside attention;
+  ``P`` = fixed sin-cos (t, h', w') positions only if ``cfg.abs_pos`` (off; not in the paper);
   anchor tokens are modulated with t = 0, future tokens with t_z (method.md 9.4);
 * action: ``H_a = Linear(a^t)``, 1D RoPE, modulated with t_a;
 * context: ``C = [Linear(text); Linear(proprio)]`` shared by both streams (cross-attention).
@@ -28,6 +29,7 @@ import torch
 from torch import nn
 
 from leapbot_lite.config import check
+from leapbot_lite.jepa.vit import sincos_3d
 from leapbot_lite.mot.blocks import FinalLayer, FutureHead, MoTBlock, TimestepEmbedder
 from leapbot_lite.mot.config import MoTConfig
 from leapbot_lite.mot.masks import ANCHOR, FUTURE, build_mask
@@ -74,6 +76,8 @@ class WorldActionMoT(nn.Module):
         view_index = torch.arange(cfg.n_views).repeat_interleave(n // cfg.n_views)
         self.register_buffer("view_index", view_index, persistent=False)
         self.register_buffer("frame_index", pos_obs[:, 0].clone(), persistent=False)
+        pos = sincos_3d((t, h, w), d).repeat(cfg.n_views, 1) if cfg.abs_pos else torch.zeros(n, d)
+        self.register_buffer("pos_s", pos, persistent=False)  # (n_anchor, d), same for future
 
     # ------------------------------------------------------------------------------------------
     # Input validation and embeddings
@@ -126,10 +130,10 @@ class WorldActionMoT(nn.Module):
         return x.reshape(x.shape[0], c.n_views, t, h * ph, w * pw, c.d_z)
 
     def embed_semantic(self, z: torch.Tensor, kind: int) -> torch.Tensor:
-        """H_s = Proj(Norm(z)) + e_view + e_type for z (b, V, t, h, w, d_z) -> (b, n, d)."""
+        """H_s = Proj(Norm(z)) + e_view + e_type (+ P) for z (b, V, t, h, w, d_z) -> (b, n, d)."""
         kind_index = torch.full((1,), kind, dtype=torch.long, device=z.device)
         return (self.proj_s(self.patchify(self.norm_z(z))) + self.e_view(self.view_index)
-                + self.e_type(kind_index))
+                + self.e_type(kind_index) + self.pos_s)
 
     def semantic_conditions(self, t_z: torch.Tensor | None, b: int, device) -> torch.Tensor:
         """c_s (b, k, d): row 0 = e_t at t = 0 (anchor), row 1 = e_t at t_z (future), if given."""

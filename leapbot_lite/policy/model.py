@@ -58,6 +58,9 @@ class PolicyConfig:
     lambda_f: float = 0.2
     mask_variant: str = "paper"
     use_semantic: bool = True
+    # MoT tokenisation (mapped onto MoTConfig; part of this config so the cache key sees them)
+    patch: int | None = None  # p: p x p latents merged per semantic token (None: MoT preset)
+    abs_pos: bool = False     # fixed sin-cos positions on semantic tokens (MoTConfig.abs_pos)
     # training (mapped onto the engine's TrainConfig)
     steps: int = 300
     batch_size: int = 32
@@ -82,6 +85,9 @@ class PolicyConfig:
         check(self.mask_variant in MASK_VARIANTS, "mask_variant", f"one of {MASK_VARIANTS}",
               self.mask_variant)
         check(isinstance(self.use_semantic, bool), "use_semantic", "a bool", self.use_semantic)
+        check(isinstance(self.abs_pos, bool), "abs_pos", "a bool", self.abs_pos)
+        check(self.patch is None or (isinstance(self.patch, int) and self.patch >= 1), "patch",
+              "None or an int >= 1", self.patch)
         for name in ("steps", "batch_size", "ckpt_every", "log_every", "heldout_episodes",
                      "heldout_windows"):
             v = getattr(self, name)
@@ -95,10 +101,11 @@ class PolicyConfig:
         base = {
             "toy": dict(steps=300, batch_size=32, lr=1e-3, warmup_steps=20, ckpt_every=100,
                         log_every=10, heldout_episodes=2, heldout_windows=64),
-            # small: ~600 x 32 windows ~ one pass over 200 demos; one step of the small MoT
-            # (272 tokens, batch 32) is ~85 GFLOP fwd+bwd, so ~1.5-2.5 s on 2 free cores.
-            "small": dict(steps=600, batch_size=32, lr=5e-4, warmup_steps=50, ckpt_every=100,
-                          log_every=10, heldout_episodes=10, heldout_windows=256),
+            # small: 1500 x 32 windows ~ five passes over 200 demos; with 2 x 2 latents merged
+            # per token (80 tokens) a step is ~0.46 s on 2 idle cores (272 tokens: ~1.6 s).
+            # Measured against 600 steps at lr 5e-4 unmerged: held-out action MSE 0.0103 vs 0.0251.
+            "small": dict(steps=1500, batch_size=32, lr=1e-3, warmup_steps=50, ckpt_every=250,
+                          log_every=10, heldout_episodes=10, heldout_windows=256, patch=2),
             # paper: training table verbatim (lambda_a = lambda_s = 1, lambda_f = 0; AdamW 1e-4,
             # wd 0.05, betas (0.9, 0.95), 5k warmup, 400k steps, global batch 256, clip 1.0)
             "paper": dict(steps=400_000, batch_size=256, lr=1e-4, warmup_steps=5000,
@@ -124,7 +131,10 @@ def mot_config_for(cfg: PolicyConfig, d_z: int, grid, n_views: int, horizon: int
 
     base = MoTConfig.preset(cfg.scale)
     want = dict(d_z=int(d_z), grid=tuple(int(g) for g in grid), n_views=int(n_views),
-                horizon=int(horizon), text_dim=int(text_dim), mask_variant=cfg.mask_variant)
+                horizon=int(horizon), text_dim=int(text_dim), mask_variant=cfg.mask_variant,
+                abs_pos=cfg.abs_pos)
+    if cfg.patch is not None:
+        want["patch"] = (cfg.patch, cfg.patch)
     fields = {f.name for f in dataclasses.fields(base)}
     return dataclasses.replace(base, **{k: v for k, v in want.items() if k in fields})
 
