@@ -10,7 +10,7 @@ def test_presets():
     for scale in ("toy", "small", "paper"):
         c = DemoConfig.preset(scale)
         assert c.scale == scale and c.episodes == EPISODES[scale] and c.seed == 0
-    assert 16 <= EPISODES["toy"] <= 24 and 150 <= EPISODES["small"] <= 250
+    assert 16 <= EPISODES["toy"] <= 24 and 800 <= EPISODES["small"] <= EPISODES["paper"]
     assert EPISODES["paper"] == 2000  # 50 demos x 40 LIBERO tasks
 
 

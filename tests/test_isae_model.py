@@ -27,7 +27,7 @@ def tiny(**kw) -> ISAEConfig:
 
 def test_presets_and_paper_values():
     toy, small, paper = (ISAEConfig.preset(s) for s in ("toy", "small", "paper"))
-    assert (toy.d_z, small.d_z, paper.d_z) == (8, 16, 96)
+    assert (toy.d_z, small.d_z, paper.d_z) == (8, 32, 96)
     assert (paper.enc_layers, paper.dec_layers, paper.heads, paper.ffn, paper.d) == (
         3,
         3,

@@ -52,7 +52,7 @@ def demos(tmp_path_factory):
 def test_config_overrides_reach_the_model():
     c = stages.config("toy", lambda_iso=0.0, steps=7)
     assert c.lambda_iso == 0.0 and c.model_config().lambda_iso == 0.0 and c.steps == 7
-    assert stages.config("small").d_z == 16 and stages.config("paper").d_z == 96
+    assert stages.config("small").d_z == 32 and stages.config("paper").d_z == 96
     assert stages.config("paper").steps == 200_000 and stages.config("paper").batch_size == 256
     with pytest.raises(ConfigError, match="isae.nope"):
         stages.config("toy", nope=1)

@@ -131,3 +131,15 @@ def test_compare_table_from_artifacts(trained, tmp_path):
     assert r0["heldout_action_mse"] == r1["heldout_action_mse"] and res["full_lower"] is False
     md = compare.to_markdown(res)
     assert "--policies" in md and "NOT lower" in md and md.count("\n|") >= 4
+
+
+def test_observation_sensitivity_reports_spreads_and_swaps(trained):
+    from leapbot_lite.evaluation.diagnose import observation_sensitivity
+
+    out, _ = trained
+    s = observation_sensitivity(out, episodes=4)
+    assert s["episodes"] == 4
+    keys = ("expert_spread_rad", "policy_spread_rad", "change_swapped_observation_rad",
+            "change_swapped_instruction_rad", "error_to_expert_rad")
+    assert all(s[k] >= 0 and s[k] == s[k] for k in keys)
+    assert s["expert_spread_rad"] > 0 and s["expert_change_between_episodes_rad"] > 0

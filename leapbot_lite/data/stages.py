@@ -17,11 +17,12 @@ from typing import Any
 
 from leapbot_lite.config import ConfigError, check, get_scale
 
-# Episode counts per scale. toy: a notebook-sized set (~1 min on 2 cores); small: enough for a
-# policy that learns something, generated in a few minutes; paper: LIBERO's protocol of 50
+# Episode counts per scale. toy: a notebook-sized set (~1 min on 2 cores); small: 1000 scene
+# layouts, ~3 min on 2 cores (a probe that must find the fruits generalises from 800 layouts and
+# not from 200: `python -m leapbot_lite.evaluation.diagnose`); paper: LIBERO's protocol of 50
 # expert demonstrations per task over the 40 LIBERO tasks the paper trains on (section
 # "Experiments", LIBERO & LIBERO-plus) = 2000 episodes (never generated here).
-EPISODES = {"toy": 20, "small": 200, "paper": 2000}
+EPISODES = {"toy": 20, "small": 1000, "paper": 2000}
 
 
 def sim_fingerprint() -> str:

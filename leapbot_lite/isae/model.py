@@ -122,7 +122,7 @@ class ISAEConfig:
             },
             "small": {
                 "d": 128,
-                "d_z": 16,
+                "d_z": 32,  # 16 lost where the fruits are (probe error 3x the JEPA tokens')
                 "width": 128,
                 "enc_layers": 2,
                 "dec_layers": 2,

@@ -120,7 +120,7 @@ class MoTConfig:
             # 2 views x 8x8 latents merged 2x2 -> 32 anchor + 32 future + 16 actions: cached
             # inference costs (32 + 10 * 16) / (10 * 80) = 0.24 of joint denoising in token
             # counts. (Unmerged, 272 tokens made a training step 3.5x slower on 2 CPU cores.)
-            return cls(d_model=128, depth=4, heads=4, d_z=16, grid=(1, 8, 8), patch=(2, 2),
+            return cls(d_model=128, depth=4, heads=4, d_z=32, grid=(1, 8, 8), patch=(2, 2),
                        horizon=16, text_dim=64, text_len=16)
         if scale == "paper":
             # Appendix tables: 30 blocks, hidden 1664, 24 heads (head_dim 64, see module doc),

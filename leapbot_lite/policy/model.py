@@ -101,10 +101,11 @@ class PolicyConfig:
         base = {
             "toy": dict(steps=300, batch_size=32, lr=1e-3, warmup_steps=20, ckpt_every=100,
                         log_every=10, heldout_episodes=2, heldout_windows=64),
-            # small: 1500 x 32 windows ~ five passes over 200 demos; with 2 x 2 latents merged
+            # small: 2000 x 32 windows ~ 1.3 passes over 1000 demos; with 2 x 2 latents merged
             # per token (80 tokens) a step is ~0.46 s on 2 idle cores (272 tokens: ~1.6 s).
-            # Measured against 600 steps at lr 5e-4 unmerged: held-out action MSE 0.0103 vs 0.0251.
-            "small": dict(steps=1500, batch_size=32, lr=1e-3, warmup_steps=50, ckpt_every=250,
+            # On 200 demos, 1500 steps at lr 1e-3 merged vs 600 at 5e-4 unmerged: held-out
+            # action MSE 0.0099 vs 0.0251.
+            "small": dict(steps=2000, batch_size=32, lr=1e-3, warmup_steps=50, ckpt_every=250,
                           log_every=10, heldout_episodes=10, heldout_windows=256, patch=2),
             # paper: training table verbatim (lambda_a = lambda_s = 1, lambda_f = 0; AdamW 1e-4,
             # wd 0.05, betas (0.9, 0.95), 5k warmup, 400k steps, global batch 256, clip 1.0)

@@ -1,0 +1,230 @@
+"""Why a policy fails in closed loop: two measurements that separate policy from representation.
+
+* :func:`observation_sensitivity` - does the trained policy read the observation at all? On the
+  first window of training episodes (where the chunk must head for the named fruit), it compares
+  the spread of the expert's chunk-end joint targets across episodes with the spread of the
+  policy's, and measures how much the policy's chunk moves when the observation latents (or the
+  instructions) of the episodes are swapped among them. A policy that conditions on the scene
+  moves about as much as the expert's chunks differ; one that has learnt the mean motion barely
+  moves.
+* :func:`localization_probe` - can *any* small learner find the fruits in a representation, and
+  from how many scene layouts? Fresh scenes (seeds ``2 * EVAL_SEED_OFFSET + i``, disjoint from
+  demos and evaluations) are reset (no rollout), their first frame is encoded as (a) raw 8x8 pixel
+  patches, (b) JEPA tokens and (c) ISAE latents, and an attention-pooling probe (per-token MLP ->
+  softmax weights and offsets, plus a learnt table place per token) is trained on ``n`` layouts to predict
+  every fruit's table position; the held-out error (m) is reported against the mean-position
+  baseline. A grasp needs about 0.02 m.
+
+``python -m leapbot_lite.evaluation.diagnose --scale small --policy DIR --out figures/diagnosis_small``
+writes ``.json`` and ``.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from leapbot_lite.config import EVAL_SEED_OFFSET, check, get_scale, seed_everything
+from leapbot_lite.io import atomic_write_bytes, atomic_write_json
+
+PROBE_SEED_OFFSET = 2 * EVAL_SEED_OFFSET
+
+
+@torch.no_grad()
+def observation_sensitivity(policy_dir: str | Path, episodes: int = 12, seed: int = 0) -> dict:
+    """Spread of chunk-end base-joint targets (rad) at step 0 and the policy's response to swaps."""
+    from leapbot_lite.policy.latents import LatentDataset
+    from leapbot_lite.policy.stages import load_policy
+
+    model = load_policy(policy_dir)
+    ds = LatentDataset(model.record["latents"]["path"])
+    train = model.record.get("split", {}).get("train") or ds.episodes
+    check(len(train) >= 2, "training episodes", ">= 2", len(train))
+    eps = train[:episodes]
+    rows = [int(torch.where((ds.w["episode"] == e) & (ds.w["step"] == 0))[0][0]) for e in eps]
+    items = [ds[i] for i in rows]
+    b = {k: torch.stack([it[k] for it in items]) for k in items[0]}
+    instr = [ds.meta["instructions"][int(ds.w["instruction_id"][i])] for i in rows]
+    roll = torch.roll(torch.arange(len(rows)), 1)
+
+    def chunk(z, ins):
+        return model.predict_chunk(z, b["proprio"], ins, generator=torch.Generator().manual_seed(seed))
+
+    base = chunk(b["z_obs"], instr)
+    swapped_obs = chunk(b["z_obs"][roll], instr)
+    swapped_instr = chunk(b["z_obs"], [instr[i] for i in roll.tolist()])
+    expert_end, policy_end = b["actions"][:, -1, :6], base[:, -1, :6]
+    return {
+        "episodes": len(rows),
+        "expert_spread_rad": float(expert_end.std(0).mean()),
+        "policy_spread_rad": float(policy_end.std(0).mean()),
+        "error_to_expert_rad": float((policy_end - expert_end).abs().mean()),
+        "change_swapped_observation_rad": float((swapped_obs - base)[:, -1, :6].abs().mean()),
+        "change_swapped_instruction_rad": float((swapped_instr - base)[:, -1, :6].abs().mean()),
+        "expert_change_between_episodes_rad": float((expert_end[roll] - expert_end).abs().mean()),
+    }
+
+
+class AttentionPoolProbe(nn.Module):
+    """tokens (b, n, d) -> positions (b, k, 2), a soft-argmax over tokens.
+
+    A per-token MLP of the token's *content* gives k logits and k xy offsets; each token also
+    has a learnt place ``anchor (n, 2)`` on the table. ``xy_k = sum_n softmax_n(logit_k) *
+    (anchor_n + offset_k)``. What a fruit looks like is shared by every token, so the probe can
+    generalise from few layouts when the representation shows the fruit.
+    """
+
+    def __init__(self, d: int, n: int, k: int, width: int = 128):
+        super().__init__()
+        self.k = k
+        self.anchor = nn.Parameter(torch.zeros(n, 2))
+        self.net = nn.Sequential(nn.Linear(d, width), nn.GELU(), nn.Linear(width, width), nn.GELU(),
+                                 nn.Linear(width, 3 * k))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        out = self.net(x).view(x.shape[0], x.shape[1], self.k, 3)
+        w = out[..., 0].softmax(dim=1)                               # (b, n, k)
+        xy = self.anchor[None, :, None, :] + 0.1 * out[..., 1:]      # (b, n, k, 2)
+        return (w[..., None] * xy).sum(1)
+
+
+def fit_probe(X: torch.Tensor, Y: torch.Tensor, n_train: int, n_test: int, steps: int = 1500,
+              seed: int = 0) -> dict:
+    """Train on the first ``n_train`` rows, test on the last ``n_test``; mean xy error (m)."""
+    check(n_train + n_test <= len(X), "n_train + n_test", f"<= {len(X)} rows", n_train + n_test)
+    torch.manual_seed(seed)
+    tr, te = slice(0, n_train), slice(len(X) - n_test, len(X))
+    mean, std = X[tr].mean((0, 1)), X[tr].std((0, 1)) + 1e-6
+    X = (X - mean) / std
+    probe = AttentionPoolProbe(X.shape[-1], X.shape[1], Y.shape[1])
+    with torch.no_grad():  # distinct places break the symmetry (equal anchors get no gradient)
+        g0 = torch.Generator().manual_seed(seed)
+        probe.anchor.copy_(Y[tr].mean((0, 1)) + Y[tr].std((0, 1)) * torch.randn(X.shape[1], 2, generator=g0))
+    opt = torch.optim.Adam(probe.parameters(), 3e-3)
+    g = torch.Generator().manual_seed(seed)
+    for _ in range(steps):
+        i = torch.randint(n_train, (128,), generator=g)
+        loss = (probe(X[i]) - Y[i]).pow(2).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        err = (probe(X[te]) - Y[te]).pow(2).sum(-1).sqrt().mean()
+        train_err = (probe(X[: min(n_train, 500)]) - Y[: min(n_train, 500)]).pow(2).sum(-1).sqrt().mean()
+    base = (Y[te] - Y[tr].mean(0)).pow(2).sum(-1).sqrt().mean()
+    return {"n_train": n_train, "heldout_error_m": round(float(err), 4),
+            "train_error_m": round(float(train_err), 4), "mean_baseline_m": round(float(base), 4)}
+
+
+def scene_observations(n: int, world_cfg=None, view: str = "wrist", seed: int = 0):
+    """First frames of ``n`` fresh scenes -> (frames (n, S, S, 3) uint8, fruit xy (n, k, 2))."""
+    from leapbot_lite.sim import make_env
+
+    env = make_env(world_cfg)
+    frames, xy = [], []
+    for i in range(n):
+        obs = env.reset(PROBE_SEED_OFFSET + seed + i)
+        frames.append(obs[view])
+        xy.append(np.stack([env.object_pose(f)[0][:2] for f in env.cfg.fruits]))
+    env.close()
+    return np.stack(frames), torch.tensor(np.stack(xy), dtype=torch.float32)
+
+
+def localization_probe(encoder_dir, isae_dir, layouts=(200, 800, 2800), n_test: int = 400,
+                       view: str = "wrist", steps: int = 1500, world_cfg=None, seed: int = 0,
+                       representations=("pixels", "jepa", "isae")) -> dict:
+    """Held-out fruit-position error of the probe per representation and number of layouts."""
+    from leapbot_lite.isae import load_isae
+    from leapbot_lite.jepa import load_feature_extractor
+    from leapbot_lite.policy.encode import encode_frames
+
+    seed_everything(seed)
+    n = max(layouts) + n_test
+    frames, Y = scene_observations(n, world_cfg, view, seed)
+    fx, isae = load_feature_extractor(encoder_dir), load_isae(isae_dir)
+    S = frames.shape[1]
+    feats = {}
+    if "pixels" in representations:
+        p = S // 8
+        feats["pixels"] = (torch.as_tensor(frames).float().reshape(n, 8, p, 8, p, 3)
+                           .permute(0, 1, 3, 2, 4, 5).reshape(n, 64, -1) / 255)
+    if "jepa" in representations:
+        tokens = torch.as_tensor(fx.encode(torch.as_tensor(frames)[:, None])).float()
+        feats["jepa"] = tokens.reshape(n, -1, tokens.shape[-1])
+    if "isae" in representations:
+        feats["isae"] = encode_frames(fx, isae, frames).reshape(n, -1, isae.cfg.d_z)
+    out = {"view": view, "n_test": n_test, "steps": steps, "results": {}}
+    for name, X in feats.items():
+        out["results"][name] = [fit_probe(X, Y, k, n_test, steps, seed) for k in layouts]
+    return out
+
+
+def write_report(report: dict, out: Path) -> list[Path]:
+    out.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(out.with_suffix(".json"), report)
+    lines = ["# Closed-loop failure diagnosis", "", f"Command: `{report['command']}`", ""]
+    s = report.get("sensitivity")
+    if s:
+        lines += ["## Does the policy read the observation? (first window of training episodes)", "",
+                  "| chunk-end joint targets (rad, mean over 6 joints) | value |", "|---|---|",
+                  f"| expert spread across episodes | {s['expert_spread_rad']:.3f} |",
+                  f"| policy spread across episodes | {s['policy_spread_rad']:.3f} |",
+                  f"| policy error to the expert | {s['error_to_expert_rad']:.3f} |",
+                  f"| expert change between episodes | {s['expert_change_between_episodes_rad']:.3f} |",
+                  f"| policy change, observations swapped | {s['change_swapped_observation_rad']:.3f} |",
+                  f"| policy change, instructions swapped | {s['change_swapped_instruction_rad']:.3f} |",
+                  ""]
+    p = report.get("probe")
+    if p:
+        layouts = [r["n_train"] for r in next(iter(p["results"].values()))]
+        lines += [f"## Can a probe find the fruits? ({p['view']} view, first frame, held-out "
+                  f"error in m over {p['n_test']} scenes; a grasp needs ~0.02 m)", "",
+                  "| representation | " + " | ".join(f"{k} layouts" for k in layouts) + " |",
+                  "|---|" + "---|" * len(layouts)]
+        for name, rows in p["results"].items():
+            lines.append(f"| {name} | " + " | ".join(
+                f"{r['heldout_error_m']:.3f} (train {r['train_error_m']:.3f})" for r in rows) + " |")
+        base = next(iter(p["results"].values()))[0]["mean_baseline_m"]
+        lines += ["", f"Mean-position baseline: {base:.3f} m."]
+    atomic_write_bytes(out.with_suffix(".md"), ("\n".join(lines) + "\n").encode())
+    return [out.with_suffix(".json"), out.with_suffix(".md")]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m leapbot_lite.evaluation.diagnose",
+                                 description=__doc__.split("\n")[0])
+    ap.add_argument("--scale", default=None)
+    ap.add_argument("--policy", default=None, help="policy artifact (default: the cached one)")
+    ap.add_argument("--layouts", default="200,800,2800")
+    ap.add_argument("--steps", type=int, default=1500)
+    ap.add_argument("--out", default=None, help="report path without suffix")
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = ap.parse_args(argv)
+    from leapbot_lite.engine.pipeline import ensure
+
+    scale = get_scale(args.scale)
+    policy = Path(args.policy) if args.policy else ensure("policy", scale)
+    rec = json.loads((policy / "policy.json").read_text())["latents"]["sources"]
+    layouts = tuple(int(x) for x in args.layouts.split(","))
+    from leapbot_lite.sim import WorldConfig
+
+    report = {"command": " ".join(["python -m leapbot_lite.evaluation.diagnose", *argv]),
+              "scale": scale, "policy": policy.name,
+              "sensitivity": observation_sensitivity(policy),
+              "probe": localization_probe(rec["encoder"]["path"], rec["isae"]["path"], layouts,
+                                          steps=args.steps, world_cfg=WorldConfig.preset(scale))}
+    out = Path(args.out or f"runs/diagnosis_{scale}")
+    for p in write_report(report, out):
+        print(p)
+    print(json.dumps({k: report[k] for k in ("sensitivity",)}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
