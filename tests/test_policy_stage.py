@@ -143,3 +143,15 @@ def test_observation_sensitivity_reports_spreads_and_swaps(trained):
             "change_swapped_instruction_rad", "error_to_expert_rad")
     assert all(s[k] >= 0 and s[k] == s[k] for k in keys)
     assert s["expert_spread_rad"] > 0 and s["expert_change_between_episodes_rad"] > 0
+
+
+def test_memorization_check_trains_on_few_episodes_and_reports(latents, tmp_path):
+    from leapbot_lite.evaluation.diagnose import memorization_check, write_report
+
+    m = memorization_check(latents, tmp_path / "mem", scale="toy", episodes=3, steps=8)
+    assert m["train_episodes"] == 3 and m["steps"] == 8 and m["episodes"] == 3
+    assert json.loads((tmp_path / "mem" / "policy.json").read_text())["split"]["train"] == [0, 1, 2]
+    _, md = write_report({"command": "x", "memorization": m}, tmp_path / "rep")
+    assert "trained on few episodes" in md.read_text() and "3 episodes, 8 steps" in md.read_text()
+    with pytest.raises(ConfigError, match="episodes"):
+        memorization_check(latents, tmp_path / "m2", scale="toy", episodes=5, steps=2)

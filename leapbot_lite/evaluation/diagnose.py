@@ -7,6 +7,10 @@
   instructions) of the episodes are swapped among them. A policy that conditions on the scene
   moves about as much as the expert's chunks differ; one that has learnt the mean motion barely
   moves.
+* :func:`memorization_check` - can the policy read the scene at all? The same policy preset
+  trained on only the first ``episodes`` training episodes (so it can memorise them), then
+  :func:`observation_sensitivity` on those episodes: if it now follows the scene, the model and
+  its mask are able to, and the full run lacks data or steps, not wiring.
 * :func:`localization_probe` - can *any* small learner find the fruits in a representation, and
   from how many scene layouts? Fresh scenes (seeds ``2 * EVAL_SEED_OFFSET + i``, disjoint from
   demos and evaluations) are reset (no rollout), their first frame is encoded as (a) raw 8x8 pixel
@@ -69,6 +73,45 @@ def observation_sensitivity(policy_dir: str | Path, episodes: int = 12, seed: in
         "change_swapped_instruction_rad": float((swapped_instr - base)[:, -1, :6].abs().mean()),
         "expert_change_between_episodes_rad": float((expert_end[roll] - expert_end).abs().mean()),
     }
+
+
+def memorization_check(latents_dir, out_dir, scale: str | None = None, episodes: int = 20,
+                       steps: int = 600, seed: int = 0) -> dict:
+    """Train the ``scale`` policy preset on the first ``episodes`` episodes of ``latents_dir``
+    (the last two are its held-out set) for ``steps`` steps into ``out_dir``; return the
+    observation sensitivity on the trained episodes and the training wall time."""
+    import time
+
+    from leapbot_lite.engine import TrainConfig, Trainer
+    from leapbot_lite.policy.latents import LatentDataset, read_meta
+    from leapbot_lite.policy.model import WorldActionModel, mot_config_for
+    from leapbot_lite.policy.normalize import Normalizers
+    from leapbot_lite.policy.stages import POLICY_FILE, policy_config, policy_record, text_encoder_from_record
+
+    latents_dir, out_dir = Path(latents_dir), Path(out_dir)
+    meta, full = read_meta(latents_dir), LatentDataset(latents_dir)
+    check(len(full.episodes) >= episodes + 2, "episodes", f"<= {len(full.episodes) - 2}", episodes)
+    train_eps, held_eps = full.episodes[:episodes], full.episodes[-2:]
+    train, held = full.subset(train_eps), full.subset(held_eps)
+    cfg = policy_config(get_scale(scale), seed=seed)
+    norms = Normalizers.fit(train.w["actions"], train.w["action_mask"], train.w["proprio"])
+    seed_everything(seed)
+    mot = mot_config_for(cfg, meta["d_z"], meta["grid"], len(meta["config"]["views"]),
+                         meta["config"]["horizon"], full.text.shape[-1])
+    model = WorldActionModel(cfg, mot, norms, text_encoder_from_record(meta["text_encoder"]))
+    rec = policy_record(cfg, mot, norms, meta, latents_dir)
+    rec["split"] = {"train": train_eps, "heldout": held_eps}
+    out_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(out_dir / POLICY_FILE, rec)
+    tc = TrainConfig(steps=steps, batch_size=cfg.batch_size, lr=cfg.lr, weight_decay=cfg.weight_decay,
+                     betas=(0.9, 0.95), warmup_steps=min(cfg.warmup_steps, max(steps // 10, 1)),
+                     grad_clip=cfg.grad_clip, ckpt_every=steps, eval_every=steps,
+                     log_every=min(cfg.log_every, steps), seed=seed)
+    t0 = time.perf_counter()
+    Trainer(model, train, tc, out_dir, eval_dataset=held, config_record=rec).fit(progress=False)
+    out = observation_sensitivity(out_dir, episodes=min(12, episodes), seed=seed)
+    out.update(train_episodes=episodes, steps=steps, train_s=round(time.perf_counter() - t0, 1))
+    return out
 
 
 class AttentionPoolProbe(nn.Module):
@@ -169,9 +212,13 @@ def write_report(report: dict, out: Path) -> list[Path]:
     out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_json(out.with_suffix(".json"), report)
     lines = ["# Closed-loop failure diagnosis", "", f"Command: `{report['command']}`", ""]
-    s = report.get("sensitivity")
-    if s:
-        lines += ["## Does the policy read the observation? (first window of training episodes)", "",
+    for title, s in (("", report.get("sensitivity")), (" - trained on few episodes", report.get("memorization"))):
+        if not s:
+            continue
+        extra = (f" ({s['train_episodes']} episodes, {s['steps']} steps, {s['train_s']:.0f} s: "
+                 "can the model read the scene when it can memorise it?)") if "train_episodes" in s else ""
+        lines += [f"## Does the policy read the observation?{title} (first window of training "
+                  f"episodes){extra}", "",
                   "| chunk-end joint targets (rad, mean over 6 joints) | value |", "|---|---|",
                   f"| expert spread across episodes | {s['expert_spread_rad']:.3f} |",
                   f"| policy spread across episodes | {s['policy_spread_rad']:.3f} |",
@@ -204,6 +251,9 @@ def main(argv=None) -> int:
     ap.add_argument("--layouts", default="200,800,2800")
     ap.add_argument("--steps", type=int, default=1500)
     ap.add_argument("--out", default=None, help="report path without suffix")
+    ap.add_argument("--memorize", type=int, default=0, metavar="N",
+                    help="also run memorization_check on the policy's first N episodes (600 steps)")
+    ap.add_argument("--no-probe", action="store_true", help="skip the localization probe")
     argv = sys.argv[1:] if argv is None else list(argv)
     args = ap.parse_args(argv)
     from leapbot_lite.engine.pipeline import ensure
@@ -216,13 +266,18 @@ def main(argv=None) -> int:
 
     report = {"command": " ".join(["python -m leapbot_lite.evaluation.diagnose", *argv]),
               "scale": scale, "policy": policy.name,
-              "sensitivity": observation_sensitivity(policy),
-              "probe": localization_probe(rec["encoder"]["path"], rec["isae"]["path"], layouts,
-                                          steps=args.steps, world_cfg=WorldConfig.preset(scale))}
+              "sensitivity": observation_sensitivity(policy)}
     out = Path(args.out or f"runs/diagnosis_{scale}")
+    if args.memorize:
+        lat = json.loads((policy / "policy.json").read_text())["latents"]["path"]
+        report["memorization"] = memorization_check(lat, out.parent / f"{out.name}_memorize", scale,
+                                                    episodes=args.memorize)
+    if not args.no_probe:
+        report["probe"] = localization_probe(rec["encoder"]["path"], rec["isae"]["path"], layouts,
+                                             steps=args.steps, world_cfg=WorldConfig.preset(scale))
     for p in write_report(report, out):
         print(p)
-    print(json.dumps({k: report[k] for k in ("sensitivity",)}))
+    print(json.dumps({k: report[k] for k in ("sensitivity", "memorization") if k in report}))
     return 0
 
 
