@@ -82,31 +82,17 @@ def memorization_check(latents_dir, out_dir, scale: str | None = None, episodes:
     observation sensitivity on the trained episodes and the training wall time."""
     import time
 
-    from leapbot_lite.engine import TrainConfig, Trainer
-    from leapbot_lite.policy.latents import LatentDataset, read_meta
-    from leapbot_lite.policy.model import WorldActionModel, mot_config_for
-    from leapbot_lite.policy.normalize import Normalizers
-    from leapbot_lite.policy.stages import POLICY_FILE, policy_config, policy_record, text_encoder_from_record
+    from leapbot_lite.engine import Trainer
+    from leapbot_lite.policy.latents import LatentDataset
+    from leapbot_lite.policy.stages import policy_config, policy_train_config, setup_policy
 
     latents_dir, out_dir = Path(latents_dir), Path(out_dir)
-    meta, full = read_meta(latents_dir), LatentDataset(latents_dir)
+    full = LatentDataset(latents_dir)
     check(len(full.episodes) >= episodes + 2, "episodes", f"<= {len(full.episodes) - 2}", episodes)
-    train_eps, held_eps = full.episodes[:episodes], full.episodes[-2:]
-    train, held = full.subset(train_eps), full.subset(held_eps)
     cfg = policy_config(get_scale(scale), seed=seed)
-    norms = Normalizers.fit(train.w["actions"], train.w["action_mask"], train.w["proprio"])
-    seed_everything(seed)
-    mot = mot_config_for(cfg, meta["d_z"], meta["grid"], len(meta["config"]["views"]),
-                         meta["config"]["horizon"], full.text.shape[-1])
-    model = WorldActionModel(cfg, mot, norms, text_encoder_from_record(meta["text_encoder"]))
-    rec = policy_record(cfg, mot, norms, meta, latents_dir)
-    rec["split"] = {"train": train_eps, "heldout": held_eps}
-    out_dir.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(out_dir / POLICY_FILE, rec)
-    tc = TrainConfig(steps=steps, batch_size=cfg.batch_size, lr=cfg.lr, weight_decay=cfg.weight_decay,
-                     betas=(0.9, 0.95), warmup_steps=min(cfg.warmup_steps, max(steps // 10, 1)),
-                     grad_clip=cfg.grad_clip, ckpt_every=steps, eval_every=steps,
-                     log_every=min(cfg.log_every, steps), seed=seed)
+    model, rec, train, held = setup_policy(cfg, latents_dir, full, full.episodes[:episodes],
+                                           full.episodes[-2:], out_dir)
+    tc = policy_train_config(cfg, steps, ckpt_every=steps, eval_every=steps)
     t0 = time.perf_counter()
     Trainer(model, train, tc, out_dir, eval_dataset=held, config_record=rec).fit(progress=False)
     out = observation_sensitivity(out_dir, episodes=min(12, episodes), seed=seed)
@@ -217,8 +203,8 @@ def write_report(report: dict, out: Path) -> list[Path]:
             continue
         extra = (f" ({s['train_episodes']} episodes, {s['steps']} steps, {s['train_s']:.0f} s: "
                  "can the model read the scene when it can memorise it?)") if "train_episodes" in s else ""
-        lines += [f"## Does the policy read the observation?{title} (first window of training "
-                  f"episodes){extra}", "",
+        lines += [(f"## Does the policy read the observation?{title} (first window of training "
+                   f"episodes){extra}"), "",
                   "| chunk-end joint targets (rad, mean over 6 joints) | value |", "|---|---|",
                   f"| expert spread across episodes | {s['expert_spread_rad']:.3f} |",
                   f"| policy spread across episodes | {s['policy_spread_rad']:.3f} |",
@@ -230,8 +216,8 @@ def write_report(report: dict, out: Path) -> list[Path]:
     p = report.get("probe")
     if p:
         layouts = [r["n_train"] for r in next(iter(p["results"].values()))]
-        lines += [f"## Can a probe find the fruits? ({p['view']} view, first frame, held-out "
-                  f"error in m over {p['n_test']} scenes; a grasp needs ~0.02 m)", "",
+        lines += [(f"## Can a probe find the fruits? ({p['view']} view, first frame, held-out "
+                   f"error in m over {p['n_test']} scenes; a grasp needs ~0.02 m)"), "",
                   "| representation | " + " | ".join(f"{k} layouts" for k in layouts) + " |",
                   "|---|" + "---|" * len(layouts)]
         for name, rows in p["results"].items():
@@ -260,7 +246,8 @@ def main(argv=None) -> int:
 
     scale = get_scale(args.scale)
     policy = Path(args.policy) if args.policy else ensure("policy", scale)
-    rec = json.loads((policy / "policy.json").read_text())["latents"]["sources"]
+    latents = json.loads((policy / "policy.json").read_text())["latents"]
+    rec = latents["sources"]
     layouts = tuple(int(x) for x in args.layouts.split(","))
     from leapbot_lite.sim import WorldConfig
 
@@ -269,8 +256,7 @@ def main(argv=None) -> int:
               "sensitivity": observation_sensitivity(policy)}
     out = Path(args.out or f"runs/diagnosis_{scale}")
     if args.memorize:
-        lat = json.loads((policy / "policy.json").read_text())["latents"]["path"]
-        report["memorization"] = memorization_check(lat, out.parent / f"{out.name}_memorize", scale,
+        report["memorization"] = memorization_check(latents["path"], out.parent / f"{out.name}_memorize", scale,
                                                     episodes=args.memorize)
     if not args.no_probe:
         report["probe"] = localization_probe(rec["encoder"]["path"], rec["isae"]["path"], layouts,

@@ -155,17 +155,13 @@ def heldout_action_mse(model: WorldActionModel, ds: LatentDataset, n: int, seed:
             "heldout_windows": len(valid)}
 
 
-def build_policy(ctx) -> dict:
-    from leapbot_lite.engine import TrainConfig, Trainer
-
-    cfg: PolicyConfig = ctx.config
-    lat_dir = Path(ctx.deps["latents"])
+def setup_policy(cfg: PolicyConfig, lat_dir: Path, full: LatentDataset, train_eps: list[int],
+                 held_eps: list[int], out_dir: Path):
+    """Normalisers fitted on ``train_eps``, a seeded fresh model, and ``policy.json`` written to
+    ``out_dir`` -> ``(model, record, train_ds, held_ds)``."""
     meta = read_meta(lat_dir)
-    full = LatentDataset(lat_dir)  # checks format version and sources (stale cache -> error)
-    train_eps, held_eps = split_episodes(full.episodes, cfg.heldout_episodes)
     train_ds, held_ds = full.subset(train_eps), full.subset(held_eps)
     norms = Normalizers.fit(train_ds.w["actions"], train_ds.w["action_mask"], train_ds.w["proprio"])
-
     seed_everything(cfg.seed)
     text_encoder = text_encoder_from_record(meta["text_encoder"])
     mot_cfg = mot_config_for(cfg, meta["d_z"], meta["grid"], len(meta["config"]["views"]),
@@ -173,17 +169,37 @@ def build_policy(ctx) -> dict:
     model = WorldActionModel(cfg, mot_cfg, norms, text_encoder)
     record = policy_record(cfg, mot_cfg, norms, meta, lat_dir)
     record["split"] = {"train": train_eps, "heldout": held_eps}
-    atomic_write_json(Path(ctx.out_dir) / POLICY_FILE, record)
+    Path(out_dir).mkdir(parents=True, exist_ok=True)
+    atomic_write_json(Path(out_dir) / POLICY_FILE, record)
+    return model, record, train_ds, held_ds
+
+
+def policy_train_config(cfg: PolicyConfig, steps: int, **overrides):
+    """The engine's ``TrainConfig`` for ``cfg`` at ``steps`` steps (``overrides`` replace fields)."""
+    from leapbot_lite.engine import TrainConfig
+
+    kw = {"steps": steps, "batch_size": cfg.batch_size, "lr": cfg.lr,
+          "weight_decay": cfg.weight_decay, "betas": (0.9, 0.95),
+          "warmup_steps": min(cfg.warmup_steps, max(steps // 10, 1)), "grad_clip": cfg.grad_clip,
+          "ckpt_every": min(cfg.ckpt_every, steps), "eval_every": max(steps // 4, 1),
+          "log_every": min(cfg.log_every, steps), "seed": cfg.seed, **overrides}
+    return TrainConfig(**kw)
+
+
+def build_policy(ctx) -> dict:
+    from leapbot_lite.engine import Trainer
+
+    cfg: PolicyConfig = ctx.config
+    lat_dir = Path(ctx.deps["latents"])
+    full = LatentDataset(lat_dir)  # checks format version and sources (stale cache -> error)
+    train_eps, held_eps = split_episodes(full.episodes, cfg.heldout_episodes)
+    model, record, train_ds, held_ds = setup_policy(cfg, lat_dir, full, train_eps, held_eps,
+                                                    Path(ctx.out_dir))
 
     probe_train, probe_held = _fixed_batch(train_ds, 64), _fixed_batch(held_ds, 64)
     initial = fixed_losses(model, probe_train, cfg.seed + 1)
     steps = ctx.steps if ctx.steps is not None else cfg.steps
-    tc = TrainConfig(steps=steps, batch_size=cfg.batch_size, lr=cfg.lr,
-                     weight_decay=cfg.weight_decay, betas=(0.9, 0.95),
-                     warmup_steps=min(cfg.warmup_steps, max(steps // 10, 1)),
-                     grad_clip=cfg.grad_clip, ckpt_every=min(cfg.ckpt_every, steps),
-                     eval_every=max(steps // 4, 1), log_every=min(cfg.log_every, steps),
-                     seed=cfg.seed)
+    tc = policy_train_config(cfg, steps)
     result = Trainer(model, train_ds, tc, ctx.out_dir, eval_dataset=held_ds,
                      config_record=record).fit(resume=ctx.resume, progress=ctx.progress)
     model = result.model
