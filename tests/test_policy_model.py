@@ -95,7 +95,7 @@ def test_no_semantic_action_stream_never_reads_the_observation():
 
 
 def test_predict_chunk_returns_real_units():
-    model, batch = make_model(mask_variant="parity"), make_batch()
+    model, batch = make_model(mask_variant="parity", actions="absolute"), make_batch()
     g = lambda: torch.Generator().manual_seed(2)  # noqa: E731
     chunk = model.predict_chunk(batch["z_obs"][0], batch["proprio"][0],
                                 "put the apple in the bowl", generator=g(), steps=3)
@@ -145,3 +145,20 @@ def test_tokenisation_fields_reach_the_mot_and_the_cache_key():
         PolicyConfig.preset("toy", patch=0)
     with pytest.raises(ConfigError, match="patch"):
         mot_config_for(PolicyConfig.preset("small", patch=3), 16, (1, 8, 8), 2, 16, 64)
+
+
+def test_delta_actions_add_the_current_joints_back_in_real_units():
+    model, batch = make_model(actions="delta", mask_variant="parity"), make_batch()
+    g = lambda: torch.Generator().manual_seed(2)  # noqa: E731
+    chunk = model.predict_chunk(batch["z_obs"][0], batch["proprio"][0],
+                                "put the apple in the bowl", generator=g(), steps=3)
+    ctx = model._context({k: v[:1] for k, v in batch.items()})
+    norm = model.sample_normalized(batch["z_obs"][:1], ctx, generator=g(), steps=3)[0]
+    real = norm * model.action_norm.std + model.action_norm.mean
+    assert torch.allclose(chunk[:, :6], real[:, :6] + batch["proprio"][0, :6], atol=1e-5)
+    assert torch.allclose(chunk[:, 6], real[:, 6], atol=1e-5)
+    # the flow target is the normalised delta, so the loss sees the motion, not the pose
+    enc = model.encode_actions(batch["actions"], batch["proprio"])
+    assert torch.allclose(model.decode_actions(enc, batch["proprio"]), batch["actions"], atol=1e-5)
+    with pytest.raises(ConfigError, match="actions"):
+        PolicyConfig.preset("toy", actions="relative")

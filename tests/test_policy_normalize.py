@@ -45,3 +45,18 @@ def test_bad_inputs_name_the_field():
         Normalizer(2).fit(torch.tensor([[0.0, float("nan")], [1.0, 2.0]]))
     with pytest.raises(ConfigError, match="kind"):
         Normalizer.from_dict({"kind": "min_max", "mean": [0.0], "std": [1.0]})
+
+
+def test_delta_actions_are_targets_minus_current_joints_and_invert():
+    from leapbot_lite.policy.normalize import from_model_actions, to_model_actions
+
+    g = torch.Generator().manual_seed(1)
+    a, s = torch.randn(5, 4, 7, generator=g), torch.randn(5, 7, generator=g)
+    d = to_model_actions(a, s, "delta")
+    assert torch.allclose(d[..., :6], a[..., :6] - s[:, None, :6])
+    assert torch.equal(d[..., 6], a[..., 6])   # the gripper command stays absolute
+    assert torch.allclose(from_model_actions(d, s, "delta"), a, atol=1e-6)
+    assert to_model_actions(a, s, "absolute") is a
+    assert torch.equal(a, from_model_actions(a, s, "absolute"))
+    with pytest.raises(ConfigError, match="actions"):
+        to_model_actions(a, s, "relative")

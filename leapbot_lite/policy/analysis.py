@@ -95,7 +95,7 @@ def heldout_chunks(model, ds, n: int = 4, seed: int = 0) -> dict:
     b = _batch(ds, n, full_chunks=True)
     z = model.sample_normalized(b["z_obs"], model._context(b),
                                 generator=torch.Generator().manual_seed(seed))
-    return {"pred": model.action_norm.unnormalize(z), "expert": b["actions"],
+    return {"pred": model.decode_actions(z, b["proprio"]), "expert": b["actions"],
             "mask": b["action_mask"], "episode": b["episode"], "step": b["step"]}
 
 

@@ -40,11 +40,13 @@ from torch import nn
 
 from leapbot_lite.config import check, get_scale
 from leapbot_lite.mot.masks import MaskVariant
-from leapbot_lite.policy.normalize import Normalizer, Normalizers
+from leapbot_lite.policy.normalize import (Normalizer, Normalizers, from_model_actions,
+                                           to_model_actions)
 
 log = logging.getLogger(__name__)
 
 MASK_VARIANTS = ("paper", "parity")
+ACTION_REPRS = ("absolute", "delta")
 LOSS_TERMS = ("action", "semantic", "future", "total")
 
 
@@ -61,6 +63,10 @@ class PolicyConfig:
     # MoT tokenisation (mapped onto MoTConfig; part of this config so the cache key sees them)
     patch: int | None = None  # p: p x p latents merged per semantic token (None: MoT preset)
     abs_pos: bool = False     # fixed sin-cos positions on semantic tokens (MoTConfig.abs_pos)
+    # what the flow models (not in the paper, which is silent): "delta" = joint targets minus the
+    # current joint angles (gripper absolute), or "absolute" targets; see policy.normalize. At
+    # small scale delta gave held-out joint MSE 0.0077 vs 0.0204 (same latents, 2000 steps).
+    actions: str = "delta"
     # training (mapped onto the engine's TrainConfig)
     steps: int = 300
     batch_size: int = 32
@@ -86,6 +92,7 @@ class PolicyConfig:
               self.mask_variant)
         check(isinstance(self.use_semantic, bool), "use_semantic", "a bool", self.use_semantic)
         check(isinstance(self.abs_pos, bool), "abs_pos", "a bool", self.abs_pos)
+        check(self.actions in ACTION_REPRS, "actions", f"one of {ACTION_REPRS}", self.actions)
         check(self.patch is None or (isinstance(self.patch, int) and self.patch >= 1), "patch",
               "None or an int >= 1", self.patch)
         for name in ("steps", "batch_size", "ckpt_every", "log_every", "heldout_episodes",
@@ -101,11 +108,11 @@ class PolicyConfig:
         base = {
             "toy": dict(steps=300, batch_size=32, lr=1e-3, warmup_steps=20, ckpt_every=100,
                         log_every=10, heldout_episodes=2, heldout_windows=64),
-            # small: 2000 x 32 windows ~ 1.3 passes over 1000 demos; with 2 x 2 latents merged
+            # small: 3000 x 32 windows ~ 2 passes over 1000 demos; with 2 x 2 latents merged
             # per token (80 tokens) a step is ~0.46 s on 2 idle cores (272 tokens: ~1.6 s).
             # On 200 demos, 1500 steps at lr 1e-3 merged vs 600 at 5e-4 unmerged: held-out
             # action MSE 0.0099 vs 0.0251.
-            "small": dict(steps=2000, batch_size=32, lr=1e-3, warmup_steps=50, ckpt_every=250,
+            "small": dict(steps=3000, batch_size=32, lr=1e-3, warmup_steps=50, ckpt_every=250,
                           log_every=10, heldout_episodes=10, heldout_windows=256, patch=2),
             # paper: training table verbatim (lambda_a = lambda_s = 1, lambda_f = 0; AdamW 1e-4,
             # wd 0.05, betas (0.9, 0.95), 5k warmup, 400k steps, global batch 256, clip 1.0)
@@ -190,6 +197,16 @@ class WorldActionModel(nn.Module):
     def normalizers(self) -> Normalizers:
         return Normalizers(self.action_norm, self.proprio_norm)
 
+    def encode_actions(self, actions: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
+        """Raw chunk ``(b, H, 7)`` + raw ``proprio (b, 7)`` -> the normalised flow target."""
+        return self.action_norm.normalize(to_model_actions(actions.float(), proprio.float(),
+                                                           self.cfg.actions))
+
+    def decode_actions(self, a_n: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
+        """Inverse of :meth:`encode_actions`: normalised ``(b, H, 7)`` -> raw joint targets."""
+        return from_model_actions(self.action_norm.unnormalize(a_n), proprio.float(),
+                                  self.cfg.actions)
+
     def _context(self, batch: dict) -> dict:
         return {"text": batch["text"].float(), "text_mask": batch["text_mask"].bool(),
                 "proprio": self.proprio_norm.normalize(batch["proprio"].float())}
@@ -207,7 +224,7 @@ class WorldActionModel(nn.Module):
 
         c = self.cfg
         use_s = c.use_semantic and (c.lambda_s > 0 or c.lambda_f > 0)
-        a = self.action_norm.normalize(batch["actions"].float())  # (b, H, 7)
+        a = self.encode_actions(batch["actions"], batch["proprio"])  # (b, H, 7)
         total, terms = world_action_loss(
             self.mot, batch["z_obs"].float(), batch["z_fut"].float() if use_s else None, a,
             self._context(batch), batch["action_mask"].bool(), lambda_a=self.cfg.lambda_a,
@@ -264,5 +281,5 @@ class WorldActionModel(nn.Module):
         check(len(instr) == z.shape[0], "instruction", f"{z.shape[0]} strings", len(instr))
         text, mask = self._embed(instr)
         ctx = self._context({"text": text, "text_mask": mask, "proprio": p})
-        a = self.action_norm.unnormalize(self.sample_normalized(z, ctx, generator, steps))
+        a = self.decode_actions(self.sample_normalized(z, ctx, generator, steps), p)
         return a[0] if single else a

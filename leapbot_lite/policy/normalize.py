@@ -12,6 +12,12 @@ angles, while flow matching's noise is Gaussian; z-scoring gives every dimension
 like the noise. ``std_floor`` keeps a (nearly) constant dimension - e.g. a gripper that never
 moves in a tiny toy dataset - from blowing up; such a dimension is then only centred.
 
+Action representation (``PolicyConfig.actions``, not in the paper). ``"absolute"``: the flow
+models the joint targets themselves. ``"delta"``: it models ``a[:, :6] - s[:6]``, each target
+minus the current joint angles ``s`` (the gripper command stays absolute), as openpi does for
+joint-space robots. Absolute targets are mostly explained by the current pose, so their loss
+barely rewards reading the scene; the deltas are the motion itself.
+
 Action statistics use only the valid (un-padded) steps of each chunk (``action_mask``). The
 statistics live in the model as buffers (so they are saved in ``model.safetensors`` with the
 weights) and as JSON beside the checkpoint (``normalizer.json``) for humans and tools.
@@ -27,6 +33,28 @@ from torch import nn
 from leapbot_lite.config import check
 
 STD_FLOOR = 1e-2
+N_JOINTS = 6   # action / proprio dims 0..5 are joint angles; dim 6 is the gripper
+
+
+def to_model_actions(actions: torch.Tensor, proprio: torch.Tensor, kind: str) -> torch.Tensor:
+    """Raw chunk ``(..., H, 7)`` -> the represented chunk (``kind``: absolute | delta);
+    ``proprio (..., 7)`` is the state the chunk starts from."""
+    if kind == "absolute":
+        return actions
+    check(kind == "delta", "actions", "'absolute' or 'delta'", kind)
+    out = actions.clone()
+    out[..., :N_JOINTS] -= proprio[..., None, :N_JOINTS].to(actions)
+    return out
+
+
+def from_model_actions(actions: torch.Tensor, proprio: torch.Tensor, kind: str) -> torch.Tensor:
+    """Inverse of :func:`to_model_actions`."""
+    if kind == "absolute":
+        return actions
+    check(kind == "delta", "actions", "'absolute' or 'delta'", kind)
+    out = actions.clone()
+    out[..., :N_JOINTS] += proprio[..., None, :N_JOINTS].to(actions)
+    return out
 
 
 class Normalizer(nn.Module):

@@ -26,7 +26,7 @@ from leapbot_lite.config import check, config_to_dict, seed_everything
 from leapbot_lite.io import atomic_write_json
 from leapbot_lite.policy.latents import LatentDataset, LatentsConfig, build_latent_dataset, read_meta
 from leapbot_lite.policy.model import PolicyConfig, WorldActionModel, mot_config_for
-from leapbot_lite.policy.normalize import Normalizers
+from leapbot_lite.policy.normalize import Normalizers, to_model_actions
 
 log = logging.getLogger(__name__)
 
@@ -138,9 +138,9 @@ def heldout_action_mse(model: WorldActionModel, ds: LatentDataset, n: int, seed:
         c = {k: v[i:i + 64] for k, v in ctx.items()}
         pred.append(model.sample_normalized(batch["z_obs"][i:i + 64], c, generator=g))
     pred_n = torch.cat(pred)
-    pred_real = model.action_norm.unnormalize(pred_n)
+    pred_real = model.decode_actions(pred_n, batch["proprio"])
     valid = batch["action_mask"].bool()
-    a_n = model.action_norm.normalize(batch["actions"])
+    a_n = model.encode_actions(batch["actions"], batch["proprio"])
 
     def mse(x, y, dims=slice(None)):
         return float(((x - y)[..., dims].pow(2).mean(-1) * valid).sum() / valid.sum())
@@ -161,7 +161,9 @@ def setup_policy(cfg: PolicyConfig, lat_dir: Path, full: LatentDataset, train_ep
     ``out_dir`` -> ``(model, record, train_ds, held_ds)``."""
     meta = read_meta(lat_dir)
     train_ds, held_ds = full.subset(train_eps), full.subset(held_eps)
-    norms = Normalizers.fit(train_ds.w["actions"], train_ds.w["action_mask"], train_ds.w["proprio"])
+    acts = to_model_actions(train_ds.w["actions"].float(), train_ds.w["proprio"].float(),
+                            cfg.actions)
+    norms = Normalizers.fit(acts, train_ds.w["action_mask"], train_ds.w["proprio"])
     seed_everything(cfg.seed)
     text_encoder = text_encoder_from_record(meta["text_encoder"])
     mot_cfg = mot_config_for(cfg, meta["d_z"], meta["grid"], len(meta["config"]["views"]),
