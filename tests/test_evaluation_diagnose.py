@@ -39,3 +39,55 @@ def test_report_lists_every_figure(tmp_path):
     md = md_path.read_text()
     assert "0.020" in md and "0.150 (train 0.020)" in md and "200 layouts" in md
     assert json_path.exists() and "--scale toy" in md
+
+
+class _FX:
+    """A 'JEPA' whose 16 tokens (4x4 grid) carry a marker where the frame has a bright pixel."""
+
+    grid = (1, 4, 4)
+
+    def encode(self, clips):  # (b, 1, 4, 4, 3) uint8 -> (b, 1, 16, 4)
+        x = clips[:, 0].float().reshape(len(clips), 16, 3) / 255
+        return torch.cat([x, torch.zeros(len(clips), 16, 1)], -1)[:, None]
+
+
+class _ISAE:
+    def __init__(self, keep):
+        self.keep, self.cfg = keep, type("C", (), {"d_z": 2})()
+
+    def encode(self, tokens):  # (b, 16, 4) -> mu, logvar (b, 16, 2)
+        mu = tokens[..., :2] * (1.0 if self.keep else 0.0) + 0.01 * torch.randn(*tokens.shape[:2], 2)
+        return mu, torch.zeros_like(mu)
+
+
+def test_isae_localization_ranks_a_lossy_latent_below_the_tokens():
+    import numpy as np
+
+    from leapbot_lite.evaluation.diagnose import isae_localization
+
+    torch.set_num_threads(1)
+    g = torch.Generator().manual_seed(0)
+    n = 600
+    where = torch.randint(16, (n,), generator=g)
+    frames = np.zeros((n, 4, 4, 3), np.uint8)
+    frames.reshape(n, 16, 3)[np.arange(n), where.numpy(), 0] = 255
+    Y = torch.stack([(where % 4).float(), (where // 4).float()], -1)[:, None] * 0.1
+    rows = isae_localization(frames, Y, _FX(), {"keeps": (_ISAE(True), {"lambda_iso": 0}),
+                                                "loses": (_ISAE(False), {"lambda_iso": 1})},
+                             n_train=450, n_test=150, steps=300)
+    err = {r["name"]: r["heldout_error_m"] for r in rows}
+    assert list(err) == ["JEPA tokens", "keeps", "loses"]
+    base = rows[0]["mean_baseline_m"]
+    assert err["JEPA tokens"] < 0.5 * base and err["keeps"] < 0.5 * base, rows
+    assert err["loses"] > 0.8 * base, rows
+    assert rows[2]["settings"] == {"lambda_iso": 1}
+
+
+def test_report_has_the_isae_table(tmp_path):
+    row = {"name": "isae-abc", "settings": {"lambda_iso": 0.05, "beta_max": 0.001},
+           "heldout_error_m": 0.06, "train_error_m": 0.011, "mean_baseline_m": 0.167}
+    report = {"command": "diag", "isae_probe": {"view": "wrist", "n_train": 800, "n_test": 190,
+                                                "rows": [row]}}
+    md = write_report(report, tmp_path / "d")[1].read_text()
+    assert "| isae-abc | lambda_iso 0.05, beta_max 0.001 | 0.060 | 0.011 |" in md
+    assert "800 train / 190 held-out" in md and "0.167" in md

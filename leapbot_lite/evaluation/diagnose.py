@@ -19,6 +19,10 @@
   every fruit's table position; the held-out error (m) is reported against the mean-position
   baseline. A grasp needs about 0.02 m.
 
+* :func:`isae_localization` - which part of the ISAE loses the fruits? The same probe on the
+  first frame of the *demonstrations* the policy trains on, encoded by several ISAE artifacts
+  (e.g. with and without SIGReg or the KL term) and, as the reference, by the JEPA alone.
+
 ``python -m leapbot_lite.evaluation.diagnose --scale small --policy DIR --out figures/diagnosis_small``
 writes ``.json`` and ``.md``.
 """
@@ -194,6 +198,63 @@ def localization_probe(encoder_dir, isae_dir, layouts=(200, 800, 2800), n_test: 
     return out
 
 
+def _isae_settings(isae_dir: Path) -> dict:
+    cfg = json.loads((Path(isae_dir) / "config.json").read_text())["model"]
+    keep = ("d_z", "beta_max", "lambda_iso", "max_clips")
+    return {k: v for part in ("isae", "stage") for k, v in cfg.get(part, {}).items() if k in keep}
+
+
+def demo_first_frames(demos_dir, n: int, view: str = "wrist"):
+    """First ``view`` frame of demo episodes ``0..n-1`` -> ``(frames (n, S, S, 3) uint8, fruit xy
+    (n, k, 2))``, the xy of every fruit at step 0 read from the recorded ``qpos``."""
+    from leapbot_lite.data.episodes import episode_filename
+    from leapbot_lite.sim import make_env
+
+    env = make_env()
+    frames, Y = [], []
+    for e in range(n):
+        path = Path(demos_dir) / episode_filename(e)
+        check(path.exists(), "demos_dir", f"at least {n} episodes", str(path))
+        with np.load(path, allow_pickle=True) as d:
+            frames.append(d[view][0])
+            q = d["qpos"][0]
+        Y.append(np.stack([q[env.free_qadr[f]:env.free_qadr[f] + 2] for f in env.cfg.fruits]))
+    env.close()
+    return np.stack(frames), torch.tensor(np.stack(Y), dtype=torch.float32)
+
+
+def isae_localization(frames, Y, fx, isaes: dict, n_train: int = 800, n_test: int = 190,
+                      steps: int = 1500, seed: int = 0) -> list[dict]:
+    """The probe on ``frames (n, S, S, 3)`` -> ``Y (n, k, 2)``: the JEPA tokens of ``fx`` first,
+    then each ISAE of ``isaes`` (``{name: (isae, settings dict)}``) on those tokens.
+    Returns rows ``{"name", "settings", **fit_probe(...)}``."""
+    from leapbot_lite.policy.encode import encode_frames
+
+    seed_everything(seed)
+    n = len(frames)
+    tokens = torch.as_tensor(fx.encode(torch.as_tensor(np.asarray(frames))[:, None])).float()
+    rows = [{"name": "JEPA tokens", "settings": {"d": int(tokens.shape[-1])},
+             **fit_probe(tokens.reshape(n, -1, tokens.shape[-1]), Y, n_train, n_test, steps, seed)}]
+    for name, (isae, settings) in isaes.items():
+        X = encode_frames(fx, isae, frames).reshape(n, -1, isae.cfg.d_z)
+        rows.append({"name": name, "settings": settings,
+                     **fit_probe(X, Y, n_train, n_test, steps, seed)})
+    return rows
+
+
+def isae_probe_report(demos_dir, encoder_dir, isae_dirs, view: str = "wrist", n_train: int = 800,
+                      n_test: int = 190, steps: int = 1500) -> dict:
+    """:func:`isae_localization` on artifacts: a ``demos`` dir, a JEPA and ISAE dirs."""
+    from leapbot_lite.isae import load_isae
+    from leapbot_lite.jepa import load_feature_extractor
+
+    frames, Y = demo_first_frames(demos_dir, n_train + n_test, view)
+    isaes = {Path(d).name: (load_isae(d), _isae_settings(Path(d))) for d in isae_dirs}
+    rows = isae_localization(frames, Y, load_feature_extractor(encoder_dir), isaes, n_train,
+                             n_test, steps)
+    return {"view": view, "n_train": n_train, "n_test": n_test, "rows": rows}
+
+
 def write_report(report: dict, out: Path) -> list[Path]:
     out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_json(out.with_suffix(".json"), report)
@@ -225,6 +286,17 @@ def write_report(report: dict, out: Path) -> list[Path]:
                 f"{r['heldout_error_m']:.3f} (train {r['train_error_m']:.3f})" for r in rows) + " |")
         base = next(iter(p["results"].values()))[0]["mean_baseline_m"]
         lines += ["", f"Mean-position baseline: {base:.3f} m."]
+    q = report.get("isae_probe")
+    if q:
+        lines += ["", (f"## Which ISAE setting keeps the fruits? ({q['view']} view, first frame of "
+                       f"the demos, {q['n_train']} train / {q['n_test']} held-out layouts)"), "",
+                  "| representation | settings | held-out error (m) | train error (m) |",
+                  "|---|---|---|---|"]
+        for r in q["rows"]:
+            sets = ", ".join(f"{k} {v}" for k, v in r["settings"].items())
+            lines.append(f"| {r['name']} | {sets} | {r['heldout_error_m']:.3f} | "
+                         f"{r['train_error_m']:.3f} |")
+        lines += ["", f"Mean-position baseline: {q['rows'][0]['mean_baseline_m']:.3f} m."]
     atomic_write_bytes(out.with_suffix(".md"), ("\n".join(lines) + "\n").encode())
     return [out.with_suffix(".json"), out.with_suffix(".md")]
 
@@ -240,6 +312,8 @@ def main(argv=None) -> int:
     ap.add_argument("--memorize", type=int, default=0, metavar="N",
                     help="also run memorization_check on the policy's first N episodes (600 steps)")
     ap.add_argument("--no-probe", action="store_true", help="skip the localization probe")
+    ap.add_argument("--isae-probe", default=None, metavar="DIR[,DIR...]",
+                    help="also probe these ISAE artifacts on the policy's demos (isae_localization)")
     argv = sys.argv[1:] if argv is None else list(argv)
     args = ap.parse_args(argv)
     from leapbot_lite.engine.pipeline import ensure
@@ -261,6 +335,9 @@ def main(argv=None) -> int:
     if not args.no_probe:
         report["probe"] = localization_probe(rec["encoder"]["path"], rec["isae"]["path"], layouts,
                                              steps=args.steps, world_cfg=WorldConfig.preset(scale))
+    if args.isae_probe:
+        report["isae_probe"] = isae_probe_report(rec["demos"]["path"], rec["encoder"]["path"],
+                                                 args.isae_probe.split(","), steps=args.steps)
     for p in write_report(report, out):
         print(p)
     print(json.dumps({k: report[k] for k in ("sensitivity", "memorization") if k in report}))
