@@ -91,3 +91,29 @@ def test_report_has_the_isae_table(tmp_path):
     md = write_report(report, tmp_path / "d")[1].read_text()
     assert "| isae-abc | lambda_iso 0.05, beta_max 0.001 | 0.060 | 0.011 |" in md
     assert "800 train / 190 held-out" in md and "0.167" in md
+
+
+def test_first_grasp_expert_closes_on_the_fruit_and_a_blind_agent_does_not():
+    import numpy as np
+
+    from leapbot_lite.evaluation.diagnose import first_grasp
+    from leapbot_lite.sim import Expert, WorldConfig
+
+    class Blind:  # holds the start pose and closes the gripper at step 3
+        needs_images = False
+
+        def reset(self, env, obs):
+            self.q, self.t = np.asarray(obs["proprio"][:6], np.float32), 0
+
+        def act(self, obs):
+            self.t += 1
+            return np.append(self.q, 1.0 if self.t > 3 else 0.0).astype(np.float32)
+
+    cfg = WorldConfig.preset("toy")
+    cfg.max_steps = 12
+    blind = first_grasp(lambda env: Blind(), cfg, episodes=2)
+    assert [r["close_step"] for r in blind["episodes"]] == [3, 3]
+    assert blind["within_2cm"] == 0 and blind["miss_m_median"] > 0.05, blind
+    cfg.max_steps = 80
+    expert = first_grasp(Expert, cfg, episodes=2)
+    assert expert["within_2cm"] == 2 and all(r["success"] for r in expert["episodes"]), expert

@@ -19,6 +19,9 @@
   every fruit's table position; the held-out error (m) is reported against the mean-position
   baseline. A grasp needs about 0.02 m.
 
+* :func:`first_grasp` - where does the closed-loop policy close its gripper? Per held-out
+  episode: the step of the first close command and the tool's horizontal distance to the named
+  fruit then (the expert closes within ~1 cm).
 * :func:`isae_localization` - which part of the ISAE loses the fruits? The same probe on the
   first frame of the *demonstrations* the policy trains on, encoded by several ISAE artifacts
   (e.g. with and without SIGReg or the KL term) and, as the reference, by the JEPA alone.
@@ -198,6 +201,35 @@ def localization_probe(encoder_dir, isae_dir, layouts=(200, 800, 2800), n_test: 
     return out
 
 
+def first_grasp(make_agent, world_cfg=None, episodes: int = 20, seed: int = 0) -> dict:
+    """Roll out ``make_agent(env)`` on the evaluation seeds; per episode the first step whose
+    gripper command is > 0.5 and the tool-to-fruit xy distance (m) at that step (``None``: the
+    gripper never closed). Returns ``{"episodes": [...], "close_step_median", "miss_m_median",
+    "miss_m_quartiles", "within_2cm"}``."""
+    from leapbot_lite.evaluation.evaluate import eval_seeds
+    from leapbot_lite.sim import make_env, rollout
+
+    env = make_env(world_cfg)
+    agent = make_agent(env)
+    rows = []
+    for s in eval_seeds(seed, episodes):
+        ep = rollout(env, agent, s, record=False)
+        adr = env.free_qadr[env.fruit]
+        fruit_xy = ep["qpos"][0, adr:adr + 2]
+        closed = np.flatnonzero(ep["actions"][:, 6] > 0.5)
+        t = int(closed[0]) if len(closed) else None
+        miss = None if t is None else float(np.linalg.norm(ep["tcp"][t, :2] - fruit_xy))
+        rows.append({"seed": s, "success": ep["meta"]["success"], "close_step": t, "miss_m": miss})
+    env.close()
+    miss = [r["miss_m"] for r in rows if r["miss_m"] is not None]
+    steps = [r["close_step"] for r in rows if r["close_step"] is not None]
+    return {"episodes": rows,
+            "close_step_median": float(np.median(steps)) if steps else None,
+            "miss_m_median": round(float(np.median(miss)), 4) if miss else None,
+            "miss_m_quartiles": [round(float(q), 4) for q in np.percentile(miss, [25, 75])] if miss else None,
+            "within_2cm": sum(m <= 0.02 for m in miss)}
+
+
 def _isae_settings(isae_dir: Path) -> dict:
     cfg = json.loads((Path(isae_dir) / "config.json").read_text())["model"]
     keep = ("d_z", "beta_max", "lambda_iso", "max_clips")
@@ -286,6 +318,13 @@ def write_report(report: dict, out: Path) -> list[Path]:
                 f"{r['heldout_error_m']:.3f} (train {r['train_error_m']:.3f})" for r in rows) + " |")
         base = next(iter(p["results"].values()))[0]["mean_baseline_m"]
         lines += ["", f"Mean-position baseline: {base:.3f} m."]
+    for name, gr in (("policy", report.get("grasp")), ("expert", report.get("grasp_expert"))):
+        if gr:
+            n = len(gr["episodes"])
+            lines += ["", f"## Where does the {name} close the gripper? ({n} held-out episodes)", "",
+                      f"Median step of the first close command {gr['close_step_median']}; tool-to-fruit "
+                      f"distance then: median {gr['miss_m_median']} m, quartiles "
+                      f"{gr['miss_m_quartiles']}; within 2 cm in {gr['within_2cm']} of {n}."]
     q = report.get("isae_probe")
     if q:
         lines += ["", (f"## Which ISAE setting keeps the fruits? ({q['view']} view, first frame of "
@@ -312,6 +351,8 @@ def main(argv=None) -> int:
     ap.add_argument("--memorize", type=int, default=0, metavar="N",
                     help="also run memorization_check on the policy's first N episodes (600 steps)")
     ap.add_argument("--no-probe", action="store_true", help="skip the localization probe")
+    ap.add_argument("--grasp", type=int, default=0, metavar="N",
+                    help="also roll out N held-out episodes: where policy and expert close the gripper")
     ap.add_argument("--isae-probe", default=None, metavar="DIR[,DIR...]",
                     help="also probe these ISAE artifacts on the policy's demos (isae_localization)")
     argv = sys.argv[1:] if argv is None else list(argv)
@@ -335,6 +376,13 @@ def main(argv=None) -> int:
     if not args.no_probe:
         report["probe"] = localization_probe(rec["encoder"]["path"], rec["isae"]["path"], layouts,
                                              steps=args.steps, world_cfg=WorldConfig.preset(scale))
+    if args.grasp:
+        from leapbot_lite.evaluation.agent import WorldActionAgent
+        from leapbot_lite.sim import Expert
+
+        report["grasp"] = first_grasp(lambda env: WorldActionAgent(policy), WorldConfig.preset(scale),
+                                      episodes=args.grasp)
+        report["grasp_expert"] = first_grasp(Expert, WorldConfig.preset(scale), episodes=args.grasp)
     if args.isae_probe:
         report["isae_probe"] = isae_probe_report(rec["demos"]["path"], rec["encoder"]["path"],
                                                  args.isae_probe.split(","), steps=args.steps)
