@@ -65,6 +65,7 @@ def test_tables_show_ours_beside_paper(tmp_path):
     assert "| ours: full model | 50 | 50 |" in pert and "73.1" in pert  # paper avg beside ours
     abl = (tmp_path / "ablations.md").read_text()
     assert "60.0 [30, 80] (n=10)" in abl and "91.4" in abl and "not run" in abl
+    assert "47.7" in abl and "90.7" in abl  # tab:ablation_1 beside the context rows
 
 
 def test_ablation_variant_selection():

@@ -65,11 +65,14 @@ def ablation_table(r: dict) -> str:
 
     ev = r["evaluations"]
     paper_row = {"full": f"{paper.MAIN_ABLATION['full']}",
+                 "no_semantic": f"{paper.CONTEXT_ABLATION['no_semantic']} (`tab:ablation_1`)",
+                 "no_future": f"{paper.CONTEXT_ABLATION['no_future']} (`tab:ablation_1`)",
                  "no_sigreg": f"{paper.MAIN_ABLATION['isae_no_sigreg']}",
                  "base_jepa": f"{paper.MAIN_ABLATION['base_jepa_no_isae']} (no ISAE either)"}
     lines = [f"# Ablations ({r['scale']} scale, same data and budget)", "",
              "Ours: closed-loop success % [95% Wilson]. Paper: LIBERO average success of the "
-             "matching row of Table 4 (`tab:main_ablation`); '-' where the paper has no such row.",
+             "matching row of `tab:main_ablation` (SIGReg, JEPA rows) or `tab:ablation_1` "
+             "(semantic context, future prediction); '-' where the paper has no such row.",
              "", "| variant | ours | paper |", "|---|---|---|"]
     full = ev.get("full/clean-ablation-budget")
     for v, label in VARIANT_LABELS.items():
