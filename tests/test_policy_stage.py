@@ -155,3 +155,14 @@ def test_memorization_check_trains_on_few_episodes_and_reports(latents, tmp_path
     assert "trained on few episodes" in md.read_text() and "3 episodes, 8 steps" in md.read_text()
     with pytest.raises(ConfigError, match="episodes"):
         memorization_check(latents, tmp_path / "m2", scale="toy", episodes=5, steps=2)
+
+
+def test_diagnose_cli_memorize_steps_reach_the_check(trained, tmp_path, capsys):
+    from leapbot_lite.evaluation.diagnose import main
+
+    out, _ = trained
+    assert main(["--scale", "toy", "--policy", str(out), "--no-probe", "--memorize", "3",
+                 "--memorize-steps", "5", "--out", str(tmp_path / "rep")]) == 0
+    line = capsys.readouterr().out.strip().splitlines()[-1]
+    assert json.loads(line)["memorization"]["steps"] == 5
+    assert "3 episodes, 5 steps" in (tmp_path / "rep.md").read_text()

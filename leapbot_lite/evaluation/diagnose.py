@@ -346,10 +346,12 @@ def main(argv=None) -> int:
     ap.add_argument("--scale", default=None)
     ap.add_argument("--policy", default=None, help="policy artifact (default: the cached one)")
     ap.add_argument("--layouts", default="200,800,2800")
-    ap.add_argument("--steps", type=int, default=1500)
+    ap.add_argument("--steps", type=int, default=1500, help="training steps of the localization probe")
     ap.add_argument("--out", default=None, help="report path without suffix")
     ap.add_argument("--memorize", type=int, default=0, metavar="N",
-                    help="also run memorization_check on the policy's first N episodes (600 steps)")
+                    help="also run memorization_check on the policy's first N episodes")
+    ap.add_argument("--memorize-steps", type=int, default=600, metavar="K",
+                    help="policy training steps of --memorize (default 600)")
     ap.add_argument("--no-probe", action="store_true", help="skip the localization probe")
     ap.add_argument("--grasp", type=int, default=0, metavar="N",
                     help="also roll out N held-out episodes: where policy and expert close the gripper")
@@ -372,7 +374,7 @@ def main(argv=None) -> int:
     out = Path(args.out or f"runs/diagnosis_{scale}")
     if args.memorize:
         report["memorization"] = memorization_check(latents["path"], out.parent / f"{out.name}_memorize", scale,
-                                                    episodes=args.memorize)
+                                                    episodes=args.memorize, steps=args.memorize_steps)
     if not args.no_probe:
         report["probe"] = localization_probe(rec["encoder"]["path"], rec["isae"]["path"], layouts,
                                              steps=args.steps, world_cfg=WorldConfig.preset(scale))
