@@ -82,8 +82,11 @@ def observation_sensitivity(policy_dir: str | Path, episodes: int = 12, seed: in
     }
 
 
+MEMORIZE_STEPS = 600  # policy steps of memorization_check unless told otherwise
+
+
 def memorization_check(latents_dir, out_dir, scale: str | None = None, episodes: int = 20,
-                       steps: int = 600, seed: int = 0) -> dict:
+                       steps: int = MEMORIZE_STEPS, seed: int = 0) -> dict:
     """Train the ``scale`` policy preset on the first ``episodes`` episodes of ``latents_dir``
     (the last two are its held-out set) for ``steps`` steps into ``out_dir``; return the
     observation sensitivity on the trained episodes and the training wall time."""
@@ -350,8 +353,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=None, help="report path without suffix")
     ap.add_argument("--memorize", type=int, default=0, metavar="N",
                     help="also run memorization_check on the policy's first N episodes")
-    ap.add_argument("--memorize-steps", type=int, default=600, metavar="K",
-                    help="policy training steps of --memorize (default 600)")
+    ap.add_argument("--memorize-steps", type=int, default=MEMORIZE_STEPS, metavar="K",
+                    help=f"policy training steps of --memorize (default {MEMORIZE_STEPS})")
     ap.add_argument("--no-probe", action="store_true", help="skip the localization probe")
     ap.add_argument("--grasp", type=int, default=0, metavar="N",
                     help="also roll out N held-out episodes: where policy and expert close the gripper")

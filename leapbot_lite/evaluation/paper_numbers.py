@@ -23,8 +23,7 @@ MAIN_ABLATION = {
 CONTEXT_ABLATION = {
     "no_semantic": 47.7,             # no semantic context stream
     "no_future": 90.7,               # semantic context, future-prediction weight 0
-    "full": 92.0,                    # semantic context, lambda = 0.2
-}
+}                                    # its full row (lambda = 0.2) is MAIN_ABLATION["full"]
 
 # Hardware-efficiency paragraph: 2.9B parameters, 546 ms per inference.
 EFFICIENCY = {"params": 2.9e9, "latency_ms": 546.0}
