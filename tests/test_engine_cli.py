@@ -226,3 +226,18 @@ def test_second_train_into_the_same_directory_is_refused(tmp_path, capsys):
         assert cli.main([*ARGS, "--out", str(out), "--steps", "2"]) == 2
         assert "another process is building it" in capsys.readouterr().err
     assert cli.main([*ARGS, "--out", str(out), "--steps", "2"]) == 0  # free again
+
+
+def test_non_training_stage_ends_without_a_loss(tmp_path, capsys):
+    # `leapbot train demos|suite|latents` builds the artifact; its summary has no steps/loss,
+    # and that is not an error (it used to be one, after the work was done)
+    from leapbot_lite.engine.pipeline import STAGES
+
+    assert [s for s, spec in STAGES.items() if not spec.trains] == ["demos", "suite", "latents"]
+    out = tmp_path / "demos"
+    argv = ["train", "demos", "--scale", "toy", "--out", str(out), "--set", "episodes=1",
+            "--json", "--no-progress"]
+    assert cli.main(argv) == 0
+    record = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert record["stage"] == "demos" and (out / "done.json").exists()
+    assert "final_loss" not in record

@@ -117,3 +117,7 @@ def test_first_grasp_expert_closes_on_the_fruit_and_a_blind_agent_does_not():
     cfg.max_steps = 80
     expert = first_grasp(Expert, cfg, episodes=2)
     assert expert["within_2cm"] == 2 and all(r["success"] for r in expert["episodes"]), expert
+    assert expert["successes"] == 2 and blind["successes"] == 0
+    cfg.max_steps = 12
+    chosen = first_grasp(lambda env: Blind(), cfg, seeds=[3, 11])  # e.g. a policy's training scenes
+    assert [r["seed"] for r in chosen["episodes"]] == [3, 11]

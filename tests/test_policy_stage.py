@@ -157,6 +157,13 @@ def test_memorization_check_trains_on_few_episodes_and_reports(latents, tmp_path
         memorization_check(latents, tmp_path / "m2", scale="toy", episodes=5, steps=2)
 
 
+def test_training_seeds_are_the_demos_scene_seeds_not_indices(latents):
+    from leapbot_lite.evaluation.diagnose import training_seeds
+
+    # make_demos writes seeds 1..6 (generate_demos(seed=1)); directory indices are 0..5
+    assert training_seeds(latents, 3) == [1, 2, 3]
+
+
 def test_diagnose_cli_memorize_steps_reach_the_check(trained, tmp_path, capsys):
     from leapbot_lite.evaluation.diagnose import main
 

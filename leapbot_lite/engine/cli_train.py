@@ -9,8 +9,8 @@ one, ``isae.lambda_iso=0`` for a prerequisite stage); values are parsed as JSON 
 and coerced to the field's type. Ablation aliases (CONTRACTS.md, "training stages"):
 ``--no-sigreg`` (isae ``lambda_iso=0``), ``--lambda-s X``, ``--lambda-f Y``, ``--mask V``,
 ``--no-semantic`` (policy ``lambda_s``, ``lambda_f``, ``mask_variant``, ``use_semantic=False``).
-With ``--json`` the command ends with one JSON line: the stage summary (``steps``,
-``final_loss``, ``losses``, ...) plus ``stage``, ``scale`` and ``out``.
+With ``--json`` the command ends with one JSON line: the stage summary (training stages:
+``steps``, ``final_loss``, ``losses``, ...) plus ``stage``, ``scale`` and ``out``.
 """
 
 from __future__ import annotations
@@ -214,7 +214,7 @@ def run(args: argparse.Namespace) -> int:
             resume=args.resume,
             progress=progress,
         )
-    for key in ("steps", "final_loss"):
+    for key in ("steps", "final_loss") if STAGES[args.stage].trains else ():
         if key not in summary:
             raise ConfigError(
                 f"stage {args.stage}: summary: expected a {key!r} entry, got {sorted(summary)}"

@@ -46,13 +46,17 @@ class StageSpec:
     deps: tuple[str, ...]
     config: str  # "module:function" (scale, **overrides) -> config dataclass
     build: str  # "module:function" (StageContext) -> dict
+    trains: bool = True  # a Trainer run: its summary has ``steps`` and ``final_loss``
 
 
 # name -> spec. Order is topological.
 STAGES: dict[str, StageSpec] = {
-    "demos": StageSpec((), "leapbot_lite.data.stages:config", "leapbot_lite.data.stages:build"),
+    "demos": StageSpec(
+        (), "leapbot_lite.data.stages:config", "leapbot_lite.data.stages:build", trains=False
+    ),
     "suite": StageSpec(
-        (), "leapbot_lite.jepa.stages:suite_config", "leapbot_lite.jepa.stages:build_suite"
+        (), "leapbot_lite.jepa.stages:suite_config", "leapbot_lite.jepa.stages:build_suite",
+        trains=False,
     ),
     "jepa": StageSpec(
         ("suite",), "leapbot_lite.jepa.stages:jepa_config", "leapbot_lite.jepa.stages:build_jepa"
@@ -69,6 +73,7 @@ STAGES: dict[str, StageSpec] = {
         ("jepa-lora", "isae", "demos"),
         "leapbot_lite.policy.stages:latents_config",
         "leapbot_lite.policy.stages:build_latents",
+        trains=False,
     ),
     "policy": StageSpec(
         ("latents",),

@@ -204,18 +204,20 @@ def localization_probe(encoder_dir, isae_dir, layouts=(200, 800, 2800), n_test: 
     return out
 
 
-def first_grasp(make_agent, world_cfg=None, episodes: int = 20, seed: int = 0) -> dict:
-    """Roll out ``make_agent(env)`` on the evaluation seeds; per episode the first step whose
-    gripper command is > 0.5 and the tool-to-fruit xy distance (m) at that step (``None``: the
-    gripper never closed). Returns ``{"episodes": [...], "close_step_median", "miss_m_median",
-    "miss_m_quartiles", "within_2cm"}``."""
+def first_grasp(make_agent, world_cfg=None, episodes: int = 20, seed: int = 0,
+                seeds: list[int] | None = None) -> dict:
+    """Roll out ``make_agent(env)`` on the evaluation seeds (or on ``seeds``, e.g. a policy's own
+    training scenes); per episode the first step whose gripper command is > 0.5 and the
+    tool-to-fruit xy distance (m) at that step (``None``: the gripper never closed). Returns
+    ``{"episodes": [...], "successes", "close_step_median", "miss_m_median", "miss_m_quartiles",
+    "within_2cm"}``."""
     from leapbot_lite.evaluation.evaluate import eval_seeds
     from leapbot_lite.sim import make_env, rollout
 
     env = make_env(world_cfg)
     agent = make_agent(env)
     rows = []
-    for s in eval_seeds(seed, episodes):
+    for s in (eval_seeds(seed, episodes) if seeds is None else seeds):
         ep = rollout(env, agent, s, record=False)
         adr = env.free_qadr[env.fruit]
         fruit_xy = ep["qpos"][0, adr:adr + 2]
@@ -226,7 +228,7 @@ def first_grasp(make_agent, world_cfg=None, episodes: int = 20, seed: int = 0) -
     env.close()
     miss = [r["miss_m"] for r in rows if r["miss_m"] is not None]
     steps = [r["close_step"] for r in rows if r["close_step"] is not None]
-    return {"episodes": rows,
+    return {"episodes": rows, "successes": sum(bool(r["success"]) for r in rows),
             "close_step_median": float(np.median(steps)) if steps else None,
             "miss_m_median": round(float(np.median(miss)), 4) if miss else None,
             "miss_m_quartiles": [round(float(q), 4) for q in np.percentile(miss, [25, 75])] if miss else None,
@@ -237,6 +239,18 @@ def _isae_settings(isae_dir: Path) -> dict:
     cfg = json.loads((Path(isae_dir) / "config.json").read_text())["model"]
     keep = ("d_z", "beta_max", "lambda_iso", "max_clips")
     return {k: v for part in ("isae", "stage") for k, v in cfg.get(part, {}).items() if k in keep}
+
+
+def training_seeds(latents_dir, n: int) -> list[int]:
+    """Scene seeds of the first ``n`` episodes of a latent dataset (what ``memorization_check``
+    trains on), read from its demos' manifest."""
+    from leapbot_lite.policy.latents import LatentDataset
+
+    meta = json.loads((Path(latents_dir) / "latents.json").read_text())
+    demos = Path(meta["sources"]["demos"]["path"])
+    entries = {int(e["index"]): int(e["seed"])
+               for e in json.loads((demos / "manifest.json").read_text())["episodes"]}
+    return [entries[int(e)] for e in LatentDataset(latents_dir).episodes[:n]]
 
 
 def demo_first_frames(demos_dir, n: int, view: str = "wrist"):
@@ -321,11 +335,14 @@ def write_report(report: dict, out: Path) -> list[Path]:
                 f"{r['heldout_error_m']:.3f} (train {r['train_error_m']:.3f})" for r in rows) + " |")
         base = next(iter(p["results"].values()))[0]["mean_baseline_m"]
         lines += ["", f"Mean-position baseline: {base:.3f} m."]
-    for name, gr in (("policy", report.get("grasp")), ("expert", report.get("grasp_expert"))):
+    for name, where, gr in (("policy", "held-out episodes", report.get("grasp")),
+                            ("expert", "held-out episodes", report.get("grasp_expert")),
+                            ("memorised policy", "of its own training scenes",
+                             report.get("grasp_memorized"))):
         if gr:
             n = len(gr["episodes"])
-            lines += ["", f"## Where does the {name} close the gripper? ({n} held-out episodes)", "",
-                      f"Median step of the first close command {gr['close_step_median']}; tool-to-fruit "
+            lines += ["", f"## Where does the {name} close the gripper? ({n} {where})", "",
+                      f"Success in {gr['successes']} of {n}. Median step of the first close command {gr['close_step_median']}; tool-to-fruit "
                       f"distance then: median {gr['miss_m_median']} m, quartiles "
                       f"{gr['miss_m_quartiles']}; within 2 cm in {gr['within_2cm']} of {n}."]
     q = report.get("isae_probe")
@@ -357,7 +374,8 @@ def main(argv=None) -> int:
                     help=f"policy training steps of --memorize (default {MEMORIZE_STEPS})")
     ap.add_argument("--no-probe", action="store_true", help="skip the localization probe")
     ap.add_argument("--grasp", type=int, default=0, metavar="N",
-                    help="also roll out N held-out episodes: where policy and expert close the gripper")
+                    help="also roll out N held-out episodes: where policy and expert close the gripper "
+                         "(with --memorize: the memorised policy on its own first N training scenes too)")
     ap.add_argument("--isae-probe", default=None, metavar="DIR[,DIR...]",
                     help="also probe these ISAE artifacts on the policy's demos (isae_localization)")
     argv = sys.argv[1:] if argv is None else list(argv)
@@ -388,6 +406,11 @@ def main(argv=None) -> int:
         report["grasp"] = first_grasp(lambda env: WorldActionAgent(policy), WorldConfig.preset(scale),
                                       episodes=args.grasp)
         report["grasp_expert"] = first_grasp(Expert, WorldConfig.preset(scale), episodes=args.grasp)
+        if args.memorize:  # closed loop on the scenes the memorised policy was trained on
+            mem = out.parent / f"{out.name}_memorize"
+            report["grasp_memorized"] = first_grasp(
+                lambda env: WorldActionAgent(mem), WorldConfig.preset(scale),
+                seeds=training_seeds(latents["path"], min(args.grasp, args.memorize)))
     if args.isae_probe:
         report["isae_probe"] = isae_probe_report(rec["demos"]["path"], rec["encoder"]["path"],
                                                  args.isae_probe.split(","), steps=args.steps)

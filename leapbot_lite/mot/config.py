@@ -48,7 +48,9 @@ class MoTConfig:
     # Not in the paper (off by default): fixed sin-cos (t, h', w') positions added to every
     # semantic token's embedding, as DiT does, on top of the paper's 3D RoPE (RoPE rotates only
     # queries and keys, so the values an action token reads carry no position). Measured at
-    # small scale: held-out action MSE 0.0099 with vs 0.0103 without, closed loop 0/20 both.
+    # small scale, 200 demos: held-out action MSE 0.0099 with vs 0.0103 without, closed loop
+    # 0/20 both. 1000 demos, delta actions, 3000 steps (`--set abs_pos=true`): held-out joint
+    # MSE 0.0217 with vs 0.0057 without, closed loop 0/50 vs 1/50.
     abs_pos: bool = False
 
     def __post_init__(self) -> None:

@@ -1,0 +1,202 @@
+"""Can a probe find the *named* fruit? Instruction binding on the policy's own demos.
+
+The localisation probe of :mod:`~leapbot_lite.evaluation.diagnose` predicts every fruit in a
+fixed order; the policy must instead find the fruit the instruction names. This probe asks for
+that: from the first frame's tokens ``(n, d)`` of a demo and a *query*, predict the named
+fruit's table xy at step 0 (read from the recorded ``qpos``). The query is a learnt embedding of
+either the whole instruction (12 strings: what an instruction-conditioned model sees if it does
+not factor the sentence) or of the fruit word alone (4 names). Same soft-argmax readout as
+``AttentionPoolProbe``: ``logit_n = <MLP(token_n), q> / sqrt(w)``, ``xy = sum_n softmax(logit)_n
+(place_n + 0.1 offset_n)``.
+
+    python -m leapbot_lite.evaluation.binding --latents DIR [--steps 1500] [--out PATH]
+
+Rows: representation (the JEPA tokens the latents were encoded from, or the ISAE latents) x
+views x query. Error: median xy distance (m) over the held-out layouts (the last ``n_test``
+episodes), beside the train error and the mean-position baseline.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from leapbot_lite.config import check, seed_everything
+from leapbot_lite.io import atomic_write_bytes, atomic_write_json
+
+QUERIES = ("instruction", "fruit")
+
+
+class QueryPoolProbe(nn.Module):
+    """tokens (b, n, d) + query id (b,) -> xy (b, 2): a soft-argmax whose logits are a learnt
+    query's dot product with each token's content (module docstring)."""
+
+    def __init__(self, d: int, n: int, n_queries: int, width: int = 128):
+        super().__init__()
+        self.width = width
+        self.net = nn.Sequential(nn.Linear(d, width), nn.GELU(), nn.Linear(width, width), nn.GELU(),
+                                 nn.Linear(width, width + 2))
+        self.query = nn.Embedding(n_queries, width)
+        self.place = nn.Parameter(torch.randn(n, 2))  # distinct places break the symmetry
+
+    def forward(self, x: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
+        out = self.net(x)
+        logit = (out[..., : self.width] * self.query(q)[:, None]).sum(-1) / self.width ** 0.5
+        xy = self.place + 0.1 * out[..., self.width:]                      # (b, n, 2)
+        return (logit.softmax(1)[..., None] * xy).sum(1)
+
+
+def fit_query_probe(X: torch.Tensor, q: torch.Tensor, Y: torch.Tensor, n_test: int,
+                    steps: int = 1500, seed: int = 0) -> dict:
+    """Train on all but the last ``n_test`` rows of ``X (N, n, d)``, ``q (N,)``, ``Y (N, 2)``;
+    median xy errors (m) held out and on the training rows, and the mean-position baseline."""
+    N = len(X)
+    check(0 < n_test < N - 1, "n_test", f"in (0, {N - 1})", n_test)
+    ntr = N - n_test
+    seed_everything(seed)
+    X = (X - X[:ntr].mean((0, 1))) / (X[:ntr].std((0, 1)) + 1e-6)
+    mu, sd = Y[:ntr].mean(0), Y[:ntr].std(0) + 1e-6
+    probe = QueryPoolProbe(X.shape[-1], X.shape[1], int(q.max()) + 1)
+    opt = torch.optim.Adam(probe.parameters(), 3e-3)
+    g = torch.Generator().manual_seed(seed)
+    for _ in range(steps):
+        i = torch.randint(ntr, (64,), generator=g)
+        loss = (probe(X[i], q[i]) - (Y[i] - mu) / sd).pow(2).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        def err(sl):
+            return float((probe(X[sl], q[sl]) * sd + mu - Y[sl]).norm(dim=1).median())
+        held, train = err(slice(ntr, N)), err(slice(0, min(ntr, 300)))
+    base = float((Y[ntr:] - mu).norm(dim=1).median())
+    return {"heldout_error_m": round(held, 4), "train_error_m": round(train, 4),
+            "mean_baseline_m": round(base, 4), "n_train": ntr, "n_test": n_test}
+
+
+def first_frames(latents_dir, n: int | None = None) -> dict:
+    """Step-0 rows of a latent dataset: ISAE latents ``z (N, v, t, h, w, d_z)``, the demos'
+    first frames per view, instruction strings, named fruits and their xy ``(N, 2)`` at step 0."""
+    from safetensors.torch import load_file
+
+    from leapbot_lite.sim import make_env
+
+    latents_dir = Path(latents_dir)
+    meta = json.loads((latents_dir / "latents.json").read_text())
+    T = load_file(str(latents_dir / "latents.safetensors"))
+    demos = Path(meta["sources"]["demos"]["path"])
+    entries = {int(e["index"]): e
+               for e in json.loads((demos / "manifest.json").read_text())["episodes"]}
+    rows = [i for i, s in enumerate(T["frame_step"].tolist()) if s == 0][:n]
+    views = tuple(meta["config"]["views"])
+    env = make_env()  # only for the qpos address of each fruit's free joint
+    qadr = {f: int(env.free_qadr[f]) for f in env.cfg.fruits}
+    env.close()
+    out = {"z": T["frames"][rows].float(), "views": views, "frames": {v: [] for v in views},
+           "instruction": [], "fruit": [], "xy": [], "encoder": meta["sources"]["encoder"]["path"]}
+    for r in rows:
+        e = entries[int(T["frame_episode"][r])]
+        with np.load(demos / e["file"], allow_pickle=False) as d:
+            for v in views:
+                out["frames"][v].append(d[v][0])
+            q0 = d["qpos"][0]
+        named = [f for f in qadr if f" {f} " in f" {e['instruction']} "]
+        check(len(named) == 1, f"instruction of episode {e['index']}", "exactly one fruit name",
+              e["instruction"])
+        out["instruction"].append(e["instruction"])
+        out["fruit"].append(named[0])
+        out["xy"].append(q0[qadr[named[0]]: qadr[named[0]] + 2])
+    out["xy"] = torch.tensor(np.stack(out["xy"]), dtype=torch.float32)
+    out["frames"] = {v: np.stack(f) for v, f in out["frames"].items()}
+    return out
+
+
+def query_ids(names: list[str]) -> torch.Tensor:
+    """Strings -> ids in order of first appearance."""
+    order = list(dict.fromkeys(names))
+    return torch.tensor([order.index(s) for s in names])
+
+
+@torch.no_grad()
+def jepa_tokens(encoder_dir, frames: np.ndarray, batch: int = 100) -> torch.Tensor:
+    """``frames (N, S, S, 3)`` uint8 of one view -> JEPA tokens ``(N, t' * h * w, d)``."""
+    from leapbot_lite.jepa import load_feature_extractor
+
+    fx = load_feature_extractor(encoder_dir)
+    out = []
+    for i in range(0, len(frames), batch):
+        tok = torch.as_tensor(fx.encode(torch.as_tensor(frames[i:i + batch])[:, None]))
+        out.append(tok.reshape(tok.shape[0], -1, tok.shape[-1]).float())
+    return torch.cat(out)
+
+
+def binding_report(latents_dir, n_test: int = 150, steps: int = 1500, seed: int = 0,
+                   view_sets=(("wrist",), ("third", "wrist"))) -> dict:
+    """Every (representation, views, query) row of the module docstring."""
+    data = first_frames(latents_dir)
+    views = data["views"]
+    jepa = {v: jepa_tokens(data["encoder"], data["frames"][v]) for v in views}
+    z = data["z"]  # (N, v, t, h, w, d_z)
+    isae = {v: z[:, i].reshape(len(z), -1, z.shape[-1]) for i, v in enumerate(views)}
+    rows = []
+    for rep, toks in (("jepa", jepa), ("isae", isae)):
+        for vs in view_sets:
+            if not set(vs) <= set(views):
+                continue
+            X = torch.cat([toks[v] for v in vs], 1)
+            for query in QUERIES:
+                q = query_ids(data[query])
+                rows.append({"representation": rep, "views": list(vs), "query": query,
+                             "n_queries": int(q.max()) + 1, **fit_query_probe(X, q, data["xy"], n_test, steps, seed)})
+    return {"latents": str(latents_dir), "steps": steps, "rows": rows}
+
+
+def write_binding_report(report: dict, out: Path) -> list[Path]:
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(out.with_suffix(".json"), report)
+    r0 = report["rows"][0]
+    lines = ["# Can a probe find the named fruit?", "", f"Command: `{report['command']}`", "",
+             (f"Named fruit's xy at step 0 from the first frame; {r0['n_train']} train / "
+              f"{r0['n_test']} held-out layouts, {report['steps']} probe steps. Median error in m "
+              f"(train in brackets); mean-position baseline {r0['mean_baseline_m']:.3f} m; a grasp "
+              "needs ~0.02 m."), "",
+             "| representation | views | query: whole instruction | query: fruit word |",
+             "|---|---|---|---|"]
+    by = {(r["representation"], tuple(r["views"]), r["query"]): r for r in report["rows"]}
+    counts = {r["query"]: r.get("n_queries") for r in report["rows"]}
+    if all(counts.get(q) for q in QUERIES):
+        lines[-2] = ("| representation | views | query: whole instruction "
+                     f"({counts['instruction']} strings) | query: fruit word ({counts['fruit']} names) |")
+    for rep, vs in dict.fromkeys((k[0], k[1]) for k in by):
+        cells = [f"{by[(rep, vs, q)]['heldout_error_m']:.3f} ({by[(rep, vs, q)]['train_error_m']:.3f})"
+                 for q in QUERIES]
+        lines.append(f"| {rep} | {' + '.join(vs)} | " + " | ".join(cells) + " |")
+    atomic_write_bytes(out.with_suffix(".md"), ("\n".join(lines) + "\n").encode())
+    return [out.with_suffix(".json"), out.with_suffix(".md")]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m leapbot_lite.evaluation.binding",
+                                 description=__doc__.split("\n")[0])
+    ap.add_argument("--latents", required=True, help="a 'latents' stage artifact directory")
+    ap.add_argument("--steps", type=int, default=1500)
+    ap.add_argument("--n-test", type=int, default=150)
+    ap.add_argument("--out", default="runs/binding")
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = ap.parse_args(argv)
+    report = binding_report(args.latents, args.n_test, args.steps)
+    report["command"] = " ".join(["python -m leapbot_lite.evaluation.binding", *argv])
+    for p in write_binding_report(report, Path(args.out)):
+        print(p)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
