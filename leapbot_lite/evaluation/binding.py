@@ -152,8 +152,9 @@ def binding_report(latents_dir, n_test: int = 150, steps: int = 1500, seed: int 
             X = torch.cat([toks[v] for v in vs], 1)
             for query in QUERIES:
                 q = query_ids(data[query])
+                fit = fit_query_probe(X, q, data["xy"], n_test, steps, seed)
                 rows.append({"representation": rep, "views": list(vs), "query": query,
-                             "n_queries": int(q.max()) + 1, **fit_query_probe(X, q, data["xy"], n_test, steps, seed)})
+                             "n_queries": int(q.max()) + 1, **fit})
     return {"latents": str(latents_dir), "steps": steps, "rows": rows}
 
 
@@ -172,11 +173,11 @@ def write_binding_report(report: dict, out: Path) -> list[Path]:
     by = {(r["representation"], tuple(r["views"]), r["query"]): r for r in report["rows"]}
     counts = {r["query"]: r.get("n_queries") for r in report["rows"]}
     if all(counts.get(q) for q in QUERIES):
-        lines[-2] = ("| representation | views | query: whole instruction "
-                     f"({counts['instruction']} strings) | query: fruit word ({counts['fruit']} names) |")
+        lines[-2] = (f"| representation | views | query: whole instruction ({counts['instruction']}"
+                     f" strings) | query: fruit word ({counts['fruit']} names) |")
     for rep, vs in dict.fromkeys((k[0], k[1]) for k in by):
-        cells = [f"{by[(rep, vs, q)]['heldout_error_m']:.3f} ({by[(rep, vs, q)]['train_error_m']:.3f})"
-                 for q in QUERIES]
+        cells = [f"{r['heldout_error_m']:.3f} ({r['train_error_m']:.3f})"
+                 for r in (by[(rep, vs, q)] for q in QUERIES)]
         lines.append(f"| {rep} | {' + '.join(vs)} | " + " | ".join(cells) + " |")
     atomic_write_bytes(out.with_suffix(".md"), ("\n".join(lines) + "\n").encode())
     return [out.with_suffix(".json"), out.with_suffix(".md")]

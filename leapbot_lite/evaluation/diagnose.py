@@ -342,7 +342,8 @@ def write_report(report: dict, out: Path) -> list[Path]:
         if gr:
             n = len(gr["episodes"])
             lines += ["", f"## Where does the {name} close the gripper? ({n} {where})", "",
-                      f"Success in {gr['successes']} of {n}. Median step of the first close command {gr['close_step_median']}; tool-to-fruit "
+                      f"Success in {gr['successes']} of {n}. Median step of the first close "
+                      f"command {gr['close_step_median']}; tool-to-fruit "
                       f"distance then: median {gr['miss_m_median']} m, quartiles "
                       f"{gr['miss_m_quartiles']}; within 2 cm in {gr['within_2cm']} of {n}."]
     q = report.get("isae_probe")
