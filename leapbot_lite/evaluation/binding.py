@@ -85,35 +85,30 @@ def first_frames(latents_dir, n: int | None = None) -> dict:
     first frames per view, instruction strings, named fruits and their xy ``(N, 2)`` at step 0."""
     from safetensors.torch import load_file
 
-    from leapbot_lite.sim import make_env
+    from leapbot_lite.evaluation.diagnose import demo_first_frames
+    from leapbot_lite.sim import WorldConfig
 
     latents_dir = Path(latents_dir)
     meta = json.loads((latents_dir / "latents.json").read_text())
     T = load_file(str(latents_dir / "latents.safetensors"))
     demos = Path(meta["sources"]["demos"]["path"])
-    entries = {int(e["index"]): e
-               for e in json.loads((demos / "manifest.json").read_text())["episodes"]}
+    instruction = {int(e["index"]): e["instruction"]
+                   for e in json.loads((demos / "manifest.json").read_text())["episodes"]}
     rows = [i for i, s in enumerate(T["frame_step"].tolist()) if s == 0][:n]
+    episodes = [int(T["frame_episode"][r]) for r in rows]
     views = tuple(meta["config"]["views"])
-    env = make_env()  # only for the qpos address of each fruit's free joint
-    qadr = {f: int(env.free_qadr[f]) for f in env.cfg.fruits}
-    env.close()
-    out = {"z": T["frames"][rows].float(), "views": views, "frames": {v: [] for v in views},
-           "instruction": [], "fruit": [], "xy": [], "encoder": meta["sources"]["encoder"]["path"]}
-    for r in rows:
-        e = entries[int(T["frame_episode"][r])]
-        with np.load(demos / e["file"], allow_pickle=False) as d:
-            for v in views:
-                out["frames"][v].append(d[v][0])
-            q0 = d["qpos"][0]
-        named = [f for f in qadr if f" {f} " in f" {e['instruction']} "]
-        check(len(named) == 1, f"instruction of episode {e['index']}", "exactly one fruit name",
-              e["instruction"])
-        out["instruction"].append(e["instruction"])
+    frames, Y = {}, None
+    for v in views:  # Y (N, k, 2): every fruit's xy, the same for each view
+        frames[v], Y = demo_first_frames(demos, len(episodes), v, episodes=episodes)
+    fruits = list(WorldConfig.preset().fruits)
+    out = {"z": T["frames"][rows].float(), "views": views, "frames": frames,
+           "instruction": [instruction[e] for e in episodes], "fruit": [],
+           "encoder": meta["sources"]["encoder"]["path"]}
+    for e, text in zip(episodes, out["instruction"]):
+        named = [f for f in fruits if f" {f} " in f" {text} "]
+        check(len(named) == 1, f"instruction of episode {e}", "exactly one fruit name", text)
         out["fruit"].append(named[0])
-        out["xy"].append(q0[qadr[named[0]]: qadr[named[0]] + 2])
-    out["xy"] = torch.tensor(np.stack(out["xy"]), dtype=torch.float32)
-    out["frames"] = {v: np.stack(f) for v, f in out["frames"].items()}
+    out["xy"] = Y[torch.arange(len(episodes)), [fruits.index(f) for f in out["fruit"]]]
     return out
 
 

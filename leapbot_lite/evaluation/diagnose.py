@@ -253,15 +253,16 @@ def training_seeds(latents_dir, n: int) -> list[int]:
     return [entries[int(e)] for e in LatentDataset(latents_dir).episodes[:n]]
 
 
-def demo_first_frames(demos_dir, n: int, view: str = "wrist"):
-    """First ``view`` frame of demo episodes ``0..n-1`` -> ``(frames (n, S, S, 3) uint8, fruit xy
-    (n, k, 2))``, the xy of every fruit at step 0 read from the recorded ``qpos``."""
+def demo_first_frames(demos_dir, n: int, view: str = "wrist", episodes: list[int] | None = None):
+    """First ``view`` frame of demo episodes ``0..n-1`` (or of ``episodes``) -> ``(frames (n, S,
+    S, 3) uint8, fruit xy (n, k, 2))``, the xy of every fruit (``WorldConfig.preset().fruits``
+    order) at step 0 read from the recorded ``qpos``."""
     from leapbot_lite.data.episodes import episode_filename
     from leapbot_lite.sim import make_env
 
     env = make_env()
     frames, Y = [], []
-    for e in range(n):
+    for e in (range(n) if episodes is None else episodes):
         path = Path(demos_dir) / episode_filename(e)
         check(path.exists(), "demos_dir", f"at least {n} episodes", str(path))
         with np.load(path, allow_pickle=True) as d:
