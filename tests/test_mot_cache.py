@@ -17,15 +17,18 @@ from leapbot_lite.mot.synthetic import synthetic_inputs
 
 
 
-def _model(variant, scale="toy"):
+def _model(variant, scale="toy", **fields):
     cfg = MoTConfig.preset(scale)
     cfg.mask_variant = variant
+    for k, v in fields.items():
+        setattr(cfg, k, v)
     torch.manual_seed(0)
     return jitter_parameters_(WorldActionMoT(cfg).eval(), std=0.1, seed=2), cfg
 
 
-def test_parity_cache_equals_joint_forward():
-    model, cfg = _model("parity")
+@pytest.mark.parametrize("fields", [{}, {"learnt_pos": True, "action_rope": "time"}])
+def test_parity_cache_equals_joint_forward(fields):
+    model, cfg = _model("parity", **fields)
     x = synthetic_inputs(cfg, batch=3, seed=0)
     t_z, t_a = torch.tensor([0.2, 0.5, 0.95]), torch.tensor([0.7, 0.1, 0.4])
     with torch.no_grad():

@@ -81,6 +81,37 @@ def test_absolute_positions_tell_tokens_apart(abs_pos):
     assert "pos_s" not in model.state_dict()  # fixed table: old checkpoints load unchanged
 
 
+@pytest.mark.parametrize("learnt_pos", [True, False])
+def test_learnt_positions_tell_places_apart_and_are_shared_by_views(learnt_pos):
+    cfg = dataclasses.replace(MoTConfig.preset("small"), learnt_pos=learnt_pos)
+    model = WorldActionMoT(cfg)
+    z = torch.randn(cfg.d_z).expand(1, cfg.n_views, *cfg.grid, cfg.d_z)
+    H = model.embed_semantic(z, 0)[0].view(cfg.n_views, -1, cfg.d_model)
+    distinct = torch.unique(H[0].round(decimals=5), dim=0).shape[0]
+    assert distinct == (H.shape[1] if learnt_pos else 1)
+    # the two views differ by e_view only: the same place has the same learnt row
+    gap = H[1] - H[0]
+    assert torch.allclose(gap, gap[:1].expand_as(gap), atol=1e-6)
+    assert ("e_pos.weight" in model.state_dict()) == learnt_pos
+
+
+def test_time_action_rope_meets_semantic_keys_at_relative_offsets():
+    """With ``action_rope="time"`` action k sits at (k, 0, 0) of the 3D table: its score with a
+    semantic key at (tau, y, x) depends on (k - tau, y, x) only; the "full" ladder does not."""
+    from leapbot_lite.mot.rope import apply_rope, rope_3d_angles, rope_tables
+
+    g = torch.Generator().manual_seed(0)
+    for mode, relative in (("time", True), ("full", False)):
+        cfg = dataclasses.replace(MoTConfig.preset("small"), action_rope=mode, horizon=8)
+        model = WorldActionMoT(cfg)
+        q, k = torch.randn(2, cfg.dim_head, generator=g)
+        qa = apply_rope(q.expand(8, -1), model.rope_a)             # action k = 0..7
+        keys = rope_tables(rope_3d_angles(torch.tensor([[0, 2, 3], [1, 2, 3]]), cfg.dim_head))
+        ks = apply_rope(k.expand(2, -1), keys)                     # tau = 0 and 1, same (y, x)
+        same = torch.allclose(qa[3] @ ks[0], qa[4] @ ks[1], atol=1e-5)
+        assert same == relative, mode
+
+
 def test_bad_inputs_name_the_argument():
     cfg = MoTConfig.preset("toy")
     model = WorldActionMoT(cfg)

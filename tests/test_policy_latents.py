@@ -10,7 +10,7 @@ from leapbot_lite.config import ConfigError
 from leapbot_lite.data.demos import Backend, generate_demos
 from leapbot_lite.data.synthetic import SyntheticAgent, SyntheticConfig, SyntheticEnv, synthetic_rollout
 from leapbot_lite.policy.latents import (FORMAT_VERSION, META, LatentDataset, LatentsConfig,
-                                         build_latent_dataset, read_meta)
+                                         RepeatedWindows, build_latent_dataset, read_meta)
 
 
 class FakeFX:
@@ -112,6 +112,22 @@ def test_latents_episode_subset_and_meta(built):
     with pytest.raises(ConfigError, match="episodes"):
         LatentDataset(out, episodes=[7])
     assert not (out / "parts").exists()  # build temporaries removed
+
+
+def test_repeated_windows_draw_early_windows_more_often(built):
+    out = built[3]
+    ds = LatentDataset(out)
+    steps = ds.w["step"]
+    n_early = int((steps < 3).sum())
+    rep = RepeatedWindows(ds, early_steps=3, repeat=4)
+    assert 0 < n_early < len(ds) and len(rep) == len(ds) + 3 * n_early
+    drawn = torch.stack([rep[i]["step"] for i in range(len(rep))])
+    assert int((drawn < 3).sum()) == 4 * n_early and int((drawn >= 3).sum()) == len(ds) - n_early
+    assert rep.early_share == pytest.approx(4 * n_early / len(rep))
+    assert torch.equal(rep[0]["actions"], ds[0]["actions"])
+    assert len(RepeatedWindows(ds, early_steps=0, repeat=4)) == len(ds)
+    with pytest.raises(ConfigError, match="early_repeat"):
+        RepeatedWindows(ds, early_steps=3, repeat=0)
 
 
 def test_stale_cache_is_refused(built):

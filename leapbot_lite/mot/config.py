@@ -19,8 +19,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from leapbot_lite.config import ConfigError, check
+from leapbot_lite.config import ConfigError, added_field, check
 from leapbot_lite.mot.masks import MASK_VARIANTS
+
+ACTION_ROPES = ("full", "time")
 
 
 @dataclass
@@ -52,6 +54,17 @@ class MoTConfig:
     # 0/20 both. 1000 demos, delta actions, 3000 steps (`--set abs_pos=true`): held-out joint
     # MSE 0.0217 with vs 0.0057 without, closed loop 0/50 vs 1/50.
     abs_pos: bool = False
+    # Not in the paper (off by default): a learnt per-place embedding e_pos (n_anchor / V places
+    # per view, std 0.02 at init, as e_view) added to every semantic token, so the values an
+    # action token reads say where they came from (DiT-style learnt positions). Measured with
+    # action_rope="time" (small, 1000 demos, 3000 steps): held-out joint MSE 0.0062 vs 0.0057,
+    # closed loop 0/50 vs 1/50, observation swap 0.022 vs 0.023 rad: no better.
+    learnt_pos: bool = added_field(False)
+    # How action token k is rotated. The paper says only "RoPE_1D" for actions. "full": the 1D
+    # ladder over the whole head (each pair i at k * theta^(-i / n_pairs)); "time": action k sits
+    # at 3D position (k, 0, 0) of the semantic table (M-RoPE style), so an action query and a
+    # semantic key (tau, y, x) meet at a true relative offset (k - tau, -y, -x).
+    action_rope: str = added_field("full")
 
     def __post_init__(self) -> None:
         self.grid = tuple(self.grid)
@@ -76,6 +89,9 @@ class MoTConfig:
               self.mask_variant)
         check(self.shift > 0, "shift", "> 0", self.shift)
         check(isinstance(self.abs_pos, bool), "abs_pos", "a bool", self.abs_pos)
+        check(isinstance(self.learnt_pos, bool), "learnt_pos", "a bool", self.learnt_pos)
+        check(self.action_rope in ACTION_ROPES, "action_rope", f"one of {ACTION_ROPES}",
+              self.action_rope)
 
     # Derived sizes -------------------------------------------------------------------------
     @property

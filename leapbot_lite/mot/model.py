@@ -14,7 +14,9 @@ Tokens:
   Conditioning"; ``e_type`` tells anchor from future, method.md 9.2), 3D RoPE inside attention;
   ``P`` = fixed sin-cos (t, h', w') positions only if ``cfg.abs_pos`` (off; not in the paper);
   anchor tokens are modulated with t = 0, future tokens with t_z (method.md 9.4);
-* action: ``H_a = Linear(a^t)``, 1D RoPE, modulated with t_a;
+  ``+ e_pos`` a learnt per-place embedding only if ``cfg.learnt_pos`` (not in the paper);
+* action: ``H_a = Linear(a^t)``, 1D RoPE (``cfg.action_rope``: the full ladder, or the time
+  axis of the 3D table at (k, 0, 0)), modulated with t_a;
 * context: ``C = [Linear(text); Linear(proprio)]`` shared by both streams (cross-attention).
 
 ``forward`` returns ``dict(v_s, v_a, z_future_hat)``: the semantic velocity u^s on the future
@@ -36,9 +38,19 @@ from leapbot_lite.mot.masks import ANCHOR, FUTURE, build_mask
 from leapbot_lite.mot.rope import rope_1d_angles, rope_3d_angles, rope_tables, semantic_positions
 
 # Parameter-name prefixes of each branch (for counting and for the inference path).
-SEMANTIC_PREFIXES = ("norm_z", "proj_s", "e_view", "e_type", "t_embed_s", "final_s", "future_head")
+SEMANTIC_PREFIXES = ("norm_z", "proj_s", "e_view", "e_type", "e_pos", "t_embed_s", "final_s",
+                     "future_head")
 ACTION_PREFIXES = ("proj_a", "t_embed_a", "final_a")
 SHARED_PREFIXES = ("text_proj", "proprio_proj")
+
+
+def action_rope_angles(cfg: MoTConfig) -> torch.Tensor:
+    """RoPE angles (H, dh / 2) of the H action tokens (``cfg.action_rope``, see MoTConfig)."""
+    k = torch.arange(cfg.horizon)
+    if cfg.action_rope == "time":
+        pos = torch.stack([k, torch.zeros_like(k), torch.zeros_like(k)], dim=1)
+        return rope_3d_angles(pos, cfg.dim_head, cfg.rope_theta)
+    return rope_1d_angles(k, cfg.dim_head, cfg.rope_theta)
 
 
 class WorldActionMoT(nn.Module):
@@ -62,8 +74,11 @@ class WorldActionMoT(nn.Module):
         self.final_s = FinalLayer(d, cfg.token_dim)
         self.final_a = FinalLayer(d, cfg.action_dim)
         self.future_head = FutureHead(d, t, cfg.token_dim)
-        for emb in (self.e_view, self.e_type):
-            nn.init.normal_(emb.weight, std=0.02)
+        # learnt places (cfg.learnt_pos): one row per (frame, row, column) of a view
+        self.e_pos = nn.Embedding(t * h * w, d) if cfg.learnt_pos else None
+        for emb in (self.e_view, self.e_type, self.e_pos):
+            if emb is not None:
+                nn.init.normal_(emb.weight, std=0.02)
         # Fixed tables (not parameters): RoPE angles, per-token view / frame indices.
         n = cfg.n_anchor
         pos_obs = semantic_positions(cfg.n_views, t, h, w)
@@ -71,10 +86,11 @@ class WorldActionMoT(nn.Module):
         hd, theta = cfg.dim_head, cfg.rope_theta
         for name, angles in (("rope_anchor", rope_3d_angles(pos_obs, hd, theta)),
                              ("rope_future", rope_3d_angles(pos_fut, hd, theta)),
-                             ("rope_a", rope_1d_angles(torch.arange(cfg.horizon), hd, theta))):
+                             ("rope_a", action_rope_angles(cfg))):
             self.register_buffer(name, rope_tables(angles), persistent=False)  # (2, n, dh / 2)
         view_index = torch.arange(cfg.n_views).repeat_interleave(n // cfg.n_views)
         self.register_buffer("view_index", view_index, persistent=False)
+        self.register_buffer("place_index", torch.arange(n) % (n // cfg.n_views), persistent=False)
         self.register_buffer("frame_index", pos_obs[:, 0].clone(), persistent=False)
         pos = sincos_3d((t, h, w), d).repeat(cfg.n_views, 1) if cfg.abs_pos else torch.zeros(n, d)
         self.register_buffer("pos_s", pos, persistent=False)  # (n_anchor, d), same for future
@@ -132,8 +148,9 @@ class WorldActionMoT(nn.Module):
     def embed_semantic(self, z: torch.Tensor, kind: int) -> torch.Tensor:
         """H_s = Proj(Norm(z)) + e_view + e_type (+ P) for z (b, V, t, h, w, d_z) -> (b, n, d)."""
         kind_index = torch.full((1,), kind, dtype=torch.long, device=z.device)
-        return (self.proj_s(self.patchify(self.norm_z(z))) + self.e_view(self.view_index)
-                + self.e_type(kind_index) + self.pos_s)
+        H = (self.proj_s(self.patchify(self.norm_z(z))) + self.e_view(self.view_index)
+             + self.e_type(kind_index) + self.pos_s)
+        return H if self.e_pos is None else H + self.e_pos(self.place_index)
 
     def semantic_conditions(self, t_z: torch.Tensor | None, b: int, device) -> torch.Tensor:
         """c_s (b, k, d): row 0 = e_t at t = 0 (anchor), row 1 = e_t at t_z (future), if given."""

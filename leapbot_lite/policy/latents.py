@@ -293,3 +293,25 @@ class LatentDataset(Dataset):
                 "actions": w["actions"], "action_mask": w["action_mask"], "proprio": w["proprio"],
                 "text": self.text[u], "text_mask": self.text_mask[u],
                 "episode": w["episode"], "step": w["step"]}
+
+
+class RepeatedWindows(Dataset):
+    """``ds`` with every window whose start step is below ``early_steps`` listed ``repeat`` times
+    (the rest once): a seeded shuffle over this index list draws early windows ``repeat`` times
+    as often. Items are ``ds``'s own; ``rows (n,)`` maps this dataset's index to ``ds``'s."""
+
+    def __init__(self, ds: LatentDataset, early_steps: int, repeat: int):
+        check(isinstance(early_steps, int) and early_steps >= 0, "early_steps", "an int >= 0",
+              early_steps)
+        check(isinstance(repeat, int) and repeat >= 1, "early_repeat", "an int >= 1", repeat)
+        self.ds = ds
+        early = ds.w["step"] < early_steps
+        reps = torch.where(early, torch.tensor(repeat), torch.tensor(1))
+        self.rows = torch.repeat_interleave(torch.arange(len(ds)), reps)
+        self.early_share = float(reps[early].sum()) / max(len(self.rows), 1)
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def __getitem__(self, i: int) -> dict:
+        return self.ds[int(self.rows[i])]

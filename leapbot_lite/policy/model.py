@@ -38,7 +38,8 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from leapbot_lite.config import check, get_scale
+from leapbot_lite.config import added_field, check, get_scale
+from leapbot_lite.mot.config import ACTION_ROPES
 from leapbot_lite.mot.masks import MaskVariant
 from leapbot_lite.policy.normalize import (Normalizer, Normalizers, from_model_actions,
                                            to_model_actions)
@@ -63,6 +64,24 @@ class PolicyConfig:
     # MoT tokenisation (mapped onto MoTConfig; part of this config so the cache key sees them)
     patch: int | None = None  # p: p x p latents merged per semantic token (None: MoT preset)
     abs_pos: bool = False     # fixed sin-cos positions on semantic tokens (MoTConfig.abs_pos)
+    learnt_pos: bool = added_field(False)  # learnt per-place embedding (MoTConfig.learnt_pos)
+    action_rope: str = added_field("full")  # how action tokens are rotated (MoTConfig.action_rope)
+    # Not in the paper: False feeds the network a zero (= mean) proprio vector in training and
+    # at inference, so the current joints cannot stand in for reading the scene (the "copycat"
+    # shortcut of behaviour cloning: mid-reach, the pose already tells where the arm is going).
+    # The raw joints are still used to turn delta targets back into absolute ones. Small scale
+    # (with learnt_pos, action_rope="time"): 1/50, held-out joint MSE 0.0081, observation swap
+    # 0.024 rad: the images show the arm as well, so the shortcut stays.
+    use_proprio: bool = added_field(True)
+    # Not in the paper (which is silent on window sampling): windows starting before step
+    # ``early_steps`` are drawn ``early_repeat`` times as often. Only the first windows of an
+    # episode must find the named fruit; later ones can extrapolate the arm's own motion, which
+    # the policy sees (the copycat problem; keyframe up-weighting, Wen et al. 2021). Small scale,
+    # early_steps=8, early_repeat=6 (53% of draws): 0/50, held-out joint MSE 0.0229 (the later
+    # windows are under-trained), observation swap 0.021 rad: the first window still ignores
+    # the scene.
+    early_steps: int = added_field(0)
+    early_repeat: int = added_field(1)
     # what the flow models (not in the paper, which is silent): "delta" = joint targets minus the
     # current joint angles (gripper absolute), or "absolute" targets; see policy.normalize. At
     # small scale delta gave held-out joint MSE 0.0077 vs 0.0204 (same latents, 2000 steps).
@@ -92,13 +111,19 @@ class PolicyConfig:
               self.mask_variant)
         check(isinstance(self.use_semantic, bool), "use_semantic", "a bool", self.use_semantic)
         check(isinstance(self.abs_pos, bool), "abs_pos", "a bool", self.abs_pos)
+        check(isinstance(self.learnt_pos, bool), "learnt_pos", "a bool", self.learnt_pos)
+        check(isinstance(self.use_proprio, bool), "use_proprio", "a bool", self.use_proprio)
+        check(self.action_rope in ACTION_ROPES, "action_rope", f"one of {ACTION_ROPES}",
+              self.action_rope)
         check(self.actions in ACTION_REPRS, "actions", f"one of {ACTION_REPRS}", self.actions)
         check(self.patch is None or (isinstance(self.patch, int) and self.patch >= 1), "patch",
               "None or an int >= 1", self.patch)
         for name in ("steps", "batch_size", "ckpt_every", "log_every", "heldout_episodes",
-                     "heldout_windows"):
+                     "heldout_windows", "early_repeat"):
             v = getattr(self, name)
             check(isinstance(v, int) and v >= 1, name, "an int >= 1", v)
+        check(isinstance(self.early_steps, int) and self.early_steps >= 0, "early_steps",
+              "an int >= 0", self.early_steps)
         check(self.euler_steps is None or self.euler_steps >= 1, "euler_steps", "None or >= 1",
               self.euler_steps)
 
@@ -140,7 +165,7 @@ def mot_config_for(cfg: PolicyConfig, d_z: int, grid, n_views: int, horizon: int
     base = MoTConfig.preset(cfg.scale)
     want = dict(d_z=int(d_z), grid=tuple(int(g) for g in grid), n_views=int(n_views),
                 horizon=int(horizon), text_dim=int(text_dim), mask_variant=cfg.mask_variant,
-                abs_pos=cfg.abs_pos)
+                abs_pos=cfg.abs_pos, learnt_pos=cfg.learnt_pos, action_rope=cfg.action_rope)
     if cfg.patch is not None:
         want["patch"] = (cfg.patch, cfg.patch)
     fields = {f.name for f in dataclasses.fields(base)}
@@ -208,8 +233,11 @@ class WorldActionModel(nn.Module):
                                   self.cfg.actions)
 
     def _context(self, batch: dict) -> dict:
+        proprio = self.proprio_norm.normalize(batch["proprio"].float())
+        if not self.cfg.use_proprio:
+            proprio = torch.zeros_like(proprio)
         return {"text": batch["text"].float(), "text_mask": batch["text_mask"].bool(),
-                "proprio": self.proprio_norm.normalize(batch["proprio"].float())}
+                "proprio": proprio}
 
     # -------------------------------------------------------------------------- loss
     def loss(self, batch: dict, generator: torch.Generator | None = None):

@@ -24,7 +24,8 @@ import torch
 
 from leapbot_lite.config import check, config_to_dict, seed_everything
 from leapbot_lite.io import atomic_write_json
-from leapbot_lite.policy.latents import LatentDataset, LatentsConfig, build_latent_dataset, read_meta
+from leapbot_lite.policy.latents import (LatentDataset, LatentsConfig, RepeatedWindows,
+                                         build_latent_dataset, read_meta)
 from leapbot_lite.policy.model import PolicyConfig, WorldActionModel, mot_config_for
 from leapbot_lite.policy.normalize import Normalizers, to_model_actions
 
@@ -202,7 +203,10 @@ def build_policy(ctx) -> dict:
     initial = fixed_losses(model, probe_train, cfg.seed + 1)
     steps = ctx.steps if ctx.steps is not None else cfg.steps
     tc = policy_train_config(cfg, steps)
-    result = Trainer(model, train_ds, tc, ctx.out_dir, eval_dataset=held_ds,
+    drawn = train_ds
+    if cfg.early_repeat > 1 and cfg.early_steps > 0:
+        drawn = RepeatedWindows(train_ds, cfg.early_steps, cfg.early_repeat)
+    result = Trainer(model, drawn, tc, ctx.out_dir, eval_dataset=held_ds,
                      config_record=record).fit(resume=ctx.resume, progress=ctx.progress)
     model = result.model
     summary = {"steps": int(result.steps), "final_loss": float(result.final_loss),
@@ -211,6 +215,8 @@ def build_policy(ctx) -> dict:
                "heldout_losses": fixed_losses(model, probe_held, cfg.seed + 2),
                "train_episodes": len(train_eps), "heldout_episodes": len(held_eps),
                "train_windows": len(train_ds)}
+    if drawn is not train_ds:
+        summary["early_share"] = round(drawn.early_share, 4)  # share of draws from early windows
     summary.update(heldout_action_mse(model, held_ds, cfg.heldout_windows, cfg.seed + 3))
     return summary
 

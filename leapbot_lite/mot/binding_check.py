@@ -1,0 +1,184 @@
+"""Can the MoT learn to find a named object at all? A synthetic check, no simulator, no encoders.
+
+The closed-loop policy reaches for the average place (README, *Closed loop*). This check asks
+the same of the bare ``WorldActionMoT`` on data where nothing else can fail:
+
+* scene: ISAE-like latents ``z (b, V, t, h, w, d_z)`` of standard Gaussian noise; in view 0,
+  ``n_objects`` objects, each a fixed random code (amplitude 2, one per name) added at a distinct
+  random cell; the instruction ``"put the <name> in the basket"`` names one of them (offline text
+  encoder); ``named=False`` places only the named object (then the text is not needed);
+* target: an action chunk ``(b, H, A)`` whose first two dimensions are the named object's
+  column and row scaled to [-1.7, 1.7] at every step (about unit variance), the rest zero;
+* training: fresh scenes every step (unlimited data: this measures learnability, not
+  generalisation), AdamW, warm-up then cosine, with either the policy's flow-matching loss
+  (``mot.world_action_loss``, no future tokens) or plain regression of the velocity at t = 1;
+* metric: the median distance between the predicted and true (x, y) in [-1, 1] units on 256
+  fixed held-out scenes (cached sampling for the flow loss), against the mean-position baseline.
+
+``python -m leapbot_lite.mot.binding_check --scale small --steps 4000 --out figures/mot_binding``
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+
+import torch
+
+from leapbot_lite.config import check, get_scale, seed_everything
+from leapbot_lite.io import atomic_write_bytes, atomic_write_json
+from leapbot_lite.mot.cache import sample_actions
+from leapbot_lite.mot.config import MoTConfig
+from leapbot_lite.mot.flow import world_action_loss
+from leapbot_lite.mot.model import WorldActionMoT
+from leapbot_lite.mot.text import OfflineTextEncoder
+from leapbot_lite.progress import progress
+
+NAMES = ("apple", "orange", "banana", "starfruit")
+LOSSES = ("flow", "regression")
+SCALE = 1.7  # target units: a uniform column index in [-1, 1] has variance ~0.4
+
+
+class BindingScenes:
+    """Seeded synthetic scenes for ``cfg``; ``sample(n, generator)`` -> dict (module docstring)."""
+
+    def __init__(self, cfg: MoTConfig, n_objects: int = 4, named: bool = True, seed: int = 0):
+        t, h, w = cfg.grid
+        check(1 <= n_objects <= min(len(NAMES), h * w), "n_objects",
+              f"in [1, {min(len(NAMES), h * w)}]", n_objects)
+        self.cfg, self.n_objects, self.named = cfg, n_objects, named
+        g = torch.Generator().manual_seed(seed)
+        self.codes = 2.0 * torch.randn(n_objects, cfg.d_z, generator=g)
+        text = OfflineTextEncoder(cfg.text_dim, cfg.text_len)(
+            [f"put the {NAMES[i]} in the basket" for i in range(n_objects)])
+        self.text, self.text_mask = text["text"], text["text_mask"]
+
+    def sample(self, n: int, generator: torch.Generator) -> dict:
+        c = self.cfg
+        t, h, w = c.grid
+        z = torch.randn(n, c.n_views, t, h, w, c.d_z, generator=generator)
+        cells = torch.stack([torch.randperm(h * w, generator=generator)[: self.n_objects]
+                             for _ in range(n)])                          # (n, objects)
+        name = torch.randint(self.n_objects, (n,), generator=generator)
+        rows = torch.arange(n)
+        for j in range(self.n_objects):
+            keep = torch.ones(n, dtype=torch.bool) if self.named else name == j
+            y, x = cells[keep, j] // w, cells[keep, j] % w
+            z[rows[keep], 0, 0, y, x] += self.codes[j]
+        cell = cells[rows, name]
+        xy = torch.stack([cell % w, cell // w], 1).float() / torch.tensor([w - 1, h - 1]) * 2 - 1
+        actions = torch.zeros(n, c.horizon, c.action_dim)
+        actions[:, :, :2] = SCALE * xy[:, None]
+        context = {"text": self.text[name], "text_mask": self.text_mask[name],
+                   "proprio": torch.zeros(n, c.proprio_dim)}
+        return {"z": z, "name": name, "xy": xy, "actions": actions, "context": context}
+
+
+def predict_xy(model: WorldActionMoT, batch: dict, loss: str, seed: int = 0) -> torch.Tensor:
+    """(b, 2) predicted (x, y): the mean over the chunk of its first two dimensions / SCALE."""
+    z, ctx = batch["z"], batch["context"]
+    b, c = z.shape[0], model.cfg
+    with torch.no_grad():
+        if loss == "flow":
+            a = sample_actions(model, z, ctx, generator=torch.Generator().manual_seed(seed))
+        else:
+            zeros = torch.zeros(b, c.horizon, c.action_dim)
+            a = -model(z, None, zeros, None, torch.ones(b), ctx)["v_a"]
+    return a[:, :, :2].mean(1) / SCALE
+
+
+def binding_check(scale: str = "small", steps: int = 4000, loss: str = "flow", named: bool = True,
+                  n_objects: int = 4, lr: float = 1e-3, batch_size: int = 32, evals: int = 5,
+                  seed: int = 0, show: bool = True, **mot_fields) -> dict:
+    """Train a fresh ``WorldActionMoT`` (the ``scale`` preset, ``mot_fields`` replaced) on the
+    synthetic task; the held-out error at ``evals`` evenly spaced steps (module docstring)."""
+    check(loss in LOSSES, "loss", f"one of {LOSSES}", loss)
+    check(isinstance(steps, int) and steps >= 1, "steps", "an int >= 1", steps)
+    check(isinstance(evals, int) and 1 <= evals <= steps, "evals", f"an int in [1, {steps}]", evals)
+    cfg = dataclasses.replace(MoTConfig.preset(get_scale(scale)), **mot_fields)
+    seed_everything(seed)
+    scenes = BindingScenes(cfg, n_objects, named, seed)
+    test = scenes.sample(256, torch.Generator().manual_seed(seed + 999))
+    base = float((test["xy"] - test["xy"].mean(0)).norm(dim=1).median())
+    model = WorldActionMoT(cfg)
+    opt = torch.optim.AdamW(model.parameters(), lr, betas=(0.9, 0.95), weight_decay=0.05)
+    warmup = max(1, min(50, steps // 10))
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: min(1.0, (s + 1) / warmup) * 0.5 * (
+        1 + math.cos(math.pi * min(s, steps) / steps)))
+    g, g_loss = torch.Generator().manual_seed(seed + 1), torch.Generator().manual_seed(seed + 2)
+    at = {round(steps * (i + 1) / evals) for i in range(evals)}
+    log = []
+    for step in progress(range(1, steps + 1), desc=f"binding check ({loss})", enable=show):
+        b = scenes.sample(batch_size, g)
+        if loss == "flow":
+            total, _ = world_action_loss(model, b["z"], None, b["actions"], b["context"],
+                                         lambda_a=1.0, lambda_s=0.0, lambda_f=0.0,
+                                         generator=g_loss)
+        else:
+            zeros = torch.zeros_like(b["actions"])
+            v = model(b["z"], None, zeros, None, torch.ones(batch_size), b["context"])["v_a"]
+            total = (v + b["actions"]).pow(2).mean()  # velocity at t = 1 with eps = 0: -a
+        opt.zero_grad()
+        total.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        opt.step()
+        sched.step()
+        if step in at:
+            model.eval()
+            err = float((predict_xy(model, test, loss, seed) - test["xy"]).norm(dim=1).median())
+            model.train()
+            log.append({"step": step, "loss": round(float(total.detach()), 4),
+                        "heldout_error": round(err, 4)})
+    return {"scale": scale, "steps": steps, "loss": loss, "named": named, "n_objects": n_objects,
+            "lr": lr, "batch_size": batch_size, "seed": seed, "mot_fields": mot_fields,
+            "mean_baseline": round(base, 4), "log": log}
+
+
+def write_report(results: list[dict], out: str, command: str) -> None:
+    """``out.json`` and ``out.md``: one table row per evaluation step of each run."""
+    lines = ["# Can the MoT learn to find a named object? (synthetic, unlimited scenes)", "",
+             f"Command: `{command}`", "",
+             "Held-out median (x, y) error in [-1, 1] units; predicting the mean position scores "
+             "the baseline. Module docstring: `leapbot_lite/mot/binding_check.py`.", "",
+             "| run | step | train loss | held-out error | mean baseline |",
+             "|---|---|---|---|---|"]
+    for r in results:
+        name = (f"{r['loss']}, {'named of ' + str(r['n_objects']) if r['named'] else 'one object'}"
+                + "".join(f", {k}={v}" for k, v in r["mot_fields"].items()))
+        for e in r["log"]:
+            lines.append(f"| {name} | {e['step']} | {e['loss']} | {e['heldout_error']} | "
+                         f"{r['mean_baseline']} |")
+    atomic_write_json(out + ".json", {"command": command, "runs": results})
+    atomic_write_bytes(out + ".md", ("\n".join(lines) + "\n").encode())
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scale", default=None)
+    ap.add_argument("--steps", type=int, default=4000)
+    ap.add_argument("--runs", default="flow:named,regression:one",
+                    help="comma list of LOSS:named|one (named of 4 objects, or one object)")
+    ap.add_argument("--lr", type=float, default=1e-3)
+    ap.add_argument("--evals", type=int, default=5, help="evaluations per run")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", required=True, help="report path without suffix")
+    args = ap.parse_args(argv)
+    runs = []
+    for spec in args.runs.split(","):
+        loss, _, kind = spec.partition(":")
+        check(kind in ("named", "one"), "--runs", "LOSS:named or LOSS:one", spec)
+        runs.append(binding_check(get_scale(args.scale), args.steps, loss, named=kind == "named",
+                                  lr=args.lr, evals=min(args.evals, args.steps), seed=args.seed))
+        print(json.dumps(runs[-1]["log"][-1] | {"run": spec}), file=sys.stderr)
+    command = "python -m leapbot_lite.mot.binding_check " + " ".join(argv or sys.argv[1:])
+    write_report(runs, args.out, command)
+    print(json.dumps({"out": args.out, "runs": [{"run": s, **r["log"][-1]} for s, r in
+                                                 zip(args.runs.split(","), runs)]}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
