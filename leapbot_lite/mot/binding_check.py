@@ -10,7 +10,9 @@ the same of the bare ``WorldActionMoT`` on data where nothing else can fail:
 * target: an action chunk ``(b, H, A)`` whose first two dimensions are the named object's
   column and row scaled to [-1.7, 1.7] at every step (about unit variance), the rest zero;
 * training: fresh scenes every step (unlimited data: this measures learnability, not
-  generalisation), AdamW, warm-up then cosine, with either the policy's flow-matching loss
+  generalisation), the policy preset's AdamW settings (lr 1e-3, betas 0.9 / 0.95, weight decay
+  0.05, here on every parameter, not only matrices as ``engine.optim.build_optimizer`` does),
+  warm-up times cosine and clipping at 1.0, with either the policy's flow-matching loss
   (``mot.world_action_loss``, no future tokens) or plain regression of the velocity at t = 1;
 * metric: the median distance between the predicted and true (x, y) in [-1, 1] units on 256
   fixed held-out scenes (cached sampling for the flow loss), against the mean-position baseline.
@@ -77,16 +79,21 @@ class BindingScenes:
         return {"z": z, "name": name, "xy": xy, "actions": actions, "context": context}
 
 
+def velocity_at_one(model: WorldActionMoT, batch: dict) -> torch.Tensor:
+    """u^a (b, H, A) at t = 1 with a zero noisy chunk: the regression run's output (-a)."""
+    b, c = batch["z"].shape[0], model.cfg
+    zeros = torch.zeros(b, c.horizon, c.action_dim)
+    return model(batch["z"], None, zeros, None, torch.ones(b), batch["context"])["v_a"]
+
+
 def predict_xy(model: WorldActionMoT, batch: dict, loss: str, seed: int = 0) -> torch.Tensor:
     """(b, 2) predicted (x, y): the mean over the chunk of its first two dimensions / SCALE."""
-    z, ctx = batch["z"], batch["context"]
-    b, c = z.shape[0], model.cfg
     with torch.no_grad():
         if loss == "flow":
-            a = sample_actions(model, z, ctx, generator=torch.Generator().manual_seed(seed))
+            a = sample_actions(model, batch["z"], batch["context"],
+                               generator=torch.Generator().manual_seed(seed))
         else:
-            zeros = torch.zeros(b, c.horizon, c.action_dim)
-            a = -model(z, None, zeros, None, torch.ones(b), ctx)["v_a"]
+            a = -velocity_at_one(model, batch)
     return a[:, :, :2].mean(1) / SCALE
 
 
@@ -118,9 +125,7 @@ def binding_check(scale: str = "small", steps: int = 4000, loss: str = "flow", n
                                          lambda_a=1.0, lambda_s=0.0, lambda_f=0.0,
                                          generator=g_loss)
         else:
-            zeros = torch.zeros_like(b["actions"])
-            v = model(b["z"], None, zeros, None, torch.ones(batch_size), b["context"])["v_a"]
-            total = (v + b["actions"]).pow(2).mean()  # velocity at t = 1 with eps = 0: -a
+            total = (velocity_at_one(model, b) + b["actions"]).pow(2).mean()  # target -a
         opt.zero_grad()
         total.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
