@@ -49,3 +49,39 @@ def test_check_is_deterministic_and_reports_every_eval(tmp_path):
     assert main(["--scale", "toy", "--steps", "4", "--out", str(out)]) == 0
     rep = json.loads((tmp_path / "bind.json").read_text())
     assert len(rep["runs"]) == 2 and "| flow, named of 4 |" in (tmp_path / "bind.md").read_text()
+
+
+def test_plain_transformer_reference_reads_text_and_scene():
+    from leapbot_lite.mot.binding_check import PlainTransformer
+
+    cfg = MoTConfig.preset("toy")
+    scenes = BindingScenes(cfg, n_objects=2, named=True, seed=0)
+    b = scenes.sample(3, torch.Generator().manual_seed(0))
+    model = PlainTransformer(cfg).eval()
+    out = model(b["z"], b["context"])
+    assert out.shape == (3, cfg.horizon, cfg.action_dim)
+    other = dict(b["context"], text=torch.roll(b["context"]["text"], 1, 0),
+                 text_mask=torch.roll(b["context"]["text_mask"], 1, 0))
+    assert not torch.allclose(model(b["z"], other), out)                  # the text matters
+    assert not torch.allclose(model(torch.roll(b["z"], 1, 0), b["context"]), out)  # the scene too
+    padded = dict(b["context"], text=b["context"]["text"].clone())
+    padded["text"][~b["context"]["text_mask"]] = 7.0                       # masked tokens are
+    assert torch.allclose(model(b["z"], padded), out, atol=1e-5)           # never read
+
+
+def test_cli_objects_and_mot_overrides(tmp_path):
+    out = tmp_path / "ref"
+    argv = ["--scale", "toy", "--steps", "3", "--evals", "1", "--objects", "1", "--runs",
+            "transformer:one,regression:one", "--set", "learnt_pos=true", "--set", "pos_std=1",
+            "--out", str(out)]
+    assert main(argv) == 0
+    rep = json.loads((tmp_path / "ref.json").read_text())
+    assert [r["loss"] for r in rep["runs"]] == ["transformer", "regression"]
+    assert all(r["n_objects"] == 1 and r["mot_fields"] == {"learnt_pos": True, "pos_std": 1.0}
+               for r in rep["runs"])
+    assert "| transformer, one object, 1 codes, learnt_pos=True, pos_std=1.0 |" in (
+        tmp_path / "ref.md").read_text()
+    with pytest.raises(ConfigError, match="a field of MoTConfig"):
+        main(["--scale", "toy", "--steps", "1", "--set", "nope=1", "--out", str(out)])
+    with pytest.raises(ConfigError, match="pos_std"):
+        main(["--scale", "toy", "--steps", "1", "--set", "pos_std=-1", "--out", str(out)])

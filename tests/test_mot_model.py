@@ -95,6 +95,16 @@ def test_learnt_positions_tell_places_apart_and_are_shared_by_views(learnt_pos):
     assert ("e_pos.weight" in model.state_dict()) == learnt_pos
 
 
+@pytest.mark.parametrize("std", [0.02, 1.0])
+def test_pos_std_sets_the_scale_of_learnt_places(std):
+    cfg = dataclasses.replace(MoTConfig.preset("small"), learnt_pos=True, pos_std=std)
+    torch.manual_seed(0)
+    got = float(WorldActionMoT(cfg).e_pos.weight.detach().std())
+    assert abs(got - std) < 0.1 * std                       # 16 x 128 draws: within 10%
+    with pytest.raises(ConfigError, match="pos_std"):
+        dataclasses.replace(cfg, pos_std=0.0)
+
+
 def test_time_action_rope_meets_semantic_keys_at_relative_offsets():
     """With ``action_rope="time"`` action k sits at (k, 0, 0) of the 3D table: its score with a
     semantic key at (tau, y, x) depends on (k - tau, y, x) only; the "full" ladder does not."""
@@ -168,3 +178,27 @@ def test_every_parameter_has_a_branch():
     unused = [n for n in names if not inference_parameter(n, model.cfg.depth)]
     assert any(n.startswith("future_head") for n in unused)
     assert all(branch_of(n) == "semantic" for n in unused)
+
+
+@pytest.mark.parametrize("gate", [0.0, 1.0])
+def test_gate_init_opens_the_residual_branches(gate):
+    """gate_init = 0 is AdaLN-Zero (an FFN change cannot reach a block's output at init); at 1.0
+    the gates are open from the start. Only the gate rows of the AdaLN bias are set."""
+    cfg = dataclasses.replace(MoTConfig.preset("toy"), gate_init=gate)
+    torch.manual_seed(0)
+    model = WorldActionMoT(cfg)
+    d = cfg.d_model
+    bias = model.blocks[0].a.adaLN[1].bias.detach().view(6, d)
+    assert torch.equal(bias[[2, 5]], torch.full((2, d), gate))
+    assert torch.count_nonzero(bias[[0, 1, 3, 4]]) == 0
+    x = synthetic_inputs(cfg, batch=2)
+    t = torch.tensor([0.3, 0.7])
+    seen = []
+    model.blocks[0].register_forward_hook(lambda m, i, o: seen.append(o[1].detach().clone()))
+    model(x["z_obs"], None, x["actions"], None, t, x["context"])
+    with torch.no_grad():
+        model.blocks[0].a.ffn[2].bias += 1.0
+    model(x["z_obs"], None, x["actions"], None, t, x["context"])
+    assert torch.equal(seen[0], seen[1]) == (gate == 0.0)
+    with pytest.raises(ConfigError, match="gate_init"):
+        dataclasses.replace(cfg, gate_init=float("nan"))

@@ -14,10 +14,15 @@ the same of the bare ``WorldActionMoT`` on data where nothing else can fail:
   0.05, here on every parameter, not only matrices as ``engine.optim.build_optimizer`` does),
   warm-up times cosine and clipping at 1.0, with either the policy's flow-matching loss
   (``mot.world_action_loss``, no future tokens) or plain regression of the velocity at t = 1;
+* reference (``transformer``, not the paper's model): a plain pre-LN ``nn.TransformerEncoder``
+  of the same width, depth and heads over [Proj(LN(z)) + learnt places; Linear(text);
+  H learnt query tokens], regressing the chunk from the query tokens: is the task hard for
+  the MoT only, or for any transformer of this size?
 * metric: the median distance between the predicted and true (x, y) in [-1, 1] units on 256
   fixed held-out scenes (cached sampling for the flow loss), against the mean-position baseline.
 
 ``python -m leapbot_lite.mot.binding_check --scale small --steps 4000 --out figures/mot_binding``
+``... --runs regression:one,transformer:one --objects 1 --set gate_init=1 --seed 1``
 """
 
 from __future__ import annotations
@@ -29,18 +34,19 @@ import math
 import sys
 
 import torch
+from torch import nn
 
 from leapbot_lite.config import check, get_scale, seed_everything
 from leapbot_lite.io import atomic_write_bytes, atomic_write_json
 from leapbot_lite.mot.cache import sample_actions
 from leapbot_lite.mot.config import MoTConfig
 from leapbot_lite.mot.flow import world_action_loss
-from leapbot_lite.mot.model import WorldActionMoT
+from leapbot_lite.mot.model import WorldActionMoT, patchify
 from leapbot_lite.mot.text import OfflineTextEncoder
 from leapbot_lite.progress import progress
 
 NAMES = ("apple", "orange", "banana", "starfruit")
-LOSSES = ("flow", "regression")
+LOSSES = ("flow", "regression", "transformer")  # the last: the plain-transformer reference
 SCALE = 1.7  # target units: a uniform column index in [-1, 1] has variance ~0.4
 
 
@@ -79,6 +85,32 @@ class BindingScenes:
         return {"z": z, "name": name, "xy": xy, "actions": actions, "context": context}
 
 
+class PlainTransformer(nn.Module):
+    """The reference model (module docstring): z (b, V, t, h, w, d_z) + context -> (b, H, A)."""
+
+    def __init__(self, cfg: MoTConfig, pos_std: float = 0.02):
+        super().__init__()
+        d = cfg.d_model
+        self.cfg = cfg
+        self.norm_z = nn.LayerNorm(cfg.d_z)
+        self.proj = nn.Linear(cfg.token_dim, d)
+        self.text_proj = nn.Linear(cfg.text_dim, d)
+        self.places = nn.Parameter(pos_std * torch.randn(cfg.n_anchor, d))
+        self.queries = nn.Parameter(0.02 * torch.randn(cfg.horizon, d))
+        layer = nn.TransformerEncoderLayer(d, cfg.heads, round(cfg.mlp_ratio * d), dropout=0.0,
+                                           batch_first=True, norm_first=True)
+        self.encoder = nn.TransformerEncoder(layer, cfg.depth, enable_nested_tensor=False)
+        self.readout = nn.Linear(d, cfg.action_dim)
+
+    def forward(self, z: torch.Tensor, context: dict) -> torch.Tensor:
+        b, H = z.shape[0], self.cfg.horizon
+        x = torch.cat([self.proj(patchify(self.norm_z(z), self.cfg.patch)) + self.places,
+                       self.text_proj(context["text"]), self.queries.expand(b, -1, -1)], 1)
+        valid = torch.cat([torch.ones(b, self.cfg.n_anchor, dtype=torch.bool),
+                           context["text_mask"], torch.ones(b, H, dtype=torch.bool)], 1)
+        return self.readout(self.encoder(x, src_key_padding_mask=~valid)[:, -H:])
+
+
 def velocity_at_one(model: WorldActionMoT, batch: dict) -> torch.Tensor:
     """u^a (b, H, A) at t = 1 with a zero noisy chunk: the regression run's output (-a)."""
     b, c = batch["z"].shape[0], model.cfg
@@ -89,7 +121,9 @@ def velocity_at_one(model: WorldActionMoT, batch: dict) -> torch.Tensor:
 def predict_xy(model: WorldActionMoT, batch: dict, loss: str, seed: int = 0) -> torch.Tensor:
     """(b, 2) predicted (x, y): the mean over the chunk of its first two dimensions / SCALE."""
     with torch.no_grad():
-        if loss == "flow":
+        if loss == "transformer":
+            a = model(batch["z"], batch["context"])
+        elif loss == "flow":
             a = sample_actions(model, batch["z"], batch["context"],
                                generator=torch.Generator().manual_seed(seed))
         else:
@@ -110,7 +144,7 @@ def binding_check(scale: str = "small", steps: int = 4000, loss: str = "flow", n
     scenes = BindingScenes(cfg, n_objects, named, seed)
     test = scenes.sample(256, torch.Generator().manual_seed(seed + 999))
     base = float((test["xy"] - test["xy"].mean(0)).norm(dim=1).median())
-    model = WorldActionMoT(cfg)
+    model = PlainTransformer(cfg, cfg.pos_std) if loss == "transformer" else WorldActionMoT(cfg)
     opt = torch.optim.AdamW(model.parameters(), lr, betas=(0.9, 0.95), weight_decay=0.05)
     warmup = max(1, min(50, steps // 10))
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: min(1.0, (s + 1) / warmup) * 0.5 * (
@@ -124,6 +158,8 @@ def binding_check(scale: str = "small", steps: int = 4000, loss: str = "flow", n
             total, _ = world_action_loss(model, b["z"], None, b["actions"], b["context"],
                                          lambda_a=1.0, lambda_s=0.0, lambda_f=0.0,
                                          generator=g_loss)
+        elif loss == "transformer":
+            total = (model(b["z"], b["context"]) - b["actions"]).pow(2).mean()
         else:
             total = (velocity_at_one(model, b) + b["actions"]).pow(2).mean()  # target -a
         opt.zero_grad()
@@ -151,7 +187,9 @@ def write_report(results: list[dict], out: str, command: str) -> None:
              "| run | step | train loss | held-out error | mean baseline |",
              "|---|---|---|---|---|"]
     for r in results:
-        name = (f"{r['loss']}, {'named of ' + str(r['n_objects']) if r['named'] else 'one object'}"
+        kind = (f"named of {r['n_objects']}" if r["named"] else
+                "one object" + ("" if r["n_objects"] == 4 else f", {r['n_objects']} codes"))
+        name = (f"{r['loss']}, {kind}"
                 + "".join(f", {k}={v}" for k, v in r["mot_fields"].items()))
         for e in r["log"]:
             lines.append(f"| {name} | {e['step']} | {e['loss']} | {e['heldout_error']} | "
@@ -160,23 +198,43 @@ def write_report(results: list[dict], out: str, command: str) -> None:
     atomic_write_bytes(out + ".md", ("\n".join(lines) + "\n").encode())
 
 
+def mot_overrides(sets: list[str], scale: str) -> dict:
+    """``["learnt_pos=true", ...]`` -> MoTConfig fields, parsed as ``leapbot train --set`` does."""
+    from leapbot_lite.engine.cli_train import parse_value
+
+    base, out = MoTConfig.preset(scale), {}
+    names = [f.name for f in dataclasses.fields(MoTConfig)]
+    for item in sets:
+        check("=" in item, "--set", "FIELD=VALUE", item)
+        key, text = item.split("=", 1)
+        check(key in names, "--set", f"a field of MoTConfig {names}", key)
+        out[key] = parse_value(text, getattr(base, key), f"--set {key}")
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scale", default=None)
     ap.add_argument("--steps", type=int, default=4000)
     ap.add_argument("--runs", default="flow:named,regression:one",
-                    help="comma list of LOSS:named|one (named of 4 objects, or one object)")
+                    help="comma list of LOSS:named|one (named of N objects, or one object); "
+                         "LOSS: flow | regression (the MoT) | transformer (plain reference)")
+    ap.add_argument("--objects", type=int, default=4, help="object codes N")
+    ap.add_argument("--set", dest="sets", action="append", default=[], metavar="FIELD=VALUE",
+                    help="override a MoTConfig field (e.g. learnt_pos=true); repeatable")
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--evals", type=int, default=5, help="evaluations per run")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", required=True, help="report path without suffix")
     args = ap.parse_args(argv)
+    fields = mot_overrides(args.sets, get_scale(args.scale))
     runs = []
     for spec in args.runs.split(","):
         loss, _, kind = spec.partition(":")
         check(kind in ("named", "one"), "--runs", "LOSS:named or LOSS:one", spec)
         runs.append(binding_check(get_scale(args.scale), args.steps, loss, named=kind == "named",
-                                  lr=args.lr, evals=min(args.evals, args.steps), seed=args.seed))
+                                  n_objects=args.objects, lr=args.lr,
+                                  evals=min(args.evals, args.steps), seed=args.seed, **fields))
         print(json.dumps(runs[-1]["log"][-1] | {"run": spec}), file=sys.stderr)
     command = "python -m leapbot_lite.mot.binding_check " + " ".join(argv or sys.argv[1:])
     write_report(runs, args.out, command)

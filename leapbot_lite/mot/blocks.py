@@ -13,7 +13,8 @@ everything (AdaLN-Zero modulation, QKV, output projection, cross-attention, FFN)
 5. Per-stream AdaLN-modulated FFN, gated residual (eq. Feed-Forward Updates).
 
 AdaLN-Zero (DiT, method.md 8.1): the modulation Linear is zero-initialised, so each block is
-the identity at initialisation. Shapes: ``b`` batch, ``n`` tokens, ``d`` d_model, ``k``
+the identity at initialisation (``MoTConfig.gate_init`` != 0, not in the paper, starts the two
+residual gates at that value instead). Shapes: ``b`` batch, ``n`` tokens, ``d`` d_model, ``k``
 number of distinct conditions (1 for actions, 2 for semantic tokens: t = 0 and t_z).
 """
 
@@ -85,6 +86,9 @@ class StreamLayer(nn.Module):
                                  nn.Linear(hidden, d))
         nn.init.zeros_(self.adaLN[1].weight)  # AdaLN-Zero: identity block at init
         nn.init.zeros_(self.adaLN[1].bias)
+        with torch.no_grad():  # cfg.gate_init: the two gate chunks (see ``modulation``)
+            self.adaLN[1].bias[2 * d:3 * d] = cfg.gate_init
+            self.adaLN[1].bias[5 * d:6 * d] = cfg.gate_init
 
     def _heads(self, x: torch.Tensor) -> torch.Tensor:  # (b, n, inner) -> (b, heads, n, dh)
         b, n, _ = x.shape

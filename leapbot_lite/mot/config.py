@@ -17,6 +17,7 @@ Values the paper does not state are marked "not in the paper" below.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from leapbot_lite.config import ConfigError, added_field, check
@@ -60,6 +61,21 @@ class MoTConfig:
     # action_rope="time" (small, 1000 demos, 3000 steps): held-out joint MSE 0.0062 vs 0.0057,
     # closed loop 0/50 vs 1/50, observation swap 0.022 vs 0.023 rad: no better.
     learnt_pos: bool = added_field(False)
+    # Init std of e_pos (not in the paper). At 0.02 (as e_view) a place is ~0.2 in norm against
+    # ~6.5 for a token's content, so the values an action token reads barely say where they
+    # came from; at 1.0 they do. It does not help: mot.binding_check (one object code,
+    # regression, 1500 steps, seeds 0 / 1 / 2) ends at held-out error 0.84 / 0.73 / 0.29 with
+    # learnt_pos and pos_std=1.0 against 0.66 / 0.19 / 0.018 without e_pos; the policy with
+    # learnt_pos, pos_std=1.0: closed loop 0/50, held-out joint MSE 0.0063 (README).
+    pos_std: float = added_field(0.02)
+    # Initial value of every residual gate (the gate rows of each AdaLN Linear's bias; its weight
+    # stays zero). 0.0 is AdaLN-Zero (DiT; the paper's blocks): each block starts as the
+    # identity. Not in the paper: 1.0 starts the blocks as plain pre-LN residual layers. The
+    # synthetic check (mot.binding_check, one object code, regression, 1500 steps, seeds 0 / 1 /
+    # 2) ends at held-out error 0.031 / 0.090 / 0.164 with gate_init=1.0 against 0.66 / 0.19 /
+    # 0.018 with 0.0: it leaves the plateau earlier in two seeds of three. The policy with 1.0:
+    # closed loop 2/50, held-out joint MSE 0.0058, observation swap 0.012 rad (README).
+    gate_init: float = added_field(0.0)
     # How action token k is rotated. The paper says only "RoPE_1D" for actions. "full": the 1D
     # ladder over the whole head (each pair i at k * theta^(-i / n_pairs)); "time": action k sits
     # at 3D position (k, 0, 0) of the semantic table (M-RoPE style), so an action query and a
@@ -90,6 +106,10 @@ class MoTConfig:
         check(self.shift > 0, "shift", "> 0", self.shift)
         check(isinstance(self.abs_pos, bool), "abs_pos", "a bool", self.abs_pos)
         check(isinstance(self.learnt_pos, bool), "learnt_pos", "a bool", self.learnt_pos)
+        check(isinstance(self.pos_std, (int, float)) and self.pos_std > 0, "pos_std",
+              "a number > 0", self.pos_std)
+        check(isinstance(self.gate_init, (int, float)) and math.isfinite(self.gate_init),
+              "gate_init", "a finite number", self.gate_init)
         check(self.action_rope in ACTION_ROPES, "action_rope", f"one of {ACTION_ROPES}",
               self.action_rope)
 

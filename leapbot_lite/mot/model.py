@@ -53,6 +53,14 @@ def action_rope_angles(cfg: MoTConfig) -> torch.Tensor:
     return rope_1d_angles(k, cfg.dim_head, cfg.rope_theta)
 
 
+def patchify(z: torch.Tensor, patch: tuple[int, int]) -> torch.Tensor:
+    """(b, V, t, h, w, d_z) -> (b, V*t*h'*w', ph*pw*d_z); tokens in (view, frame, row, col)."""
+    b, V, t, h, w, dz = z.shape
+    ph, pw = patch
+    z = z.reshape(b, V, t, h // ph, ph, w // pw, pw, dz).permute(0, 1, 2, 3, 5, 4, 6, 7)
+    return z.reshape(b, -1, ph * pw * dz)
+
+
 class WorldActionMoT(nn.Module):
     """Anchor DiT (semantic stream ``s``) and Action DiT (action stream ``a``) in one stack."""
 
@@ -76,9 +84,10 @@ class WorldActionMoT(nn.Module):
         self.future_head = FutureHead(d, t, cfg.token_dim)
         # learnt places (cfg.learnt_pos): one row per (frame, row, column) of a view
         self.e_pos = nn.Embedding(t * h * w, d) if cfg.learnt_pos else None
-        for emb in (self.e_view, self.e_type, self.e_pos):
-            if emb is not None:
-                nn.init.normal_(emb.weight, std=0.02)
+        for emb in (self.e_view, self.e_type):
+            nn.init.normal_(emb.weight, std=0.02)
+        if self.e_pos is not None:
+            nn.init.normal_(self.e_pos.weight, std=cfg.pos_std)
         # Fixed tables (not parameters): RoPE angles, per-token view / frame indices.
         n = cfg.n_anchor
         pos_obs = semantic_positions(cfg.n_views, t, h, w)
@@ -132,11 +141,8 @@ class WorldActionMoT(nn.Module):
         return C, ctx_mask
 
     def patchify(self, z: torch.Tensor) -> torch.Tensor:
-        """(b, V, t, h, w, d_z) -> (b, V*t*h'*w', ph*pw*d_z); tokens in (view, frame, row, col)."""
-        b, V, t, h, w, dz = z.shape
-        ph, pw = self.cfg.patch
-        z = z.reshape(b, V, t, h // ph, ph, w // pw, pw, dz).permute(0, 1, 2, 3, 5, 4, 6, 7)
-        return z.reshape(b, -1, ph * pw * dz)
+        """(b, V, t, h, w, d_z) -> (b, V*t*h'*w', ph*pw*d_z) (module-level ``patchify``)."""
+        return patchify(z, self.cfg.patch)
 
     def unpatchify(self, x: torch.Tensor) -> torch.Tensor:
         """Inverse of ``patchify``: (b, n, ph*pw*d_z) -> (b, V, t, h, w, d_z)."""

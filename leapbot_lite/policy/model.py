@@ -65,6 +65,8 @@ class PolicyConfig:
     patch: int | None = None  # p: p x p latents merged per semantic token (None: MoT preset)
     abs_pos: bool = False     # fixed sin-cos positions on semantic tokens (MoTConfig.abs_pos)
     learnt_pos: bool = added_field(False)  # learnt per-place embedding (MoTConfig.learnt_pos)
+    pos_std: float = added_field(0.02)     # its init std (MoTConfig.pos_std)
+    gate_init: float = added_field(0.0)    # residual gates at init (MoTConfig.gate_init)
     action_rope: str = added_field("full")  # how action tokens are rotated (MoTConfig.action_rope)
     # Not in the paper: False feeds the network a zero (= mean) proprio vector in training and
     # at inference, so the current joints cannot stand in for reading the scene (the "copycat"
@@ -165,7 +167,8 @@ def mot_config_for(cfg: PolicyConfig, d_z: int, grid, n_views: int, horizon: int
     base = MoTConfig.preset(cfg.scale)
     want = dict(d_z=int(d_z), grid=tuple(int(g) for g in grid), n_views=int(n_views),
                 horizon=int(horizon), text_dim=int(text_dim), mask_variant=cfg.mask_variant,
-                abs_pos=cfg.abs_pos, learnt_pos=cfg.learnt_pos, action_rope=cfg.action_rope)
+                abs_pos=cfg.abs_pos, learnt_pos=cfg.learnt_pos, pos_std=cfg.pos_std,
+                gate_init=cfg.gate_init, action_rope=cfg.action_rope)
     if cfg.patch is not None:
         want["patch"] = (cfg.patch, cfg.patch)
     fields = {f.name for f in dataclasses.fields(base)}
@@ -288,7 +291,8 @@ class WorldActionModel(nn.Module):
         cache = build_semantic_cache(self.mot, z_obs, context)
         if not self.cfg.use_semantic:  # the cache's action rows of M must be the ablation's too
             M, _ = self.mot.mask(0)
-            cache = dataclasses.replace(cache, action_mask=M[self.mot_cfg.n_anchor:].to(z_obs.device))
+            rows = M[self.mot_cfg.n_anchor:].to(z_obs.device)
+            cache = dataclasses.replace(cache, action_mask=rows)
         return sample_actions(self.mot, z_obs, context, steps=steps, generator=generator,
                               cache=cache)
 
