@@ -65,14 +65,14 @@ class MoTConfig:
     # ~6.5 for a token's content, so the values an action token reads barely say where they
     # came from; at 1.0 they do. It does not help: mot.binding_check (one object code,
     # regression, 1500 steps, seeds 0 / 1 / 2) ends at held-out error 0.84 / 0.73 / 0.29 with
-    # learnt_pos and pos_std=1.0 against 0.66 / 0.19 / 0.018 without e_pos; the policy with
+    # learnt_pos and pos_std=1.0 against 0.39 / 0.19 / 0.018 without e_pos; the policy with
     # learnt_pos, pos_std=1.0: closed loop 0/50, held-out joint MSE 0.0063 (README).
     pos_std: float = added_field(0.02)
     # Initial value of every residual gate (the gate rows of each AdaLN Linear's bias; its weight
     # stays zero). 0.0 is AdaLN-Zero (DiT; the paper's blocks): each block starts as the
     # identity. Not in the paper: 1.0 starts the blocks as plain pre-LN residual layers. The
     # synthetic check (mot.binding_check, one object code, regression, 1500 steps, seeds 0 / 1 /
-    # 2) ends at held-out error 0.031 / 0.090 / 0.164 with gate_init=1.0 against 0.66 / 0.19 /
+    # 2) ends at held-out error 0.031 / 0.090 / 0.164 with gate_init=1.0 against 0.39 / 0.19 /
     # 0.018 with 0.0: it leaves the plateau earlier in two seeds of three. The policy with 1.0:
     # closed loop 2/50, held-out joint MSE 0.0058, observation swap 0.012 rad (README).
     gate_init: float = added_field(0.0)
