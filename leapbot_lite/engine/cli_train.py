@@ -222,4 +222,9 @@ def run(args: argparse.Namespace) -> int:
     if args.json and info.is_main:
         record = {"stage": args.stage, "scale": scale, "out": str(out), **config_to_dict(summary)}
         print(json.dumps(record, default=str), flush=True)
+    # Leave the process group explicitly, after every rank is done: exiting with it alive can
+    # abort a gloo rank at interpreter teardown (SIGABRT, "terminate called without an active
+    # exception"). Only on success: tearing down while a peer is mid-collective can hang.
+    D.barrier(info)
+    D.shutdown(info)
     return 0
