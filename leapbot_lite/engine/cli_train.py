@@ -98,7 +98,9 @@ def parse_value(text: str, current: Any, field: str) -> Any:
     return value
 
 
-def _current_value(cfg: Any, dotted: str, where: str) -> Any:
+def current_value(cfg: Any, dotted: str, where: str) -> Any:
+    """The value of field ``dotted`` (``a.b`` for nested configs) of ``cfg``; a clear error naming
+    ``where`` and the valid fields if there is none."""
     obj = cfg
     for part in dotted.split("."):
         names = [f.name for f in dataclasses.fields(obj)] if dataclasses.is_dataclass(obj) else []
@@ -153,7 +155,7 @@ def build_overrides(args: argparse.Namespace, scale: str) -> dict[str, dict]:
         base = stage_config(target, scale)
         out[target] = {}
         for field, value in fields.items():
-            current = _current_value(base, field, target)
+            current = current_value(base, field, target)
             if isinstance(value, tuple) and len(value) == 2 and value[0] == "text":
                 value = parse_value(value[1], current, f"{target}.{field}")
             out[target][field] = value

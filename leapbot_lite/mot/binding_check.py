@@ -200,15 +200,13 @@ def write_report(results: list[dict], out: str, command: str) -> None:
 
 def mot_overrides(sets: list[str], scale: str) -> dict:
     """``["learnt_pos=true", ...]`` -> MoTConfig fields, parsed as ``leapbot train --set`` does."""
-    from leapbot_lite.engine.cli_train import parse_value
+    from leapbot_lite.engine.cli_train import current_value, parse_value
 
     base, out = MoTConfig.preset(scale), {}
-    names = [f.name for f in dataclasses.fields(MoTConfig)]
     for item in sets:
         check("=" in item, "--set", "FIELD=VALUE", item)
         key, text = item.split("=", 1)
-        check(key in names, "--set", f"a field of MoTConfig {names}", key)
-        out[key] = parse_value(text, getattr(base, key), f"--set {key}")
+        out[key] = parse_value(text, current_value(base, key, "--set"), f"--set {key}")
     return out
 
 
