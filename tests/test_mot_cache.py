@@ -26,7 +26,8 @@ def _model(variant, scale="toy", **fields):
     return jitter_parameters_(WorldActionMoT(cfg).eval(), std=0.1, seed=2), cfg
 
 
-@pytest.mark.parametrize("fields", [{}, {"learnt_pos": True, "action_rope": "time"}])
+@pytest.mark.parametrize("fields", [{}, {"learnt_pos": True, "action_rope": "time"},
+                                    {"text_adaln": True}])
 def test_parity_cache_equals_joint_forward(fields):
     model, cfg = _model("parity", **fields)
     x = synthetic_inputs(cfg, batch=3, seed=0)

@@ -7,7 +7,7 @@ import torch
 
 from leapbot_lite.config import ConfigError
 from leapbot_lite.mot import MoTConfig, WorldActionMoT, count_parameters
-from leapbot_lite.mot.model import branch_of, inference_parameter
+from leapbot_lite.mot.model import branch_of, inference_parameter, jitter_parameters_
 from leapbot_lite.mot.synthetic import synthetic_inputs
 
 PAPER_TOTAL = 2.9e9  # section "Analysis of Hardware Efficiency"
@@ -202,3 +202,37 @@ def test_gate_init_opens_the_residual_branches(gate):
     assert torch.equal(seen[0], seen[1]) == (gate == 0.0)
     with pytest.raises(ConfigError, match="gate_init"):
         dataclasses.replace(cfg, gate_init=float("nan"))
+
+
+def test_text_adaln_conditions_every_block_on_the_instruction():
+    """text_adaln adds e_y = MLP(masked mean of the text) to both streams' AdaLN conditions: the
+    instruction then changes the semantic stream without any cross-attention; padded text
+    tokens (text_mask False) do not count; off, there is no such layer."""
+    assert WorldActionMoT(MoTConfig.preset("toy")).text_cond is None
+    cfg = dataclasses.replace(MoTConfig.preset("toy"), text_adaln=True)
+    torch.manual_seed(0)
+    model = jitter_parameters_(WorldActionMoT(cfg).eval(), std=0.1, seed=1)
+    for blk in model.blocks:  # remove the cross-attention path: only AdaLN can carry the text
+        for layer in (blk.s, blk.a):
+            torch.nn.init.zeros_(layer.W_o_x.weight)
+            torch.nn.init.zeros_(layer.W_o_x.bias)
+    x = synthetic_inputs(cfg, batch=2)
+    other = dict(x["context"], text=x["context"]["text"].flip(0))
+    t = torch.tensor([0.3, 0.7])
+    with torch.no_grad():
+        out = model(x["z_obs"], x["z_fut"], x["actions"], t, t, x["context"])
+        out2 = model(x["z_obs"], x["z_fut"], x["actions"], t, t, other)
+        assert (out["z_future_hat"] - out2["z_future_hat"]).abs().max() > 1e-3
+        assert (out["v_a"] - out2["v_a"]).abs().max() > 1e-3
+        mask = torch.ones(2, cfg.text_len, dtype=torch.bool)
+        mask[:, -2:] = False
+        padded = dict(x["context"], text_mask=mask)
+        changed = padded["text"].clone()
+        changed[:, -2:] += 5.0
+        e1 = model.text_condition(padded)
+        e2 = model.text_condition(dict(padded, text=changed))
+    assert e1.shape == (2, 1, cfg.d_model) and torch.equal(e1, e2)
+    assert "text_cond.0.weight" in dict(model.named_parameters())
+    assert branch_of("text_cond.0.weight") == "shared"
+    with pytest.raises(ConfigError, match="text_adaln"):
+        dataclasses.replace(cfg, text_adaln=1)

@@ -173,3 +173,33 @@ def test_diagnose_cli_memorize_steps_reach_the_check(trained, tmp_path, capsys):
     line = capsys.readouterr().out.strip().splitlines()[-1]
     assert json.loads(line)["memorization"]["steps"] == 5
     assert "3 episodes, 5 steps" in (tmp_path / "rep.md").read_text()
+
+
+def test_early_window_repetition_reaches_the_sampler(latents, tmp_path):
+    """``--set early_steps=2 --set early_repeat=R`` (strings, as the CLI passes them) draws the
+    early windows R times as often: the reported share follows r e / (r e + l) across R."""
+    shares = {}
+    for r in (3, 6):
+        s = train(latents, tmp_path / f"r{r}", {"early_steps": "2", "early_repeat": str(r)},
+                  steps=2)
+        shares[r] = s["early_share"]
+    ratio = shares[3] / (3 * (1 - shares[3]))  # e / l
+    assert 0 < shares[3] < shares[6] < 1
+    assert shares[6] == pytest.approx(6 * ratio / (6 * ratio + 1), abs=1e-3)
+    plain = train(latents, tmp_path / "plain", {"early_steps": "2"}, steps=2)
+    assert "early_share" not in plain
+
+
+def test_text_adaln_policy_trains_and_samples_through_the_cache(latents, tmp_path):
+    """``text_adaln`` (MoTConfig) reaches the model, and the reloaded policy samples with it."""
+    out = tmp_path / "ta"
+    s = train(latents, out, {"text_adaln": "true"}, steps=4)
+    assert s["steps"] == 4
+    model = load_policy(out)
+    assert model.mot.cfg.text_adaln and model.mot.text_cond is not None
+    rec = model.record
+    z = torch.zeros(2, 1, 4, 4, 3)
+    chunks = [model.predict_chunk(z, torch.zeros(7), text, steps=2,
+                                  generator=torch.Generator().manual_seed(0))
+              for text in rec["latents"]["instructions"][:2]]
+    assert all(c.shape == (8, 7) and torch.isfinite(c).all() for c in chunks)

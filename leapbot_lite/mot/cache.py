@@ -37,6 +37,7 @@ class SemanticCache:
     ctx_kv: tuple[tuple[torch.Tensor, torch.Tensor], ...]
     ctx_mask: torch.Tensor           # (b, n_c) bool
     action_mask: torch.Tensor        # (n_a, n_anchor + n_a) bool: rows of M the actions use
+    e_y: torch.Tensor | float = 0.0  # (b, 1, d) instruction condition (MoTConfig.text_adaln)
 
     @property
     def batch(self) -> int:
@@ -54,7 +55,8 @@ def build_semantic_cache(model, z_obs: torch.Tensor, context: dict) -> SemanticC
     model.check_context(context, b)
     C, ctx_mask = model.encode_context(context)
     H_s = model.embed_semantic(z_obs, ANCHOR)
-    c_s = model.semantic_conditions(None, b, z_obs.device)  # t = 0 for anchor tokens
+    e_y = model.text_condition(context)
+    c_s = model.semantic_conditions(None, b, z_obs.device) + e_y  # t = 0 for anchor tokens
     M, _ = model.mask(0)  # the model's own mask (a subclass may override it), no future tokens
     M = M.to(z_obs.device)
     M_ss = M[: cfg.n_anchor, : cfg.n_anchor]
@@ -69,7 +71,7 @@ def build_semantic_cache(model, z_obs: torch.Tensor, context: dict) -> SemanticC
             H_s = blk.s.after_attention(H_s, O, m_s[2])
             H_s = blk.s.cross(H_s, blk.s.context_kv(C), ctx_mask)
             H_s = blk.s.feed_forward(H_s, *m_s[3:])
-    return SemanticCache(tuple(kv), tuple(ctx_kv), ctx_mask, M[cfg.n_anchor:])
+    return SemanticCache(tuple(kv), tuple(ctx_kv), ctx_mask, M[cfg.n_anchor:], e_y)
 
 
 def action_velocity(model, cache: SemanticCache, a_t: torch.Tensor,
@@ -79,7 +81,7 @@ def action_velocity(model, cache: SemanticCache, a_t: torch.Tensor,
     b = cache.batch
     check(tuple(a_t.shape) == (b, cfg.horizon, cfg.action_dim), "a_t",
           f"shape ({b}, {cfg.horizon}, {cfg.action_dim})", tuple(a_t.shape))
-    c_a = model.t_embed_a(t_a)[:, None]
+    c_a = model.t_embed_a(t_a)[:, None] + cache.e_y
     H_a = model.proj_a(a_t)
     for blk, (k_s, v_s), ckv in zip(model.blocks, cache.kv, cache.ctx_kv):
         m_a = blk.a.modulation(c_a, None)

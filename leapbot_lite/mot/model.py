@@ -41,7 +41,7 @@ from leapbot_lite.mot.rope import rope_1d_angles, rope_3d_angles, rope_tables, s
 SEMANTIC_PREFIXES = ("norm_z", "proj_s", "e_view", "e_type", "e_pos", "t_embed_s", "final_s",
                      "future_head")
 ACTION_PREFIXES = ("proj_a", "t_embed_a", "final_a")
-SHARED_PREFIXES = ("text_proj", "proprio_proj")
+SHARED_PREFIXES = ("text_proj", "proprio_proj", "text_cond")
 
 
 def action_rope_angles(cfg: MoTConfig) -> torch.Tensor:
@@ -78,6 +78,13 @@ class WorldActionMoT(nn.Module):
         self.proprio_proj = nn.Linear(cfg.proprio_dim, d)
         self.t_embed_s = TimestepEmbedder(d)
         self.t_embed_a = TimestepEmbedder(d)
+        # cfg.text_adaln: e_y = MLP(mean of the text tokens), added to every AdaLN condition
+        self.text_cond = None
+        if cfg.text_adaln:
+            self.text_cond = nn.Sequential(nn.Linear(cfg.text_dim, d), nn.SiLU(), nn.Linear(d, d))
+            for lin in (self.text_cond[0], self.text_cond[2]):
+                nn.init.normal_(lin.weight, std=0.02)
+                nn.init.zeros_(lin.bias)
         self.blocks = nn.ModuleList(MoTBlock(cfg) for _ in range(cfg.depth))
         self.final_s = FinalLayer(d, cfg.token_dim)
         self.final_a = FinalLayer(d, cfg.action_dim)
@@ -140,6 +147,19 @@ class WorldActionMoT(nn.Module):
         ctx_mask = torch.cat([mask, torch.ones(b, 1, dtype=torch.bool, device=mask.device)], 1)
         return C, ctx_mask
 
+    def text_condition(self, context: dict) -> torch.Tensor | float:
+        """e_y (b, 1, d) = MLP(masked mean of context['text']) if ``cfg.text_adaln``, else 0.0.
+
+        Added to the timestep embeddings of both streams (DiT's c = e_t + e_y)."""
+        if self.text_cond is None:
+            return 0.0
+        text = context["text"]
+        mask = context.get("text_mask")
+        w = (torch.ones(text.shape[:2], device=text.device) if mask is None
+             else mask.to(text.dtype))
+        pooled = (text * w[..., None]).sum(1) / w.sum(1, keepdim=True).clamp(min=1.0)
+        return self.text_cond(pooled)[:, None]
+
     def patchify(self, z: torch.Tensor) -> torch.Tensor:
         """(b, V, t, h, w, d_z) -> (b, V*t*h'*w', ph*pw*d_z) (module-level ``patchify``)."""
         return patchify(z, self.cfg.patch)
@@ -198,8 +218,9 @@ class WorldActionMoT(nn.Module):
         M, types = self.mask(n_future)
         M = M.to(z_obs.device)
         sel_s = types[: H_s.shape[1]].to(z_obs.device)   # 0 -> t = 0 row, 1 -> t_z row
-        c_s = self.semantic_conditions(t_z if n_future else None, b, z_obs.device)
-        c_a = self.t_embed_a(t_a)[:, None]
+        e_y = self.text_condition(context)
+        c_s = self.semantic_conditions(t_z if n_future else None, b, z_obs.device) + e_y
+        c_a = self.t_embed_a(t_a)[:, None] + e_y
         H_a = self.proj_a(a_t)
         for blk in self.blocks:
             H_s, H_a = blk(H_s, H_a, c_s, sel_s, c_a, rope_s, self.rope_a, M, C, ctx_mask)

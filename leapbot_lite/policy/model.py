@@ -68,6 +68,7 @@ class PolicyConfig:
     pos_std: float = added_field(0.02)     # its init std (MoTConfig.pos_std)
     gate_init: float = added_field(0.0)    # residual gates at init (MoTConfig.gate_init)
     action_rope: str = added_field("full")  # how action tokens are rotated (MoTConfig.action_rope)
+    text_adaln: bool = added_field(False)  # instruction in every AdaLN (MoTConfig.text_adaln)
     # Not in the paper: False feeds the network a zero (= mean) proprio vector in training and
     # at inference, so the current joints cannot stand in for reading the scene (the "copycat"
     # shortcut of behaviour cloning: mid-reach, the pose already tells where the arm is going).
@@ -168,7 +169,7 @@ def mot_config_for(cfg: PolicyConfig, d_z: int, grid, n_views: int, horizon: int
     want = dict(d_z=int(d_z), grid=tuple(int(g) for g in grid), n_views=int(n_views),
                 horizon=int(horizon), text_dim=int(text_dim), mask_variant=cfg.mask_variant,
                 abs_pos=cfg.abs_pos, learnt_pos=cfg.learnt_pos, pos_std=cfg.pos_std,
-                gate_init=cfg.gate_init, action_rope=cfg.action_rope)
+                gate_init=cfg.gate_init, action_rope=cfg.action_rope, text_adaln=cfg.text_adaln)
     if cfg.patch is not None:
         want["patch"] = (cfg.patch, cfg.patch)
     fields = {f.name for f in dataclasses.fields(base)}

@@ -24,7 +24,7 @@ from dm_control import mujoco as dm_mujoco
 from dm_control.rl.control import PhysicsError
 
 from leapbot_lite.sim import props, ur5, world
-from leapbot_lite.sim.layout import sample_layout
+from leapbot_lite.sim.layout import FRUIT_LAYOUTS, sample_layout
 from leapbot_lite.sim.perturbations import (ModelPerturber, SensorNoise, axis_rng, instruction,
                                             robot_init, validate_perturb)
 from leapbot_lite.sim.render import RENDER_MODES, CameraRenderer, MultiViewRenderer
@@ -45,6 +45,9 @@ class WorldConfig:
     containers: tuple = ("blue bowl", "basket", "plate")
     render_mode: str = "fast"
     robot: str = "builtin"
+    # "uniform": fruits anywhere in the region, any yaw (every committed result); "slots": four
+    # fixed slots shuffled, +-2 cm (LIBERO-style initial states; README, *Closed loop*)
+    fruit_layout: str = "uniform"
 
     def __post_init__(self):
         self.fruits, self.containers = tuple(self.fruits), tuple(self.containers)
@@ -69,6 +72,8 @@ class WorldConfig:
               self.render_mode)
         check(self.robot in ("builtin", "menagerie"), "robot", "'builtin' or 'menagerie'",
               self.robot)
+        check(self.fruit_layout in FRUIT_LAYOUTS, "fruit_layout", f"one of {FRUIT_LAYOUTS}",
+              self.fruit_layout)
 
     @property
     def n_substeps(self) -> int:
@@ -192,7 +197,8 @@ class UR5FruitEnv:
         self.perturber.apply(self.perturb, self.seed, world.THIRD_CAMERA_TARGET)
         mujoco.mj_resetData(m, d)
         layout = sample_layout(self.cfg.fruits, self.cfg.containers, rng,
-                               self.perturb.get("layout", 0.0), axis_rng(self.seed, "layout"))
+                               self.perturb.get("layout", 0.0), axis_rng(self.seed, "layout"),
+                               self.cfg.fruit_layout)
         for name, (x, y, yaw) in layout["containers"].items():
             layout["free"][name] = (x, y, 0.0, yaw)
         for name in props.DISTRACTORS:   # parked distractors float, invisible, without contacts
