@@ -11,14 +11,6 @@ from leapbot_lite.policy.latents import LatentsConfig, build_latent_dataset
 from test_policy_latents import FakeFX, FakeISAE, FakeText, make_demos, make_sources
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def test_first_windows_joins_each_episode_to_its_own_fruit(tmp_path, monkeypatch):
     demos = make_demos(tmp_path, n=4)
     enc, isae = make_sources(tmp_path)

@@ -35,7 +35,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 import sys
 from pathlib import Path
 
@@ -95,7 +94,8 @@ def mot_binding(data: dict, steps: int = 1500, n_test: int = 150, evals: int = 6
     """Train a fresh MoT (or the plain reference, ``network``) on ``data`` (:func:`first_windows`);
     held-out and train errors at ``evals`` evenly spaced steps."""
     from leapbot_lite.mot import WorldActionMoT
-    from leapbot_lite.mot.binding_check import PlainTransformer, velocity_at_one
+    from leapbot_lite.mot.binding_check import (PlainTransformer, optimizer_step,
+                                                probe_optimizer, velocity_at_one)
 
     check(network in MODELS, "network", f"one of {MODELS}", network)
     kind = network
@@ -113,10 +113,7 @@ def mot_binding(data: dict, steps: int = 1500, n_test: int = 150, evals: int = 6
     def chunk(b):  # the predicted action chunk (b, H, A)
         return model(b["z"], b["context"]) if kind == "transformer" else -velocity_at_one(model, b)
 
-    opt = torch.optim.AdamW(model.parameters(), lr, betas=(0.9, 0.95), weight_decay=0.05)
-    warmup = max(1, min(50, steps // 10))
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: min(1.0, (s + 1) / warmup) * 0.5 * (
-        1 + math.cos(math.pi * min(s, steps) / steps)))
+    opt, sched = probe_optimizer(model, lr, steps)
 
     def batch(idx):
         n = len(idx)
@@ -140,11 +137,7 @@ def mot_binding(data: dict, steps: int = 1500, n_test: int = 150, evals: int = 6
     for step in progress(range(1, steps + 1), desc="MoT binding (real latents)", enable=show):
         b = batch(torch.randint(ntr, (batch_size,), generator=g))
         loss = (chunk(b) - b["actions"]).pow(2).mean()  # the MoT regresses u^a(t=1) = -a
-        opt.zero_grad()
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
-        opt.step()
-        sched.step()
+        optimizer_step(model, opt, sched, loss)
         if step in at:
             log.append({"step": step, "loss": round(float(loss.detach()), 4),
                         "heldout_error_m": round(error(held), 4),

@@ -131,6 +131,25 @@ def predict_xy(model: WorldActionMoT, batch: dict, loss: str, seed: int = 0) -> 
     return a[:, :, :2].mean(1) / SCALE
 
 
+def probe_optimizer(model: nn.Module, lr: float, steps: int):
+    """AdamW (betas 0.9 / 0.95, weight decay 0.05 on every parameter) and a warm-up (50 steps
+    or a tenth) times cosine schedule over ``steps`` -> ``(optimizer, scheduler)``."""
+    opt = torch.optim.AdamW(model.parameters(), lr, betas=(0.9, 0.95), weight_decay=0.05)
+    warmup = max(1, min(50, steps // 10))
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: min(1.0, (s + 1) / warmup) * 0.5 * (
+        1 + math.cos(math.pi * min(s, steps) / steps)))
+    return opt, sched
+
+
+def optimizer_step(model: nn.Module, opt, sched, loss: torch.Tensor) -> None:
+    """Backward ``loss``, clip the gradient norm at 1.0, step the optimizer and the schedule."""
+    opt.zero_grad()
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+    opt.step()
+    sched.step()
+
+
 def binding_check(scale: str = "small", steps: int = 4000, loss: str = "flow", named: bool = True,
                   n_objects: int = 4, lr: float = 1e-3, batch_size: int = 32, evals: int = 5,
                   seed: int = 0, show: bool = True, **mot_fields) -> dict:
@@ -145,10 +164,7 @@ def binding_check(scale: str = "small", steps: int = 4000, loss: str = "flow", n
     test = scenes.sample(256, torch.Generator().manual_seed(seed + 999))
     base = float((test["xy"] - test["xy"].mean(0)).norm(dim=1).median())
     model = PlainTransformer(cfg, cfg.pos_std) if loss == "transformer" else WorldActionMoT(cfg)
-    opt = torch.optim.AdamW(model.parameters(), lr, betas=(0.9, 0.95), weight_decay=0.05)
-    warmup = max(1, min(50, steps // 10))
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: min(1.0, (s + 1) / warmup) * 0.5 * (
-        1 + math.cos(math.pi * min(s, steps) / steps)))
+    opt, sched = probe_optimizer(model, lr, steps)
     g, g_loss = torch.Generator().manual_seed(seed + 1), torch.Generator().manual_seed(seed + 2)
     at = {round(steps * (i + 1) / evals) for i in range(evals)}
     log = []
@@ -162,11 +178,7 @@ def binding_check(scale: str = "small", steps: int = 4000, loss: str = "flow", n
             total = (model(b["z"], b["context"]) - b["actions"]).pow(2).mean()
         else:
             total = (velocity_at_one(model, b) + b["actions"]).pow(2).mean()  # target -a
-        opt.zero_grad()
-        total.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
-        opt.step()
-        sched.step()
+        optimizer_step(model, opt, sched, total)
         if step in at:
             model.eval()
             err = float((predict_xy(model, test, loss, seed) - test["xy"]).norm(dim=1).median())
