@@ -23,7 +23,7 @@ def test_first_windows_joins_each_episode_to_its_own_fruit(tmp_path, monkeypatch
     order = T["frame_episode"][T["frame_step"] == 0].tolist()
 
     def fake_first_frames(latents_dir):  # xy = (episode, -episode) in first_frames' order
-        return {"xy": torch.tensor([[float(e), -float(e)] for e in order])}
+        return {"xy": torch.tensor([[float(e), -float(e)] for e in order]), "episode": order}
 
     monkeypatch.setattr("leapbot_lite.evaluation.binding.first_frames", fake_first_frames)
     data = mb.first_windows(out)

@@ -83,7 +83,7 @@ def fit_query_probe(X: torch.Tensor, q: torch.Tensor, Y: torch.Tensor, n_test: i
 def first_frames(latents_dir, n: int | None = None) -> dict:
     """Step-0 rows of a latent dataset: ISAE latents ``z (N, v, t, h, w, d_z)``, the demos'
     first frames per view, instruction strings, named fruits and their xy ``(N, 2)`` at step 0
-    (``every_xy (N, k, 2)``: every fruit's)."""
+    (``every_xy (N, k, 2)``: every fruit's), and each row's ``episode``."""
     from safetensors.torch import load_file
 
     from leapbot_lite.evaluation.diagnose import demo_first_frames
@@ -111,6 +111,7 @@ def first_frames(latents_dir, n: int | None = None) -> dict:
         out["fruit"].append(named[0])
     out["xy"] = Y[torch.arange(len(episodes)), [fruits.index(f) for f in out["fruit"]]]
     out["every_xy"] = Y  # (N, k, 2): every fruit, in WorldConfig.preset().fruits order
+    out["episode"] = episodes  # the demo episode of each row
     return out
 
 

@@ -56,17 +56,16 @@ def first_windows(latents_dir, fruit: str | None = None) -> dict:
     rows = torch.nonzero(ds.w["step"] == 0).flatten()
     items = [ds[int(i)] for i in rows]
     episodes = [int(it["episode"]) for it in items]
-    named = first_frames(latents_dir)  # xy of the named fruit per step-0 frame, by episode
-    frame_episode = ds._t["frame_episode"][ds._t["frame_step"] == 0].tolist()
+    named = first_frames(latents_dir)  # step-0 xy per demo episode
     if fruit is not None:
         from leapbot_lite.sim import WorldConfig
 
         fruits = list(WorldConfig.preset().fruits)
         check(fruit in fruits, "fruit", f"one of {fruits}", fruit)
-        every = named["every_xy"]  # (N, k, 2)
-        xy = {e: every[k, fruits.index(fruit)] for k, e in enumerate(frame_episode)}
+        target = named["every_xy"][:, fruits.index(fruit)]
     else:
-        xy = {e: named["xy"][k] for k, e in enumerate(frame_episode)}
+        target = named["xy"]
+    xy = dict(zip(named["episode"], target))
     return {"z": torch.stack([it["z_obs"] for it in items]).float(),
             "text": torch.stack([it["text"] for it in items]).float(),
             "text_mask": torch.stack([it["text_mask"] for it in items]),
@@ -98,7 +97,6 @@ def mot_binding(data: dict, steps: int = 1500, n_test: int = 150, evals: int = 6
                                                 probe_optimizer, velocity_at_one)
 
     check(network in MODELS, "network", f"one of {MODELS}", network)
-    kind = network
     N = len(data["z"])
     check(0 < n_test < N - 1, "n_test", f"in (0, {N - 1})", n_test)
     check(isinstance(steps, int) and steps >= 1, "steps", "an int >= 1", steps)
@@ -108,10 +106,12 @@ def mot_binding(data: dict, steps: int = 1500, n_test: int = 150, evals: int = 6
     Y = data["xy"]
     mu, sd = Y[:ntr].mean(0), Y[:ntr].std(0) + 1e-6
     seed_everything(seed)
-    model = PlainTransformer(cfg, cfg.pos_std) if kind == "transformer" else WorldActionMoT(cfg)
+    model = PlainTransformer(cfg, cfg.pos_std) if network == "transformer" else WorldActionMoT(cfg)
 
     def chunk(b):  # the predicted action chunk (b, H, A)
-        return model(b["z"], b["context"]) if kind == "transformer" else -velocity_at_one(model, b)
+        if network == "transformer":
+            return model(b["z"], b["context"])
+        return -velocity_at_one(model, b)
 
     opt, sched = probe_optimizer(model, lr, steps)
 
@@ -143,7 +143,7 @@ def mot_binding(data: dict, steps: int = 1500, n_test: int = 150, evals: int = 6
                         "heldout_error_m": round(error(held), 4),
                         "train_error_m": round(error(train_rows), 4)})
     base = float((Y[ntr:] - mu).norm(dim=1).median())
-    return {"model": kind, "steps": steps, "n_train": ntr, "n_test": n_test, "lr": lr,
+    return {"model": network, "steps": steps, "n_train": ntr, "n_test": n_test, "lr": lr,
             "batch_size": batch_size, "seed": seed, "mot_fields": mot_fields,
             "mean_baseline_m": round(base, 4), "log": log}
 
