@@ -78,3 +78,31 @@ def test_ablation_variant_selection():
     assert ablation_variants(["no_future", "no_semantic"]) == ["no_semantic", "no_future"]
     with pytest.raises(ConfigError, match="ablation variant"):
         ablation_variants(["full"])
+
+
+def test_a_policy_is_evaluated_in_the_world_of_its_demos(tmp_path, caplog):
+    """policy.json -> latents -> demos manifest: the recorded layout and image size are used;
+    a manifest older than ``fruit_layout`` means "uniform"; gone demos fall back to the preset."""
+    from leapbot_lite.data.episodes import new_manifest, write_manifest
+    from leapbot_lite.evaluation.evaluate import policy_world
+    from leapbot_lite.sim import WorldConfig
+
+    def policy_on(world: dict | None, name: str):
+        demos, pol = tmp_path / f"demos_{name}", tmp_path / f"policy_{name}"
+        demos.mkdir(), pol.mkdir()
+        if world is not None:
+            write_manifest(demos, new_manifest({"world": world, "seed": 0}, "sig"))
+        src = {"demos": {"path": str(demos)}}
+        (pol / "policy.json").write_text(json.dumps({"latents": {"sources": src}}))
+        return pol
+
+    base = {"fruits": ["banana", "apple"], "image_size": 16, "max_steps": 30}
+    w = policy_world(policy_on({**base, "fruit_layout": "slots"}, "slots"), "toy")
+    assert (w.fruit_layout, w.image_size, w.max_steps, w.fruits) == (
+        "slots", 16, 30, ("banana", "apple"))
+    assert policy_world(policy_on(base, "old"), "toy").fruit_layout == "uniform"
+    with caplog.at_level("WARNING"):
+        w = policy_world(policy_on(None, "gone"), "toy")
+    assert w == WorldConfig.preset("toy") and "are gone" in caplog.text
+    with pytest.raises(ConfigError, match="generator.world"):
+        policy_world(policy_on({**base, "gravity": 1}, "bad"), "toy")

@@ -185,3 +185,30 @@ def test_without_proprio_the_network_never_sees_the_joints():
     assert not torch.allclose(s1[:, 6], s0[:, 6], atol=1e-4)
     with pytest.raises(ConfigError, match="use_proprio"):
         PolicyConfig.preset("toy", use_proprio=0)
+
+
+def test_proprio_dropout_zeroes_some_windows_in_training_only(monkeypatch):
+    """``proprio_dropout``: in training a seeded share of windows sees the zero (= mean) proprio,
+    the others their own; in eval mode every window keeps its proprio."""
+    import leapbot_lite.mot as mot
+
+    seen = []
+
+    def capture(model, z_obs, z_fut, a, ctx, *args, **kw):
+        seen.append(ctx["proprio"].clone())
+        return a.sum() * 0, {"action": 0.0, "semantic": 0.0, "future": 0.0}
+
+    monkeypatch.setattr(mot, "world_action_loss", capture)
+    model, batch = make_model(proprio_dropout=0.5), make_batch()
+    batch = {k: v.repeat(20, *[1] * (v.ndim - 1)) for k, v in batch.items()}  # 60 windows
+    own = model._context(batch)["proprio"]
+    model.train()
+    model.loss(batch, generator=torch.Generator().manual_seed(0))
+    zero = (seen[0] == 0).all(1)
+    assert 15 < int(zero.sum()) < 45  # about half
+    assert torch.equal(seen[0][~zero], own[~zero])
+    model.eval()
+    model.loss(batch, generator=torch.Generator().manual_seed(0))
+    assert torch.equal(seen[1], own)
+    with pytest.raises(ConfigError, match="proprio_dropout"):
+        PolicyConfig(proprio_dropout=1.0)

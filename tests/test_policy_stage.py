@@ -203,3 +203,29 @@ def test_text_adaln_policy_trains_and_samples_through_the_cache(latents, tmp_pat
                                   generator=torch.Generator().manual_seed(0))
               for text in rec["latents"]["instructions"][:2]]
     assert all(c.shape == (8, 7) and torch.isfinite(c).all() for c in chunks)
+
+
+def test_object_loss_trains_the_head_and_the_policy_reloads(latents, tmp_path, monkeypatch):
+    """``lambda_obj > 0``: the dataset gets object targets, the object term is trained (it
+    drops), held-out windows report it too, and the reloaded policy samples without targets."""
+    def fake_positions(demos_dir, episode, step, instruction_id, instructions):
+        # a target the latents cannot show, but a learnable one: an affine map of the step
+        return torch.stack([0.01 * step, -0.01 * step, 0.1 + 0 * step, 0.2 + 0 * step], 1).float()
+
+    monkeypatch.setattr("leapbot_lite.policy.objects.object_positions", fake_positions)
+    out = tmp_path / "obj"
+    s = train(latents, out, {"lambda_obj": "1.0"}, steps=STEPS)
+    assert set(s["losses"]) == {"action", "semantic", "future", "object", "object_fruit_m",
+                                "total"}
+    assert s["losses"]["object"] < 0.5 * s["initial_losses"]["object"], s
+    assert "object" in s["heldout_losses"]
+    model = load_policy(out)
+    assert model.obj_head is not None
+    z = torch.zeros(2, 1, 4, 4, 3)
+    text = model.record["latents"]["instructions"][0]
+    assert torch.isfinite(model.predict_chunk(z, torch.zeros(7), text, steps=2)).all()
+    from leapbot_lite.policy.latents import LatentDataset
+
+    batch = {k: v[None] for k, v in LatentDataset(latents)[0].items()}
+    with pytest.raises(ConfigError, match="obj_xy"):
+        model.loss(batch)

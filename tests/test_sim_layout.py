@@ -1,4 +1,4 @@
-"""Fruit layouts: the uniform region by default, LIBERO-style slots (shuffled, +-2 cm) on
+"""Fruit layouts: LIBERO-style slots (shuffled, +-2 cm) by default, the uniform region on
 request, and the ``layout`` perturbation widening the slots' jitter."""
 
 import numpy as np
@@ -53,4 +53,4 @@ def test_layout_perturbation_widens_the_slots_and_uniform_stays_available():
         fruit_poses(0, fruit_layout="grid")
     with pytest.raises(ConfigError, match="fruit_layout"):
         WorldConfig(fruit_layout="grid")
-    assert WorldConfig.preset("small").fruit_layout == "uniform"
+    assert WorldConfig.preset("small").fruit_layout == WorldConfig().fruit_layout == "slots"

@@ -103,6 +103,24 @@ class DemoConfig:
         return dataclasses.replace(base, **self.world)
 
 
+def recorded_world(demos_dir):
+    """The ``sim.WorldConfig`` a demos directory was generated with (its manifest's
+    ``generator.world``): policies are evaluated in the world they were trained in."""
+    from leapbot_lite.data.episodes import read_manifest
+    from leapbot_lite.sim import WorldConfig
+
+    world = read_manifest(demos_dir).get("generator", {}).get("world")
+    check(isinstance(world, dict), f"{demos_dir}/manifest.json generator.world",
+          "the recorded WorldConfig fields", world)
+    # manifests written before ``fruit_layout`` existed had the only layout then, "uniform"
+    world = {"fruit_layout": "uniform", **world}
+    names = {f.name for f in dataclasses.fields(WorldConfig)}
+    unknown = sorted(set(world) - names)
+    check(not unknown, f"{demos_dir}/manifest.json generator.world", "fields of WorldConfig",
+          unknown)
+    return WorldConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in world.items()})
+
+
 def config(scale: str, **overrides) -> DemoConfig:
     """The ``demos`` preset for ``scale`` with field overrides (``episodes=50``, ``seed=3``...)."""
     cfg = DemoConfig.preset(scale)

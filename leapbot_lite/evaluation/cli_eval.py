@@ -21,7 +21,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "start at 1e6 + seed, never overlapping the demonstrations)")
     parser.add_argument("--perturb", action="append", metavar="AXIS=LEVEL",
                         help="camera|robot|language|lighting|background|noise|layout = 0..1")
-    parser.add_argument("--scale", default=None, help="world preset (default $LEAPBOT_SCALE)")
+    parser.add_argument("--scale", default=None, help="world preset for 'expert' (default "
+                        "$LEAPBOT_SCALE); a policy is evaluated in the world of its demos")
     parser.add_argument("--execute", type=int, default=None, help="R: actions executed per chunk")
     parser.add_argument("--euler-steps", type=int, default=None)
     parser.add_argument("--save", default=None, help="directory for the first rollouts (viewer)")
@@ -42,14 +43,16 @@ def make_agent_factory(checkpoint: str, execute=None, euler_steps=None, seed: in
 
 
 def run(args: argparse.Namespace) -> int:
-    from leapbot_lite.evaluation.evaluate import evaluate, parse_perturb
+    from leapbot_lite.evaluation.evaluate import evaluate, parse_perturb, policy_world
     from leapbot_lite.sim import WorldConfig
 
     logging.basicConfig(level=logging.WARNING)
     perturb = parse_perturb(args.perturb)
     factory = make_agent_factory(args.checkpoint, args.execute, args.euler_steps, args.seed)
-    res = evaluate(factory, WorldConfig.preset(get_scale(args.scale)), args.episodes, args.seed,
-                   perturb, save_dir=args.save, save=args.save_episodes)
+    world = (WorldConfig.preset(get_scale(args.scale)) if args.checkpoint == "expert"
+             else policy_world(args.checkpoint, args.scale))
+    res = evaluate(factory, world, args.episodes, args.seed, perturb, save_dir=args.save,
+                   save=args.save_episodes)
     res["checkpoint"] = args.checkpoint
     if args.json:
         print(json.dumps(res))

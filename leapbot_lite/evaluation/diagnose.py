@@ -403,15 +403,17 @@ def main(argv=None) -> int:
                                              steps=args.steps, world_cfg=WorldConfig.preset(scale))
     if args.grasp:
         from leapbot_lite.evaluation.agent import WorldActionAgent
+        from leapbot_lite.evaluation.evaluate import policy_world
         from leapbot_lite.sim import Expert
 
-        report["grasp"] = first_grasp(lambda env: WorldActionAgent(policy), WorldConfig.preset(scale),
+        world = policy_world(policy, scale)  # the world of the policy's demos
+        report["grasp"] = first_grasp(lambda env: WorldActionAgent(policy), world,
                                       episodes=args.grasp)
-        report["grasp_expert"] = first_grasp(Expert, WorldConfig.preset(scale), episodes=args.grasp)
+        report["grasp_expert"] = first_grasp(Expert, world, episodes=args.grasp)
         if args.memorize:  # closed loop on the scenes the memorised policy was trained on
             mem = out.parent / f"{out.name}_memorize"
             report["grasp_memorized"] = first_grasp(
-                lambda env: WorldActionAgent(mem), WorldConfig.preset(scale),
+                lambda env: WorldActionAgent(mem), world,
                 seeds=training_seeds(latents["path"], min(args.grasp, args.memorize)))
     if args.isae_probe:
         report["isae_probe"] = isae_probe_report(rec["demos"]["path"], rec["encoder"]["path"],

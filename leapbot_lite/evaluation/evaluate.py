@@ -46,6 +46,28 @@ def parse_perturb(items: list[str] | None) -> dict[str, float]:
     return out
 
 
+def policy_world(policy_dir, scale: str | None = None):
+    """The world a policy is evaluated in: the ``WorldConfig`` its demos were generated with
+    (``policy.json`` -> latents -> demos manifest), so that a layout, image size or episode
+    length chosen for training is the one evaluated. If that demos directory is gone, the
+    preset of ``scale``, with a warning."""
+    import json
+    import logging
+
+    from leapbot_lite.config import get_scale
+    from leapbot_lite.data.stages import recorded_world
+    from leapbot_lite.sim import WorldConfig
+
+    rec = json.loads((Path(policy_dir) / "policy.json").read_text())
+    demos = rec.get("latents", {}).get("sources", {}).get("demos", {}).get("path")
+    if demos and (Path(demos) / "manifest.json").exists():
+        return recorded_world(demos)
+    logging.getLogger(__name__).warning(
+        "%s: the demos it was trained on (%s) are gone; evaluating in the %s world preset",
+        policy_dir, demos, get_scale(scale))
+    return WorldConfig.preset(get_scale(scale))
+
+
 def evaluate(make_agent: Callable, world_cfg=None, episodes: int = 20, seed: int = 0,
              perturb: dict | None = None, save_dir: str | Path | None = None, save: int = 4,
              progress_bar: bool = True, desc: str = "eval") -> dict:

@@ -99,13 +99,12 @@ def policy_for(variant: str, scale: str, progress: bool = True) -> Path:
 def _evaluate_cached(results: Results, key: str, policy_dir: Path, scale: str, episodes: int,
                      seed: int, perturb: dict | None, save_dir: Path | None, progress: bool) -> dict:
     from leapbot_lite.evaluation.cli_eval import make_agent_factory
-    from leapbot_lite.evaluation.evaluate import evaluate
-    from leapbot_lite.sim import WorldConfig
+    from leapbot_lite.evaluation.evaluate import evaluate, policy_world
 
     prior = results.get(key)
     if prior and prior.get("policy") == policy_dir.name and prior.get("episodes") == episodes:
         return prior
-    res = evaluate(make_agent_factory(str(policy_dir), seed=seed), WorldConfig.preset(scale),
+    res = evaluate(make_agent_factory(str(policy_dir), seed=seed), policy_world(policy_dir, scale),
                    episodes, seed, perturb, save_dir=save_dir, progress_bar=progress,
                    desc=key)
     res.pop("per_episode", None) if episodes > 200 else None

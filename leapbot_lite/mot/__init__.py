@@ -4,7 +4,7 @@ Public API (docs/CONTRACTS.md, "mot"):
 
     cfg = MoTConfig.preset(scale)
     model = WorldActionMoT(cfg)
-    out = model(z_obs, z_fut_t, a_t, t_z, t_a, context)   # dict(v_s, v_a, z_future_hat)
+    out = model(z_obs, z_fut_t, a_t, t_z, t_a, context)   # dict(v_s, v_a, z_future_hat, h_a)
     cache = build_semantic_cache(model, z_obs, context)
     actions = sample_actions(model, z_obs, context, steps=cfg.euler_steps, generator=g)
 

@@ -97,7 +97,9 @@ def world_action_loss(model, z_obs: torch.Tensor, z_fut: torch.Tensor | None,
                       action_mask: torch.Tensor | None = None, *, lambda_a: float = 1.0,
                       lambda_s: float = 1.0, lambda_f: float = 0.0,
                       sched_z: FlowScheduler | None = None, sched_a: FlowScheduler | None = None,
-                      generator: torch.Generator | None = None) -> tuple[torch.Tensor, dict]:
+                      generator: torch.Generator | None = None,
+                      aux: Callable[[dict], tuple[torch.Tensor, dict]] | None = None
+                      ) -> tuple[torch.Tensor, dict]:
     """L = lambda_a L_action + lambda_s L_semantic + lambda_f L_future (eq. L_train).
 
     Args:
@@ -109,6 +111,8 @@ def world_action_loss(model, z_obs: torch.Tensor, z_fut: torch.Tensor | None,
             (excluded from L_action).
         lambda_*: loss weights (paper main experiments: 1, 1, 0).
         sched_z, sched_a: independent schedulers (default: shift = model.cfg.shift).
+        aux: optional ``aux(out) -> (weighted loss, terms)`` on the model's outputs, added to
+            the total (not in the paper: ``policy.objects``' object-position loss).
     Returns:
         (loss, {"action", "semantic", "future", "loss"} as floats).
     """
@@ -142,6 +146,10 @@ def world_action_loss(model, z_obs: torch.Tensor, z_fut: torch.Tensor | None,
     L_future = (F.smooth_l1_loss(layer_norm(out["z_future_hat"]), layer_norm(z_fut))
                 if z_fut is not None else zero)
     loss = lambda_a * L_action + lambda_s * L_semantic + lambda_f * L_future
+    extra = {}
+    if aux is not None:
+        L_aux, extra = aux(out)
+        loss = loss + L_aux
     terms = {name: float(v.detach()) for name, v in (("action", L_action), ("semantic", L_semantic),
                                                       ("future", L_future), ("loss", loss))}
-    return loss, terms
+    return loss, {**terms, **extra}

@@ -19,9 +19,10 @@ Tokens:
   axis of the 3D table at (k, 0, 0)), modulated with t_a;
 * context: ``C = [Linear(text); Linear(proprio)]`` shared by both streams (cross-attention).
 
-``forward`` returns ``dict(v_s, v_a, z_future_hat)``: the semantic velocity u^s on the future
-tokens (None without future tokens), the action velocity u^a, and the future head's
-prediction of ``z_fut`` from the final anchor tokens. The module knows nothing of flow
+``forward`` returns ``dict(v_s, v_a, z_future_hat, h_a)``: the semantic velocity u^s on the
+future tokens (None without future tokens), the action velocity u^a, the future head's
+prediction of ``z_fut`` from the final anchor tokens, and the action stream's last hidden
+states ``h_a (b, H, d)`` (for auxiliary heads, ``policy.objects``). The module knows nothing of flow
 matching (``flow.py``) or caching (``cache.py``).
 """
 
@@ -230,7 +231,7 @@ class WorldActionMoT(nn.Module):
         if n_future:
             v_s = self.unpatchify(self.final_s(H_s[:, n_anchor:], c_s, sel_s[n_anchor:]))
         z_future_hat = self.unpatchify(self.future_head(H_s[:, :n_anchor], self.frame_index))
-        return {"v_s": v_s, "v_a": v_a, "z_future_hat": z_future_hat}
+        return {"v_s": v_s, "v_a": v_a, "z_future_hat": z_future_hat, "h_a": H_a}
 
 
 # ----------------------------------------------------------------------------------------------

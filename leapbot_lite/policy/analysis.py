@@ -23,7 +23,7 @@ import torch.nn.functional as F
 
 from leapbot_lite.config import check
 
-TERMS = ("action", "semantic", "future", "total")
+TERMS = ("action", "semantic", "future", "object", "total")  # "object": policy.objects
 
 
 def read_curves(policy_dir: str | Path) -> dict[str, list[tuple[int, float]]]:

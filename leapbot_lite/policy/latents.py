@@ -247,7 +247,8 @@ class LatentDataset(Dataset):
 
     Item: ``z_obs, z_fut (v, t, h, w, d_z)``, ``actions (H, 7)`` raw units, ``action_mask (H,)``
     bool, ``proprio (7,)``, ``text (n_text, text_dim)``, ``text_mask (n_text,)`` bool,
-    ``episode``, ``step`` (0-d int64). The whole file is held in memory (small by design).
+    ``episode``, ``step`` (0-d int64), and ``obj_xy (4,)`` after :meth:`attach_objects`. The
+    whole file is held in memory (small by design).
     """
 
     def __init__(self, path: str | Path, episodes=None, verify_sources: bool = True,
@@ -271,9 +272,24 @@ class LatentDataset(Dataset):
                   missing)
             rows = rows[torch.isin(t["episode"], wanted)]
         self.rows = rows
-        self.w = {k: t[k][rows] for k in ("obs_frame", "fut_frame", "actions", "proprio", "episode",
-                                          "step", "instruction_id")}
+        keys = ("obs_frame", "fut_frame", "actions", "proprio", "episode", "step",
+                "instruction_id") + (("obj_xy",) if "obj_xy" in t else ())
+        self.w = {k: t[k][rows] for k in keys}
         self.w["action_mask"] = t["action_mask"][rows].bool()
+
+    def attach_objects(self) -> "LatentDataset":
+        """Add ``obj_xy (4,)`` to every item: the named fruit's and container's xy (m) at the
+        window's step, from the demos' ``qpos`` (``policy.objects``; computed once, in memory
+        only, and shared with subsets made afterwards). Returns ``self``."""
+        from leapbot_lite.policy.objects import object_positions
+
+        if "obj_xy" not in self._t:
+            t = self._t
+            self._t["obj_xy"] = object_positions(
+                self.meta["sources"]["demos"]["path"], t["episode"], t["step"],
+                t["instruction_id"], self.meta["instructions"])
+        self.w["obj_xy"] = self._t["obj_xy"][self.rows]
+        return self
 
     def subset(self, episodes) -> "LatentDataset":
         """The windows of some ``episodes``, sharing this dataset's tensors (no re-read)."""
@@ -292,7 +308,8 @@ class LatentDataset(Dataset):
         return {"z_obs": self.frames[w["obs_frame"]], "z_fut": self.frames[w["fut_frame"]],
                 "actions": w["actions"], "action_mask": w["action_mask"], "proprio": w["proprio"],
                 "text": self.text[u], "text_mask": self.text_mask[u],
-                "episode": w["episode"], "step": w["step"]}
+                "episode": w["episode"], "step": w["step"],
+                **({"obj_xy": w["obj_xy"]} if "obj_xy" in w else {})}
 
 
 class RepeatedWindows(Dataset):

@@ -48,7 +48,15 @@ log = logging.getLogger(__name__)
 
 MASK_VARIANTS = ("paper", "parity")
 ACTION_REPRS = ("absolute", "delta")
-LOSS_TERMS = ("action", "semantic", "future", "total")
+LOSS_TERMS = ("action", "semantic", "future", "object", "total")
+
+
+# The toy and small presets' remedies for the wrong-fruit reach (none in the paper; the paper
+# preset keeps its training table verbatim). Small scale, LIBERO-style slots world, 100 held-out
+# episodes (README, *Closed loop*): without them 3/100; lambda_obj=1 alone 3/100; with the
+# step-0 windows 16x: 11/100; + proprio_dropout 0.5: 13/100; step-0 windows 40x: 8/100, the
+# same + dropout 13/100; 80x + dropout (these values): 15/100.
+NOT_IN_PAPER = dict(lambda_obj=1.0, early_steps=1, early_repeat=80, proprio_dropout=0.5)
 
 
 @dataclass
@@ -85,6 +93,12 @@ class PolicyConfig:
     # the scene.
     early_steps: int = added_field(0)
     early_repeat: int = added_field(1)
+    # Not in the paper: weight of the auxiliary object-position loss (policy.objects): a head
+    # on the action stream regresses the named fruit's and container's xy from the demos' qpos.
+    lambda_obj: float = added_field(0.0)
+    # Not in the paper: in training, each window's proprio is replaced by the zero (= mean)
+    # vector with this probability, so that part of every batch must be solved from the scene.
+    proprio_dropout: float = added_field(0.0)
     # what the flow models (not in the paper, which is silent): "delta" = joint targets minus the
     # current joint angles (gripper absolute), or "absolute" targets; see policy.normalize. At
     # small scale delta gave held-out joint MSE 0.0077 vs 0.0204 (same latents, 2000 steps).
@@ -106,9 +120,12 @@ class PolicyConfig:
 
     def __post_init__(self):
         self.scale = get_scale(self.scale)
-        for name in ("lambda_a", "lambda_s", "lambda_f", "lr", "weight_decay", "grad_clip"):
+        for name in ("lambda_a", "lambda_s", "lambda_f", "lambda_obj", "lr", "weight_decay",
+                     "grad_clip"):
             v = getattr(self, name)
             check(isinstance(v, (int, float)) and v >= 0, name, "a number >= 0", v)
+        check(isinstance(self.proprio_dropout, (int, float)) and 0 <= self.proprio_dropout < 1,
+              "proprio_dropout", "a probability in [0, 1)", self.proprio_dropout)
         check(self.lambda_a > 0, "lambda_a", "> 0 (the policy must learn actions)", self.lambda_a)
         check(self.mask_variant in MASK_VARIANTS, "mask_variant", f"one of {MASK_VARIANTS}",
               self.mask_variant)
@@ -135,13 +152,14 @@ class PolicyConfig:
         scale = get_scale(scale)
         base = {
             "toy": dict(steps=300, batch_size=32, lr=1e-3, warmup_steps=20, ckpt_every=100,
-                        log_every=10, heldout_episodes=2, heldout_windows=64),
+                        log_every=10, heldout_episodes=2, heldout_windows=64, **NOT_IN_PAPER),
             # small: 3000 x 32 windows ~ 2 passes over 1000 demos; with 2 x 2 latents merged
             # per token (80 tokens) a step is ~0.46 s on 2 idle cores (272 tokens: ~1.6 s).
             # On 200 demos, 1500 steps at lr 1e-3 merged vs 600 at 5e-4 unmerged: held-out
             # action MSE 0.0099 vs 0.0251.
             "small": dict(steps=3000, batch_size=32, lr=1e-3, warmup_steps=50, ckpt_every=250,
-                          log_every=10, heldout_episodes=10, heldout_windows=256, patch=2),
+                          log_every=10, heldout_episodes=10, heldout_windows=256, patch=2,
+                          **NOT_IN_PAPER),
             # paper: training table verbatim (lambda_a = lambda_s = 1, lambda_f = 0; AdamW 1e-4,
             # wd 0.05, betas (0.9, 0.95), 5k warmup, 400k steps, global batch 256, clip 1.0)
             "paper": dict(steps=400_000, batch_size=256, lr=1e-4, warmup_steps=5000,
@@ -218,6 +236,11 @@ class WorldActionModel(nn.Module):
         proprio_dim = getattr(mot_cfg, "proprio_dim", 7)
         norms = normalizers or Normalizers(Normalizer(action_dim), Normalizer(proprio_dim))
         self.action_norm, self.proprio_norm = norms.action, norms.proprio
+        self.obj_head = None
+        if cfg.lambda_obj > 0:  # policy.objects: training-only auxiliary head
+            from leapbot_lite.policy.objects import ObjectHead
+
+            self.obj_head = ObjectHead(mot_cfg.d_model)
         self._text_encoder = text_encoder  # not a submodule: frozen, rebuilt from its config
         self._text_cache: dict[str, tuple[torch.Tensor, torch.Tensor]] = {}
 
@@ -257,14 +280,30 @@ class WorldActionModel(nn.Module):
         c = self.cfg
         use_s = c.use_semantic and (c.lambda_s > 0 or c.lambda_f > 0)
         a = self.encode_actions(batch["actions"], batch["proprio"])  # (b, H, 7)
+        aux = None
+        if self.obj_head is not None:
+            from leapbot_lite.policy.objects import object_loss
+
+            check("obj_xy" in batch, "batch.obj_xy", "object positions when lambda_obj > 0 "
+                  "(LatentDataset.attach_objects)", sorted(batch))
+
+            def aux(out):
+                L, t = object_loss(self.obj_head, out["h_a"], batch["obj_xy"])
+                return c.lambda_obj * L, t
+        ctx = self._context(batch)
+        if self.training and c.proprio_dropout > 0:  # zero (= mean) proprio for some windows
+            drop = torch.rand(a.shape[0], generator=generator) < c.proprio_dropout
+            ctx["proprio"] = torch.where(drop[:, None].to(a.device), 0.0, ctx["proprio"])
         total, terms = world_action_loss(
             self.mot, batch["z_obs"].float(), batch["z_fut"].float() if use_s else None, a,
-            self._context(batch), batch["action_mask"].bool(), lambda_a=self.cfg.lambda_a,
+            ctx, batch["action_mask"].bool(), lambda_a=self.cfg.lambda_a,
             lambda_s=self.cfg.lambda_s if use_s else 0.0,
-            lambda_f=self.cfg.lambda_f if use_s else 0.0, generator=generator)
+            lambda_f=self.cfg.lambda_f if use_s else 0.0, generator=generator, aux=aux)
         metrics = {"action": terms["action"]}
         if use_s:
             metrics.update(semantic=terms["semantic"], future=terms["future"])
+        if aux is not None:
+            metrics.update(object=terms["object"], object_fruit_m=terms["object_fruit_m"])
         metrics["total"] = float(total.detach())
         return total, metrics
 

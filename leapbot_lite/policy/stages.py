@@ -195,6 +195,8 @@ def build_policy(ctx) -> dict:
     cfg: PolicyConfig = ctx.config
     lat_dir = Path(ctx.deps["latents"])
     full = LatentDataset(lat_dir)  # checks format version and sources (stale cache -> error)
+    if cfg.lambda_obj > 0:
+        full.attach_objects()  # policy.objects: the auxiliary head's targets
     train_eps, held_eps = split_episodes(full.episodes, cfg.heldout_episodes)
     model, record, train_ds, held_ds = setup_policy(cfg, lat_dir, full, train_eps, held_eps,
                                                     Path(ctx.out_dir))

@@ -6,13 +6,13 @@ region and the jitters widen with s, and ``round(3 s)`` distractors are added.
 
 Fruits (``fruit_layout``, a ``WorldConfig`` field):
 
-* ``"uniform"`` (the default; every committed result unless it says otherwise): anywhere in the
-  fruit region, any yaw;
-* ``"slots"``: the fruits are shuffled over four fixed slots in a row and jittered by +-2 cm,
-  yaw within +-27 degrees, as LIBERO's fixed initial states with small noise (its robustness
-  suite, LIBERO-plus, perturbs the layout from there, as our ``layout`` axis does: jitter
-  +-(2 + 10 s) cm, yaw up to +-180 degrees at s = 1). The RNG draws of ``"uniform"`` are those
-  of the code before ``"slots"`` existed, so its layouts are unchanged.
+* ``"slots"`` (the default): the fruits are shuffled over four fixed slots in a
+  row and jittered by +-2 cm, yaw within +-27 degrees, as LIBERO's fixed initial states with
+  small noise (its robustness suite, LIBERO-plus, perturbs the layout from there, as our
+  ``layout`` axis does: jitter +-(2 + 10 s) cm, yaw up to +-180 degrees at s = 1);
+* ``"uniform"`` (the default before; the README's results say which world they are from):
+  anywhere in the fruit region, any yaw. Its RNG draws are those of the code before ``"slots"``
+  existed, so its layouts are unchanged.
 """
 
 from __future__ import annotations

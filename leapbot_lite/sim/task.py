@@ -45,9 +45,9 @@ class WorldConfig:
     containers: tuple = ("blue bowl", "basket", "plate")
     render_mode: str = "fast"
     robot: str = "builtin"
-    # "uniform": fruits anywhere in the region, any yaw (every committed result); "slots": four
-    # fixed slots shuffled, +-2 cm (LIBERO-style initial states; README, *Closed loop*)
-    fruit_layout: str = "uniform"
+    # "slots": four fixed slots shuffled, +-2 cm (LIBERO-style initial states); "uniform":
+    # fruits anywhere in the region, any yaw (the default before; README, *Closed loop*)
+    fruit_layout: str = "slots"
 
     def __post_init__(self):
         self.fruits, self.containers = tuple(self.fruits), tuple(self.containers)

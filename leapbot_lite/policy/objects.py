@@ -1,0 +1,88 @@
+"""Auxiliary object-position loss for Stage III (not in the paper).
+
+Why: closed-loop rollouts fail because the policy reaches for the wrong fruit (README, *Closed
+loop*). A probe finds the named fruit in the ISAE latents, and the policy's own MoT learns to
+find it when it is trained for that directly (``evaluation.mot_binding``), but the flow-matched
+action chunk alone does not teach the action stream to. This module adds that supervision as an
+auxiliary head on the action stream (privileged state used only as a training target, as in
+auxiliary-task behaviour cloning): from the action stream's last hidden states ``H_a (b, H, d)``
+it regresses the named fruit's and the named container's table xy at the window's current step,
+read from the demos' recorded ``qpos``:
+
+    o_hat = W LN(mean_h H_a[:, h])                      (b, 4), units of ``OBJ_SCALE`` metres
+    L_object = || o_hat - o / OBJ_SCALE ||^2            o = (x_fruit, y_fruit, x_cont, y_cont)
+    L_train += lambda_obj L_object                      (``PolicyConfig.lambda_obj``, 0 = off)
+
+At inference the head is unused (no privileged state): it only shapes what ``H_a`` encodes.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from leapbot_lite.config import check
+
+OBJ_SCALE = 0.1  # metres per target unit: table xy spans ~ +-0.4 m -> ~ +-4 units
+OBJ_DIM = 4      # named fruit xy, named container xy
+
+
+def named_objects(instruction: str, fruits, containers) -> tuple[str, str]:
+    """The fruit and the container an instruction names ("put the red apple in the basket")."""
+    text = f" {instruction} "
+    f = [n for n in fruits if f" {n} " in text]
+    c = [n for n in containers if f" {n} " in text]
+    check(len(f) == 1 and len(c) == 1, "instruction", "exactly one fruit and one container name",
+          instruction)
+    return f[0], c[0]
+
+
+def object_positions(demos_dir, episode: torch.Tensor, step: torch.Tensor,
+                     instruction_id: torch.Tensor, instructions: list[str]) -> torch.Tensor:
+    """``(M, 4)`` xy (m) of each window's named fruit and container at its step ``step (M,)``
+    of demo ``episode (M,)``, from the recorded ``qpos`` (each episode file read once)."""
+    from leapbot_lite.data.episodes import episode_filename, read_episode
+    from leapbot_lite.data.stages import recorded_world
+    from leapbot_lite.sim import make_env
+
+    cfg = recorded_world(demos_dir)
+    env = make_env(cfg)
+    qadr = dict(env.free_qadr)
+    env.close()
+    names = [named_objects(s, cfg.fruits, cfg.containers) for s in instructions]
+    out = torch.zeros(len(episode), OBJ_DIM)
+    for e in torch.unique(episode).tolist():
+        rows = torch.nonzero(episode == e).flatten()
+        qpos = read_episode(Path(demos_dir) / episode_filename(e), keys=("qpos",))["qpos"]
+        for r in rows.tolist():
+            s, (fruit, cont) = int(step[r]), names[int(instruction_id[r])]
+            check(0 <= s < len(qpos), f"step of window {r}", f"in [0, {len(qpos)})", s)
+            q = qpos[s]
+            out[r] = torch.as_tensor(np.concatenate([q[qadr[fruit]:qadr[fruit] + 2],
+                                                     q[qadr[cont]:qadr[cont] + 2]]))
+    return out
+
+
+class ObjectHead(nn.Module):
+    """``H_a (b, H, d)`` -> ``o_hat (b, 4)`` in units of ``OBJ_SCALE`` m (module docstring)."""
+
+    def __init__(self, d: int):
+        super().__init__()
+        self.norm = nn.LayerNorm(d)
+        self.out = nn.Linear(d, OBJ_DIM)
+
+    def forward(self, h_a: torch.Tensor) -> torch.Tensor:
+        return self.out(self.norm(h_a.mean(1)))
+
+
+def object_loss(head: ObjectHead, h_a: torch.Tensor, target_m: torch.Tensor):
+    """``(L_object, {"object": float, "object_fruit_m": median fruit-xy error in m})``."""
+    check(tuple(target_m.shape) == (h_a.shape[0], OBJ_DIM), "obj_xy",
+          f"shape ({h_a.shape[0]}, {OBJ_DIM})", tuple(target_m.shape))
+    pred = head(h_a)
+    loss = (pred - target_m.to(pred.dtype) / OBJ_SCALE).pow(2).mean()
+    err = ((pred[:, :2].detach() * OBJ_SCALE - target_m[:, :2]).norm(dim=1).median())
+    return loss, {"object": float(loss.detach()), "object_fruit_m": float(err)}
