@@ -53,7 +53,7 @@ def test_cli_trains_checkpoints_resumes_and_reports_every_loss(artifacts, tmp_pa
     out = tmp_path / "run"
     common = ["--scale", "toy", "--out", str(out), "--steps", "24", "--set", "ckpt_every=8",
               "--set", "heldout_episodes=2", "--set", "batch_size=16", "--set", "euler_steps=3",
-              "--json"]
+              "--set", "lambda_obj=0", "--json"]  # synthetic demos: no UR5 objects to target
     s = leapbot(artifacts, *common)
     assert s["stage"] == "policy" and s["steps"] == 24
     assert set(s["losses"]) == {"action", "semantic", "future", "total"}
@@ -73,7 +73,7 @@ def test_cli_trains_checkpoints_resumes_and_reports_every_loss(artifacts, tmp_pa
 def test_cli_ablation_flags_reach_the_policy_config(artifacts, tmp_path):
     s = leapbot(artifacts, "--scale", "toy", "--out", str(tmp_path / "ns"), "--steps", "2",
                 "--no-semantic", "--mask", "parity", "--lambda-f", "0.5", "--set",
-                "heldout_episodes=2", "--set", "euler_steps=2", "--json")
+                "heldout_episodes=2", "--set", "euler_steps=2", "--set", "lambda_obj=0", "--json")
     assert s["variant"] == "no-semantic" and set(s["losses"]) == {"action", "total"}
     rec = json.loads((tmp_path / "ns" / "policy.json").read_text())["policy"]
     assert (rec["use_semantic"], rec["mask_variant"], rec["lambda_f"]) == (False, "parity", 0.5)

@@ -193,3 +193,10 @@ def test_base_jepa_ablation_encodes_with_the_lora_stage_base(tmp_path):
     assert encoder_dir(ctx) == lora
     with pytest.raises(ConfigError, match="encoder"):
         LatentsConfig(encoder="vjepa")
+
+
+def fake_object_positions(demos_dir, episode, step, instruction_id, instructions):
+    """Stands in for ``policy.objects.object_positions`` on the synthetic demos (no UR5 objects):
+    a learnable function of the step and the instruction, in metres."""
+    s, u = step.float(), instruction_id.float()
+    return torch.stack([0.01 * s, -0.01 * s, 0.1 * u, 0.2 + 0 * s], 1)

@@ -15,7 +15,7 @@ B, H = 3, 8
 
 
 def make_model(**kw):
-    cfg = PolicyConfig.preset("toy", **kw)
+    cfg = PolicyConfig.preset("toy", **{"lambda_obj": 0.0, **kw})  # no object targets here
     mot = mot_config_for(cfg, d_z=8, grid=(1, 8, 8), n_views=2, horizon=H, text_dim=32)
     g = torch.Generator().manual_seed(0)
     acts, prop = torch.randn(40, H, 7, generator=g) * 2 + 1, torch.randn(40, 7, generator=g)

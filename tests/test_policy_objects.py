@@ -57,6 +57,6 @@ def test_object_loss_checks_the_target_shape_and_reports_metres():
     pred = head(h).detach() * objects.OBJ_SCALE
     assert terms["object_fruit_m"] == pytest.approx(
         float((pred[:, :2] - target[:, :2]).norm(dim=1).median()), rel=1e-5)
-    assert loss.requires_grad and terms["object"] == pytest.approx(float(loss))
+    assert loss.requires_grad and terms["object"] == pytest.approx(float(loss.detach()))
     with pytest.raises(ConfigError, match="obj_xy"):
         objects.object_loss(head, h, target[:, :2])

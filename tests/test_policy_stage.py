@@ -12,9 +12,11 @@ from leapbot_lite.config import ConfigError
 from leapbot_lite.engine.pipeline import run_stage, stage_config
 from leapbot_lite.policy.latents import LatentsConfig, build_latent_dataset
 from leapbot_lite.policy.stages import load_policy, make_text_encoder
-from test_policy_latents import FakeFX, FakeISAE, make_demos, make_sources
+from test_policy_latents import (FakeFX, FakeISAE, fake_object_positions, make_demos,
+                                 make_sources)
 
 STEPS = 30
+OBJECT_TERMS = {"object", "object_fruit_m"}  # the presets' object loss (policy.objects)
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -24,6 +26,14 @@ def one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(n)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def synthetic_objects():
+    """The synthetic demos have no UR5 objects: the presets' object targets come from a fake."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr("leapbot_lite.policy.objects.object_positions", fake_object_positions)
+        yield
 
 
 @pytest.fixture(scope="module")
@@ -54,9 +64,10 @@ def trained(latents, tmp_path_factory):
 def test_policy_trains_every_loss_term_drops_and_reloads(trained):
     out, s = trained
     assert s["steps"] == STEPS and s["variant"] == "semantic+world+future"
-    assert set(s["losses"]) == {"action", "semantic", "future", "total"}
+    assert set(s["losses"]) == {"action", "semantic", "future", "total"} | OBJECT_TERMS
     for k, v in s["losses"].items():
-        assert v < s["initial_losses"][k], (k, v, s["initial_losses"][k])
+        if k != "object_fruit_m":  # a median error, not a loss term
+            assert v < s["initial_losses"][k], (k, v, s["initial_losses"][k])
     assert s["heldout_action_mse"] > 0 and s["heldout_windows"] == 16
     assert s["train_episodes"] == 4 and s["heldout_episodes"] == 2
     done = json.loads((out / "done.json").read_text())
@@ -89,7 +100,8 @@ def test_policy_resumes_bit_identically(latents, trained, tmp_path):
 
 def test_no_semantic_variant_and_cli_style_overrides(latents, tmp_path):
     s = train(latents, tmp_path / "ns", {"use_semantic": "false", "lambda_s": "0.5"}, steps=4)
-    assert s["variant"] == "no-semantic" and set(s["losses"]) == {"action", "total"}
+    assert s["variant"] == "no-semantic"
+    assert set(s["losses"]) == {"action", "total"} | OBJECT_TERMS
     cfg = stage_config("policy", "toy", mask_variant="parity", lambda_f="0")
     assert cfg.mask_variant == "parity" and cfg.lambda_f == 0.0
     with pytest.raises(ConfigError, match="lambda_x"):
@@ -186,7 +198,7 @@ def test_early_window_repetition_reaches_the_sampler(latents, tmp_path):
     ratio = shares[3] / (3 * (1 - shares[3]))  # e / l
     assert 0 < shares[3] < shares[6] < 1
     assert shares[6] == pytest.approx(6 * ratio / (6 * ratio + 1), abs=1e-3)
-    plain = train(latents, tmp_path / "plain", {"early_steps": "2"}, steps=2)
+    plain = train(latents, tmp_path / "plain", {"early_steps": "2", "early_repeat": "1"}, steps=2)
     assert "early_share" not in plain
 
 

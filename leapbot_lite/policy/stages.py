@@ -161,6 +161,8 @@ def setup_policy(cfg: PolicyConfig, lat_dir: Path, full: LatentDataset, train_ep
     """Normalisers fitted on ``train_eps``, a seeded fresh model, and ``policy.json`` written to
     ``out_dir`` -> ``(model, record, train_ds, held_ds)``."""
     meta = read_meta(lat_dir)
+    if cfg.lambda_obj > 0:
+        full.attach_objects()  # policy.objects: the auxiliary head's targets, before subsetting
     train_ds, held_ds = full.subset(train_eps), full.subset(held_eps)
     acts = to_model_actions(train_ds.w["actions"].float(), train_ds.w["proprio"].float(),
                             cfg.actions)
@@ -195,8 +197,6 @@ def build_policy(ctx) -> dict:
     cfg: PolicyConfig = ctx.config
     lat_dir = Path(ctx.deps["latents"])
     full = LatentDataset(lat_dir)  # checks format version and sources (stale cache -> error)
-    if cfg.lambda_obj > 0:
-        full.attach_objects()  # policy.objects: the auxiliary head's targets
     train_eps, held_eps = split_episodes(full.episodes, cfg.heldout_episodes)
     model, record, train_ds, held_ds = setup_policy(cfg, lat_dir, full, train_eps, held_eps,
                                                     Path(ctx.out_dir))
