@@ -88,13 +88,14 @@ class PolicyConfig:
     # ``early_steps`` are drawn ``early_repeat`` times as often. Only the first windows of an
     # episode must find the named fruit; later ones can extrapolate the arm's own motion, which
     # the policy sees (the copycat problem; keyframe up-weighting, Wen et al. 2021). Small scale,
-    # early_steps=8, early_repeat=6 (53% of draws): 0/50, held-out joint MSE 0.0229 (the later
+    # uniform world, early_steps=8, early_repeat=6 (53% of draws): 0/50, held-out joint MSE 0.0229 (the later
     # windows are under-trained), observation swap 0.021 rad: the first window still ignores
     # the scene.
     early_steps: int = added_field(0)
     early_repeat: int = added_field(1)
     # Not in the paper: weight of the auxiliary object-position loss (policy.objects): a head
-    # on the action stream regresses the named fruit's and container's xy from the demos' qpos.
+    # on the action stream regresses the named fruit's and container's xy from the demos' qpos
+    # (toy/small presets: NOT_IN_PAPER above, with early_steps=1 and proprio_dropout).
     lambda_obj: float = added_field(0.0)
     # Not in the paper: in training, each window's proprio is replaced by the zero (= mean)
     # vector with this probability, so that part of every batch must be solved from the scene.

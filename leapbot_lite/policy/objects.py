@@ -14,6 +14,12 @@ read from the demos' recorded ``qpos``:
     L_train += lambda_obj L_object                      (``PolicyConfig.lambda_obj``, 0 = off)
 
 At inference the head is unused (no privileged state): it only shapes what ``H_a`` encodes.
+
+Measured (small scale, slots world, 100 held-out episodes; README, *Closed loop*): alone it
+leaves closed loop at 3/100, because from step 1 on the joints already say where the expert is
+heading and only the step-0 window must read the scene; with the step-0 windows drawn 40-80x as
+often (``PolicyConfig.early_steps = 1``, ``early_repeat``) the first chunk follows the scene and
+the committed run reaches 17/100, failing by the last centimetres of the grasp.
 """
 
 from __future__ import annotations
