@@ -34,12 +34,16 @@ log = logging.getLogger(__name__)
 
 
 def synthetic_batch(mot_cfg, batch: int, seed: int = 0) -> dict:
-    """A latent-dataset-shaped batch (see ``WorldActionModel``) from ``mot.synthetic``."""
+    """A latent-dataset-shaped batch (see ``WorldActionModel``) from ``mot.synthetic``, with
+    random object targets ``obj_xy (b, 4)`` for the presets' object loss."""
     from leapbot_lite.mot.synthetic import synthetic_inputs
 
     x = synthetic_inputs(mot_cfg, batch=batch, seed=seed)
     ctx = x.pop("context")
-    return {**x, "proprio": ctx["proprio"], "text": ctx["text"], "text_mask": ctx["text_mask"]}
+    g = torch.Generator().manual_seed(seed + 7)  # object targets (policy.objects), in metres
+    obj = 0.3 * torch.rand(batch, 4, generator=g) - 0.15
+    return {**x, "proprio": ctx["proprio"], "text": ctx["text"], "text_mask": ctx["text_mask"],
+            "obj_xy": obj}
 
 
 def check_equivalence(model: WorldActionModel, batch: dict, seed: int = 0) -> dict:

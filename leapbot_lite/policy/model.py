@@ -55,7 +55,8 @@ LOSS_TERMS = ("action", "semantic", "future", "object", "total")
 # preset keeps its training table verbatim). Small scale, LIBERO-style slots world, 100 held-out
 # episodes (README, *Closed loop*): without them 3/100; lambda_obj=1 alone 3/100; with the
 # step-0 windows 16x: 11/100; + proprio_dropout 0.5: 13/100; step-0 windows 40x: 8/100, the
-# same + dropout 13/100; 80x + dropout (these values): 15/100.
+# same + dropout 13/100; 80x + dropout (these values): 15/100, and 17/100 in the committed
+# `leapbot reproduce --scale small` run.
 NOT_IN_PAPER = dict(lambda_obj=1.0, early_steps=1, early_repeat=80, proprio_dropout=0.5)
 
 
@@ -88,9 +89,9 @@ class PolicyConfig:
     # ``early_steps`` are drawn ``early_repeat`` times as often. Only the first windows of an
     # episode must find the named fruit; later ones can extrapolate the arm's own motion, which
     # the policy sees (the copycat problem; keyframe up-weighting, Wen et al. 2021). Small scale,
-    # uniform world, early_steps=8, early_repeat=6 (53% of draws): 0/50, held-out joint MSE 0.0229 (the later
-    # windows are under-trained), observation swap 0.021 rad: the first window still ignores
-    # the scene.
+    # uniform world, early_steps=8, early_repeat=6 (53% of draws): 0/50, held-out joint MSE
+    # 0.0229 (the later windows are under-trained), observation swap 0.021 rad: the first
+    # window still ignores the scene. Slots world with lambda_obj: see NOT_IN_PAPER.
     early_steps: int = added_field(0)
     early_repeat: int = added_field(1)
     # Not in the paper: weight of the auxiliary object-position loss (policy.objects): a head
