@@ -19,7 +19,7 @@ Measured (small scale, slots world, 100 held-out episodes; README, *Closed loop*
 leaves closed loop at 3/100, because from step 1 on the joints already say where the expert is
 heading and only the step-0 window must read the scene; with the step-0 windows drawn 40-80x as
 often (``PolicyConfig.early_steps = 1``, ``early_repeat``) the first chunk follows the scene and
-the committed run reaches 17/100, failing by the last centimetres of the grasp.
+the committed run reaches 17/100; its grasps still miss (median 9 cm, 4 of 20 within 2 cm).
 """
 
 from __future__ import annotations
