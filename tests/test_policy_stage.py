@@ -217,14 +217,10 @@ def test_text_adaln_policy_trains_and_samples_through_the_cache(latents, tmp_pat
     assert all(c.shape == (8, 7) and torch.isfinite(c).all() for c in chunks)
 
 
-def test_object_loss_trains_the_head_and_the_policy_reloads(latents, tmp_path, monkeypatch):
-    """``lambda_obj > 0``: the dataset gets object targets, the object term is trained (it
-    drops), held-out windows report it too, and the reloaded policy samples without targets."""
-    def fake_positions(demos_dir, episode, step, instruction_id, instructions):
-        # a target the latents cannot show, but a learnable one: an affine map of the step
-        return torch.stack([0.01 * step, -0.01 * step, 0.1 + 0 * step, 0.2 + 0 * step], 1).float()
-
-    monkeypatch.setattr("leapbot_lite.policy.objects.object_positions", fake_positions)
+def test_object_loss_trains_the_head_and_the_policy_reloads(latents, tmp_path):
+    """``lambda_obj > 0``: the dataset gets object targets (the module's fake positions), the
+    object term is trained (it drops), held-out windows report it too, and the reloaded policy
+    samples without targets."""
     out = tmp_path / "obj"
     s = train(latents, out, {"lambda_obj": "1.0"}, steps=STEPS)
     assert set(s["losses"]) == {"action", "semantic", "future", "object", "object_fruit_m",

@@ -87,6 +87,7 @@ def first_frames(latents_dir, n: int | None = None) -> dict:
     from safetensors.torch import load_file
 
     from leapbot_lite.evaluation.diagnose import demo_first_frames
+    from leapbot_lite.policy.objects import named_objects
     from leapbot_lite.sim import WorldConfig
 
     latents_dir = Path(latents_dir)
@@ -101,14 +102,12 @@ def first_frames(latents_dir, n: int | None = None) -> dict:
     frames, Y = {}, None
     for v in views:  # Y (N, k, 2): every fruit's xy, the same for each view
         frames[v], Y = demo_first_frames(demos, len(episodes), v, episodes=episodes)
-    fruits = list(WorldConfig.preset().fruits)
-    out = {"z": T["frames"][rows].float(), "views": views, "frames": frames,
-           "instruction": [instruction[e] for e in episodes], "fruit": [],
+    world = WorldConfig.preset()
+    fruits = list(world.fruits)
+    texts = [instruction[e] for e in episodes]
+    out = {"z": T["frames"][rows].float(), "views": views, "frames": frames, "instruction": texts,
+           "fruit": [named_objects(t, fruits, world.containers)[0] for t in texts],
            "encoder": meta["sources"]["encoder"]["path"]}
-    for e, text in zip(episodes, out["instruction"]):
-        named = [f for f in fruits if f" {f} " in f" {text} "]
-        check(len(named) == 1, f"instruction of episode {e}", "exactly one fruit name", text)
-        out["fruit"].append(named[0])
     out["xy"] = Y[torch.arange(len(episodes)), [fruits.index(f) for f in out["fruit"]]]
     out["every_xy"] = Y  # (N, k, 2): every fruit, in WorldConfig.preset().fruits order
     out["episode"] = episodes  # the demo episode of each row

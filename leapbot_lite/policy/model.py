@@ -48,7 +48,6 @@ log = logging.getLogger(__name__)
 
 MASK_VARIANTS = ("paper", "parity")
 ACTION_REPRS = ("absolute", "delta")
-LOSS_TERMS = ("action", "semantic", "future", "object", "total")
 
 
 # The toy and small presets' remedies for the wrong-fruit reach (none in the paper; the paper

@@ -58,17 +58,20 @@ def object_positions(demos_dir, episode: torch.Tensor, step: torch.Tensor,
     env = make_env(cfg)
     qadr = dict(env.free_qadr)
     env.close()
-    names = [named_objects(s, cfg.fruits, cfg.containers) for s in instructions]
+    # qpos columns (x, y of the fruit, x, y of the container) per instruction id: (U, 4)
+    cols = np.array([[qadr[f], qadr[f] + 1, qadr[c], qadr[c] + 1]
+                     for f, c in (named_objects(t, cfg.fruits, cfg.containers)
+                                  for t in instructions)])
     out = torch.zeros(len(episode), OBJ_DIM)
     for e in torch.unique(episode).tolist():
         rows = torch.nonzero(episode == e).flatten()
         qpos = read_episode(Path(demos_dir) / episode_filename(e), keys=("qpos",))["qpos"]
-        for r in rows.tolist():
-            s, (fruit, cont) = int(step[r]), names[int(instruction_id[r])]
-            check(0 <= s < len(qpos), f"step of window {r}", f"in [0, {len(qpos)})", s)
-            q = qpos[s]
-            out[r] = torch.as_tensor(np.concatenate([q[qadr[fruit]:qadr[fruit] + 2],
-                                                     q[qadr[cont]:qadr[cont] + 2]]))
+        s = step[rows].numpy()
+        bad = (s < 0) | (s >= len(qpos))
+        check(not bad.any(), f"step of window {int(rows[bad.argmax()])}",
+              f"in [0, {len(qpos)})", int(s[bad.argmax()]))
+        c = cols[instruction_id[rows].numpy()]                      # (n, 4)
+        out[rows] = torch.as_tensor(qpos[s[:, None], c], dtype=torch.float32)
     return out
 
 
