@@ -40,6 +40,28 @@ def test_real_episodes_round_trip_and_resume(cfg, tmp_path):
     assert w["third"].shape == (32, 32, 3) and w["instruction"] == d.meta(0)["instruction"]
 
 
+def test_noisy_demos_store_the_settings_and_refuse_other_ones(cfg, tmp_path):
+    from leapbot_lite.config import ConfigError
+    from leapbot_lite.data.episodes import EpisodeError
+    from leapbot_lite.sim.dart import ActionNoise
+
+    noise = {"sigma": 0.08, "p_start": 0.3}
+    generate_demos(tmp_path, cfg, episodes=1, seed=5, progress=False, action_noise=noise)
+    d = EpisodeDir(tmp_path)
+    assert d.manifest["generator"]["action_noise"] == dataclasses.asdict(ActionNoise(**noise))
+    env = sim.make_env(cfg)
+    ref = sim.rollout(env, sim.Expert(env), 5, noise=ActionNoise(**noise))
+    np.testing.assert_array_equal(d.episode(0)["qpos"], ref["qpos"])
+    assert d.episode(0)["meta"]["noisy_steps"] == ref["meta"]["noisy_steps"] > 0
+    with pytest.raises(EpisodeError, match="action_noise"):   # resuming with other noise
+        generate_demos(tmp_path, cfg, episodes=1, seed=5, progress=False,
+                       action_noise={"sigma": 0.02})
+    with pytest.raises(EpisodeError, match="action_noise"):   # or with none
+        generate_demos(tmp_path, cfg, episodes=1, seed=5, progress=False)
+    with pytest.raises(ConfigError, match="signa"):
+        generate_demos(tmp_path / "x", cfg, episodes=1, progress=False, action_noise={"signa": 1})
+
+
 def test_cli_json_line(cfg, tmp_path, capsys):
     from leapbot_lite.cli import main
 

@@ -119,6 +119,7 @@ def _worker_init(
     out: str,
     env: Any = None,
     agent: Any = None,
+    noise: Any = None,
 ) -> None:
     if env is None:
         env = backend.make_env(cfg, perturb=perturbation or None)
@@ -130,6 +131,7 @@ def _worker_init(
         perturbation=perturbation,
         signature=signature,
         out=Path(out),
+        noise=noise,
     )
 
 
@@ -137,7 +139,8 @@ def _worker_episode(job: tuple[int, int]) -> tuple[int, dict]:
     """Roll out episode ``index`` (seed ``seed``) and write its file; returns its entry."""
     index, seed = job
     env, perturbation, signature = _W["env"], _W["perturbation"], _W["signature"]
-    ep = _W["backend"].rollout(env, _W["agent"], seed)
+    extra = {"noise": _W["noise"]} if _W.get("noise") is not None else {}
+    ep = _W["backend"].rollout(env, _W["agent"], seed, **extra)
     # the env reports what it applied ("perturbation"); we also keep what was asked for
     meta = {"perturbation": perturbation, **ep["meta"], "perturb_request": perturbation}
     if meta.get("model_signature") != signature:
@@ -158,13 +161,16 @@ def generate_demos(
     progress: bool = True,
     backend: Backend | None = None,
     workers: int = 1,
+    action_noise: dict | None = None,
 ) -> dict:
     """Write ``episodes`` expert episodes (seeds ``seed..seed+episodes-1``) into ``out_dir``.
 
     ``cfg``: the world config (``sim.WorldConfig``); ``perturb``: axis -> severity in [0, 1],
     applied to every episode. Resumes a partial directory (see module docstring).
     ``workers > 1`` rolls out episodes in that many processes (same bytes as ``workers=1``:
-    each episode depends only on its seed).
+    each episode depends only on its seed). ``action_noise``: fields of
+    :class:`~leapbot_lite.sim.dart.ActionNoise` (DART demonstrations: the executed actions are
+    perturbed, the stored ones are the expert's; ``None`` = clean).
 
     Returns a JSON-able summary: ``episodes``, ``successes``, ``success_rate``,
     ``failure_reasons`` (reason -> count), ``steps`` (control steps stored), ``frames``
@@ -184,6 +190,17 @@ def generate_demos(
     agent = backend.make_agent(env)
     signature = str(env.model_signature())
     generator = {"seed": seed, "perturbation": perturbation, "world": config_to_dict(cfg)}
+    noise = None
+    if action_noise:
+        from leapbot_lite.sim.dart import ActionNoise
+
+        check(isinstance(action_noise, dict), "action_noise", "a dict of ActionNoise fields",
+              action_noise)
+        names = set(ActionNoise.__dataclass_fields__)
+        unknown = sorted(set(action_noise) - names)
+        check(not unknown, "action_noise", f"fields of ActionNoise ({sorted(names)})", unknown)
+        noise = ActionNoise(**action_noise)
+        generator["action_noise"] = config_to_dict(noise)
 
     manifest = read_manifest(out) if (out / MANIFEST).exists() else None
     if manifest is not None:
@@ -223,12 +240,12 @@ def generate_demos(
         pool = ctx.Pool(
             min(workers, len(todo)),
             initializer=_worker_init,
-            initargs=(backend, cfg, perturbation, signature, str(out)),
+            initargs=(backend, cfg, perturbation, signature, str(out), None, None, noise),
         )
         results = pool.imap_unordered(_worker_episode, [(i, seed + i) for i in todo])
     else:
         pool = None
-        _worker_init(backend, cfg, perturbation, signature, str(out), env, agent)
+        _worker_init(backend, cfg, perturbation, signature, str(out), env, agent, noise)
         results = (_worker_episode((i, seed + i)) for i in todo)
     try:
         for i, entry in results:

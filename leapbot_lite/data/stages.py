@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from leapbot_lite.config import ConfigError, check, get_scale
+from leapbot_lite.config import ConfigError, added_field, check, get_scale
 
 # Episode counts per scale. toy: a notebook-sized set (~1 min on 2 cores); small: 1000 scene
 # layouts, ~3 min on 2 cores (a probe that must find the fruits generalises from 800 layouts and
@@ -49,6 +49,9 @@ class DemoConfig:
     world: overrides of ``sim.WorldConfig.preset(scale)`` fields, e.g. ``{"image_size": 32}``.
     scale: the scale whose world preset is used.
     sim_source: :func:`sim_fingerprint` when the preset was made (keys the artifact cache).
+    action_noise: fields of :class:`~leapbot_lite.sim.dart.ActionNoise` (not in the paper):
+        DART bursts on the executed joint targets, the stored actions stay the expert's.
+        ``None`` = clean demonstrations (the paper preset).
     """
 
     episodes: int
@@ -57,6 +60,7 @@ class DemoConfig:
     world: dict[str, Any] = field(default_factory=dict)
     scale: str = "toy"
     sim_source: str = ""
+    action_noise: dict | None = added_field(None)
 
     def __post_init__(self):
         from leapbot_lite.config import EVAL_SEED_OFFSET
@@ -85,6 +89,8 @@ class DemoConfig:
                 level,
             )
         check(isinstance(self.world, dict), "world", "a dict of WorldConfig overrides", self.world)
+        check(self.action_noise is None or isinstance(self.action_noise, dict), "action_noise",
+              "None or a dict of sim.dart.ActionNoise fields", self.action_noise)
         get_scale(self.scale)
 
     @classmethod
@@ -154,4 +160,5 @@ def build(ctx) -> dict:
         perturb=cfg.perturb or None,
         progress=ctx.progress,
         workers=default_workers(),
+        action_noise=cfg.action_noise,
     )

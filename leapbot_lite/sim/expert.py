@@ -174,8 +174,13 @@ class Expert:
         return {"phase": self.phase}
 
 
-def rollout(env, agent, seed: int, max_steps: int | None = None, record: bool = True) -> dict:
+def rollout(env, agent, seed: int, max_steps: int | None = None, record: bool = True,
+            noise=None) -> dict:
     """Run one episode of ``agent`` in ``env`` from ``env.reset(seed)``.
+
+    ``noise``: an optional :class:`~leapbot_lite.sim.dart.ActionNoise`; when enabled, the env
+    executes the noisy action while ``actions`` records the agent's own (DART demonstrations),
+    and ``meta["noisy_steps"]`` counts the perturbed steps.
 
     Returns arrays ``third``/``wrist`` (T, S, S, 3) uint8 (only when ``record``), ``proprio``
     (T, 7), ``actions`` (T, 7), ``qpos`` (T, nq), ``tcp`` (T, 3) - row t is the observation
@@ -188,6 +193,8 @@ def rollout(env, agent, seed: int, max_steps: int | None = None, record: bool = 
     keys = ("third", "wrist") if record else ()
     rows = {k: [] for k in (*keys, "proprio", "actions", "qpos", "tcp")}
     agent_info, info, done = [], {"success": False, "failure_reason": None}, False
+    push = noise.episode(seed) if noise is not None and noise.enabled else None
+    noisy = 0
     for _ in range(max_steps):
         for k in keys:
             rows[k].append(obs[k])
@@ -198,7 +205,12 @@ def rollout(env, agent, seed: int, max_steps: int | None = None, record: bool = 
         rows["actions"].append(a)
         if hasattr(agent, "step_info"):
             agent_info.append(agent.step_info())
-        obs, _, done, info = env.step(a, images=images)
+        if push is not None:
+            executed = push(a)
+            noisy += push.on
+        else:
+            executed = a
+        obs, _, done, info = env.step(executed, images=images)
         if done:
             break
     reason = info["failure_reason"]
@@ -210,5 +222,7 @@ def rollout(env, agent, seed: int, max_steps: int | None = None, record: bool = 
                   "failure_reason": reason, "seed": int(seed), "perturbation": dict(env.perturb),
                   "model_signature": env.model_signature(), "control_hz": env.cfg.control_hz,
                   "steps": len(rows["actions"])}
+    if push is not None:
+        ep["meta"]["noisy_steps"] = int(noisy)
     return ep
 

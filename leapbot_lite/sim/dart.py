@@ -1,0 +1,77 @@
+"""Noise-injected demonstrations (not in the paper): the expert's arm is pushed off its path in
+short bursts while the recorded actions stay the expert's own.
+
+Behaviour cloning from clean demonstrations only ever sees states on the expert's path; in
+closed loop the policy's small errors take it off that path, where it was never shown how to
+come back (compounding error), and mid-reach the arm's own motion already tells where it is
+going, so the policy need not read the scene (the "copycat" shortcut). DART (Laskey et al.,
+2017, "DART: Noise Injection for Robust Imitation Learning") perturbs the *executed* actions
+during data collection and trains on the expert's *intended* actions: the data then holds
+displaced states labelled with the way back, and the arm's motion no longer gives the answer.
+
+Here a burst adds a fixed random offset ``delta ~ N(0, sigma^2 I)`` (rad, per arm joint) to the
+executed joint targets for ``L ~ U{min_len..max_len}`` control steps (ramped in over two steps);
+a burst starts at each quiet step with probability ``p_start``. The gripper is never perturbed.
+The expert keeps its own commanded pose (it does not see the push), so the labels that follow a
+burst lead back to its plan; a grasp spoilt by a burst is retried by the expert's state machine.
+
+Small world, 30 expert episodes: ``sigma=0.04, p_start=0.05`` displaces the commanded tool by
+2.8 cm on the noisy steps (19 % of steps), 30/30 successes, mean length 54.7 (clean: 50.9).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from leapbot_lite.config import check
+
+
+@dataclass(frozen=True)
+class ActionNoise:
+    """Burst noise on the executed joint targets (see module doc). ``sigma = 0`` is off."""
+
+    sigma: float = 0.0     # rad, std of a burst's per-joint offset
+    p_start: float = 0.05  # probability that a burst starts at a quiet step
+    min_len: int = 3       # burst length, control steps
+    max_len: int = 8
+
+    def __post_init__(self):
+        check(isinstance(self.sigma, (int, float)) and 0 <= self.sigma <= 0.5, "sigma",
+              "a number in [0, 0.5] (rad)", self.sigma)
+        check(isinstance(self.p_start, (int, float)) and 0 < self.p_start <= 1, "p_start",
+              "a probability in (0, 1]", self.p_start)
+        check(isinstance(self.min_len, int) and self.min_len >= 1, "min_len", "an int >= 1",
+              self.min_len)
+        check(isinstance(self.max_len, int) and self.max_len >= self.min_len, "max_len",
+              f"an int >= min_len ({self.min_len})", self.max_len)
+
+    @property
+    def enabled(self) -> bool:
+        return self.sigma > 0
+
+    def episode(self, seed: int) -> "BurstNoise":
+        """The noise process of the episode with scene seed ``seed`` (a function of it only)."""
+        return BurstNoise(self, np.random.default_rng([int(seed), 7]))
+
+
+class BurstNoise:
+    """One episode's noise: ``noise(action) -> executed action`` (``action`` (7,), unchanged)."""
+
+    def __init__(self, cfg: ActionNoise, rng: np.random.Generator):
+        self.cfg, self.rng = cfg, rng
+        self.left, self.k, self.offset, self.on = 0, 0, np.zeros(6), False
+
+    def __call__(self, action: np.ndarray) -> np.ndarray:
+        c = self.cfg
+        if self.left == 0 and self.rng.random() < c.p_start:
+            self.left = int(self.rng.integers(c.min_len, c.max_len + 1))
+            self.offset, self.k = self.rng.standard_normal(6) * c.sigma, 0
+        out = np.array(action, dtype=np.float32, copy=True)
+        self.on = self.left > 0
+        if self.on:
+            self.k += 1
+            self.left -= 1
+            out[:6] += (self.offset * min(1.0, self.k / 2)).astype(np.float32)
+        return out
