@@ -192,14 +192,12 @@ def generate_demos(
     generator = {"seed": seed, "perturbation": perturbation, "world": config_to_dict(cfg)}
     noise = None
     if action_noise:
+        from leapbot_lite.engine.pipeline import apply_overrides
         from leapbot_lite.sim.dart import ActionNoise
 
         check(isinstance(action_noise, dict), "action_noise", "a dict of ActionNoise fields",
               action_noise)
-        names = set(ActionNoise.__dataclass_fields__)
-        unknown = sorted(set(action_noise) - names)
-        check(not unknown, "action_noise", f"fields of ActionNoise ({sorted(names)})", unknown)
-        noise = ActionNoise(**action_noise)
+        noise = apply_overrides(ActionNoise(), action_noise, "action_noise.")
         generator["action_noise"] = config_to_dict(noise)
 
     manifest = read_manifest(out) if (out / MANIFEST).exists() else None
