@@ -35,3 +35,17 @@ def test_sim_source_keys_the_cache():
     fp = sim_fingerprint()
     assert len(fp) == 12 and config("toy").sim_source == fp == config("small").sim_source
     assert config("toy") == config("toy")  # deterministic preset, hence a stable stage key
+
+
+def test_action_noise_presets_are_valid_dart_settings_and_the_paper_s_demos_are_clean():
+    from leapbot_lite.engine.pipeline import apply_overrides
+    from leapbot_lite.sim.dart import ActionNoise
+
+    assert DemoConfig.preset("paper").action_noise is None  # the paper's demos: no noise
+    for scale in ("toy", "small"):
+        noise = DemoConfig.preset(scale).action_noise
+        if noise is not None:  # every field must be one of ActionNoise's, with a valid value
+            assert apply_overrides(ActionNoise(), noise, "action_noise.").sigma > 0
+    a, b = DemoConfig.preset("small"), DemoConfig.preset("small")
+    a.action_noise["sigma"] = 1.0  # each preset gets its own dict, not the module's
+    assert b.action_noise != a.action_noise

@@ -39,6 +39,19 @@ def test_evaluate_expert_saves_viewable_rollouts(tmp_path):
     json.dumps(res)  # JSON-able
 
 
+def test_an_agent_s_sampling_settings_are_recorded_with_its_evaluation():
+    from leapbot_lite.sim import Expert, WorldConfig
+
+    class Settled(Expert):
+        def settings(self):
+            return {"execute": 8, "euler_steps": None, "temperature": 0.0}
+
+    res = evaluate(Settled, WorldConfig.preset("toy"), episodes=1, seed=0, progress_bar=False)
+    assert res["agent"] == {"execute": 8, "euler_steps": None, "temperature": 0.0}
+    assert "agent" not in evaluate(Expert, WorldConfig.preset("toy"), episodes=1, seed=0,
+                                   progress_bar=False)
+
+
 def _fake_results():
     ev = {"full/clean": {"success_rate": 0.8, "ci95": [0.6, 0.9], "episodes": 10,
                          "mean_length": 50.0, "failure_reasons": {"timeout": 2}},

@@ -87,6 +87,22 @@ def test_sample_actions_deterministic_with_generator():
     assert torch.equal(a1, a2) and not torch.allclose(a1, a3)
 
 
+def test_sample_temperature_scales_the_start_noise():
+    model, cfg = _model("paper")
+    x = synthetic_inputs(cfg, batch=2, seed=6)
+    g = lambda k: torch.Generator().manual_seed(k)  # noqa: E731
+    default = sample_actions(model, x["z_obs"], x["context"], generator=g(1))
+    assert torch.equal(sample_actions(model, x["z_obs"], x["context"], generator=g(1),
+                                      temperature=1.0), default)
+    cold = [sample_actions(model, x["z_obs"], x["context"], generator=g(k), temperature=0.0)
+            for k in (1, 2)]
+    assert torch.equal(cold[0], cold[1])  # T = 0: the flow from a = 0, whatever the seed
+    zero = torch.zeros(2, cfg.horizon, cfg.action_dim)
+    assert torch.equal(cold[0], sample_actions(model, x["z_obs"], x["context"], noise=zero))
+    half = sample_actions(model, x["z_obs"], x["context"], generator=g(1), temperature=0.5)
+    assert not torch.allclose(half, default) and not torch.allclose(half, cold[0])
+
+
 def test_cache_bad_shapes():
     model, cfg = _model("parity")
     x = synthetic_inputs(cfg, batch=2, seed=0)

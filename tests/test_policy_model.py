@@ -85,7 +85,8 @@ def test_no_semantic_action_stream_never_reads_the_observation():
     # the cached path used the ablation's mask too: it equals the joint forward's sampler
     a_joint, _ = sample_joint(model.mot, batch["z_obs"], ctx, steps=3,
                               noise=torch.randn(B, H, 7, generator=g()))
-    a_cached = model.sample_normalized(batch["z_obs"], ctx, generator=g(), steps=3)
+    a_cached = model.sample_normalized(batch["z_obs"], ctx, generator=g(), steps=3,
+                                       temperature=1.0)  # the same start noise as a_joint
     assert torch.allclose(a_cached, a_joint, atol=1e-5)
     # while the full model's actions do depend on the observation
     full = make_model()
@@ -110,6 +111,24 @@ def test_predict_chunk_returns_real_units():
         model.predict_chunk(batch["z_obs"][0, 0], batch["proprio"][0], "x")
     with pytest.raises(ConfigError, match="instruction"):
         model.predict_chunk(batch["z_obs"], batch["proprio"], ["a", "b"])
+
+
+def test_sampling_temperature_preset_and_override():
+    from leapbot_lite.policy.model import SAMPLE_TEMPERATURE
+
+    assert SAMPLE_TEMPERATURE["paper"] == 1.0  # the paper: "starting from pure Gaussian noise"
+    model, batch = make_model(), make_batch()
+    assert model.cfg.scale == "toy" and model.temperature() == SAMPLE_TEMPERATURE["toy"] == 0.0
+    g = lambda k: torch.Generator().manual_seed(k)  # noqa: E731
+    z, p, text = batch["z_obs"][0], batch["proprio"][0], "put the apple in the bowl"
+    a1 = model.predict_chunk(z, p, text, generator=g(1), steps=3)
+    a2 = model.predict_chunk(z, p, text, generator=g(2), steps=3)
+    assert torch.equal(a1, a2)  # the toy preset samples at T = 0: no dependence on the seed
+    b1 = model.predict_chunk(z, p, text, generator=g(1), steps=3, temperature=1.0)
+    b2 = model.predict_chunk(z, p, text, generator=g(2), steps=3, temperature=1.0)
+    assert not torch.allclose(b1, b2)
+    with pytest.raises(ConfigError, match="temperature"):
+        model.predict_chunk(z, p, text, steps=3, temperature=-0.5)
 
 
 def test_policy_config_presets_and_validation():

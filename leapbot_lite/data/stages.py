@@ -24,6 +24,13 @@ from leapbot_lite.config import ConfigError, added_field, check, get_scale
 # "Experiments", LIBERO & LIBERO-plus) = 2000 episodes (never generated here).
 EPISODES = {"toy": 20, "small": 1000, "paper": 2000}
 
+# DART-style burst noise on the executed joint targets (sim.dart, Laskey et al. 2017; not in
+# the paper, whose demonstrations are clean: paper preset None). Small scale, 100 held-out
+# episodes, everything else the committed preset: 25/100 with these settings against 17/100
+# clean at sampling temperature 1; 41/100 at temperature 0 (README, *Closed loop*). Toy stays
+# clean (its demos are for CI, not success).
+ACTION_NOISE = {"toy": None, "small": {"sigma": 0.04, "p_start": 0.05}, "paper": None}
+
 
 def sim_fingerprint() -> str:
     """Hash of the simulator's source (``leapbot_lite/sim/*.py``), without importing MuJoCo.
@@ -96,7 +103,9 @@ class DemoConfig:
     @classmethod
     def preset(cls, scale: str) -> DemoConfig:
         scale = get_scale(scale)
-        return cls(episodes=EPISODES[scale], scale=scale, sim_source=sim_fingerprint())
+        noise = ACTION_NOISE[scale]
+        return cls(episodes=EPISODES[scale], scale=scale, sim_source=sim_fingerprint(),
+                   action_noise=dict(noise) if noise is not None else None)
 
     def world_config(self):
         """``sim.WorldConfig.preset(scale)`` with :attr:`world` applied (imports the sim)."""

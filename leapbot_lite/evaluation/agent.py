@@ -25,12 +25,14 @@ class WorldActionAgent:
         execute: R, how many actions of each predicted chunk are executed (``None`` = H / 2).
         steps: Euler steps per chunk (``None`` = the policy's default).
         seed: seeds the sampler's noise for every episode (reset re-seeds it).
+        temperature: the flow starts from ``temperature * eps`` (``None`` = the policy preset's,
+            ``policy.model.SAMPLE_TEMPERATURE``: 0 at toy/small, the paper's 1 at paper scale).
     """
 
     needs_images = True
 
     def __init__(self, policy_dir: str | Path, execute: int | None = None,
-                 steps: int | None = None, seed: int = 0):
+                 steps: int | None = None, seed: int = 0, temperature: float | None = None):
         from leapbot_lite.isae import load_isae
         from leapbot_lite.jepa import load_feature_extractor
         from leapbot_lite.policy.stages import load_policy
@@ -43,19 +45,27 @@ class WorldActionAgent:
         self.execute = self.horizon // 2 if execute is None else int(execute)
         check(1 <= self.execute <= self.horizon, "execute", f"in [1, H={self.horizon}]", execute)
         self.steps, self.seed = steps, int(seed)
+        self.temperature = self.model.temperature(temperature)
         self._queue: list[np.ndarray] = []
         self._info: dict = {}
 
     @classmethod
-    def from_model(cls, model, fx, isae, execute: int | None = None, steps=None, seed: int = 0):
+    def from_model(cls, model, fx, isae, execute: int | None = None, steps=None, seed: int = 0,
+                   temperature: float | None = None):
         """Build from objects already in memory (notebooks, tests)."""
         self = cls.__new__(cls)
         self.model, self.fx, self.isae = model, fx, isae
         self.horizon = int(model.mot_cfg.horizon)
         self.execute = self.horizon // 2 if execute is None else int(execute)
         self.steps, self.seed = steps, int(seed)
+        self.temperature = model.temperature(temperature)
         self._queue, self._info = [], {}
         return self
+
+    def settings(self) -> dict:
+        """How this agent samples and executes (recorded beside every evaluation)."""
+        return {"execute": self.execute, "euler_steps": self.steps,
+                "temperature": self.temperature}
 
     def reset(self, env, obs) -> None:
         self.env = env
@@ -69,7 +79,8 @@ class WorldActionAgent:
 
         z_obs = encode_observation(self.fx, self.isae, obs)[0]  # (v, t', h, w, d_z)
         chunk = self.model.predict_chunk(z_obs, obs["proprio"], obs["instruction"],
-                                         generator=self._gen, steps=self.steps)
+                                         generator=self._gen, steps=self.steps,
+                                         temperature=self.temperature)
         return chunk.cpu().numpy().astype(np.float32)
 
     def act(self, obs) -> np.ndarray:

@@ -25,20 +25,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "$LEAPBOT_SCALE); a policy is evaluated in the world of its demos")
     parser.add_argument("--execute", type=int, default=None, help="R: actions executed per chunk")
     parser.add_argument("--euler-steps", type=int, default=None)
+    parser.add_argument("--temperature", type=float, default=None, help="the flow starts from "
+                        "T * noise (default: the policy preset's; 0 at toy/small, 1 = paper)")
     parser.add_argument("--save", default=None, help="directory for the first rollouts (viewer)")
     parser.add_argument("--save-episodes", type=int, default=4)
     parser.add_argument("--json", action="store_true")
 
 
-def make_agent_factory(checkpoint: str, execute=None, euler_steps=None, seed: int = 0):
-    """A ``make_agent(env)`` for :func:`evaluate` (loads the policy once)."""
+def make_agent_factory(checkpoint: str, execute=None, euler_steps=None, seed: int = 0,
+                       temperature: float | None = None):
+    """A ``make_agent(env)`` for :func:`evaluate` (loads the policy once; every call returns
+    that one agent)."""
     if checkpoint == "expert":
         from leapbot_lite.sim import Expert
 
         return Expert
     from leapbot_lite.evaluation.agent import WorldActionAgent
 
-    agent = WorldActionAgent(checkpoint, execute=execute, steps=euler_steps, seed=seed)
+    agent = WorldActionAgent(checkpoint, execute=execute, steps=euler_steps, seed=seed,
+                             temperature=temperature)
     return lambda env: agent
 
 
@@ -48,7 +53,8 @@ def run(args: argparse.Namespace) -> int:
 
     logging.basicConfig(level=logging.WARNING)
     perturb = parse_perturb(args.perturb)
-    factory = make_agent_factory(args.checkpoint, args.execute, args.euler_steps, args.seed)
+    factory = make_agent_factory(args.checkpoint, args.execute, args.euler_steps, args.seed,
+                                 args.temperature)
     world = (WorldConfig.preset(get_scale(args.scale)) if args.checkpoint == "expert"
              else policy_world(args.checkpoint, args.scale))
     res = evaluate(factory, world, args.episodes, args.seed, perturb, save_dir=args.save,

@@ -125,4 +125,5 @@ def evaluate(make_agent: Callable, world_cfg=None, episodes: int = 20, seed: int
         "steps_per_s": round(steps / max(wall, 1e-9), 1),
         "per_episode": per_episode,
         "saved": str(save_dir) if manifest is not None else None,
+        **({"agent": agent.settings()} if hasattr(agent, "settings") else {}),
     }

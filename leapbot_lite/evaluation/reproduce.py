@@ -101,10 +101,12 @@ def _evaluate_cached(results: Results, key: str, policy_dir: Path, scale: str, e
     from leapbot_lite.evaluation.cli_eval import make_agent_factory
     from leapbot_lite.evaluation.evaluate import evaluate, policy_world
 
+    factory = make_agent_factory(str(policy_dir), seed=seed)
     prior = results.get(key)
-    if prior and prior.get("policy") == policy_dir.name and prior.get("episodes") == episodes:
+    if (prior and prior.get("policy") == policy_dir.name and prior.get("episodes") == episodes
+            and prior.get("agent") == factory(None).settings()):
         return prior
-    res = evaluate(make_agent_factory(str(policy_dir), seed=seed), policy_world(policy_dir, scale),
+    res = evaluate(factory, policy_world(policy_dir, scale),
                    episodes, seed, perturb, save_dir=save_dir, progress_bar=progress,
                    desc=key)
     res.pop("per_episode", None) if episodes > 200 else None

@@ -101,11 +101,12 @@ def _noise(shape, generator, device) -> torch.Tensor:
 @torch.no_grad()
 def sample_actions(model, z_obs: torch.Tensor, context: dict, steps: int | None = None,
                    generator: torch.Generator | None = None, cache: SemanticCache | None = None,
-                   noise: torch.Tensor | None = None) -> torch.Tensor:
+                   noise: torch.Tensor | None = None, temperature: float = 1.0) -> torch.Tensor:
     """Cached inference: build (or reuse) the cache, then ``steps`` action-only Euler steps.
 
     Returns the normalised action chunk (b, H, A). ``noise`` (b, H, A) overrides the initial
-    Gaussian draw (otherwise from ``generator``).
+    Gaussian draw (otherwise from ``generator``); the flow starts at ``temperature * noise``
+    (1: the paper's "pure Gaussian noise"; 0: the noise's mode, a deterministic chunk).
     """
     cfg = model.cfg
     steps = cfg.euler_steps if steps is None else steps
@@ -113,6 +114,7 @@ def sample_actions(model, z_obs: torch.Tensor, context: dict, steps: int | None 
     b = cache.batch
     x = noise if noise is not None else _noise((b, cfg.horizon, cfg.action_dim), generator,
                                                z_obs.device)
+    x = x * temperature if temperature != 1.0 else x
     grid = FlowScheduler(cfg.shift).grid(steps, z_obs.device)
     return euler_sample(lambda a, t: action_velocity(model, cache, a, t), x, grid)
 

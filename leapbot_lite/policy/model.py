@@ -58,6 +58,15 @@ ACTION_REPRS = ("absolute", "delta")
 # `leapbot reproduce --scale small` run.
 NOT_IN_PAPER = dict(lambda_obj=1.0, early_steps=1, early_repeat=80, proprio_dropout=0.5)
 
+# Sampling temperature: the Euler integration of the action flow starts from ``T * eps``,
+# eps ~ N(0, I). The paper starts "from pure Gaussian noise" (T = 1, the paper preset). Not in
+# the paper: the toy and small presets start at the noise's mode (T = 0), so a chunk is the
+# deterministic flow from a = 0, the most typical chunk instead of a random draw. An inference
+# setting only (no retraining; ``leapbot eval --temperature`` overrides it). Small scale, the
+# DART sigma 0.04 policy, the same 100 held-out episodes at R = 8: 41/100 at T = 0 against
+# 25/100 at T = 1 (README, *Closed loop*).
+SAMPLE_TEMPERATURE = {"toy": 0.0, "small": 0.0, "paper": 1.0}
+
 
 @dataclass
 class PolicyConfig:
@@ -322,10 +331,20 @@ class WorldActionModel(nn.Module):
         return (torch.stack([self._text_cache[s][0] for s in instructions]),
                 torch.stack([self._text_cache[s][1] for s in instructions]))
 
+    def temperature(self, temperature: float | None = None) -> float:
+        """``temperature``, or the preset's :data:`SAMPLE_TEMPERATURE` when None (validated)."""
+        t = SAMPLE_TEMPERATURE[self.cfg.scale] if temperature is None else temperature
+        check(isinstance(t, (int, float)) and t >= 0, "temperature", "a number >= 0", t)
+        return float(t)
+
     @torch.no_grad()
-    def sample_normalized(self, z_obs, context, generator=None, steps=None) -> torch.Tensor:
+    def sample_normalized(self, z_obs, context, generator=None, steps=None,
+                          temperature: float | None = None) -> torch.Tensor:
         """Euler sampling with the static semantic cache (``mot.sample_actions``): the anchor
-        runs once on ``z_obs``, then only the action stream steps -> normalised ``(b, H, 7)``."""
+        runs once on ``z_obs``, then only the action stream steps -> normalised ``(b, H, 7)``.
+
+        The flow starts from ``temperature * eps`` (None: the preset's, :data:`SAMPLE_TEMPERATURE`);
+        eps is drawn from ``generator`` at every temperature, so seeds line up across them."""
         from leapbot_lite.mot import build_semantic_cache, sample_actions
 
         steps = steps or self.cfg.euler_steps or self.mot_cfg.euler_steps
@@ -335,14 +354,16 @@ class WorldActionModel(nn.Module):
             rows = M[self.mot_cfg.n_anchor:].to(z_obs.device)
             cache = dataclasses.replace(cache, action_mask=rows)
         return sample_actions(self.mot, z_obs, context, steps=steps, generator=generator,
-                              cache=cache)
+                              cache=cache, temperature=self.temperature(temperature))
 
     @torch.no_grad()
-    def predict_chunk(self, latents_obs, proprio, instruction, generator=None, steps=None):
+    def predict_chunk(self, latents_obs, proprio, instruction, generator=None, steps=None,
+                      temperature: float | None = None):
         """Action chunk in real units (joint targets in rad, gripper in [0, 1]).
 
         ``latents_obs (v, t, h, w, d_z)`` or batched ``(b, ...)``; ``proprio (7,)`` or ``(b, 7)``
         raw; ``instruction`` str or list of b str. Returns ``(H, 7)`` or ``(b, H, 7)``.
+        ``temperature``: see :meth:`sample_normalized`.
         """
         z = torch.as_tensor(latents_obs, dtype=torch.float32)
         single = z.ndim == 5
@@ -354,5 +375,5 @@ class WorldActionModel(nn.Module):
         check(len(instr) == z.shape[0], "instruction", f"{z.shape[0]} strings", len(instr))
         text, mask = self._embed(instr)
         ctx = self._context({"text": text, "text_mask": mask, "proprio": p})
-        a = self.decode_actions(self.sample_normalized(z, ctx, generator, steps), p)
+        a = self.decode_actions(self.sample_normalized(z, ctx, generator, steps, temperature), p)
         return a[0] if single else a

@@ -128,8 +128,12 @@ def fixed_losses(model: WorldActionModel, batch: dict, seed: int) -> dict:
 
 
 @torch.no_grad()
-def heldout_action_mse(model: WorldActionModel, ds: LatentDataset, n: int, seed: int) -> dict:
-    """MSE between sampled chunks and the expert's on up to ``n`` held-out windows (valid steps)."""
+def heldout_action_mse(model: WorldActionModel, ds: LatentDataset, n: int, seed: int,
+                       temperature: float = 1.0) -> dict:
+    """MSE between sampled chunks and the expert's on up to ``n`` held-out windows (valid steps).
+
+    Sampled at ``temperature`` 1 (the paper's sampler) unless told, so the figure stays
+    comparable across presets whatever their inference temperature."""
     model.eval()
     batch = _fixed_batch(ds, n)
     g = torch.Generator().manual_seed(seed)
@@ -137,7 +141,8 @@ def heldout_action_mse(model: WorldActionModel, ds: LatentDataset, n: int, seed:
     pred = []
     for i in range(0, len(batch["z_obs"]), 64):
         c = {k: v[i:i + 64] for k, v in ctx.items()}
-        pred.append(model.sample_normalized(batch["z_obs"][i:i + 64], c, generator=g))
+        pred.append(model.sample_normalized(batch["z_obs"][i:i + 64], c, generator=g,
+                                            temperature=temperature))
     pred_n = torch.cat(pred)
     pred_real = model.decode_actions(pred_n, batch["proprio"])
     valid = batch["action_mask"].bool()
