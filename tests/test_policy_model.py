@@ -131,6 +131,22 @@ def test_sampling_temperature_preset_and_override():
         model.predict_chunk(z, p, text, steps=3, temperature=-0.5)
 
 
+def test_executed_actions_per_chunk_preset_and_override():
+    import dataclasses
+
+    from leapbot_lite.policy.model import EXECUTE_FRACTION
+
+    model = make_model()
+    H = int(model.mot_cfg.horizon)
+    assert model.cfg.scale == "toy" and EXECUTE_FRACTION["toy"] == 1.0
+    assert model.execute() == H and model.execute(3) == 3
+    model.cfg = dataclasses.replace(model.cfg, scale="paper")   # the paper preset: H / 2
+    assert model.execute() == H // 2
+    for bad in (0, H + 1, 2.5):
+        with pytest.raises(ConfigError, match="execute"):
+            model.execute(bad)
+
+
 def test_policy_config_presets_and_validation():
     paper = PolicyConfig.preset("paper")
     assert (paper.lambda_a, paper.lambda_s, paper.lambda_f) == (1.0, 1.0, 0.0)

@@ -13,8 +13,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from leapbot_lite.config import check
-
 
 class WorldActionAgent:
     """Wraps a trained ``policy`` artifact for closed-loop control.
@@ -22,7 +20,8 @@ class WorldActionAgent:
     Args:
         policy_dir: artifact directory of the ``policy`` stage (``load_policy`` reads it); the
             JEPA and ISAE it was trained with are found from its recorded latent sources.
-        execute: R, how many actions of each predicted chunk are executed (``None`` = H / 2).
+        execute: R, how many actions of each predicted chunk are executed (``None`` = the policy
+            preset's, ``policy.model.EXECUTE_FRACTION`` of H: all H at toy/small, H / 2 at paper).
         steps: Euler steps per chunk (``None`` = the policy's default).
         seed: seeds the sampler's noise for every episode (reset re-seeds it).
         temperature: the flow starts from ``temperature * eps`` (``None`` = the policy preset's,
@@ -42,8 +41,7 @@ class WorldActionAgent:
         self.fx = load_feature_extractor(sources["encoder"]["path"])
         self.isae = load_isae(sources["isae"]["path"])
         self.horizon = int(self.model.mot_cfg.horizon)
-        self.execute = self.horizon // 2 if execute is None else int(execute)
-        check(1 <= self.execute <= self.horizon, "execute", f"in [1, H={self.horizon}]", execute)
+        self.execute = self.model.execute(execute)
         self.steps, self.seed = steps, int(seed)
         self.temperature = self.model.temperature(temperature)
         self._queue: list[np.ndarray] = []
@@ -56,7 +54,7 @@ class WorldActionAgent:
         self = cls.__new__(cls)
         self.model, self.fx, self.isae = model, fx, isae
         self.horizon = int(model.mot_cfg.horizon)
-        self.execute = self.horizon // 2 if execute is None else int(execute)
+        self.execute = model.execute(execute)
         self.steps, self.seed = steps, int(seed)
         self.temperature = model.temperature(temperature)
         self._queue, self._info = [], {}

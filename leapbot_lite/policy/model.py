@@ -64,8 +64,17 @@ NOT_IN_PAPER = dict(lambda_obj=1.0, early_steps=1, early_repeat=80, proprio_drop
 # deterministic flow from a = 0, the most typical chunk instead of a random draw. An inference
 # setting only (no retraining; ``leapbot eval --temperature`` overrides it). Small scale, the
 # DART sigma 0.04 policy, the same 100 held-out episodes at R = 8: 41/100 at T = 0 against
-# 25/100 at T = 1 (README, *Closed loop*).
+# 25/100 at T = 1 (README, *Closed loop*); a second training run of the same preset: 24/100 vs
+# 20/100.
 SAMPLE_TEMPERATURE = {"toy": 0.0, "small": 0.0, "paper": 1.0}
+
+# Receding horizon: how many of the H actions of each chunk are executed before the next
+# observation, as a fraction of H. The paper executes "only the first R actions" and gives no R;
+# the paper preset executes H / 2. Not in the paper: the toy and small presets execute the whole
+# chunk (R = H), since every extra replanning step starts a chunk from a state the demonstrations
+# hardly hold. Small scale, the same policy and 100 held-out episodes at T = 0: 45/100 at R = 16
+# against 24/100 at R = 8 (README, *Closed loop*). ``leapbot eval --execute R`` overrides it.
+EXECUTE_FRACTION = {"toy": 1.0, "small": 1.0, "paper": 0.5}
 
 
 @dataclass
@@ -336,6 +345,15 @@ class WorldActionModel(nn.Module):
         t = SAMPLE_TEMPERATURE[self.cfg.scale] if temperature is None else temperature
         check(isinstance(t, (int, float)) and t >= 0, "temperature", "a number >= 0", t)
         return float(t)
+
+    def execute(self, execute: int | None = None) -> int:
+        """R, the actions executed per chunk: ``execute``, or the preset's
+        :data:`EXECUTE_FRACTION` of H when None (validated: 1 <= R <= H)."""
+        horizon = int(self.mot_cfg.horizon)
+        r = max(1, round(EXECUTE_FRACTION[self.cfg.scale] * horizon)) if execute is None else execute
+        check(isinstance(r, int) and 1 <= r <= horizon, "execute", f"an int in [1, H={horizon}]",
+              execute)
+        return int(r)
 
     @torch.no_grad()
     def sample_normalized(self, z_obs, context, generator=None, steps=None,
