@@ -11,6 +11,7 @@ by config hash (``engine.pipeline.ensure``) and every evaluation is recorded in
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import logging
 import time
@@ -96,12 +97,19 @@ def policy_for(variant: str, scale: str, progress: bool = True) -> Path:
     return ensure("policy", scale, overrides=VARIANTS[variant], progress=progress)
 
 
+@functools.lru_cache(maxsize=8)
+def _agent_factory(policy_dir: str, seed: int):
+    """One loaded agent per policy for all of a run's evaluations (cleared by each reproduce)."""
+    from leapbot_lite.evaluation.cli_eval import make_agent_factory
+
+    return make_agent_factory(policy_dir, seed=seed)
+
+
 def _evaluate_cached(results: Results, key: str, policy_dir: Path, scale: str, episodes: int,
                      seed: int, perturb: dict | None, save_dir: Path | None, progress: bool) -> dict:
-    from leapbot_lite.evaluation.cli_eval import make_agent_factory
     from leapbot_lite.evaluation.evaluate import evaluate, policy_world
 
-    factory = make_agent_factory(str(policy_dir), seed=seed)
+    factory = _agent_factory(str(policy_dir), seed)
     prior = results.get(key)
     if (prior and prior.get("policy") == policy_dir.name and prior.get("episodes") == episodes
             and prior.get("agent") == factory(None).settings()):
@@ -154,6 +162,7 @@ def reproduce(scale: str | None = None, out: str | Path = "runs/reproduce", abla
 
     scale = get_scale(scale)
     check(scale in ("toy", "small"), "scale", "toy or small (paper is meta-device only)", scale)
+    _agent_factory.cache_clear()   # policy directories may have been rebuilt since
     cfg = cfg or ReproduceConfig.preset(scale)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
