@@ -28,7 +28,10 @@ EPISODES = {"toy": 20, "small": 1000, "paper": 2000}
 # the paper, whose demonstrations are clean: paper preset None). Small scale, 100 held-out
 # episodes, everything else the committed preset: 25/100 with these settings against 17/100
 # clean at sampling temperature 1; 41/100 at temperature 0 (README, *Closed loop*). Toy stays
-# clean (its demos are for CI, not success).
+# clean (its demos are for CI, not success). Forced misses (``miss_p``, sim.dart) are an option,
+# not in the preset: with miss_p=0.25 a quarter of the small demos show the expert's retry after
+# a pushed-aside grasp, and the policy learned to retry but not to convert: 36/100 against 45/100
+# without (README, *Closed loop*).
 ACTION_NOISE = {"toy": None, "small": {"sigma": 0.04, "p_start": 0.05}, "paper": None}
 
 

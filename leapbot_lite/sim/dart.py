@@ -17,6 +17,16 @@ burst lead back to its plan; a grasp spoilt by a burst is retried by the expert'
 
 Small world, 30 expert episodes: ``sigma=0.04, p_start=0.05`` displaces the commanded tool by
 2.8 cm on the noisy steps (19 % of steps), 30/30 successes, mean length 54.7 (clean: 50.9).
+
+Forced misses (``miss_p > 0``): random bursts are rarely long enough, at the right moment, to spoil
+a grasp, so the expert's retry (lift, see the fruit still on the table, re-open, approach again)
+is almost never demonstrated, and a policy that misses does not recover. With probability
+``miss_p`` per episode, from the step the expert starts its first descent until it lifts, the
+shoulder-pan joint is pushed by ``+-miss_pan * U(0.75, 1.25)`` rad (ramped in over four steps,
+out over the four steps of the lift): the fingers close beside the fruit, the expert lifts, finds the
+grasp failed and retries from the true pose. The stored actions are still the expert's own, so the windows of that descent
+are labelled with the way back to the fruit, and the lift after it with the retry. This needs
+the agent's phase (``Expert.step_info()["phase"]``); ``rollout`` passes it.
 """
 
 from __future__ import annotations
@@ -36,6 +46,8 @@ class ActionNoise:
     p_start: float = 0.05  # probability that a burst starts at a quiet step
     min_len: int = 3       # burst length, control steps
     max_len: int = 8
+    miss_p: float = 0.0    # probability per episode of a forced miss of the first grasp
+    miss_pan: float = 0.15  # rad, mean shoulder-pan push of a forced miss
 
     def __post_init__(self):
         check(isinstance(self.sigma, (int, float)) and 0 <= self.sigma <= 0.5, "sigma",
@@ -46,29 +58,71 @@ class ActionNoise:
               self.min_len)
         check(isinstance(self.max_len, int) and self.max_len >= self.min_len, "max_len",
               f"an int >= min_len ({self.min_len})", self.max_len)
+        check(isinstance(self.miss_p, (int, float)) and 0 <= self.miss_p <= 1, "miss_p",
+              "a probability in [0, 1]", self.miss_p)
+        check(isinstance(self.miss_pan, (int, float)) and 0 < self.miss_pan <= 0.5, "miss_pan",
+              "a number in (0, 0.5] (rad)", self.miss_pan)
 
     @property
     def enabled(self) -> bool:
-        return self.sigma > 0
+        return self.sigma > 0 or self.miss_p > 0
 
     def episode(self, seed: int) -> "BurstNoise":
         """The noise process of the episode with scene seed ``seed`` (a function of it only)."""
-        return BurstNoise(self, np.random.default_rng([int(seed), 7]))
+        return BurstNoise(self, np.random.default_rng([int(seed), 7]),
+                          np.random.default_rng([int(seed), 8]))
 
 
 class BurstNoise:
-    """One episode's noise: ``noise(action) -> executed action`` (``action`` (7,), unchanged)."""
+    """One episode's noise: ``noise(action, phase) -> executed action`` (``action`` (7,),
+    unchanged; ``phase``: the expert's phase after choosing ``action``, for forced misses)."""
 
-    def __init__(self, cfg: ActionNoise, rng: np.random.Generator):
+    def __init__(self, cfg: ActionNoise, rng: np.random.Generator,
+                 miss_rng: np.random.Generator | None = None):
         self.cfg, self.rng = cfg, rng
         self.left, self.k, self.offset, self.on = 0, 0, np.zeros(6), False
+        # forced misses draw from their own stream: miss_p = 0 leaves the bursts' draws as they were
+        self.miss_planned, self.miss_offset = False, 0.0
+        if cfg.miss_p > 0 and miss_rng is not None:
+            self.miss_planned = bool(miss_rng.random() < cfg.miss_p)
+            self.miss_offset = (float(miss_rng.choice([-1.0, 1.0])) * cfg.miss_pan
+                                * float(miss_rng.uniform(0.75, 1.25)))
+        self.miss_state, self.miss_k, self.missed = "pending", 0, 0
 
-    def __call__(self, action: np.ndarray) -> np.ndarray:
+    def _miss(self, phase: str | None) -> np.ndarray | None:
+        """The forced-miss offset (6,) for this step, or None when none is active."""
+        if not self.miss_planned or self.miss_state == "done":
+            return None
+        if self.miss_state == "pending" and phase == "descend":
+            self.miss_state, self.missed = "on", 1
+            self.left = 0   # a random burst in progress gives way
+        if self.miss_state == "pending":
+            return None
+        if self.miss_state == "on" and phase not in ("descend", "grasp"):
+            self.miss_state = "off"   # lifting (4.5 cm a step): ramp out over four steps
+        self.miss_k = self.miss_k + 1 if self.miss_state == "on" else self.miss_k - 1
+        self.miss_k = min(self.miss_k, 4)
+        if self.miss_k <= 0:
+            self.miss_state = "done"
+            return None
+        out = np.zeros(6)
+        out[0] = self.miss_offset * self.miss_k / 4
+        return out
+
+    def __call__(self, action: np.ndarray, phase: str | None = None) -> np.ndarray:
         c = self.cfg
+        out = np.array(action, dtype=np.float32, copy=True)
+        miss = self._miss(phase)
+        if miss is not None:
+            self.on = True
+            out[:6] += miss.astype(np.float32)
+            return out
+        if c.sigma == 0:
+            self.on = False
+            return out
         if self.left == 0 and self.rng.random() < c.p_start:
             self.left = int(self.rng.integers(c.min_len, c.max_len + 1))
             self.offset, self.k = self.rng.standard_normal(6) * c.sigma, 0
-        out = np.array(action, dtype=np.float32, copy=True)
         self.on = self.left > 0
         if self.on:
             self.k += 1
