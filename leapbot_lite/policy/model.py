@@ -111,6 +111,10 @@ class PolicyConfig:
     # window still ignores the scene. Slots world with lambda_obj: see NOT_IN_PAPER.
     early_steps: int = added_field(0)
     early_repeat: int = added_field(1)
+    # Not in the paper: windows whose chunk closes the gripper drawn ``grasp_repeat`` times as
+    # often (the same keyframe up-weighting, for the other decisive windows: where the chunk
+    # closes the gripper decides the grasp; policy.latents.RepeatedWindows).
+    grasp_repeat: int = added_field(1)
     # Not in the paper: weight of the auxiliary object-position loss (policy.objects): a head
     # on the action stream regresses the named fruit's and container's xy from the demos' qpos
     # (toy/small presets: NOT_IN_PAPER above, with early_steps=1 and proprio_dropout).
@@ -158,7 +162,7 @@ class PolicyConfig:
         check(self.patch is None or (isinstance(self.patch, int) and self.patch >= 1), "patch",
               "None or an int >= 1", self.patch)
         for name in ("steps", "batch_size", "ckpt_every", "log_every", "heldout_episodes",
-                     "heldout_windows", "early_repeat"):
+                     "heldout_windows", "early_repeat", "grasp_repeat"):
             v = getattr(self, name)
             check(isinstance(v, int) and v >= 1, name, "an int >= 1", v)
         check(isinstance(self.early_steps, int) and self.early_steps >= 0, "early_steps",

@@ -211,8 +211,8 @@ def build_policy(ctx) -> dict:
     steps = ctx.steps if ctx.steps is not None else cfg.steps
     tc = policy_train_config(cfg, steps)
     drawn = train_ds
-    if cfg.early_repeat > 1 and cfg.early_steps > 0:
-        drawn = RepeatedWindows(train_ds, cfg.early_steps, cfg.early_repeat)
+    if cfg.early_repeat > 1 and cfg.early_steps > 0 or cfg.grasp_repeat > 1:
+        drawn = RepeatedWindows(train_ds, cfg.early_steps, cfg.early_repeat, cfg.grasp_repeat)
     result = Trainer(model, drawn, tc, ctx.out_dir, eval_dataset=held_ds,
                      config_record=record).fit(resume=ctx.resume, progress=ctx.progress)
     model = result.model
@@ -224,6 +224,8 @@ def build_policy(ctx) -> dict:
                "train_windows": len(train_ds)}
     if drawn is not train_ds:
         summary["early_share"] = round(drawn.early_share, 4)  # share of draws from early windows
+        if cfg.grasp_repeat > 1:
+            summary["grasp_share"] = round(drawn.grasp_share, 4)  # ... from closing windows
     summary.update(heldout_action_mse(model, held_ds, cfg.heldout_windows, cfg.seed + 3))
     return summary
 
