@@ -113,7 +113,8 @@ class PolicyConfig:
     early_repeat: int = added_field(1)
     # Not in the paper: windows whose chunk closes the gripper drawn ``grasp_repeat`` times as
     # often (the same keyframe up-weighting, for the other decisive windows: where the chunk
-    # closes the gripper decides the grasp; policy.latents.RepeatedWindows).
+    # closes the gripper decides the grasp; policy.latents.RepeatedWindows). Off in every
+    # preset: grasp_repeat=3 at small gave 11/100 against 45/100 (README, *Closed loop*).
     grasp_repeat: int = added_field(1)
     # Not in the paper: weight of the auxiliary object-position loss (policy.objects): a head
     # on the action stream regresses the named fruit's and container's xy from the demos' qpos
