@@ -211,7 +211,7 @@ def build_policy(ctx) -> dict:
     steps = ctx.steps if ctx.steps is not None else cfg.steps
     tc = policy_train_config(cfg, steps)
     drawn = train_ds
-    if cfg.early_repeat > 1 and cfg.early_steps > 0 or cfg.grasp_repeat > 1:
+    if (cfg.early_repeat > 1 and cfg.early_steps > 0) or cfg.grasp_repeat > 1:
         drawn = RepeatedWindows(train_ds, cfg.early_steps, cfg.early_repeat, cfg.grasp_repeat)
     result = Trainer(model, drawn, tc, ctx.out_dir, eval_dataset=held_ds,
                      config_record=record).fit(resume=ctx.resume, progress=ctx.progress)
