@@ -177,11 +177,13 @@ class PolicyConfig:
         base = {
             "toy": dict(steps=300, batch_size=32, lr=1e-3, warmup_steps=20, ckpt_every=100,
                         log_every=10, heldout_episodes=2, heldout_windows=64, **NOT_IN_PAPER),
-            # small: 3000 x 32 windows ~ 2 passes over 1000 demos; with 2 x 2 latents merged
-            # per token (80 tokens) a step is ~0.46 s on 2 idle cores (272 tokens: ~1.6 s).
+            # small: 6000 x 32 windows ~ 3.5 passes over 1000 demos; with 2 x 2 latents merged
+            # per token (80 tokens) a step is 0.35-0.5 s on 2 idle cores (272 tokens: ~1.6 s).
             # On 200 demos, 1500 steps at lr 1e-3 merged vs 600 at 5e-4 unmerged: held-out
-            # action MSE 0.0099 vs 0.0251.
-            "small": dict(steps=3000, batch_size=32, lr=1e-3, warmup_steps=50, ckpt_every=250,
+            # action MSE 0.0099 vs 0.0251. 6000 against 3000 steps (the same 1000 demos and
+            # latents, the same 100 held-out seeds): 85/100 vs 45/100, held-out joint MSE
+            # 0.0046 vs 0.0074 (README, *Closed loop*).
+            "small": dict(steps=6000, batch_size=32, lr=1e-3, warmup_steps=50, ckpt_every=250,
                           log_every=10, heldout_episodes=10, heldout_windows=256, patch=2,
                           **NOT_IN_PAPER),
             # paper: training table verbatim (lambda_a = lambda_s = 1, lambda_f = 0; AdamW 1e-4,
