@@ -72,16 +72,16 @@ def test_plain_transformer_reference_reads_text_and_scene():
 def test_cli_objects_and_mot_overrides(tmp_path):
     out = tmp_path / "ref"
     argv = ["--scale", "toy", "--steps", "3", "--evals", "1", "--objects", "1", "--runs",
-            "transformer:one,regression:one", "--set", "learnt_pos=true", "--set", "pos_std=1",
+            "transformer:one,regression:one", "--set", "depth=1", "--set", "shift=2",
             "--out", str(out)]
     assert main(argv) == 0
     rep = json.loads((tmp_path / "ref.json").read_text())
     assert [r["loss"] for r in rep["runs"]] == ["transformer", "regression"]
-    assert all(r["n_objects"] == 1 and r["mot_fields"] == {"learnt_pos": True, "pos_std": 1.0}
+    assert all(r["n_objects"] == 1 and r["mot_fields"] == {"depth": 1, "shift": 2.0}
                for r in rep["runs"])
-    assert "| transformer, one object, 1 codes, learnt_pos=True, pos_std=1.0 |" in (
+    assert "| transformer, one object, 1 codes, depth=1, shift=2.0 |" in (
         tmp_path / "ref.md").read_text()
     with pytest.raises(ConfigError, match="a field of MoTConfig"):
         main(["--scale", "toy", "--steps", "1", "--set", "nope=1", "--out", str(out)])
-    with pytest.raises(ConfigError, match="pos_std"):
-        main(["--scale", "toy", "--steps", "1", "--set", "pos_std=-1", "--out", str(out)])
+    with pytest.raises(ConfigError, match="shift"):
+        main(["--scale", "toy", "--steps", "1", "--set", "shift=-1", "--out", str(out)])

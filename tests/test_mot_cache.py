@@ -26,10 +26,8 @@ def _model(variant, scale="toy", **fields):
     return jitter_parameters_(WorldActionMoT(cfg).eval(), std=0.1, seed=2), cfg
 
 
-@pytest.mark.parametrize("fields", [{}, {"learnt_pos": True, "action_rope": "time"},
-                                    {"text_adaln": True}])
-def test_parity_cache_equals_joint_forward(fields):
-    model, cfg = _model("parity", **fields)
+def test_parity_cache_equals_joint_forward():
+    model, cfg = _model("parity")
     x = synthetic_inputs(cfg, batch=3, seed=0)
     t_z, t_a = torch.tensor([0.2, 0.5, 0.95]), torch.tensor([0.7, 0.1, 0.4])
     with torch.no_grad():

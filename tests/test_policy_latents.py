@@ -10,8 +10,7 @@ from leapbot_lite.config import ConfigError
 from leapbot_lite.data.demos import Backend, generate_demos
 from leapbot_lite.data.synthetic import SyntheticAgent, SyntheticConfig, SyntheticEnv, synthetic_rollout
 from leapbot_lite.policy.latents import (FORMAT_VERSION, META, LatentDataset, LatentsConfig,
-                                         RepeatedWindows, build_latent_dataset, closes_gripper,
-                                         read_meta)
+                                         RepeatedWindows, build_latent_dataset, read_meta)
 
 
 class FakeFX:
@@ -129,32 +128,6 @@ def test_repeated_windows_draw_early_windows_more_often(built):
     assert len(RepeatedWindows(ds, early_steps=0, repeat=4)) == len(ds)
     with pytest.raises(ConfigError, match="early_repeat"):
         RepeatedWindows(ds, early_steps=3, repeat=0)
-
-
-def test_closing_windows_are_found_and_drawn_grasp_repeat_times(built):
-    g = torch.tensor([[0, 0, 1, 1], [1, 1, 1, 1], [0, 0, 0, 1], [1, 0, 0, 0]], dtype=torch.float32)
-    actions = torch.zeros(4, 4, 7)
-    actions[..., 6] = g
-    mask = torch.tensor([[1, 1, 1, 1], [1, 1, 1, 1], [1, 1, 1, 0], [1, 1, 1, 1]], dtype=torch.bool)
-    # open -> closed inside the valid steps: row 0; row 1 never opens; row 2 closes on a pad
-    assert closes_gripper(actions, mask).tolist() == [True, False, False, False]
-    ds = LatentDataset(built[3])
-    early = ds.w["step"] < 1
-    ds.w["actions"][..., 6] = 0.0   # the fake demos' gripper: open, but in three later windows
-    rows = torch.nonzero(~early & ds.w["action_mask"][:, :2].all(1))[:3, 0]
-    ds.w["actions"][rows, 1:, 6] = 1.0
-    closing = closes_gripper(ds.w["actions"], ds.w["action_mask"])
-    assert torch.nonzero(closing)[:, 0].tolist() == rows.tolist()
-    rep = RepeatedWindows(ds, early_steps=1, repeat=5, grasp_repeat=3)
-    n_c, n_e = 3, int(early.sum())
-    assert n_e > 0
-    assert len(rep) == len(ds) + 2 * n_c + 4 * n_e
-    assert rep.grasp_share == pytest.approx(3 * n_c / len(rep))
-    assert rep.early_share == pytest.approx(5 * n_e / len(rep))
-    # grasp_repeat = 1 draws exactly as before
-    assert torch.equal(RepeatedWindows(ds, 1, 5, 1).rows, RepeatedWindows(ds, 1, 5).rows)
-    with pytest.raises(ConfigError, match="grasp_repeat"):
-        RepeatedWindows(ds, early_steps=1, repeat=5, grasp_repeat=0)
 
 
 def test_stale_cache_is_refused(built):

@@ -169,12 +169,12 @@ def test_policy_config_presets_and_validation():
 def test_tokenisation_fields_reach_the_mot_and_the_cache_key():
     from leapbot_lite.engine.pipeline import stage_key
 
-    mot = mot_config_for(PolicyConfig.preset("small", patch=4, abs_pos=True), 16, (1, 8, 8), 2,
-                         16, 64)
-    assert mot.patch == (4, 4) and mot.abs_pos is True and mot.n_anchor == 2 * 4
+    mot = mot_config_for(PolicyConfig.preset("small", patch=4, mask_variant="parity"), 16,
+                         (1, 8, 8), 2, 16, 64)
+    assert mot.patch == (4, 4) and mot.mask_variant == "parity" and mot.n_anchor == 2 * 4
     assert mot_config_for(PolicyConfig.preset("toy"), 8, (1, 8, 8), 2, H, 32).patch == \
         MoTConfig.preset("toy").patch  # None: the MoT preset's own merge
-    keys = {stage_key("policy", "toy", {"policy": o}) for o in ({}, {"patch": 2}, {"abs_pos": True})}
+    keys = {stage_key("policy", "toy", {"policy": o}) for o in ({}, {"patch": 2}, {"mask_variant": "parity"})}
     assert len(keys) == 3
     with pytest.raises(ConfigError, match="patch"):
         PolicyConfig.preset("toy", patch=0)
@@ -197,29 +197,6 @@ def test_delta_actions_add_the_current_joints_back_in_real_units():
     assert torch.allclose(model.decode_actions(enc, batch["proprio"]), batch["actions"], atol=1e-5)
     with pytest.raises(ConfigError, match="actions"):
         PolicyConfig.preset("toy", actions="relative")
-
-
-def test_without_proprio_the_network_never_sees_the_joints():
-    """``use_proprio=False``: two different joint readings give the same normalised chunk; the
-    real chunk then differs by exactly the joints (delta targets are added back)."""
-    model = make_model(actions="delta", mask_variant="parity", use_proprio=False)
-    batch = make_batch()
-    g = lambda: torch.Generator().manual_seed(2)  # noqa: E731
-    p0, p1 = batch["proprio"][0], batch["proprio"][1]
-    c0 = model.predict_chunk(batch["z_obs"][0], p0, "put the apple in the bowl", generator=g(),
-                             steps=3)
-    c1 = model.predict_chunk(batch["z_obs"][0], p1, "put the apple in the bowl", generator=g(),
-                             steps=3)
-    assert torch.allclose(c1[:, :6] - c0[:, :6], (p1 - p0)[:6].expand(H, 6), atol=1e-5)
-    assert torch.allclose(c1[:, 6], c0[:, 6], atol=1e-6)
-    seen = make_model(actions="delta", mask_variant="parity")  # the default reads the joints
-    s0 = seen.predict_chunk(batch["z_obs"][0], p0, "put the apple in the bowl", generator=g(),
-                            steps=3)
-    s1 = seen.predict_chunk(batch["z_obs"][0], p1, "put the apple in the bowl", generator=g(),
-                            steps=3)
-    assert not torch.allclose(s1[:, 6], s0[:, 6], atol=1e-4)
-    with pytest.raises(ConfigError, match="use_proprio"):
-        PolicyConfig.preset("toy", use_proprio=0)
 
 
 def test_proprio_dropout_zeroes_some_windows_in_training_only(monkeypatch):

@@ -202,21 +202,6 @@ def test_early_window_repetition_reaches_the_sampler(latents, tmp_path):
     assert "early_share" not in plain
 
 
-def test_text_adaln_policy_trains_and_samples_through_the_cache(latents, tmp_path):
-    """``text_adaln`` (MoTConfig) reaches the model, and the reloaded policy samples with it."""
-    out = tmp_path / "ta"
-    s = train(latents, out, {"text_adaln": "true"}, steps=4)
-    assert s["steps"] == 4
-    model = load_policy(out)
-    assert model.mot.cfg.text_adaln and model.mot.text_cond is not None
-    rec = model.record
-    z = torch.zeros(2, 1, 4, 4, 3)
-    chunks = [model.predict_chunk(z, torch.zeros(7), text, steps=2,
-                                  generator=torch.Generator().manual_seed(0))
-              for text in rec["latents"]["instructions"][:2]]
-    assert all(c.shape == (8, 7) and torch.isfinite(c).all() for c in chunks)
-
-
 def test_object_loss_trains_the_head_and_the_policy_reloads(latents, tmp_path):
     """``lambda_obj > 0``: the dataset gets object targets (the module's fake positions), the
     object term is trained (it drops), held-out windows report it too, and the reloaded policy
@@ -237,3 +222,23 @@ def test_object_loss_trains_the_head_and_the_policy_reloads(latents, tmp_path):
     batch = {k: v[None] for k, v in LatentDataset(latents)[0].items()}
     with pytest.raises(ConfigError, match="obj_xy"):
         model.loss(batch)
+
+
+@pytest.mark.parametrize("damage", ["not json", "unknown field", "not an object"])
+def test_a_damaged_policy_record_is_refused_naming_the_file(trained, tmp_path, damage):
+    from leapbot_lite.policy.stages import POLICY_FILE
+
+    out = tmp_path / "copy"
+    shutil.copytree(trained[0], out)
+    path = out / POLICY_FILE
+    rec = json.loads(path.read_text())
+    if damage == "not json":
+        path.write_text(path.read_text()[:-7])
+    elif damage == "unknown field":
+        rec["policy"]["abs_pos"] = False  # a field this version of PolicyConfig does not have
+        path.write_text(json.dumps(rec))
+    else:
+        path.write_text("[1, 2]")
+    with pytest.raises(ConfigError, match=POLICY_FILE) as e:
+        load_policy(out)
+    assert "\n" not in str(e.value)

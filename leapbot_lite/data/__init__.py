@@ -1,4 +1,4 @@
-"""Demonstration datasets of the UR5 world (issue 2).
+"""Demonstration datasets of the UR5 world.
 
 * :mod:`~leapbot_lite.data.episodes` - the on-disk format (one ``.npz`` per episode + a
   manifest), :func:`read_episode`, :class:`EpisodeDir`, :class:`EpisodeError`;

@@ -1,4 +1,4 @@
-"""The Isotropic Semantic Autoencoder (issue 6; paper "Diffusion-Friendly Semantic Autoencoding").
+"""The Isotropic Semantic Autoencoder (paper "Diffusion-Friendly Semantic Autoencoding").
 
 * :mod:`~leapbot_lite.isae.model` - :class:`ISAEConfig`, :class:`ISAE` (encode / decode / loss);
 * :mod:`~leapbot_lite.isae.sigreg` - the sliced Epps-Pulley regulariser (floor ~1.05, not 0);

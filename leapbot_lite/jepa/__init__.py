@@ -1,7 +1,7 @@
-"""The predictive anchor (issue 5): a tiny V-JEPA, Stage I LoRA, features, V-JEPA 2, probes.
+"""The predictive anchor (paper Sec. "Stage I"): a tiny V-JEPA, Stage I LoRA, features, probes.
 
 * :mod:`.vit` - ``JEPAConfig``, tubelet ViT ``Encoder``, masked ``Predictor``;
-* :mod:`.masks` - V-JEPA multi-block masks (unbiased placement, I-JEPA issue #60);
+* :mod:`.masks` - V-JEPA multi-block masks (unbiased placement);
 * :mod:`.model` - ``JEPA``: EMA target encoder, L1 on LayerNorm'd targets;
 * :mod:`.lora` - LoRA on the attention projections, ``merge_lora``;
 * :mod:`.suite_videos` - dm_control-suite videos (the base pretraining domain);

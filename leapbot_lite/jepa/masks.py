@@ -5,7 +5,7 @@ ratio log-uniform in ``aspect``) are drawn; their union, repeated over all ``t'`
 steps, is the *target* set, its complement the *context* set, so the two are disjoint by
 construction (V-JEPA's "tube" masking, short- and long-range generators as separate specs).
 
-Placement and the coverage bias (I-JEPA issue #60). If a block's top-left corner is drawn
+Placement and the coverage bias (a known bias of I-JEPA-style block sampling). If a block's top-left corner is drawn
 only where the block fits inside the grid (``placement="inside"``), a border patch is covered
 by 1 of the ``g - s + 1`` placements and a central one by ``s`` of them: centre patches are
 targeted several times more often than border patches, and the context over-represents the

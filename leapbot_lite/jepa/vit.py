@@ -7,7 +7,7 @@ frame-major ``(t', h, w)``, so token ``i`` has time ``i // (h*w)`` and spatial i
 
 ``Encoder.forward(x, keep=idx)`` embeds every patch but keeps only the ``keep`` tokens before
 the blocks: the context encoder never sees masked tokens (V-JEPA's ``apply_masks`` right after
-``patch_embed``; transformers' encoder instead encodes all tokens, see method.md 6.1).
+``patch_embed``; transformers' encoder instead encodes all tokens).
 
 The predictor is a narrow transformer over ``[context tokens ; mask tokens]``: context
 features are projected to ``pred_dim``, a learned mask token plus the target positions stands

@@ -5,7 +5,7 @@ Optional extra ``vjepa2`` (``pip install "leapbot-lite[vjepa2]"``, i.e. ``transf
 FeatureExtractor`: ``encode(frames uint8 (b, t, H, W, 3)) -> float32 (b, t', n, d)``, ``grid``,
 ``dim``. Frames must already be ``crop_size x crop_size`` (transformers' RoPE derives the h/w
 positions from ``crop_size // patch_size``, so another size would silently get wrong
-positions; method.md 6.1 pitfall 2): resize them first.
+positions): resize them first.
 
 Public checkpoints (Hugging Face Hub, ``facebook/``), V-JEPA 2 (ViT patch 16, tubelet 2):
 
@@ -21,7 +21,7 @@ name                               params   crop      d      tokens per tubelet
 The paper's anchor is V-JEPA 2.1 ViT-G/16 at 384 px (d = 1664, 576 tokens per frame). 2.1 is
 distributed by ``facebookresearch/vjepa2`` (torch.hub entries, e.g. ``vjepa2_1_vit_gigantic_384``)
 and community ports on the Hub that need ``trust_remote_code``; transformers' ``VJEPA2Model``
-implements 2.0 (method.md 6.1). The 2.0 ``vitg-fpc64-384`` is the closest drop-in here.
+implements 2.0. The 2.0 ``vitg-fpc64-384`` is the closest drop-in here.
 
 On a GPU (nothing is downloaded at run time in this project, so fetch the weights once, on a
 machine with network, into the Hugging Face cache)::

@@ -22,7 +22,7 @@ the same of the bare ``WorldActionMoT`` on data where nothing else can fail:
   fixed held-out scenes (cached sampling for the flow loss), against the mean-position baseline.
 
 ``python -m leapbot_lite.mot.binding_check --scale small --steps 4000 --out figures/mot_binding``
-``... --runs regression:one,transformer:one --objects 1 --set gate_init=1 --seed 1``
+``... --runs regression:one,transformer:one --objects 1 --set depth=2 --seed 1``
 """
 
 from __future__ import annotations
@@ -163,7 +163,7 @@ def binding_check(scale: str = "small", steps: int = 4000, loss: str = "flow", n
     scenes = BindingScenes(cfg, n_objects, named, seed)
     test = scenes.sample(256, torch.Generator().manual_seed(seed + 999))
     base = float((test["xy"] - test["xy"].mean(0)).norm(dim=1).median())
-    model = PlainTransformer(cfg, cfg.pos_std) if loss == "transformer" else WorldActionMoT(cfg)
+    model = PlainTransformer(cfg) if loss == "transformer" else WorldActionMoT(cfg)
     opt, sched = probe_optimizer(model, lr, steps)
     g, g_loss = torch.Generator().manual_seed(seed + 1), torch.Generator().manual_seed(seed + 2)
     at = {round(steps * (i + 1) / evals) for i in range(evals)}
@@ -211,7 +211,7 @@ def write_report(results: list[dict], out: str, command: str) -> None:
 
 
 def mot_overrides(sets: list[str], scale: str) -> dict:
-    """``["learnt_pos=true", ...]`` -> MoTConfig fields, parsed as ``leapbot train --set`` does."""
+    """``["depth=2", ...]`` -> MoTConfig fields, parsed as ``leapbot train --set`` does."""
     from leapbot_lite.engine.cli_train import current_value, parse_value
 
     base, out = MoTConfig.preset(scale), {}
@@ -231,7 +231,7 @@ def main(argv=None) -> int:
                          "LOSS: flow | regression (the MoT) | transformer (plain reference)")
     ap.add_argument("--objects", type=int, default=4, help="object codes N")
     ap.add_argument("--set", dest="sets", action="append", default=[], metavar="FIELD=VALUE",
-                    help="override a MoTConfig field (e.g. learnt_pos=true); repeatable")
+                    help="override a MoTConfig field (e.g. depth=2); repeatable")
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--evals", type=int, default=5, help="evaluations per run")
     ap.add_argument("--seed", type=int, default=0)

@@ -12,9 +12,8 @@ everything (AdaLN-Zero modulation, QKV, output projection, cross-attention, FFN)
 4. Per-stream cross-attention to the shared context C (eq. CrossAttn), plain residual.
 5. Per-stream AdaLN-modulated FFN, gated residual (eq. Feed-Forward Updates).
 
-AdaLN-Zero (DiT, method.md 8.1): the modulation Linear is zero-initialised, so each block is
-the identity at initialisation (``MoTConfig.gate_init`` != 0, not in the paper, starts the two
-residual gates at that value instead). Shapes: ``b`` batch, ``n`` tokens, ``d`` d_model, ``k``
+AdaLN-Zero (DiT): the modulation Linear is zero-initialised, so each block is the identity at
+initialisation. Shapes: ``b`` batch, ``n`` tokens, ``d`` d_model, ``k``
 number of distinct conditions (1 for actions, 2 for semantic tokens: t = 0 and t_z).
 """
 
@@ -29,7 +28,7 @@ from torch import nn
 from leapbot_lite.mot.config import MoTConfig
 from leapbot_lite.mot.rope import apply_rope
 
-TIME_SCALE = 1000.0  # the embedding sees 1000 * t (method.md 5.4: t in [0, 1] would collapse it)
+TIME_SCALE = 1000.0  # the embedding sees 1000 * t (DiT scale; t in [0, 1] would collapse it)
 
 
 def modulate(x: torch.Tensor, shift: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
@@ -86,9 +85,6 @@ class StreamLayer(nn.Module):
                                  nn.Linear(hidden, d))
         nn.init.zeros_(self.adaLN[1].weight)  # AdaLN-Zero: identity block at init
         nn.init.zeros_(self.adaLN[1].bias)
-        with torch.no_grad():  # cfg.gate_init: the two gate chunks (see ``modulation``)
-            self.adaLN[1].bias[2 * d:3 * d] = cfg.gate_init
-            self.adaLN[1].bias[5 * d:6 * d] = cfg.gate_init
 
     def _heads(self, x: torch.Tensor) -> torch.Tensor:  # (b, n, inner) -> (b, heads, n, dh)
         b, n, _ = x.shape

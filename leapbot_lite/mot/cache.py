@@ -8,7 +8,7 @@ once per observation; every Euler step then runs the action stream only, with
 tokens) and keeps, per layer, the anchor keys/values after RoPE, plus the action stream's
 cross-attention keys/values of the context (also constant over the Euler steps). The cache is
 an immutable tuple of tensors; steps build ``torch.cat([K_cache, K_a])`` afresh and never
-write into it (the in-place ``DynamicCache`` bugs, method.md 3.3).
+write into it (the in-place ``DynamicCache`` pitfall of transformers).
 
 Anchor tokens attend only to anchor tokens and are modulated with t = 0, so their per-layer
 K/V are the same as in any joint forward: with the ``parity`` mask the action stream then
@@ -37,7 +37,6 @@ class SemanticCache:
     ctx_kv: tuple[tuple[torch.Tensor, torch.Tensor], ...]
     ctx_mask: torch.Tensor           # (b, n_c) bool
     action_mask: torch.Tensor        # (n_a, n_anchor + n_a) bool: rows of M the actions use
-    e_y: torch.Tensor | float = 0.0  # (b, 1, d) instruction condition (MoTConfig.text_adaln)
 
     @property
     def batch(self) -> int:
@@ -55,8 +54,7 @@ def build_semantic_cache(model, z_obs: torch.Tensor, context: dict) -> SemanticC
     model.check_context(context, b)
     C, ctx_mask = model.encode_context(context)
     H_s = model.embed_semantic(z_obs, ANCHOR)
-    e_y = model.text_condition(context)
-    c_s = model.semantic_conditions(None, b, z_obs.device) + e_y  # t = 0 for anchor tokens
+    c_s = model.semantic_conditions(None, b, z_obs.device)  # t = 0 for anchor tokens
     M, _ = model.mask(0)  # the model's own mask (a subclass may override it), no future tokens
     M = M.to(z_obs.device)
     M_ss = M[: cfg.n_anchor, : cfg.n_anchor]
@@ -71,7 +69,7 @@ def build_semantic_cache(model, z_obs: torch.Tensor, context: dict) -> SemanticC
             H_s = blk.s.after_attention(H_s, O, m_s[2])
             H_s = blk.s.cross(H_s, blk.s.context_kv(C), ctx_mask)
             H_s = blk.s.feed_forward(H_s, *m_s[3:])
-    return SemanticCache(tuple(kv), tuple(ctx_kv), ctx_mask, M[cfg.n_anchor:], e_y)
+    return SemanticCache(tuple(kv), tuple(ctx_kv), ctx_mask, M[cfg.n_anchor:])
 
 
 def action_velocity(model, cache: SemanticCache, a_t: torch.Tensor,
@@ -81,7 +79,7 @@ def action_velocity(model, cache: SemanticCache, a_t: torch.Tensor,
     b = cache.batch
     check(tuple(a_t.shape) == (b, cfg.horizon, cfg.action_dim), "a_t",
           f"shape ({b}, {cfg.horizon}, {cfg.action_dim})", tuple(a_t.shape))
-    c_a = model.t_embed_a(t_a)[:, None] + cache.e_y
+    c_a = model.t_embed_a(t_a)[:, None]
     H_a = model.proj_a(a_t)
     for blk, (k_s, v_s), ckv in zip(model.blocks, cache.kv, cache.ctx_kv):
         m_a = blk.a.modulation(c_a, None)

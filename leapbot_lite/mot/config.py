@@ -17,13 +17,10 @@ Values the paper does not state are marked "not in the paper" below.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
-from leapbot_lite.config import ConfigError, added_field, check
+from leapbot_lite.config import ConfigError, check
 from leapbot_lite.mot.masks import MASK_VARIANTS
-
-ACTION_ROPES = ("full", "time")
 
 
 @dataclass
@@ -48,48 +45,6 @@ class MoTConfig:
     shift: float = 5.0               # timestep shift s (flow.py), both schedulers
     euler_steps: int = 10
     rope_theta: float = 10000.0
-    # Not in the paper (off by default): fixed sin-cos (t, h', w') positions added to every
-    # semantic token's embedding, as DiT does, on top of the paper's 3D RoPE (RoPE rotates only
-    # queries and keys, so the values an action token reads carry no position). Measured at
-    # small scale, 200 demos: held-out action MSE 0.0099 with vs 0.0103 without, closed loop
-    # 0/20 both. 1000 demos, delta actions, 3000 steps (`--set abs_pos=true`): held-out joint
-    # MSE 0.0217 with vs 0.0057 without, closed loop 0/50 vs 1/50.
-    abs_pos: bool = False
-    # Not in the paper (off by default): a learnt per-place embedding e_pos (n_anchor / V places
-    # per view, std 0.02 at init, as e_view) added to every semantic token, so the values an
-    # action token reads say where they came from (DiT-style learnt positions). Measured with
-    # action_rope="time" (small, 1000 demos, 3000 steps): held-out joint MSE 0.0062 vs 0.0057,
-    # closed loop 0/50 vs 1/50, observation swap 0.022 vs 0.023 rad: no better.
-    learnt_pos: bool = added_field(False)
-    # Init std of e_pos (not in the paper). At 0.02 (as e_view) a place is ~0.2 in norm against
-    # ~6.5 for a token's content, so the values an action token reads barely say where they
-    # came from; at 1.0 they do. It does not help: mot.binding_check (one object code,
-    # regression, 1500 steps, seeds 0 / 1 / 2) ends at held-out error 0.84 / 0.73 / 0.29 with
-    # learnt_pos and pos_std=1.0 against 0.39 / 0.19 / 0.018 without e_pos; the policy with
-    # learnt_pos, pos_std=1.0: closed loop 0/50, held-out joint MSE 0.0063 (README).
-    pos_std: float = added_field(0.02)
-    # Initial value of every residual gate (the gate rows of each AdaLN Linear's bias; its weight
-    # stays zero). 0.0 is AdaLN-Zero (DiT; the paper's blocks): each block starts as the
-    # identity. Not in the paper: 1.0 starts the blocks as plain pre-LN residual layers. The
-    # synthetic check (mot.binding_check, one object code, regression, 1500 steps, seeds 0 / 1 /
-    # 2) ends at held-out error 0.031 / 0.090 / 0.164 with gate_init=1.0 against 0.39 / 0.19 /
-    # 0.018 with 0.0: it leaves the plateau earlier in two seeds of three. The policy with 1.0:
-    # closed loop 2/50, held-out joint MSE 0.0058, observation swap 0.012 rad (README).
-    gate_init: float = added_field(0.0)
-    # How action token k is rotated. The paper says only "RoPE_1D" for actions. "full": the 1D
-    # ladder over the whole head (each pair i at k * theta^(-i / n_pairs)); "time": action k sits
-    # at 3D position (k, 0, 0) of the semantic table (M-RoPE style), so an action query and a
-    # semantic key (tau, y, x) meet at a true relative offset (k - tau, -y, -x).
-    action_rope: str = added_field("full")
-    # Not in the paper (off by default): the instruction also enters every block's AdaLN, as
-    # DiT's class label does (c = e_t + e_y): an MLP of the masked mean of the raw text tokens
-    # is added to both streams' timestep conditions. The modulation is then a FiLM of each
-    # token by the instruction, so a semantic token can tell "I am the named object" within one
-    # block; with cross-attention alone that takes two hops (action -> text, then -> scene).
-    # Measured, no gain: mot.binding_check (4 codes, one named, regression, 3000 steps) 0.835
-    # (mean 0.838); evaluation.mot_binding (the policy's latents) held-out 0.160 m vs 0.170 m
-    # (mean 0.167); the policy (uniform layout, 3000 steps) 0/50, held-out joint MSE 0.0061.
-    text_adaln: bool = added_field(False)
 
     def __post_init__(self) -> None:
         self.grid = tuple(self.grid)
@@ -113,15 +68,6 @@ class MoTConfig:
         check(self.mask_variant in MASK_VARIANTS, "mask_variant", f"one of {tuple(MASK_VARIANTS)}",
               self.mask_variant)
         check(self.shift > 0, "shift", "> 0", self.shift)
-        check(isinstance(self.abs_pos, bool), "abs_pos", "a bool", self.abs_pos)
-        check(isinstance(self.learnt_pos, bool), "learnt_pos", "a bool", self.learnt_pos)
-        check(isinstance(self.pos_std, (int, float)) and self.pos_std > 0, "pos_std",
-              "a number > 0", self.pos_std)
-        check(isinstance(self.gate_init, (int, float)) and math.isfinite(self.gate_init),
-              "gate_init", "a finite number", self.gate_init)
-        check(isinstance(self.text_adaln, bool), "text_adaln", "a bool", self.text_adaln)
-        check(self.action_rope in ACTION_ROPES, "action_rope", f"one of {ACTION_ROPES}",
-              self.action_rope)
 
     # Derived sizes -------------------------------------------------------------------------
     @property
@@ -167,7 +113,7 @@ class MoTConfig:
         if scale == "small":
             # 2 views x 8x8 latents merged 2x2 -> 32 anchor + 32 future + 16 actions: cached
             # inference costs (32 + 10 * 16) / (10 * 80) = 0.24 of joint denoising in token
-            # counts. (Unmerged, 272 tokens made a training step 3.5x slower on 2 CPU cores.)
+            # counts.
             return cls(d_model=128, depth=4, heads=4, d_z=32, grid=(1, 8, 8), patch=(2, 2),
                        horizon=16, text_dim=64, text_len=16)
         if scale == "paper":

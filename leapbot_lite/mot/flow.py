@@ -8,7 +8,7 @@ data**, ``x_t = (1 - t) x + t eps``, and the model regresses the velocity ``u = 
 uniform u to the time the model sees. It is applied in exactly two places, both in
 ``FlowScheduler``: ``sample`` (training: u ~ U(0, 1) -> t) and ``grid`` (inference: u =
 linspace(1, 0, N + 1) -> t). Neither the interpolant, nor the loss, nor the model shifts
-again (the double-shift bug of diffusers, method.md 5.4). With s = 5 only 1/6 of training
+again (a timestep shifted twice is a known diffusers pitfall). With s = 5 only 1/6 of training
 times fall below 0.5. The semantic latents z and the actions a have independent schedulers
 (appendix "Training Objectives"), so their times are drawn independently.
 """

@@ -7,7 +7,7 @@ Appendix "Asymmetric Joint Self-Attention" writes the mask over ``H = [H_s; H_a]
 
 so semantic queries never see action keys. The semantic sequence here has two kinds of token,
 the current-observation **anchor** tokens (clean, t = 0) and the noisy **future** tokens, and
-every variant adds the rule *anchor tokens see only anchor tokens* (method.md 9): that makes
+every variant adds the rule *anchor tokens see only anchor tokens*: that makes
 the anchor keys/values independent of the future tokens and of the diffusion time, which is
 the precondition of the static semantic cache (``cache.py``). (The paper's upper-left block is
 all zeros; letting anchors see future tokens would make a cache computed from ``o_0`` alone

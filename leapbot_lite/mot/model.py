@@ -10,13 +10,10 @@ Inputs (shape letters from ``leapbot_lite/__init__.py``; ``V`` views, grid ``(t,
 
 Tokens:
 
-* semantic: ``H_s = Proj(Norm(z)) + e_view + e_type (+ P)`` (eq. "View-Aware Residual
-  Conditioning"; ``e_type`` tells anchor from future, method.md 9.2), 3D RoPE inside attention;
-  ``P`` = fixed sin-cos (t, h', w') positions only if ``cfg.abs_pos`` (off; not in the paper);
-  anchor tokens are modulated with t = 0, future tokens with t_z (method.md 9.4);
-  ``+ e_pos`` a learnt per-place embedding only if ``cfg.learnt_pos`` (not in the paper);
-* action: ``H_a = Linear(a^t)``, 1D RoPE (``cfg.action_rope``: the full ladder, or the time
-  axis of the 3D table at (k, 0, 0)), modulated with t_a;
+* semantic: ``H_s = Proj(Norm(z)) + e_view + e_type`` (eq. "View-Aware Residual
+  Conditioning"; ``e_type`` tells anchor from future), 3D RoPE inside attention; anchor tokens
+  are modulated with t = 0 (they are the clean observation), future tokens with t_z;
+* action: ``H_a = Linear(a^t)``, 1D RoPE over the chunk index k, modulated with t_a;
 * context: ``C = [Linear(text); Linear(proprio)]`` shared by both streams (cross-attention).
 
 ``forward`` returns ``dict(v_s, v_a, z_future_hat, h_a)``: the semantic velocity u^s on the
@@ -32,26 +29,22 @@ import torch
 from torch import nn
 
 from leapbot_lite.config import check
-from leapbot_lite.jepa.vit import sincos_3d
 from leapbot_lite.mot.blocks import FinalLayer, FutureHead, MoTBlock, TimestepEmbedder
 from leapbot_lite.mot.config import MoTConfig
 from leapbot_lite.mot.masks import ANCHOR, FUTURE, build_mask
 from leapbot_lite.mot.rope import rope_1d_angles, rope_3d_angles, rope_tables, semantic_positions
 
 # Parameter-name prefixes of each branch (for counting and for the inference path).
-SEMANTIC_PREFIXES = ("norm_z", "proj_s", "e_view", "e_type", "e_pos", "t_embed_s", "final_s",
+SEMANTIC_PREFIXES = ("norm_z", "proj_s", "e_view", "e_type", "t_embed_s", "final_s",
                      "future_head")
 ACTION_PREFIXES = ("proj_a", "t_embed_a", "final_a")
-SHARED_PREFIXES = ("text_proj", "proprio_proj", "text_cond")
+SHARED_PREFIXES = ("text_proj", "proprio_proj")
 
 
 def action_rope_angles(cfg: MoTConfig) -> torch.Tensor:
-    """RoPE angles (H, dh / 2) of the H action tokens (``cfg.action_rope``, see MoTConfig)."""
-    k = torch.arange(cfg.horizon)
-    if cfg.action_rope == "time":
-        pos = torch.stack([k, torch.zeros_like(k), torch.zeros_like(k)], dim=1)
-        return rope_3d_angles(pos, cfg.dim_head, cfg.rope_theta)
-    return rope_1d_angles(k, cfg.dim_head, cfg.rope_theta)
+    """RoPE angles (H, dh / 2) of the H action tokens: the paper's RoPE_1D over the whole head,
+    pair i of token k at angle k * theta^(-i / n_pairs)."""
+    return rope_1d_angles(torch.arange(cfg.horizon), cfg.dim_head, cfg.rope_theta)
 
 
 def patchify(z: torch.Tensor, patch: tuple[int, int]) -> torch.Tensor:
@@ -79,23 +72,12 @@ class WorldActionMoT(nn.Module):
         self.proprio_proj = nn.Linear(cfg.proprio_dim, d)
         self.t_embed_s = TimestepEmbedder(d)
         self.t_embed_a = TimestepEmbedder(d)
-        # cfg.text_adaln: e_y = MLP(mean of the text tokens), added to every AdaLN condition
-        self.text_cond = None
-        if cfg.text_adaln:
-            self.text_cond = nn.Sequential(nn.Linear(cfg.text_dim, d), nn.SiLU(), nn.Linear(d, d))
-            for lin in (self.text_cond[0], self.text_cond[2]):
-                nn.init.normal_(lin.weight, std=0.02)
-                nn.init.zeros_(lin.bias)
         self.blocks = nn.ModuleList(MoTBlock(cfg) for _ in range(cfg.depth))
         self.final_s = FinalLayer(d, cfg.token_dim)
         self.final_a = FinalLayer(d, cfg.action_dim)
         self.future_head = FutureHead(d, t, cfg.token_dim)
-        # learnt places (cfg.learnt_pos): one row per (frame, row, column) of a view
-        self.e_pos = nn.Embedding(t * h * w, d) if cfg.learnt_pos else None
         for emb in (self.e_view, self.e_type):
             nn.init.normal_(emb.weight, std=0.02)
-        if self.e_pos is not None:
-            nn.init.normal_(self.e_pos.weight, std=cfg.pos_std)
         # Fixed tables (not parameters): RoPE angles, per-token view / frame indices.
         n = cfg.n_anchor
         pos_obs = semantic_positions(cfg.n_views, t, h, w)
@@ -107,10 +89,7 @@ class WorldActionMoT(nn.Module):
             self.register_buffer(name, rope_tables(angles), persistent=False)  # (2, n, dh / 2)
         view_index = torch.arange(cfg.n_views).repeat_interleave(n // cfg.n_views)
         self.register_buffer("view_index", view_index, persistent=False)
-        self.register_buffer("place_index", torch.arange(n) % (n // cfg.n_views), persistent=False)
         self.register_buffer("frame_index", pos_obs[:, 0].clone(), persistent=False)
-        pos = sincos_3d((t, h, w), d).repeat(cfg.n_views, 1) if cfg.abs_pos else torch.zeros(n, d)
-        self.register_buffer("pos_s", pos, persistent=False)  # (n_anchor, d), same for future
 
     # ------------------------------------------------------------------------------------------
     # Input validation and embeddings
@@ -148,19 +127,6 @@ class WorldActionMoT(nn.Module):
         ctx_mask = torch.cat([mask, torch.ones(b, 1, dtype=torch.bool, device=mask.device)], 1)
         return C, ctx_mask
 
-    def text_condition(self, context: dict) -> torch.Tensor | float:
-        """e_y (b, 1, d) = MLP(masked mean of context['text']) if ``cfg.text_adaln``, else 0.0.
-
-        Added to the timestep embeddings of both streams (DiT's c = e_t + e_y)."""
-        if self.text_cond is None:
-            return 0.0
-        text = context["text"]
-        mask = context.get("text_mask")
-        w = (torch.ones(text.shape[:2], device=text.device) if mask is None
-             else mask.to(text.dtype))
-        pooled = (text * w[..., None]).sum(1) / w.sum(1, keepdim=True).clamp(min=1.0)
-        return self.text_cond(pooled)[:, None]
-
     def patchify(self, z: torch.Tensor) -> torch.Tensor:
         """(b, V, t, h, w, d_z) -> (b, V*t*h'*w', ph*pw*d_z) (module-level ``patchify``)."""
         return patchify(z, self.cfg.patch)
@@ -173,11 +139,10 @@ class WorldActionMoT(nn.Module):
         return x.reshape(x.shape[0], c.n_views, t, h * ph, w * pw, c.d_z)
 
     def embed_semantic(self, z: torch.Tensor, kind: int) -> torch.Tensor:
-        """H_s = Proj(Norm(z)) + e_view + e_type (+ P) for z (b, V, t, h, w, d_z) -> (b, n, d)."""
+        """H_s = Proj(Norm(z)) + e_view + e_type for z (b, V, t, h, w, d_z) -> (b, n, d)."""
         kind_index = torch.full((1,), kind, dtype=torch.long, device=z.device)
-        H = (self.proj_s(self.patchify(self.norm_z(z))) + self.e_view(self.view_index)
-             + self.e_type(kind_index) + self.pos_s)
-        return H if self.e_pos is None else H + self.e_pos(self.place_index)
+        return (self.proj_s(self.patchify(self.norm_z(z))) + self.e_view(self.view_index)
+                + self.e_type(kind_index))
 
     def semantic_conditions(self, t_z: torch.Tensor | None, b: int, device) -> torch.Tensor:
         """c_s (b, k, d): row 0 = e_t at t = 0 (anchor), row 1 = e_t at t_z (future), if given."""
@@ -219,9 +184,8 @@ class WorldActionMoT(nn.Module):
         M, types = self.mask(n_future)
         M = M.to(z_obs.device)
         sel_s = types[: H_s.shape[1]].to(z_obs.device)   # 0 -> t = 0 row, 1 -> t_z row
-        e_y = self.text_condition(context)
-        c_s = self.semantic_conditions(t_z if n_future else None, b, z_obs.device) + e_y
-        c_a = self.t_embed_a(t_a)[:, None] + e_y
+        c_s = self.semantic_conditions(t_z if n_future else None, b, z_obs.device)
+        c_a = self.t_embed_a(t_a)[:, None]
         H_a = self.proj_a(a_t)
         for blk in self.blocks:
             H_s, H_a = blk(H_s, H_a, c_s, sel_s, c_a, rope_s, self.rope_a, M, C, ctx_mask)

@@ -4,17 +4,16 @@ Appendix "Modality-Specific Positional Encoding": ``(Q_s, K_s) <- RoPE_3D(Q_s, K
 ``(Q_a, K_a) <- RoPE_1D(Q_a, K_a)``. A head of width ``d`` (even) is ``d/2`` rotation pairs;
 pair ``i`` of position ``p`` is rotated by the angle ``p * theta ** (-i / n_pairs)``.
 
-**Axis split of the head dimension (3D).** We use Wan2.1's split (method.md 7.1): the h and w
+**Axis split of the head dimension (3D).** We use Wan2.1's split: the h and w
 axes get ``2 * (d // 6)`` channels each (``d // 6`` pairs) and the time axis the rest,
 ``d - 4 * (d // 6)`` channels, so the three parts are always even and always sum to ``d``
 (d = 16: 8/4/4, d = 32: 12/10/10, d = 64: 24/20/20). Each axis has its own frequency ladder
 over its own pairs. The pairs are interleaved channels ``(2i, 2i + 1)``.
 
 **Positions.** A semantic token of view ``v``, frame ``tau``, row ``y``, column ``x`` sits at
-``(tau, y, x + v * w)``: views are placed side by side so two cameras never share a position
-(method.md 7.3); future frames continue the time axis after the observation frames. Action
-token ``k`` of a chunk sits at ``k``; the semantic and action tables both start at 0
-(method.md 7.2).
+``(tau, y, x + v * w)``: views are placed side by side so two cameras never share a position;
+future frames continue the time axis after the observation frames. Action
+token ``k`` of a chunk sits at ``k``; the semantic and action tables both start at 0.
 
 The defining property, tested in ``tests/test_mot_rope.py``: for rotated ``q_i`` and ``k_j``
 the dot product depends only on the offset ``i - j`` (per axis for 3D).

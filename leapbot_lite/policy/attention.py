@@ -9,9 +9,7 @@ Appendix "Asymmetric Joint Self-Attention" writes the masked joint attention ove
 because the mask ``M`` gives semantic queries ``-inf`` on every action key. The factorised
 form never builds the ``(n_s + n_a)^2`` score matrix: it costs ``n_s^2 + n_a (n_s + n_a)``
 scores, and the action attention needs no mask at all under the ``paper`` variant (action
-queries see every key), so it can use the fused unmasked kernel (method.md 4.3: the
-SemanticMoT-style ``FastWAMStyleMoT`` factorised path; it is also the code path of cached
-inference). The remaining structure of M (anchor tokens do not see future tokens; the
+queries see every key), so it can use the fused unmasked kernel (it is also the code path of cached inference). The remaining structure of M (anchor tokens do not see future tokens; the
 ``parity`` variant's action rows skip future keys) is kept as a boolean sub-mask.
 
 :func:`factorised` swaps this block forward into a ``mot.WorldActionMoT`` *on the same

@@ -314,37 +314,23 @@ class LatentDataset(Dataset):
 
 class RepeatedWindows(Dataset):
     """``ds`` with every window whose start step is below ``early_steps`` listed ``repeat`` times,
-    every window whose chunk closes the gripper (an open -> closed step among its valid actions)
-    ``grasp_repeat`` times, the rest once: a seeded shuffle over this index list draws those
-    windows that much more often. Items are ``ds``'s own; ``rows (n,)`` maps this dataset's
-    index to ``ds``'s; ``early_share`` / ``grasp_share``: their shares of the draws."""
+    the rest once: a seeded shuffle over this index list draws those windows that much more
+    often. Items are ``ds``'s own; ``rows (n,)`` maps this dataset's index to ``ds``'s;
+    ``early_share``: the early windows' share of the draws."""
 
-    def __init__(self, ds: LatentDataset, early_steps: int, repeat: int, grasp_repeat: int = 1):
+    def __init__(self, ds: LatentDataset, early_steps: int, repeat: int):
         check(isinstance(early_steps, int) and early_steps >= 0, "early_steps", "an int >= 0",
               early_steps)
         check(isinstance(repeat, int) and repeat >= 1, "early_repeat", "an int >= 1", repeat)
-        check(isinstance(grasp_repeat, int) and grasp_repeat >= 1, "grasp_repeat",
-              "an int >= 1", grasp_repeat)
         self.ds = ds
         early = ds.w["step"] < early_steps
-        grasp = closes_gripper(ds.w["actions"], ds.w["action_mask"])
         reps = torch.ones(len(ds), dtype=torch.long)
-        reps = torch.where(grasp, torch.tensor(grasp_repeat), reps)
         reps = torch.where(early, torch.maximum(reps, torch.tensor(repeat)), reps)
         self.rows = torch.repeat_interleave(torch.arange(len(ds)), reps)
         self.early_share = float(reps[early].sum()) / max(len(self.rows), 1)
-        self.grasp_share = float(reps[grasp & ~early].sum()) / max(len(self.rows), 1)
 
     def __len__(self) -> int:
         return len(self.rows)
 
     def __getitem__(self, i: int) -> dict:
         return self.ds[int(self.rows[i])]
-
-
-def closes_gripper(actions: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """``(n,)`` bool: the window's chunk ``actions (n, H, 7)`` (gripper last, 1 = closed) holds an
-    open -> closed step between two valid actions (``mask (n, H)``)."""
-    g = actions[..., 6] >= 0.5
-    valid = mask[:, 1:] & mask[:, :-1]
-    return ((~g[:, :-1]) & g[:, 1:] & valid).any(dim=1)

@@ -39,7 +39,6 @@ import torch
 from torch import nn
 
 from leapbot_lite.config import added_field, check, get_scale
-from leapbot_lite.mot.config import ACTION_ROPES
 from leapbot_lite.mot.masks import MaskVariant
 from leapbot_lite.policy.normalize import (Normalizer, Normalizers, from_model_actions,
                                            to_model_actions)
@@ -51,29 +50,22 @@ ACTION_REPRS = ("absolute", "delta")
 
 
 # The toy and small presets' remedies for the wrong-fruit reach (none in the paper; the paper
-# preset keeps its training table verbatim). Small scale, LIBERO-style slots world, 100 held-out
-# episodes (README, *Closed loop*): without them 3/100; lambda_obj=1 alone 3/100; with the
-# step-0 windows 16x: 11/100; + proprio_dropout 0.5: 13/100; step-0 windows 40x: 8/100, the
-# same + dropout 13/100; 80x + dropout (these values): 15/100, and 17/100 in the committed
-# `leapbot reproduce --scale small` run.
+# preset keeps its training table verbatim): the object-position loss, step-0 windows drawn 80x
+# as often, and proprio dropout. Their measured effect: docs/experiments.md.
 NOT_IN_PAPER = dict(lambda_obj=1.0, early_steps=1, early_repeat=80, proprio_dropout=0.5)
 
 # Sampling temperature: the Euler integration of the action flow starts from ``T * eps``,
 # eps ~ N(0, I). The paper starts "from pure Gaussian noise" (T = 1, the paper preset). Not in
 # the paper: the toy and small presets start at the noise's mode (T = 0), so a chunk is the
 # deterministic flow from a = 0, the most typical chunk instead of a random draw. An inference
-# setting only (no retraining; ``leapbot eval --temperature`` overrides it). Small scale, the
-# DART sigma 0.04 policy, the same 100 held-out episodes at R = 8: 41/100 at T = 0 against
-# 25/100 at T = 1 (README, *Closed loop*); a second training run of the same preset: 24/100 vs
-# 20/100.
+# setting only (no retraining; ``leapbot eval --temperature`` overrides it).
 SAMPLE_TEMPERATURE = {"toy": 0.0, "small": 0.0, "paper": 1.0}
 
 # Receding horizon: how many of the H actions of each chunk are executed before the next
 # observation, as a fraction of H. The paper executes "only the first R actions" and gives no R;
 # the paper preset executes H / 2. Not in the paper: the toy and small presets execute the whole
 # chunk (R = H), since every extra replanning step starts a chunk from a state the demonstrations
-# hardly hold. Small scale, the same policy and 100 held-out episodes at T = 0: 45/100 at R = 16
-# against 24/100 at R = 8 (README, *Closed loop*). ``leapbot eval --execute R`` overrides it.
+# hardly hold. ``leapbot eval --execute R`` overrides it.
 EXECUTE_FRACTION = {"toy": 1.0, "small": 1.0, "paper": 0.5}
 
 
@@ -87,35 +79,14 @@ class PolicyConfig:
     lambda_f: float = 0.2
     mask_variant: str = "paper"
     use_semantic: bool = True
-    # MoT tokenisation (mapped onto MoTConfig; part of this config so the cache key sees them)
+    # MoT tokenisation (mapped onto MoTConfig; part of this config so the cache key sees it)
     patch: int | None = None  # p: p x p latents merged per semantic token (None: MoT preset)
-    abs_pos: bool = False     # fixed sin-cos positions on semantic tokens (MoTConfig.abs_pos)
-    learnt_pos: bool = added_field(False)  # learnt per-place embedding (MoTConfig.learnt_pos)
-    pos_std: float = added_field(0.02)     # its init std (MoTConfig.pos_std)
-    gate_init: float = added_field(0.0)    # residual gates at init (MoTConfig.gate_init)
-    action_rope: str = added_field("full")  # how action tokens are rotated (MoTConfig.action_rope)
-    text_adaln: bool = added_field(False)  # instruction in every AdaLN (MoTConfig.text_adaln)
-    # Not in the paper: False feeds the network a zero (= mean) proprio vector in training and
-    # at inference, so the current joints cannot stand in for reading the scene (the "copycat"
-    # shortcut of behaviour cloning: mid-reach, the pose already tells where the arm is going).
-    # The raw joints are still used to turn delta targets back into absolute ones. Small scale
-    # (with learnt_pos, action_rope="time"): 1/50, held-out joint MSE 0.0081, observation swap
-    # 0.024 rad: the images show the arm as well, so the shortcut stays.
-    use_proprio: bool = added_field(True)
     # Not in the paper (which is silent on window sampling): windows starting before step
     # ``early_steps`` are drawn ``early_repeat`` times as often. Only the first windows of an
     # episode must find the named fruit; later ones can extrapolate the arm's own motion, which
-    # the policy sees (the copycat problem; keyframe up-weighting, Wen et al. 2021). Small scale,
-    # uniform world, early_steps=8, early_repeat=6 (53% of draws): 0/50, held-out joint MSE
-    # 0.0229 (the later windows are under-trained), observation swap 0.021 rad: the first
-    # window still ignores the scene. Slots world with lambda_obj: see NOT_IN_PAPER.
+    # the policy sees (the copycat problem; keyframe up-weighting, Wen et al. 2021).
     early_steps: int = added_field(0)
     early_repeat: int = added_field(1)
-    # Not in the paper: windows whose chunk closes the gripper drawn ``grasp_repeat`` times as
-    # often (the same keyframe up-weighting, for the other decisive windows: where the chunk
-    # closes the gripper decides the grasp; policy.latents.RepeatedWindows). Off in every
-    # preset: grasp_repeat=3 at small gave 11/100 against 45/100 (README, *Closed loop*).
-    grasp_repeat: int = added_field(1)
     # Not in the paper: weight of the auxiliary object-position loss (policy.objects): a head
     # on the action stream regresses the named fruit's and container's xy from the demos' qpos
     # (toy/small presets: NOT_IN_PAPER above, with early_steps=1 and proprio_dropout).
@@ -124,8 +95,7 @@ class PolicyConfig:
     # vector with this probability, so that part of every batch must be solved from the scene.
     proprio_dropout: float = added_field(0.0)
     # what the flow models (not in the paper, which is silent): "delta" = joint targets minus the
-    # current joint angles (gripper absolute), or "absolute" targets; see policy.normalize. At
-    # small scale delta gave held-out joint MSE 0.0077 vs 0.0204 (same latents, 2000 steps).
+    # current joint angles (gripper absolute), or "absolute" targets; see policy.normalize.
     actions: str = "delta"
     # training (mapped onto the engine's TrainConfig)
     steps: int = 300
@@ -154,16 +124,11 @@ class PolicyConfig:
         check(self.mask_variant in MASK_VARIANTS, "mask_variant", f"one of {MASK_VARIANTS}",
               self.mask_variant)
         check(isinstance(self.use_semantic, bool), "use_semantic", "a bool", self.use_semantic)
-        check(isinstance(self.abs_pos, bool), "abs_pos", "a bool", self.abs_pos)
-        check(isinstance(self.learnt_pos, bool), "learnt_pos", "a bool", self.learnt_pos)
-        check(isinstance(self.use_proprio, bool), "use_proprio", "a bool", self.use_proprio)
-        check(self.action_rope in ACTION_ROPES, "action_rope", f"one of {ACTION_ROPES}",
-              self.action_rope)
         check(self.actions in ACTION_REPRS, "actions", f"one of {ACTION_REPRS}", self.actions)
         check(self.patch is None or (isinstance(self.patch, int) and self.patch >= 1), "patch",
               "None or an int >= 1", self.patch)
         for name in ("steps", "batch_size", "ckpt_every", "log_every", "heldout_episodes",
-                     "heldout_windows", "early_repeat", "grasp_repeat"):
+                     "heldout_windows", "early_repeat"):
             v = getattr(self, name)
             check(isinstance(v, int) and v >= 1, name, "an int >= 1", v)
         check(isinstance(self.early_steps, int) and self.early_steps >= 0, "early_steps",
@@ -177,12 +142,8 @@ class PolicyConfig:
         base = {
             "toy": dict(steps=300, batch_size=32, lr=1e-3, warmup_steps=20, ckpt_every=100,
                         log_every=10, heldout_episodes=2, heldout_windows=64, **NOT_IN_PAPER),
-            # small: 6000 x 32 windows ~ 3.5 passes over 1000 demos; with 2 x 2 latents merged
-            # per token (80 tokens) a step is 0.35-0.5 s on 2 idle cores (272 tokens: ~1.6 s).
-            # On 200 demos, 1500 steps at lr 1e-3 merged vs 600 at 5e-4 unmerged: held-out
-            # action MSE 0.0099 vs 0.0251. 6000 against 3000 steps (the same 1000 demos and
-            # latents, the same 100 held-out seeds): 85/100 vs 45/100, held-out joint MSE
-            # 0.0046 vs 0.0074 (README, *Closed loop*).
+            # small: 6000 x 32 windows ~ 3.5 passes over the 1000 demos' windows, 2 x 2
+            # latents merged per token (80 tokens per sample).
             "small": dict(steps=6000, batch_size=32, lr=1e-3, warmup_steps=50, ckpt_every=250,
                           log_every=10, heldout_episodes=10, heldout_windows=256, patch=2,
                           **NOT_IN_PAPER),
@@ -211,9 +172,7 @@ def mot_config_for(cfg: PolicyConfig, d_z: int, grid, n_views: int, horizon: int
 
     base = MoTConfig.preset(cfg.scale)
     want = dict(d_z=int(d_z), grid=tuple(int(g) for g in grid), n_views=int(n_views),
-                horizon=int(horizon), text_dim=int(text_dim), mask_variant=cfg.mask_variant,
-                abs_pos=cfg.abs_pos, learnt_pos=cfg.learnt_pos, pos_std=cfg.pos_std,
-                gate_init=cfg.gate_init, action_rope=cfg.action_rope, text_adaln=cfg.text_adaln)
+                horizon=int(horizon), text_dim=int(text_dim), mask_variant=cfg.mask_variant)
     if cfg.patch is not None:
         want["patch"] = (cfg.patch, cfg.patch)
     fields = {f.name for f in dataclasses.fields(base)}
@@ -287,8 +246,6 @@ class WorldActionModel(nn.Module):
 
     def _context(self, batch: dict) -> dict:
         proprio = self.proprio_norm.normalize(batch["proprio"].float())
-        if not self.cfg.use_proprio:
-            proprio = torch.zeros_like(proprio)
         return {"text": batch["text"].float(), "text_mask": batch["text_mask"].bool(),
                 "proprio": proprio}
 

@@ -1,9 +1,8 @@
 """Auxiliary object-position loss for Stage III (not in the paper).
 
-Why: closed-loop rollouts fail because the policy reaches for the wrong fruit (README, *Closed
-loop*). A probe finds the named fruit in the ISAE latents, and the policy's own MoT learns to
-find it when it is trained for that directly (``evaluation.mot_binding``), but the flow-matched
-action chunk alone does not teach the action stream to. This module adds that supervision as an
+Why: without it, closed-loop rollouts at small scale reach for the wrong fruit: the
+flow-matched action chunk alone does not teach the action stream to find the named object in
+the semantic tokens. This module adds that supervision as an
 auxiliary head on the action stream (privileged state used only as a training target, as in
 auxiliary-task behaviour cloning): from the action stream's last hidden states ``H_a (b, H, d)``
 it regresses the named fruit's and the named container's table xy at the window's current step,
@@ -15,11 +14,9 @@ read from the demos' recorded ``qpos``:
 
 At inference the head is unused (no privileged state): it only shapes what ``H_a`` encodes.
 
-Measured (small scale, slots world, 100 held-out episodes; README, *Closed loop*): alone it
-leaves closed loop at 3/100, because from step 1 on the joints already say where the expert is
-heading and only the step-0 window must read the scene; with the step-0 windows drawn 40-80x as
-often (``PolicyConfig.early_steps = 1``, ``early_repeat``) the first chunk follows the scene and
-the committed run reaches 17/100; its grasps still miss (median 9 cm, 4 of 20 within 2 cm).
+It pairs with ``PolicyConfig.early_steps`` / ``early_repeat`` (the step-0 windows, the
+only ones that must read the scene, drawn more often); their measured effect is in
+docs/experiments.md.
 """
 
 from __future__ import annotations

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import torch
 
-from leapbot_lite.config import check, config_to_dict, seed_everything
+from leapbot_lite.config import ConfigError, check, config_to_dict, seed_everything
 from leapbot_lite.io import atomic_write_json
 from leapbot_lite.policy.latents import (LatentDataset, LatentsConfig, RepeatedWindows,
                                          build_latent_dataset, read_meta)
@@ -211,8 +211,8 @@ def build_policy(ctx) -> dict:
     steps = ctx.steps if ctx.steps is not None else cfg.steps
     tc = policy_train_config(cfg, steps)
     drawn = train_ds
-    if (cfg.early_repeat > 1 and cfg.early_steps > 0) or cfg.grasp_repeat > 1:
-        drawn = RepeatedWindows(train_ds, cfg.early_steps, cfg.early_repeat, cfg.grasp_repeat)
+    if cfg.early_repeat > 1 and cfg.early_steps > 0:
+        drawn = RepeatedWindows(train_ds, cfg.early_steps, cfg.early_repeat)
     result = Trainer(model, drawn, tc, ctx.out_dir, eval_dataset=held_ds,
                      config_record=record).fit(resume=ctx.resume, progress=ctx.progress)
     model = result.model
@@ -224,8 +224,6 @@ def build_policy(ctx) -> dict:
                "train_windows": len(train_ds)}
     if drawn is not train_ds:
         summary["early_share"] = round(drawn.early_share, 4)  # share of draws from early windows
-        if cfg.grasp_repeat > 1:
-            summary["grasp_share"] = round(drawn.grasp_share, 4)  # ... from closing windows
     summary.update(heldout_action_mse(model, held_ds, cfg.heldout_windows, cfg.seed + 3))
     return summary
 
@@ -252,9 +250,19 @@ def load_policy(artifact_dir: str | Path) -> WorldActionModel:
     artifact_dir = Path(artifact_dir)
     path = artifact_dir / POLICY_FILE
     check(path.exists(), "policy artifact", f"a directory with {POLICY_FILE}", str(artifact_dir))
-    rec = json.loads(path.read_text())
-    check(rec.get("format_version") == POLICY_FORMAT, f"{path} format_version", POLICY_FORMAT,
-          rec.get("format_version"))
+    try:
+        rec = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{path}: expected a JSON policy record, got unreadable JSON ({e})")
+    check(isinstance(rec, dict) and rec.get("format_version") == POLICY_FORMAT,
+          f"{path} format_version", POLICY_FORMAT,
+          rec.get("format_version") if isinstance(rec, dict) else type(rec).__name__)
+    for key, cls in (("policy", PolicyConfig), ("mot", MoTConfig)):
+        names = {f.name for f in dataclasses.fields(cls)}
+        given = rec.get(key)
+        check(isinstance(given, dict) and set(given) <= names, f"{path} {key}",
+              f"fields of {cls.__name__} (a policy from another version of the code: retrain it)",
+              sorted(set(given) - names) if isinstance(given, dict) else given)
     cfg = PolicyConfig(**rec["policy"])
     mot_kwargs = {k: tuple(v) if isinstance(v, list) else v for k, v in rec["mot"].items()}
     model = WorldActionModel(cfg, MoTConfig(**mot_kwargs), Normalizers.from_dict(rec["normalizers"]),

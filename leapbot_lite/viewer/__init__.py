@@ -1,4 +1,4 @@
-"""Interactive 3D viewing of episodes with viser, live and recorded (issue 3).
+"""Interactive 3D viewing of episodes with viser, live and recorded.
 
 Public API (see docs/CONTRACTS.md)::
 
