@@ -27,7 +27,7 @@ this check shows it one in every draw, so it measures what the architecture can 
 these latents when the signal is not diluted.
 
     python -m leapbot_lite.evaluation.mot_binding --latents DIR --steps 1500 --out PATH
-    ... --set text_adaln=true --set gate_init=1
+    ... --set depth=2
 """
 
 from __future__ import annotations
@@ -106,7 +106,7 @@ def mot_binding(data: dict, steps: int = 1500, n_test: int = 150, evals: int = 6
     Y = data["xy"]
     mu, sd = Y[:ntr].mean(0), Y[:ntr].std(0) + 1e-6
     seed_everything(seed)
-    model = PlainTransformer(cfg, cfg.pos_std) if network == "transformer" else WorldActionMoT(cfg)
+    model = PlainTransformer(cfg) if network == "transformer" else WorldActionMoT(cfg)
 
     def chunk(b):  # the predicted action chunk (b, H, A)
         if network == "transformer":
@@ -180,7 +180,7 @@ def main(argv=None) -> int:
     ap.add_argument("--n-test", type=int, default=150)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--set", dest="sets", action="append", default=[], metavar="FIELD=VALUE",
-                    help="override a MoTConfig field (e.g. text_adaln=true); repeatable")
+                    help="override a MoTConfig field (e.g. depth=2); repeatable")
     ap.add_argument("--model", default="mot", choices=MODELS)
     ap.add_argument("--fruit", default=None, help="target this fruit's xy (no binding)")
     ap.add_argument("--out", default="runs/mot_binding")
