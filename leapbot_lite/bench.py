@@ -28,6 +28,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from leapbot_lite.config import check, get_scale
+
+    get_scale(args.scale)  # a bad --scale is refused before any benchmark starts
+    check(args.seconds is None or args.seconds > 0, "--seconds", "a number > 0", args.seconds)
     module, func = BENCHES[args.name].split(":")
     result = getattr(importlib.import_module(module), func)(args)
     if args.json:

@@ -6,13 +6,16 @@ train`` never imports MuJoCo, and ``leapbot --help`` is instant). A command modu
     def add_arguments(parser: argparse.ArgumentParser) -> None: ...
     def run(args: argparse.Namespace) -> int: ...
 
-Commands that take ``--json`` end with exactly one JSON line on stdout.
+Commands that take ``--json`` end with exactly one JSON line on stdout. A user error (a bad
+value, path or file) is one line on stderr, ``leapbot COMMAND: error: ...``, and exit code 2;
+``LEAPBOT_DEBUG=1`` raises it instead, with its traceback.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 # command name -> (module, one-line help). Add a line here for a new command.
@@ -34,6 +37,44 @@ def _usage() -> str:
     return "\n".join(lines)
 
 
+DEBUG_ENV = "LEAPBOT_DEBUG"  # =1: user errors are raised with their traceback
+
+
+def one_line(text: str) -> str:
+    """``text`` with its lines joined by ``"; "`` (an error is one line on stderr)."""
+    return "; ".join(line.strip() for line in str(text).splitlines() if line.strip())
+
+
+class Parser(argparse.ArgumentParser):
+    """An ``ArgumentParser`` whose errors are one line, ``PROG: error: MESSAGE`` (exit 2);
+    the usage is in ``--help``."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {one_line(message)}\n")
+
+
+def user_error(e: BaseException) -> str | None:
+    """The one-line message of an error a user's input caused, or None for anything else (a
+    bug keeps its traceback): a ``ConfigError``, an OS error on a path (missing, a file where a
+    directory is expected, no permission, an address that cannot be bound, ...), a JSON file
+    that does not parse, or an ``argparse.ArgumentTypeError`` raised while parsing a value."""
+    import json
+
+    from leapbot_lite.config import ConfigError
+
+    if isinstance(e, (ConfigError, argparse.ArgumentTypeError)):
+        return one_line(e)
+    if isinstance(e, json.JSONDecodeError):
+        return one_line(f"invalid JSON ({e})")
+    if isinstance(e, UnicodeDecodeError):
+        return one_line(f"a text file is not UTF-8 ({e.reason} at byte {e.start})")
+    if isinstance(e, OSError):
+        what = e.strerror or str(e) or type(e).__name__
+        names = [str(n) for n in (e.filename, e.filename2) if n is not None]
+        return one_line(f"{' -> '.join(names)}: {what}" if names else what)
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
@@ -41,18 +82,20 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     name, rest = argv[0], argv[1:]
     if name not in COMMANDS:
-        print(f"leapbot: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
+        print(f"leapbot: error: unknown command {name!r} (expected one of {', '.join(COMMANDS)}; "
+              f"see 'leapbot --help')", file=sys.stderr)
         return 2
     module = importlib.import_module(COMMANDS[name][0])
-    parser = argparse.ArgumentParser(prog=f"leapbot {name}", description=COMMANDS[name][1])
+    parser = Parser(prog=f"leapbot {name}", description=COMMANDS[name][1])
     module.add_arguments(parser)
     args = parser.parse_args(rest)
-    from leapbot_lite.config import ConfigError
-
     try:
         return int(module.run(args) or 0)
-    except ConfigError as e:
-        print(f"leapbot {name}: error: {e}", file=sys.stderr)
+    except Exception as e:
+        message = user_error(e)
+        if message is None or os.environ.get(DEBUG_ENV, "") not in ("", "0"):
+            raise
+        print(f"leapbot {name}: error: {message}", file=sys.stderr)
         return 2
 
 

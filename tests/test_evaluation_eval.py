@@ -119,3 +119,72 @@ def test_a_policy_is_evaluated_in_the_world_of_its_demos(tmp_path, caplog):
     assert w == WorldConfig.preset("toy") and "are gone" in caplog.text
     with pytest.raises(ConfigError, match="generator.world"):
         policy_world(policy_on({**base, "gravity": 1}, "bad"), "toy")
+
+
+def test_the_euler_steps_given_are_the_ones_run_and_recorded():
+    """0 used to fall back to the default while 0 was recorded; now it is refused."""
+    from types import SimpleNamespace
+
+    from leapbot_lite.evaluation.agent import WorldActionAgent
+
+    model = SimpleNamespace(mot_cfg=SimpleNamespace(horizon=8), execute=lambda r: r or 8,
+                            temperature=lambda t: t or 0.0)
+    agent = WorldActionAgent.from_model(model, None, None, steps=3)
+    assert agent.settings()["euler_steps"] == 3
+    assert WorldActionAgent.from_model(model, None, None).settings()["euler_steps"] is None
+    for bad in (0, -1, 2.5):
+        with pytest.raises(ConfigError, match="euler_steps"):
+            WorldActionAgent.from_model(model, None, None, steps=bad)
+
+
+def test_reproduce_refuses_bad_arguments_before_any_stage(tmp_path, monkeypatch):
+    from leapbot_lite.engine import pipeline
+    from leapbot_lite.evaluation.reproduce import reproduce
+
+    def no_work(*a, **k):
+        raise AssertionError("a stage was built before the arguments were checked")
+
+    monkeypatch.setattr(pipeline, "ensure", no_work)
+    with pytest.raises(ConfigError, match="bogus"):
+        reproduce("toy", tmp_path / "a", ablations=["bogus"], progress=False)
+    (tmp_path / "b").mkdir()
+    (tmp_path / "b" / "results.json").write_text("{")
+    with pytest.raises(ConfigError, match="results.json"):
+        reproduce("toy", tmp_path / "b", progress=False)
+    assert (tmp_path / "b" / "results.json").read_text() == "{"
+    assert not (tmp_path / "a").exists()
+
+
+def test_rollouts_are_saved_only_where_nothing_else_is_overwritten(tmp_path):
+    from leapbot_lite.evaluation.evaluate import check_rollout_dir
+
+    check_rollout_dir(tmp_path / "new")
+    (tmp_path / "earlier").mkdir()
+    (tmp_path / "earlier" / "manifest.json").write_text(json.dumps(
+        {"generator": {"kind": "evaluation"}, "episodes": []}))
+    check_rollout_dir(tmp_path / "earlier")              # an earlier evaluation's: replaced
+    (tmp_path / "demos").mkdir()
+    (tmp_path / "demos" / "manifest.json").write_text(json.dumps(
+        {"generator": {"kind": "demos"}, "episodes": []}))
+    (tmp_path / "file").write_text("x")
+    for bad in ("demos", "file", "file/below"):
+        with pytest.raises(ConfigError, match="save_dir"):
+            check_rollout_dir(tmp_path / bad)
+
+
+def test_reproduce_with_force_keeps_the_old_record(tmp_path):
+    """``--force`` into an OUT whose results.json has other settings: the old record is moved to
+    results.previous.json byte for byte, and a fresh record starts."""
+    from leapbot_lite.evaluation.reproduce import ReproduceConfig, Results, results_header
+
+    header = results_header("toy", ReproduceConfig.preset("toy"))
+    old = dict(header, config=dict(header["config"], episodes=99), evaluations={"a": {"n": 1}})
+    path = tmp_path / "results.json"
+    path.write_text(json.dumps(old))
+    before = path.read_bytes()
+    with pytest.raises(ConfigError, match="episodes"):
+        Results(path, header)
+    assert path.read_bytes() == before
+    r = Results(path, header, force=True)
+    assert (tmp_path / "results.previous.json").read_bytes() == before
+    assert r.data["evaluations"] == {} and json.loads(path.read_text())["config"] == header["config"]

@@ -61,6 +61,7 @@ def test_non_loopback_host_warns(world_episode, capsys, monkeypatch):
     import leapbot_lite.viewer.player as player
 
     monkeypatch.setattr(player, "EpisodeViewer", FakeViewer)
+    monkeypatch.setattr(player, "check_bindable", lambda host, port, field: None)
     assert cli.main(["view", str(world_episode), "--host", "0.0.0.0", "--port", "8080"]) == 0
     err = capsys.readouterr().err
     assert "warning" in err and "0.0.0.0" in err and calls == {"host": "0.0.0.0", "port": 8080,
@@ -108,3 +109,21 @@ def test_perturbed_camera_frustum_sits_where_the_images_were_taken():
         assert v.player.scene.camera_fovy(cam) == np.deg2rad(env.model.cam_fovy[cam])
     finally:
         v.stop()
+
+
+def test_the_host_is_checked_before_a_server_starts():
+    """A host that cannot be bound is one clear error (viser would retry it forever); a busy
+    port is not an error (the server moves to a free one)."""
+    import socket
+
+    from leapbot_lite.config import ConfigError
+    from leapbot_lite.viewer.player import check_bindable
+
+    check_bindable("127.0.0.1", 0)
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        check_bindable("127.0.0.1", busy.getsockname()[1])
+    for host in ("999.1.1.1", "no-such-host.invalid", "8.8.8.8"):
+        with pytest.raises(ConfigError, match=rf"--host: .*{host}"):
+            check_bindable(host, 0, field="--host")

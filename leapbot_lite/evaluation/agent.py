@@ -13,6 +13,16 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from leapbot_lite.config import check
+
+
+def check_steps(steps: int | None) -> int | None:
+    """Euler steps per chunk: ``None`` (the policy's default) or an int >= 1 (what runs and
+    is recorded in ``settings()``)."""
+    ok = steps is None or (isinstance(steps, int) and not isinstance(steps, bool) and steps >= 1)
+    check(ok, "euler_steps", "None or an int >= 1", steps)
+    return steps
+
 
 class WorldActionAgent:
     """Wraps a trained ``policy`` artifact for closed-loop control.
@@ -42,7 +52,7 @@ class WorldActionAgent:
         self.isae = load_isae(sources["isae"]["path"])
         self.horizon = int(self.model.mot_cfg.horizon)
         self.execute = self.model.execute(execute)
-        self.steps, self.seed = steps, int(seed)
+        self.steps, self.seed = check_steps(steps), int(seed)
         self.temperature = self.model.temperature(temperature)
         self._queue: list[np.ndarray] = []
         self._info: dict = {}
@@ -55,7 +65,7 @@ class WorldActionAgent:
         self.model, self.fx, self.isae = model, fx, isae
         self.horizon = int(model.mot_cfg.horizon)
         self.execute = model.execute(execute)
-        self.steps, self.seed = steps, int(seed)
+        self.steps, self.seed = check_steps(steps), int(seed)
         self.temperature = model.temperature(temperature)
         self._queue, self._info = [], {}
         return self

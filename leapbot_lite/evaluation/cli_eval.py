@@ -10,7 +10,7 @@ import argparse
 import json
 import logging
 
-from leapbot_lite.config import get_scale
+from leapbot_lite.config import check, get_scale
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -47,12 +47,38 @@ def make_agent_factory(checkpoint: str, execute=None, euler_steps=None, seed: in
     return lambda env: agent
 
 
+def check_args(args: argparse.Namespace) -> None:
+    """Refuse bad values before any model is loaded or episode run."""
+    from leapbot_lite.evaluation.evaluate import (check_rollout_dir, eval_seeds,
+                                                  read_policy_record)
+
+    check(args.episodes >= 1, "--episodes", "an int >= 1", args.episodes)
+    check(args.seed >= 0, "--seed", "an int >= 0", args.seed)
+    eval_seeds(args.seed, args.episodes)
+    check(args.execute is None or args.execute >= 1, "--execute", "an int >= 1", args.execute)
+    check(args.euler_steps is None or args.euler_steps >= 1, "--euler-steps", "an int >= 1",
+          args.euler_steps)
+    check(args.temperature is None or args.temperature >= 0, "--temperature", "a number >= 0",
+          args.temperature)
+    check(args.save_episodes >= 0, "--save-episodes", "an int >= 0", args.save_episodes)
+    get_scale(args.scale)
+    if args.save is not None:
+        check_rollout_dir(args.save, "--save")
+    if args.checkpoint != "expert":
+        from leapbot_lite.policy.stages import POLICY_FORMAT
+
+        path = f"{args.checkpoint}/policy.json"
+        version = read_policy_record(args.checkpoint).get("format_version")
+        check(version == POLICY_FORMAT, f"{path} format_version", POLICY_FORMAT, version)
+
+
 def run(args: argparse.Namespace) -> int:
     from leapbot_lite.evaluation.evaluate import evaluate, parse_perturb, policy_world
     from leapbot_lite.sim import WorldConfig
 
     logging.basicConfig(level=logging.WARNING)
     perturb = parse_perturb(args.perturb)
+    check_args(args)
     factory = make_agent_factory(args.checkpoint, args.execute, args.euler_steps, args.seed,
                                  args.temperature)
     world = (WorldConfig.preset(get_scale(args.scale)) if args.checkpoint == "expert"

@@ -15,23 +15,37 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "small) or a comma list of no_semantic, no_future, no_sigreg, "
                              "base_jepa")
     parser.add_argument("--episodes", type=int, default=None, help="override clean episodes")
+    parser.add_argument("--force", action="store_true",
+                        help="start a fresh record in an OUT whose results.json has other "
+                             "settings (the old one is kept as results.previous.json)")
     parser.add_argument("--json", action="store_true", help="end with one JSON summary line")
 
 
 def run(args: argparse.Namespace) -> int:
-    from leapbot_lite.config import get_scale
-    from leapbot_lite.evaluation.reproduce import ReproduceConfig, reproduce
+    import dataclasses
+
+    from leapbot_lite.config import check, get_scale
+    from leapbot_lite.evaluation.evaluate import check_out_dir
+    from leapbot_lite.evaluation.reproduce import (ReproduceConfig, ablation_variants,
+                                                   check_results_file, reproduce,
+                                                   results_header)
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     scale = get_scale(args.scale)
+    check(scale in ("toy", "small"), "--scale", "toy or small (paper is meta-device only)", scale)
     cfg = ReproduceConfig.preset(scale)
-    if args.episodes:
-        cfg.episodes = args.episodes
+    if args.episodes is not None:
+        check(args.episodes >= 1, "--episodes", "an int >= 1", args.episodes)
+        cfg = dataclasses.replace(cfg, episodes=args.episodes)
     out = args.out or f"runs/{scale}"
     ablations = args.ablations
     if ablations not in (None, "all"):
         ablations = [v.strip() for v in ablations.split(",") if v.strip()]
-    r = reproduce(scale, out, ablations=ablations, cfg=cfg)
+        check(bool(ablations), "--ablations", "all or a comma list of variants", args.ablations)
+    ablation_variants(ablations)   # unknown names are refused before any stage is built
+    check_out_dir(out, "--out")
+    check_results_file(out, results_header(scale, cfg), args.force)
+    r = reproduce(scale, out, ablations=ablations, cfg=cfg, force=args.force)
     full = r["evaluations"]["full/clean"]
     summary = {"scale": scale, "out": out, "success_rate": full["success_rate"],
                "ci95": full["ci95"], "episodes": full["episodes"], "wall_s": r["wall_s"],

@@ -15,7 +15,7 @@ from typing import Callable
 
 import numpy as np
 
-from leapbot_lite.config import EVAL_SEED_OFFSET, check
+from leapbot_lite.config import EVAL_SEED_OFFSET, ConfigError, check
 from leapbot_lite.evaluation.stats import wilson_interval
 from leapbot_lite.progress import progress
 
@@ -46,19 +46,67 @@ def parse_perturb(items: list[str] | None) -> dict[str, float]:
     return out
 
 
+def check_out_dir(path, field: str) -> Path:
+    """``path`` as a directory to write into: refused (``ConfigError`` naming ``field``) when
+    it, or the first of its parents that exists, is not a directory."""
+    path = Path(path)
+    check(not path.exists() or path.is_dir(), field, "a directory (or a new path)",
+          f"{path}: an existing file")
+    parent = next((p for p in path.parents if p.exists()), None)
+    check(parent is None or parent.is_dir(), field, "a path below a directory",
+          f"{path}: {parent} is a file")
+    return path
+
+
+def check_rollout_dir(path, field: str = "save_dir") -> Path:
+    """``path`` for saved rollouts: new, empty, or the rollouts of an earlier evaluation
+    (``manifest.json`` of kind ``evaluation``, which is overwritten). A directory holding
+    anything else (a dataset, another artifact) is refused, so evaluation never overwrites it."""
+    import json
+
+    path = check_out_dir(path, field)
+    if path.is_dir() and any(path.iterdir()):
+        try:
+            manifest = json.loads((path / "manifest.json").read_text())
+            kind = manifest.get("generator", {}).get("kind")
+        except (OSError, ValueError, AttributeError):
+            kind = None
+        check(kind == "evaluation", field, "a new or empty directory, or the rollouts of an "
+              "earlier evaluation", f"{path}: a non-empty directory of other files")
+    return path
+
+
+def read_policy_record(policy_dir) -> dict:
+    """``POLICY_DIR/policy.json`` as a dict; a clear ``ConfigError`` naming the path when the
+    directory or the file is missing, unreadable, not JSON or not a policy record."""
+    import json
+
+    path = Path(policy_dir) / "policy.json"
+    check(Path(policy_dir).is_dir(), "--checkpoint", "a policy artifact directory or 'expert'",
+          f"{policy_dir}: no such directory")
+    check(path.is_file(), "--checkpoint", "a policy artifact directory (with policy.json)",
+          f"{policy_dir}: no policy.json")
+    try:
+        rec = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ConfigError(f"{path}: expected a JSON policy record, got unreadable JSON "
+                          f"({type(e).__name__}: {e})") from None
+    check(isinstance(rec, dict), str(path), "a JSON object", type(rec).__name__)
+    return rec
+
+
 def policy_world(policy_dir, scale: str | None = None):
     """The world a policy is evaluated in: the ``WorldConfig`` its demos were generated with
     (``policy.json`` -> latents -> demos manifest), so that a layout, image size or episode
     length chosen for training is the one evaluated. If that demos directory is gone, the
     preset of ``scale``, with a warning."""
-    import json
     import logging
 
     from leapbot_lite.config import get_scale
     from leapbot_lite.data.stages import recorded_world
     from leapbot_lite.sim import WorldConfig
 
-    rec = json.loads((Path(policy_dir) / "policy.json").read_text())
+    rec = read_policy_record(policy_dir)
     demos = rec.get("latents", {}).get("sources", {}).get("demos", {}).get("path")
     if demos and (Path(demos) / "manifest.json").exists():
         return recorded_world(demos)
@@ -84,6 +132,8 @@ def evaluate(make_agent: Callable, world_cfg=None, episodes: int = 20, seed: int
 
     check(isinstance(episodes, int) and episodes >= 1, "episodes", "a positive int", episodes)
     seeds = eval_seeds(seed, episodes)
+    if save_dir is not None and save > 0:
+        check_rollout_dir(save_dir)
     env = make_env(world_cfg, perturb=perturb or {})
     agent = make_agent(env)
     manifest = None

@@ -14,10 +14,11 @@ import dataclasses
 import functools
 import json
 import logging
+import os
 import time
 from pathlib import Path
 
-from leapbot_lite.config import check, get_scale
+from leapbot_lite.config import ConfigError, check, diff_configs, get_scale
 from leapbot_lite.io import atomic_write_json
 
 log = logging.getLogger(__name__)
@@ -67,16 +68,57 @@ class ReproduceConfig:
         return cls(episodes=500, perturb_episodes=100, ablation_episodes=200, bench_seconds=10.0)
 
 
-class Results:
-    """``results.json``, rewritten atomically after every step (the resume record)."""
+def read_results(path: Path) -> dict:
+    """``results.json`` as a dict (``{}`` when there is none); a ``ConfigError`` naming the
+    file when it is unreadable or not a JSON object (it is left as it is)."""
+    path = Path(path)
+    if not path.exists():
+        return {}
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ConfigError(f"{path}: expected a results record (JSON object), got unreadable "
+                          f"JSON ({type(e).__name__}: {e}); move it away to start afresh"
+                          ) from None
+    check(isinstance(data, dict), str(path), "a results record (JSON object)",
+          type(data).__name__)
+    return data
 
-    def __init__(self, path: Path, header: dict):
+
+def results_header(scale: str, cfg: "ReproduceConfig") -> dict:
+    """The settings a ``results.json`` is resumed under (a record with others is not reused)."""
+    return {"version": RESULTS_VERSION, "scale": scale, "config": dataclasses.asdict(cfg)}
+
+
+def check_results_file(out: str | Path, header: dict | None = None, force: bool = False) -> None:
+    """Refuse an ``OUT`` whose ``results.json`` cannot be resumed, before any work: unreadable,
+    or (given ``header``) written with other settings, unless ``force``."""
+    path = Path(out) / "results.json"
+    old = read_results(path)
+    if header is None or not old or force:
+        return
+    diff = diff_configs(header, {k: old.get(k) for k in header})
+    check(not diff, str(path), "a record of the same settings (use another --out, or --force "
+          "to start a fresh record; the old one is kept as results.previous.json)",
+          "; ".join(diff))
+
+
+class Results:
+    """``results.json``, rewritten atomically after every step (the resume record).
+
+    A record written with other settings is refused (``check_results_file``) unless ``force``;
+    then it is kept as ``results.previous.json`` and a fresh record starts."""
+
+    def __init__(self, path: Path, header: dict, force: bool = False):
         self.path = path
-        old = json.loads(path.read_text()) if path.exists() else {}
+        check_results_file(path.parent, header, force)
+        old = read_results(path)
         same = {k: old.get(k) for k in header} == header
-        self.data = old if same else dict(header)
         if old and not same:
-            log.warning("%s was written with other settings; starting a fresh record", path)
+            os.replace(path, path.with_name("results.previous.json"))
+            log.warning("%s was written with other settings: kept as results.previous.json, "
+                        "starting a fresh record", path)
+        self.data = old if same else dict(header)
         self.data.setdefault("evaluations", {})
         self.save()
 
@@ -152,22 +194,27 @@ def ablation_variants(ablations) -> list[str]:
 
 
 def reproduce(scale: str | None = None, out: str | Path = "runs/reproduce", ablations=False,
-              cfg: ReproduceConfig | None = None, progress: bool = True) -> dict:
+              cfg: ReproduceConfig | None = None, progress: bool = True,
+              force: bool = False) -> dict:
     """Run the pipeline and the evaluations; return the ``results.json`` content.
 
-    ``ablations``: ``False`` (none), ``True`` / ``"all"``, or a list of variant names."""
+    ``ablations``: ``False`` (none), ``True`` / ``"all"``, or a list of variant names. An
+    ``out`` whose ``results.json`` has other settings is refused unless ``force``."""
     from leapbot_lite.engine.pipeline import ensure
     from leapbot_lite.evaluation import tables
+    from leapbot_lite.evaluation.evaluate import check_out_dir
     from leapbot_lite.sim.perturbations import PERTURBATION_AXES
 
     scale = get_scale(scale)
     check(scale in ("toy", "small"), "scale", "toy or small (paper is meta-device only)", scale)
+    chosen = ablation_variants(ablations)   # refused before any stage is built
     _agent_factory.cache_clear()   # policy directories may have been rebuilt since
     cfg = cfg or ReproduceConfig.preset(scale)
-    out = Path(out)
+    out = check_out_dir(out, "out")
+    header = results_header(scale, cfg)
+    check_results_file(out, header, force)
     out.mkdir(parents=True, exist_ok=True)
-    results = Results(out / "results.json", {"version": RESULTS_VERSION, "scale": scale,
-                                             "config": dataclasses.asdict(cfg)})
+    results = Results(out / "results.json", header, force)
     timings = results.data.setdefault("stage_wall_s", {})
 
     t0 = time.perf_counter()
@@ -186,7 +233,6 @@ def reproduce(scale: str | None = None, out: str | Path = "runs/reproduce", abla
     log.info("full model: success %.3f %s", main["success_rate"], main["ci95"])
     _evaluate_expert(results, scale, cfg.episodes, cfg.seed, progress)
 
-    chosen = ablation_variants(ablations)
     variants = ["full"] + (["no_semantic"] if "no_semantic" in chosen else [])
     for variant in variants:
         pdir = full if variant == "full" else policy_for(variant, scale, progress)

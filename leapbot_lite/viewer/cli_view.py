@@ -4,7 +4,8 @@ PATH is a dataset directory (``manifest.json`` + episodes: the GUI has an episod
 episode file. Without ``--record`` it serves the viewer until Ctrl-C and prints its URL; with
 ``--record OUT.html`` it writes ``OUT.html`` (standalone page) and ``OUT.viser`` and exits.
 The server binds 127.0.0.1 unless ``--host`` says otherwise (a warning is printed: the viewer
-has no authentication). ``--port 0`` (default) picks a free port.
+has no authentication); a host this machine cannot bind is refused before anything is loaded.
+``--port 0`` (default) picks a free port.
 """
 
 from __future__ import annotations
@@ -43,7 +44,11 @@ def is_loopback(host: str) -> bool:
 def run(args: argparse.Namespace) -> int:
     check(0 <= args.port <= 65535, "--port", "an int in [0, 65535] (0 = free port)", args.port)
     check(args.episode >= 0, "--episode", "a non-negative index", args.episode)
-    if args.record is not None:
+    if args.record is None:
+        from leapbot_lite.viewer.player import check_bindable
+
+        check_bindable(args.host, args.port, field="--host")   # before any episode is loaded
+    else:
         from leapbot_lite.viewer.record import record_episode
 
         html = record_episode(args.path, args.record, episode=args.episode,

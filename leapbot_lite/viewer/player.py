@@ -81,12 +81,58 @@ def set_image(handle, image: np.ndarray, jpeg: bytes | None = None) -> None:
     setattr(handle, field, jpeg)
 
 
+def check_bindable(host: str, port: int = 0, field: str = "host", timeout: float = 3.0) -> None:
+    """Refuse (``ConfigError`` naming ``field``) a ``host`` this machine cannot listen on.
+
+    viser takes every ``OSError`` of its bind for a busy port and tries the next one, forever;
+    so ``host`` is resolved here (at most ``timeout`` seconds) and a socket bound to
+    ``(host, port)``. A busy ``port`` is left to viser (it moves to a free one): the host is
+    then bound at port 0."""
+    import errno
+    import socket
+    import threading
+
+    from leapbot_lite.config import ConfigError
+
+    found: dict = {}
+
+    def resolve() -> None:
+        try:
+            found["addr"] = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM,
+                                               flags=socket.AI_PASSIVE)[0]
+        except (OSError, UnicodeError) as e:
+            found["error"] = getattr(e, "strerror", None) or str(e)
+
+    def refuse(why: str):
+        raise ConfigError(f"{field}: expected an address or name of this machine to listen on, "
+                          f"got {host!r} ({why})")
+
+    thread = threading.Thread(target=resolve, daemon=True)
+    thread.start()
+    thread.join(timeout)
+    if "addr" not in found:
+        refuse(found.get("error", f"no answer from the resolver in {timeout:g} s"))
+    family, kind, proto, _, addr = found["addr"]
+    for p in (port, 0) if port else (0,):
+        with socket.socket(family, kind, proto) as sock:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:
+                sock.bind((addr[0], p, *addr[2:]))
+                return
+            except OSError as e:
+                if not (p and e.errno == errno.EADDRINUSE):
+                    refuse(e.strerror or str(e))
+
+
 def start_server(host: str = "127.0.0.1", port: int = 0, label: str = "leapbot viewer"):
-    """A ``viser.ViserServer`` whose console banner goes to stderr (stdout stays for --json)."""
+    """A ``viser.ViserServer`` whose console banner goes to stderr (stdout stays for --json);
+    a ``host`` that cannot be bound is refused first (:func:`check_bindable`)."""
     import contextlib
     import sys
 
     import viser
+
+    check_bindable(host, port)
 
     with contextlib.redirect_stdout(sys.stderr):
         server = viser.ViserServer(host=host, port=port, label=label, verbose=False)

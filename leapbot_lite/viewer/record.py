@@ -48,6 +48,11 @@ def record_episode(episode_path_or_dict, out_html, predicted_tcp=None, *, episod
     out_html = Path(out_html)
     check(out_html.suffix.lower() in (".html", ".htm"), "out_html", "a path ending in .html",
           str(out_html))
+    for path in (out_html, out_html.with_suffix(".viser")):   # before the recording starts
+        check(not path.is_dir(), "out_html", "a file path", f"{path}: an existing directory")
+    parent = next((p for p in out_html.parents if p.exists()), None)
+    check(parent is None or parent.is_dir(), "out_html", "a path below a directory",
+          f"{out_html}: {parent} is a file")
     data = record_bytes(episode_path_or_dict, predicted_tcp, episode=episode, model=model,
                         signature=signature, images=images, dark_mode=dark_mode)
     atomic_write_bytes(out_html.with_suffix(".viser"), data["viser"])
