@@ -57,8 +57,7 @@ def test_resume_after_interruption_keeps_done_files(tmp_path):
     fresh = tmp_path.parent / "fresh"
     _gen(fresh, 5)
     got, want = _files(tmp_path), _files(fresh)
-    got.pop(".episode_000003.npz.abc123.tmp")
-    assert got == want
+    assert got == want  # the stray temp file is removed on resume
 
 
 def test_resume_regenerates_truncated_and_adopts_unlisted(tmp_path):
@@ -119,3 +118,52 @@ def test_parallel_workers_write_the_same_bytes(tmp_path):
     s = _gen(b, 5, seed=3, workers=2)
     assert s["generated"] == 3 and s["skipped"] == 2
     assert _files(a) == _files(b)
+
+
+def _sha256s(d):
+    import hashlib
+
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(d.iterdir())}
+
+
+def _corrupt_member(path, member):
+    """Flip bytes in the middle of one member's compressed data (the others stay readable)."""
+    import zipfile
+
+    with zipfile.ZipFile(path) as zf:
+        info = zf.getinfo(member)
+    data = bytearray(path.read_bytes())
+    name_len, extra_len = int.from_bytes(data[info.header_offset + 26:info.header_offset + 28],
+                                         "little"), int.from_bytes(
+        data[info.header_offset + 28:info.header_offset + 30], "little")
+    start = info.header_offset + 30 + name_len + extra_len
+    mid = start + info.compress_size // 2
+    data[mid:mid + 4] = bytes(b ^ 0xFF for b in data[mid:mid + 4])
+    path.write_bytes(bytes(data))
+
+
+@pytest.mark.parametrize("member", ["qpos.npy", "third.npy", "meta.npy"])
+def test_resume_regenerates_an_episode_with_one_corrupt_member(tmp_path, member):
+    from leapbot_lite.data.episodes import read_episode
+
+    fresh = tmp_path / "fresh"
+    _gen(fresh, 4)
+    out = tmp_path / "out"
+    _gen(out, 4)
+    p = out / episode_filename(2)
+    _corrupt_member(p, member)
+    with pytest.raises(EpisodeError):
+        read_episode(p)
+    s = _gen(out, 4)
+    assert s["generated"] == 1 and s["skipped"] == 3
+    assert _sha256s(out) == _sha256s(fresh)  # every file, the manifest included
+
+
+def test_resume_removes_temp_files_of_a_killed_writer(tmp_path):
+    _gen(tmp_path, 2)
+    for name in (".episode_000002.npz.abc123.tmp", ".manifest.json.x1y2.tmp"):
+        (tmp_path / name).write_bytes(b"partial")
+    _gen(tmp_path, 3)
+    fresh = tmp_path.parent / "fresh_tmp"
+    _gen(fresh, 3)
+    assert _sha256s(tmp_path) == _sha256s(fresh)

@@ -129,3 +129,72 @@ def test_manifest_errors(tmp_path):
     )
     with pytest.raises(EpisodeError, match="format_version"):
         EpisodeDir(tmp_path)
+
+
+def _dataset(tmp_path, n=2):
+    from leapbot_lite.data.episodes import episode_filename, new_manifest, write_manifest
+
+    m = new_manifest({"seed": 0}, "synthetic-9")
+    for i in range(n):
+        ep = _ep(seed=i)
+        info = write_episode(tmp_path / episode_filename(i), ep)
+        m["episodes"].append(dict(index=i, file=episode_filename(i), seed=i,
+                                  steps=len(ep["actions"]), success=True, failure_reason=None,
+                                  instruction="x", **info))
+    write_manifest(tmp_path, m)
+    return json.loads((tmp_path / "manifest.json").read_text())
+
+
+def _one_line_error(tmp_path, manifest, match):
+    (tmp_path / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(EpisodeError, match=match) as e:
+        EpisodeDir(tmp_path)
+    assert "\n" not in str(e.value) and "manifest.json" in str(e.value)
+    return str(e.value)
+
+
+@pytest.mark.parametrize(
+    "change, match",
+    [
+        ({"file": "../outside.npz"}, r"episodes\[1\].*file.*episode_000001.npz.*'\.\./outside"),
+        ({"file": "/etc/passwd"}, r"episodes\[1\].*file.*'/etc/passwd'"),
+        ({"file": "sub/episode_000001.npz"}, r"episodes\[1\].*file"),
+        ({"index": "1"}, r"episodes\[1\].*index.*an int.*'1'"),
+        ({"index": True}, r"episodes\[1\].*index.*an int.*True"),
+        ({"index": 1.0}, r"episodes\[1\].*index.*an int"),
+        ({"index": -1}, r"episodes\[1\].*index"),
+        ({"index": 0, "file": "episode_000000.npz"}, r"episodes\[1\].*index.*unique.*0"),
+        ({"steps": "7"}, r"episodes\[1\].*steps"),
+        ({"success": "yes"}, r"episodes\[1\].*success"),
+    ],
+)
+def test_manifest_entries_are_validated(tmp_path, change, match):
+    m = _dataset(tmp_path)
+    m["episodes"][1].update(change)
+    _one_line_error(tmp_path, m, match)
+
+
+def test_manifest_entry_missing_keys_and_non_objects(tmp_path):
+    m = _dataset(tmp_path)
+    del m["episodes"][0]["file"]
+    _one_line_error(tmp_path, m, r"episodes\[0\].*missing.*file")
+    m = _dataset(tmp_path)
+    del m["episodes"][1]["index"]
+    _one_line_error(tmp_path, m, r"episodes\[1\].*missing.*index")
+    m = _dataset(tmp_path)
+    m["episodes"][1] = "episode_000001.npz"
+    _one_line_error(tmp_path, m, r"episodes\[1\].*an object.*str")
+    for top in ([1, 2], "text", 3, None):
+        _one_line_error(tmp_path, top, "not a leapbot-episodes manifest")
+    for text in (b"\xff\xfe not json", b"[" * 100000, b'{"format": ' + b"9" * 5000 + b"}"):
+        (tmp_path / "manifest.json").write_bytes(text)
+        with pytest.raises(EpisodeError, match="manifest.json.*corrupt") as e:
+            EpisodeDir(tmp_path)
+        assert "\n" not in str(e.value)
+
+
+def test_valid_manifest_still_reads(tmp_path):
+    _dataset(tmp_path, 3)
+    d = EpisodeDir(tmp_path)
+    assert len(d) == 3 and d.file(2).name == "episode_000002.npz"
+    d.episode(2)

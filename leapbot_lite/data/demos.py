@@ -10,20 +10,36 @@ Policy on failures: **every** episode is stored, successful or not, with its ``s
 dataset is a pure function of ``(cfg, N, S, perturb)``), and consumers choose: ``WindowDataset``
 and :func:`~leapbot_lite.data.windows.split_episodes` use the successful ones by default.
 
-Resume: an episode counts as done when its file is listed in the manifest with a matching
-SHA-256, or (killed between writing the file and updating the manifest) when the file reads
-back as a valid episode of the expected seed, perturbation and model. Done episodes are never
-rewritten; anything else (missing, truncated, corrupt) is regenerated. The manifest is rewritten
-atomically after every episode, and temporary files from a killed writer are ignored. Because
-each episode depends only on its own seed, an interrupted-and-resumed run produces the same
-bytes as an uninterrupted one. A directory generated with different settings (seed, world
-config, perturbation, MJCF) is refused with an error rather than mixed.
+Resume: episode ``i`` is kept when its file is listed in the manifest with the seed ``S + i``
+and a matching SHA-256, or (killed between writing the file and updating the manifest, or the
+manifest entry lost) when the whole file reads back (every member decompresses with a good CRC
+and passes the format checks) as an episode of the expected seed, perturbation and model; it is
+then adopted into the manifest. Every other episode (file missing, truncated, any member
+corrupt, foreign, other settings) is regenerated, and temporary files of a killed writer are
+removed. Kept episodes are never rewritten. The manifest is rewritten atomically after every
+episode. Because each episode depends only on its own seed, an interrupted-and-resumed run
+produces the same bytes as an uninterrupted one, the manifest included.
+
+Refused (:class:`~leapbot_lite.data.episodes.EpisodeError`, one line naming the directory,
+nothing written): a directory generated with different settings (seed, world config,
+perturbation, action noise, MJCF); a manifest that is not valid
+(:func:`~leapbot_lite.data.episodes.read_manifest`); an ``out_dir`` that is a file; and with
+``foreign_ok=False`` (``leapbot demos --out`` without ``--force``) a directory holding anything
+but episodes, a manifest and temporary files.
+
+Pool workers (``workers > 1``) die with the process that started them, even when it is killed.
 """
 
 from __future__ import annotations
 
+import ctypes
 import logging
 import multiprocessing
+import os
+import re
+import signal
+import sys
+import threading
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -91,8 +107,8 @@ def _existing(
     entry = listed.get(index)
     if entry is not None and entry.get("seed") == seed and entry.get("sha256") == file_sha256(path):
         return entry
-    try:  # written but not yet recorded (killed before the manifest update), or altered
-        ep = read_episode(path, keys=("actions",))
+    try:  # written but not yet recorded (killed before the manifest update), or altered:
+        ep = read_episode(path)  # a full read: every member decompresses with a good CRC
     except EpisodeError as e:
         log.warning("regenerating %s: %s", path.name, e)
         return None
@@ -104,11 +120,76 @@ def _existing(
     ):
         log.warning("regenerating %s: it was written with other settings", path.name)
         return None
-    read_episode(path)  # full read: every member decompresses with a good CRC
     return _entry(index, meta, {"bytes": path.stat().st_size, "sha256": file_sha256(path)})
 
 
+# what a dataset directory may hold: episodes, the manifest and their writers' temporary files
+_DATASET_FILE = re.compile(r"(episode_\d{6}\.npz|manifest\.json)")
+_TEMP_FILE = re.compile(r"\.(episode_\d{6}\.npz|manifest\.json)\.[^/]+\.tmp")
+
+
+def check_out_dir(out: str | Path, foreign_ok: bool = False) -> None:
+    """Refuse ``out`` (:class:`EpisodeError`, one line naming it) when it is a file, or a
+    directory holding anything but episodes, a manifest and their temporary files (unless
+    ``foreign_ok``: the episodes are then written beside those files, which stay untouched).
+    A directory with a ``manifest.json`` is a dataset: its settings are checked when it is
+    read. Reads only."""
+    out = Path(out)
+    for p in (out, *out.parents):
+        if p.exists() and not p.is_dir():
+            raise EpisodeError(f"--out {out}: expected a directory, but {p} is a file")
+    if not out.is_dir() or foreign_ok or (out / MANIFEST).exists():
+        return
+    names = sorted(
+        p.name for p in out.iterdir()
+        if not (_DATASET_FILE.fullmatch(p.name) or _TEMP_FILE.fullmatch(p.name)) or p.is_dir()
+    )
+    if names:
+        shown = ", ".join(names[:5]) + (f" and {len(names) - 5} more" if len(names) > 5 else "")
+        raise EpisodeError(
+            f"--out {out}: expected an empty directory or an episode dataset (manifest.json), "
+            f"got a directory holding {shown}; use another --out, or --force to write the "
+            f"episodes beside these files"
+        )
+
+
+def _remove_temp_files(out: Path) -> None:
+    """Temporary files of a killed writer (the caller is the only writer: it holds the lock)."""
+    for p in out.iterdir():
+        if _TEMP_FILE.fullmatch(p.name) and p.is_file():
+            log.info("removing %s (left by an interrupted run)", p.name)
+            p.unlink()
+
+
 _W: dict = {}  # per-process worker state: env, agent, settings
+
+
+_PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def _die_with_parent() -> None:
+    """End this worker process when its parent dies (even by SIGKILL): ``prctl(PR_SET_PDEATHSIG,
+    SIGKILL)`` on Linux, else a daemon thread that polls the parent's pid."""
+    parent = multiprocessing.parent_process()
+    ppid = parent.pid if parent is not None else os.getppid()
+    armed = False
+    if sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            armed = libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) == 0
+        except (OSError, AttributeError):
+            armed = False
+    if os.getppid() != ppid:  # the parent died before the signal was armed
+        os._exit(1)
+    if armed:
+        return
+
+    def watch() -> None:
+        while os.getppid() == ppid:
+            time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="die-with-parent", daemon=True).start()
 
 
 def _worker_init(
@@ -121,7 +202,8 @@ def _worker_init(
     agent: Any = None,
     noise: Any = None,
 ) -> None:
-    if env is None:
+    if env is None:  # a pool process
+        _die_with_parent()
         env = backend.make_env(cfg, perturb=perturbation or None)
         agent = backend.make_agent(env)
     _W.update(
@@ -162,11 +244,15 @@ def generate_demos(
     backend: Backend | None = None,
     workers: int = 1,
     action_noise: dict | None = None,
+    foreign_ok: bool = True,
 ) -> dict:
     """Write ``episodes`` expert episodes (seeds ``seed..seed+episodes-1``) into ``out_dir``.
 
     ``cfg``: the world config (``sim.WorldConfig``); ``perturb``: axis -> severity in [0, 1],
     applied to every episode. Resumes a partial directory (see module docstring).
+    ``foreign_ok=False`` refuses a directory that holds other files (:func:`check_out_dir`;
+    ``leapbot demos --out`` without ``--force``). The caller must be the only writer of
+    ``out_dir`` (``leapbot demos`` and ``ensure`` hold its stage lock).
     ``workers > 1`` rolls out episodes in that many processes (same bytes as ``workers=1``:
     each episode depends only on its seed). ``action_noise``: fields of
     :class:`~leapbot_lite.sim.dart.ActionNoise` (DART demonstrations: the executed actions are
@@ -184,7 +270,7 @@ def generate_demos(
     perturbation = {str(k): float(v) for k, v in sorted((perturb or {}).items())}
     backend = backend or sim_backend()
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    check_out_dir(out, foreign_ok)
 
     env = backend.make_env(cfg, perturb=perturbation or None)
     agent = backend.make_agent(env)
@@ -216,6 +302,8 @@ def generate_demos(
     else:
         manifest = new_manifest(generator, signature)
     stored = {e["index"]: e for e in manifest["episodes"]}
+    out.mkdir(parents=True, exist_ok=True)  # every check passed: nothing was written before
+    _remove_temp_files(out)
 
     t0 = time.perf_counter()
     skipped = 0

@@ -34,12 +34,15 @@ identical episodes written a second apart would differ; that is why we do not us
 (``generator``: seed, perturbation, world config), the ``model_signature`` shared by every
 episode, and one entry per episode (``index``, ``file``, ``seed``, ``steps``, ``success``,
 ``failure_reason``, ``instruction``, ``bytes``, ``sha256``). It holds no timestamps or timings,
-so it is reproducible too. Episode files and the manifest are written atomically
-(:mod:`leapbot_lite.io`); temporary files (``.episode_*.tmp``) left by a killed writer are
-never read.
+so it is reproducible too. :func:`read_manifest` checks every entry: all those keys present and
+typed, ``index`` an int >= 0 (not a bool) and unique, and ``file == episode_filename(index)``,
+so a manifest never points outside its directory. Episode files and the manifest are written
+atomically (:mod:`leapbot_lite.io`); temporary files (``.episode_*.tmp``) left by a killed
+writer are never read (a resumed ``generate_demos`` removes them).
 
-A truncated, corrupt or foreign file raises :class:`EpisodeError` (a
-:class:`~leapbot_lite.config.ConfigError`) whose message names the file.
+A truncated, corrupt or foreign file, or a bad manifest, raises :class:`EpisodeError` (a
+:class:`~leapbot_lite.config.ConfigError`), one line naming the file (and the manifest entry).
+Nothing is ever unpickled: :func:`read_episode` is the one reader of episode files.
 """
 
 from __future__ import annotations
@@ -50,6 +53,7 @@ import json
 import logging
 import zipfile
 from pathlib import Path
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -291,7 +295,7 @@ def read_manifest(directory: str | Path) -> dict:
         )
     try:
         manifest = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+    except (OSError, ValueError, RecursionError) as e:  # ValueError: bad JSON, UTF-8 or number
         raise EpisodeError(f"{path}: corrupt manifest ({type(e).__name__}: {e})") from e
     if not isinstance(manifest, dict) or manifest.get("format") != FORMAT_NAME:
         fmt = manifest.get("format") if isinstance(manifest, dict) else type(manifest).__name__
@@ -303,7 +307,50 @@ def read_manifest(directory: str | Path) -> dict:
         raise EpisodeError(
             f"{path}: 'episodes': expected a list, got {type(manifest.get('episodes')).__name__}"
         )
+    if not isinstance(manifest.get("generator", {}), dict):
+        raise EpisodeError(
+            f"{path}: 'generator': expected an object, got {manifest['generator']!r:.80}"
+        )
+    seen: set[int] = set()
+    for k, entry in enumerate(manifest["episodes"]):
+        _check_entry(entry, f"{path}: episodes[{k}]", seen)
     return manifest
+
+
+# manifest entry key -> (what it must be, test); ``file`` must also be episode_filename(index)
+_ENTRY_SPEC: dict[str, tuple[str, Callable[[Any], bool]]] = {
+    "index": ("an int >= 0", lambda v: type(v) is int and v >= 0),
+    "file": ("a str", lambda v: isinstance(v, str)),
+    "seed": ("an int", lambda v: type(v) is int),
+    "steps": ("an int >= 1", lambda v: type(v) is int and v >= 1),
+    "success": ("a bool", lambda v: isinstance(v, bool)),
+    "failure_reason": ("a str or null", lambda v: v is None or isinstance(v, str)),
+    "instruction": ("a str", lambda v: isinstance(v, str)),
+    "bytes": ("an int >= 0", lambda v: type(v) is int and v >= 0),
+    "sha256": ("a str", lambda v: isinstance(v, str)),
+}
+
+
+def _check_entry(entry: Any, where: str, seen: set[int]) -> None:
+    """One manifest entry: every key of :data:`_ENTRY_SPEC` well typed, a unique ``index``
+    and ``file == episode_filename(index)`` (a manifest never points outside its directory)."""
+    if not isinstance(entry, dict):
+        raise EpisodeError(f"{where}: expected an object, got {type(entry).__name__}")
+    missing = [key for key in _ENTRY_SPEC if key not in entry]
+    if missing:
+        raise EpisodeError(f"{where}: missing keys {missing}")
+    for key, (expected, ok) in _ENTRY_SPEC.items():
+        if not ok(entry[key]):
+            raise EpisodeError(f"{where}: {key}: expected {expected}, got {entry[key]!r}")
+    index = entry["index"]
+    if index in seen:
+        raise EpisodeError(f"{where}: index: expected unique indices, got {index} again")
+    seen.add(index)
+    if entry["file"] != episode_filename(index):
+        raise EpisodeError(
+            f"{where}: file: expected {episode_filename(index)!r} (index {index}), "
+            f"got {entry['file']!r}"
+        )
 
 
 def write_manifest(directory: str | Path, manifest: dict) -> None:

@@ -86,6 +86,7 @@ def first_frames(latents_dir, n: int | None = None) -> dict:
     (``every_xy (N, k, 2)``: every fruit's), and each row's ``episode``."""
     from safetensors.torch import load_file
 
+    from leapbot_lite.data.episodes import read_manifest
     from leapbot_lite.evaluation.diagnose import demo_first_frames
     from leapbot_lite.policy.objects import named_objects
     from leapbot_lite.sim import WorldConfig
@@ -94,8 +95,7 @@ def first_frames(latents_dir, n: int | None = None) -> dict:
     meta = json.loads((latents_dir / "latents.json").read_text())
     T = load_file(str(latents_dir / "latents.safetensors"))
     demos = Path(meta["sources"]["demos"]["path"])
-    instruction = {int(e["index"]): e["instruction"]
-                   for e in json.loads((demos / "manifest.json").read_text())["episodes"]}
+    instruction = {e["index"]: e["instruction"] for e in read_manifest(demos)["episodes"]}
     rows = [i for i, s in enumerate(T["frame_step"].tolist()) if s == 0][:n]
     episodes = [int(T["frame_episode"][r]) for r in rows]
     views = tuple(meta["config"]["views"])

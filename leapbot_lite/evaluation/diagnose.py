@@ -244,30 +244,35 @@ def _isae_settings(isae_dir: Path) -> dict:
 def training_seeds(latents_dir, n: int) -> list[int]:
     """Scene seeds of the first ``n`` episodes of a latent dataset (what ``memorization_check``
     trains on), read from its demos' manifest."""
+    from leapbot_lite.data.episodes import read_manifest
     from leapbot_lite.policy.latents import LatentDataset
 
     meta = json.loads((Path(latents_dir) / "latents.json").read_text())
     demos = Path(meta["sources"]["demos"]["path"])
-    entries = {int(e["index"]): int(e["seed"])
-               for e in json.loads((demos / "manifest.json").read_text())["episodes"]}
-    return [entries[int(e)] for e in LatentDataset(latents_dir).episodes[:n]]
+    entries = {e["index"]: e["seed"] for e in read_manifest(demos)["episodes"]}
+    eps = [int(e) for e in LatentDataset(latents_dir).episodes[:n]]
+    check(all(e in entries for e in eps), f"{demos}/manifest.json", f"episodes {eps}",
+          sorted(entries))
+    return [entries[e] for e in eps]
 
 
 def demo_first_frames(demos_dir, n: int, view: str = "wrist", episodes: list[int] | None = None):
     """First ``view`` frame of demo episodes ``0..n-1`` (or of ``episodes``) -> ``(frames (n, S,
     S, 3) uint8, fruit xy (n, k, 2))``, the xy of every fruit (``WorldConfig.preset().fruits``
     order) at step 0 read from the recorded ``qpos``."""
-    from leapbot_lite.data.episodes import episode_filename
+    from leapbot_lite.data.episodes import EpisodeDir
     from leapbot_lite.sim import make_env
 
+    demos = EpisodeDir(demos_dir)  # the one episode reader: checked manifest, no pickle
+    position = {e["index"]: k for k, e in enumerate(demos.entries)}
     env = make_env()
     frames, Y = [], []
     for e in (range(n) if episodes is None else episodes):
-        path = Path(demos_dir) / episode_filename(e)
-        check(path.exists(), "demos_dir", f"at least {n} episodes", str(path))
-        with np.load(path, allow_pickle=True) as d:
-            frames.append(d[view][0])
-            q = d["qpos"][0]
+        check(e in position, f"{demos_dir}: episode {e}", f"one of the {len(demos)} listed",
+              "not in the manifest")
+        d = demos.episode(position[e], keys=(view, "qpos"))
+        frames.append(d[view][0])
+        q = d["qpos"][0]
         Y.append(np.stack([q[env.free_qadr[f]:env.free_qadr[f] + 2] for f in env.cfg.fruits]))
     env.close()
     return np.stack(frames), torch.tensor(np.stack(Y), dtype=torch.float32)
