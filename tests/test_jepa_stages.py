@@ -60,3 +60,18 @@ def test_suite_jepa_lora_end_to_end(tmp_path):
         fx = load_feature_extractor(tmp_path / d)
         assert fx.encode(np.zeros((2, 2, 64, 64, 3), np.uint8)).shape == (2, 1, 64, 32)
     assert load_feature_extractor(tmp_path / "lora").info["kind"] == "lora"
+
+
+@pytest.mark.parametrize("domains", [["../cartpole"], ["/etc/passwd"], [], "cartpole", None])
+def test_suite_manifest_names_no_file_outside_the_artifact(tmp_path, domains):
+    import json
+
+    from leapbot_lite.config import ConfigError
+    from leapbot_lite.jepa.suite_videos import load_suite_videos
+
+    (tmp_path / "manifest.json").write_text(json.dumps({"domains": domains}))
+    with pytest.raises(ConfigError, match="domains"):
+        load_suite_videos(tmp_path)
+    (tmp_path / "manifest.json").write_text('{"domains": [')
+    with pytest.raises(ConfigError, match="manifest.json"):
+        load_suite_videos(tmp_path)

@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -133,10 +134,18 @@ def load_suite_videos(artifact_dir: Path) -> tuple[np.ndarray, np.ndarray]:
     mpath = artifact_dir / "manifest.json"
     if not mpath.exists():
         raise ConfigError(f"suite artifact: expected {mpath} (run stage 'suite'), got no such file")
-    manifest = json.loads(mpath.read_text())
+    try:
+        manifest = json.loads(mpath.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{mpath}: expected a JSON manifest, got unreadable JSON ({e})")
+    domains = manifest.get("domains") if isinstance(manifest, dict) else None
+    check(isinstance(domains, list) and domains and all(
+        isinstance(d, str) and re.fullmatch(r"[A-Za-z0-9_.-]+", d) and d not in (".", "..")
+        for d in domains), f"{mpath} domains", "a list of plain file names inside the artifact",
+        domains)
     vids, dom = [], []
-    for i, d in enumerate(manifest["domains"]):
-        with np.load(artifact_dir / f"{d}.npz") as z:
+    for i, d in enumerate(domains):
+        with np.load(artifact_dir / f"{d}.npz", allow_pickle=False) as z:
             v = z["videos"]
         vids.append(v)
         dom.append(np.full(len(v), i))
