@@ -76,7 +76,7 @@ def test_pickled_episode_is_refused_by_read_episode(tmp_path):
 
 def test_pickled_episode_is_refused_by_diagnose(tmp_path):
     pytest.importorskip("leapbot_lite.sim")
-    from leapbot_lite.evaluation.diagnose import demo_first_frames
+    from experiments.diagnose import demo_first_frames
 
     marker = tmp_path / "ran"
     _crafted_dataset(tmp_path / "demos", marker)
@@ -84,12 +84,12 @@ def test_pickled_episode_is_refused_by_diagnose(tmp_path):
 
 
 def test_pickled_episode_is_refused_by_binding(tmp_path):
-    """``evaluation.binding`` takes the demos path from ``latents.json``."""
+    """``experiments.binding`` takes the demos path from ``latents.json``."""
     pytest.importorskip("leapbot_lite.sim")
     import torch
     from safetensors.torch import save_file
 
-    from leapbot_lite.evaluation.binding import first_frames
+    from experiments.binding import first_frames
 
     marker = tmp_path / "ran"
     _crafted_dataset(tmp_path / "demos", marker)

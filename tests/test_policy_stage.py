@@ -133,7 +133,7 @@ def test_notebook_analysis_helpers(trained):
 
 
 def test_compare_table_from_artifacts(trained, tmp_path):
-    from leapbot_lite.policy import compare
+    from experiments import policy_compare as compare
 
     out, s = trained
     res = compare.run("toy", dirs=[out, out])
@@ -146,7 +146,7 @@ def test_compare_table_from_artifacts(trained, tmp_path):
 
 
 def test_observation_sensitivity_reports_spreads_and_swaps(trained):
-    from leapbot_lite.evaluation.diagnose import observation_sensitivity
+    from experiments.diagnose import observation_sensitivity
 
     out, _ = trained
     s = observation_sensitivity(out, episodes=4)
@@ -158,7 +158,7 @@ def test_observation_sensitivity_reports_spreads_and_swaps(trained):
 
 
 def test_memorization_check_trains_on_few_episodes_and_reports(latents, tmp_path):
-    from leapbot_lite.evaluation.diagnose import memorization_check, write_report
+    from experiments.diagnose import memorization_check, write_report
 
     m = memorization_check(latents, tmp_path / "mem", scale="toy", episodes=3, steps=8)
     assert m["train_episodes"] == 3 and m["steps"] == 8 and m["episodes"] == 3
@@ -170,14 +170,14 @@ def test_memorization_check_trains_on_few_episodes_and_reports(latents, tmp_path
 
 
 def test_training_seeds_are_the_demos_scene_seeds_not_indices(latents):
-    from leapbot_lite.evaluation.diagnose import training_seeds
+    from experiments.diagnose import training_seeds
 
     # make_demos writes seeds 1..6 (generate_demos(seed=1)); directory indices are 0..5
     assert training_seeds(latents, 3) == [1, 2, 3]
 
 
 def test_diagnose_cli_memorize_steps_reach_the_check(trained, tmp_path, capsys):
-    from leapbot_lite.evaluation.diagnose import main
+    from experiments.diagnose import main
 
     out, _ = trained
     assert main(["--scale", "toy", "--policy", str(out), "--no-probe", "--memorize", "3",

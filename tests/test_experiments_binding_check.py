@@ -7,7 +7,7 @@ import torch
 
 from leapbot_lite.config import ConfigError
 from leapbot_lite.mot import MoTConfig
-from leapbot_lite.mot.binding_check import SCALE, BindingScenes, binding_check, main
+from experiments.binding_check import SCALE, BindingScenes, binding_check, main
 
 
 @pytest.mark.parametrize("named", [True, False])
@@ -52,7 +52,7 @@ def test_check_is_deterministic_and_reports_every_eval(tmp_path):
 
 
 def test_plain_transformer_reference_reads_text_and_scene():
-    from leapbot_lite.mot.binding_check import PlainTransformer
+    from experiments.binding_check import PlainTransformer
 
     cfg = MoTConfig.preset("toy")
     scenes = BindingScenes(cfg, n_objects=2, named=True, seed=0)

@@ -1,6 +1,6 @@
 """Can the MoT learn to find a named object at all? A synthetic check, no simulator, no encoders.
 
-The closed-loop policy reaches for the average place (README, *Closed loop*). This check asks
+Without the object loss, the closed-loop policy reaches for the average place. This check asks
 the same of the bare ``WorldActionMoT`` on data where nothing else can fail:
 
 * scene: ISAE-like latents ``z (b, V, t, h, w, d_z)`` of standard Gaussian noise; in view 0,
@@ -21,7 +21,7 @@ the same of the bare ``WorldActionMoT`` on data where nothing else can fail:
 * metric: the median distance between the predicted and true (x, y) in [-1, 1] units on 256
   fixed held-out scenes (cached sampling for the flow loss), against the mean-position baseline.
 
-``python -m leapbot_lite.mot.binding_check --scale small --steps 4000 --out figures/mot_binding``
+``python -m experiments.binding_check --scale small --steps 4000 --out runs/mot_binding``
 ``... --runs regression:one,transformer:one --objects 1 --set depth=2 --seed 1``
 """
 
@@ -195,7 +195,7 @@ def write_report(results: list[dict], out: str, command: str) -> None:
     lines = ["# Can the MoT learn to find a named object? (synthetic, unlimited scenes)", "",
              f"Command: `{command}`", "",
              "Held-out median (x, y) error in [-1, 1] units; predicting the mean position scores "
-             "the baseline. Module docstring: `leapbot_lite/mot/binding_check.py`.", "",
+             "the baseline. Module docstring: `experiments/binding_check.py`.", "",
              "| run | step | train loss | held-out error | mean baseline |",
              "|---|---|---|---|---|"]
     for r in results:
@@ -246,7 +246,7 @@ def main(argv=None) -> int:
                                   n_objects=args.objects, lr=args.lr,
                                   evals=min(args.evals, args.steps), seed=args.seed, **fields))
         print(json.dumps(runs[-1]["log"][-1] | {"run": spec}), file=sys.stderr)
-    command = "python -m leapbot_lite.mot.binding_check " + " ".join(argv or sys.argv[1:])
+    command = "python -m experiments.binding_check " + " ".join(argv or sys.argv[1:])
     write_report(runs, args.out, command)
     print(json.dumps({"out": args.out, "runs": [{"run": s, **r["log"][-1]} for s, r in
                                                  zip(args.runs.split(","), runs)]}))

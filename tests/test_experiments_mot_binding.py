@@ -6,7 +6,7 @@ import json
 import pytest
 import torch
 
-from leapbot_lite.evaluation import mot_binding as mb
+from experiments import mot_binding as mb
 from leapbot_lite.policy.latents import LatentsConfig, build_latent_dataset
 from test_policy_latents import FakeFX, FakeISAE, FakeText, make_demos, make_sources
 
@@ -25,7 +25,7 @@ def test_first_windows_joins_each_episode_to_its_own_fruit(tmp_path, monkeypatch
     def fake_first_frames(latents_dir):  # xy = (episode, -episode) in first_frames' order
         return {"xy": torch.tensor([[float(e), -float(e)] for e in order]), "episode": order}
 
-    monkeypatch.setattr("leapbot_lite.evaluation.binding.first_frames", fake_first_frames)
+    monkeypatch.setattr("experiments.binding.first_frames", fake_first_frames)
     data = mb.first_windows(out)
     assert sorted(data["episode"].tolist()) == sorted(order) and len(order) == 4
     for e, xy in zip(data["episode"].tolist(), data["xy"]):

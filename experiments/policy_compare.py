@@ -1,6 +1,6 @@
 """Held-out action MSE of the full model against the no-semantic ablation, as a table.
 
-    python -m leapbot_lite.policy.compare --scale small [--out figures/policy_heldout_small]
+    python -m experiments.policy_compare --scale small [--out runs/policy_heldout_small]
 
 Both policies train through the pipeline on the same cached latents (same demos, same
 held-out episodes, same budget: only ``use_semantic`` differs), equivalent to
@@ -8,7 +8,7 @@ held-out episodes, same budget: only ``use_semantic`` differs), equivalent to
 metric is the MSE between chunks sampled with cached inference (10 Euler steps) and the
 expert's chunks on evenly spaced windows of the held-out episodes, in real units (rad^2 for
 the joints, the gripper command in [0, 1]), valid (un-padded) steps only. It is an open-loop
-proxy: closed-loop success is issue 9's evaluation. Writes ``OUT.md`` and ``OUT.json``.
+proxy: closed-loop success is ``leapbot eval``'s. Writes ``OUT.md`` and ``OUT.json``.
 """
 
 from __future__ import annotations
@@ -62,7 +62,7 @@ def run(scale: str, progress: bool = True, dirs: list[Path] | None = None) -> di
                      "heldout_episodes": s["heldout_episodes"],
                      "seconds_this_call": round(time.perf_counter() - t0, 1)})
     full, base = rows[0]["heldout_action_mse"], rows[1]["heldout_action_mse"]
-    cmd = f"python -m leapbot_lite.policy.compare --scale {scale}"
+    cmd = f"python -m experiments.policy_compare --scale {scale}"
     if dirs:
         cmd += " --policies " + " ".join(str(d) for d in dirs)
     return {"scale": scale, "rows": rows, "full_lower": full < base,
@@ -93,7 +93,7 @@ def to_markdown(res: dict) -> str:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m leapbot_lite.policy.compare")
+    p = argparse.ArgumentParser(prog="python -m experiments.policy_compare")
     p.add_argument("--scale", default=None)
     p.add_argument("--out", type=Path, default=None, help="path without suffix")
     p.add_argument("--policies", type=Path, nargs=2, default=None, metavar=("FULL", "NO_SEMANTIC"),

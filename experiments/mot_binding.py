@@ -1,8 +1,8 @@
 """Can the policy's own network find the named fruit in the policy's own latents?
 
-:mod:`~leapbot_lite.evaluation.binding` shows that a one-layer query probe (a soft-argmax over
+:mod:`~experiments.binding` shows that a one-layer query probe (a soft-argmax over
 learnt places) finds the named fruit from the first frame's latents; the policy does not use
-that information (README, *Closed loop*). This check puts the policy's network, the bare
+that information (docs/experiments.md). This check puts the policy's network, the bare
 ``WorldActionMoT`` of the small preset fitted to the latents (``policy.model.mot_config_for``;
 ``--set`` replaces MoTConfig fields), in the probe's place:
 
@@ -26,7 +26,7 @@ The policy sees a step-0 window about twice in its 3000 steps (one window in ~50
 this check shows it one in every draw, so it measures what the architecture can learn from
 these latents when the signal is not diluted.
 
-    python -m leapbot_lite.evaluation.mot_binding --latents DIR --steps 1500 --out PATH
+    python -m experiments.mot_binding --latents DIR --steps 1500 --out PATH
     ... --set depth=2
 """
 
@@ -49,7 +49,7 @@ def first_windows(latents_dir, fruit: str | None = None) -> dict:
     """Step-0 windows of a latent dataset: ``z (N, v, t, h, w, d_z)``, ``text (N, n, d)``,
     ``text_mask (N, n)``, ``xy (N, 2)`` of the named fruit (m; of ``fruit`` if given),
     ``episode (N,)``, and the fields ``mot_config_for`` needs (``meta``)."""
-    from leapbot_lite.evaluation.binding import first_frames
+    from experiments.binding import first_frames
     from leapbot_lite.policy.latents import LatentDataset
 
     ds = LatentDataset(latents_dir)
@@ -93,7 +93,7 @@ def mot_binding(data: dict, steps: int = 1500, n_test: int = 150, evals: int = 6
     """Train a fresh MoT (or the plain reference, ``network``) on ``data`` (:func:`first_windows`);
     held-out and train errors at ``evals`` evenly spaced steps."""
     from leapbot_lite.mot import WorldActionMoT
-    from leapbot_lite.mot.binding_check import (PlainTransformer, optimizer_step,
+    from experiments.binding_check import (PlainTransformer, optimizer_step,
                                                 probe_optimizer, velocity_at_one)
 
     check(network in MODELS, "network", f"one of {MODELS}", network)
@@ -160,7 +160,7 @@ def write_report(result: dict, out: Path, command: str) -> list[Path]:
              (f"Step-0 windows, {result['n_train']} train / {result['n_test']} held-out episodes; "
               f"{name}{fields}, seed {result['seed']}. Median error of the {target} in m; "
               f"mean-position baseline {result['mean_baseline_m']:.3f} m; a grasp needs ~0.02 m. "
-              "Module docstring: `leapbot_lite/evaluation/mot_binding.py`."), "",
+              "Module docstring: `experiments/mot_binding.py`."), "",
              "| step | train loss | held-out error (m) | train error (m) |", "|---|---|---|---|"]
     lines += [f"| {e['step']} | {e['loss']} | {e['heldout_error_m']} | {e['train_error_m']} |"
               for e in result["log"]]
@@ -170,9 +170,9 @@ def write_report(result: dict, out: Path, command: str) -> list[Path]:
 
 
 def main(argv=None) -> int:
-    from leapbot_lite.mot.binding_check import mot_overrides
+    from experiments.binding_check import mot_overrides
 
-    ap = argparse.ArgumentParser(prog="python -m leapbot_lite.evaluation.mot_binding",
+    ap = argparse.ArgumentParser(prog="python -m experiments.mot_binding",
                                  description=__doc__.splitlines()[0])
     ap.add_argument("--latents", required=True, help="a 'latents' stage artifact directory")
     ap.add_argument("--steps", type=int, default=1500)
@@ -191,7 +191,7 @@ def main(argv=None) -> int:
     result = mot_binding(data, args.steps, args.n_test, min(args.evals, args.steps),
                          seed=args.seed, network=args.model, **fields)
     result["fruit"] = args.fruit
-    command = " ".join(["python -m leapbot_lite.evaluation.mot_binding", *argv])
+    command = " ".join(["python -m experiments.mot_binding", *argv])
     for p in write_report(result, Path(args.out), command):
         print(p)
     print(json.dumps(result["log"][-1]))

@@ -26,7 +26,7 @@
   first frame of the *demonstrations* the policy trains on, encoded by several ISAE artifacts
   (e.g. with and without SIGReg or the KL term) and, as the reference, by the JEPA alone.
 
-``python -m leapbot_lite.evaluation.diagnose --scale small --policy DIR --out figures/diagnosis_small``
+``python -m experiments.diagnose --scale small --policy DIR --out runs/diagnosis_small``
 writes ``.json`` and ``.md``.
 """
 
@@ -368,7 +368,7 @@ def write_report(report: dict, out: Path) -> list[Path]:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m leapbot_lite.evaluation.diagnose",
+    ap = argparse.ArgumentParser(prog="python -m experiments.diagnose",
                                  description=__doc__.split("\n")[0])
     ap.add_argument("--scale", default=None)
     ap.add_argument("--policy", default=None, help="policy artifact (default: the cached one)")
@@ -396,7 +396,7 @@ def main(argv=None) -> int:
     layouts = tuple(int(x) for x in args.layouts.split(","))
     from leapbot_lite.sim import WorldConfig
 
-    report = {"command": " ".join(["python -m leapbot_lite.evaluation.diagnose", *argv]),
+    report = {"command": " ".join(["python -m experiments.diagnose", *argv]),
               "scale": scale, "policy": policy.name,
               "sensitivity": observation_sensitivity(policy)}
     out = Path(args.out or f"runs/diagnosis_{scale}")

@@ -2,7 +2,7 @@
 
 import torch
 
-from leapbot_lite.evaluation.binding import fit_query_probe, query_ids, write_binding_report
+from experiments.binding import fit_query_probe, query_ids, write_binding_report
 
 
 def scenes(n=1000, seed=0):

@@ -1,6 +1,6 @@
 """Can a probe find the *named* fruit? Instruction binding on the policy's own demos.
 
-The localisation probe of :mod:`~leapbot_lite.evaluation.diagnose` predicts every fruit in a
+The localisation probe of :mod:`~experiments.diagnose` predicts every fruit in a
 fixed order; the policy must instead find the fruit the instruction names. This probe asks for
 that: from the first frame's tokens ``(n, d)`` of a demo and a *query*, predict the named
 fruit's table xy at step 0 (read from the recorded ``qpos``). The query is a learnt embedding of
@@ -9,7 +9,7 @@ not factor the sentence) or of the fruit word alone (4 names). Same soft-argmax 
 ``AttentionPoolProbe``: ``logit_n = <MLP(token_n), q> / sqrt(w)``, ``xy = sum_n softmax(logit)_n
 (place_n + 0.1 offset_n)``.
 
-    python -m leapbot_lite.evaluation.binding --latents DIR [--steps 1500] [--out PATH]
+    python -m experiments.binding --latents DIR [--steps 1500] [--out PATH]
 
 Rows: representation (the JEPA tokens the latents were encoded from, or the ISAE latents) x
 views x query. Error: median xy distance (m) over the held-out layouts (the last ``n_test``
@@ -87,7 +87,7 @@ def first_frames(latents_dir, n: int | None = None) -> dict:
     from safetensors.torch import load_file
 
     from leapbot_lite.data.episodes import read_manifest
-    from leapbot_lite.evaluation.diagnose import demo_first_frames
+    from experiments.diagnose import demo_first_frames
     from leapbot_lite.policy.objects import named_objects
     from leapbot_lite.sim import WorldConfig
 
@@ -181,7 +181,7 @@ def write_binding_report(report: dict, out: Path) -> list[Path]:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m leapbot_lite.evaluation.binding",
+    ap = argparse.ArgumentParser(prog="python -m experiments.binding",
                                  description=__doc__.split("\n")[0])
     ap.add_argument("--latents", required=True, help="a 'latents' stage artifact directory")
     ap.add_argument("--steps", type=int, default=1500)
@@ -190,7 +190,7 @@ def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     args = ap.parse_args(argv)
     report = binding_report(args.latents, args.n_test, args.steps)
-    report["command"] = " ".join(["python -m leapbot_lite.evaluation.binding", *argv])
+    report["command"] = " ".join(["python -m experiments.binding", *argv])
     for p in write_binding_report(report, Path(args.out)):
         print(p)
     return 0

@@ -3,7 +3,7 @@ absent; the report lists every figure."""
 
 import torch
 
-from leapbot_lite.evaluation.diagnose import fit_probe, write_report
+from experiments.diagnose import fit_probe, write_report
 
 
 def _tokens(n, informative, seed=0):
@@ -32,7 +32,7 @@ def test_report_lists_every_figure(tmp_path):
             "error_to_expert_rad": 0.4, "change_swapped_observation_rad": 0.02,
             "change_swapped_instruction_rad": 0.03, "expert_change_between_episodes_rad": 0.6}
     row = {"n_train": 200, "heldout_error_m": 0.15, "train_error_m": 0.02, "mean_baseline_m": 0.16}
-    report = {"command": "python -m leapbot_lite.evaluation.diagnose --scale toy",
+    report = {"command": "python -m experiments.diagnose --scale toy",
               "sensitivity": sens,
               "probe": {"view": "wrist", "n_test": 400, "results": {"isae": [row]}}}
     json_path, md_path = write_report(report, tmp_path / "diag")
@@ -63,7 +63,7 @@ class _ISAE:
 def test_isae_localization_ranks_a_lossy_latent_below_the_tokens():
     import numpy as np
 
-    from leapbot_lite.evaluation.diagnose import isae_localization
+    from experiments.diagnose import isae_localization
 
     torch.set_num_threads(1)
     g = torch.Generator().manual_seed(0)
@@ -96,7 +96,7 @@ def test_report_has_the_isae_table(tmp_path):
 def test_first_grasp_expert_closes_on_the_fruit_and_a_blind_agent_does_not():
     import numpy as np
 
-    from leapbot_lite.evaluation.diagnose import first_grasp
+    from experiments.diagnose import first_grasp
     from leapbot_lite.sim import Expert, WorldConfig
 
     class Blind:  # holds the start pose and closes the gripper at step 3
