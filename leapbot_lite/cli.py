@@ -91,6 +91,12 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(rest)
     try:
         return int(module.run(args) or 0)
+    except KeyboardInterrupt:
+        if os.environ.get(DEBUG_ENV, "") not in ("", "0"):
+            raise
+        print(f"leapbot {name}: interrupted (run the same command again to resume)",
+              file=sys.stderr)
+        return 130
     except Exception as e:
         message = user_error(e)
         if message is None or os.environ.get(DEBUG_ENV, "") not in ("", "0"):

@@ -369,3 +369,17 @@ def test_help_still_works(capsys):
     with pytest.raises(SystemExit) as e:
         cli.main(["eval", "--help"])
     assert e.value.code == 0 and "--checkpoint" in capsys.readouterr().out
+
+
+def test_ctrl_c_is_one_line_and_exit_130(monkeypatch, capsys):
+    """Ctrl-C during a command: one line saying how to resume, exit code 130, no traceback."""
+    import leapbot_lite.sim.cli_expert as expert
+
+    def interrupted(args):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(expert, "run", interrupted)
+    monkeypatch.delenv("LEAPBOT_DEBUG", raising=False)
+    assert cli.main(["expert", "--episodes", "1"]) == 130
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "interrupted" in err and "Traceback" not in err

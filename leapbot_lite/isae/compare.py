@@ -107,7 +107,8 @@ def three_way(
 
 
 def verdict(rows: dict) -> dict:
-    """The issue's criteria: SIGReg vs KL-only isotropy, at a reconstruction cosine within 0.05."""
+    """The paper's SIGReg claim as a test: SIGReg vs KL-only isotropy, at a reconstruction cosine
+    within 0.05."""
     k, s = rows[KL], rows[SIG]
     out = {
         "higher_effective_rank": s["effective_rank"] > k["effective_rank"],

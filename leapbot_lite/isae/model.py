@@ -6,12 +6,12 @@ transformer encoder that predicts a Gaussian posterior per token and a transform
 reconstructs the tokens. The same weights serve every camera view (no view-specific
 parameters; camera identity is added downstream by the MoT's view embeddings)::
 
-    mu, log sigma^2 = Enc_phi(F^(v)),   z^(v) ~ N(mu, sigma^2)               (paper eq. ISAE-1)
-    F_hat^(v) = Dec_psi(z^(v))                                              (paper eq. ISAE-2)
-    L_rec = ||F_hat - F||^2 + lambda_cos E[1 - cos(F_hat, F)]               (paper eq. ISAE-3)
-    L_KL  = KL(q_phi(z | F) || N(0, I))                                     (paper eq. ISAE-4)
-    L_iso = R_SIGReg(z)                                                     (paper eq. ISAE-5)
-    L_ISAE = L_rec + beta(step) L_KL + lambda_iso L_iso                     (paper eq. ISAE-6)
+    mu, log sigma^2 = Enc_phi(F^(v)),   z^(v) ~ N(mu, sigma^2)
+    F_hat^(v) = Dec_psi(z^(v))
+    L_rec = ||F_hat - F||^2 + lambda_cos E[1 - cos(F_hat, F)]
+    L_KL  = KL(q_phi(z | F) || N(0, I))
+    L_iso = R_SIGReg(z)
+    L_ISAE = L_rec + beta(step) L_KL + lambda_iso L_iso
 
 ``beta`` is warmed up linearly from 0 to ``beta_max`` over the first 20 % of training (appendix
 "Training Objectives"), via the engine hook ``on_step_start(step, total_steps)``.
@@ -240,11 +240,11 @@ class ISAE(nn.Module):
         return self.dec_out(self.decoder(h))
 
     def encode(self, F: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``F`` ``(b, n, d)`` raw JEPA tokens -> ``mu, logvar`` ``(b, n, d_z)`` (eq. ISAE-1)."""
+        """``F`` ``(b, n, d)`` raw JEPA tokens -> ``mu, logvar`` ``(b, n, d_z)`` (the posterior)."""
         return self._encode_std(self.standardise(self._check_tokens(F, "F")))
 
     def decode(self, z: torch.Tensor) -> torch.Tensor:
-        """``z`` ``(b, n, d_z)`` -> reconstructed raw JEPA tokens ``(b, n, d)`` (eq. ISAE-2)."""
+        """``z`` ``(b, n, d_z)`` -> reconstructed raw JEPA tokens ``(b, n, d)`` (the decoder)."""
         check(
             isinstance(z, torch.Tensor) and z.dim() == 3 and z.shape[-1] == self.cfg.d_z,
             "z.shape",
@@ -267,24 +267,24 @@ class ISAE(nn.Module):
         self.sigreg.set_step(step)
 
     def loss(self, batch) -> tuple[torch.Tensor, dict[str, float]]:
-        """``batch``: tokens ``(b, n, d)`` or a dict with ``"tokens"`` -> (L_ISAE, metrics), eq. ISAE-6."""
+        """``batch``: tokens ``(b, n, d)`` or a dict with ``"tokens"`` -> (L_ISAE, metrics)."""
         F = batch["tokens"] if isinstance(batch, dict) else batch
         Fn = self.standardise(self._check_tokens(F, "batch.tokens"))
         mu, logvar = self._encode_std(Fn)
         std = torch.exp(0.5 * logvar)
         z = mu + std * torch.randn_like(std) if self.training else mu
         F_hat = self._decode_std(z)
-        mse = (F_hat - Fn).pow(2).mean()  # eq. ISAE-3, first term (mean over channels)
+        mse = (F_hat - Fn).pow(2).mean()  # L_rec, first term (mean over channels)
         cos_sim = nnf.cosine_similarity(F_hat, Fn, dim=-1, eps=1e-6).mean()
         rec = mse + self.cfg.lambda_cos * (1.0 - cos_sim)
-        kl = (0.5 * (mu.pow(2) + logvar.exp() - 1.0 - logvar)).sum(-1).mean()  # eq. ISAE-4
+        kl = (0.5 * (mu.pow(2) + logvar.exp() - 1.0 - logvar)).sum(-1).mean()  # L_KL
         iso_in = (z if self.cfg.sigreg_input == "z" else mu).reshape(-1, self.cfg.d_z)
         if self.cfg.lambda_iso > 0:
-            iso = self.sigreg(iso_in, step=self._step)  # eq. ISAE-5
+            iso = self.sigreg(iso_in, step=self._step)  # L_iso
         else:  # logged for the ablation curve, no gradient
             with torch.no_grad():
                 iso = self.sigreg(iso_in.detach(), step=self._step)
-        total = rec + self.beta * kl + self.cfg.lambda_iso * iso  # eq. ISAE-6
+        total = rec + self.beta * kl + self.cfg.lambda_iso * iso  # L_ISAE
         metrics = {
             "loss": float(total.detach()),
             "rec": float(rec.detach()),

@@ -16,12 +16,12 @@ from leapbot_lite.isae.sigreg import gaussian_floor
 
 # (metric key, title, log-scale y)
 LOSS_TERMS = (
-    ("loss", "L_ISAE (total, eq. ISAE-6)", True),
-    ("mse", "MSE (eq. ISAE-3)", True),
-    ("one_minus_cos", "1 - cos (eq. ISAE-3)", True),
-    ("kl", "KL (eq. ISAE-4)", False),
+    ("loss", "L_ISAE (total)", True),
+    ("mse", "MSE (L_rec)", True),
+    ("one_minus_cos", "1 - cos (L_rec)", True),
+    ("kl", "KL (L_KL)", False),
     ("beta", "beta(step): linear warm-up", False),
-    ("sigreg", "SIGReg (eq. ISAE-5), floor ~1.05", True),
+    ("sigreg", "SIGReg (L_iso), floor ~1.05", True),
 )
 
 
