@@ -162,7 +162,7 @@ def test_set_overrides_and_errors(tmp_path, capsys):
         )
         == 2
     )
-    assert "train.lr: 0.01 != 0.02" in capsys.readouterr().err
+    assert "toy-regression.lr: 0.01 != 0.02" in capsys.readouterr().err
 
 
 @dataclasses.dataclass

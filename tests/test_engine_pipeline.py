@@ -125,7 +125,7 @@ def test_run_stage_removes_stale_done_marker(tmp_path):
     assert json.loads((out / "done.json").read_text())["steps_override"] == 3
     FAIL_ONCE.add("a")
     with pytest.raises(RuntimeError):
-        run_stage("a", "toy", out, {}, resume=False)
+        run_stage("a", "toy", out, {}, steps=3, resume=False)
     assert not is_done(out)  # a failed rebuild never looks finished
 
 

@@ -13,11 +13,16 @@ every file fsync'd, then renamed into place in one ``os.rename``; a crash at any
 either the complete checkpoint or a hidden temporary directory that readers never list and
 the next run deletes. Loading verifies the checksums, so a corrupt or foreign file raises
 :class:`CheckpointError` naming it instead of silently resuming from garbage.
+
+Final weights (``model.safetensors`` beside a stage's ``done.json``) are checked the same way:
+``done.json`` records the SHA-256 of every ``*.safetensors`` the stage left, and
+:func:`load_tensors` (hence :func:`load_model_weights`) compares a file listed there before
+reading it. Every file is written with a canonical header (metadata keys sorted, nothing
+time-dependent), so identical tensors give identical bytes.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import os
@@ -28,14 +33,17 @@ from typing import Any
 
 import torch
 from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load_file
+from safetensors.torch import save as safetensors_bytes
 from torch import nn
 
 from leapbot_lite.config import ConfigError
+from leapbot_lite.io import file_sha256
 
 log = logging.getLogger(__name__)
 
 FORMAT = "leapbot-lite-checkpoint"
+DONE_RECORD = "done.json"  # a finished stage's record; its "sha256" maps file name -> digest
 VERSION = 1
 WEIGHTS_FORMAT = "leapbot-lite-weights"
 _STEP_DIR = re.compile(r"^step_(\d{8})$")
@@ -82,14 +90,58 @@ def save_tensors(path: Path, tensors: dict[str, torch.Tensor], kind: str, **meta
             seen[key] = k
         data[k] = v.detach().to("cpu").contiguous()
     metadata = {"format": kind, "version": str(VERSION), "aliases": json.dumps(aliases), **meta}
-    save_file(data, str(path), metadata=metadata)
+    Path(path).write_bytes(canonical_safetensors(safetensors_bytes(data, metadata=metadata)))
 
 
-def load_tensors(path: Path, kind: str | None = None) -> tuple[dict[str, torch.Tensor], dict]:
-    """Read a file written by :func:`save_tensors`; ``CheckpointError`` names the file."""
+def canonical_safetensors(blob: bytes) -> bytes:
+    """``blob`` (a safetensors file) with its metadata keys sorted in the JSON header.
+
+    The library writes the metadata from a hash map, in an order that changes from process to
+    process; the tensor entries and data are already in a fixed order.
+    """
+    n = int.from_bytes(blob[:8], "little")
+    header = json.loads(blob[8 : 8 + n])
+    if "__metadata__" in header:
+        header["__metadata__"] = dict(sorted(header["__metadata__"].items()))
+    text = json.dumps(header, separators=(",", ":"), ensure_ascii=False).encode()
+    text += b" " * (-len(text) % 8)  # the data starts 8-byte aligned, as the library writes it
+    return len(text).to_bytes(8, "little") + text + blob[8 + n :]
+
+
+def verify_recorded_digest(path: str | os.PathLike) -> None:
+    """Raise :class:`CheckpointError` if ``done.json`` beside ``path`` records another SHA-256.
+
+    A file the record does not list (or no record at all) passes: checkpoints carry their own
+    ``meta.json`` and files written before records had digests load as before.
+    """
+    path = Path(path)
+    record = path.parent / DONE_RECORD
+    if not record.is_file():
+        return
+    try:
+        digests = json.loads(record.read_text()).get("sha256") or {}
+    except (json.JSONDecodeError, UnicodeDecodeError, AttributeError) as e:
+        raise CheckpointError(f"{record}: not a valid stage record ({e})") from e
+    want = digests.get(path.name) if isinstance(digests, dict) else None
+    if want is not None and file_sha256(path) != want:
+        raise CheckpointError(
+            f"{path}: sha256 does not match the one recorded in {record} "
+            "(corrupt or modified file; rebuild the stage)"
+        )
+
+
+def load_tensors(
+    path: Path, kind: str | None = None, verify: bool = True
+) -> tuple[dict[str, torch.Tensor], dict]:
+    """Read a file written by :func:`save_tensors`; ``CheckpointError`` names the file.
+
+    ``verify``: compare the file with the digest its stage's ``done.json`` records (if any).
+    """
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"{path}: no such weights file")
+    if verify:
+        verify_recorded_digest(path)
     try:
         from safetensors import safe_open
 
@@ -168,12 +220,7 @@ def load_model_weights(model: nn.Module, path: str | os.PathLike) -> nn.Module:
 # --------------------------------------------------------------------------- checkpoints
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
+_sha256 = file_sha256
 
 
 def _fsync(path: Path) -> None:
@@ -293,9 +340,9 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
             raise CheckpointError(f"{f}: missing from checkpoint")
         if _sha256(f) != digest:
             raise CheckpointError(f"{f}: checksum mismatch (corrupt or modified file)")
-    tensors, _ = load_tensors(path / "model.safetensors", FORMAT)
+    tensors, _ = load_tensors(path / "model.safetensors", FORMAT, verify=False)  # checked above
     ema = (
-        load_tensors(path / "ema.safetensors", FORMAT)[0]
+        load_tensors(path / "ema.safetensors", FORMAT, verify=False)[0]
         if (path / "ema.safetensors").exists()
         else None
     )

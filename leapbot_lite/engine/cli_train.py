@@ -1,13 +1,15 @@
 """``leapbot train STAGE``: train one pipeline stage (prerequisites built first, cached).
 
     leapbot train isae --scale toy --out runs/isae [--steps N] [--resume] [--set field=value ...]
-                       [--seed N] [--json]
+                       [--seed N] [--force] [--json]
     torchrun --nproc_per_node N -m leapbot_lite.cli train policy --out runs/policy --json
 
 ``--set field=value`` overrides a field of STAGE's config (``train.lr=1e-3`` for a nested
 one, ``isae.lambda_iso=0`` for a prerequisite stage); values are parsed as JSON where possible
-and coerced to the field's type. Ablation aliases (CONTRACTS.md, "training stages"):
-``--no-sigreg`` (isae ``lambda_iso=0``), ``--lambda-s X``, ``--lambda-f Y``, ``--mask V``,
+and coerced to the field's type. An ``--out`` that holds something else (another stage, a
+dataset, this stage built with other settings) is refused with nothing changed unless
+``--force`` is given (it is then moved aside to ``.<name>.set-aside-<i>``, nothing deleted). Ablation aliases (CONTRACTS.md, "training
+stages"): ``--no-sigreg`` (isae ``lambda_iso=0``), ``--lambda-s X``, ``--lambda-f Y``, ``--mask V``,
 ``--no-semantic`` (policy ``lambda_s``, ``lambda_f``, ``mask_variant``, ``use_semantic=False``).
 With ``--json`` the command ends with one JSON line: the stage summary (training stages:
 ``steps``, ``final_loss``, ``losses``, ...) plus ``stage``, ``scale`` and ``out``.
@@ -54,6 +56,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--steps", type=int, default=None, help="override the preset's training steps")
     p.add_argument(
         "--resume", action="store_true", help="continue from the newest checkpoint in --out"
+    )
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="if --out holds something else (another stage's artifact, a dataset, other files, "
+        "or this stage built with other settings), move it aside to .<name>.set-aside-<i> "
+        "beside it and build afresh (without --force such a run is refused, nothing changed)",
     )
     p.add_argument(
         "--set",
@@ -165,7 +174,14 @@ def build_overrides(args: argparse.Namespace, scale: str) -> dict[str, dict]:
 def run(args: argparse.Namespace) -> int:
     from leapbot_lite.config import artifacts_root, config_to_dict
     from leapbot_lite.engine import distributed as D
-    from leapbot_lite.engine.pipeline import STAGES, ensure, run_stage, stage_key, stage_lock
+    from leapbot_lite.engine.pipeline import (
+        STAGES,
+        check_target,
+        ensure,
+        run_stage,
+        stage_key,
+        stage_lock,
+    )
 
     logging.basicConfig(
         level=logging.INFO, stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s"
@@ -201,6 +217,9 @@ def run(args: argparse.Namespace) -> int:
         if info.is_main:
             try:
                 stack.enter_context(stage_lock(out, wait=False))
+                if not args.force:  # refused before any rank writes (run_stage checks again)
+                    error = check_target(args.stage, scale, out, overrides.get(args.stage, {}),
+                                         args.steps, args.resume)
             except ConfigError as e:
                 error = str(e)
         error = D.broadcast_object(error, info)
@@ -215,6 +234,7 @@ def run(args: argparse.Namespace) -> int:
             steps=args.steps,
             resume=args.resume,
             progress=progress,
+            force=args.force,
         )
     for key in ("steps", "final_loss") if STAGES[args.stage].trains else ():
         if key not in summary:

@@ -5,7 +5,16 @@ declares its prerequisites and ``ensure`` builds them first, so every notebook c
 and the first one pays the cost. Artifacts live under ``artifacts_root()/<scale>/<stage>-<hash>``
 where the hash covers the stage's config *and* its prerequisites' hashes (a changed encoder
 invalidates everything downstream). A stage is complete when ``done.json`` exists (written
-atomically last); an incomplete directory is resumed, never trusted.
+atomically last, with the SHA-256 of every ``*.safetensors`` the stage left); an incomplete
+directory is resumed, never trusted. ``stage.json`` (written before the build touches anything)
+says which stage and config a directory is being built for.
+
+Before writing into an existing directory, :func:`run_stage` checks what it holds
+(:func:`check_target`): another stage's artifact, a dataset or other files, a finished artifact
+built with other settings, or a resume with other settings is refused with one
+``ConfigError`` line naming the directory, every byte left as it was (with ``force=True`` the
+directory is set aside first instead: renamed to ``.<name>.set-aside-<i>`` beside it, nothing
+deleted). ``ensure`` sets such a directory aside and builds.
 
 A stage module provides two functions, named in ``STAGES``:
 
@@ -19,6 +28,7 @@ from __future__ import annotations
 import dataclasses
 import fcntl
 import importlib
+import json
 import logging
 import os
 import time
@@ -34,9 +44,10 @@ from leapbot_lite.config import (
     check,
     config_hash,
     config_to_dict,
+    diff_configs,
     get_scale,
 )
-from leapbot_lite.io import atomic_write_json
+from leapbot_lite.io import atomic_write_json, file_sha256
 
 log = logging.getLogger(__name__)
 
@@ -197,8 +208,146 @@ def all_deps(stage: str) -> list[str]:
     return out
 
 
+DONE = "done.json"
+STAGE_RECORD = "stage.json"
+
+
 def is_done(path: Path) -> bool:
-    return (Path(path) / "done.json").exists()
+    return (Path(path) / DONE).exists()
+
+
+def _read_record(path: Path) -> dict:
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ConfigError(f"{path}: expected a stage record (JSON), got an unreadable file ({e})")
+    check(isinstance(record, dict) and isinstance(record.get("stage"), str), str(path),
+          "a stage record with a 'stage' name", type(record).__name__)
+    return record
+
+
+def describe_dir(out_dir: Path) -> tuple[str, dict | None]:
+    """What ``out_dir`` holds: ``(kind, record)`` without changing anything.
+
+    kind: ``"empty"`` (absent or empty), ``"finished"`` / ``"building"`` (a stage's
+    ``done.json`` / ``stage.json``: record is that file), ``"run"`` (a training run without a
+    stage record: ``checkpoints/`` or ``config.json``), ``"dataset"`` (``manifest.json`` +
+    ``episode_*.npz``, a ``leapbot demos`` output) or ``"other"``.
+    """
+    out_dir = Path(out_dir)
+    if not out_dir.is_dir():
+        check(not out_dir.exists(), str(out_dir), "a directory", "a file")
+        return "empty", None
+    # hidden temporaries of an interrupted atomic write (io.atomic_path) do not count
+    names = {p.name for p in out_dir.iterdir()
+             if not (p.name.startswith(".") and p.name.endswith(".tmp"))}
+    if DONE in names:
+        return "finished", _read_record(out_dir / DONE)
+    if STAGE_RECORD in names:
+        return "building", _read_record(out_dir / STAGE_RECORD)
+    if not names:
+        return "empty", None
+    if "manifest.json" in names and any(n.startswith("episode_") for n in names):
+        return "dataset", None
+    if "checkpoints" in names or "config.json" in names:
+        return "run", None
+    return "other", None
+
+
+def _holds(out_dir: Path, kind: str, record: dict | None) -> str:
+    if kind in ("finished", "building"):
+        state = "a finished" if kind == "finished" else "an unfinished"
+        return f"{state} {record['stage']!r} stage ({DONE if kind == 'finished' else STAGE_RECORD})"
+    if kind == "dataset":
+        n = len(list(Path(out_dir).glob("episode_*.npz")))
+        return f"a demos dataset (manifest.json, {n} episode files)"
+    if kind == "run":
+        return "a training run without a stage record (config.json / checkpoints/)"
+    names = sorted(p.name for p in Path(out_dir).iterdir() if not p.name.endswith(".tmp"))
+    return f"{len(names)} other entries ({', '.join(names[:4])}{', ...' if len(names) > 4 else ''})"
+
+
+def stage_record(stage: str, scale: str, cfg: Any, deps: dict, steps: int | None) -> dict:
+    """What ``stage.json`` / ``done.json`` say about a build (``done.json`` adds the summary
+    and the weight digests)."""
+    return json.loads(json.dumps({
+        "stage": stage,
+        "scale": scale,
+        "config": config_to_dict(cfg) if dataclasses.is_dataclass(cfg) else cfg,
+        "deps": {k: str(v) for k, v in deps.items()},
+        "steps_override": steps,
+    }, default=str))
+
+
+def record_diffs(stored: dict, wanted: dict, ignore: tuple[str, ...] = ()) -> list[str]:
+    """``"stage.field: stored != wanted"`` for every setting that differs (deps paths aside;
+    fields whose last name is in ``ignore`` are left out)."""
+    stage = wanted["stage"]
+    diffs = [d for d in diff_configs(stored.get("config") or {}, wanted["config"], f"{stage}.")
+             if d.split(":")[0].rsplit(".", 1)[-1] not in ignore]
+    for key in ("scale", "steps_override"):
+        if stored.get(key) != wanted[key]:
+            diffs.append(f"{key}: {stored.get(key)!r} != {wanted[key]!r}")
+    return diffs
+
+
+def check_target(
+    stage: str,
+    scale: str,
+    out_dir: Path,
+    overrides: dict | None = None,
+    steps: int | None = None,
+    resume: bool = True,
+    own_only: bool = False,
+) -> str | None:
+    """``None`` if ``stage`` may be built into ``out_dir``, else the one-line reason it may not.
+
+    Allowed: an empty directory; this stage's unfinished build (with the same settings when
+    resuming; a non-training stage always resumes its files); this stage's finished artifact
+    with the same settings; a training run without stage record (the Trainer checks its
+    checkpoint) and, for ``demos``, a dataset (the generator checks its manifest), unless
+    ``own_only``. Reads only.
+    """
+    cfg = stage_config(stage, scale, **(overrides or {}))
+    kind, record = describe_dir(out_dir)
+    if kind == "empty":
+        return None
+    holds = _holds(out_dir, kind, record)
+    if kind in ("finished", "building") and record["stage"] == stage:
+        resumes = resume or not STAGES[stage].trains
+        if kind == "building" and not resumes:
+            return None  # a fresh run of this stage over its own unfinished build
+        ignore: tuple[str, ...] = ()
+        if STAGES[stage].trains and resume:
+            from leapbot_lite.engine.train_config import RESUME_IGNORED as ignore
+        diffs = record_diffs(record, stage_record(stage, scale, cfg, {}, steps), ignore)
+        if not diffs:
+            return None
+        return (f"{out_dir}: holds {holds} built with other settings (stored != requested: "
+                f"{'; '.join(diffs[:4])}); use the same settings, another --out, or --force to "
+                "replace it")
+    if not own_only and (kind == "run" or (kind == "dataset" and stage == "demos")):
+        return None
+    return (f"{out_dir}: holds {holds}, not a {stage!r} build; use another --out, or --force to "
+            "replace its contents")
+
+
+def _refusal(stage: str, scale: str, out_dir: Path, overrides: dict, **kw) -> str | None:
+    """:func:`check_target`, with an unreadable stage record as one more reason."""
+    try:
+        return check_target(stage, scale, out_dir, overrides, **kw)
+    except ConfigError as e:
+        return str(e)
+
+
+def _set_aside(out_dir: Path, reason: str) -> Path:
+    """Rename ``out_dir`` to a free ``.<name>.set-aside-<i>`` beside it (nothing deleted)."""
+    i = 1
+    while (dest := out_dir.parent / f".{out_dir.name}.set-aside-{i}").exists():
+        i += 1
+    os.rename(out_dir, dest)
+    log.warning("%s; moved it to %s and building afresh", reason, dest)
+    return dest
 
 
 def _rank() -> int:
@@ -216,9 +365,12 @@ _LOCAL_ONLY_ENV = "LEAPBOT_LOCAL_ONLY"  # set by distributed.local_only(): one r
 def stage_lock(out_dir: Path, timeout_s: float | None = None, wait: bool = True) -> Iterator[None]:
     """An exclusive ``flock`` on ``.<name>.lock`` beside ``out_dir``: one builder per stage.
 
-    Waits for the other process (logging once), or with ``wait=False`` raises ``ConfigError``
-    at once; under ``torchrun`` only rank 0 locks (all ranks build a training stage together).
-    The OS releases the lock when its process dies, so a killed build never blocks a rerun.
+    Waits for the other process (logging once; ``TimeoutError`` after ``timeout_s``), or with
+    ``wait=False`` raises ``ConfigError`` naming ``out_dir`` at once; under ``torchrun`` only
+    rank 0 locks (all ranks build a training stage together). The holder deletes the lock file
+    before unlocking it; a waiter that then gets the lock on the deleted file sees that the
+    path no longer names it and starts over. The OS releases the lock when its process dies,
+    so a killed build never blocks a rerun (its lock file stays until the next build).
     """
     if _distributed() and _rank() != 0:
         yield
@@ -226,30 +378,61 @@ def stage_lock(out_dir: Path, timeout_s: float | None = None, wait: bool = True)
     out_dir = Path(out_dir)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     lock_path = out_dir.parent / f".{out_dir.name}.lock"
-    with open(lock_path, "a+") as f:
+    fd = _acquire(lock_path, out_dir, timeout_s, wait)
+    try:
+        yield
+    finally:
         try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            if not wait:
+            os.unlink(lock_path)  # while still locked: no one can lock this file and keep it
+        finally:
+            os.close(fd)  # releases the lock
+
+
+def _acquire(lock_path: Path, out_dir: Path, timeout_s: float | None, wait: bool) -> int:
+    """Open and lock ``lock_path``; returns the descriptor of the file the path still names.
+
+    Without ``timeout_s`` the wait is a blocking ``flock``; with it, a 0.1 s poll.
+    """
+    t0, logged = time.monotonic(), False
+    while True:
+        fd = os.open(lock_path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o666)
+        try:
+            locked = _flock(fd, block=False)
+            if not locked and not wait:
                 raise ConfigError(
                     f"{out_dir}: another process is building it (lock {lock_path} held)"
-                ) from None
-            log.info("waiting for another process building %s", out_dir)
-            t0 = time.monotonic()
-            while True:
-                try:
-                    fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                    break
-                except BlockingIOError:
-                    if timeout_s is not None and time.monotonic() - t0 > timeout_s:
-                        raise TimeoutError(
-                            f"{lock_path}: still locked after {timeout_s} s"
-                        ) from None
-                    time.sleep(0.2)
-        try:
-            yield
-        finally:
-            fcntl.flock(f, fcntl.LOCK_UN)
+                )
+            if not locked and not logged:
+                log.info("waiting for another process building %s", out_dir)
+                logged = True
+            if not locked and timeout_s is None:
+                locked = _flock(fd, block=True)
+            if locked and _names(lock_path, fd):
+                return fd
+        except BaseException:
+            os.close(fd)
+            raise
+        os.close(fd)  # not locked yet, or locked a file its holder has deleted: start over
+        if not locked:
+            if time.monotonic() - t0 > timeout_s:
+                raise TimeoutError(f"{lock_path}: still locked after {timeout_s} s")
+            time.sleep(0.1)
+
+
+def _flock(fd: int, block: bool) -> bool:
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | (0 if block else fcntl.LOCK_NB))
+    except BlockingIOError:
+        return False
+    return True
+
+
+def _names(path: Path, fd: int) -> bool:
+    """Whether ``path`` still names the file open as ``fd``."""
+    try:
+        return os.path.samestat(os.fstat(fd), os.stat(path))
+    except FileNotFoundError:
+        return False
 
 
 def ensure(
@@ -263,7 +446,9 @@ def ensure(
     ``overrides`` maps a stage name to keyword overrides of its config, e.g.
     ``{"isae": {"lambda_iso": 0.0}}`` for the no-SIGReg ablation; downstream hashes change.
     An incomplete directory (no ``done.json``, e.g. a killed build) is resumed; a file lock
-    makes concurrent callers (two notebooks) wait for one build instead of racing.
+    makes concurrent callers (two notebooks) wait for one build instead of racing. A cache
+    directory that holds something else (files written there by hand, e.g. ``leapbot demos
+    --out`` with other settings, or another config's record) is renamed aside, not resumed.
     """
     scale = get_scale(scale)
     check(stage in STAGES, "stage", f"one of {list(STAGES)}", stage)
@@ -275,11 +460,15 @@ def ensure(
         check(dep in STAGES and src in STAGES, f"overrides.{SUBSTITUTE}",
               "a mapping of stage names to stage names", {dep: src})
     out = artifacts_root() / scale / stage_key(stage, scale, overrides)
-    if is_done(out):
+    mine = overrides.get(stage, {})
+    if is_done(out) and _refusal(stage, scale, out, mine, resume=False) is None:  # exactly this
         return out
     deps = {d: ensure(dep_source(d, overrides), scale, overrides, progress)
             for d in STAGES[stage].deps}
     with stage_lock(out):
+        reason = _refusal(stage, scale, out, mine, own_only=True)
+        if reason is not None:
+            _set_aside(out, reason)
         if not is_done(out):  # another process may have finished it while we waited
             run_stage(
                 stage, scale, out, deps, overrides.get(stage, {}), resume=True, progress=progress
@@ -296,32 +485,39 @@ def run_stage(
     steps: int | None = None,
     resume: bool = True,
     progress: bool = True,
+    force: bool = False,
 ) -> dict:
     """Build one stage into ``out_dir`` and mark it done; returns the stage's summary.
 
-    A stale ``done.json`` is removed first, so an interrupted rebuild is never mistaken for a
-    finished one. Under ``torchrun`` every rank runs ``build`` (the Trainer shards the work);
-    only rank 0 writes ``done.json``.
+    First :func:`check_target`: a directory this build may not write into raises
+    ``ConfigError`` with nothing changed, or with ``force`` is set aside (renamed, nothing
+    deleted) and built afresh. Then ``stage.json``
+    is written and a stale ``done.json`` removed, so an interrupted rebuild is never mistaken
+    for a finished one. Under ``torchrun`` every rank runs ``build`` (the Trainer shards the
+    work); only rank 0 checks and writes the records.
     """
     cfg = stage_config(stage, scale, **(overrides or {}))
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    done = out_dir / "done.json"
-    if done.exists() and _rank() == 0:
-        done.unlink()
+    main = _rank() == 0 or not _distributed()
+    record = stage_record(stage, scale, cfg, deps, steps)
+    done = out_dir / DONE
+    if main:
+        reason = check_target(stage, scale, out_dir, overrides, steps, resume)
+        if reason is not None:
+            if not force:
+                raise ConfigError(reason)
+            _set_aside(out_dir, f"--force: {reason}")
+        out_dir.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(out_dir / STAGE_RECORD, record)
+        if done.exists():
+            done.unlink()
     log.info("building stage %s (%s) into %s", stage, scale, out_dir)
     ctx = StageContext(
         stage, scale, cfg, out_dir, deps, steps=steps, resume=resume, progress=progress
     )
     summary = _load(STAGES[stage].build)(ctx)
-    record = {
-        "stage": stage,
-        "scale": scale,
-        "config": config_to_dict(cfg) if dataclasses.is_dataclass(cfg) else cfg,
-        "deps": {k: str(v) for k, v in deps.items()},
-        "steps_override": steps,
-        "summary": summary,
-    }
-    if _rank() == 0 or not _distributed():
-        atomic_write_json(done, record)
+    if main:
+        digests = {p.name: file_sha256(p) for p in sorted(out_dir.glob("*.safetensors"))}
+        atomic_write_json(done, {**record, "summary": summary, "sha256": digests})
+        (out_dir / STAGE_RECORD).unlink()
     return summary

@@ -38,6 +38,7 @@ import json
 import logging
 import math
 import random
+import shutil
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -331,21 +332,9 @@ class Trainer:
         D.barrier(info)
 
     def _prepare_out_dir(self, resume: bool, info: D.DistInfo):
-        """Fresh runs clear old checkpoints/metrics; resumed runs pick the newest checkpoint."""
+        """Resumed runs pick the newest checkpoint (checked against this run before anything in
+        ``out_dir`` is written); fresh runs clear old checkpoints and metrics."""
         ckpt = None
-        if info.is_main:
-            self.out_dir.mkdir(parents=True, exist_ok=True)
-            ckpt_io.remove_temporaries(self.ckpt_dir)
-            if not resume:
-                for old in ckpt_io.list_checkpoints(self.ckpt_dir):
-                    log.warning("fresh run: removing old checkpoint %s", old)
-                    import shutil
-
-                    shutil.rmtree(old)
-                if self.metrics_path.exists():
-                    self.metrics_path.unlink()
-            atomic_write_json(self.out_dir / "config.json", self.run_record())
-        D.barrier(info)
         if resume:
             latest = ckpt_io.latest_checkpoint(self.ckpt_dir)
             if latest is not None:
@@ -353,6 +342,17 @@ class Trainer:
                 self._check_record(ckpt["state"]["config"], latest / "state.pt")
             else:
                 log.info("resume requested but no checkpoint in %s: starting fresh", self.ckpt_dir)
+        if info.is_main:
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+            ckpt_io.remove_temporaries(self.ckpt_dir)
+            if ckpt is None:
+                for old in ckpt_io.list_checkpoints(self.ckpt_dir):
+                    log.warning("fresh run: removing old checkpoint %s", old)
+                    shutil.rmtree(old)
+                if self.metrics_path.exists():
+                    self.metrics_path.unlink()
+            atomic_write_json(self.out_dir / "config.json", self.run_record())
+        D.barrier(info)
         return ckpt
 
     # ------------------------------------------------------------------ main loop
