@@ -77,7 +77,7 @@ def test_no_semantic_action_stream_never_reads_the_observation():
     _, m = model.loss(batch, generator=torch.Generator().manual_seed(0))
     assert set(m) == {"action", "total"}
     other = {**batch, "z_obs": torch.randn_like(batch["z_obs"]) * 3}
-    ctx = model._context(batch)
+    ctx = model.batch_context(batch)
     g = lambda: torch.Generator().manual_seed(11)  # noqa: E731
     a1 = model.sample_normalized(batch["z_obs"], ctx, generator=g(), steps=3)
     a2 = model.sample_normalized(other["z_obs"], ctx, generator=g(), steps=3)
@@ -90,8 +90,8 @@ def test_no_semantic_action_stream_never_reads_the_observation():
     assert torch.allclose(a_cached, a_joint, atol=1e-5)
     # while the full model's actions do depend on the observation
     full = make_model()
-    b1 = full.sample_normalized(batch["z_obs"], full._context(batch), generator=g(), steps=3)
-    b2 = full.sample_normalized(other["z_obs"], full._context(batch), generator=g(), steps=3)
+    b1 = full.sample_normalized(batch["z_obs"], full.batch_context(batch), generator=g(), steps=3)
+    b2 = full.sample_normalized(other["z_obs"], full.batch_context(batch), generator=g(), steps=3)
     assert not torch.allclose(b1, b2, atol=1e-4)
 
 
@@ -101,7 +101,7 @@ def test_predict_chunk_returns_real_units():
     chunk = model.predict_chunk(batch["z_obs"][0], batch["proprio"][0],
                                 "put the apple in the bowl", generator=g(), steps=3)
     assert chunk.shape == (H, 7)
-    ctx = model._context({k: v[:1] for k, v in batch.items()})
+    ctx = model.batch_context({k: v[:1] for k, v in batch.items()})
     norm = model.sample_normalized(batch["z_obs"][:1], ctx, generator=g(), steps=3)[0]
     assert torch.allclose(chunk, norm * model.action_norm.std + model.action_norm.mean, atol=1e-5)
     many = model.predict_chunk(batch["z_obs"], batch["proprio"], ["put the apple in the bowl"] * B,
@@ -187,7 +187,7 @@ def test_delta_actions_add_the_current_joints_back_in_real_units():
     g = lambda: torch.Generator().manual_seed(2)  # noqa: E731
     chunk = model.predict_chunk(batch["z_obs"][0], batch["proprio"][0],
                                 "put the apple in the bowl", generator=g(), steps=3)
-    ctx = model._context({k: v[:1] for k, v in batch.items()})
+    ctx = model.batch_context({k: v[:1] for k, v in batch.items()})
     norm = model.sample_normalized(batch["z_obs"][:1], ctx, generator=g(), steps=3)[0]
     real = norm * model.action_norm.std + model.action_norm.mean
     assert torch.allclose(chunk[:, :6], real[:, :6] + batch["proprio"][0, :6], atol=1e-5)
@@ -213,7 +213,7 @@ def test_proprio_dropout_zeroes_some_windows_in_training_only(monkeypatch):
     monkeypatch.setattr(mot, "world_action_loss", capture)
     model, batch = make_model(proprio_dropout=0.5), make_batch()
     batch = {k: v.repeat(20, *[1] * (v.ndim - 1)) for k, v in batch.items()}  # 60 windows
-    own = model._context(batch)["proprio"]
+    own = model.batch_context(batch)["proprio"]
     model.train()
     model.loss(batch, generator=torch.Generator().manual_seed(0))
     zero = (seen[0] == 0).all(1)

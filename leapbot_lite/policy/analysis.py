@@ -93,7 +93,7 @@ def heldout_chunks(model, ds, n: int = 4, seed: int = 0) -> dict:
     Returns ``pred, expert (n, H, 7)`` real units, ``mask (n, H)``, ``episode``, ``step``.
     """
     b = _batch(ds, n, full_chunks=True)
-    z = model.sample_normalized(b["z_obs"], model._context(b),
+    z = model.sample_normalized(b["z_obs"], model.batch_context(b),
                                 generator=torch.Generator().manual_seed(seed))
     return {"pred": model.decode_actions(z, b["proprio"]), "expert": b["actions"],
             "mask": b["action_mask"], "episode": b["episode"], "step": b["step"]}
@@ -134,7 +134,7 @@ def imagined_future(model, ds, n: int = 3) -> dict:
     mot = model.mot
     a = torch.zeros(len(b["z_obs"]), mot.cfg.horizon, mot.cfg.action_dim)
     t = torch.zeros(len(b["z_obs"]))
-    out = mot(b["z_obs"], None, a, None, t, model._context(b))  # anchors see only anchors
+    out = mot(b["z_obs"], None, a, None, t, model.batch_context(b))  # anchors see only anchors
     z_obs = b["z_obs"]
     mu, sd = z_obs.mean(-1, keepdim=True), z_obs.std(-1, keepdim=True, unbiased=False)
     z_hat = F.layer_norm(out["z_future_hat"], out["z_future_hat"].shape[-1:]) * sd + mu

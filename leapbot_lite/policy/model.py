@@ -244,7 +244,9 @@ class WorldActionModel(nn.Module):
         return from_model_actions(self.action_norm.unnormalize(a_n), proprio.float(),
                                   self.cfg.actions)
 
-    def _context(self, batch: dict) -> dict:
+    def batch_context(self, batch: dict) -> dict:
+        """The MoT's context of a batch: ``text (b, n, text_dim)``, ``text_mask (b, n)`` and
+        the normalised ``proprio (b, 7)`` (the paper's c = [text; proprio])."""
         proprio = self.proprio_norm.normalize(batch["proprio"].float())
         return {"text": batch["text"].float(), "text_mask": batch["text_mask"].bool(),
                 "proprio": proprio}
@@ -273,7 +275,7 @@ class WorldActionModel(nn.Module):
             def aux(out):
                 L, t = object_loss(self.obj_head, out["h_a"], batch["obj_xy"])
                 return c.lambda_obj * L, t
-        ctx = self._context(batch)
+        ctx = self.batch_context(batch)
         if self.training and c.proprio_dropout > 0:  # zero (= mean) proprio for some windows
             drop = torch.rand(a.shape[0], generator=generator) < c.proprio_dropout
             ctx["proprio"] = torch.where(drop[:, None].to(a.device), 0.0, ctx["proprio"])
@@ -291,7 +293,8 @@ class WorldActionModel(nn.Module):
         return total, metrics
 
     # ---------------------------------------------------------------------- sampling
-    def _embed(self, instructions: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
+    def embed_text(self, instructions: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
+        """``text (b, n, text_dim), text_mask (b, n)`` of b instructions (cached per string)."""
         from leapbot_lite.policy.encode import embed_instructions
 
         check(self._text_encoder is not None, "WorldActionModel.text_encoder",
@@ -355,7 +358,7 @@ class WorldActionModel(nn.Module):
         p = torch.as_tensor(proprio, dtype=torch.float32).reshape(z.shape[0], -1)
         instr = [instruction] * z.shape[0] if isinstance(instruction, str) else list(instruction)
         check(len(instr) == z.shape[0], "instruction", f"{z.shape[0]} strings", len(instr))
-        text, mask = self._embed(instr)
-        ctx = self._context({"text": text, "text_mask": mask, "proprio": p})
+        text, mask = self.embed_text(instr)
+        ctx = self.batch_context({"text": text, "text_mask": mask, "proprio": p})
         a = self.decode_actions(self.sample_normalized(z, ctx, generator, steps, temperature), p)
         return a[0] if single else a

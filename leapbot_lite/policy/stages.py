@@ -137,7 +137,7 @@ def heldout_action_mse(model: WorldActionModel, ds: LatentDataset, n: int, seed:
     model.eval()
     batch = _fixed_batch(ds, n)
     g = torch.Generator().manual_seed(seed)
-    ctx = model._context(batch)
+    ctx = model.batch_context(batch)
     pred = []
     for i in range(0, len(batch["z_obs"]), 64):
         c = {k: v[i:i + 64] for k, v in ctx.items()}
