@@ -370,3 +370,38 @@ def test_demos_killed_five_times_and_resumed_writes_the_same_bytes(tmp_path):
     proc = run(out)
     assert proc.wait(timeout=60) == 0, proc.stderr.read().decode()
     assert _sha256s(out) == want
+
+
+def test_demos_out_records_the_presets_action_noise(tmp_path, capsys, monkeypatch):
+    """``leapbot demos --out DIR`` generates what the pipeline's stage would: the preset's DART
+    noise reaches the generator (its manifest records it)."""
+    from leapbot_lite.data import stages
+    from leapbot_lite.data.episodes import read_manifest
+
+    monkeypatch.setitem(stages.ACTION_NOISE, "toy", {"sigma": 0.04, "p_start": 0.05})
+    out = tmp_path / "noisy"
+    rc, err = _leapbot(BASE + ["--out", str(out), "--set", "image_size=32", "max_steps=5"], capsys)
+    assert rc == 0, err
+    noise = read_manifest(out)["generator"]["action_noise"]
+    assert noise["sigma"] == 0.04 and noise["p_start"] == 0.05
+
+
+def test_demos_without_out_sets_a_foreign_cache_directory_aside(tmp_path, capsys, monkeypatch):
+    """Without ``--out`` the command builds the pipeline's own cache entry: a directory there
+    that it did not build (here a dataset of another seed) is moved aside, not resumed."""
+    from leapbot_lite.engine.pipeline import stage_key
+
+    monkeypatch.setenv("LEAPBOT_ARTIFACTS", str(tmp_path / "art"))
+    argv = BASE + ["--set", "image_size=32", "max_steps=5"]
+    key = stage_key("demos", "toy", {"demos": {"seed": 0, "perturb": {},
+                                               "world": {"image_size": 32, "max_steps": 5},
+                                               "episodes": 1}})
+    cache = tmp_path / "art" / "toy" / key
+    rc, err = _leapbot(BASE + ["--out", str(cache), "--seed", "3", "--set", "image_size=32",
+                               "max_steps=5"], capsys)
+    assert rc == 0, err
+    foreign = _tree(cache)
+    rc, err = _leapbot(argv, capsys)
+    assert rc == 0, err
+    assert (cache / "done.json").exists()
+    assert _tree(tmp_path / "art" / "toy" / f".{key}.set-aside-1") == foreign

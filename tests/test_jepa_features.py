@@ -66,3 +66,25 @@ def test_bench_reports_batched_and_single_rates():
     if not torch.cuda.is_available():  # the paper's ViT-G is meta-device only on CPU
         with pytest.raises(ConfigError, match="scale"):
             bench_features(SimpleNamespace(scale="paper", seconds=0.1, batch=2))
+
+
+def test_a_flipped_byte_in_a_finished_encoder_is_refused(tmp_path):
+    """A stage's ``done.json`` records the sha256 of ``encoder.safetensors``; loading checks it."""
+    import json
+
+    import pytest
+
+    from leapbot_lite.engine.checkpoint import CheckpointError
+    from leapbot_lite.io import file_sha256
+    from leapbot_lite.jepa.features import ENCODER_FILE, load_encoder
+
+    save_encoder(Encoder(CFG), tmp_path, {"kind": "base"})
+    w = tmp_path / ENCODER_FILE
+    (tmp_path / "done.json").write_text(json.dumps({"stage": "jepa",
+                                                    "sha256": {ENCODER_FILE: file_sha256(w)}}))
+    load_encoder(tmp_path)  # intact: loads
+    data = bytearray(w.read_bytes())
+    data[-3] ^= 0x01
+    w.write_bytes(bytes(data))
+    with pytest.raises(CheckpointError, match=ENCODER_FILE):
+        load_encoder(tmp_path)

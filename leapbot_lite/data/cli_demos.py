@@ -22,7 +22,7 @@ import logging
 import os
 from pathlib import Path
 
-from leapbot_lite.config import SCALES, ConfigError, artifacts_root, get_scale
+from leapbot_lite.config import SCALES, ConfigError, get_scale
 
 
 def _assignment(text: str, what: str) -> tuple[str, str]:
@@ -168,11 +168,11 @@ def run(args: argparse.Namespace) -> int:
     if args.workers is not None:
         os.environ["LEAPBOT_DEMO_WORKERS"] = str(args.workers)  # read by the stage's build
     if args.out is None:
-        from leapbot_lite.engine.pipeline import run_stage, stage_key, stage_lock
+        from leapbot_lite.engine.pipeline import ensure
 
-        out = artifacts_root() / scale / stage_key("demos", scale, {"demos": overrides})
-        with stage_lock(out):  # never race a notebook's ensure("demos") on the same directory
-            summary = run_stage("demos", scale, out, {}, overrides, progress=progress)
+        # the pipeline's own cache entry: locked, resumed, a foreign directory set aside
+        out = ensure("demos", scale, {"demos": overrides}, progress=progress)
+        summary = json.loads((out / "done.json").read_text())["summary"]
     else:
         from leapbot_lite.engine.pipeline import stage_lock
 
@@ -186,6 +186,7 @@ def run(args: argparse.Namespace) -> int:
                 perturb=cfg.perturb or None,
                 progress=progress,
                 workers=default_workers(),
+                action_noise=cfg.action_noise,
                 foreign_ok=args.force,
             )
     summary = {"scale": scale, **summary}

@@ -196,6 +196,10 @@ def load_pair(sig_dir, kl_dir, split: str = "eval") -> tuple[torch.Tensor, ISAE,
 
     from leapbot_lite.isae.stages import load_isae
 
+    from leapbot_lite.engine.checkpoint import verify_recorded_digest
+
+    for d in (sig_dir, kl_dir):
+        verify_recorded_digest(Path(d) / "tokens.safetensors")
     tok_s = load_file(str(Path(sig_dir) / "tokens.safetensors"))[split]
     tok_k = load_file(str(Path(kl_dir) / "tokens.safetensors"))[split]
     check(

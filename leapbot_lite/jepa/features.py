@@ -97,6 +97,8 @@ def load_encoder(artifact_dir: str | Path) -> tuple[Encoder, dict]:
     """The merged encoder of a ``jepa`` / ``jepa-lora`` artifact and its ``encoder.json``."""
     from safetensors.torch import load_file
 
+    from leapbot_lite.engine.checkpoint import verify_recorded_digest
+
     d = Path(artifact_dir)
     cpath, wpath = d / ENCODER_CONFIG, d / ENCODER_FILE
     if not cpath.exists() or not wpath.exists():
@@ -105,6 +107,7 @@ def load_encoder(artifact_dir: str | Path) -> tuple[Encoder, dict]:
                           f"{sorted(p.name for p in d.iterdir()) if d.is_dir() else 'no directory'}")
     info = json.loads(cpath.read_text())
     enc = Encoder(JEPAConfig(**info["jepa"]))
+    verify_recorded_digest(wpath)  # the sha256 the stage's done.json records, if any
     state = load_file(str(wpath))
     missing, unexpected = enc.load_state_dict(state, strict=False)
     if missing or unexpected:

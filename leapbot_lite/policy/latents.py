@@ -259,6 +259,10 @@ class LatentDataset(Dataset):
         self.meta = read_meta(self.path)
         if verify_sources and _tensors is None:
             check_sources(self.meta, str(self.path))
+        if _tensors is None:
+            from leapbot_lite.engine.checkpoint import verify_recorded_digest
+
+            verify_recorded_digest(self.path / TENSORS)  # the sha256 done.json records
         t = _tensors if _tensors is not None else load_file(str(self.path / TENSORS))
         self._t = t
         self.frames, self.text = t["frames"], t["text"]
