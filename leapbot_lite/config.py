@@ -74,21 +74,10 @@ def artifacts_root() -> Path:
     return root
 
 
-OMIT_DEFAULT = "omit_default"  # dataclass field metadata key, see ``added_field``
-
-
-def added_field(default: Any) -> Any:
-    """A config field added after artifacts were cached: left out of ``config_to_dict`` (and so
-    of every cache key and record) while it holds ``default``, so old keys stay valid."""
-    return dataclasses.field(default=default, metadata={OMIT_DEFAULT: True})
-
-
 def config_to_dict(cfg: Any) -> dict:
-    """A JSON-able dict of a (possibly nested) dataclass config (``added_field`` fields at their
-    default are left out)."""
+    """A JSON-able dict of a (possibly nested) dataclass config, every field included."""
     if dataclasses.is_dataclass(cfg):
-        return {f.name: config_to_dict(getattr(cfg, f.name)) for f in dataclasses.fields(cfg)
-                if not (f.metadata.get(OMIT_DEFAULT) and getattr(cfg, f.name) == f.default)}
+        return {f.name: config_to_dict(getattr(cfg, f.name)) for f in dataclasses.fields(cfg)}
     if isinstance(cfg, (list, tuple)):
         return [config_to_dict(v) for v in cfg]
     if isinstance(cfg, dict):

@@ -49,23 +49,3 @@ def test_repo_root_has_pyproject():
     assert (repo_root() / "pyproject.toml").exists()
     assert os.environ["MUJOCO_GL"]  # set by the library unless the user chose one
 
-
-def test_added_fields_leave_old_cache_keys_alone():
-    """A field added with ``added_field`` is out of the dict (and the key) at its default."""
-    import dataclasses as dc
-
-    from leapbot_lite.config import added_field, config_to_dict
-
-    @dc.dataclass
-    class Old:
-        a: int = 1
-
-    @dc.dataclass
-    class New:
-        a: int = 1
-        b: bool = added_field(False)
-
-    assert config_to_dict(New()) == {"a": 1} and config_hash(New()) == config_hash(Old())
-    assert config_to_dict(New(b=True)) == {"a": 1, "b": True}
-    assert config_hash(New(b=True)) != config_hash(Old())
-    assert New(**config_to_dict(New(b=True))) == New(b=True)  # records round-trip

@@ -29,11 +29,10 @@ def test_overrides_and_validation():
         DemoConfig(episodes=1, scale="huge")
 
 
-def test_sim_source_keys_the_cache():
-    from leapbot_lite.data.stages import sim_fingerprint
+def test_the_sim_version_keys_the_cache():
+    from leapbot_lite import sim
 
-    fp = sim_fingerprint()
-    assert len(fp) == 12 and config("toy").sim_source == fp == config("small").sim_source
+    assert config("toy").sim_version == sim.SIM_VERSION == config("small").sim_version
     assert config("toy") == config("toy")  # deterministic preset, hence a stable stage key
 
 

@@ -166,13 +166,18 @@ def test_set_overrides_and_errors(tmp_path, capsys):
 
 
 @dataclasses.dataclass
+class FakeMoT:
+    mask_variant: str = "paper"
+
+
+@dataclasses.dataclass
 class FakeConfig:
     """Stands in for both the isae and the policy config (fields are checked by name)."""
 
     lambda_iso: float = 1.0
     lambda_s: float = 1.0
     lambda_f: float = 0.0
-    mask_variant: str = "paper"
+    mot: FakeMoT = dataclasses.field(default_factory=FakeMoT)
     use_semantic: bool = True
     seed: int = 0
 
@@ -209,7 +214,7 @@ def test_aliases_route_to_prerequisite_stages(monkeypatch):
         "policy": {
             "lambda_f": 0.1,
             "lambda_s": 0.5,
-            "mask_variant": "parity",
+            "mot.mask_variant": "parity",
             "use_semantic": False,
         },
     }

@@ -76,4 +76,5 @@ def test_cli_ablation_flags_reach_the_policy_config(artifacts, tmp_path):
                 "heldout_episodes=2", "--set", "euler_steps=2", "--set", "lambda_obj=0", "--json")
     assert s["variant"] == "no-semantic" and set(s["losses"]) == {"action", "total"}
     rec = json.loads((tmp_path / "ns" / "policy.json").read_text())["policy"]
-    assert (rec["use_semantic"], rec["mask_variant"], rec["lambda_f"]) == (False, "parity", 0.5)
+    assert (rec["use_semantic"], rec["mot"]["mask_variant"], rec["lambda_f"]) == (False, "parity",
+                                                                                  0.5)

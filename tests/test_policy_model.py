@@ -14,8 +14,9 @@ from leapbot_lite.policy.normalize import Normalizers
 B, H = 3, 8
 
 
-def make_model(**kw):
+def make_model(mask_variant="paper", **kw):
     cfg = PolicyConfig.preset("toy", **{"lambda_obj": 0.0, **kw})  # no object targets here
+    cfg.mot = dataclasses.replace(cfg.mot, mask_variant=mask_variant)
     mot = mot_config_for(cfg, d_z=8, grid=(1, 8, 8), n_views=2, horizon=H, text_dim=32)
     g = torch.Generator().manual_seed(0)
     acts, prop = torch.randn(40, H, 7, generator=g) * 2 + 1, torch.randn(40, 7, generator=g)
@@ -156,30 +157,35 @@ def test_policy_config_presets_and_validation():
     assert PolicyConfig.preset("toy", lambda_f=0.0, lambda_s=0.0).variant == "semantic-static"
     assert PolicyConfig.preset("toy", use_semantic=False).variant == "no-semantic"
     with pytest.raises(ConfigError, match="mask_variant"):
-        PolicyConfig.preset("toy", mask_variant="full")
+        PolicyConfig.preset("toy", mot=dataclasses.replace(MoTConfig.preset("toy"),
+                                                           mask_variant="full"))
     with pytest.raises(ConfigError, match="lambda_s"):
         PolicyConfig.preset("toy", lambda_s=-1.0)
     with pytest.raises(ConfigError, match="lambda_a"):
         PolicyConfig.preset("toy", lambda_a=0.0)
-    mot = mot_config_for(PolicyConfig.preset("small", mask_variant="parity"), 16, (1, 8, 8), 2, 16, 64)
+    parity = dataclasses.replace(MoTConfig.preset("small"), mask_variant="parity")
+    mot = mot_config_for(PolicyConfig.preset("small", mot=parity), 16, (1, 8, 8), 2, 16, 64)
     assert mot.mask_variant == "parity" and isinstance(mot, MoTConfig)
+    assert PolicyConfig.preset("toy", mot=dataclasses.asdict(parity)).mot == parity  # a record
     assert dataclasses.replace(mot).grid == (1, 8, 8)
 
 
 def test_tokenisation_fields_reach_the_mot_and_the_cache_key():
-    from leapbot_lite.engine.pipeline import stage_key
+    from leapbot_lite.engine.pipeline import stage_config, stage_key
 
-    mot = mot_config_for(PolicyConfig.preset("small", patch=4, mask_variant="parity"), 16,
-                         (1, 8, 8), 2, 16, 64)
+    cfg = stage_config("policy", "small", **{"mot.patch": (4, 4), "mot.mask_variant": "parity"})
+    mot = mot_config_for(cfg, 16, (1, 8, 8), 2, 16, 64)
     assert mot.patch == (4, 4) and mot.mask_variant == "parity" and mot.n_anchor == 2 * 4
     assert mot_config_for(PolicyConfig.preset("toy"), 8, (1, 8, 8), 2, H, 32).patch == \
-        MoTConfig.preset("toy").patch  # None: the MoT preset's own merge
-    keys = {stage_key("policy", "toy", {"policy": o}) for o in ({}, {"patch": 2}, {"mask_variant": "parity"})}
+        MoTConfig.preset("toy").patch  # the MoT preset's own merge
+    keys = {stage_key("policy", "toy", {"policy": o})
+            for o in ({}, {"mot.patch": (2, 2)}, {"mot.mask_variant": "parity"})}
     assert len(keys) == 3
     with pytest.raises(ConfigError, match="patch"):
-        PolicyConfig.preset("toy", patch=0)
-    with pytest.raises(ConfigError, match="patch"):
-        mot_config_for(PolicyConfig.preset("small", patch=3), 16, (1, 8, 8), 2, 16, 64)
+        stage_config("policy", "toy", **{"mot.patch": (0, 0)})
+    with pytest.raises(ConfigError, match="patch"):  # 3 does not divide the 8 x 8 grid
+        mot_config_for(stage_config("policy", "small", **{"mot.patch": (3, 3)}), 16, (1, 8, 8),
+                       2, 16, 64)
 
 
 def test_delta_actions_add_the_current_joints_back_in_real_units():

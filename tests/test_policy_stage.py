@@ -102,8 +102,8 @@ def test_no_semantic_variant_and_cli_style_overrides(latents, tmp_path):
     s = train(latents, tmp_path / "ns", {"use_semantic": "false", "lambda_s": "0.5"}, steps=4)
     assert s["variant"] == "no-semantic"
     assert set(s["losses"]) == {"action", "total"} | OBJECT_TERMS
-    cfg = stage_config("policy", "toy", mask_variant="parity", lambda_f="0")
-    assert cfg.mask_variant == "parity" and cfg.lambda_f == 0.0
+    cfg = stage_config("policy", "toy", lambda_f="0", **{"mot.mask_variant": "parity"})
+    assert cfg.mot.mask_variant == "parity" and cfg.lambda_f == 0.0
     with pytest.raises(ConfigError, match="lambda_x"):
         stage_config("policy", "toy", lambda_x=1)
     with pytest.raises(ConfigError, match="heldout_episodes"):

@@ -9,43 +9,24 @@ trusts a directory with ``done.json``; ``generate_demos`` skips the episodes alr
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import os
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
-from leapbot_lite.config import ConfigError, added_field, check, get_scale
+from leapbot_lite.config import ConfigError, check, get_scale
 
-# Episode counts per scale. toy: a notebook-sized set (~1 min on 2 cores); small: 1000 scene
-# layouts, ~3 min on 2 cores (a probe that must find the fruits generalises from 800 layouts and
-# not from 200: `python -m leapbot_lite.evaluation.diagnose`); paper: LIBERO's protocol of 50
+# Episode counts per scale. toy: a notebook-sized set; small: 1000 scene layouts (a probe that
+# must find the fruits generalises from 800 layouts and not from 200: docs/experiments.md);
+# paper: LIBERO's protocol of 50
 # expert demonstrations per task over the 40 LIBERO tasks the paper trains on (section
 # "Experiments", LIBERO & LIBERO-plus) = 2000 episodes (never generated here).
 EPISODES = {"toy": 20, "small": 1000, "paper": 2000}
 
 # DART-style burst noise on the executed joint targets (sim.dart, Laskey et al. 2017; not in
-# the paper, whose demonstrations are clean: paper preset None). Small scale, 100 held-out
-# episodes, everything else the committed preset: 25/100 with these settings against 17/100
-# clean at sampling temperature 1; 41/100 at temperature 0 (README, *Closed loop*). Toy stays
-# clean (its demos are for CI, not success). Forced misses (``miss_p``, sim.dart) are an option,
-# not in the preset: with miss_p=0.25 a quarter of the small demos show the expert's retry after
-# a pushed-aside grasp, and the policy learned to retry but not to convert: 36/100 against 45/100
-# without (README, *Closed loop*).
+# the paper, whose demonstrations are clean: paper preset None). Toy stays clean. Forced misses
+# of the first grasp (``miss_p``, sim.dart) are an option outside the presets. Measured effects:
+# docs/experiments.md.
 ACTION_NOISE = {"toy": None, "small": {"sigma": 0.04, "p_start": 0.05}, "paper": None}
-
-
-def sim_fingerprint() -> str:
-    """Hash of the simulator's source (``leapbot_lite/sim/*.py``), without importing MuJoCo.
-
-    Part of :class:`DemoConfig`, hence of the stage's cache key: a changed world, renderer or
-    expert invalidates cached demonstrations and everything trained on them.
-    """
-    sim_dir = Path(__file__).resolve().parent.parent / "sim"
-    h = hashlib.sha256()
-    for path in sorted(sim_dir.glob("*.py")):
-        h.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
-    return h.hexdigest()[:12]
 
 
 @dataclass
@@ -58,7 +39,7 @@ class DemoConfig:
     perturb: axis -> severity in [0, 1] applied to every episode (empty = the clean world).
     world: overrides of ``sim.WorldConfig.preset(scale)`` fields, e.g. ``{"image_size": 32}``.
     scale: the scale whose world preset is used.
-    sim_source: :func:`sim_fingerprint` when the preset was made (keys the artifact cache).
+    sim_version: ``sim.SIM_VERSION`` when the preset was made (keys the artifact cache).
     action_noise: fields of :class:`~leapbot_lite.sim.dart.ActionNoise` (not in the paper):
         DART bursts on the executed joint targets, the stored actions stay the expert's.
         ``None`` = clean demonstrations (the paper preset).
@@ -69,8 +50,8 @@ class DemoConfig:
     perturb: dict[str, float] = field(default_factory=dict)
     world: dict[str, Any] = field(default_factory=dict)
     scale: str = "toy"
-    sim_source: str = ""
-    action_noise: dict | None = added_field(None)
+    sim_version: int = 0
+    action_noise: dict | None = None
 
     def __post_init__(self):
         from leapbot_lite.config import EVAL_SEED_OFFSET
@@ -107,7 +88,9 @@ class DemoConfig:
     def preset(cls, scale: str) -> DemoConfig:
         scale = get_scale(scale)
         noise = ACTION_NOISE[scale]
-        return cls(episodes=EPISODES[scale], scale=scale, sim_source=sim_fingerprint(),
+        from leapbot_lite import sim
+
+        return cls(episodes=EPISODES[scale], scale=scale, sim_version=sim.SIM_VERSION,
                    action_noise=dict(noise) if noise is not None else None)
 
     def world_config(self):

@@ -10,7 +10,7 @@ and coerced to the field's type. An ``--out`` that holds something else (another
 dataset, this stage built with other settings) is refused with nothing changed unless
 ``--force`` is given (it is then moved aside to ``.<name>.set-aside-<i>``, nothing deleted). Ablation aliases (CONTRACTS.md, "training
 stages"): ``--no-sigreg`` (isae ``lambda_iso=0``), ``--lambda-s X``, ``--lambda-f Y``, ``--mask V``,
-``--no-semantic`` (policy ``lambda_s``, ``lambda_f``, ``mask_variant``, ``use_semantic=False``).
+``--no-semantic`` (policy ``lambda_s``, ``lambda_f``, ``mot.mask_variant``, ``use_semantic=False``).
 With ``--json`` the command ends with one JSON line: the stage summary (training stages:
 ``steps``, ``final_loss``, ``losses``, ...) plus ``stage``, ``scale`` and ``out``.
 """
@@ -35,7 +35,7 @@ ALIASES: dict[str, tuple[str, str, Any]] = {
     "no_sigreg": ("isae", "lambda_iso", 0.0),
     "lambda_s": ("policy", "lambda_s", None),
     "lambda_f": ("policy", "lambda_f", None),
-    "mask": ("policy", "mask_variant", None),
+    "mask": ("policy", "mot.mask_variant", None),
     "no_semantic": ("policy", "use_semantic", False),
 }
 

@@ -19,6 +19,7 @@ runs stall on a shared 2-core machine); ``LEAPBOT_BENCH_THREADS`` overrides.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import logging
 import os
 import statistics
@@ -76,12 +77,11 @@ def measure(scale: str, seconds: float, seed: int = 0, threads: int = 1,
 
 
 def _measure(scale: str, seconds: float, seed: int, mask_variant: str | None) -> dict:
-    from leapbot_lite.mot import MoTConfig
-
     seed_everything(seed)
-    pcfg = PolicyConfig.preset(scale, **({"mask_variant": mask_variant} if mask_variant else {}))
-    mcfg = MoTConfig.preset(scale)
-    mcfg.mask_variant = pcfg.mask_variant
+    pcfg = PolicyConfig.preset(scale)
+    if mask_variant:
+        pcfg.mot = dataclasses.replace(pcfg.mot, mask_variant=mask_variant)
+    mcfg = pcfg.mot
     model = WorldActionModel(pcfg, mcfg)
     batch = synthetic_batch(mcfg, pcfg.batch_size, seed)
     equiv = check_equivalence(model, synthetic_batch(mcfg, 4, seed + 1), seed)
@@ -120,7 +120,7 @@ def _measure(scale: str, seconds: float, seed: int, mask_variant: str | None) ->
         **{k: float(f"{v:.3g}") for k, v in equiv.items()},
         "batch_size": b, "steps_timed": len(times["factorised"]),
         "tokens": {"anchor": mcfg.n_anchor, "future": mcfg.n_future, "action": n_a},
-        "mask_variant": pcfg.mask_variant, "threads": torch.get_num_threads(),
+        "mask_variant": pcfg.mot.mask_variant, "threads": torch.get_num_threads(),
     }
 
 

@@ -38,14 +38,14 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from leapbot_lite.config import added_field, check, get_scale
+from leapbot_lite.config import check, get_scale
+from leapbot_lite.mot.config import MoTConfig
 from leapbot_lite.mot.masks import MaskVariant
 from leapbot_lite.policy.normalize import (Normalizer, Normalizers, from_model_actions,
                                            to_model_actions)
 
 log = logging.getLogger(__name__)
 
-MASK_VARIANTS = ("paper", "parity")
 ACTION_REPRS = ("absolute", "delta")
 
 
@@ -71,29 +71,29 @@ EXECUTE_FRACTION = {"toy": 1.0, "small": 1.0, "paper": 0.5}
 
 @dataclass
 class PolicyConfig:
-    """Stage III: loss weights, variant switches and training settings (engine ``TrainConfig``)."""
+    """Stage III: the MoT (``mot``, its sizes, mask and tokenisation), loss weights, variant
+    switches and training settings (engine ``TrainConfig``). ``mot`` is fitted to the latent
+    dataset and the text encoder when the model is built (:func:`mot_config_for`)."""
 
     scale: str = "toy"
+    mot: MoTConfig | None = None  # None: MoTConfig.preset(scale)
     lambda_a: float = 1.0
     lambda_s: float = 1.0
     lambda_f: float = 0.2
-    mask_variant: str = "paper"
     use_semantic: bool = True
-    # MoT tokenisation (mapped onto MoTConfig; part of this config so the cache key sees it)
-    patch: int | None = None  # p: p x p latents merged per semantic token (None: MoT preset)
     # Not in the paper (which is silent on window sampling): windows starting before step
     # ``early_steps`` are drawn ``early_repeat`` times as often. Only the first windows of an
     # episode must find the named fruit; later ones can extrapolate the arm's own motion, which
     # the policy sees (the copycat problem; keyframe up-weighting, Wen et al. 2021).
-    early_steps: int = added_field(0)
-    early_repeat: int = added_field(1)
+    early_steps: int = 0
+    early_repeat: int = 1
     # Not in the paper: weight of the auxiliary object-position loss (policy.objects): a head
     # on the action stream regresses the named fruit's and container's xy from the demos' qpos
     # (toy/small presets: NOT_IN_PAPER above, with early_steps=1 and proprio_dropout).
-    lambda_obj: float = added_field(0.0)
+    lambda_obj: float = 0.0
     # Not in the paper: in training, each window's proprio is replaced by the zero (= mean)
     # vector with this probability, so that part of every batch must be solved from the scene.
-    proprio_dropout: float = added_field(0.0)
+    proprio_dropout: float = 0.0
     # what the flow models (not in the paper, which is silent): "delta" = joint targets minus the
     # current joint angles (gripper absolute), or "absolute" targets; see policy.normalize.
     actions: str = "delta"
@@ -114,6 +114,11 @@ class PolicyConfig:
 
     def __post_init__(self):
         self.scale = get_scale(self.scale)
+        if self.mot is None:
+            self.mot = MoTConfig.preset(self.scale)
+        elif isinstance(self.mot, dict):  # a stored record (policy.json)
+            self.mot = MoTConfig(**self.mot)
+        check(isinstance(self.mot, MoTConfig), "mot", "a MoTConfig", type(self.mot).__name__)
         for name in ("lambda_a", "lambda_s", "lambda_f", "lambda_obj", "lr", "weight_decay",
                      "grad_clip"):
             v = getattr(self, name)
@@ -121,12 +126,8 @@ class PolicyConfig:
         check(isinstance(self.proprio_dropout, (int, float)) and 0 <= self.proprio_dropout < 1,
               "proprio_dropout", "a probability in [0, 1)", self.proprio_dropout)
         check(self.lambda_a > 0, "lambda_a", "> 0 (the policy must learn actions)", self.lambda_a)
-        check(self.mask_variant in MASK_VARIANTS, "mask_variant", f"one of {MASK_VARIANTS}",
-              self.mask_variant)
         check(isinstance(self.use_semantic, bool), "use_semantic", "a bool", self.use_semantic)
         check(self.actions in ACTION_REPRS, "actions", f"one of {ACTION_REPRS}", self.actions)
-        check(self.patch is None or (isinstance(self.patch, int) and self.patch >= 1), "patch",
-              "None or an int >= 1", self.patch)
         for name in ("steps", "batch_size", "ckpt_every", "log_every", "heldout_episodes",
                      "heldout_windows", "early_repeat"):
             v = getattr(self, name)
@@ -145,7 +146,7 @@ class PolicyConfig:
             # small: 6000 x 32 windows ~ 3.5 passes over the 1000 demos' windows, 2 x 2
             # latents merged per token (80 tokens per sample).
             "small": dict(steps=6000, batch_size=32, lr=1e-3, warmup_steps=50, ckpt_every=250,
-                          log_every=10, heldout_episodes=10, heldout_windows=256, patch=2,
+                          log_every=10, heldout_episodes=10, heldout_windows=256,
                           **NOT_IN_PAPER),
             # paper: training table verbatim (lambda_a = lambda_s = 1, lambda_f = 0; AdamW 1e-4,
             # wd 0.05, betas (0.9, 0.95), 5k warmup, 400k steps, global batch 256, clip 1.0)
@@ -167,16 +168,10 @@ class PolicyConfig:
 
 
 def mot_config_for(cfg: PolicyConfig, d_z: int, grid, n_views: int, horizon: int, text_dim: int):
-    """The MoT preset of ``cfg.scale`` fitted to the latent dataset and the text encoder."""
-    from leapbot_lite.mot import MoTConfig
-
-    base = MoTConfig.preset(cfg.scale)
-    want = dict(d_z=int(d_z), grid=tuple(int(g) for g in grid), n_views=int(n_views),
-                horizon=int(horizon), text_dim=int(text_dim), mask_variant=cfg.mask_variant)
-    if cfg.patch is not None:
-        want["patch"] = (cfg.patch, cfg.patch)
-    fields = {f.name for f in dataclasses.fields(base)}
-    return dataclasses.replace(base, **{k: v for k, v in want.items() if k in fields})
+    """``cfg.mot`` fitted to the latent dataset (``d_z``, ``grid``, ``n_views``), the chunk
+    length of the demos (``horizon``) and the text encoder (``text_dim``)."""
+    return dataclasses.replace(cfg.mot, d_z=int(d_z), grid=tuple(int(g) for g in grid),
+                               n_views=int(n_views), horizon=int(horizon), text_dim=int(text_dim))
 
 
 NO_SEMANTIC = MaskVariant(

@@ -1,4 +1,4 @@
-"""The simulated UR5e fruit world (issue 2): model, task, perturbations, expert, renderer.
+"""The simulated UR5e fruit world: model, task, perturbations, expert, renderer.
 
 Public API (see docs/CONTRACTS.md)::
 
@@ -13,6 +13,12 @@ import importlib
 
 from leapbot_lite.sim.perturbations import PERTURBATION_AXES  # noqa: F401 (no MuJoCo at import)
 
+# The simulator's behaviour version: part of the ``demos`` stage's config, hence of every cache
+# key. Bump it whenever a change under sim/ changes what an episode contains (the world, its
+# presets, the renderer, the expert, the noise); a change that leaves episodes as they are
+# (comments, refactors) keeps it, and so keeps every cached artifact.
+SIM_VERSION = 1
+
 _LAZY = {
     "WorldConfig": "leapbot_lite.sim.task",
     "make_env": "leapbot_lite.sim.task",
@@ -22,7 +28,7 @@ _LAZY = {
     "dh_fk": "leapbot_lite.sim.ur5",
 }
 
-__all__ = ["PERTURBATION_AXES", *_LAZY]
+__all__ = ["PERTURBATION_AXES", "SIM_VERSION", *_LAZY]
 
 
 def __getattr__(name: str):
