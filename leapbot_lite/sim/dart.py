@@ -23,9 +23,10 @@ a grasp, so the expert's retry (lift, see the fruit still on the table, re-open,
 is almost never demonstrated, and a policy that misses does not recover. With probability
 ``miss_p`` per episode, from the step the expert starts its first descent until it lifts, the
 shoulder-pan joint is pushed by ``+-miss_pan * U(0.75, 1.25)`` rad (ramped in over four steps,
-out over the four steps of the lift): the fingers close beside the fruit, the expert lifts, finds the
-grasp failed and retries from the true pose. The stored actions are still the expert's own, so the windows of that descent
-are labelled with the way back to the fruit, and the lift after it with the retry. This needs
+out over the four steps of the lift): the fingers close beside the fruit, the expert lifts,
+finds the grasp failed and retries from the true pose. The stored actions are still the
+expert's own, so the windows of that descent are labelled with the way back to the fruit, and
+the lift after it with the retry. This needs
 the agent's phase (``Expert.step_info()["phase"]``); ``rollout`` passes it.
 """
 

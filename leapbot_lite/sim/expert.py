@@ -204,8 +204,9 @@ def rollout(env, agent, seed: int, max_steps: int | None = None, record: bool = 
         rows["tcp"].append(env.tcp_position().astype(np.float32))
         a = np.asarray(agent.act(obs), dtype=np.float32)
         rows["actions"].append(a)
-        info_t = agent.step_info() if hasattr(agent, "step_info") else {}
+        info_t = {}
         if hasattr(agent, "step_info"):
+            info_t = agent.step_info()
             agent_info.append(info_t)
         if push is not None:
             executed = push(a, info_t.get("phase"))

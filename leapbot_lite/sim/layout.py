@@ -10,9 +10,8 @@ Fruits (``fruit_layout``, a ``WorldConfig`` field):
   row and jittered by +-2 cm, yaw within +-27 degrees, as LIBERO's fixed initial states with
   small noise (its robustness suite, LIBERO-plus, perturbs the layout from there, as our
   ``layout`` axis does: jitter +-(2 + 10 s) cm, yaw up to +-180 degrees at s = 1);
-* ``"uniform"`` (the default before; the README's results say which world they are from):
-  anywhere in the fruit region, any yaw. Its RNG draws are those of the code before ``"slots"``
-  existed, so its layouts are unchanged.
+* ``"uniform"``: anywhere in the fruit region, any yaw (docs/experiments.md compares the two).
+  Its RNG draws do not depend on the ``"slots"`` code, so its layouts stay as they were.
 """
 
 from __future__ import annotations

@@ -4,7 +4,8 @@ Fast mode (dataset generation, evaluation): :class:`MultiViewRenderer` draws bot
 side-by-side viewports of one small offscreen buffer (GL context, scene and coarse meshes built
 once, one pixel read-back per step), shadows, reflections and skybox off. :class:`CameraRenderer`
 (one reused ``mujoco.Renderer`` per camera) serves single views at any size. Pretty mode keeps
-shadows, reflections, the skybox and fine meshes (figures, the notebook). ``MUJOCO_GL`` is chosen by :mod:`leapbot_lite.config` before mujoco is imported.
+shadows, reflections, the skybox and fine meshes (figures, the notebook). ``MUJOCO_GL`` is
+chosen by :mod:`leapbot_lite.config` before mujoco is imported.
 """
 
 from __future__ import annotations

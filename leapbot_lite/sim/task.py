@@ -46,7 +46,7 @@ class WorldConfig:
     render_mode: str = "fast"
     robot: str = "builtin"
     # "slots": four fixed slots shuffled, +-2 cm (LIBERO-style initial states); "uniform":
-    # fruits anywhere in the region, any yaw (the default before; README, *Closed loop*)
+    # fruits anywhere in the region, any yaw (docs/experiments.md compares the two)
     fruit_layout: str = "slots"
 
     def __post_init__(self):
