@@ -4,7 +4,7 @@
 
 Both policies train through the pipeline on the same cached latents (same demos, same
 held-out episodes, same budget: only ``use_semantic`` differs), equivalent to
-``leapbot train policy --scale S`` and ``leapbot train policy --scale S --no-semantic``. The
+``leapbot train policy --scale S`` and ``leapbot train policy --scale S --set use_semantic=false``. The
 metric is the MSE between chunks sampled with cached inference (10 Euler steps) and the
 expert's chunks on evenly spaced windows of the held-out episodes, in real units (rad^2 for
 the joints, the gripper command in [0, 1]), valid (un-padded) steps only. It is an open-loop

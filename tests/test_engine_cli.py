@@ -140,8 +140,8 @@ def test_set_overrides_and_errors(tmp_path, capsys):
     assert "toy-regression.hidden: expected an int, got '4.5'" in capsys.readouterr().err
     assert cli.main([*ARGS, "--out", str(tmp_path / "a"), "--set", "hiden=4"]) == 2
     assert "hiden" in capsys.readouterr().err
-    assert cli.main([*ARGS, "--out", str(tmp_path / "a"), "--no-sigreg"]) == 2
-    assert "--no-sigreg" in capsys.readouterr().err
+    assert cli.main([*ARGS, "--out", str(tmp_path / "a"), "--set", "isae.lambda_iso=0"]) == 2
+    assert "isae.lambda_iso" in capsys.readouterr().err  # not a prerequisite of toy-regression
     # resuming with a different config says which field differs
     assert (
         cli.main(
@@ -182,7 +182,7 @@ class FakeConfig:
     seed: int = 0
 
 
-def test_aliases_route_to_prerequisite_stages(monkeypatch):
+def test_overrides_route_to_prerequisite_stages(monkeypatch):
     from leapbot_lite.engine import cli_train, pipeline
 
     calls = []
@@ -197,12 +197,14 @@ def test_aliases_route_to_prerequisite_stages(monkeypatch):
     args = parser.parse_args(
         [
             "policy",
-            "--no-sigreg",
-            "--lambda-s",
-            "0.5",
-            "--mask",
-            "parity",
-            "--no-semantic",
+            "--set",
+            "isae.lambda_iso=0",
+            "--set",
+            "lambda_s=0.5",
+            "--set",
+            "mot.mask_variant=parity",
+            "--set",
+            "use_semantic=false",
             "--set",
             "lambda_f=0.1",
             "--set",
@@ -218,7 +220,8 @@ def test_aliases_route_to_prerequisite_stages(monkeypatch):
             "use_semantic": False,
         },
     }
-    args = parser.parse_args(["policy", "--no-sigreg", "--set", "isae.lambda_iso=0.25"])
+    args = parser.parse_args(["policy", "--set", "isae.lambda_iso=0", "--set",
+                              "isae.lambda_iso=0.25"])
     with pytest.raises(ConfigError, match=r"isae\.lambda_iso.*given once"):
         cli_train.build_overrides(args, "toy")
 

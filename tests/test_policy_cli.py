@@ -70,9 +70,10 @@ def test_cli_trains_checkpoints_resumes_and_reports_every_loss(artifacts, tmp_pa
     assert r["losses"] == s["losses"]
 
 
-def test_cli_ablation_flags_reach_the_policy_config(artifacts, tmp_path):
+def test_cli_ablation_overrides_reach_the_policy_config(artifacts, tmp_path):
     s = leapbot(artifacts, "--scale", "toy", "--out", str(tmp_path / "ns"), "--steps", "2",
-                "--no-semantic", "--mask", "parity", "--lambda-f", "0.5", "--set",
+                "--set", "use_semantic=false", "--set", "mot.mask_variant=parity", "--set",
+                "lambda_f=0.5", "--set",
                 "heldout_episodes=2", "--set", "euler_steps=2", "--set", "lambda_obj=0", "--json")
     assert s["variant"] == "no-semantic" and set(s["losses"]) == {"action", "total"}
     rec = json.loads((tmp_path / "ns" / "policy.json").read_text())["policy"]

@@ -8,9 +8,9 @@
 one, ``isae.lambda_iso=0`` for a prerequisite stage); values are parsed as JSON where possible
 and coerced to the field's type. An ``--out`` that holds something else (another stage, a
 dataset, this stage built with other settings) is refused with nothing changed unless
-``--force`` is given (it is then moved aside to ``.<name>.set-aside-<i>``, nothing deleted). Ablation aliases (CONTRACTS.md, "training
-stages"): ``--no-sigreg`` (isae ``lambda_iso=0``), ``--lambda-s X``, ``--lambda-f Y``, ``--mask V``,
-``--no-semantic`` (policy ``lambda_s``, ``lambda_f``, ``mot.mask_variant``, ``use_semantic=False``).
+``--force`` is given (it is then moved aside to ``.<name>.set-aside-<i>``, nothing deleted).
+Ablations are overrides too: ``--set isae.lambda_iso=0`` (no SIGReg), ``--set use_semantic=false``,
+``--set lambda_f=0``, ``--set mot.mask_variant=parity``.
 With ``--json`` the command ends with one JSON line: the stage summary (training stages:
 ``steps``, ``final_loss``, ``losses``, ...) plus ``stage``, ``scale`` and ``out``.
 """
@@ -29,15 +29,6 @@ from typing import Any
 from leapbot_lite.config import ConfigError, check, get_scale
 
 log = logging.getLogger(__name__)
-
-# alias dest -> (stage, field, fixed value or None = the option's argument)
-ALIASES: dict[str, tuple[str, str, Any]] = {
-    "no_sigreg": ("isae", "lambda_iso", 0.0),
-    "lambda_s": ("policy", "lambda_s", None),
-    "lambda_f": ("policy", "lambda_f", None),
-    "mask": ("policy", "mot.mask_variant", None),
-    "no_semantic": ("policy", "use_semantic", False),
-}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -73,11 +64,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="override a config field (repeatable; STAGE.FIELD for a prerequisite)",
     )
     p.add_argument("--seed", type=int, default=None, help="shorthand for --set seed=N")
-    p.add_argument("--no-sigreg", action="store_true", help="isae: lambda_iso=0 (ablation)")
-    p.add_argument("--lambda-s", type=float, default=None, help="policy: lambda_s")
-    p.add_argument("--lambda-f", type=float, default=None, help="policy: lambda_f")
-    p.add_argument("--mask", default=None, help="policy: mask_variant (paper | parity)")
-    p.add_argument("--no-semantic", action="store_true", help="policy: use_semantic=False")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="end with one JSON line on stdout")
 
@@ -124,7 +110,7 @@ def current_value(cfg: Any, dotted: str, where: str) -> Any:
 
 
 def build_overrides(args: argparse.Namespace, scale: str) -> dict[str, dict]:
-    """``{stage: {field: value}}`` from ``--set``, ``--seed`` and the ablation aliases."""
+    """``{stage: {field: value}}`` from ``--set`` and ``--seed``."""
     from leapbot_lite.engine.pipeline import STAGES, all_deps, stage_config
 
     stage = args.stage
@@ -150,15 +136,6 @@ def build_overrides(args: argparse.Namespace, scale: str) -> dict[str, dict]:
         put(target, field, ("text", text), "--set")
     if args.seed is not None:
         put(stage, "seed", args.seed, "--seed")
-    for dest, (target, field, fixed) in ALIASES.items():
-        given = getattr(args, dest)
-        if given not in (None, False):
-            put(
-                target,
-                field,
-                fixed if fixed is not None else ("text", str(given)),
-                "--" + dest.replace("_", "-"),
-            )
     out: dict[str, dict] = {}
     for target, fields in raw.items():
         base = stage_config(target, scale)

@@ -9,7 +9,7 @@ engine's Trainer. Outputs: ``model.safetensors``, ``isae_config.json``, ``metric
 
 ``config(scale, **overrides)`` routes each override to the model (``lambda_iso``, ``d_z``,
 ``beta_max`` ...) or to the stage/optimisation fields (``steps``, ``lr`` ...), so the ablation
-``leapbot train isae --no-sigreg`` is ``config(scale, lambda_iso=0)``.
+``leapbot train isae --set lambda_iso=0`` is ``config(scale, lambda_iso=0)``.
 """
 
 from __future__ import annotations
@@ -34,8 +34,8 @@ VIEWS = ("third", "wrist")
 
 @dataclass
 class ISAEStageConfig(ISAEConfig):
-    """The ``isae`` stage: every :class:`ISAEConfig` field (flat, so ``--set lambda_iso=0`` and
-    ``--no-sigreg`` reach the model) plus token extraction and optimisation fields."""
+    """The ``isae`` stage: every :class:`ISAEConfig` field (flat, so ``--set lambda_iso=0``
+    reaches the model) plus token extraction and optimisation fields."""
 
     views: tuple[str, ...] = VIEWS  # every view goes through the same ISAE (no view weights)
     clip_stride: int = 4  # frames between the starts of consecutive clips of an episode

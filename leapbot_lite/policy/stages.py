@@ -8,8 +8,8 @@
   (``model.safetensors``, ``config.json``, ``metrics.jsonl``, ``checkpoints/``) plus
   ``policy.json`` (everything :func:`load_policy` needs: configs, normalisers, encoder sources).
 
-``leapbot train policy --scale S [--lambda-s X] [--lambda-f Y] [--mask V] [--no-semantic]``
-maps those flags onto :class:`~leapbot_lite.policy.model.PolicyConfig` fields.
+``leapbot train policy --scale S [--set lambda_f=0] [--set mot.mask_variant=parity]
+[--set use_semantic=false]`` overrides :class:`~leapbot_lite.policy.model.PolicyConfig` fields.
 """
 
 from __future__ import annotations
