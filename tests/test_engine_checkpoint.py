@@ -133,3 +133,53 @@ def test_tied_weights_are_stored_once(tmp_path):
     b = Tied()
     load_model_weights(b, tmp_path / "t.safetensors")
     assert torch.equal(b.emb.weight, a.emb.weight) and b.head.weight is b.emb.weight
+
+
+def _header(path):
+    blob = path.read_bytes()
+    return json.loads(blob[8 : 8 + int.from_bytes(blob[:8], "little")])
+
+
+def test_weights_files_are_byte_identical_with_sorted_metadata(tmp_path):
+    torch.manual_seed(0)
+    model = ToyRegressor(4, 8, 0.0)
+    meta = {f"k{i}": str(i) for i in (7, 3, 9, 1, 5)}  # enough keys to expose hash-map order
+    a = save_model_weights(model, tmp_path / "a.safetensors", **meta)
+    b = save_model_weights(model, tmp_path / "b.safetensors", **meta)
+    assert a.read_bytes() == b.read_bytes()
+    keys = list(_header(a)["__metadata__"])
+    assert keys == sorted(keys) and {"format", "version", "aliases"} <= set(keys)
+
+
+def test_views_of_one_buffer_are_stored_by_offset(tmp_path):
+    """Same storage, different offsets: two tensors; same offset, shape and stride: one alias."""
+    from leapbot_lite.engine.checkpoint import WEIGHTS_FORMAT, load_tensors, save_tensors
+
+    buf = torch.arange(6.0)
+    save_tensors(tmp_path / "v.safetensors", {"a": buf[:3], "b": buf[3:], "c": buf[:3]},
+                 WEIGHTS_FORMAT)
+    header = _header(tmp_path / "v.safetensors")
+    assert sorted(k for k in header if k != "__metadata__") == ["a", "b"]
+    assert json.loads(header["__metadata__"]["aliases"]) == {"c": "a"}
+    tensors, _ = load_tensors(tmp_path / "v.safetensors", WEIGHTS_FORMAT)
+    assert tensors["a"].tolist() == [0, 1, 2] and tensors["b"].tolist() == [3, 4, 5]
+    assert tensors["c"] is tensors["a"]
+
+
+def test_a_file_with_an_aliases_entry_loads_tied_weights(tmp_path):
+    """A weights file stored once with ``aliases`` metadata (the on-disk format) loads strict."""
+    from safetensors.torch import save as safetensors_bytes
+
+    class Tied(nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.emb = nn.Embedding(5, 3)
+            self.head = nn.Linear(3, 5, bias=False)
+            self.head.weight = self.emb.weight
+
+    w = torch.randn(5, 3)
+    meta = {"format": "leapbot-lite-weights", "version": "1",
+            "aliases": json.dumps({"head.weight": "emb.weight"})}
+    (tmp_path / "old.safetensors").write_bytes(safetensors_bytes({"emb.weight": w}, meta))
+    model = load_model_weights(Tied(), tmp_path / "old.safetensors")
+    assert torch.equal(model.emb.weight, w) and model.head.weight is model.emb.weight

@@ -144,3 +144,23 @@ def test_config_validation_and_presets():
         enc = Encoder(p)
     n = sum(q.numel() for q in enc.parameters())
     assert 1.5e9 < n < 2.2e9  # ViT-G: ~1.9 B parameters
+
+
+def test_jepa_target_update_is_the_engine_ema():
+    """One EMA update in the package: the JEPA target and the trainer's EMA agree bit for bit."""
+    from leapbot_lite.engine import optim
+    from leapbot_lite.jepa import model as jepa_model
+
+    assert jepa_model.ema_step is optim.ema_step
+    torch.manual_seed(0)
+    online = Encoder(tiny())
+    target = copy.deepcopy(online)
+    shadow = optim.EMA(target, 0.9)
+    for _ in range(3):
+        with torch.no_grad():
+            for p in online.parameters():
+                p.add_(torch.randn_like(p))
+        jepa_model.ema_update(target, online, 0.9)
+        shadow.update(online)
+    for k, v in target.named_parameters():
+        assert torch.equal(shadow.state_dict()[k], v), k

@@ -32,8 +32,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from safetensors import SafetensorError
-from safetensors.torch import load_file
+from safetensors import SafetensorError, safe_open
 from safetensors.torch import save as safetensors_bytes
 from torch import nn
 
@@ -67,28 +66,17 @@ def save_tensors(path: Path, tensors: dict[str, torch.Tensor], kind: str, **meta
 
     Tensors sharing storage (tied weights) are stored once; the others are listed as aliases.
     """
-    seen: dict[tuple, str] = {}
+    # Own aliasing, not safetensors' save_model/load_model: those take a module, never a dict.
+    first: dict[tuple, str] = {}  # (device, address, shape, stride, dtype) -> first name
     data: dict[str, torch.Tensor] = {}
     aliases: dict[str, str] = {}
     for k, v in tensors.items():
-        key = (
-            (
-                v.device,
-                v.untyped_storage().data_ptr(),
-                v.storage_offset(),
-                tuple(v.shape),
-                tuple(v.stride()),
-                v.dtype,
-            )
-            if v.numel()
-            else None
-        )
-        if key is not None and key in seen:
-            aliases[k] = seen[key]
-            continue
-        if key is not None:
-            seen[key] = k
-        data[k] = v.detach().to("cpu").contiguous()
+        key = (v.device, v.data_ptr(), tuple(v.shape), v.stride(), v.dtype)
+        if v.numel() and key in first:
+            aliases[k] = first[key]
+        else:
+            first[key] = k
+            data[k] = v.detach().to("cpu").contiguous()
     metadata = {"format": kind, "version": str(VERSION), "aliases": json.dumps(aliases), **meta}
     Path(path).write_bytes(canonical_safetensors(safetensors_bytes(data, metadata=metadata)))
 
@@ -143,11 +131,9 @@ def load_tensors(
     if verify:
         verify_recorded_digest(path)
     try:
-        from safetensors import safe_open
-
         with safe_open(str(path), framework="pt") as f:
             metadata = f.metadata() or {}
-        tensors = load_file(str(path))
+            tensors = {k: f.get_tensor(k) for k in f.keys()}
     except (SafetensorError, OSError, ValueError, RuntimeError) as e:
         raise CheckpointError(f"{path}: not a readable safetensors file ({e})") from e
     if kind is not None and metadata.get("format") != kind:

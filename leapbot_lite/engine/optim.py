@@ -137,8 +137,18 @@ class CosineSchedule:
         self.step_count = int(state["step"])
 
 
+@torch.no_grad()
+def ema_step(average: torch.Tensor, value: torch.Tensor, m: float) -> None:
+    """theta_bar <- m * theta_bar + (1 - m) * theta, in place on ``average``.
+
+    The one EMA update of the package: the trainer's weight :class:`EMA` and the JEPA's target
+    encoder (:func:`leapbot_lite.jepa.model.ema_update`) both run it.
+    """
+    average.mul_(m).add_(value.detach(), alpha=1.0 - m)
+
+
 class EMA:
-    """Exponential moving average of a model's floating-point state: ``e <- d e + (1 - d) w``.
+    """Exponential moving average of a model's floating-point state (:func:`ema_step`).
 
     Covers trainable parameters and floating buffers (integer buffers are copied). Used for
     the final ``ema.safetensors`` weights; the training model itself is untouched.
@@ -160,7 +170,7 @@ class EMA:
                 continue
             e = self.shadow[k]
             if e.is_floating_point():
-                e.mul_(self.decay).add_(v.detach(), alpha=1.0 - self.decay)
+                ema_step(e, v, self.decay)
             else:
                 e.copy_(v)
 

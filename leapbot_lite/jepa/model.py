@@ -28,6 +28,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from leapbot_lite.config import ConfigError, check
+from leapbot_lite.engine.optim import ema_step
 from leapbot_lite.jepa.masks import MaskConfig, sample_mask_set
 from leapbot_lite.jepa.vit import Encoder, JEPAConfig, Predictor, gather_tokens
 
@@ -158,12 +159,13 @@ class JEPA(nn.Module):
 def ema_update(target: nn.Module, online: nn.Module, m: float) -> None:
     """theta_bar <- m * theta_bar + (1 - m) * theta for the online encoder's *trainable* tensors.
 
+    The update itself is the trainer's EMA step (:func:`leapbot_lite.engine.optim.ema_step`).
     Frozen tensors (the base weights under LoRA) are identical in both encoders and are left
     bit-for-bit untouched.
     """
     for pt, po in zip(target.parameters(), online.parameters()):
         if po.requires_grad:
-            pt.mul_(m).add_(po.detach(), alpha=1.0 - m)
+            ema_step(pt, po, m)
 
 
 def param_groups_changed(before: dict[str, torch.Tensor], model: nn.Module) -> set[str]:
