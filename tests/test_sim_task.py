@@ -130,3 +130,20 @@ def test_model_signature_ignores_image_size_but_not_physics():
     base = make_env(WorldConfig(image_size=64)).model_signature()
     assert make_env(WorldConfig(image_size=96)).model_signature() == base
     assert make_env(WorldConfig(physics_timestep=0.002)).model_signature() != base
+
+
+def test_gym_style_spaces_describe_reset_and_step(env):
+    """``action_space`` / ``observation_space`` (gym-style Box specs) match what the env does."""
+    act, spaces = env.action_space, env.observation_space
+    assert act.shape == (7,) and act.dtype == np.float32
+    np.testing.assert_allclose(act.low[:6], env.model.actuator_ctrlrange[:6, 0])
+    np.testing.assert_allclose(act.high[:6], env.model.actuator_ctrlrange[:6, 1])
+    assert (act.low[6], act.high[6]) == (0.0, 1.0)
+    assert act.contains(HOME) and not act.contains(HOME[:6]) and not act.contains(act.high + 1)
+    obs = env.reset(0)
+    assert set(spaces) == set(obs) - {"instruction"} and isinstance(obs["instruction"], str)
+    for _ in range(2):
+        for k, space in spaces.items():
+            assert space.contains(obs[k]), k
+        obs, reward, done, info = env.step(HOME)
+        assert isinstance(reward, float) and isinstance(done, bool) and isinstance(info, dict)

@@ -6,9 +6,8 @@ import pytest
 import viser
 
 from leapbot_lite.config import ConfigError
-from leapbot_lite.viewer import scene as scene_mod
 from leapbot_lite.viewer.fixtures import synthetic_episode, toy_arm_model
-from leapbot_lite.viewer.scene import MujocoScene, capsule_mesh, geom_rgba, node_name, set_pose
+from leapbot_lite.viewer.scene import MujocoScene, capsule_mesh, geom_rgba, node_name
 
 
 @pytest.fixture()
@@ -114,26 +113,33 @@ def test_names_with_slashes_stay_one_node():
     assert node_name("arm/shoulder link") == "arm.shoulder_link"
 
 
-def test_fast_pose_path_matches_public_setters(server):
-    assert scene_mod.FAST_POSES, "viser internals changed: the fast pose path is off"
-    a = server.scene.add_frame("/a", show_axes=False)
-    b = server.scene.add_frame("/b", show_axes=False)
-    rec = server.get_scene_serializer()
-    pos, quat = np.array([0.1, 0.2, 0.3]), np.array([0.5, 0.5, 0.5, 0.5])
-    set_pose(a, pos, quat, fast=True)
-    set_pose(b, pos, quat, fast=False)
-    np.testing.assert_allclose(a.position, b.position)
-    np.testing.assert_allclose(a.wxyz, b.wxyz)
+def _pose_messages(serializer) -> list:
+    """(name, type, value) of the position/orientation messages in a scene recording."""
     import msgspec
     import zstandard
 
-    raw = rec.serialize()
+    raw = serializer.serialize()
     inner = zstandard.ZstdDecompressor().decompress(
         raw[8:], max_output_size=int.from_bytes(raw[:8], "little"))
     n = int.from_bytes(inner[:8], "little")
-    msgs = [m for _, m in msgspec.msgpack.decode(inner[8:8 + n])["messages"]
-            if m.get("name") in ("/a", "/b")
-            and m["type"] in ("SetPositionMessage", "SetOrientationMessage")]
-    by_node = {name: sorted((m["type"], tuple(m.get("position", m.get("wxyz", ()))))
-                            for m in msgs if m["name"] == name) for name in ("/a", "/b")}
-    assert by_node["/a"] == by_node["/b"] and len(by_node["/a"]) == 2
+    return [(msg["name"], msg["type"], msg.get("position", msg.get("wxyz")))
+            for _, msg in msgspec.msgpack.decode(inner[8:8 + n])["messages"]
+            if msg["type"] in ("SetPositionMessage", "SetOrientationMessage")]
+
+
+def test_only_the_moved_body_and_the_changed_part_of_its_pose_are_sent(server):
+    m = toy_arm_model()
+    sc = MujocoScene(server, m)
+    ep = synthetic_episode(m, steps=10)
+    sc.set_qpos(ep["qpos"][7])
+    q = ep["qpos"][7].copy()
+    q[m.jnt_qposadr[m.joint("j3").id]] += 0.3      # only the last link moves
+    before = _pose_messages(server.get_scene_serializer())
+    rec = server.get_scene_serializer()
+    assert sc.set_qpos(q) == 1
+    after = _pose_messages(rec)
+    assert after[:len(before)] == before
+    b = m.body("link3").id    # turns about its own origin: only its orientation is sent
+    assert [(name, kind) for name, kind, _ in after[len(before):]] == [
+        (sc.node(b), "SetOrientationMessage")]
+    np.testing.assert_allclose(after[-1][2], sc.data.xquat[b])

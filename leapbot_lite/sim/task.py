@@ -1,7 +1,10 @@
 """The pick-and-place task: "put the <fruit> in the <container>" with a UR5e, in dm_control.
 
-``env.physics`` is a ``dm_control.mujoco.Physics`` built once from the MJCF of
-:mod:`leapbot_lite.sim.world`; a reset edits state and model fields only (no recompile).
+Interface: gym-style (the classic four-tuple API): ``obs = env.reset(seed)`` and
+``obs, reward, done, info = env.step(action)``, with ``env.action_space`` and
+``env.observation_space`` as :class:`Box` specs. ``env.physics`` is a
+``dm_control.mujoco.Physics`` built once from the MJCF of :mod:`leapbot_lite.sim.world`; a reset
+edits state and model fields only (no recompile).
 Action (7,) float32: 6 joint position targets (rad) + gripper in [0, 1] (1 = closed), held
 for ``1 / control_hz`` s. Observation: ``third``/``wrist`` uint8 (S, S, 3), ``proprio`` (7,) =
 6 joint angles + gripper opening in [0, 1] (1 = open), ``instruction``, ``qpos`` (nq,).
@@ -89,8 +92,32 @@ class WorldConfig:
         return cls(image_size=384, control_hz=10, max_steps=120)   # paper: 384x384 frames
 
 
+@dataclass(frozen=True, eq=False)
+class Box:
+    """A gym-style ``Box`` spec: arrays of ``shape`` and ``dtype`` with ``low <= x <= high``."""
+
+    low: np.ndarray
+    high: np.ndarray
+    dtype: np.dtype
+
+    @property
+    def shape(self) -> tuple:
+        return self.low.shape
+
+    def contains(self, x) -> bool:
+        x = np.asarray(x)
+        return bool(x.shape == self.shape and x.dtype == self.dtype
+                    and np.all(x >= self.low) and np.all(x <= self.high))
+
+
+def _box(low, high, shape, dtype) -> Box:
+    return Box(np.broadcast_to(np.asarray(low, dtype), shape).copy(),
+               np.broadcast_to(np.asarray(high, dtype), shape).copy(), np.dtype(dtype))
+
+
 class UR5FruitEnv:
-    """dm_env-style wrapper around a dm_control Physics of the fruit world (see module doc)."""
+    """Gym-style environment around a dm_control Physics of the fruit world (see module doc):
+    ``reset(seed) -> obs``, ``step(action) -> (obs, reward, done, info)``."""
 
     def __init__(self, cfg: WorldConfig, perturb: dict | None = None):
         self.cfg = cfg
@@ -124,6 +151,23 @@ class UR5FruitEnv:
         self.fruit = self.container = self.instruction = None
         self.t = 0
         self.done = True
+
+    # ---------------------------------------------------------------- specs
+    @property
+    def action_space(self) -> Box:
+        """(7,) float32: joint targets within the actuators' ranges, gripper in [0, 1]. ``step``
+        clips an action to this box; a non-finite one ends the episode (``invalid_action``)."""
+        r = self.model.actuator_ctrlrange[:6]
+        return _box(np.r_[r[:, 0], 0.0], np.r_[r[:, 1], 1.0], (7,), np.float32)
+
+    @property
+    def observation_space(self) -> dict[str, Box]:
+        """The observation's arrays (``"instruction"``, a str, is not in it)."""
+        S, inf = self.cfg.image_size, np.inf
+        return {"third": _box(0, 255, (S, S, 3), np.uint8),
+                "wrist": _box(0, 255, (S, S, 3), np.uint8),
+                "proprio": _box(-inf, inf, (7,), np.float32),
+                "qpos": _box(-inf, inf, (self.model.nq,), np.float32)}
 
     # ---------------------------------------------------------------- public helpers
     def set_perturbation(self, perturb: dict | None) -> None:
@@ -184,6 +228,8 @@ class UR5FruitEnv:
 
     # ---------------------------------------------------------------- episode
     def reset(self, seed: int, images: bool = True) -> dict:
+        """Start the episode of ``seed`` (required: it fixes the scene) -> the first ``obs``
+        (without ``third``/``wrist`` when not ``images``)."""
         check(isinstance(seed, (int, np.integer)) and seed >= 0, "seed", "a non-negative int", seed)
         self.seed = int(seed)
         m, d = self.model, self.data
@@ -238,7 +284,8 @@ class UR5FruitEnv:
         return obs
 
     def step(self, action, images: bool = True):
-        """Apply ``action`` (7,) for one control period -> ``(obs, reward, done, info)``."""
+        """Apply ``action`` (7,) for one control period -> ``(obs, reward, done, info)``:
+        reward 1.0 on success else 0.0; ``info``: ``success``, ``failure_reason``, ``step``."""
         check(not self.done, "env.step", "a call after reset() and before the episode ends",
               "a finished episode")
         a = np.asarray(action, dtype=np.float64).reshape(-1)

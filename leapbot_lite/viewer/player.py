@@ -18,13 +18,14 @@ from __future__ import annotations
 import logging
 import threading
 import time
+import weakref
 
 import numpy as np
 
 from leapbot_lite.viewer.episodes import (CAMERA_FIELDS, EpisodeSource, active_plan,
                                           check_episode, episode_image_size, normalize_plan,
                                           perturbed_cameras, world_model)
-from leapbot_lite.viewer.scene import MujocoScene, set_pose
+from leapbot_lite.viewer.scene import MujocoScene
 
 log = logging.getLogger(__name__)
 
@@ -124,9 +125,16 @@ def check_bindable(host: str, port: int = 0, field: str = "host", timeout: float
                     refuse(e.strerror or str(e))
 
 
+_SERVER_THREADS = weakref.WeakKeyDictionary()   # server -> the threads it started
+_START_LOCK = threading.Lock()
+
+
 def start_server(host: str = "127.0.0.1", port: int = 0, label: str = "leapbot viewer"):
     """A ``viser.ViserServer`` whose console banner goes to stderr (stdout stays for --json);
-    a ``host`` that cannot be bound is refused first (:func:`check_bindable`)."""
+    a ``host`` that cannot be bound is refused first (:func:`check_bindable`).
+
+    The daemon threads that appear while the server starts (viser's event-loop thread) are
+    remembered for :func:`stop_server`."""
     import contextlib
     import sys
 
@@ -134,22 +142,27 @@ def start_server(host: str = "127.0.0.1", port: int = 0, label: str = "leapbot v
 
     check_bindable(host, port)
 
-    with contextlib.redirect_stdout(sys.stderr):
+    with _START_LOCK, contextlib.redirect_stdout(sys.stderr):
+        before = set(threading.enumerate())
         server = viser.ViserServer(host=host, port=port, label=label, verbose=False)
+        _SERVER_THREADS[server] = [t for t in threading.enumerate()
+                                   if t not in before and t.daemon]
     server.scene.set_up_direction("+z")
     return server
 
 
-def stop_server(server) -> None:
-    """``server.stop()`` with its "Server stopped" line on stderr."""
+def stop_server(server, timeout: float = 10.0) -> None:
+    """``server.stop()`` with its "Server stopped" line on stderr: the threads
+    :func:`start_server` saw start are joined (``timeout`` s in all) before stdout is restored,
+    as that line is printed by viser's event-loop thread as it exits."""
     import contextlib
     import sys
 
+    deadline = time.monotonic() + timeout
     with contextlib.redirect_stdout(sys.stderr):
-        server.stop()   # joins its thread for 1 s; under load the banner can come later
-        thread = getattr(getattr(server, "_websock_server", None), "_server_thread", None)
-        if thread is not None:
-            thread.join(timeout=10)
+        server.stop()
+        for thread in _SERVER_THREADS.pop(server, ()):
+            thread.join(timeout=max(0.0, deadline - time.monotonic()))
 
 
 class EpisodePlayer:
@@ -267,9 +280,7 @@ class EpisodePlayer:
             self.scene.set_qpos(ep["qpos"][t])
             for view, h in self._frustums.items():
                 pos, wxyz = self.scene.camera_pose(self.cameras[view])
-                if not (np.allclose(pos, h.position, rtol=0, atol=1e-7)
-                        and np.allclose(wxyz, h.wxyz, rtol=0, atol=1e-7)):
-                    set_pose(h, pos, wxyz)  # (the third camera never moves)
+                h.position, h.wxyz = pos, wxyz  # viser sends only a changed value
                 set_image(h, np.asarray(ep[view][t]), self.jpegs[view][t])
             if ep.get("tcp") is not None:
                 self._tcp.position = np.asarray(ep["tcp"][t], np.float64)

@@ -6,9 +6,10 @@ Layout of the scene tree (``root`` defaults to ``/world``)::
     /world/<body>/<geom>     its geoms at the static ``geom_pos`` / ``geom_quat``
 
 Per frame only the bodies that can move (not welded to the world) are updated, and only those
-whose pose changed, so a frame is ~2 small messages per moving body. Poses come from logged
-joint positions (``set_qpos``: ``mj_kinematics`` on a private ``MjData``) or from body poses
-(``set_body_poses``). MuJoCo's quaternion convention (w, x, y, z) is viser's ``wxyz``.
+whose pose changed, so a frame is at most 2 small messages per moving body (viser's setters send
+only the changed part). Poses come from logged joint positions (``set_qpos``: ``mj_kinematics``
+on a private ``MjData``) or from body poses (``set_body_poses``). MuJoCo's quaternion
+convention (w, x, y, z) is viser's ``wxyz``.
 
 Geom types: plane (thin box), sphere, capsule, ellipsoid, cylinder, box, mesh. Colour: the
 geom's ``rgba``, or its material's when the geom rgba is MuJoCo's default (MuJoCo's rule).
@@ -79,50 +80,12 @@ def mesh_geometry(model, g: int):
     return verts, faces
 
 
-def _fast_pose_path() -> bool:
-    """Whether viser's internals match the fast pose path of :func:`set_pose` (viser 1.1)."""
-    try:
-        from viser import _messages
-        from viser._scene_handles import _SceneNodeHandleState
-    except ImportError:
-        return False
-    fields = getattr(_SceneNodeHandleState, "__dataclass_fields__", {})
-    return (hasattr(_messages, "SetPositionMessage") and hasattr(_messages, "SetOrientationMessage")
-            and {"name", "api", "position", "wxyz"} <= set(fields))
-
-
-FAST_POSES = _fast_pose_path()
-
-
-def set_pose(handle, position: np.ndarray, wxyz: np.ndarray, fast: bool | None = None) -> None:
-    """Set a scene node's pose (both parts sent, the caller knows it changed).
-
-    viser's public setters (``handle.position = ...``) cast, compare (``np.allclose``) and queue
-    per call, ~90 us each; a frame of ~20 bodies then costs ~4 ms of CPU. The fast path queues
-    the same two messages (``SetPositionMessage``, ``SetOrientationMessage``) through the
-    handle's scene API and updates the handle's state, ~10 us; it is used when viser's
-    internals are the ones it was written against (:data:`FAST_POSES`), else the public setters.
-    """
-    if FAST_POSES if fast is None else fast:
-        from viser import _messages
-
-        impl = handle._impl
-        p = tuple(float(v) for v in position)
-        q = tuple(float(v) for v in wxyz)
-        impl.position[:] = p
-        impl.wxyz[:] = q
-        impl.api._queue_scene_message(_messages.SetPositionMessage(impl.name, p))
-        impl.api._queue_scene_message(_messages.SetOrientationMessage(impl.name, q))
-    else:
-        handle.position = position
-        handle.wxyz = wxyz
-
-
 class MujocoScene:
     """Build the viser scene of a MuJoCo ``model`` and move it frame by frame.
 
-    ``server``: a ``viser.ViserServer``. ``groups``: geom groups drawn. A frame's messages are
-    sent inside ``server.atomic()`` (one websocket window, applied together by clients).
+    ``server``: a ``viser.ViserServer``. ``groups``: geom groups drawn. A frame's poses are set
+    with the node handles' ``position`` / ``wxyz`` setters inside ``server.atomic()`` (one
+    websocket window, applied together by clients).
     Thread-safe: ``set_qpos`` / ``set_body_poses`` hold a lock (viser callbacks run on a pool).
     """
 
@@ -245,7 +208,9 @@ class MujocoScene:
         changed = ids[~((dp < 1e-6) & (dq < 1e-6))]  # NaN (never sent) counts as changed
         with self.server.atomic():
             for b in changed:
-                set_pose(self.body_nodes[b], xpos[b], xquat[b])
+                handle = self.body_nodes[b]
+                handle.position = xpos[b]
+                handle.wxyz = xquat[b]
         self._sent_pos[changed], self._sent_quat[changed] = xpos[changed], xquat[changed]
         return len(changed)
 
