@@ -212,14 +212,11 @@ def write_report(results: list[dict], out: str, command: str) -> None:
 
 def mot_overrides(sets: list[str], scale: str) -> dict:
     """``["depth=2", ...]`` -> MoTConfig fields, parsed as ``leapbot train --set`` does."""
-    from leapbot_lite.engine.cli_train import current_value, parse_value
+    from leapbot_lite.config import apply_overrides, parse_assignments
 
-    base, out = MoTConfig.preset(scale), {}
-    for item in sets:
-        check("=" in item, "--set", "FIELD=VALUE", item)
-        key, text = item.split("=", 1)
-        out[key] = parse_value(text, current_value(base, key, "--set"), f"--set {key}")
-    return out
+    given = parse_assignments(sets)
+    cfg = apply_overrides(MoTConfig.preset(scale), given, "--set ")
+    return {k: getattr(cfg, k) for k in given}
 
 
 def main(argv=None) -> int:

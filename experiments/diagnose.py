@@ -94,15 +94,16 @@ def memorization_check(latents_dir, out_dir, scale: str | None = None, episodes:
 
     from leapbot_lite.engine import Trainer
     from leapbot_lite.policy.latents import LatentDataset
-    from leapbot_lite.policy.stages import policy_config, policy_train_config, setup_policy
+    from leapbot_lite.engine.pipeline import stage_config
+    from leapbot_lite.policy.stages import policy_train_config, setup_policy
 
     latents_dir, out_dir = Path(latents_dir), Path(out_dir)
     full = LatentDataset(latents_dir)
     check(len(full.episodes) >= episodes + 2, "episodes", f"<= {len(full.episodes) - 2}", episodes)
-    cfg = policy_config(get_scale(scale), seed=seed)
+    cfg = stage_config("policy", get_scale(scale), **{"train.seed": seed})
     model, rec, train, held = setup_policy(cfg, latents_dir, full, full.episodes[:episodes],
                                            full.episodes[-2:], out_dir)
-    tc = policy_train_config(cfg, steps, ckpt_every=steps, eval_every=steps)
+    tc = policy_train_config(cfg.train, steps, ckpt_every=steps, eval_every=steps)
     t0 = time.perf_counter()
     Trainer(model, train, tc, out_dir, eval_dataset=held, config_record=rec).fit(progress=False)
     out = observation_sensitivity(out_dir, episodes=min(12, episodes), seed=seed)

@@ -34,7 +34,8 @@ def evaluate_dir(d: Path) -> dict:
     s = json.loads((Path(d) / "done.json").read_text())["summary"]
     model = load_policy(d)
     cfg = model.cfg
-    s.update(heldout_action_mse(model, heldout_dataset(model), cfg.heldout_windows, cfg.seed + 3))
+    s.update(heldout_action_mse(model, heldout_dataset(model), cfg.heldout_windows,
+                                 cfg.train.seed + 3))
     return s
 
 

@@ -1,7 +1,11 @@
-"""Scale switch, seeding, paths and config validation shared by every module.
+"""Scale switch, seeding, paths, config validation and overrides shared by every module.
 
 * ``get_scale()`` reads ``LEAPBOT_SCALE`` (``toy`` by default); every config dataclass has a
-  ``preset(scale)`` classmethod so the same code path runs all three scales.
+  ``preset(scale)`` classmethod (its values in a ``PRESETS`` table at the top of its module) so
+  the same code path runs all three scales. The entry point (a ``leapbot`` verb, ``reproduce``,
+  a notebook's first cell) reads the scale once and passes it down.
+* ``apply_overrides(cfg, {"train.lr": "3e-4"})`` is the one override function (dotted paths,
+  text coerced to the field's type); ``parse_assignments`` splits ``--set FIELD=VALUE``.
 * ``seed_everything(seed)`` is the one seeding function of the project.
 * ``repo_root()`` / ``artifacts_root()`` resolve from the package location, never from the
   working directory (nbmake runs notebooks inside ``notebooks/``).
@@ -106,3 +110,160 @@ def diff_configs(expected: dict, actual: dict, prefix: str = "") -> list[str]:
 # Demonstrations use episode seeds [0, EVAL_SEED_OFFSET); closed-loop evaluation seeds start
 # here, so evaluation never replays a training scene.
 EVAL_SEED_OFFSET = 1_000_000
+
+
+# --------------------------------------------------------------------------- overrides
+# One override syntax for every verb and for ``ensure(overrides=...)``: dotted field paths
+# (``train.lr``, ``mot.depth``), values given as Python objects or as command-line text. Written
+# here rather than taken from tyro / draccus: those build a whole CLI from a dataclass tree and
+# neither is in constraints.txt; the verbs keep their own argparse options and need only
+# "set these paths of an already resolved config", which is the walk below.
+
+_WORDS = {"none": None, "null": None, "true": True, "false": False}
+
+
+def parse_assignments(items, what: str = "--set", form: str = "FIELD=VALUE") -> dict[str, str]:
+    """``["train.lr=3e-4", "mot.depth=6"]`` -> ``{"train.lr": "3e-4", "mot.depth": "6"}``
+    (``what`` and ``form`` name the option in an error)."""
+    out: dict[str, str] = {}
+    for item in items:
+        check(isinstance(item, str) and "=" in item, what, form, item)
+        key, text = item.split("=", 1)
+        key = key.strip()
+        check(bool(key), what, f"{form} with a name", item)
+        check(key not in out, f"{what} {key}", "given once", f"again as {item!r}")
+        out[key] = text.strip()
+    return out
+
+
+def _describe(hint: Any) -> str:
+    return getattr(hint, "__name__", None) or str(hint).replace("typing.", "")
+
+
+def _coerce(value: Any, hint: Any, current: Any, field: str) -> Any:
+    """``value`` as a value of type ``hint`` (the field's annotation; ``current`` when there is
+    none). Text is parsed as JSON, or ``none``/``true``/``false``, else kept as a string."""
+    import types
+    import typing
+
+    if hint is None or hint is Any:
+        hint = type(current) if current is not None else Any
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin in (typing.Union, types.UnionType):
+        if isinstance(value, str) and value.strip().lower() in ("none", "null") \
+                and type(None) in args:
+            return None
+        if value is None and type(None) in args:
+            return None
+        for arm in (a for a in args if a is not type(None)):
+            try:
+                return _coerce(value, arm, current, field)
+            except ConfigError:
+                continue
+        raise ConfigError(f"{field}: expected {_describe(hint)}, got {value!r}")
+    raw = value  # what an error message shows: the text as given
+    if isinstance(value, str) and hint is not str and hint is not Any:
+        text = value.strip()
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            value = _WORDS.get(text.lower(), text)
+    if hint is Any:
+        return value
+    if dataclasses.is_dataclass(hint):
+        check(dataclasses.is_dataclass(value) or isinstance(value, dict), field,
+              f"a {hint.__name__} (set its fields as {field}.NAME)", raw)
+        return value if dataclasses.is_dataclass(value) else config_from_dict(hint, value, field)
+    kind = origin or hint
+    if kind is bool:
+        check(isinstance(value, bool), field, "true or false", raw)
+    elif kind is int:
+        check(isinstance(value, int) and not isinstance(value, bool), field, "an int", raw)
+    elif kind is float:
+        check(isinstance(value, (int, float)) and not isinstance(value, bool), field, "a number",
+              raw)
+        value = float(value)
+    elif kind is str:
+        check(isinstance(value, str), field, "a string", raw)
+    elif kind in (tuple, list):
+        check(isinstance(value, (list, tuple)), field, "a list, e.g. [1,2]", raw)
+        if kind is tuple and args and args[-1] is not Ellipsis:
+            check(len(value) == len(args), field, f"{len(args)} values", value)
+            value = tuple(_coerce(v, a, None, field) for v, a in zip(value, args))
+        else:
+            item = args[0] if args else Any
+            value = kind(_coerce(v, item, None, field) for v in value)
+    elif kind is dict:
+        check(isinstance(value, dict), field, "a JSON object, e.g. {\"a\": 1}", raw)
+    return value
+
+
+def _hints(cls) -> dict:
+    import typing
+
+    try:
+        return typing.get_type_hints(cls)
+    except Exception:  # an annotation that does not resolve: fall back to current values
+        return {}
+
+
+def config_from_dict(cls, data: dict, where: str = "") -> Any:
+    """A ``cls`` dataclass from a (nested) dict such as a stored record or a preset table;
+    nested dataclass fields are built from their dicts, values coerced to the annotations."""
+    check(isinstance(data, dict), where or cls.__name__, f"a dict of {cls.__name__} fields",
+          type(data).__name__)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    unknown = sorted(set(data) - set(fields))
+    check(not unknown, where or cls.__name__, f"fields of {cls.__name__} {sorted(fields)}",
+          unknown)
+    hints = _hints(cls)
+    kw = {k: v if v is None else _coerce(v, hints.get(k), None, f"{where}{k}")
+          for k, v in data.items()}
+    return cls(**kw)
+
+
+def apply_overrides(cfg: Any, overrides: dict[str, Any] | None, where: str = "") -> Any:
+    """A copy of dataclass ``cfg`` with ``overrides`` (dotted path -> value or text) applied.
+
+    ``apply_overrides(cfg, {"train.lr": "3e-4", "mot.depth": 6})`` walks the nested
+    dataclasses; a path may end inside a dict field (``world.image_size``). Text is coerced to
+    the field's annotation (JSON; ``none`` / ``true`` / ``false``; a string field keeps the
+    text), a Python value is checked against it (an int is accepted for a float, a list for a
+    tuple). Every dataclass on a changed path is rebuilt with ``dataclasses.replace``, so its
+    ``__post_init__`` validation runs again. An unknown name raises :class:`ConfigError` naming
+    the dotted field (prefixed with ``where``) and the valid names.
+    """
+    if not overrides:
+        return cfg
+    check(dataclasses.is_dataclass(cfg), where.rstrip(".") or "config",
+          "a dataclass config to override", type(cfg).__name__)
+    grouped: dict[str, dict[str, Any]] = {}
+    direct: dict[str, Any] = {}
+    names = {f.name for f in dataclasses.fields(cfg) if f.init}
+    hints = _hints(type(cfg))
+    for key, value in overrides.items():
+        head, _, rest = str(key).partition(".")
+        check(head in names, f"{where}{key}", f"a field of {type(cfg).__name__} {sorted(names)}",
+              head)
+        if rest:
+            grouped.setdefault(head, {})[rest] = value
+        else:
+            direct[head] = _coerce(value, hints.get(head), getattr(cfg, head), f"{where}{head}")
+    for head, sub in grouped.items():
+        current = direct.get(head, getattr(cfg, head))
+        if isinstance(current, dict):
+            new = dict(current)
+            for k, v in sub.items():
+                check("." not in k, f"{where}{head}.{k}", "one key inside a dict field", k)
+                if isinstance(v, str):
+                    try:
+                        v = json.loads(v)
+                    except json.JSONDecodeError:
+                        v = _WORDS.get(v.strip().lower(), v)
+                new[k] = v
+            direct[head] = new
+        else:
+            check(dataclasses.is_dataclass(current), f"{where}{head}.{next(iter(sub))}",
+                  f"a field of a nested config ({head} is a {type(current).__name__})", head)
+            direct[head] = apply_overrides(current, sub, f"{where}{head}.")
+    return dataclasses.replace(cfg, **direct)

@@ -3,7 +3,12 @@
 import pytest
 
 from leapbot_lite.config import EVAL_SEED_OFFSET, ConfigError
-from leapbot_lite.data.stages import EPISODES, DemoConfig, config
+from leapbot_lite.data.stages import EPISODES, DemoConfig
+from leapbot_lite.engine.pipeline import stage_config
+
+
+def config(scale, **overrides):
+    return stage_config("demos", scale, **overrides)
 
 
 def test_presets():
@@ -37,7 +42,7 @@ def test_the_sim_version_keys_the_cache():
 
 
 def test_action_noise_presets_are_valid_dart_settings_and_the_paper_s_demos_are_clean():
-    from leapbot_lite.engine.pipeline import apply_overrides
+    from leapbot_lite.config import apply_overrides
     from leapbot_lite.sim.dart import ActionNoise
 
     assert DemoConfig.preset("paper").action_noise is None  # the paper's demos: no noise

@@ -1,6 +1,5 @@
 """``leapbot train``: SIGKILL + --resume equals an uninterrupted run; kills inside a save."""
 
-import dataclasses
 import json
 import os
 import signal
@@ -125,21 +124,26 @@ def test_set_overrides_and_errors(tmp_path, capsys):
         "--steps",
         "3",
         "--set",
-        "hidden=4",
+        "model.hidden=4",
         "--set",
-        "lr=1e-2",
+        "train.lr=1e-2",
         "--seed",
         "3",
     )
-    done = json.loads((tmp_path / "a" / "done.json").read_text())
-    assert (done["config"]["hidden"], done["config"]["lr"], done["config"]["seed"]) == (4, 0.01, 3)
+    c = json.loads((tmp_path / "a" / "done.json").read_text())["config"]
+    assert (c["model"]["hidden"], c["train"]["lr"], c["train"]["seed"]) == (4, 0.01, 3)
     assert res["steps"] == 3 and set(res["losses"]) >= {"loss", "mse"}
     assert (
-        cli.main([*ARGS, "--out", str(tmp_path / "a"), "--steps", "3", "--set", "hidden=4.5"]) == 2
+        cli.main([*ARGS, "--out", str(tmp_path / "a"), "--steps", "3", "--set", "model.hidden=4.5"])
+        == 2
     )
-    assert "toy-regression.hidden: expected an int, got '4.5'" in capsys.readouterr().err
-    assert cli.main([*ARGS, "--out", str(tmp_path / "a"), "--set", "hiden=4"]) == 2
-    assert "hiden" in capsys.readouterr().err
+    assert "toy-regression.model.hidden: expected an int, got '4.5'" in capsys.readouterr().err
+    assert cli.main([*ARGS, "--out", str(tmp_path / "a"), "--set", "model.hiden=4"]) == 2
+    err = capsys.readouterr().err
+    assert "toy-regression.model.hiden: expected a field of ToyModelConfig" in err
+    assert "'hidden'" in err  # the valid names are listed
+    assert cli.main([*ARGS, "--out", str(tmp_path / "a"), "--set", "lr=1e-2"]) == 2
+    assert "toy-regression.lr: expected a field of ToyRegressionConfig" in capsys.readouterr().err
     assert cli.main([*ARGS, "--out", str(tmp_path / "a"), "--set", "isae.lambda_iso=0"]) == 2
     assert "isae.lambda_iso" in capsys.readouterr().err  # not a prerequisite of toy-regression
     # resuming with a different config says which field differs
@@ -152,9 +156,9 @@ def test_set_overrides_and_errors(tmp_path, capsys):
                 "--steps",
                 "3",
                 "--set",
-                "hidden=4",
+                "model.hidden=4",
                 "--set",
-                "lr=2e-2",
+                "train.lr=2e-2",
                 "--seed",
                 "3",
                 "--resume",
@@ -162,68 +166,40 @@ def test_set_overrides_and_errors(tmp_path, capsys):
         )
         == 2
     )
-    assert "toy-regression.lr: 0.01 != 0.02" in capsys.readouterr().err
+    assert "toy-regression.train.lr: 0.01 != 0.02" in capsys.readouterr().err
 
 
-@dataclasses.dataclass
-class FakeMoT:
-    mask_variant: str = "paper"
-
-
-@dataclasses.dataclass
-class FakeConfig:
-    """Stands in for both the isae and the policy config (fields are checked by name)."""
-
-    lambda_iso: float = 1.0
-    lambda_s: float = 1.0
-    lambda_f: float = 0.0
-    mot: FakeMoT = dataclasses.field(default_factory=FakeMoT)
-    use_semantic: bool = True
-    seed: int = 0
-
-
-def test_overrides_route_to_prerequisite_stages(monkeypatch):
-    from leapbot_lite.engine import cli_train, pipeline
-
-    calls = []
-    monkeypatch.setattr(
-        pipeline, "stage_config", lambda stage, scale=None, **o: calls.append(stage) or FakeConfig()
-    )
-    monkeypatch.setattr(pipeline, "all_deps", lambda stage: ["isae", "latents"])
+def test_overrides_route_to_prerequisite_stages():
     import argparse
+
+    from leapbot_lite.engine import cli_train
+    from leapbot_lite.engine.pipeline import resolve
 
     parser = argparse.ArgumentParser()
     cli_train.add_arguments(parser)
     args = parser.parse_args(
-        [
-            "policy",
-            "--set",
-            "isae.lambda_iso=0",
-            "--set",
-            "lambda_s=0.5",
-            "--set",
-            "mot.mask_variant=parity",
-            "--set",
-            "use_semantic=false",
-            "--set",
-            "lambda_f=0.1",
-            "--set",
-            "isae.seed=2",
-        ]
+        ["policy", "--set", "isae.model.lambda_iso=0", "--set", "lambda_s=0.5",
+         "--set", "mot.mask_variant=parity", "--set", "use_semantic=false",
+         "--set", "train.lr=3e-4", "--set", "isae.train.seed=2", "--seed", "5"]
     )
-    assert cli_train.build_overrides(args, "toy") == {
-        "isae": {"seed": 2, "lambda_iso": 0.0},
-        "policy": {
-            "lambda_f": 0.1,
-            "lambda_s": 0.5,
-            "mot.mask_variant": "parity",
-            "use_semantic": False,
-        },
+    overrides = cli_train.build_overrides(args)
+    assert overrides == {
+        "isae": {"model.lambda_iso": "0", "train.seed": "2"},
+        "policy": {"lambda_s": "0.5", "mot.mask_variant": "parity", "use_semantic": "false",
+                   "train.lr": "3e-4", "train.seed": 5},
     }
-    args = parser.parse_args(["policy", "--set", "isae.lambda_iso=0", "--set",
-                              "isae.lambda_iso=0.25"])
-    with pytest.raises(ConfigError, match=r"isae\.lambda_iso.*given once"):
-        cli_train.build_overrides(args, "toy")
+    configs = resolve("policy", "toy", overrides)  # text coerced to the fields' types
+    p, i = configs["policy"], configs["isae"]
+    assert (p.lambda_s, p.mot.mask_variant, p.use_semantic, p.train.lr, p.train.seed) == \
+        (0.5, "parity", False, 3e-4, 5)
+    assert (i.model.lambda_iso, i.train.seed) == (0.0, 2)
+    args = parser.parse_args(["policy", "--set", "isae.model.lambda_iso=0", "--set",
+                              "isae.model.lambda_iso=0.25"])
+    with pytest.raises(ConfigError, match=r"--set isae\.model\.lambda_iso.*given once"):
+        cli_train.build_overrides(args)
+    args = parser.parse_args(["policy", "--set", "isae.lambda_iso=0"])
+    with pytest.raises(ConfigError, match=r"isae\.lambda_iso: expected a field of ISAEStageConfig"):
+        resolve("policy", "toy", cli_train.build_overrides(args))
 
 
 def test_second_train_into_the_same_directory_is_refused(tmp_path, capsys):

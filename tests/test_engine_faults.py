@@ -21,7 +21,8 @@ import pytest
 from leapbot_lite.engine.checkpoint import latest_checkpoint
 
 STEPS = 120  # ~60 ms each on one core: every kill below lands mid-training
-TRAIN = ["train", "policy", "--scale", "toy", "--steps", str(STEPS), "--set", "ckpt_every=5",
+TRAIN = ["train", "policy", "--scale", "toy", "--steps", str(STEPS), "--set",
+         "train.ckpt_every=5",
          "--json", "--no-progress"]
 
 

@@ -48,13 +48,15 @@ def test_refused_resume_into_a_finished_directory_changes_no_byte(tmp_path, caps
     assert train(capsys, out)[0] == 0
     before = tree(out)
     assert {"done.json", "config.json", "model.safetensors"} <= set(before)
-    for extra in (["--set", "lr=1e-2", "--resume"], ["--set", "lr=1e-2"], ["--steps", "5"]):
+    for extra in (["--set", "train.lr=1e-2", "--resume"], ["--set", "train.lr=1e-2"],
+                  ["--steps", "5"]):
         rc, err = train(capsys, out, *extra)
         assert rc == 2, (extra, err)
         last = err.strip().splitlines()[-1]
         assert str(out) in last and "toy-regression" in last, last
         assert tree(out) == before, extra
-    assert "toy-regression.lr: 0.003 != 0.01" in train(capsys, out, "--set", "lr=1e-2")[1]
+    assert "toy-regression.train.lr: 0.003 != 0.01" in train(capsys, out, "--set",
+                                                             "train.lr=1e-2")[1]
     assert train(capsys, out, "--resume")[0] == 0  # the same settings resume
 
 
@@ -191,7 +193,7 @@ def test_no_lock_file_is_left_and_builders_still_serialise(tmp_path, capsys):
 
 def test_ensure_rebuilds_no_lock_left(tmp_path, monkeypatch):
     monkeypatch.setattr(pipeline, "STAGES", {"toy-regression": pipeline.STAGES["toy-regression"]})
-    out = ensure("toy-regression", "toy", {"toy-regression": {"steps": 2}}, progress=False)
+    out = ensure("toy-regression", "toy", {"toy-regression": {"train.steps": 2}}, progress=False)
     assert not [p.name for p in out.parent.iterdir() if p.name.endswith(".lock")]
 
 
@@ -206,13 +208,13 @@ def test_lock_refusal_names_the_directory(tmp_path):
 
 
 def test_ensure_does_not_trust_a_done_json_of_other_settings(tmp_path, capsys):
-    over = {"toy-regression": {"steps": 2}}
+    over = {"toy-regression": {"train.steps": 2}}
     out = tmp_path / "artifacts" / "toy" / stage_key("toy-regression", "toy", over)
-    assert train(capsys, out, "--set", "steps=3")[0] == 0  # by hand, into the cache directory
+    assert train(capsys, out, "--set", "train.steps=3")[0] == 0  # by hand, into the cache directory
     assert ensure("toy-regression", "toy", over, progress=False) == out
-    assert json.loads((out / "done.json").read_text())["config"]["steps"] == 2
+    assert json.loads((out / "done.json").read_text())["config"]["train"]["steps"] == 2
     aside = out.parent / f".{out.name}.set-aside-1"
-    assert json.loads((aside / "done.json").read_text())["config"]["steps"] == 3
+    assert json.loads((aside / "done.json").read_text())["config"]["train"]["steps"] == 3
     (out / "done.json").write_text("{not json")
     assert ensure("toy-regression", "toy", over, progress=False) == out
     assert (out.parent / f".{out.name}.set-aside-2" / "done.json").read_text() == "{not json"

@@ -58,9 +58,7 @@ def test_config_validation_names_field():
     with pytest.raises(ConfigError, match="ema_decay"):
         TrainConfig(steps=1, batch_size=4, ema_decay=1.0)
     assert TrainConfig(steps=1, batch_size=4).betas == (0.9, 0.95)  # paper defaults
-    tc = TrainConfig.from_config({"steps": 5, "batch_size": 2, "lr": 0.1, "depth": 3}, steps=None)
-    assert (tc.steps, tc.lr) == (5, 0.1)
-    assert TrainConfig.from_config({"steps": 5, "batch_size": 2}, steps=9).steps == 9
+    assert not hasattr(TrainConfig, "from_config")  # stages nest a TrainConfig as ``train``
 
 
 def test_cosine_schedule_with_warmup():

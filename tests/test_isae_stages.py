@@ -50,14 +50,19 @@ def demos(tmp_path_factory):
 
 
 def test_config_overrides_reach_the_model():
-    c = stages.config("toy", lambda_iso=0.0, steps=7)
-    assert c.lambda_iso == 0.0 and c.model_config().lambda_iso == 0.0 and c.steps == 7
-    assert stages.config("small").d_z == 32 and stages.config("paper").d_z == 96
-    assert stages.config("paper").steps == 200_000 and stages.config("paper").batch_size == 256
+    from leapbot_lite.engine.pipeline import stage_config
+
+    c = stage_config("isae", "toy", **{"model.lambda_iso": 0.0, "train.steps": 7})
+    assert c.model.lambda_iso == 0.0 and c.train.steps == 7
+    assert stages.config("small").model.d_z == 32 and stages.config("paper").model.d_z == 96
+    assert (stages.config("paper").train.steps, stages.config("paper").train.batch_size) == \
+        (200_000, 256)
     with pytest.raises(ConfigError, match="isae.nope"):
-        stages.config("toy", nope=1)
+        stage_config("isae", "toy", nope=1)
+    with pytest.raises(ConfigError, match=r"isae\.lambda_iso: expected a field of ISAEStage"):
+        stage_config("isae", "toy", lambda_iso=0.0)  # model fields live under model.
     with pytest.raises(ConfigError, match="views"):
-        stages.config("toy", views=("left",))
+        stage_config("isae", "toy", views=("left",))
 
 
 def test_clip_starts_and_extract_tokens(demos):
@@ -77,20 +82,13 @@ def test_build_trains_saves_and_loads(demos, tmp_path, monkeypatch):
     from leapbot_lite import jepa
 
     monkeypatch.setattr(jepa, "load_feature_extractor", lambda path: FakeFX())
-    cfg = stages.config(
-        "toy",
-        d_z=4,
-        width=16,
-        heads=2,
-        ffn=32,
-        sigreg_slices=16,
-        max_clips=12,
-        steps=12,
-        batch_size=4,
-        log_every=1,
-        ckpt_every=6,
-        eval_every=6,
-    )
+    from leapbot_lite.engine.pipeline import stage_config
+
+    cfg = stage_config("isae", "toy", **{
+        "model.d_z": 4, "model.width": 16, "model.heads": 2, "model.ffn": 32,
+        "model.sigreg_slices": 16, "max_clips": 12, "train.steps": 12, "train.batch_size": 4,
+        "train.log_every": 1, "train.ckpt_every": 6, "train.eval_every": 6,
+    })
     ctx = StageContext(
         "isae",
         "toy",
@@ -103,7 +101,7 @@ def test_build_trains_saves_and_loads(demos, tmp_path, monkeypatch):
     assert summary["steps"] == 12 and np.isfinite(summary["final_loss"])
     for term in ("mse", "one_minus_cos", "kl", "beta", "sigreg", "lambda_iso_sigreg"):
         assert term in summary["losses"]
-    assert summary["losses"]["beta"] == pytest.approx(cfg.beta_max)  # warm-up over by the end
+    assert summary["losses"]["beta"] == pytest.approx(cfg.model.beta_max)  # warm-up over by the end
     assert "cos_std" in summary["reconstruction"] and "effective_rank" in summary["isotropy_eval"]
     out = tmp_path / "isae"
     assert json.loads((out / "isae_config.json").read_text())["d"] == 16  # width from the extractor

@@ -6,20 +6,23 @@ import numpy as np
 import pytest
 
 from leapbot_lite.config import ConfigError
-from leapbot_lite.jepa.stages import jepa_config, lora_config, suite_config
-
+from leapbot_lite.engine.pipeline import stage_config
+from leapbot_lite.jepa.stages import jepa_config
 
 
 def test_overrides_reach_nested_fields_and_are_validated():
-    c = jepa_config("toy", dim=32, heads=2, **{"model.depth": 1, "steps": "7"})
-    assert (c.model.dim, c.model.depth, c.steps) == (32, 1, 7)
-    assert lora_config("toy", rank=2).lora.rank == 2
+    c = stage_config("jepa", "toy", **{"model.dim": 32, "model.heads": 2, "model.depth": 1,
+                                       "train.steps": "7"})
+    assert (c.model.dim, c.model.depth, c.train.steps) == (32, 1, 7)
+    assert stage_config("jepa-lora", "toy", **{"lora.rank": 2}).lora.rank == 2
     with pytest.raises(ConfigError, match="jepa.nope"):
-        jepa_config("toy", nope=1)
+        stage_config("jepa", "toy", nope=1)
+    with pytest.raises(ConfigError, match=r"jepa\.dim: expected a field of JEPAStageConfig"):
+        stage_config("jepa", "toy", dim=32)  # a bare nested name is not searched for
     with pytest.raises(ConfigError, match="dim"):
-        jepa_config("toy", dim=30)  # not divisible by heads: re-validated after the override
+        stage_config("jepa", "toy", **{"model.dim": 30})  # not divisible by heads: re-validated
     with pytest.raises(ConfigError, match="domains"):
-        suite_config("toy", domains=["mars"])
+        stage_config("suite", "toy", domains=["mars"])
     p = jepa_config("paper").model
     assert (p.image_size, p.dim, p.grid) == (384, 1664, (1, 24, 24))
 
@@ -33,8 +36,9 @@ def test_suite_jepa_lora_end_to_end(tmp_path):
     small = {f"model.{k}": v for k, v in dict(dim=32, heads=2, pred_dim=16, pred_heads=2, depth=1,
                                                 pred_depth=1).items()}  # nested: dotted names
     ov = {"suite": dict(domains=["cartpole"], videos_per_domain=2, frames_per_video=4),
-          "jepa": dict(batch_size=4, log_every=1, ckpt_every=0, **small),
-          "jepa-lora": dict(batch_size=4, log_every=1, ckpt_every=0, max_episodes=2, **{"lora.rank": 2})}
+          "jepa": {"train.batch_size": 4, "train.log_every": 1, "train.ckpt_every": 0, **small},
+          "jepa-lora": {"train.batch_size": 4, "train.log_every": 1, "train.ckpt_every": 0,
+                        "max_episodes": 2, "lora.rank": 2}}
     suite = run_stage("suite", "toy", tmp_path / "suite", {}, ov["suite"], progress=False)
     with np.load(tmp_path / "suite" / "cartpole.npz") as z:
         v = z["videos"]

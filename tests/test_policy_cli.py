@@ -51,8 +51,9 @@ def leapbot(root, *args):
 @pytest.mark.slow  # three CLI runs in subprocesses (the in-process equivalent: test_policy_stage)
 def test_cli_trains_checkpoints_resumes_and_reports_every_loss(artifacts, tmp_path):
     out = tmp_path / "run"
-    common = ["--scale", "toy", "--out", str(out), "--steps", "24", "--set", "ckpt_every=8",
-              "--set", "heldout_episodes=2", "--set", "batch_size=16", "--set", "euler_steps=3",
+    common = ["--scale", "toy", "--out", str(out), "--steps", "24", "--set", "train.ckpt_every=8",
+              "--set", "heldout_episodes=2", "--set", "train.batch_size=16",
+              "--set", "euler_steps=3",
               "--set", "lambda_obj=0", "--json"]  # synthetic demos: no UR5 objects to target
     s = leapbot(artifacts, *common)
     assert s["stage"] == "policy" and s["steps"] == 24

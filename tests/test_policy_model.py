@@ -151,7 +151,8 @@ def test_executed_actions_per_chunk_preset_and_override():
 def test_policy_config_presets_and_validation():
     paper = PolicyConfig.preset("paper")
     assert (paper.lambda_a, paper.lambda_s, paper.lambda_f) == (1.0, 1.0, 0.0)
-    assert (paper.lr, paper.batch_size, paper.steps, paper.warmup_steps) == (1e-4, 256, 400_000, 5000)
+    t = paper.train
+    assert (t.lr, t.batch_size, t.steps, t.warmup_steps) == (1e-4, 256, 400_000, 5000)
     assert PolicyConfig.preset("toy").variant == "semantic+world+future"
     assert PolicyConfig.preset("toy", lambda_f=0.0).variant == "semantic+world"
     assert PolicyConfig.preset("toy", lambda_f=0.0, lambda_s=0.0).variant == "semantic-static"

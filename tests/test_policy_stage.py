@@ -49,8 +49,8 @@ def latents(tmp_path_factory):
 
 
 def train(latents, out, overrides=None, steps=STEPS, resume=True):
-    ov = {"heldout_episodes": 2, "heldout_windows": 16, "batch_size": 16, "ckpt_every": 10,
-          "euler_steps": 3, **(overrides or {})}
+    ov = {"heldout_episodes": 2, "heldout_windows": 16, "train.batch_size": 16,
+          "train.ckpt_every": 10, "euler_steps": 3, **(overrides or {})}
     return run_stage("policy", "toy", out, {"latents": latents}, ov, steps=steps, resume=resume,
                      progress=False)
 

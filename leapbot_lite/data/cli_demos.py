@@ -22,78 +22,19 @@ import logging
 import os
 from pathlib import Path
 
-from leapbot_lite.config import SCALES, ConfigError, get_scale
+from leapbot_lite.config import SCALES, ConfigError, apply_overrides, get_scale, parse_assignments
 
 
-def _assignment(text: str, what: str) -> tuple[str, str]:
-    if "=" not in text:
-        raise ConfigError(f"{what}: expected NAME=VALUE, got {text!r}")
-    k, v = text.split("=", 1)
-    return k.strip(), v.strip()
-
-
-def parse_perturb(items: list[str]) -> dict[str, float]:
-    """``["lighting=0.5", "camera=1"]`` -> ``{"lighting": 0.5, "camera": 1.0}`` (checked)."""
-    from leapbot_lite.sim import PERTURBATION_AXES
-
-    out = {}
-    for item in items:
-        axis, level = _assignment(item, "--perturb")
-        if axis not in PERTURBATION_AXES:
-            raise ConfigError(
-                f"--perturb: expected an axis in {list(PERTURBATION_AXES)}, got {axis!r}"
-            )
-        try:
-            value = float(level)
-        except ValueError:
-            raise ConfigError(
-                f"--perturb {axis}: expected a severity in [0, 1], got {level!r}"
-            ) from None
-        if not 0.0 <= value <= 1.0:
-            raise ConfigError(f"--perturb {axis}: expected a severity in [0, 1], got {value}")
-        out[axis] = value
-    return out
-
-
-def _same_kind(value, default) -> bool:
-    """Whether an override ``value`` has the type of the field's ``default`` (a list for a
-    tuple, of items of the default's item type; a float field takes an int)."""
-    if isinstance(default, bool) or isinstance(value, bool):
-        return type(value) is type(default)
-    if isinstance(default, float):
-        return isinstance(value, (int, float))
-    if isinstance(default, tuple):
-        kinds = {type(x) for x in default} or {str}
-        return isinstance(value, list) and all(type(x) in kinds for x in value)
-    return type(value) is type(default)
-
-
-def parse_world(items: list[str]) -> dict:
-    """``["image_size=32"]`` -> ``{"image_size": 32}`` (values parsed as JSON, else strings),
-    each a ``sim.WorldConfig`` field given a value of that field's type."""
-    import dataclasses
-
-    pairs = [_assignment(item, "--set") for item in items]  # the syntax first: no sim import
-    if not pairs:
+def world_overrides(items: list[str], scale: str) -> dict:
+    """``["image_size=32"]`` -> ``{"image_size": 32}``: ``sim.WorldConfig`` fields, each value
+    coerced to its field's type by :func:`leapbot_lite.config.apply_overrides`."""
+    sets = parse_assignments(items, "--set")  # the syntax first: no sim import
+    if not sets:
         return {}
     from leapbot_lite.sim import WorldConfig
 
-    defaults = {f.name: getattr(WorldConfig(), f.name) for f in dataclasses.fields(WorldConfig)}
-    out = {}
-    for key, value in pairs:
-        try:
-            out[key] = json.loads(value)
-        except json.JSONDecodeError:
-            out[key] = value
-        if key not in defaults:
-            raise ConfigError(f"--set {key}: expected a WorldConfig field {sorted(defaults)}, "
-                              f"got {key!r}")
-        default = defaults[key]
-        if not _same_kind(out[key], default):
-            kind = "a list" if isinstance(default, tuple) else type(default).__name__
-            raise ConfigError(f"--set {key}: expected {kind} like {json.dumps(default)}, "
-                              f"got {value!r}")
-    return out
+    world = apply_overrides(WorldConfig.preset(scale), sets, "--set ")
+    return {k: getattr(world, k) for k in sets}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -122,7 +63,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         nargs="*",
         default=[],
         metavar="FIELD=VALUE",
-        help="WorldConfig overrides, e.g. image_size=32",
+        help="sim.WorldConfig fields, e.g. image_size=32 (coerced to the field's type)",
     )
     p.add_argument(
         "--workers",
@@ -141,18 +82,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from leapbot_lite.data.demos import check_out_dir, generate_demos
-    from leapbot_lite.data.stages import config, default_workers
+    from leapbot_lite.data.stages import default_workers
+    from leapbot_lite.engine.pipeline import resolve
+    from leapbot_lite.evaluation.evaluate import parse_perturb
 
     # every option is checked before anything is logged or written (a refusal is one line)
     scale = get_scale(args.scale)
     overrides = {
         "seed": args.seed,
-        "perturb": parse_perturb(args.perturb),
-        "world": parse_world(args.world),
+        "perturb": parse_perturb(args.perturb),  # the same parser as leapbot eval's
+        "world": world_overrides(args.world, scale),
     }
     if args.episodes is not None:
         overrides["episodes"] = args.episodes
-    cfg = config(scale, **overrides)
+    configs = resolve("demos", scale, {"demos": overrides})  # the one resolution
+    cfg = configs["demos"]
     if args.workers is not None and args.workers < 1:
         raise ConfigError(f"--workers: expected an int >= 1, got {args.workers}")
     if args.force and args.out is None:
@@ -171,7 +115,7 @@ def run(args: argparse.Namespace) -> int:
         from leapbot_lite.engine.pipeline import ensure
 
         # the pipeline's own cache entry: locked, resumed, a foreign directory set aside
-        out = ensure("demos", scale, {"demos": overrides}, progress=progress)
+        out = ensure("demos", scale, progress=progress, configs=configs)
         summary = json.loads((out / "done.json").read_text())["summary"]
     else:
         from leapbot_lite.engine.pipeline import stage_lock

@@ -278,7 +278,7 @@ def generate_demos(
     generator = {"seed": seed, "perturbation": perturbation, "world": config_to_dict(cfg)}
     noise = None
     if action_noise:
-        from leapbot_lite.engine.pipeline import apply_overrides
+        from leapbot_lite.config import apply_overrides
         from leapbot_lite.sim.dart import ActionNoise
 
         check(isinstance(action_noise, dict), "action_noise", "a dict of ActionNoise fields",

@@ -1,6 +1,6 @@
 """Pipeline stage ``demos``: expert demonstrations of the UR5 world (first stage of the pipeline).
 
-``config(scale, **overrides)`` returns a :class:`DemoConfig`; ``build(ctx)`` writes the episode
+``config(scale)`` returns the :class:`DemoConfig` preset; ``build(ctx)`` writes the episode
 directory (``manifest.json`` + ``episode_*.npz``) into ``ctx.out_dir`` and returns the summary
 of :func:`~leapbot_lite.data.demos.generate_demos`. Interrupted builds resume (``ensure`` only
 trusts a directory with ``done.json``; ``generate_demos`` skips the episodes already there).
@@ -13,7 +13,7 @@ import os
 from dataclasses import dataclass, field
 from typing import Any
 
-from leapbot_lite.config import ConfigError, check, get_scale
+from leapbot_lite.config import check, get_scale
 
 # Episode counts per scale. toy: a notebook-sized set; small: 1000 scene layouts (a probe that
 # must find the fruits generalises from 800 layouts and not from 200: docs/experiments.md);
@@ -122,14 +122,10 @@ def recorded_world(demos_dir):
     return WorldConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in world.items()})
 
 
-def config(scale: str, **overrides) -> DemoConfig:
-    """The ``demos`` preset for ``scale`` with field overrides (``episodes=50``, ``seed=3``...)."""
-    cfg = DemoConfig.preset(scale)
-    names = {f.name for f in dataclasses.fields(DemoConfig)}
-    for key in overrides:
-        if key not in names:
-            raise ConfigError(f"demos.{key}: expected one of {sorted(names)}, got {key!r}")
-    return dataclasses.replace(cfg, **overrides)
+def config(scale: str) -> DemoConfig:
+    """The ``demos`` preset for ``scale`` (overrides: ``pipeline.stage_config("demos", scale,
+    episodes=50)``)."""
+    return DemoConfig.preset(scale)
 
 
 def default_workers() -> int:

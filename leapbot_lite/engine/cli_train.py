@@ -4,12 +4,14 @@
                        [--seed N] [--force] [--json]
     torchrun --nproc_per_node N -m leapbot_lite.cli train policy --out runs/policy --json
 
-``--set field=value`` overrides a field of STAGE's config (``train.lr=1e-3`` for a nested
-one, ``isae.lambda_iso=0`` for a prerequisite stage); values are parsed as JSON where possible
-and coerced to the field's type. An ``--out`` that holds something else (another stage, a
-dataset, this stage built with other settings) is refused with nothing changed unless
-``--force`` is given (it is then moved aside to ``.<name>.set-aside-<i>``, nothing deleted).
-Ablations are overrides too: ``--set isae.lambda_iso=0`` (no SIGReg), ``--set use_semantic=false``,
+``--set field=value`` overrides a field of STAGE's config by its dotted path (``train.lr=3e-4``,
+``mot.depth=6``; a path that starts with a stage name, ``isae.model.lambda_iso=0``, is that
+prerequisite's); values are coerced to the field's type by
+:func:`leapbot_lite.config.apply_overrides`, and every config is resolved once, before anything
+runs. An ``--out`` that holds something else (another stage, a dataset, this stage built with
+other settings) is refused with nothing changed unless ``--force`` is given (it is then moved
+aside to ``.<name>.set-aside-<i>``, nothing deleted). Ablations are overrides too:
+``--set isae.model.lambda_iso=0`` (no SIGReg), ``--set use_semantic=false``,
 ``--set lambda_f=0``, ``--set mot.mask_variant=parity``.
 With ``--json`` the command ends with one JSON line: the stage summary (training stages:
 ``steps``, ``final_loss``, ``losses``, ...) plus ``stage``, ``scale`` and ``out``.
@@ -19,14 +21,13 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import dataclasses
 import json
 import logging
 import sys
 from pathlib import Path
 from typing import Any
 
-from leapbot_lite.config import ConfigError, check, get_scale
+from leapbot_lite.config import ConfigError, check, get_scale, parse_assignments
 
 log = logging.getLogger(__name__)
 
@@ -63,88 +64,35 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="FIELD=VALUE",
         help="override a config field (repeatable; STAGE.FIELD for a prerequisite)",
     )
-    p.add_argument("--seed", type=int, default=None, help="shorthand for --set seed=N")
+    p.add_argument("--seed", type=int, default=None,
+                   help="shorthand for --set train.seed=N (seed=N for a stage that does not train)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="end with one JSON line on stdout")
 
 
-def parse_value(text: str, current: Any, field: str) -> Any:
-    """Parse ``text`` (JSON if possible, else a string) and coerce it to ``current``'s type."""
-    try:
-        value = json.loads(text)
-    except json.JSONDecodeError:
-        value = {"none": None, "null": None, "true": True, "false": False}.get(text.lower(), text)
-    if value is None or current is None:
-        return value
-    if isinstance(current, bool):
-        check(isinstance(value, bool), field, "true or false", text)
-    elif isinstance(current, int):
-        check(isinstance(value, int) and not isinstance(value, bool), field, "an int", text)
-    elif isinstance(current, float):
-        check(
-            isinstance(value, (int, float)) and not isinstance(value, bool), field, "a number", text
-        )
-        value = float(value)
-    elif isinstance(current, str):
-        value = text if not isinstance(value, str) else value
-    elif isinstance(current, (tuple, list)):
-        check(isinstance(value, list), field, "a JSON list, e.g. [1,2]", text)
-        value = type(current)(value)
-    return value
-
-
-def current_value(cfg: Any, dotted: str, where: str) -> Any:
-    """The value of field ``dotted`` (``a.b`` for nested configs) of ``cfg``; a clear error naming
-    ``where`` and the valid fields if there is none."""
-    obj = cfg
-    for part in dotted.split("."):
-        names = [f.name for f in dataclasses.fields(obj)] if dataclasses.is_dataclass(obj) else []
-        check(
-            part in names,
-            f"{where}.{dotted}",
-            f"a field of {type(obj).__name__} {sorted(names)}",
-            part,
-        )
-        obj = getattr(obj, part)
-    return obj
-
-
-def build_overrides(args: argparse.Namespace, scale: str) -> dict[str, dict]:
-    """``{stage: {field: value}}`` from ``--set`` and ``--seed``."""
-    from leapbot_lite.engine.pipeline import STAGES, all_deps, stage_config
+def build_overrides(args: argparse.Namespace) -> dict[str, dict]:
+    """``{stage: {dotted field: text}}`` from ``--set`` and ``--seed`` (a field path whose first
+    name is a stage is that prerequisite's); values are coerced when the configs resolve."""
+    from leapbot_lite.engine.pipeline import STAGES, all_deps
 
     stage = args.stage
     reachable = set(all_deps(stage)) | {stage}
-    raw: dict[str, dict[str, Any]] = {}
+    out: dict[str, dict[str, Any]] = {}
 
     def put(target: str, field: str, value: Any, source: str) -> None:
-        check(
-            target in reachable,
-            source,
-            f"an option for {stage} or its prerequisites {sorted(reachable - {stage})}",
-            f"{target}.{field}",
-        )
-        fields = raw.setdefault(target, {})
+        check(target in reachable, source,
+              f"an option for {stage} or its prerequisites {sorted(reachable - {stage})}",
+              f"{target}.{field}")
+        fields = out.setdefault(target, {})
         check(field not in fields, f"{target}.{field}", "given once", f"again by {source}")
         fields[field] = value
 
-    for item in args.sets:
-        check("=" in item, "--set", "FIELD=VALUE", item)
-        key, text = item.split("=", 1)
+    for key, text in parse_assignments(args.sets).items():
         head, _, rest = key.partition(".")
         target, field = (head, rest) if rest and head in STAGES else (stage, key)
-        put(target, field, ("text", text), "--set")
+        put(target, field, text, "--set")
     if args.seed is not None:
-        put(stage, "seed", args.seed, "--seed")
-    out: dict[str, dict] = {}
-    for target, fields in raw.items():
-        base = stage_config(target, scale)
-        out[target] = {}
-        for field, value in fields.items():
-            current = current_value(base, field, target)
-            if isinstance(value, tuple) and len(value) == 2 and value[0] == "text":
-                value = parse_value(value[1], current, f"{target}.{field}")
-            out[target][field] = value
+        put(stage, "train.seed" if STAGES[stage].trains else "seed", args.seed, "--seed")
     return out
 
 
@@ -155,6 +103,7 @@ def run(args: argparse.Namespace) -> int:
         STAGES,
         check_target,
         ensure,
+        resolve,
         run_stage,
         stage_key,
         stage_lock,
@@ -166,7 +115,7 @@ def run(args: argparse.Namespace) -> int:
     check(args.stage in STAGES, "stage", f"one of {list(STAGES)}", args.stage)
     check(args.steps is None or args.steps >= 1, "--steps", "an int >= 1", args.steps)
     scale = get_scale(args.scale)
-    overrides = build_overrides(args, scale)
+    configs = resolve(args.stage, scale, build_overrides(args))  # the one resolution
     if args.out is None:
         check(
             args.steps is None,
@@ -174,7 +123,7 @@ def run(args: argparse.Namespace) -> int:
             "a directory when --steps is given (the cache holds presets only)",
             None,
         )
-        out = artifacts_root() / scale / stage_key(args.stage, scale, overrides)
+        out = artifacts_root() / scale / stage_key(args.stage, scale, configs=configs)
     else:
         out = args.out.expanduser().resolve()
     progress = not args.no_progress
@@ -185,7 +134,8 @@ def run(args: argparse.Namespace) -> int:
     deps: dict[str, Path] = {}
     if info.is_main:
         with D.local_only():  # prerequisites are built by rank 0 alone, cached for every rank
-            deps = {d: ensure(d, scale, overrides, progress) for d in STAGES[args.stage].deps}
+            deps = {d: ensure(d, scale, progress=progress, configs=configs)
+                    for d in STAGES[args.stage].deps}
     deps = D.broadcast_object({k: str(v) for k, v in deps.items()}, info)
     deps = {k: Path(v) for k, v in deps.items()}
     with contextlib.ExitStack() as stack:
@@ -195,8 +145,8 @@ def run(args: argparse.Namespace) -> int:
             try:
                 stack.enter_context(stage_lock(out, wait=False))
                 if not args.force:  # refused before any rank writes (run_stage checks again)
-                    error = check_target(args.stage, scale, out, overrides.get(args.stage, {}),
-                                         args.steps, args.resume)
+                    error = check_target(args.stage, scale, out, steps=args.steps,
+                                         resume=args.resume, cfg=configs[args.stage])
             except ConfigError as e:
                 error = str(e)
         error = D.broadcast_object(error, info)
@@ -207,11 +157,11 @@ def run(args: argparse.Namespace) -> int:
             scale,
             out,
             deps,
-            overrides.get(args.stage, {}),
             steps=args.steps,
             resume=args.resume,
             progress=progress,
             force=args.force,
+            cfg=configs[args.stage],
         )
     for key in ("steps", "final_loss") if STAGES[args.stage].trains else ():
         if key not in summary:

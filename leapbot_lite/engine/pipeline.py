@@ -18,7 +18,9 @@ deleted). ``ensure`` sets such a directory aside and builds.
 
 A stage module provides two functions, named in ``STAGES``:
 
-* ``config(scale: str, **overrides) -> dataclass``  - the stage's preset for that scale;
+* ``config(scale: str) -> dataclass``  - the stage's preset for that scale (a training stage's
+  config nests its model config and the engine's ``TrainConfig`` as ``train``; overrides are
+  applied by dotted path with :func:`leapbot_lite.config.apply_overrides`);
 * ``build(ctx: StageContext) -> dict``              - writes into ``ctx.out_dir``, returns a
   JSON-able summary (stored in ``done.json``).
 """
@@ -38,8 +40,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from leapbot_lite.config import (
+from leapbot_lite.config import (  # noqa: F401  (apply_overrides re-exported)
     ConfigError,
+    apply_overrides,
     artifacts_root,
     check,
     config_hash,
@@ -55,7 +58,7 @@ log = logging.getLogger(__name__)
 @dataclass(frozen=True)
 class StageSpec:
     deps: tuple[str, ...]
-    config: str  # "module:function" (scale, **overrides) -> config dataclass
+    config: str  # "module:function" (scale) -> the preset config dataclass
     build: str  # "module:function" (StageContext) -> dict
     trains: bool = True  # a Trainer run: its summary has ``steps`` and ``final_loss``
 
@@ -112,76 +115,78 @@ class StageContext:
     resume: bool = True
     progress: bool = True
 
+    def train_config(self):
+        """``config.train`` with ``--steps`` applied (a training stage's TrainConfig)."""
+        train = self.config.train
+        return train if self.steps is None else dataclasses.replace(train, steps=self.steps)
+
 
 def _load(ref: str) -> Callable:
     module, func = ref.split(":")
     return getattr(importlib.import_module(module), func)
 
 
-def apply_overrides(cfg: Any, overrides: dict[str, Any], where: str = "") -> Any:
-    """``dataclasses.replace`` with (possibly dotted, nested) field names; validates names.
-
-    ``apply_overrides(cfg, {"train.lr": 1e-3, "depth": 2})`` replaces ``cfg.train.lr`` and
-    ``cfg.depth``; the dataclasses' ``__post_init__`` validation runs again.
-    """
-    if not overrides:
-        return cfg
-    check(
-        dataclasses.is_dataclass(cfg),
-        where or "config",
-        "a dataclass config to override",
-        type(cfg).__name__,
-    )
-    names = {f.name for f in dataclasses.fields(cfg)}
-    direct, nested = {}, {}
-    for key, value in overrides.items():
-        head, _, rest = key.partition(".")
-        check(
-            head in names, f"{where}{head}", f"a field of {type(cfg).__name__} {sorted(names)}", key
-        )
-        if rest:
-            nested.setdefault(head, {})[rest] = value
-        else:
-            direct[head] = value
-    for head, sub in nested.items():
-        direct[head] = apply_overrides(getattr(cfg, head), sub, f"{where}{head}.")
-    return dataclasses.replace(cfg, **direct)
-
-
 def stage_config(stage: str, scale: str | None = None, **overrides) -> Any:
-    """The config of ``stage`` at ``scale``: the stage's preset with ``overrides`` applied.
-
-    Plain field names are passed to the stage's ``config(scale, **overrides)`` (the contract);
-    dotted names (``"train.lr"``) are applied to nested dataclasses afterwards. Unknown names
-    raise ``ConfigError`` naming the field.
-    """
+    """The config of ``stage`` at ``scale``: the stage's preset with ``overrides`` (dotted
+    field paths, ``"train.lr"``; values or command-line text) applied by
+    :func:`leapbot_lite.config.apply_overrides`. Unknown names raise ``ConfigError``."""
     check(stage in STAGES, "stage", f"one of {list(STAGES)}", stage)
-    scale = get_scale(scale)
-    fn = _load(STAGES[stage].config)
-    flat = {k: v for k, v in overrides.items() if "." not in k}
-    dotted = {k: v for k, v in overrides.items() if "." in k}
-    if flat:
-        base = fn(scale)
-        if dataclasses.is_dataclass(base):
-            names = {f.name for f in dataclasses.fields(base)}
-            for k in flat:
-                check(
-                    k in names,
-                    f"{stage}.{k}",
-                    f"a field of {type(base).__name__} {sorted(names)}",
-                    k,
-                )
-    cfg = fn(scale, **flat)
-    return apply_overrides(cfg, dotted, f"{stage}.")
+    cfg = _load(STAGES[stage].config)(get_scale(scale))
+    return apply_overrides(cfg, overrides, f"{stage}.")
 
 
-def stage_key(stage: str, scale: str, overrides: dict[str, dict] | None = None) -> str:
-    """``<stage>-<hash>``: the hash covers this config and, recursively, the prerequisites'."""
+def check_overrides(overrides: dict | None) -> dict:
+    """``overrides`` (``{stage: {dotted field: value}}`` plus ``"substitute"``) with its stage
+    names checked; ``{}`` for None."""
     overrides = overrides or {}
-    spec = STAGES[stage]
-    cfg = stage_config(stage, scale, **overrides.get(stage, {}))
-    deps = {d: stage_key(dep_source(d, overrides), scale, overrides) for d in spec.deps}
-    return f"{stage}-{config_hash({'config': config_to_dict(cfg), 'deps': deps})}"
+    check(isinstance(overrides, dict), "overrides", "a dict {stage: {field: value}}",
+          type(overrides).__name__)
+    for name, sub in overrides.items():
+        check(name in STAGES or name == SUBSTITUTE, "overrides",
+              f"stage names among {list(STAGES)} or {SUBSTITUTE!r}", name)
+        check(isinstance(sub, dict), f"overrides.{name}", "a dict", type(sub).__name__)
+    for dep, src in overrides.get(SUBSTITUTE, {}).items():
+        check(dep in STAGES and src in STAGES, f"overrides.{SUBSTITUTE}",
+              "a mapping of stage names to stage names", {dep: src})
+    return overrides
+
+
+def resolve(stage: str, scale: str, overrides: dict | None = None) -> dict[str, Any]:
+    """Every config ``stage`` needs, resolved once: ``{stage name: config}`` for ``stage`` and
+    the prerequisites it builds (after substitutes), plus ``"substitute"`` (the mapping).
+
+    This is what :func:`ensure`, :func:`stage_key`, :func:`check_target` and :func:`run_stage`
+    take as ``configs``: a caller that resolves once (``leapbot`` verbs, ``reproduce``) passes
+    it down and no preset is rebuilt below it.
+    """
+    overrides = check_overrides(overrides)
+    plan: dict[str, Any] = {SUBSTITUTE: dict(overrides.get(SUBSTITUTE, {}))}
+
+    def walk(name: str) -> None:
+        if name in plan:
+            return
+        plan[name] = stage_config(name, scale, **overrides.get(name, {}))
+        for d in STAGES[name].deps:
+            walk(dep_source(d, overrides))
+
+    check(stage in STAGES, "stage", f"one of {list(STAGES)}", stage)
+    walk(stage)
+    return plan
+
+
+def _configs(stage: str, scale: str, overrides: dict | None, configs: dict | None) -> dict:
+    if configs is not None and stage in configs:
+        return configs
+    return resolve(stage, scale, overrides)
+
+
+def stage_key(stage: str, scale: str, overrides: dict[str, dict] | None = None,
+              configs: dict | None = None) -> str:
+    """``<stage>-<hash>``: the hash covers this config and, recursively, the prerequisites'."""
+    configs = _configs(stage, scale, overrides, configs)
+    deps = {d: stage_key(dep_source(d, configs), scale, configs=configs)
+            for d in STAGES[stage].deps}
+    return f"{stage}-{config_hash({'config': config_to_dict(configs[stage]), 'deps': deps})}"
 
 
 SUBSTITUTE = "substitute"  # overrides key: {prerequisite: stage built in its place}
@@ -299,6 +304,7 @@ def check_target(
     steps: int | None = None,
     resume: bool = True,
     own_only: bool = False,
+    cfg: Any = None,
 ) -> str | None:
     """``None`` if ``stage`` may be built into ``out_dir``, else the one-line reason it may not.
 
@@ -306,9 +312,11 @@ def check_target(
     resuming; a non-training stage always resumes its files); this stage's finished artifact
     with the same settings; a training run without stage record (the Trainer checks its
     checkpoint) and, for ``demos``, a dataset (the generator checks its manifest), unless
-    ``own_only``. Reads only.
+    ``own_only``. ``cfg``: the stage's resolved config (default: the preset with
+    ``overrides``). Reads only.
     """
-    cfg = stage_config(stage, scale, **(overrides or {}))
+    if cfg is None:
+        cfg = stage_config(stage, scale, **(overrides or {}))
     kind, record = describe_dir(out_dir)
     if kind == "empty":
         return None
@@ -332,10 +340,10 @@ def check_target(
             "replace its contents")
 
 
-def _refusal(stage: str, scale: str, out_dir: Path, overrides: dict, **kw) -> str | None:
+def _refusal(stage: str, scale: str, out_dir: Path, cfg: Any, **kw) -> str | None:
     """:func:`check_target`, with an unreadable stage record as one more reason."""
     try:
-        return check_target(stage, scale, out_dir, overrides, **kw)
+        return check_target(stage, scale, out_dir, cfg=cfg, **kw)
     except ConfigError as e:
         return str(e)
 
@@ -440,11 +448,13 @@ def ensure(
     scale: str | None = None,
     overrides: dict[str, dict] | None = None,
     progress: bool = True,
+    configs: dict | None = None,
 ) -> Path:
     """Return the artifact directory of ``stage`` at ``scale``, building it (and deps) if needed.
 
-    ``overrides`` maps a stage name to keyword overrides of its config, e.g.
-    ``{"isae": {"lambda_iso": 0.0}}`` for the no-SIGReg ablation; downstream hashes change.
+    ``overrides`` maps a stage name to overrides of its config by dotted field path, e.g.
+    ``{"isae": {"model.lambda_iso": 0.0}}`` for the no-SIGReg ablation (downstream hashes
+    change); or pass ``configs``, the :func:`resolve` of the same call, to skip resolving.
     An incomplete directory (no ``done.json``, e.g. a killed build) is resumed; a file lock
     makes concurrent callers (two notebooks) wait for one build instead of racing. A cache
     directory that holds something else (files written there by hand, e.g. ``leapbot demos
@@ -452,27 +462,22 @@ def ensure(
     """
     scale = get_scale(scale)
     check(stage in STAGES, "stage", f"one of {list(STAGES)}", stage)
-    overrides = overrides or {}
-    for name in overrides:
-        check(name in STAGES or name == SUBSTITUTE, "overrides",
-              f"stage names among {list(STAGES)} or {SUBSTITUTE!r}", name)
-    for dep, src in overrides.get(SUBSTITUTE, {}).items():
-        check(dep in STAGES and src in STAGES, f"overrides.{SUBSTITUTE}",
-              "a mapping of stage names to stage names", {dep: src})
-    out = artifacts_root() / scale / stage_key(stage, scale, overrides)
-    mine = overrides.get(stage, {})
-    if is_done(out) and _refusal(stage, scale, out, mine, resume=False) is None:  # exactly this
+    return _ensure(stage, scale, _configs(stage, scale, overrides, configs), progress)
+
+
+def _ensure(stage: str, scale: str, configs: dict, progress: bool) -> Path:
+    cfg = configs[stage]
+    out = artifacts_root() / scale / stage_key(stage, scale, configs=configs)
+    if is_done(out) and _refusal(stage, scale, out, cfg, resume=False) is None:  # exactly this
         return out
-    deps = {d: ensure(dep_source(d, overrides), scale, overrides, progress)
+    deps = {d: _ensure(dep_source(d, configs), scale, configs, progress)
             for d in STAGES[stage].deps}
     with stage_lock(out):
-        reason = _refusal(stage, scale, out, mine, own_only=True)
+        reason = _refusal(stage, scale, out, cfg, own_only=True)
         if reason is not None:
             _set_aside(out, reason)
         if not is_done(out):  # another process may have finished it while we waited
-            run_stage(
-                stage, scale, out, deps, overrides.get(stage, {}), resume=True, progress=progress
-            )
+            run_stage(stage, scale, out, deps, resume=True, progress=progress, cfg=cfg)
     return out
 
 
@@ -486,6 +491,7 @@ def run_stage(
     resume: bool = True,
     progress: bool = True,
     force: bool = False,
+    cfg: Any = None,
 ) -> dict:
     """Build one stage into ``out_dir`` and mark it done; returns the stage's summary.
 
@@ -494,15 +500,17 @@ def run_stage(
     deleted) and built afresh. Then ``stage.json``
     is written and a stale ``done.json`` removed, so an interrupted rebuild is never mistaken
     for a finished one. Under ``torchrun`` every rank runs ``build`` (the Trainer shards the
-    work); only rank 0 checks and writes the records.
+    work); only rank 0 checks and writes the records. ``cfg``: the stage's resolved config
+    (default: the preset with ``overrides``).
     """
-    cfg = stage_config(stage, scale, **(overrides or {}))
+    if cfg is None:
+        cfg = stage_config(stage, scale, **(overrides or {}))
     out_dir = Path(out_dir)
     main = _rank() == 0 or not _distributed()
     record = stage_record(stage, scale, cfg, deps, steps)
     done = out_dir / DONE
     if main:
-        reason = check_target(stage, scale, out_dir, overrides, steps, resume)
+        reason = check_target(stage, scale, out_dir, steps=steps, resume=resume, cfg=cfg)
         if reason is not None:
             if not force:
                 raise ConfigError(reason)

@@ -11,64 +11,59 @@ everything a real stage uses: a config with presets, the Trainer, checkpoints, `
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 from torch import nn
 
-from leapbot_lite.config import check, get_scale
+from leapbot_lite.config import check
+from leapbot_lite.engine.train_config import TrainConfig
+
+# The presets, per scale: the model, the data and the TrainConfig fields that differ from the
+# toy column (TrainConfig's own defaults otherwise).
+_TOY_TRAIN = dict(steps=40, batch_size=16, lr=3e-3, warmup_steps=4, ema_decay=0.9, ckpt_every=10,
+                  eval_every=20)
+PRESETS = {
+    "toy": dict(model=dict(), data=dict(), train=_TOY_TRAIN),
+    "small": dict(model=dict(hidden=128), data=dict(n_train=4096, n_eval=512),
+                  train={**_TOY_TRAIN, "steps": 500, "batch_size": 64, "ckpt_every": 100,
+                         "eval_every": 100}),
+    "paper": dict(model=dict(hidden=512), data=dict(n_train=65536, n_eval=4096),
+                  train={**_TOY_TRAIN, "steps": 5000, "batch_size": 256, "warmup_steps": 500,
+                         "ckpt_every": 1000, "eval_every": 1000}),
+}
+
+
+@dataclass
+class ToyModelConfig:
+    dim: int = 8  # input width
+    hidden: int = 32
+    dropout: float = 0.1
+
+    def __post_init__(self):
+        for name in ("dim", "hidden"):
+            check(getattr(self, name) >= 1, name, ">= 1", getattr(self, name))
+        check(0 <= self.dropout < 1, "dropout", "in [0, 1)", self.dropout)
 
 
 @dataclass
 class ToyRegressionConfig:
+    model: ToyModelConfig = field(default_factory=ToyModelConfig)
+    train: TrainConfig = field(default_factory=lambda: TrainConfig(**_TOY_TRAIN))
     n_train: int = 256
     n_eval: int = 64
-    dim: int = 8  # input width
-    hidden: int = 32
-    dropout: float = 0.1
     noise: float = 0.05  # target noise std
     data_seed: int = 0
-    # optimisation (picked up by TrainConfig.from_config)
-    steps: int = 40
-    batch_size: int = 16
-    lr: float = 3e-3
-    warmup_steps: int = 4
-    grad_accum: int = 1
-    ema_decay: float | None = 0.9
-    ckpt_every: int = 10
-    eval_every: int = 20
-    seed: int = 0
 
     def __post_init__(self):
-        for name in ("n_train", "n_eval", "dim", "hidden"):
+        for name in ("n_train", "n_eval"):
             check(getattr(self, name) >= 1, name, ">= 1", getattr(self, name))
-        check(0 <= self.dropout < 1, "dropout", "in [0, 1)", self.dropout)
 
     @classmethod
-    def preset(cls, scale: str | None = None) -> ToyRegressionConfig:
-        scale = get_scale(scale)
-        if scale == "toy":
-            return cls()
-        if scale == "small":
-            return cls(
-                n_train=4096,
-                n_eval=512,
-                hidden=128,
-                steps=500,
-                batch_size=64,
-                ckpt_every=100,
-                eval_every=100,
-            )
-        return cls(
-            n_train=65536,
-            n_eval=4096,
-            hidden=512,
-            steps=5000,
-            batch_size=256,
-            warmup_steps=500,
-            ckpt_every=1000,
-            eval_every=1000,
-        )
+    def preset(cls, scale: str) -> ToyRegressionConfig:
+        check(scale in PRESETS, "scale", f"one of {tuple(PRESETS)}", scale)
+        p = PRESETS[scale]
+        return cls(ToyModelConfig(**p["model"]), TrainConfig(**p["train"]), **p["data"])
 
 
 class RegressionDataset:
@@ -110,22 +105,21 @@ class ToyRegressor(nn.Module):
         return mse, {"mse": mse.detach(), "rmse": mse.detach().sqrt()}
 
 
-def config(scale: str, **overrides) -> ToyRegressionConfig:
-    import dataclasses
-
-    return dataclasses.replace(ToyRegressionConfig.preset(scale), **overrides)
+def config(scale: str) -> ToyRegressionConfig:
+    return ToyRegressionConfig.preset(scale)
 
 
 def build(ctx) -> dict:
     from leapbot_lite.config import config_to_dict, seed_everything
-    from leapbot_lite.engine.trainer import TrainConfig, Trainer
+    from leapbot_lite.engine.trainer import Trainer
 
     c: ToyRegressionConfig = ctx.config
-    seed_everything(c.seed)
-    model = ToyRegressor(c.dim, c.hidden, c.dropout)
-    train = RegressionDataset(c.n_train, c.dim, c.noise, c.data_seed)
-    evald = RegressionDataset(c.n_eval, c.dim, c.noise, c.data_seed + 1)
-    tc = TrainConfig.from_config(c, steps=ctx.steps)
+    tc = ctx.train_config()
+    seed_everything(tc.seed)
+    m = c.model
+    model = ToyRegressor(m.dim, m.hidden, m.dropout)
+    train = RegressionDataset(c.n_train, m.dim, c.noise, c.data_seed)
+    evald = RegressionDataset(c.n_eval, m.dim, c.noise, c.data_seed + 1)
     result = Trainer(
         model, train, tc, ctx.out_dir, eval_dataset=evald, config_record=config_to_dict(c)
     ).fit(resume=ctx.resume, progress=ctx.progress)

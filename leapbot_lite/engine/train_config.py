@@ -1,18 +1,16 @@
-"""The trainer's config and result: :class:`TrainConfig` (validated, built from a stage's
-config with :meth:`TrainConfig.from_config`) and :class:`TrainResult` (what ``fit`` returns).
+"""The trainer's config and result: :class:`TrainConfig` (validated; every training stage's
+config nests one as ``train``, e.g. ``--set train.lr=3e-4``) and :class:`TrainResult` (what
+``fit`` returns).
 
 See :mod:`leapbot_lite.engine.trainer` for batch, precision and randomness semantics.
 """
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
-from typing import Any
-
 from torch import nn
 
-from leapbot_lite.config import check, config_to_dict
+from leapbot_lite.config import check
 
 
 PRECISIONS = ("auto", "fp32", "bf16")
@@ -30,7 +28,7 @@ RESUME_IGNORED = (
 
 @dataclass
 class TrainConfig:
-    """Optimisation settings of one training run (stages build it from their own presets)."""
+    """Optimisation settings of one training run (a training stage's ``cfg.train``)."""
 
     steps: int  # optimiser steps
     batch_size: int  # global batch per optimiser step (all ranks, all micro-batches)
@@ -99,21 +97,6 @@ class TrainConfig:
             "'auto', 'cpu' or 'cuda[:i]'",
             self.device,
         )
-
-    @classmethod
-    def from_config(cls, cfg: Any, **overrides) -> TrainConfig:
-        """Pick the TrainConfig fields present in a stage config (dataclass or dict).
-
-        ``overrides`` whose value is ``None`` are ignored, so ``from_config(c, steps=ctx.steps)``
-        keeps the preset's steps unless the CLI gave ``--steps``.
-        """
-        src = config_to_dict(cfg) if not isinstance(cfg, dict) else dict(cfg)
-        names = {f.name for f in dataclasses.fields(cls)}
-        values = {k: v for k, v in src.items() if k in names}
-        values.update({k: v for k, v in overrides.items() if v is not None})
-        unknown = sorted(set(values) - names)
-        check(not unknown, "TrainConfig", f"fields among {sorted(names)}", unknown)
-        return cls(**values)
 
 
 @dataclass

@@ -1,4 +1,10 @@
-"""``leapbot reproduce --scale toy|small --out DIR [--ablations [V1,V2,...]] [--json]``."""
+"""``leapbot reproduce --scale toy|small --out DIR [--ablations [V1,V2,...]]
+[--set STAGE.FIELD=VALUE ...] [--json]``.
+
+``--set`` takes the dotted field paths of ``leapbot train`` prefixed with the stage
+(``--set policy.train.lr=3e-4``, ``--set isae.model.lambda_iso=0``), for every variant; all
+configs are resolved before anything runs.
+"""
 
 from __future__ import annotations
 
@@ -15,6 +21,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "small) or a comma list of no_semantic, no_future, no_sigreg, "
                              "base_jepa")
     parser.add_argument("--episodes", type=int, default=None, help="override clean episodes")
+    parser.add_argument("--set", dest="sets", action="append", default=[],
+                        metavar="STAGE.FIELD=VALUE",
+                        help="override a stage config field (repeatable), e.g. "
+                             "policy.train.lr=3e-4")
     parser.add_argument("--force", action="store_true",
                         help="start a fresh record in an OUT whose results.json has other "
                              "settings (the old one is kept as results.previous.json)")
@@ -27,8 +37,8 @@ def run(args: argparse.Namespace) -> int:
     from leapbot_lite.config import check, get_scale
     from leapbot_lite.evaluation.evaluate import check_out_dir
     from leapbot_lite.evaluation.reproduce import (ReproduceConfig, ablation_variants,
-                                                   check_results_file, reproduce,
-                                                   results_header)
+                                                   check_results_file, parse_stage_sets,
+                                                   reproduce, results_header)
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     scale = get_scale(args.scale)
@@ -43,9 +53,11 @@ def run(args: argparse.Namespace) -> int:
         ablations = [v.strip() for v in ablations.split(",") if v.strip()]
         check(bool(ablations), "--ablations", "all or a comma list of variants", args.ablations)
     ablation_variants(ablations)   # unknown names are refused before any stage is built
+    overrides = parse_stage_sets(args.sets)  # resolved (and a bad value refused) by reproduce
     check_out_dir(out, "--out")
-    check_results_file(out, results_header(scale, cfg), args.force)
-    r = reproduce(scale, out, ablations=ablations, cfg=cfg, force=args.force)
+    check_results_file(out, results_header(scale, cfg, overrides), args.force)
+    r = reproduce(scale, out, ablations=ablations, cfg=cfg, force=args.force,
+                  overrides=overrides)
     full = r["evaluations"]["full/clean"]
     summary = {"scale": scale, "out": out, "success_rate": full["success_rate"],
                "ci95": full["ci95"], "episodes": full["episodes"], "wall_s": r["wall_s"],

@@ -29,13 +29,13 @@ def eval_seeds(seed: int, episodes: int) -> list[int]:
 
 
 def parse_perturb(items: list[str] | None) -> dict[str, float]:
-    """``["lighting=0.5", "camera=1"]`` -> ``{"lighting": 0.5, "camera": 1.0}`` (validated)."""
+    """``["lighting=0.5", "camera=1"]`` -> ``{"lighting": 0.5, "camera": 1.0}`` (validated;
+    ``leapbot eval`` and ``leapbot demos`` both take ``--perturb AXIS=LEVEL``)."""
+    from leapbot_lite.config import parse_assignments
     from leapbot_lite.sim.perturbations import PERTURBATION_AXES
 
     out: dict[str, float] = {}
-    for item in items or []:
-        check("=" in item, "--perturb", "AXIS=LEVEL", item)
-        axis, level = item.split("=", 1)
+    for axis, level in parse_assignments(items or [], "--perturb", "AXIS=LEVEL").items():
         check(axis in PERTURBATION_AXES, "--perturb axis", f"one of {PERTURBATION_AXES}", axis)
         try:
             value = float(level)

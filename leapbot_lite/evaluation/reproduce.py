@@ -30,7 +30,7 @@ VARIANTS: dict[str, dict] = {
     "full": {},
     "no_semantic": {"policy": {"use_semantic": False}},          # (a) no semantic context
     "no_future": {"policy": {"lambda_s": 0.0, "lambda_f": 0.0}},  # (b) context, no future prediction
-    "no_sigreg": {"isae": {"lambda_iso": 0.0}},                   # ISAE without SIGReg
+    "no_sigreg": {"isae": {"model.lambda_iso": 0.0}},             # ISAE without SIGReg
     "base_jepa": {"substitute": {"jepa-lora": "jepa"}},           # no Stage I adaptation
 }
 VARIANT_LABELS = {
@@ -85,9 +85,45 @@ def read_results(path: Path) -> dict:
     return data
 
 
-def results_header(scale: str, cfg: "ReproduceConfig") -> dict:
-    """The settings a ``results.json`` is resumed under (a record with others is not reused)."""
-    return {"version": RESULTS_VERSION, "scale": scale, "config": dataclasses.asdict(cfg)}
+def results_header(scale: str, cfg: "ReproduceConfig", overrides: dict | None = None) -> dict:
+    """The settings a ``results.json`` is resumed under (a record with others is not reused);
+    stage ``overrides`` (``--set``) are part of them when given."""
+    header = {"version": RESULTS_VERSION, "scale": scale, "config": dataclasses.asdict(cfg)}
+    if overrides:
+        header["overrides"] = json.loads(json.dumps(overrides, sort_keys=True, default=str))
+    return header
+
+
+def parse_stage_sets(items) -> dict[str, dict[str, str]]:
+    """``["policy.train.lr=3e-4"]`` -> ``{"policy": {"train.lr": "3e-4"}}``: every path starts
+    with the stage it overrides (values are coerced when the configs resolve)."""
+    from leapbot_lite.config import parse_assignments
+    from leapbot_lite.engine.pipeline import PAPER_STAGES
+
+    out: dict[str, dict[str, str]] = {}
+    for key, text in parse_assignments(items).items():
+        stage, _, path = key.partition(".")
+        check(stage in PAPER_STAGES and bool(path), f"--set {key}",
+              f"STAGE.FIELD with STAGE one of {list(PAPER_STAGES)}", key)
+        out.setdefault(stage, {})[path] = text
+    return out
+
+
+def variant_overrides(variant: str, overrides: dict | None = None) -> dict:
+    """The pipeline overrides of ``variant``: the run's ``overrides`` with the variant's own on
+    top (stage by stage)."""
+    merged = {k: dict(v) for k, v in (overrides or {}).items()}
+    for stage, sub in VARIANTS[variant].items():
+        merged[stage] = {**merged.get(stage, {}), **sub}
+    return merged
+
+
+def resolve_variants(scale: str, variants, overrides: dict | None = None) -> dict[str, dict]:
+    """``{variant: pipeline.resolve("policy", ...)}``: every stage config of every variant,
+    resolved once for the whole reproduction."""
+    from leapbot_lite.engine.pipeline import resolve
+
+    return {v: resolve("policy", scale, variant_overrides(v, overrides)) for v in variants}
 
 
 def check_results_file(out: str | Path, header: dict | None = None, force: bool = False) -> None:
@@ -133,10 +169,11 @@ class Results:
         atomic_write_json(self.path, self.data)
 
 
-def policy_for(variant: str, scale: str, progress: bool = True) -> Path:
+def policy_for(plan: dict, scale: str, progress: bool = True) -> Path:
+    """The policy artifact of a resolved variant (``resolve_variants``), built if needed."""
     from leapbot_lite.engine.pipeline import ensure
 
-    return ensure("policy", scale, overrides=VARIANTS[variant], progress=progress)
+    return ensure("policy", scale, progress=progress, configs=plan)
 
 
 @functools.lru_cache(maxsize=8)
@@ -147,33 +184,34 @@ def _agent_factory(policy_dir: str, seed: int):
     return make_agent_factory(policy_dir, seed=seed)
 
 
-def _evaluate_cached(results: Results, key: str, policy_dir: Path, scale: str, episodes: int,
+def _evaluate_cached(results: Results, key: str, policy_dir: Path, world, episodes: int,
                      seed: int, perturb: dict | None, save_dir: Path | None, progress: bool) -> dict:
-    from leapbot_lite.evaluation.evaluate import evaluate, policy_world
+    """``evaluate`` in ``world`` (the ``WorldConfig`` of the policy's demos config), unless
+    ``results`` already holds this evaluation."""
+    from leapbot_lite.evaluation.evaluate import evaluate
 
     factory = _agent_factory(str(policy_dir), seed)
     prior = results.get(key)
     if (prior and prior.get("policy") == policy_dir.name and prior.get("episodes") == episodes
             and prior.get("agent") == factory(None).settings()):
         return prior
-    res = evaluate(factory, policy_world(policy_dir, scale),
-                   episodes, seed, perturb, save_dir=save_dir, progress_bar=progress,
-                   desc=key)
+    res = evaluate(factory, world, episodes, seed, perturb, save_dir=save_dir,
+                   progress_bar=progress, desc=key)
     res.pop("per_episode", None) if episodes > 200 else None
     res["policy"] = policy_dir.name
     results.put(key, res)
     return res
 
 
-def _evaluate_expert(results: Results, scale: str, episodes: int, seed: int, progress: bool):
+def _evaluate_expert(results: Results, world, episodes: int, seed: int, progress: bool):
     """The scripted expert on the same held-out seeds: the ceiling of every table."""
     from leapbot_lite.evaluation.evaluate import evaluate
-    from leapbot_lite.sim import Expert, WorldConfig
+    from leapbot_lite.sim import Expert
 
     prior = results.get("expert/clean")
     if prior and prior.get("episodes") == episodes:
         return prior
-    res = evaluate(Expert, WorldConfig.preset(scale), episodes, seed, None,
+    res = evaluate(Expert, world, episodes, seed, None,
                    progress_bar=progress, desc="expert/clean")
     results.put("expert/clean", res)
     return res
@@ -195,11 +233,14 @@ def ablation_variants(ablations) -> list[str]:
 
 def reproduce(scale: str | None = None, out: str | Path = "runs/reproduce", ablations=False,
               cfg: ReproduceConfig | None = None, progress: bool = True,
-              force: bool = False) -> dict:
+              force: bool = False, overrides: dict | None = None) -> dict:
     """Run the pipeline and the evaluations; return the ``results.json`` content.
 
-    ``ablations``: ``False`` (none), ``True`` / ``"all"``, or a list of variant names. An
-    ``out`` whose ``results.json`` has other settings is refused unless ``force``."""
+    ``ablations``: ``False`` (none), ``True`` / ``"all"``, or a list of variant names.
+    ``overrides``: ``{stage: {dotted field: value}}`` for every variant (``--set
+    policy.train.lr=3e-4``). Every stage config of every variant is resolved here, once, before
+    anything runs. An ``out`` whose ``results.json`` has other settings is refused unless
+    ``force``."""
     from leapbot_lite.engine.pipeline import ensure
     from leapbot_lite.evaluation import tables
     from leapbot_lite.evaluation.evaluate import check_out_dir
@@ -208,10 +249,12 @@ def reproduce(scale: str | None = None, out: str | Path = "runs/reproduce", abla
     scale = get_scale(scale)
     check(scale in ("toy", "small"), "scale", "toy or small (paper is meta-device only)", scale)
     chosen = ablation_variants(ablations)   # refused before any stage is built
+    plans = resolve_variants(scale, ["full", *chosen], overrides)  # the one resolution
+    worlds = {v: plan["demos"].world_config() for v, plan in plans.items()}
     _agent_factory.cache_clear()   # policy directories may have been rebuilt since
     cfg = cfg or ReproduceConfig.preset(scale)
     out = check_out_dir(out, "out")
-    header = results_header(scale, cfg)
+    header = results_header(scale, cfg, overrides)
     check_results_file(out, header, force)
     out.mkdir(parents=True, exist_ok=True)
     results = Results(out / "results.json", header, force)
@@ -220,7 +263,7 @@ def reproduce(scale: str | None = None, out: str | Path = "runs/reproduce", abla
     t0 = time.perf_counter()
     for stage in ("demos", "suite", "jepa", "jepa-lora", "isae", "latents", "policy"):
         ts = time.perf_counter()
-        path = ensure(stage, scale, progress=progress)
+        path = ensure(stage, scale, progress=progress, configs=plans["full"])
         timings.setdefault(stage, round(time.perf_counter() - ts, 1))
         results.data.setdefault("artifacts", {})[stage] = str(path)
         results.save()
@@ -228,24 +271,24 @@ def reproduce(scale: str | None = None, out: str | Path = "runs/reproduce", abla
     summary = json.loads((full / "done.json").read_text())["summary"]
     results.data["policy_summary"] = {k: v for k, v in summary.items() if k != "history"}
 
-    main = _evaluate_cached(results, "full/clean", full, scale, cfg.episodes, cfg.seed, None,
-                            out / "rollouts" / "full", progress)
+    main = _evaluate_cached(results, "full/clean", full, worlds["full"], cfg.episodes, cfg.seed,
+                            None, out / "rollouts" / "full", progress)
     log.info("full model: success %.3f %s", main["success_rate"], main["ci95"])
-    _evaluate_expert(results, scale, cfg.episodes, cfg.seed, progress)
+    _evaluate_expert(results, worlds["full"], cfg.episodes, cfg.seed, progress)
 
     variants = ["full"] + (["no_semantic"] if "no_semantic" in chosen else [])
     for variant in variants:
-        pdir = full if variant == "full" else policy_for(variant, scale, progress)
+        pdir = full if variant == "full" else policy_for(plans[variant], scale, progress)
         for axis in PERTURBATION_AXES:
-            _evaluate_cached(results, f"{variant}/perturb/{axis}", pdir, scale,
+            _evaluate_cached(results, f"{variant}/perturb/{axis}", pdir, worlds[variant],
                              cfg.perturb_episodes, cfg.seed, {axis: cfg.perturb_level}, None,
                              progress)
     if chosen:
         for variant in chosen:
-            pdir = policy_for(variant, scale, progress)
-            _evaluate_cached(results, f"{variant}/clean", pdir, scale, cfg.ablation_episodes,
-                             cfg.seed, None, None, progress)
-        _evaluate_cached(results, "full/clean-ablation-budget", full, scale,
+            pdir = policy_for(plans[variant], scale, progress)
+            _evaluate_cached(results, f"{variant}/clean", pdir, worlds[variant],
+                             cfg.ablation_episodes, cfg.seed, None, None, progress)
+        _evaluate_cached(results, "full/clean-ablation-budget", full, worlds["full"],
                          cfg.ablation_episodes, cfg.seed, None, None, progress)
 
     if "efficiency" not in results.data:

@@ -274,7 +274,7 @@ def main(argv=None) -> int:
 
         over = dict(s.split("=", 1) for s in a.set)
         sig = ensure("isae", a.scale, overrides={"isae": over})
-        kl = ensure("isae", a.scale, overrides={"isae": {**over, "lambda_iso": 0.0}})
+        kl = ensure("isae", a.scale, overrides={"isae": {**over, "model.lambda_iso": 0.0}})
     result = compare_artifacts(sig, kl)
     args = list(argv if argv is not None else sys.argv[1:])
     if "--notes" in args:  # the notes are printed under the table, not in the command line

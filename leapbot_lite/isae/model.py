@@ -47,6 +47,22 @@ from leapbot_lite.config import ConfigError, check, get_scale
 from leapbot_lite.isae.sigreg import SIGReg, SIGRegConfig
 
 
+# The presets, per scale (the fields they set; the dataclass defaults otherwise).
+# toy / small: fewer slices than the paper's 1024 (d_z is 8 / 16; the statistic's cost is
+# rows x slices x knots and dominates a CPU step); small d_z 32: 16 lost where the fruits are
+# (probe error 3x the JEPA tokens').
+# paper: appendix Table "Architecture hyperparameters": d_z 96, 3 + 3 blocks, 16 heads, FFN 2048,
+# V-JEPA width 1664; SIGReg 1024 projections. Width 1024 = 16 heads x 64 is ours.
+PRESETS = {
+    "toy": dict(d=64, d_z=8, width=64, enc_layers=1, dec_layers=1, heads=4, ffn=128,
+                sigreg_slices=128, sigreg_max_rows=512),
+    "small": dict(d=128, d_z=32, width=128, enc_layers=2, dec_layers=2, heads=4, ffn=256,
+                  sigreg_slices=256, sigreg_max_rows=1024),
+    "paper": dict(d=1664, d_z=96, width=1024, enc_layers=3, dec_layers=3, heads=16, ffn=2048,
+                  sigreg_slices=1024, sigreg_max_rows=4096),
+}
+
+
 @dataclass
 class ISAEConfig:
     """Architecture and loss weights of the ISAE. ``preset(scale)``: toy / small / paper."""
@@ -106,49 +122,10 @@ class ISAEConfig:
     @classmethod
     def preset(cls, scale: str | None = None, **overrides) -> ISAEConfig:
         scale = get_scale(scale)
-        base = {
-            # toy / small: fewer slices than the paper's 1024 (d_z is 8 / 16; the statistic's
-            # cost is rows x slices x knots and dominates a CPU step)
-            "toy": {
-                "d": 64,
-                "d_z": 8,
-                "width": 64,
-                "enc_layers": 1,
-                "dec_layers": 1,
-                "heads": 4,
-                "ffn": 128,
-                "sigreg_slices": 128,
-                "sigreg_max_rows": 512,
-            },
-            "small": {
-                "d": 128,
-                "d_z": 32,  # 16 lost where the fruits are (probe error 3x the JEPA tokens')
-                "width": 128,
-                "enc_layers": 2,
-                "dec_layers": 2,
-                "heads": 4,
-                "ffn": 256,
-                "sigreg_slices": 256,
-                "sigreg_max_rows": 1024,
-            },
-            # Appendix Table "Architecture hyperparameters": d_z 96, 3 + 3 blocks, 16 heads,
-            # FFN 2048, V-JEPA width 1664; SIGReg 1024 projections. Width 1024 = 16 heads x 64 is ours.
-            "paper": {
-                "d": 1664,
-                "d_z": 96,
-                "width": 1024,
-                "enc_layers": 3,
-                "dec_layers": 3,
-                "heads": 16,
-                "ffn": 2048,
-                "sigreg_slices": 1024,
-                "sigreg_max_rows": 4096,
-            },
-        }[scale]
         names = {f.name for f in fields(cls)}
         for k in overrides:
             check(k in names, "ISAEConfig field", f"one of {sorted(names)}", k)
-        return cls(**{**base, **overrides})
+        return cls(**{**PRESETS[scale], **overrides})
 
 
 def beta_at(step: int, total_steps: int, beta_max: float, warmup_frac: float = 0.2) -> float:

@@ -7,9 +7,9 @@ standardisation, and trains one shared-weight :class:`~leapbot_lite.isae.model.I
 engine's Trainer. Outputs: ``model.safetensors``, ``isae_config.json``, ``metrics.jsonl``,
 ``tokens.safetensors``; :func:`load_isae` reads them back.
 
-``config(scale, **overrides)`` routes each override to the model (``lambda_iso``, ``d_z``,
-``beta_max`` ...) or to the stage/optimisation fields (``steps``, ``lr`` ...), so the ablation
-``leapbot train isae --set lambda_iso=0`` is ``config(scale, lambda_iso=0)``.
+``config(scale)`` is :class:`ISAEStageConfig`: the model's fields under ``model``
+(``lambda_iso``, ``d_z``, ``beta_max`` ...), the optimisation under ``train`` (``steps``,
+``lr`` ...), so the ablation is ``leapbot train isae --set model.lambda_iso=0``.
 """
 
 from __future__ import annotations
@@ -17,13 +17,14 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from leapbot_lite.config import ConfigError, check, config_to_dict, get_scale, seed_everything
+from leapbot_lite.config import ConfigError, check, config_to_dict, seed_everything
+from leapbot_lite.engine.train_config import TrainConfig
 from leapbot_lite.io import atomic_path, atomic_write_json
 from leapbot_lite.isae.model import ISAE, ISAEConfig
 
@@ -32,30 +33,34 @@ log = logging.getLogger(__name__)
 VIEWS = ("third", "wrist")
 
 
-@dataclass
-class ISAEStageConfig(ISAEConfig):
-    """The ``isae`` stage: every :class:`ISAEConfig` field (flat, so ``--set lambda_iso=0``
-    reaches the model) plus token extraction and optimisation fields."""
+# The stage's presets, per scale: its own fields and its TrainConfig (the model is
+# ``ISAEConfig.preset(scale)``). paper: appendix "Training hyperparameters": 200k steps,
+# batch 256, lr 1e-4, 5k warm-up.
+PRESETS = {
+    "toy": dict(max_clips=96, train=dict(steps=200, batch_size=16, lr=1e-3, warmup_steps=10,
+                                         log_every=5, ckpt_every=100, eval_every=100)),
+    "small": dict(max_clips=512, train=dict(steps=1200, batch_size=16, lr=5e-4, warmup_steps=50,
+                                            log_every=10, ckpt_every=300, eval_every=300)),
+    "paper": dict(max_clips=10**6, train=dict(steps=200_000, batch_size=256, lr=1e-4,
+                                              warmup_steps=5000, log_every=50, ckpt_every=5000,
+                                              eval_every=5000)),
+}
 
+
+@dataclass
+class ISAEStageConfig:
+    """The ``isae`` stage: the model (``model``, an :class:`ISAEConfig`; ``d`` is set from the
+    feature extractor at build time), token extraction and optimisation (``train``)."""
+
+    model: ISAEConfig = field(default_factory=ISAEConfig)
+    train: TrainConfig = field(default_factory=lambda: TrainConfig(**PRESETS["toy"]["train"]))
     views: tuple[str, ...] = VIEWS  # every view goes through the same ISAE (no view weights)
     clip_stride: int = 4  # frames between the starts of consecutive clips of an episode
     max_clips: int = 256  # clips per view kept (evenly spaced over all episodes)
     eval_fraction: float = 0.125  # last episodes held out for evaluation / the comparison
     feature_batch: int = 16  # clips per JEPA forward pass
-    # optimisation (TrainConfig.from_config picks these)
-    steps: int = 300
-    batch_size: int = 16
-    lr: float = 1e-3
-    weight_decay: float = 0.05
-    warmup_steps: int = 20
-    grad_clip: float = 1.0
-    log_every: int = 5
-    ckpt_every: int = 100
-    eval_every: int = 100
-    seed: int = 0
 
     def __post_init__(self):
-        super().__post_init__()
         self.views = tuple(self.views)
         check(
             len(self.views) >= 1 and all(v in VIEWS for v in self.views),
@@ -63,60 +68,20 @@ class ISAEStageConfig(ISAEConfig):
             f"a non-empty subset of {VIEWS}",
             self.views,
         )
-        for name in ("clip_stride", "max_clips", "feature_batch", "steps", "batch_size"):
+        for name in ("clip_stride", "max_clips", "feature_batch"):
             check(int(getattr(self, name)) >= 1, name, ">= 1", getattr(self, name))
         check(0.0 < self.eval_fraction < 1.0, "eval_fraction", "in (0, 1)", self.eval_fraction)
 
     @classmethod
-    def preset(cls, scale: str | None = None, **overrides) -> ISAEStageConfig:
-        scale = get_scale(scale)
-        train = {
-            "toy": {
-                "max_clips": 96,
-                "steps": 200,
-                "batch_size": 16,
-                "lr": 1e-3,
-                "warmup_steps": 10,
-                "ckpt_every": 100,
-                "eval_every": 100,
-            },
-            "small": {
-                "max_clips": 512,
-                "steps": 1200,
-                "batch_size": 16,
-                "lr": 5e-4,
-                "warmup_steps": 50,
-                "ckpt_every": 300,
-                "eval_every": 300,
-                "log_every": 10,
-            },
-            # paper appendix "Training hyperparameters": 200k steps, batch 256, lr 1e-4, 5k warm-up
-            "paper": {
-                "max_clips": 10**6,
-                "steps": 200_000,
-                "batch_size": 256,
-                "lr": 1e-4,
-                "warmup_steps": 5000,
-                "ckpt_every": 5000,
-                "eval_every": 5000,
-                "log_every": 50,
-            },
-        }[scale]
-        return super().preset(scale, **{**train, **overrides})
-
-    def model_config(self, **overrides) -> ISAEConfig:
-        """The :class:`ISAEConfig` part (what ``isae_config.json`` stores)."""
-        names = [f.name for f in dataclasses.fields(ISAEConfig)]
-        return ISAEConfig(**{**{n: getattr(self, n) for n in names}, **overrides})
+    def preset(cls, scale: str) -> ISAEStageConfig:
+        check(scale in PRESETS, "scale", f"one of {tuple(PRESETS)}", scale)
+        row = dict(PRESETS[scale])
+        return cls(ISAEConfig.preset(scale), TrainConfig(**row.pop("train")), **row)
 
 
-def config(scale: str, **overrides) -> ISAEStageConfig:
-    """The ``isae`` preset for ``scale`` with field overrides (``lambda_iso=0`` = no SIGReg)."""
-    names = {f.name for f in dataclasses.fields(ISAEStageConfig)}
-    for key in overrides:
-        if key not in names:
-            raise ConfigError(f"isae.{key}: expected one of {sorted(names)}, got {key!r}")
-    return ISAEStageConfig.preset(scale, **overrides)
+def config(scale: str) -> ISAEStageConfig:
+    """The ``isae`` preset for ``scale`` (``--set model.lambda_iso=0`` = no SIGReg)."""
+    return ISAEStageConfig.preset(scale)
 
 
 # --------------------------------------------------------------------------- tokens
@@ -276,19 +241,20 @@ def train_isae(
     c: ISAEStageConfig,
     tokens: dict,
     out_dir,
-    steps: int | None = None,
+    train: TrainConfig | None = None,
     resume: bool = True,
     progress: bool = True,
 ) -> tuple[ISAE, dict]:
-    """Fit the standardisation on the train tokens and train on the engine's Trainer."""
-    from leapbot_lite.engine.trainer import TrainConfig, Trainer
+    """Fit the standardisation on the train tokens and train on the engine's Trainer
+    (``train``: default ``c.train``)."""
+    from leapbot_lite.engine.trainer import Trainer
 
-    seed_everything(c.seed)
+    tc = train or c.train
+    seed_everything(tc.seed)
     model = ISAE(model_cfg)
     model.fit_token_stats(tokens["train"])
     out_dir = Path(out_dir)
     atomic_write_json(out_dir / "isae_config.json", config_to_dict(model_cfg))
-    tc = TrainConfig.from_config(c, steps=steps)
     result = Trainer(
         model,
         TokenDataset(tokens["train"]),
@@ -314,11 +280,12 @@ def build(ctx) -> dict:
     fx = load_feature_extractor(ctx.deps["jepa-lora"])
     demos = EpisodeDir(ctx.deps["demos"])
     tokens = load_or_extract_tokens(ctx.out_dir, fx, demos, c, ctx.progress)
-    if c.d != fx.dim:
-        log.info("isae: token width d=%d taken from the feature extractor (preset %d)", fx.dim, c.d)
-    model_cfg = c.model_config(d=int(fx.dim))
+    if c.model.d != fx.dim:
+        log.info("isae: token width d=%d taken from the feature extractor (preset %d)", fx.dim,
+                 c.model.d)
+    model_cfg = dataclasses.replace(c.model, d=int(fx.dim))
     model, summary = train_isae(
-        model_cfg, c, tokens, ctx.out_dir, ctx.steps, ctx.resume, ctx.progress
+        model_cfg, c, tokens, ctx.out_dir, ctx.train_config(), ctx.resume, ctx.progress
     )
     with torch.no_grad():
         mu = model.encode(tokens["eval"])[0].reshape(-1, model_cfg.d_z)

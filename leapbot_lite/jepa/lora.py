@@ -23,6 +23,15 @@ from leapbot_lite.config import ConfigError, check
 LORA_TARGETS = ("qkv", "proj")  # attention projections of vit.Attention
 
 
+# The presets, per scale. paper: the paper does not state rank/alpha; 16/32 is a common LoRA
+# choice for ViTs.
+PRESETS = {
+    "toy": dict(rank=4, alpha=8.0),
+    "small": dict(rank=8, alpha=16.0),
+    "paper": dict(rank=16, alpha=32.0),
+}
+
+
 @dataclass
 class LoRAConfig:
     rank: int = 8  # r
@@ -39,14 +48,8 @@ class LoRAConfig:
 
     @classmethod
     def preset(cls, scale: str) -> "LoRAConfig":
-        if scale == "toy":
-            return cls(rank=4, alpha=8.0)
-        if scale == "small":
-            return cls(rank=8, alpha=16.0)
-        if scale == "paper":
-            # The paper does not state rank/alpha; 16/32 is a common LoRA choice for ViTs.
-            return cls(rank=16, alpha=32.0)
-        raise ConfigError(f"scale: expected one of ('toy', 'small', 'paper'), got {scale!r}")
+        check(scale in PRESETS, "scale", f"one of {tuple(PRESETS)}", scale)
+        return cls(**PRESETS[scale])
 
 
 class LoRALinear(nn.Module):

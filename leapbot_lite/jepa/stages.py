@@ -9,21 +9,21 @@
   projections and the predictor are trained with the same masked objective on UR5 frames from
   both cameras at 7:3; the exported encoder has LoRA merged.
 
-Every config has ``preset(scale)``; ``--set field=value`` overrides top-level fields and, by
-path, nested ones (``--set model.dim=96``, ``--set lora.rank=4``; the pipeline applies dotted
-names). Called directly, ``jepa_config(scale, dim=96)`` also finds a nested field by name.
+Every config has ``preset(scale)`` (the tables at the top); ``--set`` names a field by its
+dotted path (``--set model.dim=96``, ``--set lora.rank=4``, ``--set train.lr=1e-3``), applied by
+:func:`leapbot_lite.config.apply_overrides`.
 """
 
 from __future__ import annotations
 
 import copy
-import dataclasses
 import json
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from leapbot_lite.config import ConfigError, check, config_to_dict, seed_everything
+from leapbot_lite.config import check, config_to_dict, seed_everything
+from leapbot_lite.engine.train_config import TrainConfig
 from leapbot_lite.jepa.lora import LoRAConfig
 from leapbot_lite.jepa.masks import MaskConfig
 from leapbot_lite.jepa.suite_videos import SuiteConfig
@@ -32,56 +32,77 @@ from leapbot_lite.jepa.vit import JEPAConfig
 log = logging.getLogger(__name__)
 
 
+# The presets of both training stages, per scale: the stage's own fields and its TrainConfig
+# (the model configs come from their modules' presets: JEPAConfig, LoRAConfig, MaskConfig).
+# paper, jepa: the paper starts from the released V-JEPA 2.1 ViT-G checkpoint (no base training
+# of its own); these are the appendix's optimiser values (AdamW 1e-4, wd 0.05, batch 256, 5k
+# warm-up) and V-JEPA's EMA 0.998 -> 1. Steps are not stated.
+# paper, jepa-lora: Stage I, frozen ViT-G + LoRA + predictor, 7:3 views; appendix optimiser values.
+JEPA_PRESETS = {
+    "toy": dict(ema_start=0.99, train=dict(steps=40, batch_size=16, lr=1e-3, warmup_steps=5,
+                                           min_lr_ratio=0.05, log_every=5, ckpt_every=20)),
+    "small": dict(ema_start=0.996, train=dict(steps=300, batch_size=32, lr=1e-3, warmup_steps=30,
+                                              min_lr_ratio=0.05, log_every=10, ckpt_every=200)),
+    "paper": dict(ema_start=0.998, train=dict(steps=200_000, batch_size=256, lr=1e-4,
+                                              warmup_steps=5000, min_lr_ratio=0.0,
+                                              log_every=100, ckpt_every=5000)),
+}
+LORA_PRESETS = {
+    "toy": dict(max_episodes=12, ema_start=0.9,
+                train=dict(steps=30, batch_size=16, lr=2e-3, weight_decay=0.0, warmup_steps=3,
+                           min_lr_ratio=0.05, log_every=5, ckpt_every=15)),
+    "small": dict(max_episodes=100, start_stride=2, ema_start=0.98,
+                  train=dict(steps=200, batch_size=32, lr=2e-3, weight_decay=0.0,
+                             warmup_steps=20, min_lr_ratio=0.05, log_every=10, ckpt_every=200)),
+    "paper": dict(max_episodes=2000, ema_start=0.998,
+                  train=dict(steps=100_000, batch_size=256, lr=1e-4, weight_decay=0.05,
+                             warmup_steps=5000, min_lr_ratio=0.0, log_every=100,
+                             ckpt_every=5000)),
+}
+
+
+def _preset(table: dict, scale: str) -> dict:
+    check(scale in table, "scale", f"one of {tuple(table)}", scale)
+    row = dict(table[scale])
+    row["train"] = TrainConfig(**row["train"])
+    return row
+
+
 @dataclass
 class JEPAStageConfig:
-    """Stage ``jepa``: architecture, masks, EMA schedule and optimisation of the base JEPA."""
+    """Stage ``jepa``: architecture (``model``), masks, EMA schedule and optimisation
+    (``train``) of the base JEPA."""
 
     model: JEPAConfig = field(default_factory=JEPAConfig)
     mask: MaskConfig = field(default_factory=MaskConfig)
+    train: TrainConfig = field(
+        default_factory=lambda: TrainConfig(**JEPA_PRESETS["toy"]["train"]))
     ema_start: float = 0.996
     ema_end: float = 1.0
     clip_stride: int = 1  # frame step inside a training clip
-    steps: int = 600
-    batch_size: int = 32
-    lr: float = 1e-3
-    weight_decay: float = 0.05
-    warmup_steps: int = 50
-    min_lr_ratio: float = 0.05
-    grad_clip: float | None = 1.0
-    log_every: int = 10
-    ckpt_every: int = 200
-    seed: int = 0
 
     def __post_init__(self):
         check(0 <= self.ema_start <= self.ema_end <= 1, "ema_start/ema_end",
               "0 <= ema_start <= ema_end <= 1", (self.ema_start, self.ema_end))
         check(self.clip_stride >= 1, "clip_stride", ">= 1", self.clip_stride)
-        check(self.batch_size >= len(self.mask.specs), "batch_size",
-              f">= number of mask generators ({len(self.mask.specs)})", self.batch_size)
+        check(self.train.batch_size >= len(self.mask.specs), "train.batch_size",
+              f">= number of mask generators ({len(self.mask.specs)})", self.train.batch_size)
 
     @classmethod
     def preset(cls, scale: str) -> "JEPAStageConfig":
-        m, k = JEPAConfig.preset(scale), MaskConfig.preset(scale)
-        if scale == "toy":
-            return cls(m, k, ema_start=0.99, steps=40, batch_size=16, warmup_steps=5,
-                       log_every=5, ckpt_every=20)
-        if scale == "small":
-            return cls(m, k, ema_start=0.996, steps=300, batch_size=32, warmup_steps=30)
-        if scale == "paper":
-            # The paper starts from the released V-JEPA 2.1 ViT-G checkpoint (no base training
-            # of its own); these are the appendix's optimiser values (AdamW 1e-4, wd 0.05,
-            # batch 256, 5k warm-up) and V-JEPA's EMA 0.998 -> 1. Steps are not stated.
-            return cls(m, k, ema_start=0.998, steps=200_000, batch_size=256, lr=1e-4,
-                       warmup_steps=5000, min_lr_ratio=0.0, log_every=100, ckpt_every=5000)
-        raise ConfigError(f"scale: expected one of ('toy', 'small', 'paper'), got {scale!r}")
+        return cls(JEPAConfig.preset(scale), MaskConfig.preset(scale),
+                   **_preset(JEPA_PRESETS, scale))
 
 
 @dataclass
 class LoRAStageConfig:
-    """Stage ``jepa-lora`` (paper Stage I): LoRA + predictor on UR5 frames, 7:3 views."""
+    """Stage ``jepa-lora`` (paper Stage I): LoRA (``lora``) + predictor on UR5 frames, 7:3
+    views, optimisation in ``train``."""
 
     lora: LoRAConfig = field(default_factory=LoRAConfig)
     mask: MaskConfig = field(default_factory=MaskConfig)
+    train: TrainConfig = field(
+        default_factory=lambda: TrainConfig(**LORA_PRESETS["toy"]["train"]))
     view_ratio: tuple[int, int] = (7, 3)  # third-person : wrist (paper, Stage I)
     held_out: float = 0.2  # demos episodes kept out of Stage I (the probes test on them)
     split_seed: int = 0
@@ -89,16 +110,6 @@ class LoRAStageConfig:
     start_stride: int = 1
     ema_start: float = 0.98
     ema_end: float = 1.0
-    steps: int = 400
-    batch_size: int = 32
-    lr: float = 2e-3
-    weight_decay: float = 0.0
-    warmup_steps: int = 20
-    min_lr_ratio: float = 0.05
-    grad_clip: float | None = 1.0
-    log_every: int = 10
-    ckpt_every: int = 200
-    seed: int = 0
 
     def __post_init__(self):
         self.view_ratio = tuple(self.view_ratio)
@@ -111,104 +122,20 @@ class LoRAStageConfig:
 
     @classmethod
     def preset(cls, scale: str) -> "LoRAStageConfig":
-        lo, k = LoRAConfig.preset(scale), MaskConfig.preset(scale)
-        if scale == "toy":
-            return cls(lo, k, max_episodes=12, ema_start=0.9, steps=30, batch_size=16,
-                       warmup_steps=3, log_every=5, ckpt_every=15)
-        if scale == "small":
-            return cls(lo, k, max_episodes=100, start_stride=2, ema_start=0.98, steps=200,
-                       batch_size=32)
-        if scale == "paper":
-            # Stage I: frozen ViT-G + LoRA + predictor, 7:3 views; appendix optimiser values.
-            return cls(lo, k, max_episodes=2000, ema_start=0.998, steps=100_000, batch_size=256,
-                       lr=1e-4, weight_decay=0.05, warmup_steps=5000, min_lr_ratio=0.0,
-                       log_every=100, ckpt_every=5000)
-        raise ConfigError(f"scale: expected one of ('toy', 'small', 'paper'), got {scale!r}")
+        return cls(LoRAConfig.preset(scale), MaskConfig.preset(scale),
+                   **_preset(LORA_PRESETS, scale))
 
 
-# --------------------------------------------------------------------------- overrides
+def suite_config(scale: str) -> SuiteConfig:
+    return SuiteConfig.preset(scale)
 
 
-def _coerce(old, value):
-    if isinstance(value, str) and not isinstance(old, str):
-        try:
-            value = json.loads(value)
-        except json.JSONDecodeError:
-            pass
-    if isinstance(old, tuple) and isinstance(value, list):
-        value = tuple(value)
-    if isinstance(old, float) and isinstance(value, int) and not isinstance(value, bool):
-        value = float(value)
-    return value
+def jepa_config(scale: str) -> JEPAStageConfig:
+    return JEPAStageConfig.preset(scale)
 
 
-def apply_overrides(cfg, overrides: dict, prefix: str = ""):
-    """A copy of dataclass ``cfg`` with ``overrides`` (``name`` or ``sub.name``) applied."""
-    cfg = copy.deepcopy(cfg)
-    for key, value in overrides.items():
-        path = key.split(".")
-        if len(path) == 1:
-            target = _find_owner(cfg, key)
-            if target is None:
-                raise ConfigError(f"{prefix}{key}: expected a field of {type(cfg).__name__} "
-                                  f"({sorted(_all_fields(cfg))}), got {key!r}")
-            obj, name = target
-        else:
-            obj = cfg
-            for p in path[:-1]:
-                check(dataclasses.is_dataclass(obj) and hasattr(obj, p), f"{prefix}{key}",
-                      "a path of config fields", key)
-                obj = getattr(obj, p)
-            name = path[-1]
-            check(dataclasses.is_dataclass(obj) and name in {f.name for f in dataclasses.fields(obj)},
-                  f"{prefix}{key}", "a path of config fields", key)
-        setattr(obj, name, _coerce(getattr(obj, name), value))
-    return _revalidate(cfg)
-
-
-def _all_fields(cfg) -> set[str]:
-    names = set()
-    for f in dataclasses.fields(cfg):
-        names.add(f.name)
-        v = getattr(cfg, f.name)
-        if dataclasses.is_dataclass(v):
-            names |= _all_fields(v)
-    return names
-
-
-def _find_owner(cfg, name: str):
-    if name in {f.name for f in dataclasses.fields(cfg)}:
-        return cfg, name
-    for f in dataclasses.fields(cfg):
-        v = getattr(cfg, f.name)
-        if dataclasses.is_dataclass(v):
-            hit = _find_owner(v, name)
-            if hit is not None:
-                return hit
-    return None
-
-
-def _revalidate(cfg):
-    """Re-run ``__post_init__`` bottom-up so overridden values are checked."""
-    for f in dataclasses.fields(cfg):
-        v = getattr(cfg, f.name)
-        if dataclasses.is_dataclass(v):
-            _revalidate(v)
-    if hasattr(cfg, "__post_init__"):
-        cfg.__post_init__()
-    return cfg
-
-
-def suite_config(scale: str, **overrides) -> SuiteConfig:
-    return apply_overrides(SuiteConfig.preset(scale), overrides, "suite.")
-
-
-def jepa_config(scale: str, **overrides) -> JEPAStageConfig:
-    return apply_overrides(JEPAStageConfig.preset(scale), overrides, "jepa.")
-
-
-def lora_config(scale: str, **overrides) -> LoRAStageConfig:
-    return apply_overrides(LoRAStageConfig.preset(scale), overrides, "jepa-lora.")
+def lora_config(scale: str) -> LoRAStageConfig:
+    return LoRAStageConfig.preset(scale)
 
 
 # --------------------------------------------------------------------------- builds
@@ -221,10 +148,10 @@ def build_suite(ctx) -> dict:
 
 
 def _train(model, dataset, cfg, ctx):
-    from leapbot_lite.engine import TrainConfig, Trainer
+    from leapbot_lite.engine import Trainer
 
-    tc = TrainConfig.from_config(cfg, steps=ctx.steps)
-    trainer = Trainer(model, dataset, tc, ctx.out_dir, config_record=config_to_dict(cfg))
+    trainer = Trainer(model, dataset, ctx.train_config(), ctx.out_dir,
+                      config_record=config_to_dict(cfg))
     return trainer.fit(resume=ctx.resume, progress=ctx.progress)
 
 
@@ -240,8 +167,9 @@ def build_jepa(ctx) -> dict:
     check(videos.shape[2] == cfg.model.image_size, "suite.image_size",
           f"the JEPA's image_size {cfg.model.image_size}", videos.shape[2])
     ds = ClipDataset(videos, cfg.model.frames_per_clip, cfg.clip_stride)
-    seed_everything(cfg.seed)
-    model = JEPA(cfg.model, JEPAObjective(cfg.mask, EMAConfig(cfg.ema_start, cfg.ema_end), cfg.seed))
+    seed_everything(cfg.train.seed)
+    model = JEPA(cfg.model, JEPAObjective(cfg.mask, EMAConfig(cfg.ema_start, cfg.ema_end),
+                                          cfg.train.seed))
     res = _train(model, ds, cfg, ctx)
     save_encoder(res.model.target_encoder, ctx.out_dir,
                  {"kind": "base", "stage": "jepa", "steps": res.steps})
@@ -268,7 +196,8 @@ def robot_dataset(cfg: LoRAStageConfig, demos_dir: Path, frames_per_clip: int):
     train, _ = split_episodes(d, held_out=cfg.held_out, seed=cfg.split_seed, only_success=False)
     train = train[: cfg.max_episodes]
     frames = load_view_frames(d, train)
-    return RobotClipDataset(frames, frames_per_clip, cfg.view_ratio, cfg.start_stride, cfg.seed)
+    return RobotClipDataset(frames, frames_per_clip, cfg.view_ratio, cfg.start_stride,
+                            cfg.train.seed)
 
 
 def build_lora(ctx) -> dict:
@@ -280,9 +209,10 @@ def build_lora(ctx) -> dict:
     cfg: LoRAStageConfig = ctx.config
     base = load_base_jepa(ctx.deps["jepa"])
     ds = robot_dataset(cfg, ctx.deps["demos"], base.cfg.frames_per_clip)
-    seed_everything(cfg.seed)
+    seed_everything(cfg.train.seed)
     model = adapt_jepa(base, cfg.lora)
-    model.objective = JEPAObjective(cfg.mask, EMAConfig(cfg.ema_start, cfg.ema_end), cfg.seed)
+    model.objective = JEPAObjective(cfg.mask, EMAConfig(cfg.ema_start, cfg.ema_end),
+                                    cfg.train.seed)
     trainable = sum(p.numel() for p in model.parameters() if p.requires_grad)
     res = _train(model, ds, cfg, ctx)
     merged = merge_lora(copy.deepcopy(res.model.target_encoder))

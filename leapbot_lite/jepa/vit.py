@@ -22,7 +22,21 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from leapbot_lite.config import ConfigError, check
+from leapbot_lite.config import check
+
+
+# The presets, per scale. paper: appendix "Model Architecture": 384x384 frames, 576 tokens per
+# frame (24x24 at patch 16), d = 1664. The rest is V-JEPA 2.1's ViT-G/16
+# (`vit_gigantic_xformers`: 48 blocks, 26 heads of 64, MLP ratio 64/13); tubelet 2 as V-JEPA 2.
+# The predictor width/depth are V-JEPA 2's defaults (384, 12 layers, 12 heads), not stated in the
+# paper.
+PRESETS = {
+    "toy": dict(dim=64, depth=2, heads=4, pred_dim=32, pred_depth=1, pred_heads=4),
+    "small": dict(dim=128, depth=4, heads=4, pred_dim=64, pred_depth=2, pred_heads=4),
+    "paper": dict(image_size=384, patch_size=16, frames_per_clip=2, tubelet=2, dim=1664,
+                  depth=48, heads=26, mlp_ratio=64 / 13, pred_dim=384, pred_depth=12,
+                  pred_heads=12),
+}
 
 
 @dataclass
@@ -64,19 +78,8 @@ class JEPAConfig:
 
     @classmethod
     def preset(cls, scale: str) -> "JEPAConfig":
-        if scale == "toy":
-            return cls(dim=64, depth=2, heads=4, pred_dim=32, pred_depth=1, pred_heads=4)
-        if scale == "small":
-            return cls(dim=128, depth=4, heads=4, pred_dim=64, pred_depth=2, pred_heads=4)
-        if scale == "paper":
-            # Appendix "Model Architecture": 384x384 frames, 576 tokens per frame (24x24 at
-            # patch 16), d = 1664. The rest is V-JEPA 2.1's ViT-G/16 (`vit_gigantic_xformers`:
-            # 48 blocks, 26 heads of 64, MLP ratio 64/13); tubelet 2 as V-JEPA 2. The predictor width/depth are V-JEPA 2's
-            # defaults (384, 12 layers, 12 heads), not stated in the paper.
-            return cls(image_size=384, patch_size=16, frames_per_clip=2, tubelet=2, dim=1664,
-                       depth=48, heads=26, mlp_ratio=64 / 13, pred_dim=384, pred_depth=12,
-                       pred_heads=12)
-        raise ConfigError(f"scale: expected one of ('toy', 'small', 'paper'), got {scale!r}")
+        check(scale in PRESETS, "scale", f"one of {tuple(PRESETS)}", scale)
+        return cls(**PRESETS[scale])
 
 
 # ---------------------------------------------------------------------------------------------

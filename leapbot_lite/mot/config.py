@@ -19,8 +19,27 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from leapbot_lite.config import ConfigError, check
+from leapbot_lite.config import check
 from leapbot_lite.mot.masks import MASK_VARIANTS
+
+
+# The presets, per scale.
+# toy: 2 views x 2x2 tokens (8x8 latents merged 4x4) -> 8 anchor + 8 future + 8 actions.
+# small: 2 views x 8x8 latents merged 2x2 -> 32 anchor + 32 future + 16 actions: cached inference
+# costs (32 + 10 * 16) / (10 * 80) = 0.24 of joint denoising in token counts.
+# paper: appendix tables: 30 blocks, hidden 1664, 24 heads (head_dim 64, see module doc), ISAE
+# latent 96, shift 5.0; 576 V-JEPA tokens per frame = 24 x 24, a 2-frame clip is one tubelet
+# (t' = 1). Not in the paper: views = 2 (LIBERO's agent-view + wrist), horizon 16, MLP ratio 4,
+# text width 4096 (T5-XXL's d_model), 512 tokens.
+PRESETS = {
+    "toy": dict(d_model=32, depth=2, heads=2, d_z=8, grid=(1, 8, 8), patch=(4, 4), horizon=8,
+                text_dim=32, text_len=8),
+    "small": dict(d_model=128, depth=4, heads=4, d_z=32, grid=(1, 8, 8), patch=(2, 2),
+                  horizon=16, text_dim=64, text_len=16),
+    "paper": dict(d_model=1664, depth=30, heads=24, head_dim=64, d_z=96, grid=(1, 24, 24),
+                  patch=(1, 1), horizon=16, text_dim=4096, text_len=512, mask_variant="paper",
+                  shift=5.0, euler_steps=10),
+}
 
 
 @dataclass
@@ -106,22 +125,5 @@ class MoTConfig:
 
     @classmethod
     def preset(cls, scale: str) -> MoTConfig:
-        if scale == "toy":
-            # 2 views x 2x2 tokens (8x8 latents merged 4x4) -> 8 anchor + 8 future + 8 actions.
-            return cls(d_model=32, depth=2, heads=2, d_z=8, grid=(1, 8, 8), patch=(4, 4),
-                       horizon=8, text_dim=32, text_len=8)
-        if scale == "small":
-            # 2 views x 8x8 latents merged 2x2 -> 32 anchor + 32 future + 16 actions: cached
-            # inference costs (32 + 10 * 16) / (10 * 80) = 0.24 of joint denoising in token
-            # counts.
-            return cls(d_model=128, depth=4, heads=4, d_z=32, grid=(1, 8, 8), patch=(2, 2),
-                       horizon=16, text_dim=64, text_len=16)
-        if scale == "paper":
-            # Appendix tables: 30 blocks, hidden 1664, 24 heads (head_dim 64, see module doc),
-            # ISAE latent 96, shift 5.0; 576 V-JEPA tokens per frame = 24 x 24, a 2-frame
-            # clip is one tubelet (t' = 1). Not in the paper: views = 2 (LIBERO's agent-view +
-            # wrist), horizon 16, MLP ratio 4, text width 4096 (T5-XXL's d_model), 512 tokens.
-            return cls(d_model=1664, depth=30, heads=24, head_dim=64, d_z=96, grid=(1, 24, 24),
-                       patch=(1, 1), horizon=16, text_dim=4096, text_len=512,
-                       mask_variant="paper", shift=5.0, euler_steps=10)
-        raise ConfigError(f"scale: expected one of ('toy', 'small', 'paper'), got {scale!r}")
+        check(scale in PRESETS, "scale", f"one of {tuple(PRESETS)}", scale)
+        return cls(**PRESETS[scale])

@@ -83,9 +83,10 @@ def _measure(scale: str, seconds: float, seed: int, mask_variant: str | None) ->
         pcfg.mot = dataclasses.replace(pcfg.mot, mask_variant=mask_variant)
     mcfg = pcfg.mot
     model = WorldActionModel(pcfg, mcfg)
-    batch = synthetic_batch(mcfg, pcfg.batch_size, seed)
+    batch = synthetic_batch(mcfg, pcfg.train.batch_size, seed)
     equiv = check_equivalence(model, synthetic_batch(mcfg, 4, seed + 1), seed)
-    opt = torch.optim.AdamW(model.parameters(), lr=pcfg.lr, weight_decay=pcfg.weight_decay)
+    opt = torch.optim.AdamW(model.parameters(), lr=pcfg.train.lr,
+                            weight_decay=pcfg.train.weight_decay)
     g = torch.Generator().manual_seed(seed + 2)
 
     def step() -> None:
@@ -107,7 +108,7 @@ def _measure(scale: str, seconds: float, seed: int, mask_variant: str | None) ->
             step()
             times[name].append(time.perf_counter() - t0)
     use_joint(model.mot)
-    b = pcfg.batch_size
+    b = pcfg.train.batch_size
     med = {k: b / statistics.median(v) for k, v in times.items()}
     best = {k: b / min(v) for k, v in times.items()}
     n_s, n_a = mcfg.n_anchor + mcfg.n_future, mcfg.horizon

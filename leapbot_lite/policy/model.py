@@ -33,12 +33,13 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 from torch import nn
 
-from leapbot_lite.config import check, get_scale
+from leapbot_lite.config import apply_overrides, check, get_scale
+from leapbot_lite.engine.train_config import TrainConfig
 from leapbot_lite.mot.config import MoTConfig
 from leapbot_lite.mot.masks import MaskVariant
 from leapbot_lite.policy.normalize import (Normalizer, Normalizers, from_model_actions,
@@ -68,15 +69,37 @@ SAMPLE_TEMPERATURE = {"toy": 0.0, "small": 0.0, "paper": 1.0}
 # hardly hold. ``leapbot eval --execute R`` overrides it.
 EXECUTE_FRACTION = {"toy": 1.0, "small": 1.0, "paper": 0.5}
 
+# The presets, per scale: the stage's own fields and its TrainConfig (``mot`` is
+# ``MoTConfig.preset(scale)``). The policy stage fits warm-up, checkpoint and log intervals to
+# the steps it runs (``policy.stages.policy_train_config``); ``eval_every=0`` there means a
+# quarter of the steps.
+# small: 6000 x 32 windows ~ 3.5 passes over the 1000 demos' windows, 2 x 2 latents merged per
+# token (80 tokens per sample).
+# paper: training table verbatim (lambda_a = lambda_s = 1, lambda_f = 0; AdamW 1e-4, wd 0.05,
+# betas (0.9, 0.95), 5k warmup, 400k steps, global batch 256, clip 1.0).
+PRESETS = {
+    "toy": dict(heldout_episodes=2, heldout_windows=64, **NOT_IN_PAPER,
+                train=dict(steps=300, batch_size=32, lr=1e-3, warmup_steps=20, ckpt_every=100,
+                           log_every=10)),
+    "small": dict(heldout_episodes=10, heldout_windows=256, **NOT_IN_PAPER,
+                  train=dict(steps=6000, batch_size=32, lr=1e-3, warmup_steps=50,
+                             ckpt_every=250, log_every=10)),
+    "paper": dict(lambda_f=0.0, heldout_episodes=50, heldout_windows=1024,
+                  train=dict(steps=400_000, batch_size=256, lr=1e-4, warmup_steps=5000,
+                             ckpt_every=10_000, log_every=100)),
+}
+
 
 @dataclass
 class PolicyConfig:
-    """Stage III: the MoT (``mot``, its sizes, mask and tokenisation), loss weights, variant
-    switches and training settings (engine ``TrainConfig``). ``mot`` is fitted to the latent
-    dataset and the text encoder when the model is built (:func:`mot_config_for`)."""
+    """Stage III: the MoT (``mot``, its sizes, mask and tokenisation), the optimisation
+    (``train``, the engine's ``TrainConfig``), loss weights and variant switches. ``mot`` is
+    fitted to the latent dataset and the text encoder when the model is built
+    (:func:`mot_config_for`)."""
 
     scale: str = "toy"
     mot: MoTConfig | None = None  # None: MoTConfig.preset(scale)
+    train: TrainConfig = field(default_factory=lambda: TrainConfig(**PRESETS["toy"]["train"]))
     lambda_a: float = 1.0
     lambda_s: float = 1.0
     lambda_f: float = 0.2
@@ -97,16 +120,6 @@ class PolicyConfig:
     # what the flow models (not in the paper, which is silent): "delta" = joint targets minus the
     # current joint angles (gripper absolute), or "absolute" targets; see policy.normalize.
     actions: str = "delta"
-    # training (mapped onto the engine's TrainConfig)
-    steps: int = 300
-    batch_size: int = 32
-    lr: float = 1e-3
-    weight_decay: float = 0.05
-    warmup_steps: int = 20
-    grad_clip: float = 1.0
-    ckpt_every: int = 100
-    log_every: int = 10
-    seed: int = 0
     # evaluation on held-out episodes
     heldout_episodes: int = 2  # the last N episodes of the demos are never trained on
     heldout_windows: int = 64  # windows sampled (evenly) for the held-out action MSE
@@ -119,8 +132,9 @@ class PolicyConfig:
         elif isinstance(self.mot, dict):  # a stored record (policy.json)
             self.mot = MoTConfig(**self.mot)
         check(isinstance(self.mot, MoTConfig), "mot", "a MoTConfig", type(self.mot).__name__)
-        for name in ("lambda_a", "lambda_s", "lambda_f", "lambda_obj", "lr", "weight_decay",
-                     "grad_clip"):
+        check(isinstance(self.train, TrainConfig), "train", "a TrainConfig",
+              type(self.train).__name__)
+        for name in ("lambda_a", "lambda_s", "lambda_f", "lambda_obj"):
             v = getattr(self, name)
             check(isinstance(v, (int, float)) and v >= 0, name, "a number >= 0", v)
         check(isinstance(self.proprio_dropout, (int, float)) and 0 <= self.proprio_dropout < 1,
@@ -128,8 +142,7 @@ class PolicyConfig:
         check(self.lambda_a > 0, "lambda_a", "> 0 (the policy must learn actions)", self.lambda_a)
         check(isinstance(self.use_semantic, bool), "use_semantic", "a bool", self.use_semantic)
         check(self.actions in ACTION_REPRS, "actions", f"one of {ACTION_REPRS}", self.actions)
-        for name in ("steps", "batch_size", "ckpt_every", "log_every", "heldout_episodes",
-                     "heldout_windows", "early_repeat"):
+        for name in ("heldout_episodes", "heldout_windows", "early_repeat"):
             v = getattr(self, name)
             check(isinstance(v, int) and v >= 1, name, "an int >= 1", v)
         check(isinstance(self.early_steps, int) and self.early_steps >= 0, "early_steps",
@@ -139,23 +152,11 @@ class PolicyConfig:
 
     @classmethod
     def preset(cls, scale: str, **overrides) -> "PolicyConfig":
-        scale = get_scale(scale)
-        base = {
-            "toy": dict(steps=300, batch_size=32, lr=1e-3, warmup_steps=20, ckpt_every=100,
-                        log_every=10, heldout_episodes=2, heldout_windows=64, **NOT_IN_PAPER),
-            # small: 6000 x 32 windows ~ 3.5 passes over the 1000 demos' windows, 2 x 2
-            # latents merged per token (80 tokens per sample).
-            "small": dict(steps=6000, batch_size=32, lr=1e-3, warmup_steps=50, ckpt_every=250,
-                          log_every=10, heldout_episodes=10, heldout_windows=256,
-                          **NOT_IN_PAPER),
-            # paper: training table verbatim (lambda_a = lambda_s = 1, lambda_f = 0; AdamW 1e-4,
-            # wd 0.05, betas (0.9, 0.95), 5k warmup, 400k steps, global batch 256, clip 1.0)
-            "paper": dict(steps=400_000, batch_size=256, lr=1e-4, warmup_steps=5000,
-                          ckpt_every=10_000, log_every=100, lambda_f=0.0, heldout_episodes=50,
-                          heldout_windows=1024),
-        }[scale]
-        base.update(overrides)
-        return cls(scale=scale, **base)
+        """The preset of ``scale`` with ``overrides`` (dotted paths, ``apply_overrides``)."""
+        check(scale in PRESETS, "scale", f"one of {tuple(PRESETS)}", scale)
+        row = dict(PRESETS[scale])
+        cfg = cls(scale=scale, train=TrainConfig(**row.pop("train")), **row)
+        return apply_overrides(cfg, overrides)
 
     @property
     def variant(self) -> str:

@@ -9,7 +9,8 @@
   ``policy.json`` (everything :func:`load_policy` needs: configs, normalisers, encoder sources).
 
 ``leapbot train policy --scale S [--set lambda_f=0] [--set mot.mask_variant=parity]
-[--set use_semantic=false]`` overrides :class:`~leapbot_lite.policy.model.PolicyConfig` fields.
+[--set use_semantic=false] [--set train.lr=3e-4]`` overrides
+:class:`~leapbot_lite.policy.model.PolicyConfig` fields by dotted path.
 """
 
 from __future__ import annotations
@@ -17,12 +18,12 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
-import typing
 from pathlib import Path
 
 import torch
 
-from leapbot_lite.config import ConfigError, check, config_to_dict, seed_everything
+from leapbot_lite.config import (ConfigError, check, config_from_dict, config_to_dict,
+                                 seed_everything)
 from leapbot_lite.io import atomic_write_json
 from leapbot_lite.policy.latents import (LatentDataset, LatentsConfig, RepeatedWindows,
                                          build_latent_dataset, read_meta)
@@ -32,34 +33,12 @@ from leapbot_lite.policy.normalize import Normalizers, to_model_actions
 log = logging.getLogger(__name__)
 
 POLICY_FILE = "policy.json"
-POLICY_FORMAT = 1
-
-
-def _coerce(cls, overrides: dict) -> dict:
-    """Turn CLI strings (``--set lambda_f=0.2``) into the field's type; unknown fields are errors."""
-    hints = typing.get_type_hints(cls)
-    names = [f.name for f in dataclasses.fields(cls)]
-    out = {}
-    for k, v in overrides.items():
-        check(k in names, f"{cls.__name__} field", f"one of {names}", k)
-        hint, kinds = hints[k], set(typing.get_args(hints[k])) or {hints[k]}
-        if isinstance(v, str):
-            if v.lower() == "none" and type(None) in kinds:
-                v = None
-            elif hint is bool:
-                check(v.lower() in ("true", "false", "1", "0"), k, "true or false", v)
-                v = v.lower() in ("true", "1")
-            elif int in kinds:
-                v = int(v)
-            elif float in kinds:
-                v = float(v)
-        out[k] = v
-    return out
+POLICY_FORMAT = 2  # 2: PolicyConfig nests its TrainConfig as "train"
 
 
 # ------------------------------------------------------------------------------- latents
-def latents_config(scale: str, **overrides) -> LatentsConfig:
-    return dataclasses.replace(LatentsConfig.preset(scale), **_coerce(LatentsConfig, overrides))
+def latents_config(scale: str) -> LatentsConfig:
+    return LatentsConfig.preset(scale)
 
 
 def make_text_encoder(scale: str) -> tuple[object, dict]:
@@ -100,8 +79,8 @@ def build_latents(ctx) -> dict:
 
 
 # -------------------------------------------------------------------------------- policy
-def policy_config(scale: str, **overrides) -> PolicyConfig:
-    return PolicyConfig.preset(scale, **_coerce(PolicyConfig, overrides))
+def policy_config(scale: str) -> PolicyConfig:
+    return PolicyConfig.preset(scale)
 
 
 def split_episodes(episodes: list[int], heldout: int) -> tuple[list[int], list[int]]:
@@ -172,7 +151,7 @@ def setup_policy(cfg: PolicyConfig, lat_dir: Path, full: LatentDataset, train_ep
     acts = to_model_actions(train_ds.w["actions"].float(), train_ds.w["proprio"].float(),
                             cfg.actions)
     norms = Normalizers.fit(acts, train_ds.w["action_mask"], train_ds.w["proprio"])
-    seed_everything(cfg.seed)
+    seed_everything(cfg.train.seed)
     text_encoder = text_encoder_from_record(meta["text_encoder"])
     mot_cfg = mot_config_for(cfg, meta["d_z"], meta["grid"], len(meta["config"]["views"]),
                              meta["config"]["horizon"], full.text.shape[-1])
@@ -184,16 +163,15 @@ def setup_policy(cfg: PolicyConfig, lat_dir: Path, full: LatentDataset, train_ep
     return model, record, train_ds, held_ds
 
 
-def policy_train_config(cfg: PolicyConfig, steps: int, **overrides):
-    """The engine's ``TrainConfig`` for ``cfg`` at ``steps`` steps (``overrides`` replace fields)."""
-    from leapbot_lite.engine import TrainConfig
-
-    kw = {"steps": steps, "batch_size": cfg.batch_size, "lr": cfg.lr,
-          "weight_decay": cfg.weight_decay, "betas": (0.9, 0.95),
-          "warmup_steps": min(cfg.warmup_steps, max(steps // 10, 1)), "grad_clip": cfg.grad_clip,
-          "ckpt_every": min(cfg.ckpt_every, steps), "eval_every": max(steps // 4, 1),
-          "log_every": min(cfg.log_every, steps), "seed": cfg.seed, **overrides}
-    return TrainConfig(**kw)
+def policy_train_config(train, steps: int, **overrides):
+    """``train`` (a ``PolicyConfig.train``) fitted to a run of ``steps`` steps: warm-up at most a
+    tenth of them, checkpoint and log intervals at most ``steps``, ``eval_every=0`` read as a
+    quarter of them; ``overrides`` then replace fields."""
+    fitted = dataclasses.replace(
+        train, steps=steps, warmup_steps=min(train.warmup_steps, max(steps // 10, 1)),
+        ckpt_every=min(train.ckpt_every, steps), log_every=min(train.log_every, steps),
+        eval_every=train.eval_every or max(steps // 4, 1))
+    return dataclasses.replace(fitted, **overrides)
 
 
 def build_policy(ctx) -> dict:
@@ -207,9 +185,9 @@ def build_policy(ctx) -> dict:
                                                     Path(ctx.out_dir))
 
     probe_train, probe_held = _fixed_batch(train_ds, 64), _fixed_batch(held_ds, 64)
-    initial = fixed_losses(model, probe_train, cfg.seed + 1)
-    steps = ctx.steps if ctx.steps is not None else cfg.steps
-    tc = policy_train_config(cfg, steps)
+    seed = cfg.train.seed
+    initial = fixed_losses(model, probe_train, seed + 1)
+    tc = policy_train_config(cfg.train, ctx.train_config().steps)
     drawn = train_ds
     if cfg.early_repeat > 1 and cfg.early_steps > 0:
         drawn = RepeatedWindows(train_ds, cfg.early_steps, cfg.early_repeat)
@@ -217,14 +195,14 @@ def build_policy(ctx) -> dict:
                      config_record=record).fit(resume=ctx.resume, progress=ctx.progress)
     model = result.model
     summary = {"steps": int(result.steps), "final_loss": float(result.final_loss),
-               "variant": cfg.variant, "losses": fixed_losses(model, probe_train, cfg.seed + 1),
+               "variant": cfg.variant, "losses": fixed_losses(model, probe_train, seed + 1),
                "initial_losses": initial,
-               "heldout_losses": fixed_losses(model, probe_held, cfg.seed + 2),
+               "heldout_losses": fixed_losses(model, probe_held, seed + 2),
                "train_episodes": len(train_eps), "heldout_episodes": len(held_eps),
                "train_windows": len(train_ds)}
     if drawn is not train_ds:
         summary["early_share"] = round(drawn.early_share, 4)  # share of draws from early windows
-    summary.update(heldout_action_mse(model, held_ds, cfg.heldout_windows, cfg.seed + 3))
+    summary.update(heldout_action_mse(model, held_ds, cfg.heldout_windows, seed + 3))
     return summary
 
 
@@ -263,9 +241,9 @@ def load_policy(artifact_dir: str | Path) -> WorldActionModel:
         check(isinstance(given, dict) and set(given) <= names, f"{path} {key}",
               f"fields of {cls.__name__} (a policy from another version of the code: retrain it)",
               sorted(set(given) - names) if isinstance(given, dict) else given)
-    cfg = PolicyConfig(**rec["policy"])
-    mot_kwargs = {k: tuple(v) if isinstance(v, list) else v for k, v in rec["mot"].items()}
-    model = WorldActionModel(cfg, MoTConfig(**mot_kwargs), Normalizers.from_dict(rec["normalizers"]),
+    cfg = config_from_dict(PolicyConfig, rec["policy"], "policy.")
+    model = WorldActionModel(cfg, config_from_dict(MoTConfig, rec["mot"], "mot."),
+                             Normalizers.from_dict(rec["normalizers"]),
                              text_encoder_from_record(rec["text_encoder"]))
     load_model_weights(model, artifact_dir / "model.safetensors")
     model.record = rec
