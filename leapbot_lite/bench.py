@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import json
 
 # name -> "module:function"
 BENCHES: dict[str, str] = {
@@ -34,9 +33,7 @@ def run(args: argparse.Namespace) -> int:
     check(args.seconds is None or args.seconds > 0, "--seconds", "a number > 0", args.seconds)
     module, func = BENCHES[args.name].split(":")
     result = getattr(importlib.import_module(module), func)(args)
-    if args.json:
-        print(json.dumps(result))
-    else:
-        for key, value in result.items():
-            print(f"{key:>24}: {value}")
+    from leapbot_lite.cli import print_result
+
+    print_result(result, args.json)
     return 0

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import json
 import os
 import sys
 
@@ -73,6 +74,16 @@ def user_error(e: BaseException) -> str | None:
         names = [str(n) for n in (e.filename, e.filename2) if n is not None]
         return one_line(f"{' -> '.join(names)}: {what}" if names else what)
     return None
+
+
+def print_result(result: dict, as_json: bool) -> None:
+    """A command's result: one JSON line (``--json``) or one ``key: value`` line per field."""
+    if as_json:
+        print(json.dumps(result))
+        return
+    width = max((len(str(k)) for k in result), default=0)
+    for key, value in result.items():
+        print(f"{key:>{width}}: {value}")
 
 
 def main(argv: list[str] | None = None) -> int:

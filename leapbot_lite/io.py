@@ -55,3 +55,17 @@ def file_sha256(path: str | os.PathLike) -> str:
         for chunk in iter(lambda: f.read(1 << 20), b""):
             h.update(chunk)
     return h.hexdigest()
+
+
+def read_json(path: str | os.PathLike, what: str, error: type[Exception] | None = None) -> Any:
+    """The parsed JSON of ``path``; ``error`` (default ``ConfigError``) naming the file and
+    ``what`` it should hold when the file is missing, unreadable or not JSON. One line."""
+    if error is None:
+        from leapbot_lite.config import ConfigError as error
+    path = Path(path)
+    if not path.is_file():
+        raise error(f"{path}: expected {what}, got no such file")
+    try:
+        return json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise error(f"{path}: expected {what}, got unreadable JSON ({e})") from None

@@ -79,7 +79,7 @@ def test_truncated_state_and_missing_meta_are_errors(tmp_path):
     with pytest.raises(CheckpointError, match=r"state\.pt: not loadable with weights_only=True"):
         load_checkpoint(last)
     (last / "meta.json").unlink()
-    with pytest.raises(CheckpointError, match=r"meta\.json: missing"):
+    with pytest.raises(CheckpointError, match=r"meta\.json: expected .*, got no such file"):
         _resume(tmp_path)
 
 
@@ -120,14 +120,17 @@ def test_load_model_weights_round_trip_and_errors(tmp_path):
         load_model_weights(other, tmp_path / "nowhere.safetensors")
 
 
-def test_tied_weights_are_stored_once(tmp_path):
-    class Tied(nn.Module):
-        def __init__(self):
-            super().__init__()
-            self.emb = nn.Embedding(5, 3)
-            self.head = nn.Linear(3, 5, bias=False)
-            self.head.weight = self.emb.weight
+class Tied(nn.Module):
+    """Embedding and output layer sharing one weight (tied weights)."""
 
+    def __init__(self):
+        super().__init__()
+        self.emb = nn.Embedding(5, 3)
+        self.head = nn.Linear(3, 5, bias=False)
+        self.head.weight = self.emb.weight
+
+
+def test_tied_weights_are_stored_once(tmp_path):
     a = Tied()
     save_model_weights(a, tmp_path / "t.safetensors")
     b = Tied()
@@ -169,13 +172,6 @@ def test_views_of_one_buffer_are_stored_by_offset(tmp_path):
 def test_a_file_with_an_aliases_entry_loads_tied_weights(tmp_path):
     """A weights file stored once with ``aliases`` metadata (the on-disk format) loads strict."""
     from safetensors.torch import save as safetensors_bytes
-
-    class Tied(nn.Module):
-        def __init__(self):
-            super().__init__()
-            self.emb = nn.Embedding(5, 3)
-            self.head = nn.Linear(3, 5, bias=False)
-            self.head.weight = self.emb.weight
 
     w = torch.randn(5, 3)
     meta = {"format": "leapbot-lite-weights", "version": "1",

@@ -117,19 +117,11 @@ def test_kill_during_checkpoint_save_leaves_no_half_checkpoint(tmp_path, capsys)
 
 
 def test_set_overrides_and_errors(tmp_path, capsys):
-    res = run_inprocess(
-        capsys,
-        "--out",
-        str(tmp_path / "a"),
-        "--steps",
-        "3",
-        "--set",
-        "model.hidden=4",
-        "--set",
-        "train.lr=1e-2",
-        "--seed",
-        "3",
-    )
+    def settings(lr):
+        return ["--out", str(tmp_path / "a"), "--steps", "3", "--set", "model.hidden=4",
+                "--set", f"train.lr={lr}", "--seed", "3"]
+
+    res = run_inprocess(capsys, *settings("1e-2"))
     c = json.loads((tmp_path / "a" / "done.json").read_text())["config"]
     assert (c["model"]["hidden"], c["train"]["lr"], c["train"]["seed"]) == (4, 0.01, 3)
     assert res["steps"] == 3 and set(res["losses"]) >= {"loss", "mse"}
@@ -147,25 +139,7 @@ def test_set_overrides_and_errors(tmp_path, capsys):
     assert cli.main([*ARGS, "--out", str(tmp_path / "a"), "--set", "isae.lambda_iso=0"]) == 2
     assert "isae.lambda_iso" in capsys.readouterr().err  # not a prerequisite of toy-regression
     # resuming with a different config says which field differs
-    assert (
-        cli.main(
-            [
-                *ARGS,
-                "--out",
-                str(tmp_path / "a"),
-                "--steps",
-                "3",
-                "--set",
-                "model.hidden=4",
-                "--set",
-                "train.lr=2e-2",
-                "--seed",
-                "3",
-                "--resume",
-            ]
-        )
-        == 2
-    )
+    assert cli.main([*ARGS, *settings("2e-2"), "--resume"]) == 2
     assert "toy-regression.train.lr: 0.01 != 0.02" in capsys.readouterr().err
 
 

@@ -112,12 +112,10 @@ def test_zero_direction_norm_does_not_nan():
 
 def test_input_errors():
     reg = SIGReg()
-    with pytest.raises(ConfigError, match="z.shape"):
-        reg(torch.randn(10))
-    bad = torch.randn(32, 4)
-    bad[3, 1] = float("nan")
-    with pytest.raises(ConfigError, match="NaN"):
-        reg(bad)
+    nan = torch.randn(32, 4).index_put_((torch.tensor(3), torch.tensor(1)), torch.tensor(torch.nan))
+    for z, named in ((torch.randn(10), "z.shape"), (nan, "NaN")):  # 1-D, and a NaN entry
+        with pytest.raises(ConfigError, match=named):
+            reg(z)
     with pytest.raises(ConfigError, match="h"):
         epps_pulley(torch.randn(5))
     with pytest.raises(ConfigError, match="num_slices"):

@@ -32,14 +32,10 @@ WAIT = 150_000   # ms per browser wait (generous: software rendering on a shared
 @pytest.fixture(scope="module")
 def episode(tmp_path_factory):
     """A 30-step expert episode of the real world (with its predicted-path stand-in)."""
-    from leapbot_lite.data.episodes import write_episode
-    from leapbot_lite.sim import Expert, WorldConfig, make_env, rollout
+    from leapbot_lite.viewer.fixtures import write_world_episode
 
-    env = make_env(WorldConfig.preset("toy"))
-    ep = rollout(env, Expert(env), seed=0, max_steps=30)
     path = tmp_path_factory.mktemp("browser") / "episode_000000.npz"
-    write_episode(path, ep)
-    return path, ep
+    return path, write_world_episode(path, steps=30)
 
 
 @pytest.fixture(scope="module")

@@ -7,18 +7,14 @@ import pytest
 from leapbot_lite import cli
 from leapbot_lite.data.episodes import write_episode
 from leapbot_lite.viewer import cli_view
-from leapbot_lite.viewer.fixtures import synthetic_episode, toy_arm_model
+from leapbot_lite.viewer.fixtures import synthetic_episode, toy_arm_model, write_world_episode
 
 
 @pytest.fixture(scope="module")
 def world_episode(tmp_path_factory):
     """A 5-step expert episode of the real world (leapbot_lite.sim), written to disk."""
-    from leapbot_lite.sim import Expert, WorldConfig, make_env, rollout
-
-    env = make_env(WorldConfig.preset("toy"))
-    ep = rollout(env, Expert(env), seed=0, max_steps=5)
     path = tmp_path_factory.mktemp("view") / "episode_000000.npz"
-    write_episode(path, ep)
+    write_world_episode(path, steps=5)
     return path
 
 

@@ -37,7 +37,7 @@ from safetensors.torch import save as safetensors_bytes
 from torch import nn
 
 from leapbot_lite.config import ConfigError
-from leapbot_lite.io import file_sha256
+from leapbot_lite.io import file_sha256, read_json
 
 log = logging.getLogger(__name__)
 
@@ -305,12 +305,7 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
     """
     path = Path(path)
     meta_path = path / "meta.json"
-    if not meta_path.is_file():
-        raise CheckpointError(f"{meta_path}: missing (not a leapbot-lite checkpoint directory)")
-    try:
-        meta = json.loads(meta_path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise CheckpointError(f"{meta_path}: not valid JSON ({e})") from e
+    meta = read_json(meta_path, "a leapbot-lite checkpoint's meta.json", CheckpointError)
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise CheckpointError(
             f"{meta_path}: format: expected {FORMAT!r}, got "

@@ -14,7 +14,6 @@ plus ``manifest.json``. :class:`ClipDataset` cuts them into training clips.
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import re
@@ -25,7 +24,7 @@ import numpy as np
 import torch
 
 from leapbot_lite.config import ConfigError, check
-from leapbot_lite.io import atomic_path, atomic_write_json
+from leapbot_lite.io import atomic_path, atomic_write_json, read_json
 from leapbot_lite.progress import progress
 
 log = logging.getLogger(__name__)
@@ -132,12 +131,7 @@ def load_suite_videos(artifact_dir: Path) -> tuple[np.ndarray, np.ndarray]:
     """``(videos (n, L, H, W, 3) uint8, domain index (n,))`` from a ``suite`` artifact."""
     artifact_dir = Path(artifact_dir)
     mpath = artifact_dir / "manifest.json"
-    if not mpath.exists():
-        raise ConfigError(f"suite artifact: expected {mpath} (run stage 'suite'), got no such file")
-    try:
-        manifest = json.loads(mpath.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise ConfigError(f"{mpath}: expected a JSON manifest, got unreadable JSON ({e})")
+    manifest = read_json(mpath, "a suite manifest (run stage 'suite')")
     domains = manifest.get("domains") if isinstance(manifest, dict) else None
     check(isinstance(domains, list) and domains and all(
         isinstance(d, str) and re.fullmatch(r"[A-Za-z0-9_.-]+", d) and d not in (".", "..")

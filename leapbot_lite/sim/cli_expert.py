@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import collections
-import json
 import logging
 import time
 
@@ -63,9 +62,7 @@ def run(args: argparse.Namespace) -> int:
 
     result = evaluate_expert(args.episodes, args.seed, parse_perturb_args(args.perturb),
                              args.scale)
-    if args.json:
-        print(json.dumps(result))
-    else:
-        for k, v in result.items():
-            print(f"{k:>16}: {v}")
+    from leapbot_lite.cli import print_result
+
+    print_result(result, args.json)
     return 0

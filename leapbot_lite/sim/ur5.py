@@ -127,6 +127,18 @@ def arm_bodies_xml() -> str:
     </body>"""
 
 
+def _finger_xml(side: str, sign: int) -> str:
+    """One finger: a slide joint along ``sign`` x and its pad (the two are mirror images)."""
+    x = f"{sign * 0.006:g}"
+    return f"""      <body name="finger_{side}_body" pos="0 0 0.07" gravcomp="1">
+        <joint name="finger_{side}" type="slide" axis="{sign} 0 0" range="0 {FINGER_STROKE}"
+               class="finger"/>
+        <inertial mass="0.04" pos="{x} 0 0.038" diaginertia="2e-5 2e-5 5e-6"/>
+        <geom name="pad_{side}" type="box" size="0.006 0.011 0.038" pos="{x} 0 0.038"
+              class="pad"/>
+      </body>"""
+
+
 def gripper_xml() -> str:
     """Palm, two coupled fingers, the ``flange``/``tcp`` sites and the wrist camera.
 
@@ -141,20 +153,8 @@ def gripper_xml() -> str:
       <geom name="palm" type="box" size="0.05 0.024 0.025" pos="0 0 0.045" rgba="0.16 0.16 0.17 1"
             class="arm"/>
       <camera name="wrist" pos="0 -0.07 0.035" xyaxes="1 0 0 0 -0.94 0.342" fovy="80"/>
-      <body name="finger_left_body" pos="0 0 0.07" gravcomp="1">
-        <joint name="finger_left" type="slide" axis="-1 0 0" range="0 {FINGER_STROKE}"
-               class="finger"/>
-        <inertial mass="0.04" pos="-0.006 0 0.038" diaginertia="2e-5 2e-5 5e-6"/>
-        <geom name="pad_left" type="box" size="0.006 0.011 0.038" pos="-0.006 0 0.038"
-              class="pad"/>
-      </body>
-      <body name="finger_right_body" pos="0 0 0.07" gravcomp="1">
-        <joint name="finger_right" type="slide" axis="1 0 0" range="0 {FINGER_STROKE}"
-               class="finger"/>
-        <inertial mass="0.04" pos="0.006 0 0.038" diaginertia="2e-5 2e-5 5e-6"/>
-        <geom name="pad_right" type="box" size="0.006 0.011 0.038" pos="0.006 0 0.038"
-              class="pad"/>
-      </body>"""
+{_finger_xml("left", -1)}
+{_finger_xml("right", 1)}"""
 
 
 def robot_defaults_xml(contact_timeconst: float = 0.004) -> str:

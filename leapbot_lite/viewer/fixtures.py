@@ -160,3 +160,15 @@ def write_dataset(directory, model, n: int = 3, steps: int = 20, image_size: int
             failure_reason=meta["failure_reason"], instruction=meta["instruction"], **info))
     write_manifest(directory, manifest)
     return directory
+
+
+def write_world_episode(path, steps: int, seed: int = 0) -> dict:
+    """A ``steps``-step expert episode of the real toy world (``leapbot_lite.sim``) written to
+    ``path`` in the episode format; returns the episode dict."""
+    from leapbot_lite.data.episodes import write_episode
+    from leapbot_lite.sim import Expert, WorldConfig, make_env, rollout
+
+    env = make_env(WorldConfig.preset("toy"))
+    ep = rollout(env, Expert(env), seed=seed, max_steps=steps)
+    write_episode(path, ep)
+    return ep
