@@ -109,3 +109,53 @@ def test_cache_bad_shapes():
     cache = build_semantic_cache(model, x["z_obs"], x["context"])
     with pytest.raises(ConfigError, match="a_t"):
         action_velocity(model, cache, x["actions"][:1], torch.zeros(1))
+
+
+def _reference_velocity(model, cache, a_t, t_a):
+    """The action step written plainly: ``torch.cat`` of cached and action K/V, boolean masks."""
+    import torch.nn.functional as F
+
+    c_a = model.t_embed_a(t_a)[:, None]
+    H_a = model.proj_a(a_t)
+    for blk, (k_s, v_s), ckv in zip(model.blocks, cache.kv, cache.ctx_kv):
+        m_a = blk.a.modulation(c_a, None)
+        q_a, k_a, v_a = blk.a.qkv(H_a, m_a[0], m_a[1], model.rope_a)
+        O = F.scaled_dot_product_attention(q_a, torch.cat([k_s, k_a], 2),
+                                           torch.cat([v_s, v_a], 2), attn_mask=cache.action_mask)
+        H_a = blk.a.after_attention(H_a, O, m_a[2])
+        H_a = blk.a.cross(H_a, ckv, cache.ctx_mask)
+        H_a = blk.a.feed_forward(H_a, *m_a[3:])
+    return model.final_a(H_a, c_a)
+
+
+@pytest.mark.parametrize("variant", ["paper", "parity"])
+def test_cached_steps_equal_the_concatenating_reference_bitwise(variant):
+    from leapbot_lite.mot.flow import FlowScheduler, euler_sample
+
+    model, cfg = _model(variant)
+    x = synthetic_inputs(cfg, batch=3, seed=4)
+    x["context"]["text_mask"][1, 2:] = False  # a padded instruction: the context mask matters
+    with torch.no_grad():
+        cache = build_semantic_cache(model, x["z_obs"], x["context"])
+        grid = FlowScheduler(cfg.shift).grid(cfg.euler_steps)
+        ref = euler_sample(lambda a, t: _reference_velocity(model, cache, a, t), x["actions"], grid)
+        got = sample_actions(model, x["z_obs"], x["context"], cache=cache, noise=x["actions"])
+        t = torch.tensor([0.1, 0.5, 0.9])
+        assert torch.equal(action_velocity(model, cache, x["actions"], t),
+                           _reference_velocity(model, cache, x["actions"], t))
+    assert torch.equal(got, ref)
+
+
+def test_sdpa_mask_is_none_when_all_true_else_additive():
+    from leapbot_lite.mot.cache import sdpa_mask
+
+    assert sdpa_mask(torch.ones(4, 6, dtype=torch.bool), torch.float32) is None
+    m = torch.ones(2, 1, 1, 5, dtype=torch.bool)
+    m[1, ..., 3:] = False
+    add = sdpa_mask(m, torch.float32)
+    assert add.dtype == torch.float32 and add.shape == m.shape
+    assert torch.equal(add == 0, m) and bool(torch.isneginf(add[~m]).all())
+    q, k = torch.randn(2, 2, 3, 8), torch.randn(2, 2, 5, 8)
+    F = torch.nn.functional
+    assert torch.equal(F.scaled_dot_product_attention(q, k, k, attn_mask=m),
+                       F.scaled_dot_product_attention(q, k, k, attn_mask=add))

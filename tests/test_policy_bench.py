@@ -62,3 +62,34 @@ def test_bench_reports_both_forms_from_one_run():
     assert out["max_abs_diff_loss"] < 1e-5 and out["max_abs_diff_grad"] < 1e-4
     with pytest.raises(ConfigError, match="paper"):
         bench_train_throughput(argparse.Namespace(scale="paper", seconds=0.1))
+
+
+def test_bench_times_the_policy_stage_trainer_step(monkeypatch):
+    from leapbot_lite.engine import Trainer
+
+    calls = []
+    fit = Trainer.fit
+
+    def spy(self, *a, **k):
+        calls.append((type(self.train_dataset).__name__, self.cfg.steps, self.cfg.log_every))
+        return fit(self, *a, **k)
+
+    monkeypatch.setattr(Trainer, "fit", spy)
+    monkeypatch.delenv("LEAPBOT_BENCH_LATENTS", raising=False)
+    out = bench_train_throughput(argparse.Namespace(scale="toy", seconds=0.2, json=True))
+    assert calls == [("RepeatedWindows", 300, 10)]  # the toy stage's data path and TrainConfig
+    assert out["data"] == "synthetic" and out["steps_per_s"] > 0
+    assert out["joint_samples_per_s"] == pytest.approx(out["batch_size"] * out["steps_per_s"],
+                                                       rel=1e-2)
+
+
+def test_bench_reads_a_latents_artifact(tmp_path, monkeypatch):
+    from leapbot_lite.policy.bench import synthetic_latents
+    from leapbot_lite.policy.latents import LatentDataset
+
+    lat = synthetic_latents(tmp_path / "latents", "toy", episodes=6, steps=10)
+    ds = LatentDataset(lat, verify_sources=False)
+    assert len(ds) == 60 and ds[9]["action_mask"].sum() == 1  # last window of an episode: padded
+    monkeypatch.setenv("LEAPBOT_BENCH_LATENTS", str(lat))
+    out = bench_train_throughput(argparse.Namespace(scale="toy", seconds=0.2, json=True))
+    assert out["data"] == str(lat) and out["steps_timed"] >= 3

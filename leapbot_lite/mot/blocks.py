@@ -119,8 +119,14 @@ class StreamLayer(nn.Module):
     def cross(self, H: torch.Tensor, ctx_kv: tuple[torch.Tensor, torch.Tensor],
               ctx_mask: torch.Tensor) -> torch.Tensor:
         """H + CrossAttn(LN(H), C); ctx_mask (b, n_c) True = valid context token."""
+        return self.cross_masked(H, ctx_kv, ctx_mask[:, None, None, :])
+
+    def cross_masked(self, H: torch.Tensor, ctx_kv: tuple[torch.Tensor, torch.Tensor],
+                     attn_mask: torch.Tensor | None) -> torch.Tensor:
+        """:meth:`cross` with the attention mask already in SDPA form: bool or additive
+        ``(b, 1, 1, n_c)``, or None when every context token is valid."""
         q = self._heads(self.W_q_x(self.norm_x(H)))
-        O = F.scaled_dot_product_attention(q, *ctx_kv, attn_mask=ctx_mask[:, None, None, :])
+        O = F.scaled_dot_product_attention(q, *ctx_kv, attn_mask=attn_mask)
         return H + self.W_o_x(self.merge(O))
 
     def feed_forward(self, H: torch.Tensor, shift: torch.Tensor, scale: torch.Tensor,

@@ -7,8 +7,13 @@ once per observation; every Euler step then runs the action stream only, with
 ``build_semantic_cache`` runs the semantic stream on the anchor tokens alone (t = 0, no future
 tokens) and keeps, per layer, the anchor keys/values after RoPE, plus the action stream's
 cross-attention keys/values of the context (also constant over the Euler steps). The cache is
-an immutable tuple of tensors; steps build ``torch.cat([K_cache, K_a])`` afresh and never
-write into it (the in-place ``DynamicCache`` pitfall of transformers).
+an immutable tuple of tensors that the steps never write into (the in-place ``DynamicCache``
+pitfall of transformers): each chunk's steps copy it once into their own per-layer K/V buffers
+``[K_cache; K_a]`` and overwrite only the action rows at each step (``_ActionSteps``). Masks are
+handed to the attention kernel once per chunk in the form it reads without converting: None
+when every entry is True (the unmasked kernel), else the additive 0 / -inf float mask it would
+build from the boolean one on every call; the results are bit-identical to ``torch.cat`` and
+boolean masks.
 
 Anchor tokens attend only to anchor tokens and are modulated with t = 0, so their per-layer
 K/V are the same as in any joint forward: with the ``parity`` mask the action stream then
@@ -57,7 +62,8 @@ def build_semantic_cache(model, z_obs: torch.Tensor, context: dict) -> SemanticC
     c_s = model.semantic_conditions(None, b, z_obs.device)  # t = 0 for anchor tokens
     M, _ = model.mask(0)  # the model's own mask (a subclass may override it), no future tokens
     M = M.to(z_obs.device)
-    M_ss = M[: cfg.n_anchor, : cfg.n_anchor]
+    M_ss = sdpa_mask(M[: cfg.n_anchor, : cfg.n_anchor], H_s.dtype)
+    ctx_attn = sdpa_mask(ctx_mask[:, None, None, :], H_s.dtype)
     kv, ctx_kv = [], []
     for i, blk in enumerate(model.blocks):
         m_s = blk.s.modulation(c_s, None)
@@ -67,29 +73,60 @@ def build_semantic_cache(model, z_obs: torch.Tensor, context: dict) -> SemanticC
         if i < len(model.blocks) - 1:  # the last layer's semantic update is never read
             O = F.scaled_dot_product_attention(q, k, v, attn_mask=M_ss)
             H_s = blk.s.after_attention(H_s, O, m_s[2])
-            H_s = blk.s.cross(H_s, blk.s.context_kv(C), ctx_mask)
+            H_s = blk.s.cross_masked(H_s, blk.s.context_kv(C), ctx_attn)
             H_s = blk.s.feed_forward(H_s, *m_s[3:])
     return SemanticCache(tuple(kv), tuple(ctx_kv), ctx_mask, M[cfg.n_anchor:])
+
+
+def sdpa_mask(mask: torch.Tensor, dtype: torch.dtype) -> torch.Tensor | None:
+    """A boolean attention mask (True = may attend) as ``scaled_dot_product_attention`` reads it
+    without converting it, with the same result: None when every entry is True, else the
+    additive float mask (0 where True, -inf where False) in the queries' ``dtype``."""
+    if bool(mask.all()):
+        return None
+    return torch.zeros(mask.shape, dtype=dtype, device=mask.device).masked_fill(~mask, float("-inf"))
+
+
+class _ActionSteps:
+    """One chunk's action-only steps against ``cache``: the masks in SDPA form, and per layer
+    K/V buffers ``(b, heads, n_anchor + n_a, dh)`` whose anchor rows hold the cached K/V (copied
+    once) and whose action rows each step overwrites (what ``torch.cat([K_cache, K_a])`` builds)."""
+
+    def __init__(self, model, cache: SemanticCache):
+        self.model, self.cache = model, cache
+        dtype = cache.kv[0][0].dtype
+        self.self_mask = sdpa_mask(cache.action_mask, dtype)
+        self.ctx_mask = sdpa_mask(cache.ctx_mask[:, None, None, :], dtype)
+        n_a = model.cfg.horizon
+        self.kv = []
+        for k_s, v_s in cache.kv:
+            b, heads, n_s, dh = k_s.shape
+            K, V = k_s.new_empty(b, heads, n_s + n_a, dh), v_s.new_empty(b, heads, n_s + n_a, dh)
+            K[:, :, :n_s], V[:, :, :n_s] = k_s, v_s
+            self.kv.append((K, V, n_s))
+
+    def velocity(self, a_t: torch.Tensor, t_a: torch.Tensor) -> torch.Tensor:
+        model, cfg, cache = self.model, self.model.cfg, self.cache
+        b = cache.batch
+        check(tuple(a_t.shape) == (b, cfg.horizon, cfg.action_dim), "a_t",
+              f"shape ({b}, {cfg.horizon}, {cfg.action_dim})", tuple(a_t.shape))
+        c_a = model.t_embed_a(t_a)[:, None]
+        H_a = model.proj_a(a_t)
+        for blk, (K, V, n_s), ckv in zip(model.blocks, self.kv, cache.ctx_kv):
+            m_a = blk.a.modulation(c_a, None)
+            q_a, k_a, v_a = blk.a.qkv(H_a, m_a[0], m_a[1], model.rope_a)
+            K[:, :, n_s:], V[:, :, n_s:] = k_a, v_a
+            O = F.scaled_dot_product_attention(q_a, K, V, attn_mask=self.self_mask)
+            H_a = blk.a.after_attention(H_a, O, m_a[2])
+            H_a = blk.a.cross_masked(H_a, ckv, self.ctx_mask)
+            H_a = blk.a.feed_forward(H_a, *m_a[3:])
+        return model.final_a(H_a, c_a)
 
 
 def action_velocity(model, cache: SemanticCache, a_t: torch.Tensor,
                     t_a: torch.Tensor) -> torch.Tensor:
     """u^a(a^t, H_s,cache, c, t): the action stream alone against the cache -> (b, H, A)."""
-    cfg = model.cfg
-    b = cache.batch
-    check(tuple(a_t.shape) == (b, cfg.horizon, cfg.action_dim), "a_t",
-          f"shape ({b}, {cfg.horizon}, {cfg.action_dim})", tuple(a_t.shape))
-    c_a = model.t_embed_a(t_a)[:, None]
-    H_a = model.proj_a(a_t)
-    for blk, (k_s, v_s), ckv in zip(model.blocks, cache.kv, cache.ctx_kv):
-        m_a = blk.a.modulation(c_a, None)
-        q_a, k_a, v_a = blk.a.qkv(H_a, m_a[0], m_a[1], model.rope_a)
-        O = F.scaled_dot_product_attention(q_a, torch.cat([k_s, k_a], 2),
-                                           torch.cat([v_s, v_a], 2), attn_mask=cache.action_mask)
-        H_a = blk.a.after_attention(H_a, O, m_a[2])
-        H_a = blk.a.cross(H_a, ckv, cache.ctx_mask)
-        H_a = blk.a.feed_forward(H_a, *m_a[3:])
-    return model.final_a(H_a, c_a)
+    return _ActionSteps(model, cache).velocity(a_t, t_a)
 
 
 def _noise(shape, generator, device) -> torch.Tensor:
@@ -114,7 +151,7 @@ def sample_actions(model, z_obs: torch.Tensor, context: dict, steps: int | None 
                                                z_obs.device)
     x = x * temperature if temperature != 1.0 else x
     grid = FlowScheduler(cfg.shift).grid(steps, z_obs.device)
-    return euler_sample(lambda a, t: action_velocity(model, cache, a, t), x, grid)
+    return euler_sample(_ActionSteps(model, cache).velocity, x, grid)
 
 
 @torch.no_grad()

@@ -1,18 +1,30 @@
-"""``leapbot bench train-throughput``: samples/s of the Stage III training step, joint masked
-attention against the factorised form (:mod:`leapbot_lite.policy.attention`), same run.
+"""``leapbot bench train-throughput``: optimiser steps/s of the policy stage's training step, as
+the stage trains, with the joint masked attention and the factorised form
+(:mod:`leapbot_lite.policy.attention`) alternating step by step.
 
-One training step = ``WorldActionModel.loss`` (the mot's flow-matching loss over anchor,
-future and action tokens) + backward + AdamW step, on synthetic latents of the scale's MoT
-preset (``mot.synthetic``) at the policy preset's batch size. The two forms alternate step
-by step on **the same model and weights** until the time budget is spent; figures are
-medians (``ratio`` = factorised / joint samples/s; ``ratio_best`` from the fastest steps, the
-least disturbed by other processes on a shared machine). Before timing, the two forms are
-checked to agree on a jittered copy (``max_abs_diff_loss``, ``max_abs_diff_grad``).
+The step timed is the stage's own: ``build_policy``'s setup (normalisers, seeded model,
+``RepeatedWindows`` early-window draws, the preset's ``TrainConfig`` for its full step count)
+and ``Trainer.fit``, so each step includes drawing the batch from the latent dataset and
+collating it, ``WorldActionModel.loss`` (the mot's flow-matching loss over anchor, future and
+action tokens plus the object loss), backward, gradient clipping, the AdamW step, the schedule
+and the Trainer's bookkeeping (metrics, a ``metrics.jsonl`` line every ``log_every`` steps). The
+latents are those of ``LEAPBOT_BENCH_LATENTS`` (a ``latents`` stage artifact) when set, else
+synthetic latents of the scale's shapes (``synthetic_latents``), written to a temporary
+directory with the Trainer's files. The run stops once the time budget is spent, so the
+checkpoints and evaluations a full run makes every ``ckpt_every`` / ``eval_every`` steps are
+not timed.
+
+A step's time runs from the start of one optimiser step to the start of the next (the
+Trainer's ``on_step_start`` hook), which also switches the attention form, so both forms run on
+**the same model and weights**. Figures are medians (``steps_per_s`` and
+``joint_samples_per_s``: the joint form, the one the stage trains; ``ratio`` = factorised /
+joint; ``ratio_best`` from the fastest steps, the least disturbed by other processes on a
+shared machine). Before timing, the two forms are checked to agree on a jittered copy
+(``max_abs_diff_loss``, ``max_abs_diff_grad``).
 
 ``attention_score_ratio`` is the fraction of attention scores the factorised form computes,
 ``(n_s^2 + n_a (n_s + n_a)) / (n_s + n_a)^2``: attention is only part of a step, so the
-whole-step gain is smaller; the other gain is that the action attention needs no mask under
-the ``paper`` variant. Single-threaded by default (as ``bench inference``; 2-thread OpenMP
+whole-step gain is smaller. Single-threaded by default (as ``bench inference``; 2-thread OpenMP
 runs stall on a shared 2-core machine); ``LEAPBOT_BENCH_THREADS`` overrides.
 """
 
@@ -20,10 +32,13 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import json
 import logging
 import os
 import statistics
+import tempfile
 import time
+from pathlib import Path
 
 import torch
 
@@ -32,6 +47,8 @@ from leapbot_lite.policy.attention import use_factorised, use_joint
 from leapbot_lite.policy.model import PolicyConfig, WorldActionModel
 
 log = logging.getLogger(__name__)
+
+WARMUP_STEPS = 4  # untimed steps (two of each form) before the clock starts
 
 
 def synthetic_batch(mot_cfg, batch: int, seed: int = 0) -> dict:
@@ -45,6 +62,51 @@ def synthetic_batch(mot_cfg, batch: int, seed: int = 0) -> dict:
     obj = 0.3 * torch.rand(batch, 4, generator=g) - 0.15
     return {**x, "proprio": ctx["proprio"], "text": ctx["text"], "text_mask": ctx["text_mask"],
             "obj_xy": obj}
+
+
+def synthetic_latents(out_dir: str | Path, scale: str, episodes: int = 24, steps: int = 40,
+                      seed: int = 0) -> Path:
+    """A ``latents`` stage artifact of ``scale``'s shapes in ``out_dir``: Gaussian frame latents,
+    ``episodes`` episodes of ``steps`` windows each (the last ``horizon - 1`` padded), random
+    actions, proprio and object targets (``obj_xy``, so no demos are read), and the offline text
+    encoder's embeddings of a few instructions. Returns ``out_dir``."""
+    from safetensors.torch import save_file
+
+    from leapbot_lite.io import atomic_path, atomic_write_json
+    from leapbot_lite.mot.synthetic import INSTRUCTIONS
+    from leapbot_lite.policy.encode import embed_instructions
+    from leapbot_lite.policy.latents import FORMAT_VERSION, META, TENSORS, LatentsConfig
+    from leapbot_lite.policy.stages import make_text_encoder
+
+    lcfg, mot = LatentsConfig.preset(scale), PolicyConfig.preset(scale).mot
+    g = torch.Generator().manual_seed(seed)
+    n, H = episodes * steps, lcfg.horizon
+    episode = torch.arange(episodes).repeat_interleave(steps)
+    step = torch.arange(steps).repeat(episodes)
+    k = torch.arange(H)
+    mask = (step[:, None] + k[None]) < steps
+    enc, rec = make_text_encoder(scale)
+    text, text_mask = embed_instructions(enc, list(INSTRUCTIONS))
+    tensors = {
+        "frames": torch.randn(n, len(lcfg.views), *mot.grid, mot.d_z, generator=g),
+        "frame_episode": episode.clone(), "frame_step": step.clone(),
+        "obs_frame": torch.arange(n), "fut_frame": episode * steps
+        + torch.clamp(step + lcfg.future_k, max=steps - 1),
+        "actions": torch.randn(n, H, mot.action_dim, generator=g),
+        "action_mask": mask.to(torch.uint8), "proprio": torch.randn(n, mot.proprio_dim, generator=g),
+        "episode": episode, "step": step, "instruction_id": episode % len(INSTRUCTIONS),
+        "obj_xy": 0.3 * torch.rand(n, 4, generator=g) - 0.15,
+        "text": text, "text_mask": text_mask.to(torch.uint8)}
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with atomic_path(out_dir / TENSORS) as tmp:
+        save_file({k: v.contiguous() for k, v in tensors.items()}, str(tmp))
+    atomic_write_json(out_dir / META, {
+        "format_version": FORMAT_VERSION, "config": dataclasses.asdict(lcfg), "sources": {},
+        "text_encoder": rec, "instructions": list(INSTRUCTIONS), "grid": list(mot.grid),
+        "d_z": mot.d_z, "n_windows": n, "n_frames": n, "n_episodes": episodes,
+        "episodes": list(range(episodes)), "shapes": {k: list(v.shape) for k, v in tensors.items()}})
+    return out_dir
 
 
 def check_equivalence(model: WorldActionModel, batch: dict, seed: int = 0) -> dict:
@@ -66,55 +128,80 @@ def check_equivalence(model: WorldActionModel, batch: dict, seed: int = 0) -> di
             "max_abs_diff_grad": max(float((a - b).abs().max()) for a, b in zip(gj, gf))}
 
 
+class _BudgetSpent(Exception):
+    """Raised by the step hook to end ``Trainer.fit`` once the time budget is spent."""
+
+
 def measure(scale: str, seconds: float, seed: int = 0, threads: int = 1,
-            mask_variant: str | None = None) -> dict:
+            mask_variant: str | None = None, latents: str | Path | None = None) -> dict:
     previous = torch.get_num_threads()
     torch.set_num_threads(threads)
     try:
-        return _measure(scale, seconds, seed, mask_variant)
+        with tempfile.TemporaryDirectory(prefix="leapbot-train-bench-") as tmp:
+            lat = Path(latents) if latents else synthetic_latents(Path(tmp) / "latents", scale,
+                                                                  seed=seed)
+            return {**_measure(scale, seconds, seed, mask_variant, lat, Path(tmp) / "policy"),
+                    "data": str(latents) if latents else "synthetic"}
     finally:
         torch.set_num_threads(previous)
 
 
-def _measure(scale: str, seconds: float, seed: int, mask_variant: str | None) -> dict:
+def _measure(scale: str, seconds: float, seed: int, mask_variant: str | None, lat_dir: Path,
+             out_dir: Path) -> dict:
+    from leapbot_lite.engine import Trainer
+    from leapbot_lite.policy.latents import LatentDataset, RepeatedWindows
+    from leapbot_lite.policy.stages import policy_train_config, setup_policy, split_episodes
+
     seed_everything(seed)
     pcfg = PolicyConfig.preset(scale)
     if mask_variant:
         pcfg.mot = dataclasses.replace(pcfg.mot, mask_variant=mask_variant)
-    mcfg = pcfg.mot
-    model = WorldActionModel(pcfg, mcfg)
-    batch = synthetic_batch(mcfg, pcfg.train.batch_size, seed)
+    full = LatentDataset(lat_dir, verify_sources=False)
+    train_eps, held_eps = split_episodes(full.episodes, pcfg.heldout_episodes)
+    model, record, train_ds, held_ds = setup_policy(pcfg, lat_dir, full, train_eps, held_eps,
+                                                    out_dir)
+    mcfg = model.mot_cfg
     equiv = check_equivalence(model, synthetic_batch(mcfg, 4, seed + 1), seed)
-    opt = torch.optim.AdamW(model.parameters(), lr=pcfg.train.lr,
-                            weight_decay=pcfg.train.weight_decay)
-    g = torch.Generator().manual_seed(seed + 2)
-
-    def step() -> None:
-        loss, _ = model.loss(batch, generator=g)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
+    drawn = train_ds
+    if pcfg.early_repeat > 1 and pcfg.early_steps > 0:
+        drawn = RepeatedWindows(train_ds, pcfg.early_steps, pcfg.early_repeat)
+    tc = policy_train_config(pcfg.train, pcfg.train.steps)
 
     forms = (("joint", use_joint), ("factorised", use_factorised))
     times: dict[str, list[float]] = {"joint": [], "factorised": []}
-    for _, switch in forms + forms:  # warm-up
+    state = {"last": None, "form": None, "start": None}
+
+    def on_step_start(step: int, total: int) -> None:
+        now = time.perf_counter()
+        if state["last"] is not None and step > WARMUP_STEPS:
+            times[state["form"]].append(now - state["last"])
+        if step == WARMUP_STEPS:
+            state["start"] = now
+        if (state["start"] is not None and now - state["start"] >= seconds
+                and len(times["factorised"]) >= 3) or step == total - 1:
+            raise _BudgetSpent
+        state["form"], switch = forms[step % 2]
         switch(model.mot)
-        step()
-    start = time.perf_counter()
-    while time.perf_counter() - start < seconds or len(times["factorised"]) < 3:
-        for name, switch in forms:
-            switch(model.mot)
-            t0 = time.perf_counter()
-            step()
-            times[name].append(time.perf_counter() - t0)
-    use_joint(model.mot)
+        state["last"] = now
+
+    model.on_step_start = on_step_start
+    try:
+        Trainer(model, drawn, tc, out_dir, eval_dataset=held_ds,
+                config_record=record).fit(progress=False)
+    except _BudgetSpent:
+        pass
+    finally:
+        del model.on_step_start
+        use_joint(model.mot)
     b = pcfg.train.batch_size
-    med = {k: b / statistics.median(v) for k, v in times.items()}
-    best = {k: b / min(v) for k, v in times.items()}
+    med = {k: 1.0 / statistics.median(v) for k, v in times.items()}
+    best = {k: 1.0 / min(v) for k, v in times.items()}
     n_s, n_a = mcfg.n_anchor + mcfg.n_future, mcfg.horizon
     return {
-        "joint_samples_per_s": round(med["joint"], 2),
-        "factorised_samples_per_s": round(med["factorised"], 2),
+        "steps_per_s": round(med["joint"], 3),
+        "steps_per_s_best": round(best["joint"], 3),
+        "joint_samples_per_s": round(b * med["joint"], 2),
+        "factorised_samples_per_s": round(b * med["factorised"], 2),
         "ratio": round(med["factorised"] / med["joint"], 4),
         "ratio_best": round(best["factorised"] / best["joint"], 4),
         "attention_score_ratio": round((n_s ** 2 + n_a * (n_s + n_a)) / (n_s + n_a) ** 2, 4),
@@ -133,8 +220,11 @@ def bench_train_throughput(args) -> dict:
                           "only instantiated on the meta device), got 'paper'")
     seconds = getattr(args, "seconds", None) or (3.0 if scale == "toy" else 10.0)
     threads = int(os.environ.get("LEAPBOT_BENCH_THREADS", "1"))
-    out = {"bench": "train-throughput", "scale": scale, **measure(scale, seconds, threads=threads)}
-    out["note"] = ("ratio = factorised / joint training samples/s (same model, alternating "
-                   "steps); > 1 means the factorised form is faster")
-    log.info("train-throughput bench: %s", out)
+    latents = getattr(args, "latents", None) or os.environ.get("LEAPBOT_BENCH_LATENTS") or None
+    out = {"bench": "train-throughput", "scale": scale,
+           **measure(scale, seconds, threads=threads, latents=latents)}
+    out["note"] = ("steps_per_s = optimiser steps/s of the policy stage's Trainer step (data "
+                   "loading included, joint attention); ratio = factorised / joint (same model, "
+                   "alternating steps); > 1 means the factorised form is faster")
+    log.info("train-throughput bench: %s", json.dumps(out))
     return out
