@@ -15,6 +15,7 @@ BENCHES: dict[str, str] = {
     "jepa": "leapbot_lite.jepa.bench:bench_features",
     "inference": "leapbot_lite.mot.bench:bench_inference",
     "viewer": "leapbot_lite.viewer.bench:bench_viewer",
+    "play": "leapbot_lite.viewer.cli_play:bench_play",
     "train-throughput": "leapbot_lite.policy.bench:bench_train_throughput",
 }
 
@@ -23,6 +24,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("name", choices=sorted(BENCHES))
     parser.add_argument("--scale", default=None, help="toy | small | paper (default $LEAPBOT_SCALE)")
     parser.add_argument("--seconds", type=float, default=None, help="time budget per measurement")
+    parser.add_argument("--latents", default=None,
+                        help="train-throughput: a latents artifact (default: synthetic small latents)")
     parser.add_argument("--json", action="store_true", help="end with one JSON line")
 
 

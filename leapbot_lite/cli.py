@@ -26,6 +26,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("leapbot_lite.bench", "run a benchmark (render, jepa, inference, viewer, ...)"),
     "train": ("leapbot_lite.engine.cli_train", "train a pipeline stage"),
     "view": ("leapbot_lite.viewer.cli_view", "view episodes in 3D with viser"),
+    "play": ("leapbot_lite.viewer.cli_play", "play the world and a policy live in viser"),
     "eval": ("leapbot_lite.evaluation.cli_eval", "closed-loop evaluation of a policy"),
     "reproduce": ("leapbot_lite.evaluation.cli_reproduce", "run the whole pipeline"),
 }

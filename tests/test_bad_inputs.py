@@ -27,6 +27,7 @@ GUARDS = {
     "reproduce": "leapbot_lite.engine.pipeline.ensure",
     "eval": "leapbot_lite.evaluation.evaluate.evaluate",
     "bench": "leapbot_lite.sim.bench_render.bench_render",
+    "play": "leapbot_lite.viewer.cli_play.make_server",
 }
 
 
@@ -220,6 +221,18 @@ CASES = [
     ("reproduce-out-below-a-file", ["reproduce", "--out", "{file}/run"], ["a_file.txt"]),
     ("reproduce-corrupt-results", ["reproduce", "--out", "{corrupt_results}"], ["results.json"]),
     ("reproduce-results-not-a-dict", ["reproduce", "--out", "{list_results}"], ["results.json"]),
+    # play
+    ("play-port-out-of-range", ["play", "--checkpoint", "expert", "--port", "70000"], ["--port"]),
+    ("play-unbindable-host", ["play", "--checkpoint", "expert", "--host", "no-such-host.invalid"],
+     ["--host"]),
+    ("play-missing-checkpoint", ["play", "--checkpoint", "{missing}"], ["no_such_dir"]),
+    ("play-corrupt-policy-json", ["play", "--checkpoint", "{corrupt_policy}"], ["policy.json"]),
+    ("play-foreign-policy-format", ["play", "--checkpoint", "{fake_policy}"], ["format_version"]),
+    ("play-bad-scale", ["play", "--scale", "huge"], ["huge"]),
+    ("play-seed-negative", ["play", "--checkpoint", "expert", "--seed", "-1"], ["--seed"]),
+    ("play-save-at-a-file", ["play", "--checkpoint", "expert", "--save", "{file}"], ["a_file.txt"]),
+    ("play-save-into-a-dataset", ["play", "--checkpoint", "expert", "--save", "{dataset}"],
+     ["dataset"]),
     ("reproduce-results-other-settings", ["reproduce", "--scale", "toy", "--out",
                                           "{other_results}"], ["results.json", "--force"]),
 ]

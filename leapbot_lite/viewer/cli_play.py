@@ -1,0 +1,149 @@
+"""``leapbot play [--checkpoint DIR | --scale S] [--port P] [--host H] [--save DIR]
+[--autoplay] [--json]``.
+
+Serves the world and a policy running live in viser (``viewer/play_gui.py``): type an
+instruction or pick one of the world's, reset with a seed, pause / step, change R and the
+Euler steps, a perturbation, move the named fruit. ``--checkpoint`` is a ``policy`` artifact
+directory, or ``expert`` for the scripted expert; without it the pipeline's ``policy`` of
+``--scale`` (default ``$LEAPBOT_SCALE``) is used, trained first if missing. The world is the
+one the policy's demos were generated in. With ``--save DIR`` every finished episode is
+written there in the episode format (``leapbot view DIR`` plays them). Binds 127.0.0.1 unless
+``--host`` says otherwise; every value is checked before anything is loaded or built.
+
+``leapbot bench play`` (:func:`bench_play`) times the live loop on the toy policy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+
+from leapbot_lite.config import check, get_scale
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--checkpoint", default=None, help="policy artifact directory, or "
+                        "'expert' (default: the pipeline's policy of --scale)")
+    parser.add_argument("--scale", default=None, help="toy | small | paper (default "
+                        "$LEAPBOT_SCALE): the pipeline policy used without --checkpoint")
+    parser.add_argument("--port", type=int, default=0, help="port (0 = pick a free one)")
+    parser.add_argument("--host", default="127.0.0.1",
+                        help="interface to bind (default 127.0.0.1; others warn)")
+    parser.add_argument("--seed", type=int, default=0, help="scene seed of the first episode")
+    parser.add_argument("--save", default=None, metavar="DIR",
+                        help="write every finished episode to DIR (episode format)")
+    parser.add_argument("--autoplay", action="store_true",
+                        help="start playing the first episode at once (default: paused)")
+    parser.add_argument("--json", action="store_true", help="print one JSON line (the URL)")
+
+
+def check_args(args: argparse.Namespace) -> None:
+    """Refuse bad values before a policy is loaded, built or a server started."""
+    from leapbot_lite.viewer.play import check_play_dir
+    from leapbot_lite.viewer.player import check_bindable
+
+    check(0 <= args.port <= 65535, "--port", "an int in [0, 65535] (0 = free port)", args.port)
+    check(args.seed >= 0, "--seed", "an int >= 0", args.seed)
+    get_scale(args.scale)
+    if args.checkpoint not in (None, "expert"):
+        check_checkpoint(args.checkpoint)
+    if args.save is not None:
+        check_play_dir(args.save)
+    check_bindable(args.host, args.port, field="--host")
+
+
+def check_checkpoint(path: str) -> None:
+    from leapbot_lite.evaluation.evaluate import read_policy_record
+    from leapbot_lite.policy.stages import POLICY_FORMAT
+
+    version = read_policy_record(path).get("format_version")
+    check(version == POLICY_FORMAT, f"{path}/policy.json format_version", POLICY_FORMAT, version)
+
+
+def load(checkpoint: str | None, scale: str | None):
+    """``(env, agent, trained instructions or None)`` for a checkpoint or the pipeline's."""
+    from leapbot_lite.evaluation.cli_eval import make_agent_factory
+    from leapbot_lite.evaluation.evaluate import policy_world, read_policy_record
+    from leapbot_lite.sim import WorldConfig, make_env
+
+    if checkpoint is None:
+        from leapbot_lite.engine.pipeline import ensure
+
+        checkpoint = str(ensure("policy", get_scale(scale)))
+    if checkpoint == "expert":
+        env = make_env(WorldConfig.preset(get_scale(scale)))
+        return env, make_agent_factory("expert")(env), None
+    env = make_env(policy_world(checkpoint, scale))
+    seen = read_policy_record(checkpoint).get("latents", {}).get("instructions")
+    return env, make_agent_factory(checkpoint)(env), seen
+
+
+def make_server(args: argparse.Namespace):
+    from leapbot_lite.viewer.play import RolloutSaver
+    from leapbot_lite.viewer.play_gui import PlayServer
+
+    env, agent, seen = load(args.checkpoint, args.scale)
+    saver = RolloutSaver(args.save, env.model_signature()) if args.save else None
+    return PlayServer(env, agent, host=args.host, port=args.port, seed=args.seed,
+                      seen_instructions=seen, saver=saver)
+
+
+def run(args: argparse.Namespace) -> int:
+    from leapbot_lite.viewer.cli_view import is_loopback
+
+    logging.basicConfig(level=logging.WARNING)
+    check_args(args)
+    if not is_loopback(args.host):
+        print(f"leapbot play: warning: binding {args.host!r} makes the page reachable from "
+              f"other machines, and it has no authentication; the default is 127.0.0.1",
+              file=sys.stderr)
+    play = make_server(args)
+    if args.port and play.port != args.port:
+        print(f"leapbot play: warning: port {args.port} was busy, using {play.port}",
+              file=sys.stderr)
+    if args.json:
+        print(json.dumps({"url": play.url, "port": play.port, "save": args.save}), flush=True)
+    else:
+        print(f"leapbot play: {play.url}  (Ctrl-C to stop)", flush=True)
+    if args.autoplay:
+        play.request(lambda: play.set_running(True))
+    play.serve()
+    return 0
+
+
+def bench_play(args) -> dict:
+    """Steps per second of the live loop (policy, world, scene updates; no browser) and the
+    fraction of steps that missed the control deadline, over ``STEPS`` steps at the control
+    rate, episodes following one another; baseline: the same loop unpaced (its capacity)."""
+    import time
+
+    import numpy as np
+
+    steps = max(100, int(10 * (args.seconds or 12)))
+    ns = argparse.Namespace(checkpoint=None, scale=args.scale, host="127.0.0.1", port=0,
+                            seed=0, save=None)
+    play = make_server(ns)
+    try:
+        play.auto_reset = True
+        play.request(lambda: play.set_running(True))   # after the first episode's reset
+        out = {"scale": get_scale(args.scale), "control_hz": play.hz}
+        for name, paced in (("unpaced", False), ("paced", True)):
+            play.stats = {"steps": 0, "late": 0, "step_s": []}
+            t0 = time.perf_counter()
+            play.run_loop(max_steps=steps, paced=paced)
+            wall = time.perf_counter() - t0
+            ms = 1e3 * np.asarray(play.stats["step_s"])
+            out[name] = {"steps": play.stats["steps"],
+                         "steps_per_s": round(play.stats["steps"] / wall, 2),
+                         "missed_fraction": round(play.stats["late"] / play.stats["steps"], 3),
+                         "step_ms_median": round(float(np.median(ms)), 1),
+                         "step_ms_p95": round(float(np.percentile(ms, 95)), 1),
+                         "step_ms_max": round(float(ms.max()), 1)}
+        out["steps_per_s"] = out["paced"]["steps_per_s"]
+        out["missed_fraction"] = out["paced"]["missed_fraction"]
+        out["chunk_every"] = int(getattr(play.session.agent, "execute", 1))
+    finally:
+        play.stop()
+    return out
