@@ -23,13 +23,13 @@ from leapbot_lite.config import ConfigError
 from leapbot_lite.sim.perturbations import PERTURBATION_AXES
 from leapbot_lite.viewer.episodes import CAMERA_FIELDS
 from leapbot_lite.viewer.play import LivePlayer, PlaySession, world_instructions
-from leapbot_lite.viewer.player import VIEWS, set_image, start_server, stop_server
+from leapbot_lite.viewer.player import VIEWS, ServedLoop, set_image, start_server, stop_server
 
 log = logging.getLogger(__name__)
 NUDGE = {"-x": (-0.02, 0.0), "+x": (0.02, 0.0), "-y": (0.0, -0.02), "+y": (0.0, 0.02)}
 
 
-class PlayServer:
+class PlayServer(ServedLoop):
     """``env`` + ``agent`` served live at ``url`` (binds ``host``, ``port=0``: a free port)."""
 
     def __init__(self, env, agent, host: str = "127.0.0.1", port: int = 0, seed: int = 0,
@@ -52,15 +52,6 @@ class PlayServer:
         # the first episode starts on the thread that runs the loop: the renderer's GL
         # context belongs to the thread that made it
         self.request(lambda: self.reset(seed, None))
-
-    @property
-    def port(self) -> int:
-        return self.server.get_port()
-
-    @property
-    def url(self) -> str:
-        host = self.server.get_host()
-        return f"http://{'127.0.0.1' if host in ('0.0.0.0', '') else host}:{self.port}"
 
     # ------------------------------------------------------------------ GUI
     def _build_gui(self, seed: int, env) -> None:
@@ -231,33 +222,11 @@ class PlayServer:
                 self._do_requests()
                 self._stop.wait(min(0.01, max(0.0, start - time.perf_counter())))
 
-    def start(self) -> "PlayServer":
-        if self._thread is None:
-            self._thread = threading.Thread(target=self.run_loop, name="leapbot-play",
-                                            daemon=True)
-            self._thread.start()
-        return self
+    _thread_name = "leapbot-play"
+    _join_timeout = 30.0  # the control thread finishes its step (and any save) first
 
-    def serve(self) -> None:
-        """Serve until Ctrl-C; the control thread finishes its step (and any save) first."""
-        self.start()
-        try:
-            while not self._stop.wait(3600):
-                pass
-        except KeyboardInterrupt:
-            pass
-        finally:
-            try:
-                self.stop()
-            except KeyboardInterrupt:
-                pass
-
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=30)
-            self._thread = None
-        stop_server(self.server)
+    def _run(self) -> None:
+        self.run_loop()
 
 
 def outcome_text(result: dict | None) -> str:

@@ -317,7 +317,61 @@ def info_markdown(meta: dict, T: int) -> str:
             f"perturbation: {pert_s}")
 
 
-class EpisodeViewer:
+class ServedLoop:
+    """A viser server with one background loop thread: :meth:`start`, :meth:`serve` (until
+    Ctrl-C) and :meth:`stop`. Subclasses set ``server``, ``_stop`` (an Event) and ``_thread =
+    None``, and define :meth:`_run` (the loop); ``_before_stop`` runs after the stop is set."""
+
+    _thread_name = "leapbot-viewer"
+    _join_timeout = 5.0
+
+    def _run(self) -> None:  # pragma: no cover - defined by subclasses
+        raise NotImplementedError
+
+    def _before_stop(self) -> None:
+        pass
+
+    @property
+    def port(self) -> int:
+        return self.server.get_port()
+
+    @property
+    def url(self) -> str:
+        host = self.server.get_host()
+        host = "127.0.0.1" if host in ("0.0.0.0", "") else host
+        return f"http://{host}:{self.port}"
+
+    def start(self):
+        """Start the loop thread and return self (the server already listens)."""
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._run, name=self._thread_name, daemon=True)
+            self._thread.start()
+        return self
+
+    def serve(self) -> None:
+        """Serve until Ctrl-C; the loop finishes its current step first."""
+        self.start()
+        try:
+            while not self._stop.wait(3600):
+                pass
+        except KeyboardInterrupt:
+            pass
+        finally:
+            try:
+                self.stop()
+            except KeyboardInterrupt:  # a second Ctrl-C while shutting down
+                pass
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._before_stop()
+        if self._thread is not None:
+            self._thread.join(timeout=self._join_timeout)
+            self._thread = None
+        stop_server(self.server)
+
+
+class EpisodeViewer(ServedLoop):
     """A viser server playing episodes of a dataset directory, an episode file or dict.
 
     ``EpisodeViewer(path).serve()`` blocks (Ctrl-C stops); ``start()`` returns at once (tests,
@@ -349,15 +403,6 @@ class EpisodeViewer:
             stop_server(self.server)
             raise
 
-    @property
-    def port(self) -> int:
-        return self.server.get_port()
-
-    @property
-    def url(self) -> str:
-        host = self.server.get_host()
-        host = "127.0.0.1" if host in ("0.0.0.0", "") else host
-        return f"http://{host}:{self.port}"
 
     # ------------------------------------------------------------------ GUI
     def _build_gui(self) -> None:
@@ -455,34 +500,11 @@ class EpisodeViewer:
             self.set_step(nxt)
             self._stop.wait(max(0.0, dt - (time.perf_counter() - t0)))
 
-    def start(self) -> "EpisodeViewer":
-        """Start the playback thread and return (the server already listens)."""
-        if self._thread is None:
-            self._thread = threading.Thread(target=self._loop, name="leapbot-viewer", daemon=True)
-            self._thread.start()
-        return self
+    def _run(self) -> None:
+        self._loop()
 
-    def serve(self) -> None:
-        """Serve until Ctrl-C."""
-        self.start()
-        try:
-            while not self._stop.wait(3600):
-                pass
-        except KeyboardInterrupt:
-            pass
-        finally:
-            try:
-                self.stop()
-            except KeyboardInterrupt:  # a second Ctrl-C while shutting down
-                pass
-
-    def stop(self) -> None:
-        self._stop.set()
+    def _before_stop(self) -> None:
         self._playing.clear()
-        if self._thread is not None:
-            self._thread.join(timeout=5)
-            self._thread = None
-        stop_server(self.server)
 
     def __enter__(self) -> "EpisodeViewer":
         return self.start()
