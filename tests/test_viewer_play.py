@@ -147,10 +147,11 @@ def test_ctrl_c_keeps_the_saved_episodes(tmp_path):
     from leapbot_lite.data.episodes import read_manifest
 
     out = tmp_path / "played"
+    log = open(tmp_path / "stderr.log", "w")  # a file, not a pipe: a full pipe would block it
     proc = subprocess.Popen(
         [sys.executable, "-m", "leapbot_lite.cli", "play", "--checkpoint", "expert",
          "--save", str(out), "--autoplay", "--json"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        stdout=subprocess.PIPE, stderr=log, text=True,
         env=dict(os.environ, LEAPBOT_SCALE="toy"))
     try:
         info = json.loads(proc.stdout.readline())
@@ -160,10 +161,12 @@ def test_ctrl_c_keeps_the_saved_episodes(tmp_path):
             time.sleep(0.2)
         assert (out / "manifest.json").exists()
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=60) == 0, proc.stderr.read()
+        rc = proc.wait(timeout=60)
+        assert rc == 0, (tmp_path / "stderr.log").read_text()[-3000:]
     finally:
         if proc.poll() is None:
             proc.kill()
+        log.close()
     assert len(read_manifest(out)["episodes"]) == 1
     assert not [p for p in out.iterdir() if p.name.endswith(".tmp")]
     assert cli.main(["view", str(out), "--record", str(tmp_path / "ep.html")]) == 0

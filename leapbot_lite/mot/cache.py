@@ -9,7 +9,7 @@ tokens) and keeps, per layer, the anchor keys/values after RoPE, plus the action
 cross-attention keys/values of the context (also constant over the Euler steps). The cache is
 an immutable tuple of tensors that the steps never write into (the in-place ``DynamicCache``
 pitfall of transformers): each chunk's steps copy it once into their own per-layer K/V buffers
-``[K_cache; K_a]`` and overwrite only the action rows at each step (``_ActionSteps``). Masks are
+``[K_cache; K_a]`` and overwrite only the action rows at each step (``CachedActionStream``). Masks are
 handed to the attention kernel once per chunk in the form it reads without converting: None
 when every entry is True (the unmasked kernel), else the additive 0 / -inf float mask it would
 build from the boolean one on every call; the results are bit-identical to ``torch.cat`` and
@@ -87,7 +87,7 @@ def sdpa_mask(mask: torch.Tensor, dtype: torch.dtype) -> torch.Tensor | None:
     return torch.zeros(mask.shape, dtype=dtype, device=mask.device).masked_fill(~mask, float("-inf"))
 
 
-class _ActionSteps:
+class CachedActionStream:
     """One chunk's action-only steps against ``cache``: the masks in SDPA form, and per layer
     K/V buffers ``(b, heads, n_anchor + n_a, dh)`` whose anchor rows hold the cached K/V (copied
     once) and whose action rows each step overwrites (what ``torch.cat([K_cache, K_a])`` builds)."""
@@ -126,7 +126,7 @@ class _ActionSteps:
 def action_velocity(model, cache: SemanticCache, a_t: torch.Tensor,
                     t_a: torch.Tensor) -> torch.Tensor:
     """u^a(a^t, H_s,cache, c, t): the action stream alone against the cache -> (b, H, A)."""
-    return _ActionSteps(model, cache).velocity(a_t, t_a)
+    return CachedActionStream(model, cache).velocity(a_t, t_a)
 
 
 def _noise(shape, generator, device) -> torch.Tensor:
@@ -151,7 +151,7 @@ def sample_actions(model, z_obs: torch.Tensor, context: dict, steps: int | None 
                                                z_obs.device)
     x = x * temperature if temperature != 1.0 else x
     grid = FlowScheduler(cfg.shift).grid(steps, z_obs.device)
-    return euler_sample(_ActionSteps(model, cache).velocity, x, grid)
+    return euler_sample(CachedActionStream(model, cache).velocity, x, grid)
 
 
 @torch.no_grad()
