@@ -152,7 +152,10 @@ def test_ctrl_c_keeps_the_saved_episodes(tmp_path):
         [sys.executable, "-m", "leapbot_lite.cli", "play", "--checkpoint", "expert",
          "--save", str(out), "--autoplay", "--json"],
         stdout=subprocess.PIPE, stderr=log, text=True,
-        env=dict(os.environ, LEAPBOT_SCALE="toy"))
+        env=dict(os.environ, LEAPBOT_SCALE="toy"),
+        # a shell's background job ignores SIGINT and its children inherit that: restore the
+        # default so the child sees Ctrl-C as a user at a terminal would
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         info = json.loads(proc.stdout.readline())
         assert info["url"].startswith("http://127.0.0.1:")
