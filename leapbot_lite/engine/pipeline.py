@@ -50,7 +50,7 @@ from leapbot_lite.config import (  # noqa: F401  (apply_overrides re-exported)
     diff_configs,
     get_scale,
 )
-from leapbot_lite.io import atomic_write_json, file_sha256
+from leapbot_lite.io import atomic_write_json, file_sha256, read_json
 
 log = logging.getLogger(__name__)
 
@@ -222,10 +222,7 @@ def is_done(path: Path) -> bool:
 
 
 def _read_record(path: Path) -> dict:
-    try:
-        record = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise ConfigError(f"{path}: expected a stage record (JSON), got an unreadable file ({e})")
+    record = read_json(path, "a stage record (JSON)")
     check(isinstance(record, dict) and isinstance(record.get("stage"), str), str(path),
           "a stage record with a 'stage' name", type(record).__name__)
     return record

@@ -15,7 +15,7 @@ from typing import Callable
 
 import numpy as np
 
-from leapbot_lite.config import EVAL_SEED_OFFSET, ConfigError, check
+from leapbot_lite.config import EVAL_SEED_OFFSET, check
 from leapbot_lite.evaluation.stats import wilson_interval
 from leapbot_lite.progress import progress
 
@@ -79,18 +79,14 @@ def check_rollout_dir(path, field: str = "save_dir") -> Path:
 def read_policy_record(policy_dir) -> dict:
     """``POLICY_DIR/policy.json`` as a dict; a clear ``ConfigError`` naming the path when the
     directory or the file is missing, unreadable, not JSON or not a policy record."""
-    import json
+    from leapbot_lite.io import read_json
 
     path = Path(policy_dir) / "policy.json"
     check(Path(policy_dir).is_dir(), "--checkpoint", "a policy artifact directory or 'expert'",
           f"{policy_dir}: no such directory")
     check(path.is_file(), "--checkpoint", "a policy artifact directory (with policy.json)",
           f"{policy_dir}: no policy.json")
-    try:
-        rec = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise ConfigError(f"{path}: expected a JSON policy record, got unreadable JSON "
-                          f"({type(e).__name__}: {e})") from None
+    rec = read_json(path, "a JSON policy record")
     check(isinstance(rec, dict), str(path), "a JSON object", type(rec).__name__)
     return rec
 

@@ -18,8 +18,8 @@ import os
 import time
 from pathlib import Path
 
-from leapbot_lite.config import ConfigError, check, diff_configs, get_scale
-from leapbot_lite.io import atomic_write_json
+from leapbot_lite.config import check, diff_configs, get_scale
+from leapbot_lite.io import atomic_write_json, read_json
 
 log = logging.getLogger(__name__)
 
@@ -74,12 +74,7 @@ def read_results(path: Path) -> dict:
     path = Path(path)
     if not path.exists():
         return {}
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise ConfigError(f"{path}: expected a results record (JSON object), got unreadable "
-                          f"JSON ({type(e).__name__}: {e}); move it away to start afresh"
-                          ) from None
+    data = read_json(path, "a results record (JSON object; move it away to start afresh)")
     check(isinstance(data, dict), str(path), "a results record (JSON object)",
           type(data).__name__)
     return data

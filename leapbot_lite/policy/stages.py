@@ -22,9 +22,9 @@ from pathlib import Path
 
 import torch
 
-from leapbot_lite.config import (ConfigError, check, config_from_dict, config_to_dict,
+from leapbot_lite.config import (check, config_from_dict, config_to_dict,
                                  seed_everything)
-from leapbot_lite.io import atomic_write_json
+from leapbot_lite.io import atomic_write_json, read_json
 from leapbot_lite.policy.latents import (LatentDataset, LatentsConfig, RepeatedWindows,
                                          build_latent_dataset, read_meta)
 from leapbot_lite.policy.model import PolicyConfig, WorldActionModel, mot_config_for
@@ -228,10 +228,7 @@ def load_policy(artifact_dir: str | Path) -> WorldActionModel:
     artifact_dir = Path(artifact_dir)
     path = artifact_dir / POLICY_FILE
     check(path.exists(), "policy artifact", f"a directory with {POLICY_FILE}", str(artifact_dir))
-    try:
-        rec = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise ConfigError(f"{path}: expected a JSON policy record, got unreadable JSON ({e})")
+    rec = read_json(path, "a JSON policy record")
     check(isinstance(rec, dict) and rec.get("format_version") == POLICY_FORMAT,
           f"{path} format_version", POLICY_FORMAT,
           rec.get("format_version") if isinstance(rec, dict) else type(rec).__name__)
