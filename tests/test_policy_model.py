@@ -115,11 +115,10 @@ def test_predict_chunk_returns_real_units():
 
 
 def test_sampling_temperature_preset_and_override():
-    from leapbot_lite.policy.model import SAMPLE_TEMPERATURE
-
-    assert SAMPLE_TEMPERATURE["paper"] == 1.0  # the paper: "starting from pure Gaussian noise"
+    # the paper: "starting from pure Gaussian noise"
+    assert PolicyConfig.preset("paper").temperature == 1.0
     model, batch = make_model(), make_batch()
-    assert model.cfg.scale == "toy" and model.temperature() == SAMPLE_TEMPERATURE["toy"] == 0.0
+    assert model.cfg.scale == "toy" and model.temperature() == model.cfg.temperature == 0.0
     g = lambda k: torch.Generator().manual_seed(k)  # noqa: E731
     z, p, text = batch["z_obs"][0], batch["proprio"][0], "put the apple in the bowl"
     a1 = model.predict_chunk(z, p, text, generator=g(1), steps=3)
@@ -135,14 +134,12 @@ def test_sampling_temperature_preset_and_override():
 def test_executed_actions_per_chunk_preset_and_override():
     import dataclasses
 
-    from leapbot_lite.policy.model import EXECUTE_FRACTION
-
     model = make_model()
     H = int(model.mot_cfg.horizon)
-    assert model.cfg.scale == "toy" and EXECUTE_FRACTION["toy"] == 1.0
+    assert model.cfg.scale == "toy" and model.cfg.execute_fraction == 1.0
     assert model.execute() == H and model.execute(3) == 3
-    model.cfg = dataclasses.replace(model.cfg, scale="paper")   # the paper preset: H / 2
-    assert model.execute() == H // 2
+    model.cfg = dataclasses.replace(model.cfg, execute_fraction=0.5)   # the paper preset: H / 2
+    assert PolicyConfig.preset("paper").execute_fraction == 0.5 and model.execute() == H // 2
     for bad in (0, H + 1, 2.5):
         with pytest.raises(ConfigError, match="execute"):
             model.execute(bad)
@@ -231,3 +228,45 @@ def test_proprio_dropout_zeroes_some_windows_in_training_only(monkeypatch):
     assert torch.equal(seen[1], own)
     with pytest.raises(ConfigError, match="proprio_dropout"):
         PolicyConfig(proprio_dropout=1.0)
+
+
+def test_every_switch_not_in_the_paper_is_off_in_the_paper_preset_and_paper_faithful():
+    from leapbot_lite.evaluation.reproduce import resolve_variants
+    from leapbot_lite.policy.model import NOT_IN_PAPER, NOT_IN_PAPER_SAMPLING, paper_settings
+
+    paper_values = dict(lambda_obj=0.0, early_steps=0, early_repeat=1, proprio_dropout=0.0,
+                        independent_t=False, lambda_f=0.0, temperature=1.0,
+                        execute_fraction=0.5)
+    assert set(paper_values) == {**NOT_IN_PAPER, **NOT_IN_PAPER_SAMPLING}.keys()
+    assert paper_settings() == paper_values
+    paper = PolicyConfig.preset("paper")
+    small = PolicyConfig.preset("small")
+    faithful = resolve_variants("small", ["paper_faithful"])["paper_faithful"]["policy"]
+    for name, value in paper_values.items():
+        assert getattr(paper, name) == value, name
+        assert getattr(faithful, name) == value, name
+        assert getattr(small, name) != value, name   # each switch is on in the small preset
+    # only those fields differ between the small preset and paper_faithful
+    diff = {f.name for f in dataclasses.fields(PolicyConfig)
+            if getattr(small, f.name) != getattr(faithful, f.name)}
+    assert diff == set(paper_values)
+
+
+def test_shared_timesteps_give_both_streams_one_t():
+    from leapbot_lite.mot import flow
+
+    model, batch = make_model(independent_t=False), make_batch()
+    seen = {}
+    orig = model.mot.forward
+
+    def spy(z_obs, z_fut_t, a_t, t_z, t_a, context):
+        seen["t"] = (t_z.clone(), t_a.clone())
+        return orig(z_obs, z_fut_t, a_t, t_z, t_a, context)
+
+    model.mot.forward = spy
+    model.loss(batch, generator=torch.Generator().manual_seed(0))
+    assert torch.equal(*seen["t"])
+    model.cfg = dataclasses.replace(model.cfg, independent_t=True)
+    model.loss(batch, generator=torch.Generator().manual_seed(0))
+    assert not torch.equal(*seen["t"])
+    assert flow.world_action_loss.__kwdefaults__["shared_t"] is False

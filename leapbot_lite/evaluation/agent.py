@@ -31,11 +31,11 @@ class WorldActionAgent:
         policy_dir: artifact directory of the ``policy`` stage (``load_policy`` reads it); the
             JEPA and ISAE it was trained with are found from its recorded latent sources.
         execute: R, how many actions of each predicted chunk are executed (``None`` = the policy
-            preset's, ``policy.model.EXECUTE_FRACTION`` of H: all H at toy/small, H / 2 at paper).
+            config's ``execute_fraction`` of H: all H at toy/small, H / 2 at paper).
         steps: Euler steps per chunk (``None`` = the policy's default).
         seed: seeds the sampler's noise for every episode (reset re-seeds it).
         temperature: the flow starts from ``temperature * eps`` (``None`` = the policy preset's,
-            ``policy.model.SAMPLE_TEMPERATURE``: 0 at toy/small, the paper's 1 at paper scale).
+            config's ``temperature``: 0 at toy/small, the paper's 1 at paper scale).
     """
 
     needs_images = True

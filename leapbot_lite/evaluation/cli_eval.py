@@ -29,22 +29,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "T * noise (default: the policy preset's; 0 at toy/small, 1 = paper)")
     parser.add_argument("--save", default=None, help="directory for the first rollouts (viewer)")
     parser.add_argument("--save-episodes", type=int, default=4)
+    parser.add_argument("--workers", type=int, default=None,
+                        help="rollout processes (default $LEAPBOT_EVAL_WORKERS or min(2, CPUs); "
+                             "the results do not depend on it)")
     parser.add_argument("--json", action="store_true")
 
 
 def make_agent_factory(checkpoint: str, execute=None, euler_steps=None, seed: int = 0,
                        temperature: float | None = None):
-    """A ``make_agent(env)`` for :func:`evaluate` (loads the policy once; every call returns
-    that one agent)."""
+    """A picklable ``make_agent(env)`` for :func:`evaluate`: the ``Expert`` class, or a
+    ``workers.AgentFactory`` (loads the policy once per process; every call returns that one
+    agent)."""
     if checkpoint == "expert":
         from leapbot_lite.sim import Expert
 
         return Expert
-    from leapbot_lite.evaluation.agent import WorldActionAgent
+    from leapbot_lite.evaluation.workers import AgentFactory
 
-    agent = WorldActionAgent(checkpoint, execute=execute, steps=euler_steps, seed=seed,
-                             temperature=temperature)
-    return lambda env: agent
+    return AgentFactory(str(checkpoint), execute, euler_steps, seed, temperature)
 
 
 def check_args(args: argparse.Namespace) -> None:
@@ -61,6 +63,11 @@ def check_args(args: argparse.Namespace) -> None:
     check(args.temperature is None or args.temperature >= 0, "--temperature", "a number >= 0",
           args.temperature)
     check(args.save_episodes >= 0, "--save-episodes", "an int >= 0", args.save_episodes)
+    if getattr(args, "workers", None) is None:
+        from leapbot_lite.evaluation.workers import default_workers
+
+        args.workers = default_workers()
+    check(args.workers >= 1, "--workers", "an int >= 1", args.workers)
     get_scale(args.scale)
     if args.save is not None:
         check_rollout_dir(args.save, "--save")
@@ -84,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
     world = (WorldConfig.preset(get_scale(args.scale)) if args.checkpoint == "expert"
              else policy_world(args.checkpoint, args.scale))
     res = evaluate(factory, world, args.episodes, args.seed, perturb, save_dir=args.save,
-                   save=args.save_episodes)
+                   save=args.save_episodes, workers=args.workers)
     res["checkpoint"] = args.checkpoint
     if args.json:
         print(json.dumps(res))

@@ -114,49 +114,58 @@ def policy_world(policy_dir, scale: str | None = None):
 
 def evaluate(make_agent: Callable, world_cfg=None, episodes: int = 20, seed: int = 0,
              perturb: dict | None = None, save_dir: str | Path | None = None, save: int = 4,
-             progress_bar: bool = True, desc: str = "eval") -> dict:
+             progress_bar: bool = True, desc: str = "eval", workers: int = 1,
+             pool=None) -> dict:
     """Roll out ``make_agent(env)`` on ``episodes`` held-out scenes; return the figures.
+
+    ``workers > 1`` rolls the episodes out in that many processes (``make_agent`` must then be
+    picklable: ``workers.AgentFactory`` or ``Expert``); ``pool`` (a ``workers.RolloutPool`` of
+    this agent and world) reuses one across evaluations. The figures do not depend on either
+    (every rollout runs torch on one thread, each episode depends only on its seed).
 
     Returns a JSON-able dict: ``success_rate``, ``ci95`` (Wilson), ``successes``, ``episodes``,
     ``mean_length``, ``failure_reasons`` (counts), ``wall_s``, ``steps_per_s``, ``per_episode``
     and ``saved`` (the rollout directory, when ``save_dir``).
     """
-    from leapbot_lite.data.episodes import new_manifest, write_episode, write_manifest
     from leapbot_lite.data.demos import _entry
-    from leapbot_lite.data.episodes import episode_filename
-    from leapbot_lite.sim import make_env, rollout
+    from leapbot_lite.data.episodes import (episode_filename, new_manifest, write_episode,
+                                            write_manifest)
+    from leapbot_lite.evaluation.workers import AgentFactory, RolloutPool
+    from leapbot_lite.sim import make_env
 
     check(isinstance(episodes, int) and episodes >= 1, "episodes", "a positive int", episodes)
     seeds = eval_seeds(seed, episodes)
-    if save_dir is not None and save > 0:
-        check_rollout_dir(save_dir)
-    env = make_env(world_cfg, perturb=perturb or {})
-    agent = make_agent(env)
     manifest = None
     if save_dir is not None and save > 0:
-        save_dir = Path(save_dir)
+        save_dir = check_rollout_dir(save_dir)
+        signature = make_env(world_cfg, perturb=perturb or {}).model_signature()
         manifest = new_manifest({"kind": "evaluation", "seed": seed, "perturbation": perturb or {}},
-                                env.model_signature())
+                                signature)
+    own = pool is None
+    pool = RolloutPool(make_agent, world_cfg, workers) if own else pool
     per_episode, steps, t0 = [], 0, time.perf_counter()
     bar = progress(total=episodes, desc=desc, enable=progress_bar)
-    for i, s in enumerate(seeds):
-        keep = manifest is not None and i < save
-        ep = rollout(env, agent, s, record=keep)
-        meta = ep["meta"]
-        steps += meta["steps"]
-        per_episode.append({"seed": s, "success": meta["success"], "steps": meta["steps"],
-                            "failure_reason": meta["failure_reason"],
-                            "instruction": meta["instruction"]})
-        if keep:
-            info = write_episode(save_dir / episode_filename(i), ep)
-            manifest["episodes"].append(_entry(i, meta, info))
-            write_manifest(save_dir, manifest)
-        bar.update(1)
-        bar.set_postfix(success=f"{np.mean([e['success'] for e in per_episode]):.2f}")
-    bar.close()
+    try:
+        for i, ep in pool.run(seeds, perturb, record=save if manifest is not None else 0):
+            meta = ep["meta"]
+            steps += meta["steps"]
+            per_episode.append({"seed": seeds[i], "success": meta["success"],
+                                "steps": meta["steps"], "failure_reason": meta["failure_reason"],
+                                "instruction": meta["instruction"]})
+            if manifest is not None and i < save:
+                info = write_episode(save_dir / episode_filename(i), ep)
+                manifest["episodes"].append(_entry(i, meta, info))
+                write_manifest(save_dir, manifest)
+            bar.update(1)
+            bar.set_postfix(success=f"{np.mean([e['success'] for e in per_episode]):.2f}")
+    finally:
+        bar.close()
+        if own:
+            pool.close()
     wall = time.perf_counter() - t0
     n_ok = sum(e["success"] for e in per_episode)
     lo, hi = wilson_interval(n_ok, episodes)
+    agent = make_agent(None) if isinstance(make_agent, AgentFactory) else pool.agent(perturb)
     return {
         "episodes": episodes,
         "successes": n_ok,

@@ -32,6 +32,9 @@ VARIANTS: dict[str, dict] = {
     "no_future": {"policy": {"lambda_s": 0.0, "lambda_f": 0.0}},  # (b) context, no future prediction
     "no_sigreg": {"isae": {"model.lambda_iso": 0.0}},             # ISAE without SIGReg
     "base_jepa": {"substitute": {"jepa-lora": "jepa"}},           # no Stage I adaptation
+    # the paper's objective and sampler: every policy switch not in the paper off (the world,
+    # the DART demonstrations and the CPU-scale model sizes stay ours)
+    "paper_faithful": {"policy": "paper"},
 }
 VARIANT_LABELS = {
     "full": "full model (semantic context + anchor dynamics, SIGReg ISAE, adapted JEPA)",
@@ -39,6 +42,8 @@ VARIANT_LABELS = {
     "no_future": "(b) semantic context, no future prediction (lambda_s = lambda_f = 0)",
     "no_sigreg": "ISAE without SIGReg",
     "base_jepa": "base JEPA (no Stage I LoRA adaptation)",
+    "paper_faithful": "the paper's objective and sampler (no object loss, uniform windows, no "
+                      "proprio dropout, lambda_f = 0, shared t, T = 1, R = H/2)",
 }
 
 
@@ -107,8 +112,11 @@ def parse_stage_sets(items) -> dict[str, dict[str, str]]:
 def variant_overrides(variant: str, overrides: dict | None = None) -> dict:
     """The pipeline overrides of ``variant``: the run's ``overrides`` with the variant's own on
     top (stage by stage)."""
+    from leapbot_lite.policy.model import paper_settings
+
     merged = {k: dict(v) for k, v in (overrides or {}).items()}
     for stage, sub in VARIANTS[variant].items():
+        sub = paper_settings() if sub == "paper" else sub
         merged[stage] = {**merged.get(stage, {}), **sub}
     return merged
 
@@ -179,10 +187,30 @@ def _agent_factory(policy_dir: str, seed: int):
     return make_agent_factory(policy_dir, seed=seed)
 
 
+_POOLS: dict = {}  # (policy dir, seed) -> workers.RolloutPool, for one reproduce call
+
+
+def _pool(policy_dir: Path, world, seed: int):
+    """One pool of rollout processes per policy for all of a run's evaluations."""
+    from leapbot_lite.evaluation.workers import RolloutPool, default_workers
+
+    key = (str(policy_dir), seed)
+    if key not in _POOLS:
+        _POOLS[key] = RolloutPool(_agent_factory(str(policy_dir), seed), world, default_workers())
+    return _POOLS[key]
+
+
+def _close_pools() -> None:
+    for pool in _POOLS.values():
+        pool.close()
+    _POOLS.clear()
+
+
 def _evaluate_cached(results: Results, key: str, policy_dir: Path, world, episodes: int,
                      seed: int, perturb: dict | None, save_dir: Path | None, progress: bool) -> dict:
     """``evaluate`` in ``world`` (the ``WorldConfig`` of the policy's demos config), unless
-    ``results`` already holds this evaluation."""
+    ``results`` already holds this evaluation; the episodes run in the policy's pool of
+    rollout processes (``workers.default_workers()``)."""
     from leapbot_lite.evaluation.evaluate import evaluate
 
     factory = _agent_factory(str(policy_dir), seed)
@@ -191,7 +219,7 @@ def _evaluate_cached(results: Results, key: str, policy_dir: Path, world, episod
             and prior.get("agent") == factory(None).settings()):
         return prior
     res = evaluate(factory, world, episodes, seed, perturb, save_dir=save_dir,
-                   progress_bar=progress, desc=key)
+                   progress_bar=progress, desc=key, pool=_pool(policy_dir, world, seed))
     res.pop("per_episode", None) if episodes > 200 else None
     res["policy"] = policy_dir.name
     results.put(key, res)
@@ -201,13 +229,14 @@ def _evaluate_cached(results: Results, key: str, policy_dir: Path, world, episod
 def _evaluate_expert(results: Results, world, episodes: int, seed: int, progress: bool):
     """The scripted expert on the same held-out seeds: the ceiling of every table."""
     from leapbot_lite.evaluation.evaluate import evaluate
+    from leapbot_lite.evaluation.workers import default_workers
     from leapbot_lite.sim import Expert
 
     prior = results.get("expert/clean")
     if prior and prior.get("episodes") == episodes:
         return prior
-    res = evaluate(Expert, world, episodes, seed, None,
-                   progress_bar=progress, desc="expert/clean")
+    res = evaluate(Expert, world, episodes, seed, None, progress_bar=progress,
+                   desc="expert/clean", workers=default_workers())
     results.put("expert/clean", res)
     return res
 
@@ -236,10 +265,7 @@ def reproduce(scale: str | None = None, out: str | Path = "runs/reproduce", abla
     policy.train.lr=3e-4``). Every stage config of every variant is resolved here, once, before
     anything runs. An ``out`` whose ``results.json`` has other settings is refused unless
     ``force``."""
-    from leapbot_lite.engine.pipeline import ensure
-    from leapbot_lite.evaluation import tables
     from leapbot_lite.evaluation.evaluate import check_out_dir
-    from leapbot_lite.sim.perturbations import PERTURBATION_AXES
 
     scale = get_scale(scale)
     check(scale in ("toy", "small"), "scale", "toy or small (paper is meta-device only)", scale)
@@ -253,8 +279,20 @@ def reproduce(scale: str | None = None, out: str | Path = "runs/reproduce", abla
     check_results_file(out, header, force)
     out.mkdir(parents=True, exist_ok=True)
     results = Results(out / "results.json", header, force)
-    timings = results.data.setdefault("stage_wall_s", {})
 
+    try:
+        return _reproduce(scale, out, chosen, plans, worlds, cfg, results, progress)
+    finally:
+        _close_pools()
+
+
+def _reproduce(scale, out, chosen, plans, worlds, cfg, results, progress) -> dict:
+    """The stages, then the evaluations, recorded in ``results`` (see :func:`reproduce`)."""
+    from leapbot_lite.engine.pipeline import ensure
+    from leapbot_lite.evaluation import tables
+    from leapbot_lite.sim.perturbations import PERTURBATION_AXES
+
+    timings = results.data.setdefault("stage_wall_s", {})
     t0 = time.perf_counter()
     for stage in ("demos", "suite", "jepa", "jepa-lora", "isae", "latents", "policy"):
         ts = time.perf_counter()

@@ -98,8 +98,8 @@ def world_action_loss(model, z_obs: torch.Tensor, z_fut: torch.Tensor | None,
                       lambda_s: float = 1.0, lambda_f: float = 0.0,
                       sched_z: FlowScheduler | None = None, sched_a: FlowScheduler | None = None,
                       generator: torch.Generator | None = None,
-                      aux: Callable[[dict], tuple[torch.Tensor, dict]] | None = None
-                      ) -> tuple[torch.Tensor, dict]:
+                      aux: Callable[[dict], tuple[torch.Tensor, dict]] | None = None,
+                      shared_t: bool = False) -> tuple[torch.Tensor, dict]:
     """L = lambda_a L_action + lambda_s L_semantic + lambda_f L_future (eq. L_train).
 
     Args:
@@ -110,7 +110,10 @@ def world_action_loss(model, z_obs: torch.Tensor, z_fut: torch.Tensor | None,
         actions (b, H, A): normalised action chunk; action_mask (b, H) bool, False = padding
             (excluded from L_action).
         lambda_*: loss weights (paper main experiments: 1, 1, 0).
-        sched_z, sched_a: independent schedulers (default: shift = model.cfg.shift).
+        sched_z, sched_a: the two streams' schedulers (default: shift = model.cfg.shift).
+        shared_t: one timestep per sample for both streams, ``t_z = t_a`` (the paper's main
+            text, Sec. "Asymmetric Latent Dynamics Distillation"); False draws ``t_z`` from
+            ``sched_z`` independently (its appendix's two schedulers).
         aux: optional ``aux(out) -> (weighted loss, terms)`` on the model's outputs, added to
             the total (not in the paper: ``policy.objects``' object-position loss).
     Returns:
@@ -132,7 +135,7 @@ def world_action_loss(model, z_obs: torch.Tensor, z_fut: torch.Tensor | None,
     a_t = interpolate(actions, eps_a, t_a)
     z_fut_t = t_z = eps_z = None
     if z_fut is not None:
-        t_z = sched_z.sample(b, generator, actions.device)
+        t_z = t_a.clone() if shared_t else sched_z.sample(b, generator, actions.device)
         eps_z = randn_like(z_fut, generator)
         z_fut_t = interpolate(z_fut, eps_z, t_z)
 

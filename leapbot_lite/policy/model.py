@@ -50,24 +50,21 @@ log = logging.getLogger(__name__)
 ACTION_REPRS = ("absolute", "delta")
 
 
-# The toy and small presets' remedies for the wrong-fruit reach (none in the paper; the paper
-# preset keeps its training table verbatim): the object-position loss, step-0 windows drawn 80x
-# as often, and proprio dropout. Their measured effect: docs/experiments.md.
-NOT_IN_PAPER = dict(lambda_obj=1.0, early_steps=1, early_repeat=80, proprio_dropout=0.5)
+# The toy and small presets' training switches that are not in the paper (the paper preset keeps
+# its training table verbatim): the object-position loss, step-0 windows drawn 80x as often and
+# proprio dropout (remedies for the wrong-fruit reach), independent timesteps for the two
+# streams, and the future head's weight 0.2 (the paper's best ablation row; its training table
+# says 0). Their measured effect: docs/experiments.md.
+NOT_IN_PAPER = dict(lambda_obj=1.0, early_steps=1, early_repeat=80, proprio_dropout=0.5,
+                    independent_t=True, lambda_f=0.2)
 
-# Sampling temperature: the Euler integration of the action flow starts from ``T * eps``,
-# eps ~ N(0, I). The paper starts "from pure Gaussian noise" (T = 1, the paper preset). Not in
-# the paper: the toy and small presets start at the noise's mode (T = 0), so a chunk is the
-# deterministic flow from a = 0, the most typical chunk instead of a random draw. An inference
-# setting only (no retraining; ``leapbot eval --temperature`` overrides it).
-SAMPLE_TEMPERATURE = {"toy": 0.0, "small": 0.0, "paper": 1.0}
-
-# Receding horizon: how many of the H actions of each chunk are executed before the next
-# observation, as a fraction of H. The paper executes "only the first R actions" and gives no R;
-# the paper preset executes H / 2. Not in the paper: the toy and small presets execute the whole
-# chunk (R = H), since every extra replanning step starts a chunk from a state the demonstrations
-# hardly hold. ``leapbot eval --execute R`` overrides it.
-EXECUTE_FRACTION = {"toy": 1.0, "small": 1.0, "paper": 0.5}
+# Not in the paper, for the toy and small presets: the sampling temperature 0 (the Euler
+# integration starts from the noise's mode, a = 0, instead of "pure Gaussian noise", T = 1) and
+# R = H (the whole chunk executed; the paper executes "only the first R actions" and gives no R:
+# the paper preset executes H / 2). Each new chunk starts from a state the demonstrations hardly
+# hold, so replanning costs success. Inference settings (``leapbot eval --temperature/--execute``
+# override them); their measured effect: docs/experiments.md.
+NOT_IN_PAPER_SAMPLING = dict(temperature=0.0, execute_fraction=1.0)
 
 # The presets, per scale: the stage's own fields and its TrainConfig (``mot`` is
 # ``MoTConfig.preset(scale)``). The policy stage fits warm-up, checkpoint and log intervals to
@@ -77,14 +74,22 @@ EXECUTE_FRACTION = {"toy": 1.0, "small": 1.0, "paper": 0.5}
 # token (80 tokens per sample).
 # paper: training table verbatim (lambda_a = lambda_s = 1, lambda_f = 0; AdamW 1e-4, wd 0.05,
 # betas (0.9, 0.95), 5k warmup, 400k steps, global batch 256, clip 1.0).
+def paper_settings() -> dict:
+    """The paper's value of every field in :data:`NOT_IN_PAPER` and
+    :data:`NOT_IN_PAPER_SAMPLING`: the ``paper_faithful`` variant's policy overrides."""
+    defaults = {f.name: f.default for f in dataclasses.fields(PolicyConfig)}
+    return {k: defaults[k] for k in {**NOT_IN_PAPER, **NOT_IN_PAPER_SAMPLING}}
+
+
 PRESETS = {
-    "toy": dict(heldout_episodes=2, heldout_windows=64, **NOT_IN_PAPER,
+    "toy": dict(heldout_episodes=2, heldout_windows=64, **NOT_IN_PAPER, **NOT_IN_PAPER_SAMPLING,
                 train=dict(steps=300, batch_size=32, lr=1e-3, warmup_steps=20, ckpt_every=100,
                            log_every=10)),
     "small": dict(heldout_episodes=10, heldout_windows=256, **NOT_IN_PAPER,
+                  **NOT_IN_PAPER_SAMPLING,
                   train=dict(steps=6000, batch_size=32, lr=1e-3, warmup_steps=50,
                              ckpt_every=250, log_every=10)),
-    "paper": dict(lambda_f=0.0, heldout_episodes=50, heldout_windows=1024,
+    "paper": dict(heldout_episodes=50, heldout_windows=1024,
                   train=dict(steps=400_000, batch_size=256, lr=1e-4, warmup_steps=5000,
                              ckpt_every=10_000, log_every=100)),
 }
@@ -102,7 +107,7 @@ class PolicyConfig:
     train: TrainConfig = field(default_factory=lambda: TrainConfig(**PRESETS["toy"]["train"]))
     lambda_a: float = 1.0
     lambda_s: float = 1.0
-    lambda_f: float = 0.2
+    lambda_f: float = 0.0  # the paper's training table (toy/small: 0.2, see NOT_IN_PAPER)
     use_semantic: bool = True
     # Not in the paper (which is silent on window sampling): windows starting before step
     # ``early_steps`` are drawn ``early_repeat`` times as often. Only the first windows of an
@@ -112,7 +117,7 @@ class PolicyConfig:
     early_repeat: int = 1
     # Not in the paper: weight of the auxiliary object-position loss (policy.objects): a head
     # on the action stream regresses the named fruit's and container's xy from the demos' qpos
-    # (toy/small presets: NOT_IN_PAPER above, with early_steps=1 and proprio_dropout).
+    # (toy/small presets: NOT_IN_PAPER above).
     lambda_obj: float = 0.0
     # Not in the paper: in training, each window's proprio is replaced by the zero (= mean)
     # vector with this probability, so that part of every batch must be solved from the scene.
@@ -124,6 +129,13 @@ class PolicyConfig:
     heldout_episodes: int = 2  # the last N episodes of the demos are never trained on
     heldout_windows: int = 64  # windows sampled (evenly) for the held-out action MSE
     euler_steps: int | None = None  # None: the MoT preset's value
+    # Sampling: the flow starts from ``temperature * eps`` (the paper: pure Gaussian noise, 1),
+    # and R = ``execute_fraction`` * H actions of each chunk are executed (the paper gives no R).
+    temperature: float = 1.0
+    execute_fraction: float = 0.5
+    # Not in the paper's main text, which draws one timestep for both streams: t_z and t_a
+    # drawn independently (its appendix's two schedulers; the toy and small presets).
+    independent_t: bool = False
 
     def __post_init__(self):
         self.scale = get_scale(self.scale)
@@ -149,6 +161,11 @@ class PolicyConfig:
               "an int >= 0", self.early_steps)
         check(self.euler_steps is None or self.euler_steps >= 1, "euler_steps", "None or >= 1",
               self.euler_steps)
+        check(isinstance(self.temperature, (int, float)) and self.temperature >= 0,
+              "temperature", "a number >= 0", self.temperature)
+        check(isinstance(self.execute_fraction, (int, float)) and 0 < self.execute_fraction <= 1,
+              "execute_fraction", "in (0, 1]", self.execute_fraction)
+        check(isinstance(self.independent_t, bool), "independent_t", "a bool", self.independent_t)
 
     @classmethod
     def preset(cls, scale: str, **overrides) -> "PolicyConfig":
@@ -279,7 +296,8 @@ class WorldActionModel(nn.Module):
             self.mot, batch["z_obs"].float(), batch["z_fut"].float() if use_s else None, a,
             ctx, batch["action_mask"].bool(), lambda_a=self.cfg.lambda_a,
             lambda_s=self.cfg.lambda_s if use_s else 0.0,
-            lambda_f=self.cfg.lambda_f if use_s else 0.0, generator=generator, aux=aux)
+            lambda_f=self.cfg.lambda_f if use_s else 0.0, generator=generator, aux=aux,
+            shared_t=not self.cfg.independent_t)
         metrics = {"action": terms["action"]}
         if use_s:
             metrics.update(semantic=terms["semantic"], future=terms["future"])
@@ -304,16 +322,16 @@ class WorldActionModel(nn.Module):
                 torch.stack([self._text_cache[s][1] for s in instructions]))
 
     def temperature(self, temperature: float | None = None) -> float:
-        """``temperature``, or the preset's :data:`SAMPLE_TEMPERATURE` when None (validated)."""
-        t = SAMPLE_TEMPERATURE[self.cfg.scale] if temperature is None else temperature
+        """``temperature``, or the config's ``temperature`` when None (validated)."""
+        t = self.cfg.temperature if temperature is None else temperature
         check(isinstance(t, (int, float)) and t >= 0, "temperature", "a number >= 0", t)
         return float(t)
 
     def execute(self, execute: int | None = None) -> int:
-        """R, the actions executed per chunk: ``execute``, or the preset's
-        :data:`EXECUTE_FRACTION` of H when None (validated: 1 <= R <= H)."""
+        """R, the actions executed per chunk: ``execute``, or the config's ``execute_fraction``
+        of H when None (validated: 1 <= R <= H)."""
         horizon = int(self.mot_cfg.horizon)
-        r = max(1, round(EXECUTE_FRACTION[self.cfg.scale] * horizon)) if execute is None else execute
+        r = max(1, round(self.cfg.execute_fraction * horizon)) if execute is None else execute
         check(isinstance(r, int) and 1 <= r <= horizon, "execute", f"an int in [1, H={horizon}]",
               execute)
         return int(r)
@@ -324,7 +342,7 @@ class WorldActionModel(nn.Module):
         """Euler sampling with the static semantic cache (``mot.sample_actions``): the anchor
         runs once on ``z_obs``, then only the action stream steps -> normalised ``(b, H, 7)``.
 
-        The flow starts from ``temperature * eps`` (None: the preset's, :data:`SAMPLE_TEMPERATURE`);
+        The flow starts from ``temperature * eps`` (None: the config's ``temperature``);
         eps is drawn from ``generator`` at every temperature, so seeds line up across them."""
         from leapbot_lite.mot import build_semantic_cache, sample_actions
 

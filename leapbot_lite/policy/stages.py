@@ -33,7 +33,7 @@ from leapbot_lite.policy.normalize import Normalizers, to_model_actions
 log = logging.getLogger(__name__)
 
 POLICY_FILE = "policy.json"
-POLICY_FORMAT = 2  # 2: PolicyConfig nests its TrainConfig as "train"
+POLICY_FORMAT = 3  # 2: PolicyConfig nests its TrainConfig as "train"; 3: sampling fields
 
 
 # ------------------------------------------------------------------------------- latents
