@@ -26,13 +26,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seconds", type=float, default=None, help="time budget per measurement")
     parser.add_argument("--latents", default=None,
                         help="train-throughput: a latents artifact (default: synthetic small latents)")
+    parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                        help="train-throughput: override a policy config field (repeatable, "
+                             "e.g. mot.patch=[4,4], train.batch_size=64)")
     parser.add_argument("--json", action="store_true", help="end with one JSON line")
 
 
 def run(args: argparse.Namespace) -> int:
     from leapbot_lite.config import check, get_scale
 
-    get_scale(args.scale)  # a bad --scale is refused before any benchmark starts
+    from leapbot_lite.config import parse_assignments
+
+    scale = get_scale(args.scale)  # a bad --scale or --set is refused before any benchmark
+    args.overrides = parse_assignments(getattr(args, "set", None) or [])
+    if args.overrides:
+        check(args.name == "train-throughput", "--set", "only with train-throughput",
+              args.name)
+        from leapbot_lite.policy.model import PolicyConfig
+
+        PolicyConfig.preset(scale if scale != "paper" else "small", **args.overrides)
     check(args.seconds is None or args.seconds > 0, "--seconds", "a number > 0", args.seconds)
     module, func = BENCHES[args.name].split(":")
     result = getattr(importlib.import_module(module), func)(args)

@@ -93,3 +93,17 @@ def test_bench_reads_a_latents_artifact(tmp_path, monkeypatch):
     monkeypatch.setenv("LEAPBOT_BENCH_LATENTS", str(lat))
     out = bench_train_throughput(argparse.Namespace(scale="toy", seconds=0.2, json=True))
     assert out["data"] == str(lat) and out["steps_timed"] >= 3
+
+
+def test_bench_set_overrides_reach_the_timed_model(capsys):
+    from leapbot_lite import cli
+
+    out = bench_train_throughput(argparse.Namespace(
+        scale="toy", seconds=0.2, json=True,
+        overrides={"mot.patch": "[2,2]", "train.batch_size": "8"}))
+    assert out["tokens"]["anchor"] == 2 * 4 * 4 and out["batch_size"] == 8  # toy: 8x8 latents
+    assert out["overrides"] == {"mot.patch": "[2,2]", "train.batch_size": "8"}
+    assert cli.main(["bench", "train-throughput", "--scale", "toy", "--set", "mot.bogus=1"]) == 2
+    assert "mot.bogus" in capsys.readouterr().err
+    assert cli.main(["bench", "inference", "--scale", "toy", "--set", "train.lr=1"]) == 2
+    assert "--set" in capsys.readouterr().err

@@ -133,27 +133,31 @@ class _BudgetSpent(Exception):
 
 
 def measure(scale: str, seconds: float, seed: int = 0, threads: int = 1,
-            mask_variant: str | None = None, latents: str | Path | None = None) -> dict:
+            mask_variant: str | None = None, latents: str | Path | None = None,
+            overrides: dict | None = None) -> dict:
+    """Steps/s of the policy stage's training step (module doc) for the preset of ``scale``
+    with ``overrides`` (dotted policy config fields) on ``threads`` intra-op threads."""
     previous = torch.get_num_threads()
     torch.set_num_threads(threads)
     try:
         with tempfile.TemporaryDirectory(prefix="leapbot-train-bench-") as tmp:
             lat = Path(latents) if latents else synthetic_latents(Path(tmp) / "latents", scale,
                                                                   seed=seed)
-            return {**_measure(scale, seconds, seed, mask_variant, lat, Path(tmp) / "policy"),
+            return {**_measure(scale, seconds, seed, mask_variant, lat, Path(tmp) / "policy",
+                               overrides),
                     "data": str(latents) if latents else "synthetic"}
     finally:
         torch.set_num_threads(previous)
 
 
 def _measure(scale: str, seconds: float, seed: int, mask_variant: str | None, lat_dir: Path,
-             out_dir: Path) -> dict:
+             out_dir: Path, overrides: dict | None = None) -> dict:
     from leapbot_lite.engine import Trainer
     from leapbot_lite.policy.latents import LatentDataset, RepeatedWindows
     from leapbot_lite.policy.stages import policy_train_config, setup_policy, split_episodes
 
     seed_everything(seed)
-    pcfg = PolicyConfig.preset(scale)
+    pcfg = PolicyConfig.preset(scale, **(overrides or {}))
     if mask_variant:
         pcfg.mot = dataclasses.replace(pcfg.mot, mask_variant=mask_variant)
     full = LatentDataset(lat_dir, verify_sources=False)
@@ -221,8 +225,11 @@ def bench_train_throughput(args) -> dict:
     seconds = getattr(args, "seconds", None) or (3.0 if scale == "toy" else 10.0)
     threads = int(os.environ.get("LEAPBOT_BENCH_THREADS", "1"))
     latents = getattr(args, "latents", None) or os.environ.get("LEAPBOT_BENCH_LATENTS") or None
+    overrides = getattr(args, "overrides", None) or {}
     out = {"bench": "train-throughput", "scale": scale,
-           **measure(scale, seconds, threads=threads, latents=latents)}
+           **measure(scale, seconds, threads=threads, latents=latents, overrides=overrides)}
+    if overrides:
+        out["overrides"] = overrides
     out["note"] = ("steps_per_s = optimiser steps/s of the policy stage's Trainer step (data "
                    "loading included, joint attention); ratio = factorised / joint (same model, "
                    "alternating steps); > 1 means the factorised form is faster")
