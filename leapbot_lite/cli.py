@@ -29,12 +29,13 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "play": ("leapbot_lite.viewer.cli_play", "play the world and a policy live in viser"),
     "eval": ("leapbot_lite.evaluation.cli_eval", "closed-loop evaluation of a policy"),
     "reproduce": ("leapbot_lite.evaluation.cli_reproduce", "run the whole pipeline"),
+    "export-pretrained": ("leapbot_lite.cli_pretrained", "write a policy's weights as a bundle"),
 }
 
 
 def _usage() -> str:
     lines = ["usage: leapbot COMMAND [options]", "", "commands:"]
-    lines += [f"  {name:<10} {help_}" for name, (_, help_) in COMMANDS.items()]
+    lines += [f"  {name:<18} {help_}" for name, (_, help_) in COMMANDS.items()]
     lines += ["", "Run 'leapbot COMMAND --help' for a command's options."]
     return "\n".join(lines)
 

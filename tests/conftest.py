@@ -25,3 +25,19 @@ def _one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(n)
+
+
+@pytest.fixture(scope="session")
+def toy_policy(tmp_path_factory):
+    """The toy pipeline's policy directory, built once per test process in a temporary
+    artifact root (about a minute on 2 cores)."""
+    import subprocess
+    import sys
+
+    root = tmp_path_factory.mktemp("toy-pipeline") / "art"
+    env = dict(os.environ, LEAPBOT_ARTIFACTS=str(root), LEAPBOT_SCALE="toy",
+               LEAPBOT_PROGRESS="0", OMP_NUM_THREADS="1")
+    out = subprocess.run([sys.executable, "-c", "from leapbot_lite.engine.pipeline import "
+                          "ensure; print(ensure('policy', 'toy', progress=False))"], env=env,
+                         check=True, capture_output=True, text=True, timeout=600)
+    return out.stdout.strip().splitlines()[-1]

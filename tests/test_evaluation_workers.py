@@ -2,10 +2,6 @@
 process, for the scripted expert and for the toy policy (built once in a temporary artifact
 root), with one pool reused across perturbations."""
 
-import os
-import subprocess
-import sys
-
 import pytest
 
 from leapbot_lite.config import ConfigError
@@ -25,17 +21,6 @@ def test_the_expert_gives_the_same_episodes_in_two_workers():
     assert _episodes(one) == _episodes(two) and len(two["per_episode"]) == 4
     with pytest.raises(ConfigError, match="workers"):
         evaluate(Expert, world, episodes=1, workers=0, progress_bar=False)
-
-
-@pytest.fixture(scope="module")
-def toy_policy(tmp_path_factory):
-    root = tmp_path_factory.mktemp("workers") / "art"
-    env = dict(os.environ, LEAPBOT_ARTIFACTS=str(root), LEAPBOT_SCALE="toy",
-               LEAPBOT_PROGRESS="0", OMP_NUM_THREADS="1")
-    out = subprocess.run([sys.executable, "-c", "from leapbot_lite.engine.pipeline import "
-                          "ensure; print(ensure('policy', 'toy', progress=False))"], env=env,
-                         check=True, capture_output=True, text=True, timeout=600)
-    return out.stdout.strip().splitlines()[-1]
 
 
 @pytest.mark.slow

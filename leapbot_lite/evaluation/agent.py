@@ -44,12 +44,12 @@ class WorldActionAgent:
                  steps: int | None = None, seed: int = 0, temperature: float | None = None):
         from leapbot_lite.isae import load_isae
         from leapbot_lite.jepa import load_feature_extractor
-        from leapbot_lite.policy.stages import load_policy
+        from leapbot_lite.policy.stages import load_policy, policy_source
 
         self.model = load_policy(policy_dir)
-        sources = self.model.record["latents"]["sources"]
-        self.fx = load_feature_extractor(sources["encoder"]["path"])
-        self.isae = load_isae(sources["isae"]["path"])
+        rec = self.model.record
+        self.fx = load_feature_extractor(policy_source(policy_dir, rec, "encoder"))
+        self.isae = load_isae(policy_source(policy_dir, rec, "isae"))
         self.horizon = int(self.model.mot_cfg.horizon)
         self.execute = self.model.execute(execute)
         self.steps, self.seed = check_steps(steps), int(seed)

@@ -14,8 +14,10 @@ from leapbot_lite.config import check, get_scale
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--checkpoint", required=True,
+    parser.add_argument("--checkpoint", default=None,
                         help="policy artifact directory (stage 'policy'), or 'expert'")
+    parser.add_argument("--pretrained", default=None, metavar="NAME",
+                        help="the shipped weights pretrained/NAME (e.g. small) instead")
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--seed", type=int, default=0, help="evaluation seed (scene seeds "
                         "start at 1e6 + seed, never overlapping the demonstrations)")
@@ -49,10 +51,25 @@ def make_agent_factory(checkpoint: str, execute=None, euler_steps=None, seed: in
     return AgentFactory(str(checkpoint), execute, euler_steps, seed, temperature)
 
 
+def resolve_pretrained(args: argparse.Namespace) -> None:
+    """``--pretrained NAME`` -> ``args.checkpoint`` = the policy of the verified bundle
+    ``pretrained/NAME``; exactly one of the two must be given."""
+    pretrained = getattr(args, "pretrained", None)
+    check((args.checkpoint is None) != (pretrained is None), "--checkpoint / --pretrained",
+          "exactly one of them", f"--checkpoint {args.checkpoint}, --pretrained {pretrained}")
+    if pretrained is not None:
+        from leapbot_lite.pretrained import bundle_dir, policy_of
+
+        args.checkpoint = str(policy_of(bundle_dir(pretrained)))
+        args.pretrained = None
+
+
 def check_args(args: argparse.Namespace) -> None:
     """Refuse bad values before any model is loaded or episode run."""
     from leapbot_lite.evaluation.evaluate import (check_rollout_dir, eval_seeds,
                                                   read_policy_record)
+
+    resolve_pretrained(args)
 
     check(args.episodes >= 1, "--episodes", "an int >= 1", args.episodes)
     check(args.seed >= 0, "--seed", "an int >= 0", args.seed)

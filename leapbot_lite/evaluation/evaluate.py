@@ -92,17 +92,20 @@ def read_policy_record(policy_dir) -> dict:
 
 
 def policy_world(policy_dir, scale: str | None = None):
-    """The world a policy is evaluated in: the ``WorldConfig`` its demos were generated with
-    (``policy.json`` -> latents -> demos manifest), so that a layout, image size or episode
-    length chosen for training is the one evaluated. If that demos directory is gone, the
-    preset of ``scale``, with a warning."""
+    """The world a policy is evaluated in: the ``world`` its ``policy.json`` records (a
+    pretrained bundle), else the ``WorldConfig`` its demos were generated with (``policy.json``
+    -> latents -> demos manifest), so that a layout, image size or episode length chosen for
+    training is the one evaluated. If that demos directory is gone, the preset of ``scale``,
+    with a warning."""
     import logging
 
-    from leapbot_lite.config import get_scale
+    from leapbot_lite.config import config_from_dict, get_scale
     from leapbot_lite.data.stages import recorded_world
     from leapbot_lite.sim import WorldConfig
 
     rec = read_policy_record(policy_dir)
+    if isinstance(rec.get("world"), dict):
+        return config_from_dict(WorldConfig, rec["world"], "world.")
     demos = rec.get("latents", {}).get("sources", {}).get("demos", {}).get("path")
     if demos and (Path(demos) / "manifest.json").exists():
         return recorded_world(demos)

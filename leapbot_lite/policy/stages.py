@@ -216,6 +216,24 @@ def policy_record(cfg, mot_cfg, norms: Normalizers, meta: dict, lat_dir: Path) -
             "text_encoder": meta["text_encoder"]}
 
 
+def policy_source(policy_dir: str | Path, rec: dict, role: str) -> Path:
+    """The directory of source ``role`` (``encoder``, ``isae``, ``demos``) that a policy was
+    trained with, from its ``policy.json`` record ``rec``: an absolute path as recorded (the
+    artifact cache), or a path relative to ``policy_dir`` that stays inside its parent (a
+    pretrained bundle, :mod:`leapbot_lite.pretrained`)."""
+    where = f"{Path(policy_dir) / POLICY_FILE} latents.sources.{role}.path"
+    src = rec.get("latents", {}).get("sources", {}).get(role) if isinstance(rec, dict) else None
+    given = src.get("path") if isinstance(src, dict) else None
+    check(isinstance(given, str) and bool(given), where, "a directory path", given)
+    path = Path(given)
+    if path.is_absolute():
+        return path
+    resolved = (Path(policy_dir) / path).resolve()
+    check(resolved.is_relative_to(Path(policy_dir).resolve().parent), where,
+          "a relative path inside the policy's bundle", given)
+    return resolved
+
+
 def load_policy(artifact_dir: str | Path) -> WorldActionModel:
     """Rebuild a trained :class:`WorldActionModel` (weights, normalisers, text encoder).
 

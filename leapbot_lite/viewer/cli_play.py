@@ -28,6 +28,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "'expert' (default: the pipeline's policy of --scale)")
     parser.add_argument("--scale", default=None, help="toy | small | paper (default "
                         "$LEAPBOT_SCALE): the pipeline policy used without --checkpoint")
+    parser.add_argument("--pretrained", default=None, metavar="NAME",
+                        help="the shipped weights pretrained/NAME (e.g. small)")
     parser.add_argument("--port", type=int, default=0, help="port (0 = pick a free one)")
     parser.add_argument("--host", default="127.0.0.1",
                         help="interface to bind (default 127.0.0.1; others warn)")
@@ -47,6 +49,10 @@ def check_args(args: argparse.Namespace) -> None:
     check(0 <= args.port <= 65535, "--port", "an int in [0, 65535] (0 = free port)", args.port)
     check(args.seed >= 0, "--seed", "an int >= 0", args.seed)
     get_scale(args.scale)
+    if getattr(args, "pretrained", None) is not None:
+        from leapbot_lite.evaluation.cli_eval import resolve_pretrained
+
+        resolve_pretrained(args)
     if args.checkpoint not in (None, "expert"):
         check_checkpoint(args.checkpoint)
     if args.save is not None:

@@ -1,0 +1,82 @@
+"""Shipped-weights bundles: export a policy's inference path, verify every checksum, and run
+the bundle exactly as the artifact it came from; tampered or escaping bundles are refused."""
+
+import json
+
+import pytest
+
+from leapbot_lite import cli
+from leapbot_lite.config import ConfigError
+from leapbot_lite.evaluation.evaluate import evaluate, policy_world
+
+
+@pytest.fixture(scope="module")
+def bundle(toy_policy, tmp_path_factory):
+    out = tmp_path_factory.mktemp("bundles") / "toy"
+    assert cli.main(["export-pretrained", "--checkpoint", toy_policy, "--out", str(out)]) == 0
+    return out
+
+
+@pytest.mark.slow
+def test_a_bundle_runs_the_same_episodes_as_its_policy(toy_policy, bundle):
+    from leapbot_lite.evaluation.workers import AgentFactory
+    from leapbot_lite.pretrained import policy_of, verify_bundle
+
+    man = verify_bundle(bundle)
+    assert set(man["files"]) == {"encoder/encoder.json", "encoder/encoder.safetensors",
+                                 "isae/isae_config.json", "isae/model.safetensors",
+                                 "policy/policy.json", "policy/model.safetensors"}
+    assert man["bytes"] == sum(p.stat().st_size for p in bundle.rglob("*")
+                               if p.is_file() and p.name != "manifest.json")
+    assert "export-pretrained" in man["command"] or man["command"] == ""
+    pol = policy_of(bundle)
+    assert policy_world(pol) == policy_world(toy_policy)
+    ours = evaluate(AgentFactory(str(pol)), policy_world(pol), episodes=2, progress_bar=False)
+    theirs = evaluate(AgentFactory(toy_policy), policy_world(toy_policy), episodes=2,
+                      progress_bar=False)
+    assert ours["per_episode"] == theirs["per_episode"]
+
+
+@pytest.mark.slow
+def test_eval_pretrained_by_name_and_refusals(bundle, tmp_path, monkeypatch, capsys):
+    import shutil
+
+    from leapbot_lite import pretrained
+
+    monkeypatch.setattr(pretrained, "repo_root", lambda: bundle.parent.parent)
+    (bundle.parent.parent / "pretrained").mkdir(exist_ok=True)
+    shutil.copytree(bundle, bundle.parent.parent / "pretrained" / "toy", dirs_exist_ok=True)
+    assert cli.main(["eval", "--pretrained", "toy", "--episodes", "1", "--workers", "1",
+                     "--json"]) == 0
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["episodes"] == 1
+    # exactly one of --checkpoint / --pretrained; names only
+    assert cli.main(["eval", "--episodes", "1"]) == 2
+    assert "exactly one" in capsys.readouterr().err
+    assert cli.main(["eval", "--pretrained", "../x", "--episodes", "1"]) == 2
+    assert "plain name" in capsys.readouterr().err
+
+    bad = tmp_path / "bad"
+    shutil.copytree(bundle, bad)
+    data = bytearray((bad / "policy" / "model.safetensors").read_bytes())
+    data[-1] ^= 1
+    (bad / "policy" / "model.safetensors").write_bytes(bytes(data))
+    with pytest.raises(ConfigError, match="model.safetensors: sha256"):
+        pretrained.verify_bundle(bad)
+
+    esc = tmp_path / "escape"
+    shutil.copytree(bundle, esc)
+    rec = json.loads((esc / "policy" / "policy.json").read_text())
+    rec["latents"]["sources"]["isae"]["path"] = "../../elsewhere"
+    (esc / "policy" / "policy.json").write_text(json.dumps(rec))
+    from leapbot_lite.policy.stages import policy_source
+
+    with pytest.raises(ConfigError, match="inside the policy's bundle"):
+        policy_source(esc / "policy", rec, "isae")
+    with pytest.raises(ConfigError, match="policy.json: sha256"):
+        pretrained.verify_bundle(esc)
+    # a refused export writes nothing
+    (tmp_path / "full").mkdir()
+    (tmp_path / "full" / "x").write_text("x")
+    assert cli.main(["export-pretrained", "--checkpoint", str(bundle / "policy"), "--out",
+                     str(tmp_path / "full")]) == 2
+    assert [p.name for p in (tmp_path / "full").iterdir()] == ["x"]
