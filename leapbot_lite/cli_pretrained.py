@@ -27,10 +27,10 @@ def run(args: argparse.Namespace) -> int:
     from leapbot_lite.policy.stages import POLICY_FORMAT
     from leapbot_lite.pretrained import export_pretrained
 
+    check_out_dir(args.out, "--out")
     version = read_policy_record(args.checkpoint).get("format_version")
     check(version == POLICY_FORMAT, f"{args.checkpoint}/policy.json format_version",
           POLICY_FORMAT, version)
-    check_out_dir(args.out, "--out")
     results = read_json(args.results, "a JSON object of results") if args.results else None
     check(results is None or isinstance(results, dict), "--results", "a JSON object",
           type(results).__name__)

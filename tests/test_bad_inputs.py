@@ -28,6 +28,7 @@ GUARDS = {
     "eval": "leapbot_lite.evaluation.evaluate.evaluate",
     "bench": "leapbot_lite.sim.bench_render.bench_render",
     "play": "leapbot_lite.viewer.cli_play.make_server",
+    "export-pretrained": "leapbot_lite.pretrained.export_pretrained",
 }
 
 
@@ -235,6 +236,17 @@ CASES = [
      ["dataset"]),
     ("reproduce-results-other-settings", ["reproduce", "--scale", "toy", "--out",
                                           "{other_results}"], ["results.json", "--force"]),
+    ("export-missing-checkpoint", ["export-pretrained", "--checkpoint", "{missing}", "--out",
+                                   "{new}"], ["no_such_dir"]),
+    ("export-foreign-policy-format", ["export-pretrained", "--checkpoint", "{fake_policy}",
+                                      "--out", "{new}"], ["format_version"]),
+    ("export-out-at-a-file", ["export-pretrained", "--checkpoint", "{fake_policy}", "--out",
+                              "{file}"], ["a_file.txt"]),
+    ("eval-checkpoint-and-pretrained", ["eval", "--checkpoint", "expert", "--pretrained",
+                                        "small"], ["exactly one"]),
+    ("eval-pretrained-not-a-name", ["eval", "--pretrained", "../small"], ["plain name"]),
+    ("eval-pretrained-not-shipped", ["eval", "--pretrained", "nosuchbundle"], ["nosuchbundle"]),
+    ("play-pretrained-not-a-name", ["play", "--pretrained", "a/b"], ["plain name"]),
 ]
 
 
