@@ -188,3 +188,22 @@ def test_reproduce_with_force_keeps_the_old_record(tmp_path):
     r = Results(path, header, force=True)
     assert (tmp_path / "results.previous.json").read_bytes() == before
     assert r.data["evaluations"] == {} and json.loads(path.read_text())["config"] == header["config"]
+
+
+def test_reproduce_no_progress_reaches_the_run(tmp_path, monkeypatch, capsys):
+    from leapbot_lite import cli
+    from leapbot_lite.evaluation import reproduce as rep
+
+    seen = {}
+
+    def fake(scale, out, **kw):
+        seen.update(kw)
+        return {"evaluations": {"full/clean": {"success_rate": 0.0, "ci95": [0, 1],
+                                               "episodes": 1}}, "wall_s": 0.0}
+
+    monkeypatch.setattr(rep, "reproduce", fake)
+    assert cli.main(["reproduce", "--scale", "toy", "--out", str(tmp_path / "r"),
+                     "--no-progress"]) == 0
+    assert seen["progress"] is False
+    assert cli.main(["reproduce", "--scale", "toy", "--out", str(tmp_path / "r")]) == 0
+    assert seen["progress"] is True

@@ -28,6 +28,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--force", action="store_true",
                         help="start a fresh record in an OUT whose results.json has other "
                              "settings (the old one is kept as results.previous.json)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     parser.add_argument("--json", action="store_true", help="end with one JSON summary line")
 
 
@@ -57,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
     check_out_dir(out, "--out")
     check_results_file(out, results_header(scale, cfg, overrides), args.force)
     r = reproduce(scale, out, ablations=ablations, cfg=cfg, force=args.force,
-                  overrides=overrides)
+                  overrides=overrides, progress=not args.no_progress)
     full = r["evaluations"]["full/clean"]
     summary = {"scale": scale, "out": out, "success_rate": full["success_rate"],
                "ci95": full["ci95"], "episodes": full["episodes"], "wall_s": r["wall_s"],
