@@ -69,20 +69,18 @@ def export_pretrained(policy_dir: str | Path, out: str | Path, command: str = ""
     tmp = out.with_name(f".{out.name}.partial")
     shutil.rmtree(tmp, ignore_errors=True)
     files = {}
+    from leapbot_lite.engine.checkpoint import verify_recorded_digest
+
     try:
         for part, names in PARTS.items():
             (tmp / part).mkdir(parents=True)
             for name in names:
-                check((sources[part] / name).is_file(), f"{part} artifact",
-                      f"a directory with {name}", str(sources[part]))
+                src = sources[part] / name
+                check(src.is_file(), f"{part} artifact", f"a directory with {name}",
+                      str(sources[part]))
+                verify_recorded_digest(src)  # the file its stage recorded
                 if (part, name) != ("policy", "policy.json"):
-                    shutil.copyfile(sources[part] / name, tmp / part / name)
-        from leapbot_lite.engine.checkpoint import verify_recorded_digest
-
-        for part, names in PARTS.items():  # the copies are the files their stages recorded
-            for name in names:
-                if name.endswith(".safetensors"):
-                    verify_recorded_digest(sources[part] / name)
+                    shutil.copyfile(src, tmp / part / name)
         own = json.loads(json.dumps(rec))
         own["latents"]["sources"] = {"encoder": {"path": "../encoder"},
                                      "isae": {"path": "../isae"}}

@@ -128,13 +128,13 @@ def config(scale: str) -> DemoConfig:
     return DemoConfig.preset(scale)
 
 
-def default_workers() -> int:
-    """Rollout processes: ``$LEAPBOT_DEMO_WORKERS``, else ``min(2, cpu count)``. The bytes
-    written do not depend on it (each episode depends only on its seed)."""
-    value = os.environ.get("LEAPBOT_DEMO_WORKERS")
+def default_workers(env: str = "LEAPBOT_DEMO_WORKERS") -> int:
+    """Rollout processes: ``$env`` (``LEAPBOT_DEMO_WORKERS`` for demos), else ``min(2, cpu
+    count)``. The bytes written do not depend on it (each episode depends only on its seed)."""
+    value = os.environ.get(env)
     if value is None:
         return max(1, min(2, os.cpu_count() or 1))
-    check(value.isdigit() and int(value) >= 1, "LEAPBOT_DEMO_WORKERS", "an int >= 1", value)
+    check(value.isdigit() and int(value) >= 1, env, "an int >= 1", value)
     return int(value)
 
 

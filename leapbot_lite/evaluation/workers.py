@@ -152,12 +152,6 @@ class RolloutPool:
 
 def default_workers() -> int:
     """Evaluation processes: ``$LEAPBOT_EVAL_WORKERS``, else ``min(2, cpu count)``."""
-    import os
+    from leapbot_lite.data.stages import default_workers as workers_from_env
 
-    from leapbot_lite.config import check
-
-    value = os.environ.get("LEAPBOT_EVAL_WORKERS")
-    if value is None:
-        return max(1, min(2, os.cpu_count() or 1))
-    check(value.isdigit() and int(value) >= 1, "LEAPBOT_EVAL_WORKERS", "an int >= 1", value)
-    return int(value)
+    return workers_from_env("LEAPBOT_EVAL_WORKERS")
