@@ -159,3 +159,30 @@ def test_sdpa_mask_is_none_when_all_true_else_additive():
     F = torch.nn.functional
     assert torch.equal(F.scaled_dot_product_attention(q, k, k, attn_mask=m),
                        F.scaled_dot_product_attention(q, k, k, attn_mask=add))
+
+
+def test_reused_action_modulations_follow_the_weights():
+    from leapbot_lite.mot.cache import _MODULATIONS, action_modulations
+
+    model, cfg = _model("paper")
+    x = synthetic_inputs(cfg, batch=1, seed=4)
+    noise = torch.randn(1, cfg.horizon, cfg.action_dim, generator=torch.Generator().manual_seed(1))
+    first = sample_actions(model, x["z_obs"], x["context"], noise=noise)
+    assert len(_MODULATIONS[model]) == cfg.euler_steps  # one entry per grid point
+    assert torch.equal(sample_actions(model, x["z_obs"], x["context"], noise=noise), first)
+    # the terms equal a fresh computation, and an in-place weight update is seen at once
+    t = torch.full((1,), 0.3)
+    c_a = model.t_embed_a(t)[:, None]
+    mods, _ = action_modulations(model, t)
+    assert all(torch.equal(m, f) for m, f in zip(mods[0], model.blocks[0].a.modulation(c_a, None)))
+    with torch.no_grad():
+        model.blocks[0].a.adaLN[1].bias.add_(0.5)
+    changed = sample_actions(model, x["z_obs"], x["context"], noise=noise)
+    assert not torch.allclose(changed, first)
+    _MODULATIONS.pop(model)
+    assert torch.equal(sample_actions(model, x["z_obs"], x["context"], noise=noise), changed)
+    # with gradients on, nothing is shared
+    with torch.enable_grad():
+        mods, _ = action_modulations(model, torch.full((1,), 0.7))
+        assert mods[0][0].requires_grad
+    assert all(k[0] != torch.full((1,), 0.7).numpy().tobytes() for k in _MODULATIONS[model])

@@ -242,3 +242,17 @@ def test_a_damaged_policy_record_is_refused_naming_the_file(trained, tmp_path, d
     with pytest.raises(ConfigError, match=POLICY_FILE) as e:
         load_policy(out)
     assert "\n" not in str(e.value)
+
+
+def test_raw_visual_variant_trains_on_the_demos_frames_and_reloads(latents, tmp_path):
+    s = train(latents, tmp_path / "rv", {"use_semantic": "false", "raw_visual": "8"}, steps=4)
+    assert s["variant"] == "no-semantic"
+    model = load_policy(tmp_path / "rv")
+    assert model.visual is not None and model.visual.n_tokens == 2  # one 8 px patch per view
+    z = torch.zeros(2, 1, 4, 4, 3)
+    pix = torch.zeros(2, 8, 8, 3, dtype=torch.uint8)
+    g = lambda: torch.Generator().manual_seed(0)  # noqa: E731
+    a = model.predict_chunk(z, torch.zeros(7), "pick the red apple", generator=g(), pixels=pix)
+    b = model.predict_chunk(z, torch.zeros(7), "pick the red apple", generator=g(),
+                            pixels=pix + 200)
+    assert a.shape == (8, 7) and not torch.allclose(a, b)

@@ -14,6 +14,8 @@ import numpy as np
 import torch
 
 from leapbot_lite.config import check
+from leapbot_lite.policy.encode import clip_frames, encode_observation
+from leapbot_lite.policy.raw_visual import observation_pixels
 
 
 def check_steps(steps: int | None) -> int | None:
@@ -22,6 +24,14 @@ def check_steps(steps: int | None) -> int | None:
     ok = steps is None or (isinstance(steps, int) and not isinstance(steps, bool) and steps >= 1)
     check(ok, "euler_steps", "None or an int >= 1", steps)
     return steps
+
+
+def check_sampler(sampler: str) -> str:
+    """``"cached"`` or ``"joint"`` (``policy.model.SAMPLERS``)."""
+    from leapbot_lite.policy.model import SAMPLERS
+
+    check(sampler in SAMPLERS, "sampler", f"one of {SAMPLERS}", sampler)
+    return sampler
 
 
 class WorldActionAgent:
@@ -36,12 +46,15 @@ class WorldActionAgent:
         seed: seeds the sampler's noise for every episode (reset re-seeds it).
         temperature: the flow starts from ``temperature * eps`` (``None`` = the policy preset's,
             config's ``temperature``: 0 at toy/small, the paper's 1 at paper scale).
+        sampler: ``"cached"`` (the static semantic cache) or ``"joint"`` (both streams
+            denoised at every Euler step), see ``WorldActionModel.sample_normalized``.
     """
 
     needs_images = True
 
     def __init__(self, policy_dir: str | Path, execute: int | None = None,
-                 steps: int | None = None, seed: int = 0, temperature: float | None = None):
+                 steps: int | None = None, seed: int = 0, temperature: float | None = None,
+                 sampler: str = "cached"):
         from leapbot_lite.isae import load_isae
         from leapbot_lite.jepa import load_feature_extractor
         from leapbot_lite.policy.stages import load_policy, policy_source
@@ -54,41 +67,52 @@ class WorldActionAgent:
         self.execute = self.model.execute(execute)
         self.steps, self.seed = check_steps(steps), int(seed)
         self.temperature = self.model.temperature(temperature)
+        self.sampler = check_sampler(sampler)
+        self.obs_clip = rec.get("latents", {}).get("obs_clip", "repeat")
         self._queue: list[np.ndarray] = []
         self._info: dict = {}
+        self._history: list[dict] = []
 
     @classmethod
     def from_model(cls, model, fx, isae, execute: int | None = None, steps=None, seed: int = 0,
-                   temperature: float | None = None):
-        """Build from objects already in memory (notebooks, tests)."""
+                   temperature: float | None = None, obs_clip: str | None = None,
+                   sampler: str = "cached"):
+        """Build from objects already in memory (notebooks, tests); ``obs_clip`` defaults to the
+        one the model's latents were encoded with."""
         self = cls.__new__(cls)
         self.model, self.fx, self.isae = model, fx, isae
+        rec = getattr(model, "record", None) or {}
+        self.obs_clip = obs_clip or rec.get("latents", {}).get("obs_clip", "repeat")
+        self._history = []
         self.horizon = int(model.mot_cfg.horizon)
         self.execute = model.execute(execute)
         self.steps, self.seed = check_steps(steps), int(seed)
         self.temperature = model.temperature(temperature)
+        self.sampler = check_sampler(sampler)
         self._queue, self._info = [], {}
         return self
 
     def settings(self) -> dict:
         """How this agent samples and executes (recorded beside every evaluation)."""
         return {"execute": self.execute, "euler_steps": self.steps,
-                "temperature": self.temperature}
+                "temperature": self.temperature, "obs_clip": self.obs_clip,
+                "sampler": self.sampler}
 
     def reset(self, env, obs) -> None:
         self.env = env
-        self._queue = []
+        self._queue, self._history = [], []
         self._gen = torch.Generator().manual_seed(self.seed + int(getattr(env, "seed", 0) or 0))
         self.n_chunks = 0
 
     def predict(self, obs) -> np.ndarray:
         """One action chunk ``(H, 7)`` in real units for observation ``obs``."""
-        from leapbot_lite.policy.encode import encode_observation
-
-        z_obs = encode_observation(self.fx, self.isae, obs)[0]  # (v, t', h, w, d_z)
-        chunk = self.model.predict_chunk(z_obs, obs["proprio"], obs["instruction"],
+        z_obs = encode_observation(self.fx, self.isae, obs, previous=self._history,
+                                   obs_clip=self.obs_clip)[0]  # (v, t', h, w, d_z)
+        size = getattr(self.model.cfg, "raw_visual", 0)
+        pixels = observation_pixels(obs, size) if size else None  # ablation (a)'s frames
+        chunk = self.model.predict_chunk(z_obs, obs["proprio"], obs["instruction"], pixels=pixels,
                                          generator=self._gen, steps=self.steps,
-                                         temperature=self.temperature)
+                                         temperature=self.temperature, sampler=self.sampler)
         return chunk.cpu().numpy().astype(np.float32)
 
     def act(self, obs) -> np.ndarray:
@@ -101,6 +125,9 @@ class WorldActionAgent:
             tcp = np.stack([self.env.fk_tcp(a[:6]) for a in chunk]).astype(np.float32)
             self._info = {"predicted_tcp": tcp.tolist(), "executed": self.execute}
         self._new = new
+        # the camera frames of the last steps: the earlier frames of the next observation clip
+        keep = clip_frames(self.fx, self.obs_clip) - 1
+        self._history = [*self._history, {v: obs[v] for v in ("third", "wrist")}][-keep:] if keep else []
         return self._queue.pop(0)
 
     def step_info(self) -> dict:

@@ -29,6 +29,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--euler-steps", type=int, default=None)
     parser.add_argument("--temperature", type=float, default=None, help="the flow starts from "
                         "T * noise (default: the policy preset's; 0 at toy/small, 1 = paper)")
+    parser.add_argument("--sampler", default="cached", help="cached (the static semantic "
+                        "cache, default) | joint (both streams denoised at every Euler step)")
     parser.add_argument("--save", default=None, help="directory for the first rollouts (viewer)")
     parser.add_argument("--save-episodes", type=int, default=4)
     parser.add_argument("--workers", type=int, default=None,
@@ -38,7 +40,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def make_agent_factory(checkpoint: str, execute=None, euler_steps=None, seed: int = 0,
-                       temperature: float | None = None):
+                       temperature: float | None = None, sampler: str = "cached"):
     """A picklable ``make_agent(env)`` for :func:`evaluate`: the ``Expert`` class, or a
     ``workers.AgentFactory`` (loads the policy once per process; every call returns that one
     agent)."""
@@ -48,7 +50,7 @@ def make_agent_factory(checkpoint: str, execute=None, euler_steps=None, seed: in
         return Expert
     from leapbot_lite.evaluation.workers import AgentFactory
 
-    return AgentFactory(str(checkpoint), execute, euler_steps, seed, temperature)
+    return AgentFactory(str(checkpoint), execute, euler_steps, seed, temperature, sampler)
 
 
 def resolve_pretrained(args: argparse.Namespace) -> None:
@@ -79,6 +81,9 @@ def check_args(args: argparse.Namespace) -> None:
           args.euler_steps)
     check(args.temperature is None or args.temperature >= 0, "--temperature", "a number >= 0",
           args.temperature)
+    from leapbot_lite.policy.model import SAMPLERS
+
+    check(args.sampler in SAMPLERS, "--sampler", f"one of {SAMPLERS}", args.sampler)
     check(args.save_episodes >= 0, "--save-episodes", "an int >= 0", args.save_episodes)
     if getattr(args, "workers", None) is None:
         from leapbot_lite.evaluation.workers import default_workers
@@ -104,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
     perturb = parse_perturb(args.perturb)
     check_args(args)
     factory = make_agent_factory(args.checkpoint, args.execute, args.euler_steps, args.seed,
-                                 args.temperature)
+                                 args.temperature, args.sampler)
     world = (WorldConfig.preset(get_scale(args.scale)) if args.checkpoint == "expert"
              else policy_world(args.checkpoint, args.scale))
     res = evaluate(factory, world, args.episodes, args.seed, perturb, save_dir=args.save,

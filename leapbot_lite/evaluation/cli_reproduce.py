@@ -14,12 +14,14 @@ import logging
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from leapbot_lite.evaluation.reproduce import VARIANTS
+
     parser.add_argument("--scale", default=None, help="toy | small (default $LEAPBOT_SCALE)")
     parser.add_argument("--out", default=None, help="output directory (default runs/<scale>)")
     parser.add_argument("--ablations", nargs="?", const="all", default=None, metavar="V1,V2",
                         help="also train and evaluate ablation variants: all (default; hours at "
-                             "small) or a comma list of no_semantic, no_future, no_sigreg, "
-                             "base_jepa")
+                             "small) or a comma list of " + ", ".join(v for v in VARIANTS
+                                                                       if v != "full"))
     parser.add_argument("--episodes", type=int, default=None, help="override clean episodes")
     parser.add_argument("--set", dest="sets", action="append", default=[],
                         metavar="STAGE.FIELD=VALUE",

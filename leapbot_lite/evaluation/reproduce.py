@@ -28,22 +28,43 @@ RESULTS_VERSION = 1
 # Ablation variants as pipeline overrides (flags of the same code path, never code copies).
 VARIANTS: dict[str, dict] = {
     "full": {},
-    "no_semantic": {"policy": {"use_semantic": False}},          # (a) no semantic context
+    "no_semantic": {"policy": {"use_semantic": False}},          # no semantic context, no vision
+    # (a) as the paper runs it: no semantic stream, raw camera frames + proprio (policy.raw_visual)
+    "raw_visual": {"policy": {"use_semantic": False, "raw_visual": 32}},
     "no_future": {"policy": {"lambda_s": 0.0, "lambda_f": 0.0}},  # (b) context, no future prediction
     "no_sigreg": {"isae": {"model.lambda_iso": 0.0}},             # ISAE without SIGReg
     "base_jepa": {"substitute": {"jepa-lora": "jepa"}},           # no Stage I adaptation
     # the paper's objective and sampler: every policy switch not in the paper off (the world,
     # the DART demonstrations and the CPU-scale model sizes stay ours)
     "paper_faithful": {"policy": "paper"},
+    # the full model's policy sampled by joint denoising of both streams (no cache)
+    "full_joint": {"sampler": "joint"},
+    # the asymmetric mask with no action -> future attention: cached equals joint sampling
+    "parity": {"policy": {"mot.mask_variant": "parity"}},
+    # the same training with other seeds (the spread of one training)
+    "full_seed1": {"policy": {"train.seed": 1}},
+    "full_seed2": {"policy": {"train.seed": 2}},
+    "paper_faithful_seed1": {"policy": "paper", "policy_seed": 1},
+    "paper_faithful_seed2": {"policy": "paper", "policy_seed": 2},
 }
+# variants evaluated on as many clean episodes as the full model (the others: ablation_episodes)
+FULL_BUDGET = ("paper_faithful", "full_joint", "parity", "full_seed1", "full_seed2", "paper_faithful_seed1",
+               "paper_faithful_seed2")
 VARIANT_LABELS = {
     "full": "full model (semantic context + anchor dynamics, SIGReg ISAE, adapted JEPA)",
-    "no_semantic": "(a) no semantic context",
+    "no_semantic": "no semantic context and no vision (instruction + proprio only)",
+    "raw_visual": "(a) no semantic context: raw camera frames (32 px) + proprio",
     "no_future": "(b) semantic context, no future prediction (lambda_s = lambda_f = 0)",
     "no_sigreg": "ISAE without SIGReg",
     "base_jepa": "base JEPA (no Stage I LoRA adaptation)",
     "paper_faithful": "the paper's objective and sampler (no object loss, uniform windows, no "
                       "proprio dropout, lambda_f = 0, shared t, T = 1, R = H/2)",
+    "full_joint": "full model sampled by joint denoising (no static cache)",
+    "parity": "full model trained with the parity mask (cached = joint sampling)",
+    "full_seed1": "full model, training seed 1",
+    "full_seed2": "full model, training seed 2",
+    "paper_faithful_seed1": "the paper's objective and sampler, training seed 1",
+    "paper_faithful_seed2": "the paper's objective and sampler, training seed 2",
 }
 
 
@@ -115,10 +136,20 @@ def variant_overrides(variant: str, overrides: dict | None = None) -> dict:
     from leapbot_lite.policy.model import paper_settings
 
     merged = {k: dict(v) for k, v in (overrides or {}).items()}
-    for stage, sub in VARIANTS[variant].items():
+    spec = dict(VARIANTS[variant])
+    seed = spec.pop("policy_seed", None)
+    spec.pop("sampler", None)  # an evaluation setting (variant_sampler), not a stage override
+    for stage, sub in spec.items():
         sub = paper_settings() if sub == "paper" else sub
         merged[stage] = {**merged.get(stage, {}), **sub}
+    if seed is not None:
+        merged["policy"] = {**merged.get("policy", {}), "train.seed": seed}
     return merged
+
+
+def variant_sampler(variant: str) -> str:
+    """How ``variant``'s policy is sampled in the closed loop (``policy.model.SAMPLERS``)."""
+    return VARIANTS[variant].get("sampler", "cached")
 
 
 def resolve_variants(scale: str, variants, overrides: dict | None = None) -> dict[str, dict]:
@@ -180,23 +211,25 @@ def policy_for(plan: dict, scale: str, progress: bool = True) -> Path:
 
 
 @functools.lru_cache(maxsize=8)
-def _agent_factory(policy_dir: str, seed: int):
-    """One loaded agent per policy for all of a run's evaluations (cleared by each reproduce)."""
+def _agent_factory(policy_dir: str, seed: int, sampler: str = "cached"):
+    """One loaded agent per policy and sampler for all of a run's evaluations (cleared by
+    each reproduce)."""
     from leapbot_lite.evaluation.cli_eval import make_agent_factory
 
-    return make_agent_factory(policy_dir, seed=seed)
+    return make_agent_factory(policy_dir, seed=seed, sampler=sampler)
 
 
-_POOLS: dict = {}  # (policy dir, seed) -> workers.RolloutPool, for one reproduce call
+_POOLS: dict = {}  # (policy dir, seed, sampler) -> workers.RolloutPool, for one reproduce call
 
 
-def _pool(policy_dir: Path, world, seed: int):
-    """One pool of rollout processes per policy for all of a run's evaluations."""
+def _pool(policy_dir: Path, world, seed: int, sampler: str = "cached"):
+    """One pool of rollout processes per policy and sampler for all of a run's evaluations."""
     from leapbot_lite.evaluation.workers import RolloutPool, default_workers
 
-    key = (str(policy_dir), seed)
+    key = (str(policy_dir), seed, sampler)
     if key not in _POOLS:
-        _POOLS[key] = RolloutPool(_agent_factory(str(policy_dir), seed), world, default_workers())
+        _POOLS[key] = RolloutPool(_agent_factory(str(policy_dir), seed, sampler), world,
+                                  default_workers())
     return _POOLS[key]
 
 
@@ -207,19 +240,20 @@ def _close_pools() -> None:
 
 
 def _evaluate_cached(results: Results, key: str, policy_dir: Path, world, episodes: int,
-                     seed: int, perturb: dict | None, save_dir: Path | None, progress: bool) -> dict:
+                     seed: int, perturb: dict | None, save_dir: Path | None, progress: bool,
+                     sampler: str = "cached") -> dict:
     """``evaluate`` in ``world`` (the ``WorldConfig`` of the policy's demos config), unless
     ``results`` already holds this evaluation; the episodes run in the policy's pool of
     rollout processes (``workers.default_workers()``)."""
     from leapbot_lite.evaluation.evaluate import evaluate
 
-    factory = _agent_factory(str(policy_dir), seed)
+    factory = _agent_factory(str(policy_dir), seed, sampler)
     prior = results.get(key)
     if (prior and prior.get("policy") == policy_dir.name and prior.get("episodes") == episodes
             and prior.get("agent") == factory(None).settings()):
         return prior
     res = evaluate(factory, world, episodes, seed, perturb, save_dir=save_dir,
-                   progress_bar=progress, desc=key, pool=_pool(policy_dir, world, seed))
+                   progress_bar=progress, desc=key, pool=_pool(policy_dir, world, seed, sampler))
     res.pop("per_episode", None) if episodes > 200 else None
     res["policy"] = policy_dir.name
     results.put(key, res)
@@ -309,7 +343,7 @@ def _reproduce(scale, out, chosen, plans, worlds, cfg, results, progress) -> dic
     log.info("full model: success %.3f %s", main["success_rate"], main["ci95"])
     _evaluate_expert(results, worlds["full"], cfg.episodes, cfg.seed, progress)
 
-    variants = ["full"] + (["no_semantic"] if "no_semantic" in chosen else [])
+    variants = ["full"] + [v for v in ("no_semantic", "raw_visual") if v in chosen]
     for variant in variants:
         pdir = full if variant == "full" else policy_for(plans[variant], scale, progress)
         for axis in PERTURBATION_AXES:
@@ -319,8 +353,9 @@ def _reproduce(scale, out, chosen, plans, worlds, cfg, results, progress) -> dic
     if chosen:
         for variant in chosen:
             pdir = policy_for(plans[variant], scale, progress)
-            _evaluate_cached(results, f"{variant}/clean", pdir, worlds[variant],
-                             cfg.ablation_episodes, cfg.seed, None, None, progress)
+            n = cfg.episodes if variant in FULL_BUDGET else cfg.ablation_episodes
+            _evaluate_cached(results, f"{variant}/clean", pdir, worlds[variant], n, cfg.seed,
+                             None, None, progress, variant_sampler(variant))
         _evaluate_cached(results, "full/clean-ablation-budget", full, worlds["full"],
                          cfg.ablation_episodes, cfg.seed, None, None, progress)
 

@@ -45,7 +45,9 @@ def perturbation_table(r: dict) -> str:
              "Analog of the paper's Table 3 (LIBERO-Plus). Ours: success % over "
              f"{r['config']['perturb_episodes']} episodes per axis (small n: wide intervals).", "",
              head, "|" + "---|" * (len(AXES) + 2)]
-    for variant, label in (("full", "ours: full model"), ("no_semantic", "ours: no semantic")):
+    for variant, label in (("full", "ours: full model"),
+                           ("raw_visual", "ours: (a) raw frames, no semantic"),
+                           ("no_semantic", "ours: no semantic, no vision")):
         rows = [ev.get(f"{variant}/perturb/{a}") for a in AXES]
         if not any(rows):
             continue
@@ -65,7 +67,7 @@ def ablation_table(r: dict) -> str:
 
     ev = r["evaluations"]
     paper_row = {"full": f"{paper.MAIN_ABLATION['full']}",
-                 "no_semantic": f"{paper.CONTEXT_ABLATION['no_semantic']} (`tab:ablation_1`)",
+                 "raw_visual": f"{paper.CONTEXT_ABLATION['no_semantic']} (`tab:ablation_1`)",
                  "no_future": f"{paper.CONTEXT_ABLATION['no_future']} (`tab:ablation_1`)",
                  "no_sigreg": f"{paper.MAIN_ABLATION['isae_no_sigreg']}",
                  "base_jepa": f"{paper.MAIN_ABLATION['base_jepa_no_isae']} (no ISAE either)"}

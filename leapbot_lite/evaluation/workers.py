@@ -36,6 +36,7 @@ class AgentFactory:
     euler_steps: int | None = None
     seed: int = 0
     temperature: float | None = None
+    sampler: str = "cached"
 
     def __call__(self, env):
         agent = _AGENTS.get(self)
@@ -44,7 +45,7 @@ class AgentFactory:
 
             agent = _AGENTS[self] = WorldActionAgent(
                 self.checkpoint, execute=self.execute, steps=self.euler_steps, seed=self.seed,
-                temperature=self.temperature)
+                temperature=self.temperature, sampler=self.sampler)
         return agent
 
 

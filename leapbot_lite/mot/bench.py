@@ -30,7 +30,7 @@ import torch
 
 from leapbot_lite.config import get_scale, seed_everything
 from leapbot_lite.mot.cache import (
-    action_velocity,
+    CachedActionStream,
     build_semantic_cache,
     sample_actions,
     sample_joint,
@@ -151,7 +151,8 @@ def _decompose(model, z_obs, context, noise, noise_z, reps: int = 7) -> dict:
         return 1000 * min(ts)
 
     build = best(lambda: build_semantic_cache(model, z_obs, context))
-    step = best(lambda: action_velocity(model, cache, noise, t))
+    stream = CachedActionStream(model, cache)  # one chunk's buffers, as sample_actions has
+    step = best(lambda: stream.velocity(noise, t))
     joint = best(lambda: model(z_obs, noise_z, noise, t, t, context))
     steps = cfg.euler_steps
     return {"cache_build_ms": round(build, 3), "action_step_ms": round(step, 3),

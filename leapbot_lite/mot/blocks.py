@@ -184,10 +184,16 @@ class FinalLayer(nn.Module):
             nn.init.zeros_(lin.weight)
             nn.init.zeros_(lin.bias)
 
+    def modulation(self, c: torch.Tensor, select: torch.Tensor | None = None):
+        """c (b, k, d) -> (shift, scale), each (b, n or k, d)."""
+        return select_conditions(self.adaLN(c), select).chunk(2, dim=-1)
+
+    def readout(self, H: torch.Tensor, shift: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+        return self.linear(modulate(self.norm(H), shift, scale))
+
     def forward(self, H: torch.Tensor, c: torch.Tensor, select: torch.Tensor | None = None):
         """H (b, n, d), c (b, k, d) -> (b, n, out)."""
-        shift, scale = select_conditions(self.adaLN(c), select).chunk(2, dim=-1)
-        return self.linear(modulate(self.norm(H), shift, scale))
+        return self.readout(H, *self.modulation(c, select))
 
 
 class FutureHead(nn.Module):

@@ -24,6 +24,7 @@ tokens during training; at inference they are absent, so the two differ by desig
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import torch
@@ -108,19 +109,48 @@ class CachedActionStream:
     def velocity(self, a_t: torch.Tensor, t_a: torch.Tensor) -> torch.Tensor:
         model, cfg, cache = self.model, self.model.cfg, self.cache
         b = cache.batch
-        check(tuple(a_t.shape) == (b, cfg.horizon, cfg.action_dim), "a_t",
-              f"shape ({b}, {cfg.horizon}, {cfg.action_dim})", tuple(a_t.shape))
-        c_a = model.t_embed_a(t_a)[:, None]
+        if tuple(a_t.shape) != (b, cfg.horizon, cfg.action_dim):
+            check(False, "a_t", f"shape ({b}, {cfg.horizon}, {cfg.action_dim})", tuple(a_t.shape))
+        mods, final = action_modulations(model, t_a)
         H_a = model.proj_a(a_t)
-        for blk, (K, V, n_s), ckv in zip(model.blocks, self.kv, cache.ctx_kv):
-            m_a = blk.a.modulation(c_a, None)
+        for blk, m_a, (K, V, n_s), ckv in zip(model.blocks, mods, self.kv, cache.ctx_kv):
             q_a, k_a, v_a = blk.a.qkv(H_a, m_a[0], m_a[1], model.rope_a)
             K[:, :, n_s:], V[:, :, n_s:] = k_a, v_a
             O = F.scaled_dot_product_attention(q_a, K, V, attn_mask=self.self_mask)
             H_a = blk.a.after_attention(H_a, O, m_a[2])
             H_a = blk.a.cross_masked(H_a, ckv, self.ctx_mask)
             H_a = blk.a.feed_forward(H_a, *m_a[3:])
-        return model.final_a(H_a, c_a)
+        return model.final_a.readout(H_a, *final)
+
+
+_MODULATIONS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # model -> {key: terms}
+
+
+def action_modulations(model, t_a: torch.Tensor):
+    """The action stream's AdaLN-Zero terms at timestep ``t_a (b,)``: per block the six
+    (b, 1, d) shift/scale/gate tensors, and the final layer's (shift, scale).
+
+    They depend on t alone, and every chunk runs the same Euler grid, so they are computed
+    once per (t, weights) and reused (the same tensors, so the same numbers): the key holds
+    the in-place version of every weight they read, which any update of those weights bumps.
+    """
+    def compute():
+        c_a = model.t_embed_a(t_a)[:, None]
+        return ([blk.a.modulation(c_a, None) for blk in model.blocks],
+                model.final_a.modulation(c_a))
+
+    if torch.is_grad_enabled():  # terms with an autograd graph are never shared
+        return compute()
+    adaln = [blk.a.adaLN[1] for blk in model.blocks] + [model.final_a.adaLN[1]]
+    params = [*model.t_embed_a.parameters()] + [p for lin in adaln for p in (lin.weight, lin.bias)]
+    key = (t_a.cpu().numpy().tobytes(), tuple(t_a.shape), str(t_a.dtype), str(t_a.device),
+           tuple(p._version for p in params))
+    memo = _MODULATIONS.setdefault(model, {})
+    if key not in memo:
+        if len(memo) >= 256:
+            memo.clear()
+        memo[key] = compute()
+    return memo[key]
 
 
 def action_velocity(model, cache: SemanticCache, a_t: torch.Tensor,
@@ -157,10 +187,12 @@ def sample_actions(model, z_obs: torch.Tensor, context: dict, steps: int | None 
 @torch.no_grad()
 def sample_joint(model, z_obs: torch.Tensor, context: dict, steps: int | None = None,
                  generator: torch.Generator | None = None, noise: torch.Tensor | None = None,
-                 noise_z: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+                 noise_z: torch.Tensor | None = None,
+                 temperature: float = 1.0) -> tuple[torch.Tensor, torch.Tensor]:
     """Joint denoising of both streams (no cache): every step runs the full joint forward.
 
-    The future latents and the actions start from noise at t = 1 and share the grid. Returns
+    The future latents and the actions start from ``temperature`` times noise at t = 1 (the
+    actions' noise is drawn first, as in :func:`sample_actions`) and share the grid. Returns
     (actions (b, H, A), z_future (b, V, t, h, w, d_z)). This is the cost baseline of the
     cached path, and with the ``parity`` mask it yields the same actions.
     """
@@ -170,6 +202,7 @@ def sample_joint(model, z_obs: torch.Tensor, context: dict, steps: int | None = 
     a = noise if noise is not None else _noise((b, cfg.horizon, cfg.action_dim), generator,
                                                z_obs.device)
     z = noise_z if noise_z is not None else _noise(z_obs.shape, generator, z_obs.device)
+    a, z = (a * temperature, z * temperature) if temperature != 1.0 else (a, z)
     grid = FlowScheduler(cfg.shift).grid(steps, z_obs.device)
     for k in range(steps):
         t = grid[k].expand(b)

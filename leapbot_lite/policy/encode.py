@@ -1,8 +1,12 @@
 """Observation -> ISAE latent, and instruction -> text tokens: the one code path shared by the
 latent dataset (training) and the closed-loop policy (evaluation), so both see identical latents.
 
-    frames (b, H, W, 3) uint8 --JEPA--> tokens (b, t', n, d) --ISAE mu--> z (b, t', h, w, d_z)
+    clips (b, c, H, W, 3) uint8 --JEPA--> tokens (b, t', n, d) --ISAE mu--> z (b, t', h, w, d_z)
 
+The observation at step t is the JEPA clip of the ``c`` frames ending at t (``OBS_CLIPS``):
+``"history"`` gives the encoder the same form of input the ISAE was trained on at Stage II
+(consecutive frames of the video, ``c`` = the JEPA's ``frames_per_clip``); ``"repeat"`` gives it
+the frame at t alone, repeated to one tubelet. Frames before an episode's start repeat its first.
 The ISAE standardises JEPA tokens itself (``token_mean`` / ``token_std`` buffers) and its
 deterministic latent is the posterior mean ``mu`` (paper Sec. "Diffusion-Friendly Semantic
 Autoencoding"; ``z = mu`` at Stage III, where the ISAE is frozen).
@@ -15,23 +19,37 @@ import torch
 
 from leapbot_lite.config import check
 
+OBS_CLIPS = ("history", "repeat")
+
+
+def clip_frames(fx, obs_clip: str) -> int:
+    """Frames ``c`` per observation clip: for ``"history"`` the clip length the ISAE was trained
+    on (``isae.stages.clip_length``), 1 for ``"repeat"``."""
+    from leapbot_lite.isae.stages import clip_length
+
+    check(obs_clip in OBS_CLIPS, "obs_clip", f"one of {OBS_CLIPS}", obs_clip)
+    return 1 if obs_clip == "repeat" else clip_length(fx)
+
+
+def history_clips(video, c: int) -> np.ndarray:
+    """``video (T, H, W, 3)`` -> ``(T, c, H, W, 3)``: row t holds frames ``t-c+1 .. t`` (indices
+    below 0 give frame 0)."""
+    video = np.asarray(video)
+    idx = np.clip(np.arange(len(video))[:, None] + np.arange(1 - c, 1)[None], 0, None)
+    return video[idx]
+
 
 @torch.no_grad()
-def encode_frames(fx, isae, frames, batch: int = 64) -> torch.Tensor:
-    """``frames (b, H, W, 3)`` uint8 of one view -> ISAE ``mu`` as ``(b, t', h, w, d_z)`` float32.
-
-    Each frame is one observation, given to the JEPA as a clip of length 1 ``(b, 1, H, W, 3)``
-    (the JEPA repeats it to one tubelet). This matches the data contract (a window holds the
-    current frame of each view) and what the closed-loop policy has at every decision step.
-    """
-    frames = torch.as_tensor(np.asarray(frames))
-    check(frames.ndim == 4 and frames.shape[-1] == 3, "frames", "(b, H, W, 3)", tuple(frames.shape))
-    check(frames.dtype == torch.uint8, "frames dtype", "uint8", frames.dtype)
-    t_, h, w = fx.grid_for(1) if hasattr(fx, "grid_for") else fx.grid
+def encode_clips(fx, isae, clips, batch: int = 64) -> torch.Tensor:
+    """``clips (b, c, H, W, 3)`` uint8 of one view -> ISAE ``mu`` as ``(b, t', h, w, d_z)``
+    float32 (a clip shorter than a tubelet is repeated to one by the JEPA)."""
+    clips = torch.as_tensor(np.asarray(clips))
+    check(clips.ndim == 5 and clips.shape[-1] == 3, "clips", "(b, c, H, W, 3)", tuple(clips.shape))
+    check(clips.dtype == torch.uint8, "clips dtype", "uint8", clips.dtype)
+    t_, h, w = fx.grid_for(clips.shape[1]) if hasattr(fx, "grid_for") else fx.grid
     out = []
-    for i in range(0, len(frames), batch):
-        chunk = frames[i:i + batch]
-        tokens = torch.as_tensor(fx.encode(chunk[:, None]))  # (b, t', n, d)
+    for i in range(0, len(clips), batch):
+        tokens = torch.as_tensor(fx.encode(clips[i:i + batch]))  # (b, t', n, d)
         b = tokens.shape[0]
         check(tuple(tokens.shape[1:3]) == (t_, h * w), "JEPA tokens", f"(b, {t_}, {h * w}, d)",
               tuple(tokens.shape))
@@ -41,10 +59,26 @@ def encode_frames(fx, isae, frames, batch: int = 64) -> torch.Tensor:
 
 
 @torch.no_grad()
-def encode_observation(fx, isae, obs: dict, views=("third", "wrist")) -> torch.Tensor:
-    """One observation dict (``obs[view]`` ``(H, W, 3)`` uint8) -> ``z_obs (1, v, t', h, w, d_z)``."""
-    z = [encode_frames(fx, isae, np.asarray(obs[v])[None]) for v in views]  # each (1, t', h, w, d_z)
-    return torch.stack(z, 1)
+def encode_frames(fx, isae, video, batch: int = 64, obs_clip: str = "history") -> torch.Tensor:
+    """Every step of one view's ``video (T, H, W, 3)`` uint8 -> ISAE ``mu`` ``(T, t', h, w, d_z)``:
+    the observation clip ending at each step (see ``OBS_CLIPS``)."""
+    video = np.asarray(video)
+    check(video.ndim == 4 and video.shape[-1] == 3, "frames", "(T, H, W, 3)", video.shape)
+    return encode_clips(fx, isae, history_clips(video, clip_frames(fx, obs_clip)), batch)
+
+
+@torch.no_grad()
+def encode_observation(fx, isae, obs: dict, views=("third", "wrist"), previous=(),
+                       obs_clip: str = "history") -> torch.Tensor:
+    """One observation dict (``obs[view]`` ``(H, W, 3)`` uint8) -> ``z_obs (1, v, t', h, w, d_z)``.
+
+    ``previous``: the earlier observations of the episode, oldest first (the clip's earlier
+    frames; missing ones repeat the oldest available, as at an episode's start)."""
+    c = clip_frames(fx, obs_clip)
+    seq = [*list(previous)[-(c - 1):], obs] if c > 1 else [obs]
+    seq = [seq[0]] * (c - len(seq)) + seq
+    z = [encode_clips(fx, isae, np.stack([np.asarray(o[v]) for o in seq])[None]) for v in views]
+    return torch.stack(z, 1)  # each (1, t', h, w, d_z)
 
 
 @torch.no_grad()

@@ -7,7 +7,8 @@ and policy training never touches pixels.
 Format (``FORMAT_VERSION`` = 1), a directory written atomically (``latents.json`` last):
 
 ``latents.safetensors``
-    ``frames        (F, v, t, h, w, d_z) f32``  ISAE mean ``mu`` of every demo frame, both views
+    ``frames        (F, v, t, h, w, d_z) f32``  ISAE mean ``mu`` of every demo step, both views
+    (the observation clip ending at the step, ``LatentsConfig.obs_clip``)
     ``frame_episode (F,) i64``, ``frame_step (F,) i64``
     ``obs_frame (M,) i64``   row of ``frames`` holding window i's current observation
     ``fut_frame (M,) i64``   row holding its future observation (k steps ahead, clamped)
@@ -41,7 +42,7 @@ from torch.utils.data import Dataset
 
 from leapbot_lite.config import ConfigError, check, config_hash
 from leapbot_lite.io import atomic_path, atomic_write_json
-from leapbot_lite.policy.encode import embed_instructions, encode_frames
+from leapbot_lite.policy.encode import OBS_CLIPS, embed_instructions, encode_frames
 from leapbot_lite.progress import progress
 
 log = logging.getLogger(__name__)
@@ -104,6 +105,9 @@ class LatentsConfig:
     views: tuple[str, ...] = ("third", "wrist")
     encode_batch: int = 64
     encoder: str = "jepa-lora"  # "jepa-lora" (Stage I adapted) | "jepa" (base: the ablation)
+    # the observation's JEPA clip (policy.encode.OBS_CLIPS): "history" = the frames ending at the
+    # step, the ISAE's Stage II input form; "repeat" = the step's frame alone (not in the paper)
+    obs_clip: str = "history"
 
     def __post_init__(self):
         check(isinstance(self.horizon, int) and self.horizon >= 1, "horizon", "int >= 1", self.horizon)
@@ -114,6 +118,7 @@ class LatentsConfig:
               "a non-empty subset of ('third', 'wrist')", self.views)
         check(self.encode_batch >= 1, "encode_batch", ">= 1", self.encode_batch)
         check(self.encoder in ("jepa-lora", "jepa"), "encoder", "'jepa-lora' or 'jepa'", self.encoder)
+        check(self.obs_clip in OBS_CLIPS, "obs_clip", f"one of {OBS_CLIPS}", self.obs_clip)
 
     @classmethod
     def preset(cls, scale: str) -> "LatentsConfig":
@@ -166,14 +171,16 @@ def build_latent_dataset(demos_dir, encoder_dir, isae_dir, out_dir, cfg: Latents
     windows = WindowDataset(demos_dir, horizon=cfg.horizon, future_k=cfg.future_k, views=())
     episodes = list(windows.episodes)  # directory indices (successful episodes by default)
 
-    # 1) every frame of every episode through JEPA -> ISAE (mu), once; resumable per episode.
+    # 1) every step of every episode (its observation clip) through JEPA -> ISAE (mu), once;
+    #    resumable per episode.
     grid = None
     for e in progress(episodes, desc="latents: encode", enable=show_progress):
         part = parts / f"episode_{e:06d}.safetensors"
         if part.exists():
             continue
         ep = demos.episode(e, keys=tuple(cfg.views))
-        z = torch.stack([encode_frames(fx, isae, ep[v], cfg.encode_batch) for v in cfg.views], 1)
+        z = torch.stack([encode_frames(fx, isae, ep[v], cfg.encode_batch, cfg.obs_clip)
+                         for v in cfg.views], 1)
         with atomic_path(part) as tmp:
             save_file({"z": z.contiguous()}, str(tmp))
     frames, frame_ep, frame_step, offset, length = [], [], [], {}, {}
@@ -247,7 +254,8 @@ class LatentDataset(Dataset):
 
     Item: ``z_obs, z_fut (v, t, h, w, d_z)``, ``actions (H, 7)`` raw units, ``action_mask (H,)``
     bool, ``proprio (7,)``, ``text (n_text, text_dim)``, ``text_mask (n_text,)`` bool,
-    ``episode``, ``step`` (0-d int64), and ``obj_xy (4,)`` after :meth:`attach_objects`. The
+    ``episode``, ``step`` (0-d int64), ``obj_xy (4,)`` after :meth:`attach_objects` and
+    ``pixels (v, s, s, 3)`` uint8 after :meth:`attach_pixels`. The
     whole file is held in memory (small by design).
     """
 
@@ -295,6 +303,19 @@ class LatentDataset(Dataset):
         self.w["obj_xy"] = self._t["obj_xy"][self.rows]
         return self
 
+    def attach_pixels(self, size: int) -> "LatentDataset":
+        """Add ``pixels (v, size, size, 3)`` uint8 to every item: the window's current camera
+        frames from the demos, downsampled (``policy.raw_visual``; in memory only, shared with
+        subsets made afterwards). Returns ``self``."""
+        from leapbot_lite.policy.raw_visual import pixel_table
+
+        if "pixels" not in self._t:
+            t = self._t
+            self._t["pixels"] = pixel_table(self.meta["sources"]["demos"]["path"],
+                                            t["frame_episode"], t["frame_step"], size,
+                                            tuple(self.meta["config"]["views"]))
+        return self
+
     def subset(self, episodes) -> "LatentDataset":
         """The windows of some ``episodes``, sharing this dataset's tensors (no re-read)."""
         return LatentDataset(self.path, episodes, verify_sources=False, _tensors=self._t)
@@ -313,7 +334,8 @@ class LatentDataset(Dataset):
                 "actions": w["actions"], "action_mask": w["action_mask"], "proprio": w["proprio"],
                 "text": self.text[u], "text_mask": self.text_mask[u],
                 "episode": w["episode"], "step": w["step"],
-                **({"obj_xy": w["obj_xy"]} if "obj_xy" in w else {})}
+                **({"obj_xy": w["obj_xy"]} if "obj_xy" in w else {}),
+                **({"pixels": self._t["pixels"][w["obs_frame"]]} if "pixels" in self._t else {})}
 
 
 class RepeatedWindows(Dataset):

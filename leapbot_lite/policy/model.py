@@ -74,6 +74,9 @@ NOT_IN_PAPER_SAMPLING = dict(temperature=0.0, execute_fraction=1.0)
 # token (80 tokens per sample).
 # paper: training table verbatim (lambda_a = lambda_s = 1, lambda_f = 0; AdamW 1e-4, wd 0.05,
 # betas (0.9, 0.95), 5k warmup, 400k steps, global batch 256, clip 1.0).
+SAMPLERS = ("cached", "joint")  # closed-loop inference (WorldActionModel.sample_normalized)
+
+
 def paper_settings() -> dict:
     """The paper's value of every field in :data:`NOT_IN_PAPER` and
     :data:`NOT_IN_PAPER_SAMPLING`: the ``paper_faithful`` variant's policy overrides."""
@@ -109,6 +112,10 @@ class PolicyConfig:
     lambda_s: float = 1.0
     lambda_f: float = 0.0  # the paper's training table (toy/small: 0.2, see NOT_IN_PAPER)
     use_semantic: bool = True
+    # The paper's ablation (a) baseline "without semantic context" keeps raw visual input: both
+    # camera frames, downsampled to raw_visual x raw_visual px and patch-embedded, join the
+    # action stream's context (policy.raw_visual; 0 = no raw frames)
+    raw_visual: int = 0
     # Not in the paper (which is silent on window sampling): windows starting before step
     # ``early_steps`` are drawn ``early_repeat`` times as often. Only the first windows of an
     # episode must find the named fruit; later ones can extrapolate the arm's own motion, which
@@ -153,6 +160,9 @@ class PolicyConfig:
               "proprio_dropout", "a probability in [0, 1)", self.proprio_dropout)
         check(self.lambda_a > 0, "lambda_a", "> 0 (the policy must learn actions)", self.lambda_a)
         check(isinstance(self.use_semantic, bool), "use_semantic", "a bool", self.use_semantic)
+        check(isinstance(self.raw_visual, int) and self.raw_visual >= 0
+              and self.raw_visual % 8 == 0, "raw_visual", "0 or a multiple of 8 (pixels)",
+              self.raw_visual)
         check(self.actions in ACTION_REPRS, "actions", f"one of {ACTION_REPRS}", self.actions)
         for name in ("heldout_episodes", "heldout_windows", "early_repeat"):
             v = getattr(self, name)
@@ -234,6 +244,11 @@ class WorldActionModel(nn.Module):
         proprio_dim = getattr(mot_cfg, "proprio_dim", 7)
         norms = normalizers or Normalizers(Normalizer(action_dim), Normalizer(proprio_dim))
         self.action_norm, self.proprio_norm = norms.action, norms.proprio
+        self.visual = None
+        if cfg.raw_visual:  # policy.raw_visual: camera frames as context tokens (ablation a)
+            from leapbot_lite.policy.raw_visual import RawVisualEmbed
+
+            self.visual = RawVisualEmbed(cfg.raw_visual, mot_cfg.text_dim, mot_cfg.n_views)
         self.obj_head = None
         if cfg.lambda_obj > 0:  # policy.objects: training-only auxiliary head
             from leapbot_lite.policy.objects import ObjectHead
@@ -259,10 +274,18 @@ class WorldActionModel(nn.Module):
 
     def batch_context(self, batch: dict) -> dict:
         """The MoT's context of a batch: ``text (b, n, text_dim)``, ``text_mask (b, n)`` and
-        the normalised ``proprio (b, 7)`` (the paper's c = [text; proprio])."""
+        the normalised ``proprio (b, 7)`` (the paper's c = [text; proprio]); with
+        ``raw_visual`` the camera frames' tokens (``policy.raw_visual``) follow the text."""
         proprio = self.proprio_norm.normalize(batch["proprio"].float())
-        return {"text": batch["text"].float(), "text_mask": batch["text_mask"].bool(),
-                "proprio": proprio}
+        text, mask = batch["text"].float(), batch["text_mask"].bool()
+        if self.visual is not None:
+            check("pixels" in batch, "batch.pixels", "camera frames when raw_visual > 0 "
+                  "(LatentDataset.attach_pixels)", sorted(batch))
+            vis = self.visual(batch["pixels"])
+            text = torch.cat([text, vis], 1)
+            mask = torch.cat([mask, torch.ones(vis.shape[:2], dtype=torch.bool,
+                                               device=mask.device)], 1)
+        return {"text": text, "text_mask": mask, "proprio": proprio}
 
     # -------------------------------------------------------------------------- loss
     def loss(self, batch: dict, generator: torch.Generator | None = None):
@@ -338,15 +361,23 @@ class WorldActionModel(nn.Module):
 
     @torch.no_grad()
     def sample_normalized(self, z_obs, context, generator=None, steps=None,
-                          temperature: float | None = None) -> torch.Tensor:
-        """Euler sampling with the static semantic cache (``mot.sample_actions``): the anchor
-        runs once on ``z_obs``, then only the action stream steps -> normalised ``(b, H, 7)``.
+                          temperature: float | None = None,
+                          sampler: str = "cached") -> torch.Tensor:
+        """Euler sampling -> normalised ``(b, H, 7)``. ``sampler`` (:data:`SAMPLERS`):
+        ``"cached"``, the static semantic cache (``mot.sample_actions``: the anchor runs once
+        on ``z_obs``, then only the action stream steps; paper appendix *Inference*), or
+        ``"joint"``, both streams denoised together at every step (``mot.sample_joint``, the
+        training-time computation under any mask).
 
         The flow starts from ``temperature * eps`` (None: the config's ``temperature``);
         eps is drawn from ``generator`` at every temperature, so seeds line up across them."""
-        from leapbot_lite.mot import build_semantic_cache, sample_actions
+        from leapbot_lite.mot import build_semantic_cache, sample_actions, sample_joint
 
+        check(sampler in SAMPLERS, "sampler", f"one of {SAMPLERS}", sampler)
         steps = steps or self.cfg.euler_steps or self.mot_cfg.euler_steps
+        if sampler == "joint":
+            return sample_joint(self.mot, z_obs, context, steps=steps, generator=generator,
+                                temperature=self.temperature(temperature))[0]
         cache = build_semantic_cache(self.mot, z_obs, context)
         if not self.cfg.use_semantic:  # the cache's action rows of M must be the ablation's too
             M, _ = self.mot.mask(0)
@@ -357,12 +388,13 @@ class WorldActionModel(nn.Module):
 
     @torch.no_grad()
     def predict_chunk(self, latents_obs, proprio, instruction, generator=None, steps=None,
-                      temperature: float | None = None):
+                      temperature: float | None = None, sampler: str = "cached", pixels=None):
         """Action chunk in real units (joint targets in rad, gripper in [0, 1]).
 
         ``latents_obs (v, t, h, w, d_z)`` or batched ``(b, ...)``; ``proprio (7,)`` or ``(b, 7)``
         raw; ``instruction`` str or list of b str. Returns ``(H, 7)`` or ``(b, H, 7)``.
-        ``temperature``: see :meth:`sample_normalized`.
+        ``temperature``, ``sampler``: see :meth:`sample_normalized`. ``pixels (v, s, s, 3)``
+        or ``(b, v, s, s, 3)`` uint8: the camera frames, with ``raw_visual`` only.
         """
         z = torch.as_tensor(latents_obs, dtype=torch.float32)
         single = z.ndim == 5
@@ -373,6 +405,11 @@ class WorldActionModel(nn.Module):
         instr = [instruction] * z.shape[0] if isinstance(instruction, str) else list(instruction)
         check(len(instr) == z.shape[0], "instruction", f"{z.shape[0]} strings", len(instr))
         text, mask = self.embed_text(instr)
-        ctx = self.batch_context({"text": text, "text_mask": mask, "proprio": p})
-        a = self.decode_actions(self.sample_normalized(z, ctx, generator, steps, temperature), p)
+        batch = {"text": text, "text_mask": mask, "proprio": p}
+        if pixels is not None:
+            pix = torch.as_tensor(pixels)
+            batch["pixels"] = pix[None] if single else pix
+        ctx = self.batch_context(batch)
+        a = self.decode_actions(self.sample_normalized(z, ctx, generator, steps, temperature,
+                                                       sampler), p)
         return a[0] if single else a

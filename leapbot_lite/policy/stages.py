@@ -147,6 +147,8 @@ def setup_policy(cfg: PolicyConfig, lat_dir: Path, full: LatentDataset, train_ep
     meta = read_meta(lat_dir)
     if cfg.lambda_obj > 0:
         full.attach_objects()  # policy.objects: the auxiliary head's targets, before subsetting
+    if cfg.raw_visual:
+        full.attach_pixels(cfg.raw_visual)  # policy.raw_visual: the ablation's camera frames
     train_ds, held_ds = full.subset(train_eps), full.subset(held_eps)
     acts = to_model_actions(train_ds.w["actions"].float(), train_ds.w["proprio"].float(),
                             cfg.actions)
@@ -212,7 +214,8 @@ def policy_record(cfg, mot_cfg, norms: Normalizers, meta: dict, lat_dir: Path) -
             "latents": {"path": str(lat_dir.resolve()), "sources": meta["sources"],
                         "views": meta["config"]["views"], "horizon": meta["config"]["horizon"],
                         "future_k": meta["config"]["future_k"], "grid": meta["grid"],
-                        "d_z": meta["d_z"], "instructions": meta["instructions"]},
+                        "d_z": meta["d_z"], "instructions": meta["instructions"],
+                        "obs_clip": meta["config"].get("obs_clip", "repeat")},
             "text_encoder": meta["text_encoder"]}
 
 
