@@ -207,3 +207,30 @@ def test_reproduce_no_progress_reaches_the_run(tmp_path, monkeypatch, capsys):
     assert seen["progress"] is False
     assert cli.main(["reproduce", "--scale", "toy", "--out", str(tmp_path / "r")]) == 0
     assert seen["progress"] is True
+
+
+def test_variants_that_reuse_or_rebuild_the_full_models_stages():
+    from leapbot_lite.engine.pipeline import stage_key
+    from leapbot_lite.evaluation.reproduce import (TRAIN_VARIATION, resolve_variants,
+                                                   variant_sampler)
+    from leapbot_lite.sim.perturbations import PERTURBATION_AXES
+
+    names = ["full", "full_joint", "raw_visual", "varied_demos", "full_seed1"]
+    plans = resolve_variants("small", names)
+    key = {v: {s: stage_key(s, "small", configs=plans[v]) for s in ("demos", "latents", "policy")}
+           for v in names}
+    # joint denoising samples the full model's own policy
+    assert key["full_joint"] == key["full"] and variant_sampler("full_joint") == "joint"
+    assert variant_sampler("full") == "cached"
+    # the raw-visual ablation and another seed retrain the policy on the same latents
+    for v in ("raw_visual", "full_seed1"):
+        assert key[v]["latents"] == key["full"]["latents"]
+        assert key[v]["policy"] != key["full"]["policy"]
+    assert plans["raw_visual"]["policy"].raw_visual > 0
+    assert not plans["raw_visual"]["policy"].use_semantic
+    assert plans["full_seed1"]["policy"].train.seed == 1
+    # varied demonstrations: every axis, none above the training bound, new demos onwards
+    perturb = plans["varied_demos"]["demos"].perturb
+    assert set(perturb) == set(PERTURBATION_AXES) and max(perturb.values()) <= TRAIN_VARIATION < 0.5
+    assert plans["full"]["demos"].perturb == {}
+    assert key["varied_demos"]["demos"] != key["full"]["demos"]

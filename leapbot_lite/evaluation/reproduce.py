@@ -25,6 +25,11 @@ log = logging.getLogger(__name__)
 
 RESULTS_VERSION = 1
 
+# Training-data diversity (not in the paper, whose anchor's pretraining brings it): each demo
+# episode draws every perturbation axis at up to this severity, half the test's 0.5, so that
+# robustness must generalise beyond what training saw.
+TRAIN_VARIATION = 0.25
+
 # Ablation variants as pipeline overrides (flags of the same code path, never code copies).
 VARIANTS: dict[str, dict] = {
     "full": {},
@@ -41,6 +46,9 @@ VARIANTS: dict[str, dict] = {
     "full_joint": {"sampler": "joint"},
     # the asymmetric mask with no action -> future attention: cached equals joint sampling
     "parity": {"policy": {"mot.mask_variant": "parity"}},
+    # demonstrations varied along all seven perturbation axes at up to TRAIN_VARIATION
+    "varied_demos": {"demos": {"perturb": {a: TRAIN_VARIATION for a in (
+        "camera", "robot", "language", "lighting", "background", "noise", "layout")}}},
     # the same training with other seeds (the spread of one training)
     "full_seed1": {"policy": {"train.seed": 1}},
     "full_seed2": {"policy": {"train.seed": 2}},
@@ -61,6 +69,8 @@ VARIANT_LABELS = {
                       "proprio dropout, lambda_f = 0, shared t, T = 1, R = H/2)",
     "full_joint": "full model sampled by joint denoising (no static cache)",
     "parity": "full model trained with the parity mask (cached = joint sampling)",
+    "varied_demos": f"full model on demonstrations varied along all seven axes (severity <= "
+                    f"{TRAIN_VARIATION})",
     "full_seed1": "full model, training seed 1",
     "full_seed2": "full model, training seed 2",
     "paper_faithful_seed1": "the paper's objective and sampler, training seed 1",
@@ -343,7 +353,7 @@ def _reproduce(scale, out, chosen, plans, worlds, cfg, results, progress) -> dic
     log.info("full model: success %.3f %s", main["success_rate"], main["ci95"])
     _evaluate_expert(results, worlds["full"], cfg.episodes, cfg.seed, progress)
 
-    variants = ["full"] + [v for v in ("no_semantic", "raw_visual") if v in chosen]
+    variants = ["full"] + [v for v in ("raw_visual", "no_semantic", "varied_demos") if v in chosen]
     for variant in variants:
         pdir = full if variant == "full" else policy_for(plans[variant], scale, progress)
         for axis in PERTURBATION_AXES:

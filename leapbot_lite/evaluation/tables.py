@@ -46,6 +46,7 @@ def perturbation_table(r: dict) -> str:
              f"{r['config']['perturb_episodes']} episodes per axis (small n: wide intervals).", "",
              head, "|" + "---|" * (len(AXES) + 2)]
     for variant, label in (("full", "ours: full model"),
+                           ("varied_demos", "ours: full model, varied demos"),
                            ("raw_visual", "ours: (a) raw frames, no semantic"),
                            ("no_semantic", "ours: no semantic, no vision")):
         rows = [ev.get(f"{variant}/perturb/{a}") for a in AXES]
