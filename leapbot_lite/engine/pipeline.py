@@ -94,6 +94,10 @@ STAGES: dict[str, StageSpec] = {
         "leapbot_lite.policy.stages:policy_config",
         "leapbot_lite.policy.stages:build_policy",
     ),
+    # A picture of ISAE latents (not in the paper): a decoder probe, trained on the latents.
+    "decoder": StageSpec(
+        ("latents",), "leapbot_lite.policy.decoder:config", "leapbot_lite.policy.decoder:build"
+    ),
     # Demonstration stage for the engine's tests and docs (not part of the paper's pipeline).
     "toy-regression": StageSpec(
         (), "leapbot_lite.engine.toy:config", "leapbot_lite.engine.toy:build"
