@@ -270,3 +270,31 @@ def test_shared_timesteps_give_both_streams_one_t():
     model.loss(batch, generator=torch.Generator().manual_seed(0))
     assert not torch.equal(*seen["t"])
     assert flow.world_action_loss.__kwdefaults__["shared_t"] is False
+
+
+class _Windows:
+    """A dataset of the batch's windows (what ``policy.analysis`` reads)."""
+
+    def __init__(self, batch):
+        self.b = batch
+        self.w = {"action_mask": torch.ones(B, H, dtype=torch.bool)}
+
+    def __len__(self):
+        return B
+
+    def __getitem__(self, i):
+        return {k: v[i] for k, v in self.b.items()}
+
+
+def test_sampler_gap_is_zero_with_the_parity_mask_only():
+    from leapbot_lite.policy.analysis import sampler_gap
+
+    batch = make_batch()
+    for variant, zero in (("parity", True), ("paper", False)):
+        model = make_model(mask_variant=variant, temperature=1.0)
+        gap = sampler_gap(model, _Windows(batch), n=B, seed=3)
+        assert gap["windows"] == B and gap["cached_mse"] > 0 and gap["joint_mse"] > 0
+        assert (gap["rel"] < 1e-5) == zero, (variant, gap)
+    with pytest.raises(ConfigError, match="sampler"):
+        make_model().sample_normalized(batch["z_obs"], make_model().batch_context(batch),
+                                       sampler="euler")

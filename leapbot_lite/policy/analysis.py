@@ -99,6 +99,27 @@ def heldout_chunks(model, ds, n: int = 4, seed: int = 0) -> dict:
             "mask": b["action_mask"], "episode": b["episode"], "step": b["step"]}
 
 
+@torch.no_grad()
+def sampler_gap(model, ds, n: int = 64, seed: int = 0) -> dict:
+    """Cached against joint sampling of the same noise on ``n`` held-out windows of ``ds``.
+
+    Returns ``rel`` = ||a_cached - a_joint|| / ||a_joint|| over the normalised chunks (0 with
+    the ``parity`` mask; the ``paper`` mask trains the action stream on noisy future tokens
+    that the cache does not hold), ``joint_mse`` and ``cached_mse`` (rad^2, joints only,
+    against the expert's chunks)."""
+    b = _batch(ds, n, full_chunks=True)
+    ctx = model.batch_context(b)
+    out = {}
+    for sampler in ("cached", "joint"):
+        out[sampler] = model.sample_normalized(b["z_obs"], ctx, steps=None, sampler=sampler,
+                                               generator=torch.Generator().manual_seed(seed))
+    rel = (out["cached"] - out["joint"]).norm() / out["joint"].norm().clamp_min(1e-12)
+    mse = {k: float((model.decode_actions(v, b["proprio"])[..., :6]
+                     - b["actions"][..., :6]).pow(2).mean()) for k, v in out.items()}
+    return {"rel": float(rel), "cached_mse": mse["cached"], "joint_mse": mse["joint"],
+            "windows": int(len(b["z_obs"]))}
+
+
 def plot_chunks(chunks: dict, joints=range(7)):
     """Rows = windows, columns = action dimensions; expert solid, sampled dashed."""
     import matplotlib.pyplot as plt
