@@ -7,9 +7,7 @@ from leapbot_lite.config import ConfigError
 from leapbot_lite.engine.pipeline import run_stage
 from leapbot_lite.policy.decoder import (DecoderConfig, LatentDecoder, decode_images,
                                          load_decoder)
-from leapbot_lite.policy.latents import LatentsConfig, build_latent_dataset
-from leapbot_lite.policy.stages import make_text_encoder
-from test_policy_latents import FakeFX, FakeISAE, make_demos, make_sources
+from test_policy_latents import make_latents
 
 
 def test_decoder_shapes_and_config_checks():
@@ -30,12 +28,7 @@ def test_decoder_shapes_and_config_checks():
 
 def test_decoder_stage_learns_the_frames_and_reloads(tmp_path):
     torch.set_num_threads(1)
-    demos = make_demos(tmp_path, n=4)
-    enc, isae = make_sources(tmp_path)
-    text, rec = make_text_encoder("toy")
-    lat = tmp_path / "latents"
-    build_latent_dataset(demos, enc, isae, lat, LatentsConfig(horizon=3, future_k=2), text,
-                         show_progress=False, fx=FakeFX(), isae=FakeISAE(), text_record=rec)
+    lat = make_latents(tmp_path)
     out = tmp_path / "decoder"
     s = run_stage("decoder", "toy", out, {"latents": lat}, {"train.batch_size": 8}, steps=60,
                   progress=False)

@@ -64,6 +64,19 @@ def make_sources(tmp_path):
     return enc, isae
 
 
+def make_latents(tmp, n=4, horizon=3, future_k=2):
+    """A latent dataset of ``n`` synthetic demos (fake encoders, the toy text encoder)."""
+    from leapbot_lite.policy.stages import make_text_encoder
+
+    demos = make_demos(tmp, n=n)
+    enc, isae = make_sources(tmp)
+    text, rec = make_text_encoder("toy")
+    out = tmp / "latents"
+    build_latent_dataset(demos, enc, isae, out, LatentsConfig(horizon=horizon, future_k=future_k),
+                         text, show_progress=False, fx=FakeFX(), isae=FakeISAE(), text_record=rec)
+    return out
+
+
 @pytest.fixture()
 def built(tmp_path):
     demos = make_demos(tmp_path)

@@ -7,7 +7,7 @@ import torch
 from leapbot_lite.config import ConfigError
 from leapbot_lite.policy.raw_visual import (RawVisualEmbed, downsample, observation_pixels,
                                             pixel_table)
-from tests.test_policy_model import B, make_batch, make_model
+from test_policy_model import B, make_batch, make_model
 
 
 def test_downsample_averages_areas():
@@ -69,7 +69,7 @@ def test_raw_visual_ablation_sees_the_frames_and_not_the_semantic_tokens():
 
 def test_pixel_table_holds_each_latent_rows_frames(tmp_path):
     from leapbot_lite.data.episodes import EpisodeDir
-    from tests.test_policy_latents import make_demos
+    from test_policy_latents import make_demos
 
     demos = make_demos(tmp_path, n=2)
     ep = torch.tensor([1, 0, 1]), torch.tensor([2, 0, 0])

@@ -10,10 +10,8 @@ from safetensors.torch import load_file
 
 from leapbot_lite.config import ConfigError
 from leapbot_lite.engine.pipeline import run_stage, stage_config
-from leapbot_lite.policy.latents import LatentsConfig, build_latent_dataset
-from leapbot_lite.policy.stages import load_policy, make_text_encoder
-from test_policy_latents import (FakeFX, FakeISAE, fake_object_positions, make_demos,
-                                 make_sources)
+from leapbot_lite.policy.stages import load_policy
+from test_policy_latents import FakeISAE, fake_object_positions, make_latents
 
 STEPS = 30
 OBJECT_TERMS = {"object", "object_fruit_m"}  # the presets' object loss (policy.objects)
@@ -38,14 +36,7 @@ def synthetic_objects():
 
 @pytest.fixture(scope="module")
 def latents(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("policy_stage")
-    demos = make_demos(tmp, n=6)
-    enc, isae = make_sources(tmp)
-    text, rec = make_text_encoder("toy")
-    out = tmp / "latents"
-    build_latent_dataset(demos, enc, isae, out, LatentsConfig(horizon=8, future_k=8), text,
-                         show_progress=False, fx=FakeFX(), isae=FakeISAE(), text_record=rec)
-    return out
+    return make_latents(tmp_path_factory.mktemp("policy_stage"), n=6, horizon=8, future_k=8)
 
 
 def train(latents, out, overrides=None, steps=STEPS, resume=True):
