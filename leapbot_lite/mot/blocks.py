@@ -31,9 +31,10 @@ from leapbot_lite.mot.rope import apply_rope
 TIME_SCALE = 1000.0  # the embedding sees 1000 * t (DiT scale; t in [0, 1] would collapse it)
 
 
-def modulate(x: torch.Tensor, shift: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
-    """AdaLN: ``x * (1 + scale) + shift`` (x already LayerNorm'd)."""
-    return x * (1 + scale) + shift
+def modulate(x: torch.Tensor, shift: torch.Tensor, gamma: torch.Tensor) -> torch.Tensor:
+    """AdaLN: ``gamma * x + beta`` with ``gamma = 1 + scale``, ``beta = shift`` (x already
+    LayerNorm'd; the modulations hand over ``gamma`` itself)."""
+    return x * gamma + shift
 
 
 def timestep_sinusoid(t: torch.Tensor, dim: int = 256, max_period: float = 10000.0) -> torch.Tensor:
@@ -91,13 +92,15 @@ class StreamLayer(nn.Module):
         return x.view(b, n, self.heads, self.dim_head).transpose(1, 2)
 
     def modulation(self, c: torch.Tensor, select: torch.Tensor | None) -> tuple[torch.Tensor, ...]:
-        """c (b, k, d) timestep embeddings -> six (b, n or k, d) tensors (shift/scale/gate x 2)."""
-        return select_conditions(self.adaLN(c), select).chunk(6, dim=-1)
+        """c (b, k, d) timestep embeddings -> six (b, n or k, d) tensors: (shift, gamma, gate)
+        for attention and for the FFN, gamma = 1 + scale (identity at AdaLN-Zero's init)."""
+        m = select_conditions(self.adaLN(c), select).chunk(6, dim=-1)
+        return m[0], 1 + m[1], m[2], m[3], 1 + m[4], m[5]
 
-    def qkv(self, H: torch.Tensor, shift: torch.Tensor, scale: torch.Tensor,
+    def qkv(self, H: torch.Tensor, shift: torch.Tensor, gamma: torch.Tensor,
             rope: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """H (b, n, d) -> Q, K, V (b, heads, n, dh), RoPE on Q and K."""
-        x = modulate(self.norm1(H), shift, scale)
+        x = modulate(self.norm1(H), shift, gamma)
         b, n, _ = x.shape
         qkv = self.W_qkv(x).view(b, n, 3, self.heads, self.dim_head).permute(2, 0, 3, 1, 4)
         qk = apply_rope(qkv[:2], rope)  # Q and K rotated in one call: (2, b, heads, n, dh)
@@ -129,9 +132,9 @@ class StreamLayer(nn.Module):
         O = F.scaled_dot_product_attention(q, *ctx_kv, attn_mask=attn_mask)
         return H + self.W_o_x(self.merge(O))
 
-    def feed_forward(self, H: torch.Tensor, shift: torch.Tensor, scale: torch.Tensor,
+    def feed_forward(self, H: torch.Tensor, shift: torch.Tensor, gamma: torch.Tensor,
                      gate: torch.Tensor) -> torch.Tensor:
-        return H + gate * self.ffn(modulate(self.norm2(H), shift, scale))
+        return H + gate * self.ffn(modulate(self.norm2(H), shift, gamma))
 
 
 class MoTBlock(nn.Module):
@@ -185,11 +188,12 @@ class FinalLayer(nn.Module):
             nn.init.zeros_(lin.bias)
 
     def modulation(self, c: torch.Tensor, select: torch.Tensor | None = None):
-        """c (b, k, d) -> (shift, scale), each (b, n or k, d)."""
-        return select_conditions(self.adaLN(c), select).chunk(2, dim=-1)
+        """c (b, k, d) -> (shift, gamma = 1 + scale), each (b, n or k, d)."""
+        shift, scale = select_conditions(self.adaLN(c), select).chunk(2, dim=-1)
+        return shift, 1 + scale
 
-    def readout(self, H: torch.Tensor, shift: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
-        return self.linear(modulate(self.norm(H), shift, scale))
+    def readout(self, H: torch.Tensor, shift: torch.Tensor, gamma: torch.Tensor) -> torch.Tensor:
+        return self.linear(modulate(self.norm(H), shift, gamma))
 
     def forward(self, H: torch.Tensor, c: torch.Tensor, select: torch.Tensor | None = None):
         """H (b, n, d), c (b, k, d) -> (b, n, out)."""

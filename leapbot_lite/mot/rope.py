@@ -67,10 +67,11 @@ def apply_rope(x: torch.Tensor, table: torch.Tensor) -> torch.Tensor:
 
     Pair ``(x[2i], x[2i + 1])`` of token ``n`` turns by that token's angle ``i``.
     """
-    check(table.ndim == 3 and table.shape[0] == 2 and x.shape[-1] == 2 * table.shape[-1]
-          and x.shape[-2] == table.shape[1], "rope table",
-          f"shape (2, {x.shape[-2]}, {x.shape[-1] // 2}) for x of shape {tuple(x.shape)}",
-          tuple(table.shape))
+    if not (table.ndim == 3 and table.shape[0] == 2 and x.shape[-1] == 2 * table.shape[-1]
+            and x.shape[-2] == table.shape[1]):  # the message is built only on failure
+        check(False, "rope table",
+              f"shape (2, {x.shape[-2]}, {x.shape[-1] // 2}) for x of shape {tuple(x.shape)}",
+              tuple(table.shape))
     cos, sin = table[0].to(x.dtype), table[1].to(x.dtype)
     x1, x2 = x[..., 0::2], x[..., 1::2]
     out = torch.stack([x1 * cos - x2 * sin, x1 * sin + x2 * cos], dim=-1)
