@@ -234,3 +234,23 @@ def test_variants_that_reuse_or_rebuild_the_full_models_stages():
     assert set(perturb) == set(PERTURBATION_AXES) and max(perturb.values()) <= TRAIN_VARIATION < 0.5
     assert plans["full"]["demos"].perturb == {}
     assert key["varied_demos"]["demos"] != key["full"]["demos"]
+
+
+def test_tables_put_full_budget_variants_beside_the_full_model(tmp_path):
+    from leapbot_lite.evaluation import tables
+
+    def res(k, n):
+        return {"successes": k, "episodes": n, "success_rate": k / n, "ci95": [0.1, 0.9],
+                "mean_length": 50.0, "failure_reasons": {}}
+
+    r = {"scale": "small", "config": {"perturb_level": 0.5, "perturb_episodes": 20},
+         "evaluations": {"full/clean": res(83, 100), "full_joint/clean": res(79, 100),
+                         "expert/clean": res(100, 100), "full/clean-ablation-budget": res(44, 50),
+                         "no_sigreg/clean": res(31, 50)}}
+    main, abl = tables.main_table(r), tables.ablation_table(r)
+    assert "79.0" in main and "joint denoising" in main and "83.0" in main
+    assert "joint denoising" not in abl and "62.0" in abl and "88.0" in abl
+    written = {p.name for p in tables.write_all(r, tmp_path)}
+    assert {"main.md", "perturbation.md", "ablations.md"} <= written
+    del r["evaluations"]["no_sigreg/clean"]
+    assert "ablations.md" not in {p.name for p in tables.write_all(r, tmp_path / "b")}

@@ -25,12 +25,18 @@ def _write(path: Path, text: str) -> None:
 
 
 def main_table(r: dict) -> str:
+    """The full model, the variants evaluated on the full model's budget (``FULL_BUDGET``)
+    and the expert, on the same held-out seeds."""
+    from leapbot_lite.evaluation.reproduce import FULL_BUDGET, VARIANT_LABELS
+
     ev = r["evaluations"]
-    full, expert = ev.get("full/clean"), ev.get("expert/clean")
     lines = [f"# Closed-loop success ({r['scale']} scale)", "",
              "Success rate in % with the 95% Wilson interval, held-out scene seeds (>= 1e6).", "",
              "| agent | success | mean length | failures |", "|---|---|---|---|"]
-    for name, res in (("LeapBot-lite full model", full), ("scripted expert (reference)", expert)):
+    rows = [("LeapBot-lite full model", ev.get("full/clean"))]
+    rows += [(VARIANT_LABELS[v], ev.get(f"{v}/clean")) for v in FULL_BUDGET]
+    rows.append(("scripted expert (reference)", ev.get("expert/clean")))
+    for name, res in rows:
         if res:
             lines.append(f"| {name} | {_pct(res)} | {res['mean_length']:.1f} | "
                          f"{res['failure_reasons'] or '-'} |")
@@ -64,7 +70,7 @@ def perturbation_table(r: dict) -> str:
 
 
 def ablation_table(r: dict) -> str:
-    from leapbot_lite.evaluation.reproduce import VARIANT_LABELS
+    from leapbot_lite.evaluation.reproduce import FULL_BUDGET, VARIANT_LABELS
 
     ev = r["evaluations"]
     paper_row = {"full": f"{paper.MAIN_ABLATION['full']}",
@@ -79,6 +85,8 @@ def ablation_table(r: dict) -> str:
              "", "| variant | ours | paper |", "|---|---|---|"]
     full = ev.get("full/clean-ablation-budget")
     for v, label in VARIANT_LABELS.items():
+        if v in FULL_BUDGET:  # on the full model's budget: the closed-loop table
+            continue
         res = full if v == "full" else ev.get(f"{v}/clean")
         lines.append(f"| {label} | {_pct(res)} | {paper_row.get(v, '-')} |")
     return "\n".join(lines) + "\n"
@@ -153,14 +161,17 @@ def efficiency_figure(r: dict, path: Path) -> None:
 
 def write_all(r: dict, out: Path) -> list[Path]:
     """Write every table (markdown) and figure (png) of ``results.json`` into ``out``."""
+    from leapbot_lite.evaluation.reproduce import FULL_BUDGET
+
     out = Path(out)
     written = []
     for name, fn in (("main", main_table), ("perturbation", perturbation_table),
                      ("ablations", ablation_table), ("efficiency", efficiency_table)):
         if name == "efficiency" and "efficiency" not in r:
             continue
-        if name == "ablations" and not any(k.endswith("/clean") and not k.startswith(("full", "expert"))
-                                           for k in r["evaluations"]):
+        if name == "ablations" and not any(
+                k.endswith("/clean") and k.split("/")[0] not in ("full", "expert", *FULL_BUDGET)
+                for k in r["evaluations"]):
             continue
         _write(out / f"{name}.md", fn(r))
         written.append(out / f"{name}.md")
