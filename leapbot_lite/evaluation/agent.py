@@ -68,10 +68,9 @@ class WorldActionAgent:
         self.steps, self.seed = check_steps(steps), int(seed)
         self.temperature = self.model.temperature(temperature)
         self.sampler = check_sampler(sampler)
-        self.obs_clip = rec.get("latents", {}).get("obs_clip", "repeat")
+        self._set_obs_clip(None)
         self._queue: list[np.ndarray] = []
         self._info: dict = {}
-        self._history: list[dict] = []
 
     @classmethod
     def from_model(cls, model, fx, isae, execute: int | None = None, steps=None, seed: int = 0,
@@ -81,9 +80,7 @@ class WorldActionAgent:
         one the model's latents were encoded with."""
         self = cls.__new__(cls)
         self.model, self.fx, self.isae = model, fx, isae
-        rec = getattr(model, "record", None) or {}
-        self.obs_clip = obs_clip or rec.get("latents", {}).get("obs_clip", "repeat")
-        self._history = []
+        self._set_obs_clip(obs_clip)
         self.horizon = int(model.mot_cfg.horizon)
         self.execute = model.execute(execute)
         self.steps, self.seed = check_steps(steps), int(seed)
@@ -91,6 +88,14 @@ class WorldActionAgent:
         self.sampler = check_sampler(sampler)
         self._queue, self._info = [], {}
         return self
+
+    def _set_obs_clip(self, obs_clip: str | None) -> None:
+        """The observation clip (default: the one the model's latents were encoded with) and
+        how many earlier frames it needs."""
+        rec = getattr(self.model, "record", None) or {}
+        self.obs_clip = obs_clip or rec.get("latents", {}).get("obs_clip", "repeat")
+        self._keep = clip_frames(self.fx, self.obs_clip) - 1
+        self._history: list[dict] = []
 
     def settings(self) -> dict:
         """How this agent samples and executes (recorded beside every evaluation)."""
@@ -126,8 +131,8 @@ class WorldActionAgent:
             self._info = {"predicted_tcp": tcp.tolist(), "executed": self.execute}
         self._new = new
         # the camera frames of the last steps: the earlier frames of the next observation clip
-        keep = clip_frames(self.fx, self.obs_clip) - 1
-        self._history = [*self._history, {v: obs[v] for v in ("third", "wrist")}][-keep:] if keep else []
+        if self._keep:
+            self._history = [*self._history, {v: obs[v] for v in ("third", "wrist")}][-self._keep:]
         return self._queue.pop(0)
 
     def step_info(self) -> dict:
