@@ -53,7 +53,7 @@ def _commit() -> str | None:
 
 
 def export_pretrained(policy_dir: str | Path, out: str | Path, command: str = "",
-                      results: dict | None = None) -> dict:
+                      results: dict | None = None, trained_by: str = "") -> dict:
     """Copy the inference path of ``policy_dir`` into the bundle ``out`` (new or empty); return
     its manifest. Written into a temporary sibling and renamed, so a bundle is whole or absent."""
     from leapbot_lite.evaluation.evaluate import policy_world, read_policy_record
@@ -93,8 +93,10 @@ def export_pretrained(policy_dir: str | Path, out: str | Path, command: str = ""
                 files[f"{part}/{name}"] = {"sha256": file_sha256(p), "bytes": p.stat().st_size}
         manifest = {"format": BUNDLE_FORMAT, "kind": "leapbot-pretrained", "files": files,
                     "bytes": sum(f["bytes"] for f in files.values()),
-                    "command": command, "commit": _commit(),
-                    "source": {k: str(Path(v).resolve()) for k, v in sources.items()},
+                    "command": command, "commit": _commit(), "trained_by": trained_by,
+                    # the artifacts it came from, as SCALE/STAGE-KEY (no path of this machine)
+                    "source": {k: f"{Path(v).resolve().parent.name}/{Path(v).resolve().name}"
+                               for k, v in sources.items()},
                     "results": results or {}}
         atomic_write_json(tmp / MANIFEST, manifest)
         if out.exists():

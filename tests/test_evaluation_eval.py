@@ -212,7 +212,7 @@ def test_reproduce_no_progress_reaches_the_run(tmp_path, monkeypatch, capsys):
 def test_variants_that_reuse_or_rebuild_the_full_models_stages():
     from leapbot_lite.engine.pipeline import stage_key
     from leapbot_lite.evaluation.reproduce import (TRAIN_VARIATION, resolve_variants,
-                                                   variant_sampler)
+                                                   variant_agent)
     from leapbot_lite.sim.perturbations import PERTURBATION_AXES
 
     names = ["full", "full_joint", "raw_visual", "varied_demos", "full_seed1"]
@@ -220,8 +220,8 @@ def test_variants_that_reuse_or_rebuild_the_full_models_stages():
     key = {v: {s: stage_key(s, "small", configs=plans[v]) for s in ("demos", "latents", "policy")}
            for v in names}
     # joint denoising samples the full model's own policy
-    assert key["full_joint"] == key["full"] and variant_sampler("full_joint") == "joint"
-    assert variant_sampler("full") == "cached"
+    assert key["full_joint"] == key["full"] and variant_agent("full_joint") == (("sampler", "joint"),)
+    assert variant_agent("full") == ()
     # the raw-visual ablation and another seed retrain the policy on the same latents
     for v in ("raw_visual", "full_seed1"):
         assert key[v]["latents"] == key["full"]["latents"]
@@ -234,6 +234,39 @@ def test_variants_that_reuse_or_rebuild_the_full_models_stages():
     assert set(perturb) == set(PERTURBATION_AXES) and max(perturb.values()) <= TRAIN_VARIATION < 0.5
     assert plans["full"]["demos"].perturb == {}
     assert key["varied_demos"]["demos"] != key["full"]["demos"]
+
+
+def test_leave_one_out_variants_cover_every_switch_not_in_the_paper():
+    from leapbot_lite.engine.pipeline import stage_key
+    from leapbot_lite.evaluation.reproduce import resolve_variants, variant_agent
+    from leapbot_lite.policy.model import NOT_IN_PAPER, NOT_IN_PAPER_SAMPLING, paper_settings
+
+    trained = {"no_object_loss": {"lambda_obj"}, "uniform_windows": {"early_steps", "early_repeat"},
+               "no_proprio_dropout": {"proprio_dropout"}, "shared_t": {"independent_t"},
+               "no_future_weight": {"lambda_f"}}
+    sampled = {"temperature_1": "temperature", "execute_half": "execute_fraction"}
+    paper = paper_settings()
+    plans = resolve_variants("small", ["full", *trained, *sampled])
+    full = plans["full"]["policy"]
+    for v, fields in trained.items():  # exactly its own switches, set to the paper's values
+        pol = plans[v]["policy"]
+        assert {f for f in NOT_IN_PAPER if getattr(pol, f) != getattr(full, f)} == fields
+        assert all(getattr(pol, f) == paper[f] for f in fields)
+    assert set().union(*trained.values()) == set(NOT_IN_PAPER)
+    for v, f in sampled.items():  # the full model's own policy, one sampler setting changed
+        assert stage_key("policy", "small", configs=plans[v]) == stage_key(
+            "policy", "small", configs=plans["full"])
+        assert dict(variant_agent(v)) == {f: paper[f]}
+    assert set(sampled.values()) == set(NOT_IN_PAPER_SAMPLING)
+
+
+def test_an_execute_fraction_becomes_that_share_of_the_chunk(toy_policy):
+    from leapbot_lite.evaluation.evaluate import read_policy_record
+    from leapbot_lite.evaluation.reproduce import _agent_factory
+
+    H = read_policy_record(toy_policy)["mot"]["horizon"]
+    factory = _agent_factory(toy_policy, 0, (("execute_fraction", 0.5),))
+    assert factory.execute == H // 2 and factory.temperature is None
 
 
 def test_tables_put_full_budget_variants_beside_the_full_model(tmp_path):

@@ -80,3 +80,45 @@ def test_eval_pretrained_by_name_and_refusals(bundle, tmp_path, monkeypatch, cap
     assert cli.main(["export-pretrained", "--checkpoint", str(bundle / "policy"), "--out",
                      str(tmp_path / "full")]) == 2
     assert [p.name for p in (tmp_path / "full").iterdir()] == ["x"]
+
+
+def test_the_shipped_small_weights_still_solve_the_task():
+    """A regression guard for the world, the agent and the model code: the shipped small bundle
+    (every checksum verified) succeeds in at least 14 of the first 20 held-out seeds (19/20
+    when it was exported, 83/100 on the README's 100)."""
+    from leapbot_lite.evaluation.workers import AgentFactory
+    from leapbot_lite.pretrained import bundle_dir, policy_of, verify_bundle
+
+    path = bundle_dir("small")
+    man = verify_bundle(path)
+    assert man["bytes"] <= 50e6
+    assert man["results"]["full/clean"]["successes"] == 83
+    pol = policy_of(path)
+    ev = evaluate(AgentFactory(str(pol)), policy_world(pol), episodes=20, seed=0,
+                  progress_bar=False)
+    assert ev["seeds"] == man["results"]["full/clean"]["seeds"][:1] + [1000019]
+    assert ev["successes"] >= 14, ev["failure_reasons"]
+
+
+def test_fresh_heldout_windows_of_the_shipped_policy(tmp_path):
+    """What notebook 04 studies with the shipped weights: new held-out episodes recorded in the
+    bundle's world and encoded by its own JEPA and ISAE; the policy's sampled chunks follow the
+    expert's far better than holding the arm still."""
+    from leapbot_lite.policy import analysis
+    from leapbot_lite.policy.stages import load_policy
+    from leapbot_lite.pretrained import bundle_dir, policy_of
+
+    pol = policy_of(bundle_dir("small"))
+    lat = analysis.fresh_heldout(pol, tmp_path, episodes=2)
+    model = load_policy(pol)
+    ds = analysis.heldout_dataset(model, lat)
+    assert ds.meta["n_episodes"] == 2 and ds.meta["config"]["obs_clip"] == "history"
+    assert analysis.fresh_heldout(pol, tmp_path, episodes=2) == lat  # resumed, not rebuilt
+    ch = analysis.heldout_chunks(model, ds, n=8)
+    b = analysis._batch(ds, 8, full_chunks=True)
+    m = ch["mask"][..., None].float()
+    err = (((ch["pred"] - ch["expert"]) ** 2 * m)[..., :6].sum() / m.sum()).item()
+    hold = (((b["proprio"][:, None, :6] - ch["expert"][..., :6]) ** 2 * m).sum() / m.sum()).item()
+    assert err < 0.1 * hold, (err, hold)
+    now, later = analysis.frames_for(ds, ch["episode"][0], ch["step"][0])
+    assert now.shape == later.shape and now.dtype.name == "uint8"

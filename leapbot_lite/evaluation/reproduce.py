@@ -43,7 +43,7 @@ VARIANTS: dict[str, dict] = {
     # the DART demonstrations and the CPU-scale model sizes stay ours)
     "paper_faithful": {"policy": "paper"},
     # the full model's policy sampled by joint denoising of both streams (no cache)
-    "full_joint": {"sampler": "joint"},
+    "full_joint": {"agent": {"sampler": "joint"}},
     # the asymmetric mask with no action -> future attention: cached equals joint sampling
     "parity": {"policy": {"mot.mask_variant": "parity"}},
     # demonstrations varied along all seven perturbation axes at up to TRAIN_VARIATION
@@ -54,6 +54,16 @@ VARIANTS: dict[str, dict] = {
     "full_seed2": {"policy": {"train.seed": 2}},
     "paper_faithful_seed1": {"policy": "paper", "policy_seed": 1},
     "paper_faithful_seed2": {"policy": "paper", "policy_seed": 2},
+    # leave-one-out: the full model with one switch that is not in the paper set to the paper's
+    # value (policy.model.NOT_IN_PAPER, NOT_IN_PAPER_SAMPLING); the last two change the sampler
+    # of the full model's own policy only
+    "no_object_loss": {"policy": {"lambda_obj": 0.0}},
+    "uniform_windows": {"policy": {"early_steps": 0, "early_repeat": 1}},
+    "no_proprio_dropout": {"policy": {"proprio_dropout": 0.0}},
+    "shared_t": {"policy": {"independent_t": False}},
+    "no_future_weight": {"policy": {"lambda_f": 0.0}},
+    "temperature_1": {"agent": {"temperature": 1.0}},
+    "execute_half": {"agent": {"execute_fraction": 0.5}},
 }
 # variants evaluated on as many clean episodes as the full model (the others: ablation_episodes)
 FULL_BUDGET = ("paper_faithful", "full_joint", "parity", "full_seed1", "full_seed2", "paper_faithful_seed1",
@@ -75,6 +85,13 @@ VARIANT_LABELS = {
     "full_seed2": "full model, training seed 2",
     "paper_faithful_seed1": "the paper's objective and sampler, training seed 1",
     "paper_faithful_seed2": "the paper's objective and sampler, training seed 2",
+    "no_object_loss": "full model without the object-position loss (lambda_obj = 0)",
+    "uniform_windows": "full model with uniform window sampling (no step-0 repeat)",
+    "no_proprio_dropout": "full model without proprio dropout",
+    "shared_t": "full model with one shared timestep t_z = t_a",
+    "no_future_weight": "full model with lambda_f = 0 (the paper's training table)",
+    "temperature_1": "full model sampled from Gaussian noise (T = 1)",
+    "execute_half": "full model executing R = H/2 actions per chunk",
 }
 
 
@@ -148,7 +165,7 @@ def variant_overrides(variant: str, overrides: dict | None = None) -> dict:
     merged = {k: dict(v) for k, v in (overrides or {}).items()}
     spec = dict(VARIANTS[variant])
     seed = spec.pop("policy_seed", None)
-    spec.pop("sampler", None)  # an evaluation setting (variant_sampler), not a stage override
+    spec.pop("agent", None)  # evaluation settings (variant_agent), not stage overrides
     for stage, sub in spec.items():
         sub = paper_settings() if sub == "paper" else sub
         merged[stage] = {**merged.get(stage, {}), **sub}
@@ -157,9 +174,11 @@ def variant_overrides(variant: str, overrides: dict | None = None) -> dict:
     return merged
 
 
-def variant_sampler(variant: str) -> str:
-    """How ``variant``'s policy is sampled in the closed loop (``policy.model.SAMPLERS``)."""
-    return VARIANTS[variant].get("sampler", "cached")
+def variant_agent(variant: str) -> tuple:
+    """How ``variant``'s policy is run in the closed loop: sorted ``(name, value)`` pairs of
+    ``AgentFactory`` settings (``sampler``, ``temperature``, ``execute_fraction``); ``()`` =
+    the policy's own."""
+    return tuple(sorted(VARIANTS[variant].get("agent", {}).items()))
 
 
 def resolve_variants(scale: str, variants, overrides: dict | None = None) -> dict[str, dict]:
@@ -221,24 +240,29 @@ def policy_for(plan: dict, scale: str, progress: bool = True) -> Path:
 
 
 @functools.lru_cache(maxsize=8)
-def _agent_factory(policy_dir: str, seed: int, sampler: str = "cached"):
-    """One loaded agent per policy and sampler for all of a run's evaluations (cleared by
-    each reproduce)."""
+def _agent_factory(policy_dir: str, seed: int, agent: tuple = ()):
+    """One loaded agent per policy and agent settings (``variant_agent``) for all of a run's
+    evaluations (cleared by each reproduce); ``execute_fraction`` becomes R = fraction * H."""
     from leapbot_lite.evaluation.cli_eval import make_agent_factory
+    from leapbot_lite.evaluation.evaluate import read_policy_record
 
-    return make_agent_factory(policy_dir, seed=seed, sampler=sampler)
+    kw = dict(agent)
+    if "execute_fraction" in kw:
+        horizon = read_policy_record(policy_dir)["mot"]["horizon"]
+        kw["execute"] = max(1, round(kw.pop("execute_fraction") * horizon))
+    return make_agent_factory(policy_dir, seed=seed, **kw)
 
 
-_POOLS: dict = {}  # (policy dir, seed, sampler) -> workers.RolloutPool, for one reproduce call
+_POOLS: dict = {}  # (policy dir, seed, agent settings) -> workers.RolloutPool, for one reproduce
 
 
-def _pool(policy_dir: Path, world, seed: int, sampler: str = "cached"):
-    """One pool of rollout processes per policy and sampler for all of a run's evaluations."""
+def _pool(policy_dir: Path, world, seed: int, agent: tuple = ()):
+    """One pool of rollout processes per policy and agent settings for a run's evaluations."""
     from leapbot_lite.evaluation.workers import RolloutPool, default_workers
 
-    key = (str(policy_dir), seed, sampler)
+    key = (str(policy_dir), seed, agent)
     if key not in _POOLS:
-        _POOLS[key] = RolloutPool(_agent_factory(str(policy_dir), seed, sampler), world,
+        _POOLS[key] = RolloutPool(_agent_factory(str(policy_dir), seed, agent), world,
                                   default_workers())
     return _POOLS[key]
 
@@ -251,19 +275,19 @@ def _close_pools() -> None:
 
 def _evaluate_cached(results: Results, key: str, policy_dir: Path, world, episodes: int,
                      seed: int, perturb: dict | None, save_dir: Path | None, progress: bool,
-                     sampler: str = "cached") -> dict:
+                     agent: tuple = ()) -> dict:
     """``evaluate`` in ``world`` (the ``WorldConfig`` of the policy's demos config), unless
     ``results`` already holds this evaluation; the episodes run in the policy's pool of
     rollout processes (``workers.default_workers()``)."""
     from leapbot_lite.evaluation.evaluate import evaluate
 
-    factory = _agent_factory(str(policy_dir), seed, sampler)
+    factory = _agent_factory(str(policy_dir), seed, agent)
     prior = results.get(key)
     if (prior and prior.get("policy") == policy_dir.name and prior.get("episodes") == episodes
             and prior.get("agent") == factory(None).settings()):
         return prior
     res = evaluate(factory, world, episodes, seed, perturb, save_dir=save_dir,
-                   progress_bar=progress, desc=key, pool=_pool(policy_dir, world, seed, sampler))
+                   progress_bar=progress, desc=key, pool=_pool(policy_dir, world, seed, agent))
     res.pop("per_episode", None) if episodes > 200 else None
     res["policy"] = policy_dir.name
     results.put(key, res)
@@ -365,7 +389,7 @@ def _reproduce(scale, out, chosen, plans, worlds, cfg, results, progress) -> dic
             pdir = policy_for(plans[variant], scale, progress)
             n = cfg.episodes if variant in FULL_BUDGET else cfg.ablation_episodes
             _evaluate_cached(results, f"{variant}/clean", pdir, worlds[variant], n, cfg.seed,
-                             None, None, progress, variant_sampler(variant))
+                             None, None, progress, variant_agent(variant))
         _evaluate_cached(results, "full/clean-ablation-budget", full, worlds["full"],
                          cfg.ablation_episodes, cfg.seed, None, None, progress)
 

@@ -1,6 +1,8 @@
 """What notebook 04 shows about a trained policy: loss curves, sampled chunks against the
 expert's, and the anchor's imagined future decoded back to JEPA tokens (as token-PCA images).
 
+* :func:`heldout_dataset`: windows the policy never trained on; :func:`fresh_heldout` records
+  and encodes new held-out episodes for a policy whose training data is elsewhere (shipped).
 * :func:`read_curves` / :func:`plot_curves`: every loss term of ``metrics.jsonl`` (train and
   held-out ``eval/``) against the step.
 * :func:`heldout_chunks`: sampled action chunks (cached inference, real units) and the expert's
@@ -58,21 +60,55 @@ def plot_curves(curves: dict, axes=None, label: str = ""):
     return axes
 
 
-def heldout_dataset(model):
-    """The held-out windows of a policy loaded with ``load_policy`` (never trained on)."""
+def heldout_dataset(model, latents_dir: str | Path | None = None):
+    """Held-out windows of a policy loaded with ``load_policy`` (never trained on): the held-out
+    episodes of its own latent dataset, or every window of ``latents_dir`` (``fresh_heldout``,
+    for a shipped policy whose training data is not on this machine)."""
     from leapbot_lite.policy.latents import LatentDataset
 
+    if latents_dir is not None:
+        return LatentDataset(latents_dir)
     rec = model.record
     return LatentDataset(rec["latents"]["path"], episodes=rec["split"]["heldout"])
 
 
-def frames_for(model, episode: int, step: int, view: str = "third"):
-    """The demo frames of a window: current ``(H, W, 3)`` and future (k steps ahead, clamped)."""
+def fresh_heldout(policy_dir: str | Path, out: str | Path, episodes: int = 4, seed: int = 0,
+                  show_progress: bool = False) -> Path:
+    """Record ``episodes`` expert episodes on held-out scenes (``eval_seeds(seed, episodes)``,
+    disjoint from every demonstration) in the world of the policy at ``policy_dir``, and encode
+    them with that policy's own JEPA and ISAE into a latent dataset at ``out/latents`` (its
+    windows as the latents stage writes them); returns that directory. Resumes what exists."""
+    from leapbot_lite.data.demos import generate_demos
+    from leapbot_lite.evaluation.evaluate import eval_seeds, policy_world
+    from leapbot_lite.policy.latents import META, LatentsConfig, build_latent_dataset
+    from leapbot_lite.policy.stages import load_policy, policy_source
+
+    out, policy_dir = Path(out), Path(policy_dir)
+    lat = out / "latents"
+    if (lat / META).exists():
+        return lat
+    model = load_policy(policy_dir)
+    rec = model.record
+    generate_demos(out / "demos", policy_world(policy_dir), episodes,
+                   seed=eval_seeds(seed, episodes)[0], progress=show_progress)
+    r = rec["latents"]
+    cfg = LatentsConfig(horizon=r["horizon"], future_k=r["future_k"], views=tuple(r["views"]),
+                        obs_clip=r.get("obs_clip", "repeat"))
+    build_latent_dataset(out / "demos", policy_source(policy_dir, rec, "encoder"),
+                         policy_source(policy_dir, rec, "isae"), lat, cfg,
+                         model._text_encoder, show_progress=show_progress,
+                         text_record=rec["text_encoder"])
+    return lat
+
+
+def frames_for(ds, episode: int, step: int, view: str = "third"):
+    """The demo frames of a window of the latent dataset ``ds``: current ``(H, W, 3)`` and
+    future (k steps ahead, clamped)."""
     from leapbot_lite.data import EpisodeDir
 
-    rec = model.record["latents"]
-    video = EpisodeDir(rec["sources"]["demos"]["path"]).episode(int(episode), keys=(view,))[view]
-    return video[int(step)], video[min(int(step) + rec["future_k"], len(video) - 1)]
+    meta = ds.meta
+    video = EpisodeDir(meta["sources"]["demos"]["path"]).episode(int(episode), keys=(view,))[view]
+    return video[int(step)], video[min(int(step) + meta["config"]["future_k"], len(video) - 1)]
 
 
 def _batch(ds, n: int, full_chunks: bool = False) -> dict:
