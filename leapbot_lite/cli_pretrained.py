@@ -20,6 +20,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--results", default=None,
                         help="a JSON file of the figures these weights gave (recorded); of a "
                              "reproduce results.json, the evaluations of this policy")
+    parser.add_argument("--decoder", default=None,
+                        help="a decoder artifact directory trained on the policy's latents")
     parser.add_argument("--trained-by", default="",
                         help="the command that trained the policy (recorded)")
     parser.add_argument("--json", action="store_true", help="end with one JSON line")
@@ -56,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
     command = "leapbot " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == [
         "export-pretrained"] else ""
     man = export_pretrained(args.checkpoint, args.out, command=command, results=results,
-                            trained_by=args.trained_by)
+                            trained_by=args.trained_by, decoder=args.decoder)
     summary = {"out": str(args.out), "files": len(man["files"]), "bytes": man["bytes"],
                "commit": man["commit"]}
     print(json.dumps(summary) if args.json else

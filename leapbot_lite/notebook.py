@@ -2,6 +2,9 @@
 
 Seeds everything, keeps headless defaults (never overriding the user's ``MUJOCO_GL`` or
 ``MPLBACKEND``), and prints the active scale so the reader knows which numbers they see.
+The ``study_*`` functions give notebooks 04 and 05 the policy they study, by one switch
+(``$LEAPBOT_PRETRAINED``): the shipped ``pretrained/small`` weights, or the stages trained at
+the scale.
 """
 
 from __future__ import annotations
@@ -17,8 +20,18 @@ def setup(seed: int = 0, scale: str | None = None) -> str:
     scale = get_scale(scale)
     seed_everything(seed)
     print(f"leapbot-lite: scale={scale!r} (set LEAPBOT_SCALE=toy|small|paper), seed={seed}, "
-          f"artifacts in {artifacts_root()}")
+          f"artifacts in {shown(artifacts_root())}")
     return scale
+
+
+def shown(path) -> str:
+    """``path`` as a notebook prints it: relative to the repository when inside it."""
+    from pathlib import Path
+
+    from leapbot_lite.config import repo_root
+
+    path, root = Path(path).resolve(), repo_root().resolve()
+    return str(path.relative_to(root)) if path.is_relative_to(root) else str(path)
 
 
 def show_source(obj, start: str | None = None, lines: int | None = None):
@@ -49,3 +62,133 @@ def show_source(obj, start: str | None = None, lines: int | None = None):
     except ImportError:  # pragma: no cover - the notebooks extra installs IPython
         return text
     return Markdown(text)
+
+
+# ------------------------------------------------------------------ shipped or trained weights
+PRETRAINED_ENV = "LEAPBOT_PRETRAINED"  # the notebooks' switch: "small" = pretrained/small
+
+
+def pretrained_switch() -> str:
+    """The weights a notebook studies: ``$LEAPBOT_PRETRAINED`` (``"small"``: the shipped
+    ``pretrained/small``), or ``""``: train (or reuse the cached) stages at the scale."""
+    name = os.environ.get(PRETRAINED_ENV, "").strip()
+    if name:
+        from leapbot_lite.pretrained import bundle_dir, verify_bundle
+
+        verify_bundle(bundle_dir(name))
+        print(f"weights: pretrained/{name}, checksums verified (${PRETRAINED_ENV}; unset it to "
+              f"train at the scale instead)")
+    else:
+        print(f"weights: trained at this scale (set ${PRETRAINED_ENV}=small for the shipped ones)")
+    return name
+
+
+def study_policy(scale: str, pretrained: str = ""):
+    """The policy directory a notebook studies: the verified bundle ``pretrained/NAME``'s when
+    ``pretrained`` names one (nothing is trained), else the policy stage at ``scale`` (built on
+    first use: minutes at toy)."""
+    if pretrained:
+        from leapbot_lite.pretrained import bundle_dir, policy_of
+
+        return policy_of(bundle_dir(pretrained))
+    from leapbot_lite.engine.pipeline import ensure
+
+    return ensure("policy", scale)
+
+
+def study_heldout(model, policy_dir, pretrained: str = "", episodes: int = 10):
+    """Held-out windows of the studied policy: its own held-out demonstrations, or for shipped
+    weights (whose training data is not in the repository) ``episodes`` new expert episodes on
+    held-out scenes, encoded by the bundle's JEPA and ISAE (``analysis.fresh_heldout``; cached
+    under the artifact root)."""
+    from leapbot_lite.policy import analysis
+
+    if not pretrained:
+        return analysis.heldout_dataset(model)
+    out = artifacts_root() / "pretrained" / pretrained / f"heldout-{episodes}"
+    return analysis.heldout_dataset(model, analysis.fresh_heldout(policy_dir, out, episodes))
+
+
+def study_decoder(scale: str, pretrained: str = ""):
+    """The latent decoder probe of the studied policy's latents: the bundle's, else the
+    ``decoder`` stage at ``scale`` (trained on first use: seconds at toy)."""
+    from leapbot_lite.config import check
+    from leapbot_lite.policy.decoder import load_decoder
+
+    if pretrained:
+        from leapbot_lite.pretrained import bundle_dir, decoder_of
+
+        path = decoder_of(bundle_dir(pretrained))
+        check(path is not None, f"pretrained/{pretrained}",
+              "a bundle with a latent decoder (export-pretrained --decoder DIR)", "none shipped")
+        return load_decoder(path)
+    from leapbot_lite.engine.pipeline import ensure
+
+    return load_decoder(ensure("decoder", scale))
+
+
+def study_closed_loop(scale: str, pretrained: str = "") -> dict:
+    """Notebook 05's evaluation: ``{"full": figures of the full model on held-out seeds,
+    "tables": the directory of main.md / perturbation.md / efficiency.md (+ .png), "rollouts":
+    its saved rollouts}``. Trained weights: ``reproduce`` at ``scale`` (at toy with few
+    episodes, so the notebook stays short). Shipped weights: the bundle's policy on 20 held-out
+    seeds, beside the committed small run's tables (``figures/reproduce_small``) it reproduces."""
+    from leapbot_lite.config import repo_root
+    from leapbot_lite.evaluation.reproduce import ReproduceConfig, reproduce
+
+    if pretrained:
+        from leapbot_lite.evaluation.evaluate import evaluate, policy_world
+        from leapbot_lite.evaluation.workers import AgentFactory
+
+        pol = study_policy(scale, pretrained)
+        out = artifacts_root() / "pretrained" / pretrained / "notebook05"
+        full = evaluate(AgentFactory(str(pol)), policy_world(pol), episodes=20, seed=0,
+                        save_dir=out / "rollouts" / "full", progress_bar=False)
+        return {"full": full, "tables": repo_root() / "figures" / f"reproduce_{pretrained}",
+                "rollouts": out / "rollouts" / "full"}
+    cfg = ReproduceConfig.preset(scale)
+    if scale == "toy":
+        cfg = ReproduceConfig(episodes=3, perturb_episodes=1, ablation_episodes=1,
+                              bench_seconds=0.5)
+    out = artifacts_root() / scale / "notebook05"
+    results = reproduce(scale, out, cfg=cfg)
+    return {"full": results["evaluations"]["full/clean"], "tables": out,
+            "rollouts": out / "rollouts" / "full"}
+
+
+def live(draw, **controls):
+    """An explorable figure: ``draw(**values)`` is drawn in the page at once with each control's
+    current value, then the controls (ipywidgets, e.g. ``IntSlider``, ``Dropdown``, named by
+    their keyword) are shown with an output area under them that every change redraws into.
+
+    Unlike ``ipywidgets.interact``, the first figure is an ordinary cell output: it shows on a
+    rendered page, and a headless execution (nbmake, ``scripts/render_notebooks.sh``) never waits
+    on an Output widget that no browser displays. Returns the output area."""
+    import ipywidgets as widgets
+    import matplotlib.pyplot as plt
+    from IPython.display import display
+
+    from leapbot_lite.config import check
+
+    check(bool(controls) and all(isinstance(c, widgets.ValueWidget) for c in controls.values()),
+          "live controls", "one or more ipywidgets value widgets, by keyword",
+          {k: type(c).__name__ for k, c in controls.items()})
+
+    def values():
+        return {k: c.value for k, c in controls.items()}
+
+    draw(**values())
+    plt.show()
+    out = widgets.Output()
+
+    def redraw(_change=None):
+        with out:
+            out.clear_output(wait=True)
+            draw(**values())
+            plt.show()
+
+    for name, control in controls.items():
+        control.description = control.description or name
+        control.observe(redraw, "value")
+    display(widgets.HBox(list(controls.values())), out)
+    return out

@@ -6,7 +6,11 @@ A bundle holds every trained part the closed loop needs and nothing else::
                                   made it, the results it gave (verified before anything loads)
     BUNDLE/encoder/               encoder.json + encoder.safetensors (JEPA, LoRA merged)
     BUNDLE/isae/                  isae_config.json + model.safetensors
-    BUNDLE/policy/                policy.json + model.safetensors (MoT, normalisers, text encoder)
+    BUNDLE/policy/                policy.json + model.safetensors (MoT, normalisers, text
+                                  encoder), metrics.jsonl (its loss curves), summary.json (its
+                                  training summary)
+    BUNDLE/decoder/               optional: decoder_config.json + model.safetensors (the latent
+                                  decoder probe, policy.decoder, trained on the same latents)
 
 ``BUNDLE/policy`` is an ordinary policy directory: its ``policy.json`` names the encoder and the
 ISAE by paths relative to itself (``../encoder``, ``../isae``, never outside the bundle) and
@@ -30,10 +34,12 @@ from leapbot_lite.io import atomic_write_json, file_sha256, read_json
 
 BUNDLE_FORMAT = 1
 MANIFEST = "manifest.json"
-# the files of each part: (source role in policy.json, file names)
+SUMMARY = "summary.json"  # the policy stage's training summary (done.json's "summary")
+# the files of each part
 PARTS = {"encoder": ("encoder.json", "encoder.safetensors"),
          "isae": ("isae_config.json", "model.safetensors"),
-         "policy": ("policy.json", "model.safetensors")}
+         "policy": ("policy.json", "model.safetensors", "metrics.jsonl", SUMMARY)}
+OPTIONAL_PARTS = {"decoder": ("decoder_config.json", "model.safetensors")}
 
 
 def bundle_dir(name: str) -> Path:
@@ -53,11 +59,13 @@ def _commit() -> str | None:
 
 
 def export_pretrained(policy_dir: str | Path, out: str | Path, command: str = "",
-                      results: dict | None = None, trained_by: str = "") -> dict:
-    """Copy the inference path of ``policy_dir`` into the bundle ``out`` (new or empty); return
-    its manifest. Written into a temporary sibling and renamed, so a bundle is whole or absent."""
+                      results: dict | None = None, trained_by: str = "",
+                      decoder: str | Path | None = None) -> dict:
+    """Copy the inference path of ``policy_dir`` (and the ``decoder`` artifact, if given) into
+    the bundle ``out`` (new or empty); return its manifest. Written into a temporary sibling and
+    renamed, so a bundle is whole or absent."""
     from leapbot_lite.evaluation.evaluate import policy_world, read_policy_record
-    from leapbot_lite.policy.stages import policy_source
+    from leapbot_lite.policy.stages import policy_source, training_summary
 
     policy_dir, out = Path(policy_dir), Path(out)
     check(not out.exists() or (out.is_dir() and not any(out.iterdir())), "--out",
@@ -65,6 +73,15 @@ def export_pretrained(policy_dir: str | Path, out: str | Path, command: str = ""
     rec = read_policy_record(policy_dir)
     sources = {"encoder": policy_source(policy_dir, rec, "encoder"),
                "isae": policy_source(policy_dir, rec, "isae"), "policy": policy_dir}
+    parts = dict(PARTS)
+    if decoder is not None:
+        sources["decoder"], parts["decoder"] = Path(decoder), OPTIONAL_PARTS["decoder"]
+        done = Path(decoder) / "done.json"
+        dec_lat = read_json(done, "a stage record").get("deps", {}).get("latents") if (
+            done.is_file()) else None
+        check(dec_lat is not None and Path(dec_lat).resolve() == Path(
+            rec["latents"].get("path", "")).resolve(), "--decoder",
+              f"a decoder trained on the policy's latents {rec['latents'].get('path')}", dec_lat)
     world = policy_world(policy_dir)
     tmp = out.with_name(f".{out.name}.partial")
     shutil.rmtree(tmp, ignore_errors=True)
@@ -72,9 +89,12 @@ def export_pretrained(policy_dir: str | Path, out: str | Path, command: str = ""
     from leapbot_lite.engine.checkpoint import verify_recorded_digest
 
     try:
-        for part, names in PARTS.items():
+        for part, names in parts.items():
             (tmp / part).mkdir(parents=True)
             for name in names:
+                if (part, name) == ("policy", SUMMARY):
+                    atomic_write_json(tmp / part / name, training_summary(policy_dir))
+                    continue
                 src = sources[part] / name
                 check(src.is_file(), f"{part} artifact", f"a directory with {name}",
                       str(sources[part]))
@@ -87,7 +107,7 @@ def export_pretrained(policy_dir: str | Path, out: str | Path, command: str = ""
         own["latents"].pop("path", None)
         own["world"] = dataclasses.asdict(world)
         atomic_write_json(tmp / "policy" / "policy.json", own)
-        for part, names in PARTS.items():
+        for part, names in parts.items():
             for name in names:
                 p = tmp / part / name
                 files[f"{part}/{name}"] = {"sha256": file_sha256(p), "bytes": p.stat().st_size}
@@ -122,6 +142,8 @@ def verify_bundle(path: str | Path) -> dict:
           man.get("format") if isinstance(man, dict) else type(man).__name__)
     files = man.get("files")
     want = {f"{part}/{name}" for part, names in PARTS.items() for name in names}
+    if isinstance(files, dict) and any(f.startswith("decoder/") for f in files):
+        want |= {f"decoder/{name}" for name in OPTIONAL_PARTS["decoder"]}
     check(isinstance(files, dict) and set(files) == want, f"{path / MANIFEST} files",
           sorted(want), sorted(files) if isinstance(files, dict) else files)
     root = path.resolve()
@@ -140,3 +162,9 @@ def policy_of(path: str | Path) -> Path:
     """The policy directory of a verified bundle (``BUNDLE/policy``)."""
     verify_bundle(path)
     return Path(path) / "policy"
+
+
+def decoder_of(path: str | Path) -> Path | None:
+    """The latent decoder directory of a verified bundle, or None when it ships none."""
+    man = verify_bundle(path)
+    return Path(path) / "decoder" if "decoder/model.safetensors" in man["files"] else None

@@ -25,12 +25,16 @@ def test_a_bundle_runs_the_same_episodes_as_its_policy(toy_policy, bundle):
     man = verify_bundle(bundle)
     assert set(man["files"]) == {"encoder/encoder.json", "encoder/encoder.safetensors",
                                  "isae/isae_config.json", "isae/model.safetensors",
-                                 "policy/policy.json", "policy/model.safetensors"}
+                                 "policy/policy.json", "policy/model.safetensors",
+                                 "policy/metrics.jsonl", "policy/summary.json"}
     assert man["bytes"] == sum(p.stat().st_size for p in bundle.rglob("*")
                                if p.is_file() and p.name != "manifest.json")
     assert "export-pretrained" in man["command"] or man["command"] == ""
     pol = policy_of(bundle)
     assert policy_world(pol) == policy_world(toy_policy)
+    from leapbot_lite.policy.stages import training_summary
+
+    assert training_summary(pol) == training_summary(toy_policy)  # summary.json == done.json's
     ours = evaluate(AgentFactory(str(pol)), policy_world(pol), episodes=2, progress_bar=False)
     theirs = evaluate(AgentFactory(toy_policy), policy_world(toy_policy), episodes=2,
                       progress_bar=False)
@@ -80,6 +84,44 @@ def test_eval_pretrained_by_name_and_refusals(bundle, tmp_path, monkeypatch, cap
     assert cli.main(["export-pretrained", "--checkpoint", str(bundle / "policy"), "--out",
                      str(tmp_path / "full")]) == 2
     assert [p.name for p in (tmp_path / "full").iterdir()] == ["x"]
+
+
+@pytest.mark.slow
+def test_a_bundle_can_ship_the_latent_decoder_of_its_latents(toy_policy, tmp_path):
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import torch
+
+    from leapbot_lite.policy.decoder import decode_images, load_decoder
+    from leapbot_lite.pretrained import decoder_of
+
+    env = dict(os.environ, LEAPBOT_ARTIFACTS=str(Path(toy_policy).parent.parent))
+    dec = subprocess.run([sys.executable, "-c", "from leapbot_lite.engine.pipeline import "
+                          "ensure; print(ensure('decoder', 'toy', progress=False))"], env=env,
+                         check=True, capture_output=True, text=True,
+                         timeout=600).stdout.strip().splitlines()[-1]
+    out = tmp_path / "with-decoder"
+    assert cli.main(["export-pretrained", "--checkpoint", toy_policy, "--out", str(out),
+                     "--decoder", dec]) == 0
+    d = decoder_of(out)
+    assert d == out / "decoder"
+    model = load_decoder(d)
+    z = torch.zeros(1, *model.cfg.grid, model.cfg.d_z)
+    assert decode_images(model, z).shape[-3:] == (model.cfg.image_size, model.cfg.image_size, 3)
+    # a decoder of other latents is refused, and nothing is written
+    wrong = tmp_path / "wrong"
+    import shutil
+
+    shutil.copytree(dec, wrong)
+    rec = json.loads((wrong / "done.json").read_text())
+    rec["deps"]["latents"] = str(tmp_path / "elsewhere")
+    (wrong / "done.json").write_text(json.dumps(rec))
+    assert cli.main(["export-pretrained", "--checkpoint", toy_policy, "--out",
+                     str(tmp_path / "refused"), "--decoder", str(wrong)]) == 2
+    assert not (tmp_path / "refused").exists()
 
 
 def test_the_shipped_small_weights_still_solve_the_task():

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import torch
 
-from leapbot_lite.config import (check, config_from_dict, config_to_dict,
+from leapbot_lite.config import (ConfigError, check, config_from_dict, config_to_dict,
                                  seed_everything)
 from leapbot_lite.io import atomic_write_json, read_json
 from leapbot_lite.policy.latents import (LatentDataset, LatentsConfig, RepeatedWindows,
@@ -235,6 +235,19 @@ def policy_source(policy_dir: str | Path, rec: dict, role: str) -> Path:
     check(resolved.is_relative_to(Path(policy_dir).resolve().parent), where,
           "a relative path inside the policy's bundle", given)
     return resolved
+
+
+def training_summary(policy_dir: str | Path) -> dict:
+    """The policy stage's summary of a trained policy (losses, held-out MSE, steps): its
+    ``done.json``'s, or a shipped bundle's ``summary.json`` (``leapbot_lite.pretrained``)."""
+    policy_dir = Path(policy_dir)
+    for name, where in (("done.json", "summary"), ("summary.json", None)):
+        if (policy_dir / name).is_file():
+            rec = read_json(policy_dir / name, "a policy's training record (JSON object)")
+            check(isinstance(rec, dict), str(policy_dir / name), "a JSON object",
+                  type(rec).__name__)
+            return rec[where] if where else rec
+    raise ConfigError(f"{policy_dir}: no done.json or summary.json (not a trained policy)")
 
 
 def load_policy(artifact_dir: str | Path) -> WorldActionModel:
