@@ -142,7 +142,55 @@ def screenshot_episode(out_png, step_fraction: float = 0.7, viewport=(1280, 760)
     return stats
 
 
+def screenshot_play(out_png, pretrained: str = "small", seconds: float = 4.0,
+                    viewport=(1280, 760)) -> dict:
+    """Start ``leapbot play --pretrained NAME --autoplay`` (the shipped weights, live at the
+    control rate), let it play ``seconds`` of the first episode in the browser, and save a
+    screenshot of the page to ``out_png``.
+
+    ``python -m leapbot_lite.viewer.browser --play figures/play.png`` makes the README figure.
+    Returns the canvas pixel statistics (see :func:`image_stats`).
+    """
+    import json
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from playwright.sync_api import sync_playwright
+
+    proc = subprocess.Popen([sys.executable, "-m", "leapbot_lite.cli", "play", "--pretrained",
+                             pretrained, "--autoplay", "--json"], stdout=subprocess.PIPE,
+                            stderr=subprocess.DEVNULL, text=True)
+    try:
+        url = json.loads(proc.stdout.readline())["url"]
+        with sync_playwright() as pw:
+            ctx = launch(pw, viewport)
+            page = ctx.new_page()
+            page.goto(url)
+            wait_for_nodes(page, ["/world/forearm_link", "/cameras/wrist"], 180_000)
+            page.wait_for_function("() => document.body.innerText.includes('Outcome:')",
+                                   timeout=180_000)
+            time.sleep(seconds)
+            dismiss_notifications(page)
+            png = page.screenshot(timeout=180_000)
+            stats = image_stats(canvas_pixels(page, png))
+            ctx.close()
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+    Path(out_png).parent.mkdir(parents=True, exist_ok=True)
+    Path(out_png).write_bytes(png)
+    return stats
+
+
 if __name__ == "__main__":  # pragma: no cover
     import sys
 
-    print(screenshot_episode(sys.argv[1] if len(sys.argv) > 1 else "figures/viewer.png"))
+    if sys.argv[1:2] == ["--play"]:
+        print(screenshot_play(sys.argv[2] if len(sys.argv) > 2 else "figures/play.png"))
+    else:
+        print(screenshot_episode(sys.argv[1] if len(sys.argv) > 1 else "figures/viewer.png"))

@@ -127,14 +127,20 @@ def bench_play(args) -> dict:
 
     import numpy as np
 
+    from leapbot_lite.pretrained import bundle_dir, policy_of
+
     steps = max(100, int(10 * (args.seconds or 12)))
-    ns = argparse.Namespace(checkpoint=None, scale=args.scale, host="127.0.0.1", port=0,
-                            seed=0, save=None)
+    scale = get_scale(args.scale)
+    # the shipped weights of this scale when there are some, else the pipeline's policy
+    shipped = bundle_dir(scale) if (bundle_dir(scale) / "manifest.json").is_file() else None
+    ns = argparse.Namespace(checkpoint=None if shipped is None else str(policy_of(shipped)),
+                            scale=args.scale, host="127.0.0.1", port=0, seed=0, save=None)
     play = make_server(ns)
     try:
         play.auto_reset = True
         play.request(lambda: play.set_running(True))   # after the first episode's reset
-        out = {"scale": get_scale(args.scale), "control_hz": play.hz}
+        out = {"scale": scale, "control_hz": play.hz,
+               "policy": f"pretrained/{scale}" if shipped else "pipeline"}
         for name, paced in (("unpaced", False), ("paced", True)):
             play.stats = {"steps": 0, "late": 0, "step_s": []}
             t0 = time.perf_counter()
