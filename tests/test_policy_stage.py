@@ -119,6 +119,12 @@ def test_notebook_analysis_helpers(trained):
     assert torch.allclose(fut["z_hat"].mean(-1), fut["z_obs"].mean(-1), atol=1e-4)
     imgs = analysis.token_pca_images(FakeISAE(), [fut["z_obs"][0, 0], fut["z_hat"][0, 0]], (1, 4, 4))
     assert imgs[0].shape == (4, 4, 3) and 0 <= float(imgs[0].min()) <= float(imgs[0].max()) <= 1
+    err = analysis.future_head_error(model, held, n=4)
+    b = analysis._batch(held, 4)
+    ln = lambda x: torch.nn.functional.layer_norm(x, x.shape[-1:])  # noqa: E731
+    assert err["windows"] == 4 and err["head"] > 0
+    assert err["copy"] == pytest.approx(float(torch.nn.functional.smooth_l1_loss(
+        ln(b["z_obs"]), ln(b["z_fut"]))))
     now, later = analysis.frames_for(held, fut["episode"][0], fut["step"][0])
     assert now.shape == later.shape == (8, 8, 3)
 

@@ -200,6 +200,23 @@ def imagined_future(model, ds, n: int = 3) -> dict:
 
 
 @torch.no_grad()
+def future_head_error(model, ds, n: int = 256) -> dict:
+    """How well the future head predicts: ``L_future`` = SmoothL1(LN(z_future_hat), LN(z_fut))
+    on ``n`` evenly spaced windows of ``ds`` (the anchor sees only the current observation),
+    against ``copy``: the same loss for the current latents taken as the prediction."""
+    b = _batch(ds, n)
+    mot = model.mot
+    a = torch.zeros(len(b["z_obs"]), mot.cfg.horizon, mot.cfg.action_dim)
+    out = mot(b["z_obs"], None, a, None, torch.zeros(len(a)), model.batch_context(b))
+
+    def ln(x):
+        return F.layer_norm(x, x.shape[-1:])
+
+    return {"head": float(F.smooth_l1_loss(ln(out["z_future_hat"]), ln(b["z_fut"]))),
+            "copy": float(F.smooth_l1_loss(ln(b["z_obs"]), ln(b["z_fut"]))), "windows": len(a)}
+
+
+@torch.no_grad()
 def token_pca_images(isae, latents: list[torch.Tensor], grid) -> list[torch.Tensor]:
     """Decode each ``(t, h, w, d_z)`` latent with the ISAE, project its JEPA tokens on the
     first 3 principal components of *all* panels together -> RGB images ``(h, w, 3)`` in [0, 1]."""
