@@ -9,7 +9,6 @@ severity slider and see the camera image change.
 import json
 import os
 import re
-import signal
 import subprocess
 import sys
 import time
@@ -51,11 +50,7 @@ def served(tmp_path_factory):
         info = json.loads(proc.stdout.readline())
         yield info["url"], root / "played", proc
     finally:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        browser.interrupt(proc)
 
 
 @pytest.fixture(scope="module")

@@ -142,6 +142,19 @@ def screenshot_episode(out_png, step_fraction: float = 0.7, viewport=(1280, 760)
     return stats
 
 
+def interrupt(proc, timeout_s: float = 30.0) -> None:
+    """Stop a served ``leapbot play`` / ``view`` process as Ctrl-C does (it saves what it has),
+    killing it if it has not exited after ``timeout_s``."""
+    import signal
+    import subprocess
+
+    proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+
+
 def screenshot_play(out_png, pretrained: str = "small", seconds: float = 4.0,
                     viewport=(1280, 760)) -> dict:
     """Start ``leapbot play --pretrained NAME --autoplay`` (the shipped weights, live at the
@@ -152,7 +165,6 @@ def screenshot_play(out_png, pretrained: str = "small", seconds: float = 4.0,
     Returns the canvas pixel statistics (see :func:`image_stats`).
     """
     import json
-    import signal
     import subprocess
     import sys
     import time
@@ -177,11 +189,7 @@ def screenshot_play(out_png, pretrained: str = "small", seconds: float = 4.0,
             stats = image_stats(canvas_pixels(page, png))
             ctx.close()
     finally:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        interrupt(proc)
     Path(out_png).parent.mkdir(parents=True, exist_ok=True)
     Path(out_png).write_bytes(png)
     return stats
