@@ -287,3 +287,21 @@ def test_tables_put_full_budget_variants_beside_the_full_model(tmp_path):
     assert {"main.md", "perturbation.md", "ablations.md"} <= written
     del r["evaluations"]["no_sigreg/clean"]
     assert "ablations.md" not in {p.name for p in tables.write_all(r, tmp_path / "b")}
+
+
+def test_training_seeds_are_summarised_on_the_same_episodes():
+    from leapbot_lite.evaluation import tables
+
+    def res(k, n=100, seeds=(1000000, 1000099)):
+        return {"successes": k, "episodes": n, "success_rate": k / n, "ci95": [0.1, 0.9],
+                "mean_length": 50.0, "failure_reasons": {}, "seeds": list(seeds)}
+
+    ev = {"full/clean": res(83), "full_seed1/clean": res(61), "full_seed2/clean": res(72),
+          "paper_faithful/clean": res(17), "paper_faithful_seed1/clean": res(5, n=50)}
+    s = tables.seed_spread(ev, "full")
+    assert s["seeds"] == 3 and s["rates"] == [83, 61, 72] and s["min"] == 61 and s["max"] == 83
+    assert abs(s["mean"] - 72) < 1e-9
+    assert tables.seed_spread(ev, "paper_faithful")["seeds"] == 1  # other episodes: left out
+    main = tables.main_table({"scale": "small", "evaluations": ev})
+    assert "the full model: 3 seeds, mean 72.0%, min 61%, max 83% (83, 61, 72)" in main
+    assert "paper_faithful: " not in main

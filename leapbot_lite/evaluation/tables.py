@@ -40,7 +40,31 @@ def main_table(r: dict) -> str:
         if res:
             lines.append(f"| {name} | {_pct(res)} | {res['mean_length']:.1f} | "
                          f"{res['failure_reasons'] or '-'} |")
+    spreads = [(label, s) for label, s in (("the full model", seed_spread(ev, "full")),
+                                           ("paper_faithful", seed_spread(ev, "paper_faithful")))
+               if s["seeds"] > 1]
+    if spreads:
+        lines += ["", "Training seeds (each a whole policy training on the same latents):", ""]
+        lines += [f"- {label}: {s['seeds']} seeds, mean {s['mean']:.1f}%, min {s['min']:.0f}%, "
+                  f"max {s['max']:.0f}% ({', '.join(f'{x:.0f}' for x in s['rates'])})"
+                  for label, s in spreads]
     return "\n".join(lines) + "\n"
+
+
+def seed_spread(ev: dict, variant: str) -> dict:
+    """Success (%) of ``variant`` and of its other training seeds (``VARIANT_seed1``, ...) on
+    the same clean episodes: ``seeds``, ``rates`` (seed 0 first), ``mean``, ``min``, ``max``."""
+    base = ev.get(f"{variant}/clean")
+    rates = [] if base is None else [100 * base["success_rate"]]
+    k = 1
+    while base is not None and f"{variant}_seed{k}/clean" in ev:
+        other = ev[f"{variant}_seed{k}/clean"]
+        if other["episodes"] == base["episodes"] and other.get("seeds") == base.get("seeds"):
+            rates.append(100 * other["success_rate"])
+        k += 1
+    return {"seeds": len(rates), "rates": rates, "mean": sum(rates) / len(rates) if rates else
+            float("nan"), "min": min(rates, default=float("nan")),
+            "max": max(rates, default=float("nan"))}
 
 
 def perturbation_table(r: dict) -> str:
