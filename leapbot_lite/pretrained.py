@@ -164,6 +164,15 @@ def policy_of(path: str | Path) -> Path:
     return Path(path) / "policy"
 
 
+def decoder_beside(policy_dir: str | Path) -> Path | None:
+    """The latent decoder shipped with a bundle's policy (``BUNDLE/policy`` -> ``BUNDLE/decoder``),
+    or None for a policy outside a bundle or a bundle without one."""
+    bundle = Path(policy_dir).resolve().parent
+    if Path(policy_dir).resolve().name != "policy" or not (bundle / MANIFEST).is_file():
+        return None
+    return decoder_of(bundle)
+
+
 def decoder_of(path: str | Path) -> Path | None:
     """The latent decoder directory of a verified bundle, or None when it ships none."""
     man = verify_bundle(path)

@@ -173,3 +173,32 @@ def test_ctrl_c_keeps_the_saved_episodes(tmp_path):
     assert len(read_manifest(out)["episodes"]) == 1
     assert not [p for p in out.iterdir() if p.name.endswith(".tmp")]
     assert cli.main(["view", str(out), "--record", str(tmp_path / "ep.html")]) == 0
+
+
+def test_the_shipped_policy_shows_what_its_anchor_imagines():
+    """``leapbot play --pretrained small``: the bundle's latent decoder draws the future head's
+    latents of every new chunk beside the cameras (an image per view, not blank)."""
+    import argparse
+
+    from leapbot_lite.pretrained import bundle_dir, decoder_beside, policy_of
+    from leapbot_lite.viewer.cli_play import make_server
+
+    pol = policy_of(bundle_dir("small"))
+    assert decoder_beside(pol) == bundle_dir("small").resolve() / "decoder"
+    ns = argparse.Namespace(checkpoint=str(pol), scale="small", host="127.0.0.1", port=0,
+                            seed=0, save=None)
+    play = make_server(ns)
+    try:
+        play._do_requests()
+        assert set(play.imagined) == {"third", "wrist"}
+        assert all(np.asarray(h.image).std() == 0 for h in play.imagined.values())  # blank
+        assert play.session.agent.imagined_future() is None        # before the first chunk
+        play.control_step()                                   # the first chunk
+        for h in play.imagined.values():
+            img = np.asarray(h.image)
+            assert img.ndim == 3 and img.shape[-1] == 3 and img.std() > 5
+        z = play.session.agent.imagined_future()
+        assert z.ndim == 5 and z.shape[0] == 2   # (v, t', h, w, d_z)
+    finally:
+        play.stop()
+    assert decoder_beside(bundle_dir("small") / "isae") is None

@@ -105,7 +105,7 @@ class WorldActionAgent:
 
     def reset(self, env, obs) -> None:
         self.env = env
-        self._queue, self._history = [], []
+        self._queue, self._history, self._seen = [], [], None
         self._gen = torch.Generator().manual_seed(self.seed + int(getattr(env, "seed", 0) or 0))
         self.n_chunks = 0
 
@@ -118,7 +118,24 @@ class WorldActionAgent:
         chunk = self.model.predict_chunk(z_obs, obs["proprio"], obs["instruction"], pixels=pixels,
                                          generator=self._gen, steps=self.steps,
                                          temperature=self.temperature, sampler=self.sampler)
+        self._seen = (z_obs, obs["proprio"], obs["instruction"])
         return chunk.cpu().numpy().astype(np.float32)
+
+    def imagined_future(self):
+        """What the anchor imagines k steps after the last chunk's observation: latents
+        ``(v, t', h, w, d_z)`` from the future head (``analysis.future_latents``), or None before
+        the first chunk and for a policy without the semantic stream."""
+        seen = getattr(self, "_seen", None)
+        cfg = self.model.cfg
+        if seen is None or not cfg.use_semantic or getattr(cfg, "raw_visual", 0):
+            return None
+        from leapbot_lite.policy.analysis import future_latents
+
+        z_obs, proprio, instruction = seen
+        text, mask = self.model.embed_text([instruction])
+        ctx = self.model.batch_context({"text": text, "text_mask": mask, "proprio": torch.as_tensor(
+            proprio, dtype=torch.float32).reshape(1, -1)})
+        return future_latents(self.model, torch.as_tensor(z_obs)[None], ctx)[0]
 
     def act(self, obs) -> np.ndarray:
         new = not self._queue

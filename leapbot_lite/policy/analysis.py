@@ -188,15 +188,22 @@ def imagined_future(model, ds, n: int = 3) -> dict:
     current observation's mean/std, see module docstring), ``episode``, ``step``.
     """
     b = _batch(ds, n)
-    mot = model.mot
-    a = torch.zeros(len(b["z_obs"]), mot.cfg.horizon, mot.cfg.action_dim)
-    t = torch.zeros(len(b["z_obs"]))
-    out = mot(b["z_obs"], None, a, None, t, model.batch_context(b))  # anchors see only anchors
-    z_obs = b["z_obs"]
-    mu, sd = z_obs.mean(-1, keepdim=True), z_obs.std(-1, keepdim=True, unbiased=False)
-    z_hat = F.layer_norm(out["z_future_hat"], out["z_future_hat"].shape[-1:]) * sd + mu
-    return {"z_obs": z_obs, "z_fut": b["z_fut"], "z_hat": z_hat, "episode": b["episode"],
+    z_hat = future_latents(model, b["z_obs"], model.batch_context(b))
+    return {"z_obs": b["z_obs"], "z_fut": b["z_fut"], "z_hat": z_hat, "episode": b["episode"],
             "step": b["step"]}
+
+
+@torch.no_grad()
+def future_latents(model, z_obs: torch.Tensor, ctx) -> torch.Tensor:
+    """The future head's latents k steps after ``z_obs (b, v, t, h, w, d_z)`` under the
+    context ``ctx`` (``model.batch_context``), rescaled per token to the current observation's
+    mean and std (``L_future`` fixes them only up to that); same shape as ``z_obs``."""
+    mot = model.mot
+    a = torch.zeros(len(z_obs), mot.cfg.horizon, mot.cfg.action_dim)
+    t = torch.zeros(len(z_obs))
+    out = mot(z_obs, None, a, None, t, ctx)  # anchors see only anchors
+    mu, sd = z_obs.mean(-1, keepdim=True), z_obs.std(-1, keepdim=True, unbiased=False)
+    return F.layer_norm(out["z_future_hat"], out["z_future_hat"].shape[-1:]) * sd + mu
 
 
 @torch.no_grad()

@@ -87,13 +87,19 @@ def load(checkpoint: str | None, scale: str | None):
 
 
 def make_server(args: argparse.Namespace):
+    from leapbot_lite.pretrained import decoder_beside
     from leapbot_lite.viewer.play import RolloutSaver
     from leapbot_lite.viewer.play_gui import PlayServer
 
     env, agent, seen = load(args.checkpoint, args.scale)
     saver = RolloutSaver(args.save, env.model_signature()) if args.save else None
+    decoder = None
+    if args.checkpoint not in (None, "expert") and decoder_beside(args.checkpoint) is not None:
+        from leapbot_lite.policy.decoder import load_decoder
+
+        decoder = load_decoder(decoder_beside(args.checkpoint))
     return PlayServer(env, agent, host=args.host, port=args.port, seed=args.seed,
-                      seen_instructions=seen, saver=saver)
+                      seen_instructions=seen, saver=saver, decoder=decoder)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -33,8 +33,10 @@ class PlayServer(ServedLoop):
     """``env`` + ``agent`` served live at ``url`` (binds ``host``, ``port=0``: a free port)."""
 
     def __init__(self, env, agent, host: str = "127.0.0.1", port: int = 0, seed: int = 0,
-                 seen_instructions=None, saver=None):
+                 seen_instructions=None, saver=None, decoder=None):
         self.session = PlaySession(env, agent, seen_instructions, saver)
+        # the latent decoder probe (policy.decoder): draws what the anchor imagines per chunk
+        self.decoder = decoder if hasattr(agent, "imagined_future") else None
         self.hz = float(env.cfg.control_hz)
         self.running, self.auto_reset = False, False
         self.stats = {"steps": 0, "late": 0, "step_s": []}
@@ -86,6 +88,12 @@ class PlayServer(ServedLoop):
         blank = np.zeros((8, 8, 3), np.uint8)
         with gui.add_folder("Cameras"):
             self.images = {v: gui.add_image(blank, label=v, format="jpeg") for v in VIEWS}
+        self.imagined = {}
+        if self.decoder is not None:
+            k = agent.model.record.get("latents", {}).get("future_k", "k")
+            with gui.add_folder(f"Imagined, {k} steps ahead"):
+                self.imagined = {v: gui.add_image(blank, label=f"{v} (decoded)", format="jpeg")
+                                 for v in VIEWS}
         if s.saver is not None:
             self.saved = gui.add_markdown(f"saving to `{s.saver.dir}`: {len(s.saver)} episode(s)")
 
@@ -153,6 +161,7 @@ class PlayServer(ServedLoop):
         plan = s.step()
         if plan is not None:
             self.player.add_plan(plan)
+            self._show_imagined()
         self.player.show(s.obs, s.env.tcp_position())
         self._show_images(s.obs)
         if s.done:
@@ -163,6 +172,22 @@ class PlayServer(ServedLoop):
                 self.saved.content = (f"saving to `{s.saver.dir}`: {len(s.saver)} episode(s), "
                                       f"last {s.saved.name}")
         self._show_status()
+
+    def _show_imagined(self) -> None:
+        """The decoded future latents of the chunk just predicted, one image per view."""
+        if not self.imagined:
+            return
+        import torch
+
+        from leapbot_lite.policy.decoder import decode_images
+
+        z = self.session.agent.imagined_future()   # (v, t', h, w, d_z)
+        if z is None:
+            return
+        with torch.no_grad():
+            images = decode_images(self.decoder, z[:, 0])   # (v, S, S, 3) uint8
+        for view, img in zip(VIEWS, images):
+            self.imagined[view].image = img
 
     def _show_images(self, obs) -> None:
         for v, h in self.images.items():
