@@ -156,7 +156,7 @@ def interrupt(proc, timeout_s: float = 30.0) -> None:
 
 
 def screenshot_play(out_png, pretrained: str = "small", seconds: float = 4.0,
-                    viewport=(1280, 760)) -> dict:
+                    viewport=(1280, 1180)) -> dict:
     """Start ``leapbot play --pretrained NAME --autoplay`` (the shipped weights, live at the
     control rate), let it play ``seconds`` of the first episode in the browser, and save a
     screenshot of the page to ``out_png``.
