@@ -212,15 +212,14 @@ def future_head_error(model, ds, n: int = 256) -> dict:
     on ``n`` evenly spaced windows of ``ds`` (the anchor sees only the current observation),
     against ``copy``: the same loss for the current latents taken as the prediction."""
     b = _batch(ds, n)
-    mot = model.mot
-    a = torch.zeros(len(b["z_obs"]), mot.cfg.horizon, mot.cfg.action_dim)
-    out = mot(b["z_obs"], None, a, None, torch.zeros(len(a)), model.batch_context(b))
+    z_hat = future_latents(model, b["z_obs"], model.batch_context(b))  # LN undoes its rescale
 
     def ln(x):
         return F.layer_norm(x, x.shape[-1:])
 
-    return {"head": float(F.smooth_l1_loss(ln(out["z_future_hat"]), ln(b["z_fut"]))),
-            "copy": float(F.smooth_l1_loss(ln(b["z_obs"]), ln(b["z_fut"]))), "windows": len(a)}
+    return {"head": float(F.smooth_l1_loss(ln(z_hat), ln(b["z_fut"]))),
+            "copy": float(F.smooth_l1_loss(ln(b["z_obs"]), ln(b["z_fut"]))),
+            "windows": len(b["z_obs"])}
 
 
 @torch.no_grad()
