@@ -93,32 +93,34 @@ def test_ablation_variant_selection():
         ablation_variants(["full"])
 
 
-def test_a_policy_is_evaluated_in_the_world_of_its_demos(tmp_path, caplog):
+def test_a_policy_is_evaluated_in_the_world_of_its_demos(tmp_path):
     """policy.json -> latents -> demos manifest: the recorded layout and image size are used;
-    a manifest older than ``fruit_layout`` means "uniform"; gone demos fall back to the preset."""
+    a manifest older than ``fruit_layout`` means "uniform"; a recorded ``world`` wins; a policy
+    with neither a recorded world nor its demos is refused (no preset guessed from a scale)."""
     from leapbot_lite.data.episodes import new_manifest, write_manifest
     from leapbot_lite.evaluation.evaluate import policy_world
-    from leapbot_lite.sim import WorldConfig
 
-    def policy_on(world: dict | None, name: str):
+    def policy_on(world: dict | None, name: str, recorded: dict | None = None):
         demos, pol = tmp_path / f"demos_{name}", tmp_path / f"policy_{name}"
         demos.mkdir(), pol.mkdir()
         if world is not None:
             write_manifest(demos, new_manifest({"world": world, "seed": 0}, "sig"))
-        src = {"demos": {"path": str(demos)}}
-        (pol / "policy.json").write_text(json.dumps({"latents": {"sources": src}}))
+        rec = {"latents": {"sources": {"demos": {"path": str(demos)}}}}
+        if recorded is not None:
+            rec["world"] = recorded
+        (pol / "policy.json").write_text(json.dumps(rec))
         return pol
 
     base = {"fruits": ["banana", "apple"], "image_size": 16, "max_steps": 30}
-    w = policy_world(policy_on({**base, "fruit_layout": "slots"}, "slots"), "toy")
+    w = policy_world(policy_on({**base, "fruit_layout": "slots"}, "slots"))
     assert (w.fruit_layout, w.image_size, w.max_steps, w.fruits) == (
         "slots", 16, 30, ("banana", "apple"))
-    assert policy_world(policy_on(base, "old"), "toy").fruit_layout == "uniform"
-    with caplog.at_level("WARNING"):
-        w = policy_world(policy_on(None, "gone"), "toy")
-    assert w == WorldConfig.preset("toy") and "are gone" in caplog.text
+    assert policy_world(policy_on(base, "old")).fruit_layout == "uniform"
+    assert policy_world(policy_on(None, "own", {**base, "image_size": 24})).image_size == 24
+    with pytest.raises(ConfigError, match="policy.json world.*is gone"):
+        policy_world(policy_on(None, "gone"))
     with pytest.raises(ConfigError, match="generator.world"):
-        policy_world(policy_on({**base, "gravity": 1}, "bad"), "toy")
+        policy_world(policy_on({**base, "gravity": 1}, "bad"))
 
 
 def test_the_euler_steps_given_are_the_ones_run_and_recorded():

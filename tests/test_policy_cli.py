@@ -30,7 +30,7 @@ def artifacts(tmp_path, monkeypatch):
     lat = root / "toy" / stage_key("latents", "toy")
     demos = make_demos(tmp_path, n=6)
     enc, isae = make_sources(tmp_path)
-    text, rec = make_text_encoder("toy")
+    text, rec = make_text_encoder(cfg)
     summary = build_latent_dataset(demos, enc, isae, lat, cfg, text, show_progress=False,
                                    fx=FakeFX(), isae=FakeISAE(), text_record=rec)
     (lat / "done.json").write_text(json.dumps({"stage": "latents", "scale": "toy",

@@ -1,5 +1,6 @@
 """Latent dataset: built once from demo windows through (fake) JEPA + ISAE; stale caches refused."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -70,10 +71,10 @@ def make_latents(tmp, n=4, horizon=3, future_k=2):
 
     demos = make_demos(tmp, n=n)
     enc, isae = make_sources(tmp)
-    text, rec = make_text_encoder("toy")
+    cfg = LatentsConfig(horizon=horizon, future_k=future_k)
+    text, rec = make_text_encoder(cfg)
     out = tmp / "latents"
-    build_latent_dataset(demos, enc, isae, out, LatentsConfig(horizon=horizon, future_k=future_k),
-                         text, show_progress=False, fx=FakeFX(), isae=FakeISAE(), text_record=rec)
+    build_latent_dataset(demos, enc, isae, out, cfg, text, show_progress=False, fx=FakeFX(), isae=FakeISAE(), text_record=rec)
     return out
 
 
@@ -213,3 +214,18 @@ def fake_object_positions(demos_dir, episode, step, instruction_id, instructions
     a learnable function of the step and the instruction, in metres."""
     s, u = step.float(), instruction_id.float()
     return torch.stack([0.01 * s, -0.01 * s, 0.1 * u, 0.2 + 0 * s], 1)
+
+
+@pytest.mark.parametrize("scale", ["toy", "small", "paper"])
+def test_the_latents_config_carries_the_text_encoder_the_mot_reads(scale):
+    """The instruction encoder is built from the latents stage's own config (keyed with it),
+    sized as the MoT preset's text stream; no preset is re-read below the entry point."""
+    from leapbot_lite.mot import MoTConfig
+    from leapbot_lite.policy.stages import make_text_encoder
+
+    cfg, mot = LatentsConfig.preset(scale), MoTConfig.preset(scale)
+    assert (cfg.text_dim, cfg.text_len) == (mot.text_dim, mot.text_len)
+    if scale != "paper":  # the paper's 4096-wide encoder is not built on CPU here
+        enc, rec = make_text_encoder(dataclasses.replace(cfg, text_dim=24, text_len=5))
+        assert rec["kwargs"]["text_dim"] == 24 and rec["kwargs"]["max_len"] == 5
+        assert enc(["pick the apple"])["text"].shape[-2:] == (5, 24)

@@ -111,7 +111,7 @@ def run(args: argparse.Namespace) -> int:
     factory = make_agent_factory(args.checkpoint, args.execute, args.euler_steps, args.seed,
                                  args.temperature, args.sampler)
     world = (WorldConfig.preset(get_scale(args.scale)) if args.checkpoint == "expert"
-             else policy_world(args.checkpoint, args.scale))
+             else policy_world(args.checkpoint))
     res = evaluate(factory, world, args.episodes, args.seed, perturb, save_dir=args.save,
                    save=args.save_episodes, workers=args.workers)
     res["checkpoint"] = args.checkpoint

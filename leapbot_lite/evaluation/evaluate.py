@@ -91,15 +91,12 @@ def read_policy_record(policy_dir) -> dict:
     return rec
 
 
-def policy_world(policy_dir, scale: str | None = None):
-    """The world a policy is evaluated in: the ``world`` its ``policy.json`` records (a
-    pretrained bundle), else the ``WorldConfig`` its demos were generated with (``policy.json``
-    -> latents -> demos manifest), so that a layout, image size or episode length chosen for
-    training is the one evaluated. If that demos directory is gone, the preset of ``scale``,
-    with a warning."""
-    import logging
-
-    from leapbot_lite.config import config_from_dict, get_scale
+def policy_world(policy_dir):
+    """The world a policy is evaluated in: the ``world`` its ``policy.json`` records (written
+    at training and in a pretrained bundle), else the ``WorldConfig`` its demos were generated
+    with (``policy.json`` -> latents -> demos manifest), so that a layout, image size or episode
+    length chosen for training is the one evaluated. A policy with neither is refused."""
+    from leapbot_lite.config import config_from_dict
     from leapbot_lite.data.stages import recorded_world
     from leapbot_lite.sim import WorldConfig
 
@@ -107,12 +104,10 @@ def policy_world(policy_dir, scale: str | None = None):
     if isinstance(rec.get("world"), dict):
         return config_from_dict(WorldConfig, rec["world"], "world.")
     demos = rec.get("latents", {}).get("sources", {}).get("demos", {}).get("path")
-    if demos and (Path(demos) / "manifest.json").exists():
-        return recorded_world(demos)
-    logging.getLogger(__name__).warning(
-        "%s: the demos it was trained on (%s) are gone; evaluating in the %s world preset",
-        policy_dir, demos, get_scale(scale))
-    return WorldConfig.preset(get_scale(scale))
+    check(bool(demos) and (Path(demos) / "manifest.json").exists(),
+          f"{Path(policy_dir) / 'policy.json'} world",
+          "a recorded world, or the demos it was trained on", f"neither ({demos} is gone)")
+    return recorded_world(demos)
 
 
 def evaluate(make_agent: Callable, world_cfg=None, episodes: int = 20, seed: int = 0,

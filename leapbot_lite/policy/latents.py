@@ -108,6 +108,9 @@ class LatentsConfig:
     # the observation's JEPA clip (policy.encode.OBS_CLIPS): "history" = the frames ending at the
     # step, the ISAE's Stage II input form; "repeat" = the step's frame alone (not in the paper)
     obs_clip: str = "history"
+    # the offline instruction encoder's width and length (the MoT's text_dim / text_len)
+    text_dim: int = 32
+    text_len: int = 8
 
     def __post_init__(self):
         check(isinstance(self.horizon, int) and self.horizon >= 1, "horizon", "int >= 1", self.horizon)
@@ -119,13 +122,17 @@ class LatentsConfig:
         check(self.encode_batch >= 1, "encode_batch", ">= 1", self.encode_batch)
         check(self.encoder in ("jepa-lora", "jepa"), "encoder", "'jepa-lora' or 'jepa'", self.encoder)
         check(self.obs_clip in OBS_CLIPS, "obs_clip", f"one of {OBS_CLIPS}", self.obs_clip)
+        for name in ("text_dim", "text_len"):
+            v = getattr(self, name)
+            check(isinstance(v, int) and v >= 1, name, "int >= 1", v)
 
     @classmethod
     def preset(cls, scale: str) -> "LatentsConfig":
         from leapbot_lite.mot import MoTConfig
 
-        H = MoTConfig.preset(scale).horizon
-        return cls(horizon=H, future_k=H, encode_batch={"toy": 64, "small": 64, "paper": 256}[scale])
+        m = MoTConfig.preset(scale)
+        return cls(horizon=m.horizon, future_k=m.horizon, text_dim=m.text_dim, text_len=m.text_len,
+                   encode_batch={"toy": 64, "small": 64, "paper": 256}[scale])
 
 
 def build_latent_dataset(demos_dir, encoder_dir, isae_dir, out_dir, cfg: LatentsConfig,

@@ -24,6 +24,7 @@ import torch
 
 from leapbot_lite.config import (ConfigError, check, config_from_dict, config_to_dict,
                                  seed_everything)
+from leapbot_lite.data.stages import recorded_world
 from leapbot_lite.io import atomic_write_json, read_json
 from leapbot_lite.policy.latents import (LatentDataset, LatentsConfig, RepeatedWindows,
                                          build_latent_dataset, read_meta)
@@ -41,13 +42,12 @@ def latents_config(scale: str) -> LatentsConfig:
     return LatentsConfig.preset(scale)
 
 
-def make_text_encoder(scale: str) -> tuple[object, dict]:
-    """The mot offline text encoder for instructions, and the record that rebuilds it."""
-    from leapbot_lite.mot import MoTConfig
-
-    m = MoTConfig.preset(scale)
+def make_text_encoder(cfg: LatentsConfig) -> tuple[object, dict]:
+    """The mot offline text encoder for instructions (``cfg.text_dim`` wide, ``cfg.text_len``
+    tokens), and the record that rebuilds it."""
     rec = {"class": "OfflineTextEncoder",
-           "kwargs": {"text_dim": m.text_dim, "max_len": m.text_len, "vocab_size": 4096, "seed": 0}}
+           "kwargs": {"text_dim": cfg.text_dim, "max_len": cfg.text_len, "vocab_size": 4096,
+                      "seed": 0}}
     return text_encoder_from_record(rec), rec
 
 
@@ -72,7 +72,7 @@ def encoder_dir(ctx) -> Path:
 
 
 def build_latents(ctx) -> dict:
-    enc, rec = make_text_encoder(ctx.scale)
+    enc, rec = make_text_encoder(ctx.config)
     return build_latent_dataset(ctx.deps["demos"], encoder_dir(ctx), ctx.deps["isae"],
                                 ctx.out_dir, ctx.config, enc, show_progress=ctx.progress,
                                 text_record=rec)
@@ -160,6 +160,13 @@ def setup_policy(cfg: PolicyConfig, lat_dir: Path, full: LatentDataset, train_ep
     model = WorldActionModel(cfg, mot_cfg, norms, text_encoder)
     record = policy_record(cfg, mot_cfg, norms, meta, lat_dir)
     record["split"] = {"train": train_eps, "heldout": held_eps}
+    # the world it is evaluated in (evaluate.policy_world), when its demos record a valid one
+    demos = Path(meta.get("sources", {}).get("demos", {}).get("path", ""))
+    if (demos / "manifest.json").exists():
+        try:
+            record["world"] = dataclasses.asdict(recorded_world(demos))
+        except ConfigError:
+            pass
     Path(out_dir).mkdir(parents=True, exist_ok=True)
     atomic_write_json(Path(out_dir) / POLICY_FILE, record)
     return model, record, train_ds, held_ds

@@ -81,7 +81,7 @@ def load(checkpoint: str | None, scale: str | None):
     if checkpoint == "expert":
         env = make_env(WorldConfig.preset(get_scale(scale)))
         return env, make_agent_factory("expert")(env), None
-    env = make_env(policy_world(checkpoint, scale))
+    env = make_env(policy_world(checkpoint))
     seen = read_policy_record(checkpoint).get("latents", {}).get("instructions")
     return env, make_agent_factory(checkpoint)(env), seen
 
