@@ -289,6 +289,13 @@ def test_tables_put_full_budget_variants_beside_the_full_model(tmp_path):
     assert {"main.md", "perturbation.md", "ablations.md"} <= written
     del r["evaluations"]["no_sigreg/clean"]
     assert "ablations.md" not in {p.name for p in tables.write_all(r, tmp_path / "b")}
+    # a row merged from a record whose stages were retrained names the full model it compares with
+    r["evaluations"].update({"rebuild/clean": res(93, 100), "rebuild/clean-ablation-budget":
+                             res(46, 50), "base_jepa/clean": {**res(41, 50), "baseline": "rebuild"},
+                             "parity/clean": {**res(92, 100), "baseline": "rebuild"}})
+    main, abl = tables.main_table(r), tables.ablation_table(r)
+    assert "cached = joint sampling); on the stages of `rebuild`, whose full model gives 93.0" in main
+    assert "on the stages of `rebuild`, whose full model gives 92.0 [10, 90] (n=50) | 82.0" in abl
 
 
 def test_training_seeds_are_summarised_on_the_same_episodes():

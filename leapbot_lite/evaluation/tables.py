@@ -20,6 +20,17 @@ def _pct(res: dict | None) -> str:
     return f"{100 * res['success_rate']:.1f} [{100 * lo:.0f}, {100 * hi:.0f}] (n={res['episodes']})"
 
 
+def _label(name: str, res: dict | None, ev: dict, budget: str = "clean") -> str:
+    """``name``, and for an evaluation merged from another record whose stages were retrained
+    (``res["baseline"]``: that record's full model, kept as ``BASELINE/clean``), the full model
+    it compares with."""
+    base = (res or {}).get("baseline")
+    if not base:
+        return name
+    ref = ev.get(f"{base}/{budget}") or ev.get(f"{base}/clean")
+    return f"{name}; on the stages of `{base}`, whose full model gives {_pct(ref)}"
+
+
 def _write(path: Path, text: str) -> None:
     atomic_write_bytes(path, text.encode())
 
@@ -34,7 +45,8 @@ def main_table(r: dict) -> str:
              "Success rate in % with the 95% Wilson interval, held-out scene seeds (>= 1e6).", "",
              "| agent | success | mean length | failures |", "|---|---|---|---|"]
     rows = [("LeapBot-lite full model", ev.get("full/clean"))]
-    rows += [(VARIANT_LABELS[v], ev.get(f"{v}/clean")) for v in FULL_BUDGET]
+    rows += [(_label(VARIANT_LABELS[v], ev.get(f"{v}/clean"), ev), ev.get(f"{v}/clean"))
+             for v in FULL_BUDGET]
     rows.append(("scripted expert (reference)", ev.get("expert/clean")))
     for name, res in rows:
         if res:
@@ -112,6 +124,7 @@ def ablation_table(r: dict) -> str:
         if v in FULL_BUDGET:  # on the full model's budget: the closed-loop table
             continue
         res = full if v == "full" else ev.get(f"{v}/clean")
+        label = _label(label, res, ev, "clean-ablation-budget")
         lines.append(f"| {label} | {_pct(res)} | {paper_row.get(v, '-')} |")
     return "\n".join(lines) + "\n"
 
