@@ -74,7 +74,8 @@ def make_latents(tmp, n=4, horizon=3, future_k=2):
     cfg = LatentsConfig(horizon=horizon, future_k=future_k)
     text, rec = make_text_encoder(cfg)
     out = tmp / "latents"
-    build_latent_dataset(demos, enc, isae, out, cfg, text, show_progress=False, fx=FakeFX(), isae=FakeISAE(), text_record=rec)
+    build_latent_dataset(demos, enc, isae, out, cfg, text, show_progress=False, fx=FakeFX(),
+                         isae=FakeISAE(), text_record=rec)
     return out
 
 

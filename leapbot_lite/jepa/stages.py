@@ -80,7 +80,7 @@ class JEPAStageConfig:
     ema_start: float = 0.996
     ema_end: float = 1.0
     clip_stride: int = 1  # frame step inside a training clip
-    sigreg_weight: float = 0.0  # not in the paper: LeJEPA's SIGReg on pooled embeddings (jepa.model)
+    sigreg_weight: float = 0.0  # not in the paper: LeJEPA's SIGReg on the clips' tokens (jepa.model)
 
     def __post_init__(self):
         check(0 <= self.ema_start <= self.ema_end <= 1, "ema_start/ema_end",
