@@ -75,7 +75,7 @@ def test_tables_show_ours_beside_paper(tmp_path):
     names = {p.name for p in written}
     assert {"main.md", "perturbation.md", "ablations.md", "efficiency.md", "efficiency.png"} <= names
     pert = (tmp_path / "perturbation.md").read_text()
-    assert "| ours: full model | 50 | 50 |" in pert and "73.1" in pert  # paper avg beside ours
+    assert "| ours: full model | 4 | 50 | 50 |" in pert and "73.1" in pert  # paper avg beside ours
     abl = (tmp_path / "ablations.md").read_text()
     assert "60.0 [30, 80] (n=10)" in abl and "91.4" in abl and "not run" in abl
     assert "47.7" in abl and "90.7" in abl  # tab:ablation_1 beside the context rows

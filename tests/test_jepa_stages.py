@@ -4,6 +4,7 @@ import json
 
 import numpy as np
 import pytest
+import torch
 
 from leapbot_lite.config import ConfigError
 from leapbot_lite.engine.pipeline import stage_config
@@ -52,6 +53,7 @@ def test_suite_jepa_lora_end_to_end(tmp_path):
         runs.append([json.loads(line)["loss"] for line in open(tmp_path / f"jepa{k}" / "metrics.jsonl")])
     assert runs[0] == runs[1] and len(runs[0]) == 3
     assert s["steps"] == 3 and np.isfinite(s["final_loss"]) and "l1_mask0" in s["losses"]
+    assert s["effective_rank_suite"] == pytest.approx(1.0, abs=1e-3)  # 2 videos: 1 centred direction
 
     demos = tmp_path / "demos"
     generate_demos(demos, SyntheticConfig(image_size=64, min_steps=6, max_steps=8), episodes=4,
@@ -59,6 +61,8 @@ def test_suite_jepa_lora_end_to_end(tmp_path):
     s = run_stage("jepa-lora", "toy", tmp_path / "lora", {"jepa": tmp_path / "jepa0", "demos": demos},
                   ov["jepa-lora"], steps=2, resume=False, progress=False)
     assert s["steps"] == 2 and s["clips_third"] > s["clips_wrist"] > 0
+    assert set(s["effective_rank"]) == {"third", "wrist"}  # base and adapted, held-out clips
+    assert all(1.0 - 1e-3 <= r <= 2.0 for v in s["effective_rank"].values() for r in v.values())
     assert s["trainable_params"] < sum(p.numel() for p in load_feature_extractor(tmp_path / "jepa0").encoder.parameters())
     for d in ("jepa0", "lora"):
         fx = load_feature_extractor(tmp_path / d)
@@ -79,3 +83,16 @@ def test_suite_manifest_names_no_file_outside_the_artifact(tmp_path, domains):
     (tmp_path / "manifest.json").write_text('{"domains": [')
     with pytest.raises(ConfigError, match="manifest.json"):
         load_suite_videos(tmp_path)
+
+
+def test_pooled_rank_counts_directions_and_leaves_the_encoder_as_it_was():
+    from leapbot_lite.jepa.probes import pooled_rank
+    from leapbot_lite.jepa.vit import Encoder, JEPAConfig
+
+    torch.manual_seed(0)
+    enc = Encoder(JEPAConfig(dim=32, heads=2, depth=1, pred_dim=16, pred_heads=2, pred_depth=1))
+    rng = np.random.default_rng(0)
+    clips = rng.integers(0, 255, (40, 2, 64, 64, 3), dtype=np.uint8)
+    same = np.repeat(clips[:1], 40, 0)
+    assert pooled_rank(enc, clips) > 3.0 and pooled_rank(enc, same) < 1.01  # one clip = 0 rows of spread
+    assert enc.training and all(p.requires_grad for p in enc.parameters())

@@ -82,11 +82,11 @@ def seed_spread(ev: dict, variant: str) -> dict:
 def perturbation_table(r: dict) -> str:
     ev = r["evaluations"]
     level = r["config"]["perturb_level"]
-    head = "| model | " + " | ".join(a.capitalize() for a in AXES) + " | Avg. |"
+    head = "| model | episodes per axis | " + " | ".join(a.capitalize() for a in AXES) + " | Avg. |"
     lines = [f"# Seven-axis perturbations at severity {level} ({r['scale']} scale)", "",
-             "Analog of the paper's Table 3 (LIBERO-Plus). Ours: success % over "
-             f"{r['config']['perturb_episodes']} episodes per axis (small n: wide intervals).", "",
-             head, "|" + "---|" * (len(AXES) + 2)]
+             "Analog of the paper's Table 3 (LIBERO-Plus). Ours: success % over the episodes "
+             "per axis of each row (20 episodes: about +-20 points).", "",
+             head, "|" + "---|" * (len(AXES) + 3)]
     for variant, label in (("full", "ours: full model"),
                            ("varied_demos", "ours: full model, varied demos"),
                            ("raw_visual", "ours: (a) raw frames, no semantic"),
@@ -97,10 +97,12 @@ def perturbation_table(r: dict) -> str:
         vals = [100 * x["success_rate"] if x else float("nan") for x in rows]
         done = [v for v in vals if v == v]
         cells = [f"{v:.0f}" if v == v else "-" for v in vals]
-        lines.append(f"| {label} | " + " | ".join(cells) + f" | {sum(done) / len(done):.1f} |")
+        n = sorted({x["episodes"] for x in rows if x})
+        lines.append(f"| {label} | {'/'.join(map(str, n))} | " + " | ".join(cells)
+                     + f" | {sum(done) / len(done):.1f} |")
     for label, row in (("paper: LeapBot-WA", paper.LIBERO_PLUS),
                        ("paper: Fast-WAM", paper.LIBERO_PLUS_FASTWAM)):
-        lines.append(f"| {label} | " + " | ".join(f"{row[a]:.1f}" for a in AXES)
+        lines.append(f"| {label} | - | " + " | ".join(f"{row[a]:.1f}" for a in AXES)
                      + f" | {row['avg']:.1f} |")
     return "\n".join(lines) + "\n"
 

@@ -69,7 +69,7 @@ class ProbeConfig:
     def preset(cls, scale: str) -> "ProbeConfig":
         if scale == "toy":
             return cls(pool=2, max_train_episodes=12, max_test_episodes=4)
-        return cls(max_train_episodes=40, max_test_episodes=20, step_stride=2)
+        return cls(max_train_episodes=40, max_test_episodes=50, step_stride=2)
 
 
 # --------------------------------------------------------------------------- features
@@ -104,6 +104,12 @@ def episode_features(encode, ep: dict, frames_per_clip: int, pool: int,
     return torch.cat(feats, 1).numpy()
 
 
+def mean_pool_of(x: np.ndarray, pool: int, views: int = 2) -> np.ndarray:
+    """Features of ``episode_features(..., pool)`` (n, views * d * pool^2) -> the same with
+    ``pool = 1`` (n, views * d): the mean over each view's pool x pool cells."""
+    return x.reshape(len(x), views, -1, pool * pool).mean(-1).reshape(len(x), -1)
+
+
 def pixel_encode(clips: np.ndarray, cells: int = 8) -> torch.Tensor:
     """A reference 'encoder': the last frame average-pooled to cells x cells RGB -> (L, 1, n, 3)."""
     x = torch.from_numpy(np.ascontiguousarray(clips[:, -1])).permute(0, 3, 1, 2).float() / 255
@@ -125,6 +131,33 @@ def effective_rank(x: np.ndarray) -> float:
     s = np.linalg.svd(x - x.mean(0), compute_uv=False) ** 2
     p = s / max(s.sum(), 1e-12)
     return float(np.exp(-(p * np.log(p + 1e-12)).sum()))
+
+
+def pooled_features(encoder, clips: np.ndarray) -> np.ndarray:
+    """An encoder's mean-pooled features (n, d) of ``clips`` (n, t, H, W, 3) uint8: one mean
+    token per clip (the encoder is not changed)."""
+    import copy
+
+    from leapbot_lite.jepa.features import FeatureExtractor
+
+    z = FeatureExtractor(copy.deepcopy(encoder), batch_size=64).encode(clips)  # (n, t', h*w, d)
+    g = int(round(z.shape[2] ** 0.5))
+    return pool_tokens(z, (g, g), 1).numpy()
+
+
+def pooled_rank(encoder, clips: np.ndarray) -> float:
+    """Effective rank of :func:`pooled_features`: the collapse check of the JEPA stages'
+    summaries."""
+    return round(effective_rank(pooled_features(encoder, clips)), 2)
+
+
+def episode_clips(source, episodes, view: str, frames_per_clip: int, stride: int = 4) -> np.ndarray:
+    """Clips (n, t, H, W, 3) ending at every ``stride``-th step of ``view`` in ``episodes``."""
+    out = []
+    for i in episodes:
+        frames = source.episode(int(i), keys=(view,))[view]
+        out.append(frames[clip_indices(len(frames), frames_per_clip)[::stride]])
+    return np.concatenate(out)
 
 
 class Standardiser:
@@ -210,6 +243,7 @@ def probe_encoder(encode, frames_per_clip: int, source, train_eps, test_eps,
     res = fit_probes(x_tr, y_tr, g_tr, x_te, y_te, cfg)
     res["features"] = int(x_tr.shape[1])
     res["effective_rank"] = round(effective_rank(x_tr), 2)
+    res["effective_rank_mean_pool"] = round(effective_rank(mean_pool_of(x_tr, cfg.pool)), 2)
     res["rows"] = {"train": int(len(x_tr)), "test": int(len(x_te))}
     return res
 
@@ -263,6 +297,61 @@ def format_table(res: dict) -> str:
     return "\n".join(lines)
 
 
+def seed_stages(scale: str, seed: int, show: bool) -> tuple[Path, Path]:
+    """The ``jepa`` and ``jepa-lora`` artifacts trained with ``train.seed = seed`` (both)."""
+    from leapbot_lite.engine.pipeline import ensure
+
+    over = {"jepa": {"train.seed": seed}, "jepa-lora": {"train.seed": seed}}
+    return (ensure("jepa", scale, overrides=over, progress=show),
+            ensure("jepa-lora", scale, overrides=over, progress=show))
+
+
+def summarise_seeds(per_seed: dict) -> dict:
+    """Mean and sample std over seeds of every probe MSE, rank and relative improvement."""
+    def stats(values):
+        v = np.asarray(values, dtype=float)
+        return {"mean": float(v.mean()), "std": float(v.std(ddof=1)) if len(v) > 1 else 0.0,
+                "min": float(v.min()), "max": float(v.max())}
+
+    runs = list(per_seed.values())
+    out = {}
+    for enc in ("base", "adapted"):
+        out[enc] = {k: stats([r[enc][k]["mse"] for r in runs]) for k in TARGETS}
+        for rank in ("effective_rank", "effective_rank_mean_pool"):
+            out[enc][rank] = stats([r[enc][rank] for r in runs])
+    out["improvement"] = {k: stats([r["improvement"][k] for r in runs]) for k in TARGETS}
+    out["adapted_better"] = {k: sum(r["improvement"][k] > 0 for r in runs) for k in TARGETS}
+    return out
+
+
+def format_seed_table(res: dict) -> str:
+    """Markdown: per-seed MSEs, then mean +- std over seeds, base against Stage I."""
+    seeds, summ = res["seeds"], res["summary"]
+    head = ("| Encoder | seed | Act. | Dyn. | Prop. | eff. rank, 4x4 pool | eff. rank, mean pool |\n"
+            "|---|---|---|---|---|---|---|")
+    lines = [head]
+    for name, enc in (("Base JEPA", "base"), ("+ Stage I LoRA", "adapted")):
+        for s, r in seeds.items():
+            lines.append(f"| {name} | {s} | " + " | ".join(f"{r[enc][k]['mse']:.4f}" for k in TARGETS)
+                         + f" | {r[enc]['effective_rank']:.1f} | {r[enc]['effective_rank_mean_pool']:.2f} |")
+    lines += ["", f"Over {len(seeds)} seeds (mean +- sample std):", "",
+              "| | Act. | Dyn. | Prop. | eff. rank, mean pool |", "|---|---|---|---|---|"]
+    for name, enc in (("Base JEPA", "base"), ("+ Stage I LoRA", "adapted")):
+        e = summ[enc]
+        lines.append(f"| {name} | " + " | ".join(f"{e[k]['mean']:.4f} +- {e[k]['std']:.4f}"
+                                                  for k in TARGETS)
+                     + f" | {e['effective_rank_mean_pool']['mean']:.2f} +- "
+                       f"{e['effective_rank_mean_pool']['std']:.2f} |")
+    imp, better = summ["improvement"], summ["adapted_better"]
+    lines.append("| Relative improvement (ours) | " + " | ".join(
+        f"{100 * imp[k]['mean']:.1f}% +- {100 * imp[k]['std']:.1f} ({better[k]}/{len(seeds)} "
+        "seeds better)" for k in TARGETS) + " | |")
+    pimp = res["paper"]["improvement"]
+    lines.append("| Relative improvement (paper) | " + " | ".join(f"{100 * pimp[k]:.1f}%"
+                                                               for k in TARGETS) + " | |")
+    return "\n".join(lines)
+
+
 def lora_with_demos(scale: str, base_dir: Path, demos_dir: Path, show: bool) -> Path:
     """Stage ``jepa-lora`` on an explicit demos directory (cached by config + inputs)."""
     from leapbot_lite.config import artifacts_root, config_hash, config_to_dict
@@ -289,6 +378,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="override ProbeConfig.pool (tokens pooled to pool x pool per view)")
     ap.add_argument("--lora", default=None,
                     help="use this complete jepa-lora artifact (built from the same jepa and demos)")
+    ap.add_argument("--seeds", default=None,
+                    help="comma list: train jepa and jepa-lora with each train.seed and report "
+                         "every probe's mean and spread over them (not with --demos / --lora)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, stream=sys.stderr)
     from leapbot_lite.config import get_scale
@@ -296,6 +388,8 @@ def main(argv: list[str] | None = None) -> int:
 
     scale = get_scale(args.scale)
     show = not args.no_progress
+    if args.seeds is not None:
+        return _main_seeds(args, scale, show, argv)
     base_dir = ensure("jepa", scale, progress=show)
     if args.demos is None:
         lora_dir, demos_dir = ensure("jepa-lora", scale, progress=show), ensure("demos", scale)
@@ -312,8 +406,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.pool is not None:
         pcfg = ProbeConfig(**{**asdict(pcfg), "pool": args.pool})
     res = run_probes(base_dir, lora_dir, demos_dir, pcfg)
-    cmd = "python -m leapbot_lite.jepa.probes " + " ".join(argv if argv is not None else sys.argv[1:])
-    res.update({"scale": scale, "command": cmd.strip(),
+    res.update({"scale": scale, "command": _command(argv),
                 "artifacts": {"jepa": base_dir.name, "jepa-lora": lora_dir.name, "demos": demos_dir.name}})
     table = format_table(res)
     print(table, file=sys.stderr)
@@ -332,5 +425,61 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _command(argv) -> str:
+    args = argv if argv is not None else sys.argv[1:]
+    return ("python -m leapbot_lite.jepa.probes " + " ".join(args)).strip()
+
+
+def _main_seeds(args, scale: str, show: bool, argv) -> int:
+    from leapbot_lite.engine.pipeline import ensure
+    from leapbot_lite.io import atomic_write_bytes, atomic_write_json
+
+    check(args.demos is None and args.lora is None, "--seeds",
+          "no --demos / --lora (each seed trains its own stages on the pipeline's demos)",
+          {"demos": args.demos, "lora": args.lora})
+    try:
+        seeds = [int(x) for x in args.seeds.split(",") if x.strip()]
+    except ValueError:
+        seeds = []
+    check(len(seeds) >= 1 and all(x >= 0 for x in seeds) and len(set(seeds)) == len(seeds),
+          "--seeds", "distinct non-negative ints, e.g. 0,1,2", args.seeds)
+    pcfg = ProbeConfig.preset(scale)
+    if args.pool is not None:
+        pcfg = ProbeConfig(**{**asdict(pcfg), "pool": args.pool})
+    demos_dir = ensure("demos", scale, progress=show)
+    res = {"scale": scale, "command": _command(argv), "config": asdict(pcfg), "seeds": {},
+           "artifacts": {"demos": demos_dir.name}}
+    for seed in seeds:
+        base_dir, lora_dir = seed_stages(scale, seed, show)
+        r = run_probes(base_dir, lora_dir, demos_dir, pcfg, with_pixels=False)
+        r["artifacts"] = {"jepa": base_dir.name, "jepa-lora": lora_dir.name}
+        res["seeds"][str(seed)] = r
+        res["episodes"] = r["episodes"]
+    res["paper"] = res["seeds"][str(seeds[0])]["paper"]
+    res["summary"] = summarise_seeds(res["seeds"])
+    table = format_seed_table(res)
+    print(table, file=sys.stderr)
+    if args.out:
+        out = Path(args.out)
+        atomic_write_json(out.with_suffix(".json"), res)
+        n = res["episodes"]
+        md = (f"# Linear probes at scale {scale}, {len(seeds)} training seeds (pool "
+              f"{pcfg.pool}x{pcfg.pool} per view)\n\nCommand: `{res['command']}`\n\n"
+              f"Each seed trains the base JEPA and Stage I LoRA (`train.seed`); the probes fit on "
+              f"{n['train']} training episodes and are scored on {n['test']} held-out episodes "
+              "(never seen by Stage I). Standardised MSE: 1.0 = predicting the training mean; "
+              "only the relative improvement is comparable with the paper's absolute MSEs.\n\n"
+              f"{table}\n")
+        atomic_write_bytes(out.with_suffix(".md"), md.encode())
+    print(json.dumps({"improvement": res["summary"]["improvement"], "scale": scale}))
+    return 0
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    from leapbot_lite.config import ConfigError
+
+    try:
+        sys.exit(main())
+    except ConfigError as e:  # a user error: one line, exit 2
+        print(f"python -m leapbot_lite.jepa.probes: error: {e}", file=sys.stderr)
+        sys.exit(2)

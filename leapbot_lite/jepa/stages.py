@@ -162,6 +162,7 @@ def build_jepa(ctx) -> dict:
     from leapbot_lite.jepa.features import save_encoder
     from leapbot_lite.jepa.model import JEPA, EMAConfig, JEPAObjective
     from leapbot_lite.jepa.suite_videos import ClipDataset, load_suite_videos
+    from leapbot_lite.jepa.probes import pooled_rank
     from leapbot_lite.jepa.vit import count_params
 
     cfg: JEPAStageConfig = ctx.config
@@ -175,8 +176,10 @@ def build_jepa(ctx) -> dict:
     res = _train(model, ds, cfg, ctx)
     save_encoder(res.model.target_encoder, ctx.out_dir,
                  {"kind": "base", "stage": "jepa", "steps": res.steps})
+    probe = ds.videos[:, : ds.t * ds.stride : ds.stride]  # the first clip of every video
     return {**res.summary(), "clips": len(ds), "encoder_params": count_params(model.encoder),
-            "predictor_params": count_params(model.predictor)}
+            "predictor_params": count_params(model.predictor),
+            "effective_rank_suite": pooled_rank(res.model.target_encoder, probe)}
 
 
 def load_base_jepa(artifact_dir: Path):
@@ -223,4 +226,30 @@ def build_lora(ctx) -> dict:
     third, wrist = ds.view_counts()
     return {**res.summary(), "clips": len(ds), "clips_third": third, "clips_wrist": wrist,
             "trainable_params": trainable,
-            "lora_tensors": len(lora_parameter_names(model.encoder))}
+            "lora_tensors": len(lora_parameter_names(model.encoder)),
+            "effective_rank": held_out_ranks(cfg, ctx.deps["demos"], base.target_encoder, merged)}
+
+
+def held_out_ranks(cfg: LoRAStageConfig, demos_dir: Path, base, adapted) -> dict:
+    """Effective rank of the mean-pooled features (d numbers per clip) of the base and the
+    adapted encoder, per view, on clips of up to 20 episodes that Stage I held out: the
+    collapse check (a rank near 1 = every frame maps to nearly one direction)."""
+    from leapbot_lite.jepa.probes import pooled_rank
+
+    out = {}
+    for view in ("third", "wrist"):
+        clips = held_out_clips(cfg, demos_dir, view, base.cfg.frames_per_clip)
+        out[view] = {"base": pooled_rank(base, clips), "adapted": pooled_rank(adapted, clips)}
+    return out
+
+
+def held_out_clips(cfg: LoRAStageConfig, demos_dir: Path, view: str, frames_per_clip: int,
+                   episodes: int = 20, stride: int = 4):
+    """Clips (n, t, H, W, 3) uint8 of ``view`` ending at every ``stride``-th step of the last
+    ``episodes`` demos episodes that Stage I held out."""
+    from leapbot_lite.data import EpisodeDir, split_episodes
+    from leapbot_lite.jepa.probes import episode_clips
+
+    d = EpisodeDir(demos_dir)
+    _, held = split_episodes(d, held_out=cfg.held_out, seed=cfg.split_seed, only_success=False)
+    return episode_clips(d, held[-episodes:], view, frames_per_clip, stride)
