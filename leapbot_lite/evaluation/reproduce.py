@@ -49,6 +49,11 @@ VARIANTS: dict[str, dict] = {
     # demonstrations varied along all seven perturbation axes at up to TRAIN_VARIATION
     "varied_demos": {"demos": {"perturb": {a: TRAIN_VARIATION for a in (
         "camera", "robot", "language", "lighting", "background", "noise", "layout")}}},
+    # demonstrations whose third-person camera pose varies up to TRAIN_VARIATION, and those
+    # varied along every axis but the robot's start pose
+    "varied_camera": {"demos": {"perturb": {"camera": TRAIN_VARIATION}}},
+    "varied_no_robot": {"demos": {"perturb": {a: TRAIN_VARIATION for a in (
+        "camera", "language", "lighting", "background", "noise", "layout")}}},
     # the same training with other seeds (the spread of one training)
     "full_seed1": {"policy": {"train.seed": 1}},
     "full_seed2": {"policy": {"train.seed": 2}},
@@ -65,9 +70,11 @@ VARIANTS: dict[str, dict] = {
     "temperature_1": {"agent": {"temperature": 1.0}},
     "execute_half": {"agent": {"execute_fraction": 0.5}},
 }
+# the variants trained on varied demonstrations (each also evaluated on every perturbation axis)
+VARIED = ("varied_demos", "varied_camera", "varied_no_robot")
 # variants evaluated on as many clean episodes as the full model (the others: ablation_episodes)
 FULL_BUDGET = ("paper_faithful", "full_joint", "parity", "full_seed1", "full_seed2", "paper_faithful_seed1",
-               "paper_faithful_seed2")
+               "paper_faithful_seed2", *VARIED)
 VARIANT_LABELS = {
     "full": "full model (semantic context + anchor dynamics, SIGReg ISAE, adapted JEPA)",
     "no_semantic": "no semantic context and no vision (instruction + proprio only)",
@@ -81,6 +88,10 @@ VARIANT_LABELS = {
     "parity": "full model trained with the parity mask (cached = joint sampling)",
     "varied_demos": f"full model on demonstrations varied along all seven axes (severity <= "
                     f"{TRAIN_VARIATION})",
+    "varied_camera": f"full model on demonstrations whose camera pose varies (severity <= "
+                     f"{TRAIN_VARIATION})",
+    "varied_no_robot": f"full model on demonstrations varied along every axis but the robot's "
+                       f"start pose (severity <= {TRAIN_VARIATION})",
     "full_seed1": "full model, training seed 1",
     "full_seed2": "full model, training seed 2",
     "paper_faithful_seed1": "the paper's objective and sampler, training seed 1",
@@ -377,7 +388,7 @@ def _reproduce(scale, out, chosen, plans, worlds, cfg, results, progress) -> dic
     log.info("full model: success %.3f %s", main["success_rate"], main["ci95"])
     _evaluate_expert(results, worlds["full"], cfg.episodes, cfg.seed, progress)
 
-    variants = ["full"] + [v for v in ("raw_visual", "no_semantic", "varied_demos") if v in chosen]
+    variants = ["full"] + [v for v in ("raw_visual", "no_semantic", *VARIED) if v in chosen]
     for variant in variants:
         pdir = full if variant == "full" else policy_for(plans[variant], scale, progress)
         for axis in PERTURBATION_AXES:

@@ -88,7 +88,9 @@ def perturbation_table(r: dict) -> str:
              "per axis of each row (20 episodes: about +-20 points).", "",
              head, "|" + "---|" * (len(AXES) + 3)]
     for variant, label in (("full", "ours: full model"),
-                           ("varied_demos", "ours: full model, varied demos"),
+                           ("varied_demos", "ours: full model, demos varied along all seven axes"),
+                           ("varied_no_robot", "ours: full model, demos varied along all but robot"),
+                           ("varied_camera", "ours: full model, demos with varied camera pose"),
                            ("raw_visual", "ours: (a) raw frames, no semantic"),
                            ("no_semantic", "ours: no semantic, no vision")):
         rows = [ev.get(f"{variant}/perturb/{a}") for a in AXES]
