@@ -218,7 +218,8 @@ def test_variants_that_reuse_or_rebuild_the_full_models_stages():
     from leapbot_lite.sim.perturbations import PERTURBATION_AXES
 
     names = ["full", "full_joint", "raw_visual", "varied_demos", "varied_camera",
-             "varied_camera_robot", "varied_no_robot", "varied_appearance", "full_seed1"]
+             "varied_camera_robot", "varied_no_robot", "varied_appearance", "full_seed1",
+             "varied_camera_robot_nodrop"]
     plans = resolve_variants("small", names)
     key = {v: {s: stage_key(s, "small", configs=plans[v]) for s in ("demos", "latents", "policy")}
            for v in names}
@@ -246,6 +247,11 @@ def test_variants_that_reuse_or_rebuild_the_full_models_stages():
     assert len({key[v]["demos"] for v in ("full", "varied_demos", "varied_camera",
                                           "varied_camera_robot", "varied_no_robot",
                                           "varied_appearance")}) == 6
+    # the no-dropout row retrains only the policy of the camera + start pose run
+    v = "varied_camera_robot_nodrop"
+    assert key[v]["latents"] == key["varied_camera_robot"]["latents"]
+    assert key[v]["policy"] != key["varied_camera_robot"]["policy"]
+    assert plans[v]["policy"].proprio_dropout == 0.0
 
 
 def test_leave_one_out_variants_cover_every_switch_not_in_the_paper():

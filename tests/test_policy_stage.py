@@ -253,24 +253,3 @@ def test_raw_visual_variant_trains_on_the_demos_frames_and_reloads(latents, tmp_
     b = model.predict_chunk(z, torch.zeros(7), "pick the red apple", generator=g(),
                             pixels=pix + 200)
     assert a.shape == (8, 7) and not torch.allclose(a, b)
-
-
-def test_tool_actions_train_on_the_tool_targets_and_need_a_world(latents, tmp_path, monkeypatch):
-    """``actions=tool``: the windows' joint targets become the tool targets they reach (in the
-    demos' world), the MoT's action stream is 6 wide, and a chunk comes back as tool targets.
-    The synthetic demos record no world: without one the variant is refused, naming the field."""
-    from leapbot_lite.sim import WorldConfig
-    from leapbot_lite.sim.kinematics import TOOL_DIM
-
-    with pytest.raises(ConfigError, match="^actions: "):
-        train(latents, tmp_path / "refused", {"actions": "tool"}, steps=2)
-    monkeypatch.setattr("leapbot_lite.policy.stages.recorded_world",
-                        lambda demos: WorldConfig.preset("toy"))
-    s = train(latents, tmp_path / "tool", {"actions": "tool"}, steps=4)
-    assert s["heldout_tool_position_mse"] > 0 and "heldout_joint_mse" not in s
-    model = load_policy(tmp_path / "tool")
-    assert model.mot_cfg.action_dim == TOOL_DIM and model.cfg.actions == "tool"
-    assert model.action_norm.mean.shape == (TOOL_DIM,)
-    chunk = model.predict_chunk(torch.zeros(2, 1, 4, 4, 3), torch.zeros(7), "pick the apple",
-                                generator=torch.Generator().manual_seed(0))
-    assert chunk.shape == (8, TOOL_DIM)

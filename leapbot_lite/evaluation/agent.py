@@ -105,18 +105,12 @@ class WorldActionAgent:
 
     def reset(self, env, obs) -> None:
         self.env = env
-        self._tool = None
-        if getattr(self.model.cfg, "actions", None) == "tool":  # tool -> joint targets by IK
-            from leapbot_lite.sim.kinematics import ToolController
-
-            self._tool = ToolController(env)
         self._queue, self._history, self._seen = [], [], None
         self._gen = torch.Generator().manual_seed(self.seed + int(getattr(env, "seed", 0) or 0))
         self.n_chunks = 0
 
     def predict(self, obs) -> np.ndarray:
-        """One action chunk ``(H, 7)`` of joint targets for observation ``obs`` (a tool-target
-        policy's chunk is turned into joint targets by IK from the current joints)."""
+        """One action chunk ``(H, 7)`` in real units for observation ``obs``."""
         z_obs = encode_observation(self.fx, self.isae, obs, previous=self._history,
                                    obs_clip=self.obs_clip)[0]  # (v, t', h, w, d_z)
         size = getattr(self.model.cfg, "raw_visual", 0)
@@ -125,10 +119,7 @@ class WorldActionAgent:
                                          generator=self._gen, steps=self.steps,
                                          temperature=self.temperature, sampler=self.sampler)
         self._seen = (z_obs, obs["proprio"], obs["instruction"])
-        chunk = chunk.cpu().numpy().astype(np.float32)
-        if getattr(self, "_tool", None) is not None:
-            return self._tool.joint_targets(np.asarray(obs["proprio"])[:6], chunk)
-        return chunk
+        return chunk.cpu().numpy().astype(np.float32)
 
     def imagined_future(self):
         """What the anchor imagines k steps after the last chunk's observation: latents

@@ -60,6 +60,10 @@ VARIANTS: dict[str, dict] = {
     # ... and along the axes that move neither an object nor the arm (no robot, no layout)
     "varied_appearance": {"demos": {"perturb": {a: TRAIN_VARIATION for a in (
         "camera", "language", "lighting", "background", "noise")}}},
+    # the camera and start-pose training without proprio dropout
+    "varied_camera_robot_nodrop": {"demos": {"perturb": {"camera": TRAIN_VARIATION,
+                                                         "robot": TRAIN_VARIATION}},
+                                   "policy": {"proprio_dropout": 0.0}},
     # the same training with other seeds (the spread of one training)
     "full_seed1": {"policy": {"train.seed": 1}},
     "full_seed2": {"policy": {"train.seed": 2}},
@@ -78,7 +82,7 @@ VARIANTS: dict[str, dict] = {
 }
 # the variants trained on varied demonstrations (each also evaluated on every perturbation axis)
 VARIED = ("varied_demos", "varied_camera", "varied_camera_robot", "varied_no_robot",
-          "varied_appearance")
+          "varied_appearance", "varied_camera_robot_nodrop")
 # variants evaluated on as many clean episodes as the full model (the others: ablation_episodes)
 FULL_BUDGET = ("paper_faithful", "full_joint", "parity", "full_seed1", "full_seed2", "paper_faithful_seed1",
                "paper_faithful_seed2", *VARIED)
@@ -103,6 +107,9 @@ VARIANT_LABELS = {
                        f"start pose (severity <= {TRAIN_VARIATION})",
     "varied_appearance": f"full model on demonstrations varied along camera, language, lighting, "
                          f"background and noise (severity <= {TRAIN_VARIATION})",
+    "varied_camera_robot_nodrop": f"full model without proprio dropout, on demonstrations whose "
+                                  f"camera pose and robot start pose vary (severity <= "
+                                  f"{TRAIN_VARIATION})",
     "full_seed1": "full model, training seed 1",
     "full_seed2": "full model, training seed 2",
     "paper_faithful_seed1": "the paper's objective and sampler, training seed 1",

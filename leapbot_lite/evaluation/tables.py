@@ -95,6 +95,12 @@ def perturbation_table(r: dict) -> str:
                            ("varied_camera", "ours: full model, demos with varied camera pose"),
                            ("varied_camera_robot", "ours: full model, demos with varied camera "
                                                    "pose and robot start pose"),
+                           ("varied_camera_robot_nodrop", "ours: the same, no proprio "
+                                                          "dropout"),
+                           ("varied_camera_robot_tool", "ours: the same, tool-target actions "
+                                                        "(commit fdb038f)"),
+                           ("varied_no_layout_tool", "ours: tool-target actions, demos varied "
+                                                     "along all but layout (commit fdb038f)"),
                            ("raw_visual", "ours: (a) raw frames, no semantic"),
                            ("no_semantic", "ours: no semantic, no vision")):
         rows = [ev.get(f"{variant}/perturb/{a}") for a in AXES]

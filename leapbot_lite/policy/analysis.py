@@ -66,17 +66,10 @@ def heldout_dataset(model, latents_dir: str | Path | None = None):
     for a shipped policy whose training data is not on this machine)."""
     from leapbot_lite.policy.latents import LatentDataset
 
-    rec = model.record
     if latents_dir is not None:
-        ds = LatentDataset(latents_dir)
-    else:
-        ds = LatentDataset(rec["latents"]["path"], episodes=rec["split"]["heldout"])
-    if model.cfg.actions == "tool":  # the actions in the policy's own representation
-        from leapbot_lite.config import config_from_dict
-        from leapbot_lite.sim import WorldConfig
-
-        ds.attach_tool_actions(config_from_dict(WorldConfig, rec["world"], "world."))
-    return ds
+        return LatentDataset(latents_dir)
+    rec = model.record
+    return LatentDataset(rec["latents"]["path"], episodes=rec["split"]["heldout"])
 
 
 def fresh_heldout(policy_dir: str | Path, out: str | Path, episodes: int = 4, seed: int = 0,

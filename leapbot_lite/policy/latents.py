@@ -269,8 +269,7 @@ class LatentDataset(Dataset):
 
     Item: ``z_obs, z_fut (v, t, h, w, d_z)``, ``actions (H, 7)`` raw units, ``action_mask (H,)``
     bool, ``proprio (7,)``, ``text (n_text, text_dim)``, ``text_mask (n_text,)`` bool,
-    ``episode``, ``step`` (0-d int64), ``obj_xy (4,)`` after :meth:`attach_objects`, tool-target
-    ``actions (H, 6)`` after :meth:`attach_tool_actions` and
+    ``episode``, ``step`` (0-d int64), ``obj_xy (4,)`` after :meth:`attach_objects` and
     ``pixels (v, s, s, 3)`` uint8 after :meth:`attach_pixels`. The
     whole file is held in memory (small by design).
     """
@@ -317,25 +316,6 @@ class LatentDataset(Dataset):
                 self.meta["sources"]["demos"]["path"], t["episode"], t["step"],
                 t["instruction_id"], self.meta["instructions"])
         self.w["obj_xy"] = self._t["obj_xy"][self.rows]
-        return self
-
-    def attach_tool_actions(self, world) -> "LatentDataset":
-        """Replace every window's joint-space ``actions (H, 7)`` by the tool targets they reach,
-        ``(H, 6)`` (``sim.kinematics.tool_targets`` in the ``sim.WorldConfig`` ``world``; for
-        ``PolicyConfig.actions = "tool"``; in memory only, shared with subsets made afterwards).
-        Returns ``self``."""
-        if self._t["actions"].shape[-1] != 6:
-            from leapbot_lite.sim import make_env
-            from leapbot_lite.sim.kinematics import tool_targets
-
-            a = self._t["actions"]
-            env = make_env(world)
-            try:
-                tool = tool_targets(env, a.reshape(-1, a.shape[-1]).numpy())
-            finally:
-                env.close()
-            self._t["actions"] = torch.from_numpy(tool).reshape(*a.shape[:-1], -1)
-        self.w["actions"] = self._t["actions"][self.rows]
         return self
 
     def attach_pixels(self, size: int) -> "LatentDataset":

@@ -47,7 +47,7 @@ from leapbot_lite.policy.normalize import (Normalizer, Normalizers, from_model_a
 
 log = logging.getLogger(__name__)
 
-ACTION_REPRS = ("absolute", "delta", "tool")
+ACTION_REPRS = ("absolute", "delta")
 
 
 # The toy and small presets' training switches that are not in the paper (the paper preset keeps
@@ -130,9 +130,7 @@ class PolicyConfig:
     # vector with this probability, so that part of every batch must be solved from the scene.
     proprio_dropout: float = 0.0
     # what the flow models (not in the paper, which is silent): "delta" = joint targets minus the
-    # current joint angles (gripper absolute), "absolute" joint targets, or "tool" = the tool
-    # targets the joint targets reach (TCP position, yaw, gripper; joint targets again by IK at
-    # execution, sim.kinematics); see policy.normalize.
+    # current joint angles (gripper absolute), or "absolute" targets; see policy.normalize.
     actions: str = "delta"
     # evaluation on held-out episodes
     heldout_episodes: int = 2  # the last N episodes of the demos are never trained on
@@ -199,14 +197,9 @@ class PolicyConfig:
 
 def mot_config_for(cfg: PolicyConfig, d_z: int, grid, n_views: int, horizon: int, text_dim: int):
     """``cfg.mot`` fitted to the latent dataset (``d_z``, ``grid``, ``n_views``), the chunk
-    length of the demos (``horizon``), the text encoder (``text_dim``) and the action
-    representation (``action_dim``: 6 for tool targets)."""
-    from leapbot_lite.sim.kinematics import TOOL_DIM
-
-    action_dim = TOOL_DIM if cfg.actions == "tool" else cfg.mot.action_dim
+    length of the demos (``horizon``) and the text encoder (``text_dim``)."""
     return dataclasses.replace(cfg.mot, d_z=int(d_z), grid=tuple(int(g) for g in grid),
-                               n_views=int(n_views), horizon=int(horizon), text_dim=int(text_dim),
-                               action_dim=action_dim)
+                               n_views=int(n_views), horizon=int(horizon), text_dim=int(text_dim))
 
 
 NO_SEMANTIC = MaskVariant(

@@ -16,11 +16,7 @@ Action representation (``PolicyConfig.actions``, not in the paper). ``"absolute"
 models the joint targets themselves. ``"delta"``: it models ``a[:, :6] - s[:6]``, each target
 minus the current joint angles ``s`` (the gripper command stays absolute), as openpi does for
 joint-space robots. Absolute targets are mostly explained by the current pose, so their loss
-barely rewards reading the scene; the deltas are the motion itself. ``"tool"``: the dataset's
-actions are the tool targets ``[p (3), cos psi, sin psi, gripper]`` that the joint targets reach
-(``LatentDataset.attach_tool_actions``), modelled as they are; the agent turns them back into
-joint targets by IK (``sim.kinematics.ToolController``). Unlike joint deltas, they do not depend
-on the joints the arm started from.
+barely rewards reading the scene; the deltas are the motion itself.
 
 Action statistics use only the valid (un-padded) steps of each chunk (``action_mask``). The
 statistics live in the model as buffers (so they are saved in ``model.safetensors`` with the
@@ -42,11 +38,10 @@ N_JOINTS = 6   # action / proprio dims 0..5 are joint angles; dim 6 is the gripp
 
 def to_model_actions(actions: torch.Tensor, proprio: torch.Tensor, kind: str) -> torch.Tensor:
     """Raw chunk ``(..., H, 7)`` -> the represented chunk (``kind``: absolute | delta);
-    ``proprio (..., 7)`` is the state the chunk starts from (tool targets: ``(..., H, 6)``,
-    unchanged)."""
-    if kind in ("absolute", "tool"):
+    ``proprio (..., 7)`` is the state the chunk starts from."""
+    if kind == "absolute":
         return actions
-    check(kind == "delta", "actions", "'absolute', 'delta' or 'tool'", kind)
+    check(kind == "delta", "actions", "'absolute' or 'delta'", kind)
     out = actions.clone()
     out[..., :N_JOINTS] -= proprio[..., None, :N_JOINTS].to(actions)
     return out
@@ -54,9 +49,9 @@ def to_model_actions(actions: torch.Tensor, proprio: torch.Tensor, kind: str) ->
 
 def from_model_actions(actions: torch.Tensor, proprio: torch.Tensor, kind: str) -> torch.Tensor:
     """Inverse of :func:`to_model_actions`."""
-    if kind in ("absolute", "tool"):
+    if kind == "absolute":
         return actions
-    check(kind == "delta", "actions", "'absolute', 'delta' or 'tool'", kind)
+    check(kind == "delta", "actions", "'absolute' or 'delta'", kind)
     out = actions.clone()
     out[..., :N_JOINTS] += proprio[..., None, :N_JOINTS].to(actions)
     return out

@@ -147,15 +147,14 @@ def heldout_action_mse(model: WorldActionModel, ds: LatentDataset, n: int, seed:
     def mse(x, y, dims=slice(None)):
         return float(((x - y)[..., dims].pow(2).mean(-1) * valid).sum() / valid.sum())
 
-    out = {"heldout_action_mse": mse(pred_real, batch["actions"]),
-           "heldout_action_mse_normalized": mse(pred_n, a_n), "heldout_windows": len(valid)}
-    if model.cfg.actions == "tool":  # tool targets: the TCP position's error (m^2)
-        return {**out, "heldout_tool_position_mse": mse(pred_real, batch["actions"], slice(0, 3))}
     # reference: "hold still" (every joint target = the current joint position), joints only
     hold = batch["proprio"][:, None, :].expand_as(batch["actions"])
     joints = slice(0, 6)
-    return {**out, "heldout_joint_mse": mse(pred_real, batch["actions"], joints),
-            "hold_baseline_joint_mse": mse(hold, batch["actions"], joints)}
+    return {"heldout_action_mse": mse(pred_real, batch["actions"]),
+            "heldout_action_mse_normalized": mse(pred_n, a_n),
+            "heldout_joint_mse": mse(pred_real, batch["actions"], joints),
+            "hold_baseline_joint_mse": mse(hold, batch["actions"], joints),
+            "heldout_windows": len(valid)}
 
 
 def setup_policy(cfg: PolicyConfig, lat_dir: Path, full: LatentDataset, train_eps: list[int],
@@ -167,17 +166,6 @@ def setup_policy(cfg: PolicyConfig, lat_dir: Path, full: LatentDataset, train_ep
         full.attach_objects()  # policy.objects: the auxiliary head's targets, before subsetting
     if cfg.raw_visual:
         full.attach_pixels(cfg.raw_visual)  # policy.raw_visual: the ablation's camera frames
-    demos = Path(meta.get("sources", {}).get("demos", {}).get("path", ""))
-    world = None
-    if (demos / "manifest.json").exists():
-        try:
-            world = recorded_world(demos)
-        except ConfigError:
-            pass
-    if cfg.actions == "tool":  # the tool targets the demos' joint targets reach
-        check(world is not None, "actions", "'delta' or 'absolute' for latents whose demos "
-              "record no world (tool targets need its kinematics)", cfg.actions)
-        full.attach_tool_actions(world)
     train_ds, held_ds = full.subset(train_eps), full.subset(held_eps)
     acts = to_model_actions(train_ds.w["actions"].float(), train_ds.w["proprio"].float(),
                             cfg.actions)
@@ -190,8 +178,12 @@ def setup_policy(cfg: PolicyConfig, lat_dir: Path, full: LatentDataset, train_ep
     record = policy_record(cfg, mot_cfg, norms, meta, lat_dir)
     record["split"] = {"train": train_eps, "heldout": held_eps}
     # the world it is evaluated in (evaluate.policy_world), when its demos record a valid one
-    if world is not None:
-        record["world"] = dataclasses.asdict(world)
+    demos = Path(meta.get("sources", {}).get("demos", {}).get("path", ""))
+    if (demos / "manifest.json").exists():
+        try:
+            record["world"] = dataclasses.asdict(recorded_world(demos))
+        except ConfigError:
+            pass
     Path(out_dir).mkdir(parents=True, exist_ok=True)
     atomic_write_json(Path(out_dir) / POLICY_FILE, record)
     return model, record, train_ds, held_ds

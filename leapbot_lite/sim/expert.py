@@ -17,10 +17,15 @@ import mujoco
 import numpy as np
 
 from leapbot_lite.sim import props, ur5
-from leapbot_lite.sim.kinematics import solve_ik, tool_down_matrix  # noqa: F401
 
 SAFE_Z, CARRY_Z = 0.13, 0.16      # TCP heights above the table (m)
 MIN_TCP_Z = ur5.FINGER_TIP - ur5.TCP_OFFSET + 0.006   # fingertips 6 mm above the table
+
+
+def tool_down_matrix(yaw: float) -> np.ndarray:
+    """(3, 3) tool orientation: z down, fingers (x) along ``yaw``."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]])
 
 
 def _wrap(a: float) -> float:
@@ -44,7 +49,29 @@ class Expert:
     # ------------------------------------------------------------------ IK
     def ik(self, q0: np.ndarray, pos: np.ndarray, R: np.ndarray, iters: int = 15) -> np.ndarray:
         """Joint vector (6,) placing the TCP at ``pos`` (3,) with orientation ``R`` (3, 3)."""
-        return solve_ik(self.env, self._scratch, self._jac, q0, pos, R, self.damping, iters)
+        env, m, d = self.env, self.env.model, self._scratch
+        d.qpos[:] = env.data.qpos
+        q = q0.copy()
+        lam2 = self.damping ** 2
+        for _ in range(iters):
+            d.qpos[env.arm_qadr] = q
+            mujoco.mj_kinematics(m, d)
+            mujoco.mj_comPos(m, d)
+            cur_p = d.site_xpos[env.tcp_site]
+            cur_R = d.site_xmat[env.tcp_site].reshape(3, 3)
+            e = np.empty(6)
+            e[:3] = pos - cur_p
+            e[3:] = 0.5 * sum(np.cross(cur_R[:, i], R[:, i]) for i in range(3))
+            if np.linalg.norm(e[:3]) < 1e-4 and np.linalg.norm(e[3:]) < 1e-3:
+                break
+            mujoco.mj_jacSite(m, d, self._jac[:3], self._jac[3:], env.tcp_site)
+            J = self._jac[:, env.arm_dadr]
+            dq = J.T @ np.linalg.solve(J @ J.T + lam2 * np.eye(6), e)
+            n = np.linalg.norm(dq)
+            if n > 0.5:
+                dq *= 0.5 / n
+            q = np.clip(q + dq, ur5.JOINT_RANGES[:, 0], ur5.JOINT_RANGES[:, 1])
+        return q
 
     # ------------------------------------------------------------------ plan
     def reset(self, env=None, obs=None) -> None:
