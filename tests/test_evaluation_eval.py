@@ -219,7 +219,7 @@ def test_variants_that_reuse_or_rebuild_the_full_models_stages():
 
     names = ["full", "full_joint", "raw_visual", "varied_demos", "varied_camera",
              "varied_camera_robot", "varied_no_robot", "varied_appearance", "full_seed1",
-             "varied_camera_robot_nodrop"]
+             "varied_camera_robot_nodrop", "varied_layout"]
     plans = resolve_variants("small", names)
     key = {v: {s: stage_key(s, "small", configs=plans[v]) for s in ("demos", "latents", "policy")}
            for v in names}
@@ -246,7 +246,8 @@ def test_variants_that_reuse_or_rebuild_the_full_models_stages():
         "robot", "layout"}
     assert len({key[v]["demos"] for v in ("full", "varied_demos", "varied_camera",
                                           "varied_camera_robot", "varied_no_robot",
-                                          "varied_appearance")}) == 6
+                                          "varied_appearance", "varied_layout")}) == 7
+    assert plans["varied_layout"]["demos"].perturb == {"layout": TRAIN_VARIATION}
     # the no-dropout row retrains only the policy of the camera + start pose run
     v = "varied_camera_robot_nodrop"
     assert key[v]["latents"] == key["varied_camera_robot"]["latents"]

@@ -60,6 +60,8 @@ VARIANTS: dict[str, dict] = {
     # ... and along the axes that move neither an object nor the arm (no robot, no layout)
     "varied_appearance": {"demos": {"perturb": {a: TRAIN_VARIATION for a in (
         "camera", "language", "lighting", "background", "noise")}}},
+    # demonstrations whose object layout varies up to TRAIN_VARIATION (jitter, yaw, a distractor)
+    "varied_layout": {"demos": {"perturb": {"layout": TRAIN_VARIATION}}},
     # the camera and start-pose training without proprio dropout
     "varied_camera_robot_nodrop": {"demos": {"perturb": {"camera": TRAIN_VARIATION,
                                                          "robot": TRAIN_VARIATION}},
@@ -82,7 +84,7 @@ VARIANTS: dict[str, dict] = {
 }
 # the variants trained on varied demonstrations (each also evaluated on every perturbation axis)
 VARIED = ("varied_demos", "varied_camera", "varied_camera_robot", "varied_no_robot",
-          "varied_appearance", "varied_camera_robot_nodrop")
+          "varied_appearance", "varied_layout", "varied_camera_robot_nodrop")
 # variants evaluated on as many clean episodes as the full model (the others: ablation_episodes)
 FULL_BUDGET = ("paper_faithful", "full_joint", "parity", "full_seed1", "full_seed2", "paper_faithful_seed1",
                "paper_faithful_seed2", *VARIED)
@@ -107,6 +109,8 @@ VARIANT_LABELS = {
                        f"start pose (severity <= {TRAIN_VARIATION})",
     "varied_appearance": f"full model on demonstrations varied along camera, language, lighting, "
                          f"background and noise (severity <= {TRAIN_VARIATION})",
+    "varied_layout": f"full model on demonstrations whose object layout varies (severity <= "
+                     f"{TRAIN_VARIATION})",
     "varied_camera_robot_nodrop": f"full model without proprio dropout, on demonstrations whose "
                                   f"camera pose and robot start pose vary (severity <= "
                                   f"{TRAIN_VARIATION})",
