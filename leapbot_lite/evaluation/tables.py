@@ -93,9 +93,9 @@ def perturbation_table(r: dict) -> str:
                            ("varied_appearance", "ours: full model, demos varied along all but "
                                                  "robot and layout"),
                            ("varied_camera", "ours: full model, demos with varied camera pose"),
+                           ("varied_layout", "ours: full model, demos with varied layout"),
                            ("varied_camera_robot", "ours: full model, demos with varied camera "
                                                    "pose and robot start pose"),
-                           ("varied_layout", "ours: full model, demos with varied layout"),
                            ("varied_camera_robot_nodrop", "ours: the same, no proprio "
                                                           "dropout"),
                            ("varied_camera_robot_tool", "ours: the same, tool-target actions "
