@@ -53,10 +53,9 @@ def make_text_encoder(cfg: LatentsConfig) -> tuple[object, dict]:
         rec = {"class": "MiniLMTextEncoder", "kwargs": {"max_len": MINILM_MAX_LEN},
                "sha256": file_sha256(minilm_dir() / "model.safetensors")}
         return MiniLMTextEncoder.from_package(**rec["kwargs"]), rec  # hashed once, just now
-    else:
-        rec = {"class": "OfflineTextEncoder",
-               "kwargs": {"text_dim": cfg.text_dim, "max_len": cfg.text_len, "vocab_size": 4096,
-                          "seed": 0}}
+    rec = {"class": "OfflineTextEncoder",
+           "kwargs": {"text_dim": cfg.text_dim, "max_len": cfg.text_len, "vocab_size": 4096,
+                      "seed": 0}}
     return text_encoder_from_record(rec), rec
 
 
