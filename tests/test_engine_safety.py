@@ -218,3 +218,24 @@ def test_ensure_does_not_trust_a_done_json_of_other_settings(tmp_path, capsys):
     (out / "done.json").write_text("{not json")
     assert ensure("toy-regression", "toy", over, progress=False) == out
     assert (out.parent / f".{out.name}.set-aside-2" / "done.json").read_text() == "{not json"
+
+
+def test_a_build_refused_by_its_own_checks_leaves_nothing(tmp_path, capsys, monkeypatch):
+    """A ``ConfigError`` raised inside a stage's build (say, a field only the data can check)
+    is a refusal: the ``stage.json`` written before the build, and the directory it created,
+    are removed; a resumed directory keeps the record it had."""
+    from leapbot_lite.engine import toy
+
+    def refuse(ctx):
+        raise ConfigError("heldout_episodes: expected < 3, got 5")
+
+    monkeypatch.setattr(toy, "build", refuse)
+    fresh = tmp_path / "fresh"
+    rc, err = train(capsys, fresh)
+    assert rc == 2 and "heldout_episodes" in err.strip().splitlines()[-1]
+    assert not fresh.exists()
+    (tmp_path / "kept").mkdir()
+    (tmp_path / "kept" / "notes.txt").write_text("mine\n")
+    before = tree(tmp_path / "kept")
+    assert train(capsys, tmp_path / "kept")[0] == 2
+    assert tree(tmp_path / "kept") == before

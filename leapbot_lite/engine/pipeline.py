@@ -482,6 +482,16 @@ def _ensure(stage: str, scale: str, configs: dict, progress: bool) -> Path:
     return out
 
 
+def _take_back_record(out_dir: Path, created: bool, had_record: bool) -> None:
+    """Remove the ``stage.json`` a refused build left, and ``out_dir`` if this build created it
+    and nothing else is in it; files the build or an earlier run wrote stay."""
+    if had_record or any(p.name != STAGE_RECORD for p in out_dir.iterdir()):
+        return
+    (out_dir / STAGE_RECORD).unlink(missing_ok=True)
+    if created:
+        out_dir.rmdir()
+
+
 def run_stage(
     stage: str,
     scale: str,
@@ -500,7 +510,7 @@ def run_stage(
     ``ConfigError`` with nothing changed, or with ``force`` is set aside (renamed, nothing
     deleted) and built afresh. Then ``stage.json``
     is written and a stale ``done.json`` removed, so an interrupted rebuild is never mistaken
-    for a finished one. Under ``torchrun`` every rank runs ``build`` (the Trainer shards the
+    for a finished one; a ``ConfigError`` from the build itself takes that record back. Under ``torchrun`` every rank runs ``build`` (the Trainer shards the
     work); only rank 0 checks and writes the records. ``cfg``: the stage's resolved config
     (default: the preset with ``overrides``).
     """
@@ -510,6 +520,7 @@ def run_stage(
     main = _rank() == 0 or not _distributed()
     record = stage_record(stage, scale, cfg, deps, steps)
     done = out_dir / DONE
+    created, had_record = not out_dir.exists(), (out_dir / STAGE_RECORD).exists()
     if main:
         reason = check_target(stage, scale, out_dir, steps=steps, resume=resume, cfg=cfg)
         if reason is not None:
@@ -524,7 +535,12 @@ def run_stage(
     ctx = StageContext(
         stage, scale, cfg, out_dir, deps, steps=steps, resume=resume, progress=progress
     )
-    summary = _load(STAGES[stage].build)(ctx)
+    try:
+        summary = _load(STAGES[stage].build)(ctx)
+    except ConfigError:
+        if main:   # refused by the build's own checks: take back the record written above
+            _take_back_record(out_dir, created, had_record)
+        raise
     if main:
         digests = {p.name: file_sha256(p) for p in sorted(out_dir.glob("*.safetensors"))}
         atomic_write_json(done, {**record, "summary": summary, "sha256": digests})
