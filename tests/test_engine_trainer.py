@@ -115,9 +115,12 @@ def test_frozen_parameters_stay_fixed_and_hooks_run(tmp_path):
     model = Hooked(4, 8, 0.0)
     model.net[0].weight.requires_grad_(False)
     frozen = model.net[0].weight.detach().clone()
-    Trainer(model, RegressionDataset(16, 4, 0.0, 0), cfg(steps=3), tmp_path).fit(progress=False)
+    logged = []
+    result = Trainer(model, RegressionDataset(16, 4, 0.0, 0), cfg(steps=3, log_every=1), tmp_path,
+                     on_log=lambda out, rec: logged.append((out, rec))).fit(progress=False)
     assert torch.equal(model.net[0].weight, frozen)
     assert calls == [(k, s, 3) for s in range(3) for k in ("start", "after")]
+    assert logged == [(tmp_path, rec) for rec in result.history] and len(logged) == 3
 
 
 def test_grad_accum_matches_single_batch(tmp_path):

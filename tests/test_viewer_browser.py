@@ -32,7 +32,7 @@ WAIT = 150_000   # ms per browser wait (generous: software rendering on a shared
 @pytest.fixture(scope="module")
 def episode(tmp_path_factory):
     """A 30-step expert episode of the real world (with its predicted-path stand-in)."""
-    from leapbot_lite.viewer.fixtures import write_world_episode
+    from tests.viewer_fixtures import write_world_episode
 
     path = tmp_path_factory.mktemp("browser") / "episode_000000.npz"
     return path, write_world_episode(path, steps=30)
@@ -54,7 +54,7 @@ def _assert_not_blank(page, png):
 
 
 def test_live_viewer_in_chromium(episode, chromium, tmp_path):
-    from leapbot_lite.viewer.fixtures import synthetic_plan
+    from leapbot_lite.viewer.bench import synthetic_plan
     from leapbot_lite.viewer.player import EpisodeViewer
 
     path, ep = episode

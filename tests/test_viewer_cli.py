@@ -7,7 +7,7 @@ import pytest
 from leapbot_lite import cli
 from leapbot_lite.data.episodes import write_episode
 from leapbot_lite.viewer import cli_view
-from leapbot_lite.viewer.fixtures import synthetic_episode, toy_arm_model, write_world_episode
+from tests.viewer_fixtures import synthetic_episode, toy_arm_model, write_world_episode
 
 
 @pytest.fixture(scope="module")

@@ -9,8 +9,8 @@ import viser
 import zstandard
 from websockets.sync.client import connect
 
-from leapbot_lite.viewer.fixtures import synthetic_episode, toy_arm_model, toy_arm_signature
 from leapbot_lite.viewer.player import EpisodeViewer
+from tests.viewer_fixtures import synthetic_episode, toy_arm_model, toy_arm_signature
 
 N_CLIENTS = 6
 NODE = "/world/link3"

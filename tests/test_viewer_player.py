@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from leapbot_lite.config import ConfigError
+from leapbot_lite.viewer.bench import synthetic_plan
 from leapbot_lite.viewer.episodes import active_plan, normalize_plan
-from leapbot_lite.viewer.fixtures import (synthetic_episode, synthetic_plan, toy_arm_model,
-                                          toy_arm_signature, write_dataset)
 from leapbot_lite.viewer.player import EpisodeViewer
+from tests.viewer_fixtures import synthetic_episode, toy_arm_model, toy_arm_signature, write_dataset
 
 SIG = toy_arm_signature()
 

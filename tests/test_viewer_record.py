@@ -9,9 +9,9 @@ import pytest
 import zstandard
 
 from leapbot_lite.config import ConfigError
-from leapbot_lite.viewer.fixtures import (synthetic_episode, synthetic_plan, toy_arm_model,
-                                          toy_arm_signature, write_dataset)
+from leapbot_lite.viewer.bench import synthetic_plan
 from leapbot_lite.viewer.record import client_html_bytes, record_episode, show_recording
+from tests.viewer_fixtures import synthetic_episode, toy_arm_model, toy_arm_signature, write_dataset
 
 SIG = toy_arm_signature()
 

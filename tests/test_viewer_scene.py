@@ -6,8 +6,8 @@ import pytest
 import viser
 
 from leapbot_lite.config import ConfigError
-from leapbot_lite.viewer.fixtures import synthetic_episode, toy_arm_model
 from leapbot_lite.viewer.scene import MujocoScene, capsule_mesh, geom_rgba, node_name
+from tests.viewer_fixtures import synthetic_episode, toy_arm_model
 
 
 @pytest.fixture()

@@ -71,9 +71,6 @@ from leapbot_lite.progress import progress as progress_bar
 
 log = logging.getLogger(__name__)
 
-# Called as listener(out_dir, record) for every logged step on rank 0 (see live_plot.py).
-LOG_LISTENERS: list[Callable[[Path, dict], None]] = []
-
 # --------------------------------------------------------------------------- helpers
 
 
@@ -183,7 +180,7 @@ class Trainer:
     ``train_dataset[i]`` items are combined by ``collate_fn`` (default: torch's
     ``default_collate``); ``config_record`` (the model/stage config as a dict) is stored with
     every checkpoint and compared on resume; ``on_log(out_dir, record)`` is called for every
-    logged step on rank 0 (as are the global ``LOG_LISTENERS``, used by ``live_plot``).
+    logged step on rank 0.
     """
 
     def __init__(
@@ -483,8 +480,8 @@ class Trainer:
                     if info.is_main:
                         with open(self.metrics_path, "a") as f:
                             f.write(json.dumps(rec) + "\n")
-                        for listener in ([self.on_log] if self.on_log else []) + LOG_LISTENERS:
-                            listener(self.out_dir, rec)
+                        if self.on_log is not None:
+                            self.on_log(self.out_dir, rec)
                     bar.set_postfix(loss=f"{last_loss:.4g}", lr=f"{lr:.2e}")
                 bar.update(1)
                 if is_last or (cfg.ckpt_every and done % cfg.ckpt_every == 0):

@@ -2,7 +2,7 @@
 
 The episode comes from the real world (``leapbot_lite.sim``: scripted-expert rollouts from
 seeds 0, 1, ... concatenated and cut to 200 steps, camera images included) with a predicted
-tool path every 4 steps (``fixtures.synthetic_plan``: the logged TCP ahead plus drift, shaped
+tool path every 4 steps (``synthetic_plan``: the logged TCP ahead plus drift, shaped
 like a policy's chunks). Figures, all measured in this run:
 
 * ``recording_bytes``: the ``.viser`` file (scene + 200 frames + images), against the 2 MB
@@ -87,11 +87,28 @@ class PerGeomBaseline:
                 h.wxyz = quat
 
 
+def synthetic_plan(episode: dict, every: int = 4, horizon: int = 8, seed: int = 0) -> list:
+    """Predicted tool paths for ``episode`` in the ``predicted_tcp`` format of the contract.
+
+    A list over decision steps ``(step, positions (H, 3), R executed)``: every ``every`` steps,
+    the logged TCP ``horizon`` steps ahead plus a small drift (what a policy would predict),
+    of which the first ``every`` were executed (receding horizon).
+    """
+    rng = np.random.default_rng(seed)
+    tcp = np.asarray(episode["tcp"], dtype=np.float64)
+    T = len(tcp)
+    out = []
+    for step in range(0, T, every):
+        idx = np.clip(np.arange(step, step + horizon), 0, T - 1)
+        drift = np.cumsum(rng.normal(scale=0.004, size=(horizon, 3)), axis=0)
+        out.append((step, tcp[idx] + drift, min(every, horizon)))
+    return out
+
+
 def bench_viewer(args) -> dict:
     import mujoco
 
     from leapbot_lite.data.episodes import encode_episode
-    from leapbot_lite.viewer.fixtures import synthetic_plan
     from leapbot_lite.viewer.player import EpisodePlayer, EpisodeViewer, start_server, stop_server
     from leapbot_lite.viewer.record import client_html_bytes, record_bytes
 

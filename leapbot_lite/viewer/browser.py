@@ -114,7 +114,7 @@ def screenshot_episode(out_png, step_fraction: float = 0.7, viewport=(1280, 760)
     from playwright.sync_api import sync_playwright
 
     from leapbot_lite.sim import Expert, WorldConfig, make_env, rollout
-    from leapbot_lite.viewer.fixtures import synthetic_plan
+    from leapbot_lite.viewer.bench import synthetic_plan
     from leapbot_lite.viewer.player import EpisodeViewer
 
     env = make_env(WorldConfig.preset("toy"))

@@ -1,4 +1,4 @@
-"""A small stand-in world and episode for the viewer's tests, docs and offline demos.
+"""A small stand-in world and episode for the viewer's tests.
 
 ``toy_arm_model()`` is a three-link arm on a table with a free cube, using every geom type the
 viewer converts (plane, box, sphere, capsule, cylinder, ellipsoid, mesh) and two cameras named
@@ -6,8 +6,8 @@ viewer converts (plane, box, sphere, capsule, cylinder, ellipsoid, mesh) and two
 the keys of the episode file format (``third``, ``wrist``, ``proprio``, ``actions``, ``qpos``,
 ``tcp``, ``meta``) whose joints follow smooth sinusoids, so a viewer shows motion.
 
-Nothing here is the real UR5 world (``leapbot_lite.sim``); the benchmark reports which model it
-used.
+Nothing here is the real UR5 world (``leapbot_lite.sim``). ``synthetic_plan`` (predicted tool
+paths) lives in ``leapbot_lite.viewer.bench``, which the benchmark and the README screenshot use.
 """
 
 from __future__ import annotations
@@ -120,35 +120,21 @@ def synthetic_episode(model, steps: int = 40, image_size: int = 32, seed: int = 
     }
 
 
-def synthetic_plan(episode: dict, every: int = 4, horizon: int = 8, seed: int = 0) -> list:
-    """Predicted tool paths for ``episode`` in the ``predicted_tcp`` format of the contract.
-
-    A list over decision steps ``(step, positions (H, 3), R executed)``: every ``every`` steps,
-    the logged TCP ``horizon`` steps ahead plus a small drift (what a policy would predict),
-    of which the first ``every`` were executed (receding horizon).
-    """
-    rng = np.random.default_rng(seed)
-    tcp = np.asarray(episode["tcp"], dtype=np.float64)
-    T = len(tcp)
-    out = []
-    for step in range(0, T, every):
-        idx = np.clip(np.arange(step, step + horizon), 0, T - 1)
-        drift = np.cumsum(rng.normal(scale=0.004, size=(horizon, 3)), axis=0)
-        out.append((step, tcp[idx] + drift, min(every, horizon)))
-    return out
-
-
 def write_dataset(directory, model, n: int = 3, steps: int = 20, image_size: int = 32,
                   signature: str | None = None):
     """Write ``n`` synthetic episodes + manifest in the data package's format; returns the path."""
     from pathlib import Path
 
-    from leapbot_lite.data.episodes import (episode_filename, new_manifest, write_episode,
-                                            write_manifest)
+    from leapbot_lite.data.episodes import (
+        episode_filename,
+        new_manifest,
+        write_episode,
+        write_manifest,
+    )
 
     directory = Path(directory)
     signature = signature if signature is not None else toy_arm_signature()
-    manifest = new_manifest({"generator": "viewer.fixtures.synthetic_episode"}, signature)
+    manifest = new_manifest({"generator": "tests.viewer_fixtures.synthetic_episode"}, signature)
     for i in range(n):
         ep = synthetic_episode(model, steps=steps, image_size=image_size, seed=i,
                                signature=signature, success=(i % 2 == 0),
