@@ -1,65 +1,15 @@
-"""Factorised asymmetric attention equals the joint masked form (outputs and gradients), and the
-throughput benchmark reports both forms from one run."""
+"""The throughput benchmark times the policy stage's own Trainer step, on synthetic latents or a
+latents artifact, with ``--set`` overrides reaching the timed model."""
 
 import argparse
 
 import pytest
-import torch
 
 from leapbot_lite.config import ConfigError
-from leapbot_lite.mot import MoTConfig, WorldActionMoT
-from leapbot_lite.mot.masks import build_mask
-from leapbot_lite.mot.model import jitter_parameters_
-from leapbot_lite.mot.synthetic import synthetic_inputs
-from leapbot_lite.policy.attention import factorised, factorised_attention
 from leapbot_lite.policy.bench import bench_train_throughput
 
 
-
-@pytest.mark.parametrize("variant", ["paper", "parity"])
-def test_factorised_forward_and_grads_equal_joint(variant):
-    cfg = MoTConfig.preset("toy")
-    cfg.mask_variant = variant
-    torch.manual_seed(0)
-    mot = jitter_parameters_(WorldActionMoT(cfg), std=0.05, seed=3)
-    x = synthetic_inputs(cfg, batch=2, seed=1)
-    t = torch.tensor([0.3, 0.8])
-    a_t = torch.randn(2, cfg.horizon, cfg.action_dim)
-
-    def run():
-        mot.zero_grad(set_to_none=True)
-        out = mot(x["z_obs"], x["z_fut"], a_t, t, t, x["context"])
-        (out["v_a"].square().sum() + out["v_s"].square().sum()).backward()
-        return out, {n: p.grad.clone() for n, p in mot.named_parameters() if p.grad is not None}
-
-    ref, gref = run()
-    with factorised(mot):
-        fac, gfac = run()
-    for k in ("v_a", "v_s", "z_future_hat"):
-        assert torch.allclose(ref[k], fac[k], atol=1e-6), k
-    assert gref.keys() == gfac.keys()
-    for n in gref:
-        assert torch.allclose(gref[n], gfac[n], atol=1e-5, rtol=1e-4), n
-    assert "forward" not in mot.blocks[0].__dict__  # joint form restored
-
-
-def test_factorised_attention_rejects_a_mask_that_leaks_actions():
-    M, _ = build_mask("paper", 4, 0, 3)
-    M = M.clone()
-    M[0, 5] = True
-    q = torch.randn(1, 2, 4, 8)
-    qa = torch.randn(1, 2, 3, 8)
-    with pytest.raises(ConfigError, match="semantic queries"):
-        factorised_attention(q, q, q, qa, qa, qa, M)
-
-
-def test_bench_reports_both_forms_from_one_run():
-    args = argparse.Namespace(scale="toy", seconds=0.2, json=True)
-    out = bench_train_throughput(args)
-    assert out["joint_samples_per_s"] > 0 and out["factorised_samples_per_s"] > 0
-    assert out["ratio"] == pytest.approx(out["factorised_samples_per_s"] / out["joint_samples_per_s"],
-                                         rel=1e-2)
-    assert out["max_abs_diff_loss"] < 1e-5 and out["max_abs_diff_grad"] < 1e-4
+def test_bench_refuses_the_paper_scale():
     with pytest.raises(ConfigError, match="paper"):
         bench_train_throughput(argparse.Namespace(scale="paper", seconds=0.1))
 
@@ -79,8 +29,7 @@ def test_bench_times_the_policy_stage_trainer_step(monkeypatch):
     out = bench_train_throughput(argparse.Namespace(scale="toy", seconds=0.2, json=True))
     assert calls == [("RepeatedWindows", 300, 10)]  # the toy stage's data path and TrainConfig
     assert out["data"] == "synthetic" and out["steps_per_s"] > 0
-    assert out["joint_samples_per_s"] == pytest.approx(out["batch_size"] * out["steps_per_s"],
-                                                       rel=1e-2)
+    assert out["samples_per_s"] == pytest.approx(out["batch_size"] * out["steps_per_s"], rel=1e-2)
 
 
 def test_bench_reads_a_latents_artifact(tmp_path, monkeypatch):

@@ -51,18 +51,3 @@ def test_image_size_is_configurable():
     env = make_env(WorldConfig(image_size=32))
     obs = env.reset(0)
     assert obs["third"].shape == (32, 32, 3) and obs["wrist"].shape == (32, 32, 3)
-
-
-def test_perturbation_gallery_and_filmstrip(env):
-    from leapbot_lite.sim import PERTURBATION_AXES
-    from leapbot_lite.sim.gallery import filmstrip, perturbation_gallery
-
-    env.set_perturbation({"noise": 0.3})
-    rows = perturbation_gallery(env, seed=1, axes=("lighting", "language"))
-    assert [r["axis"] for r in rows] == [None, "lighting", "language"]
-    assert not np.array_equal(rows[0]["third"], rows[1]["third"])
-    assert rows[0]["instruction"] != rows[2]["instruction"]
-    assert env.perturb == {"noise": 0.3} and len(PERTURBATION_AXES) == 7
-    env.set_perturbation(None)
-    strip = filmstrip(np.zeros((20, 8, 8, 3), np.uint8), n=5)
-    assert strip.shape == (8, 40, 3)

@@ -1,6 +1,5 @@
 """``leapbot bench train-throughput``: optimiser steps/s of the policy stage's training step, as
-the stage trains, with the joint masked attention and the factorised form
-(:mod:`leapbot_lite.policy.attention`) alternating step by step.
+the stage trains it.
 
 The step timed is the stage's own: ``build_policy``'s setup (normalisers, seeded model,
 ``RepeatedWindows`` early-window draws, the preset's ``TrainConfig`` for its full step count)
@@ -15,22 +14,14 @@ checkpoints and evaluations a full run makes every ``ckpt_every`` / ``eval_every
 not timed.
 
 A step's time runs from the start of one optimiser step to the start of the next (the
-Trainer's ``on_step_start`` hook), which also switches the attention form, so both forms run on
-**the same model and weights**. Figures are medians (``steps_per_s`` and
-``joint_samples_per_s``: the joint form, the one the stage trains; ``ratio`` = factorised /
-joint; ``ratio_best`` from the fastest steps, the least disturbed by other processes on a
-shared machine). Before timing, the two forms are checked to agree on a jittered copy
-(``max_abs_diff_loss``, ``max_abs_diff_grad``).
-
-``attention_score_ratio`` is the fraction of attention scores the factorised form computes,
-``(n_s^2 + n_a (n_s + n_a)) / (n_s + n_a)^2``: attention is only part of a step, so the
-whole-step gain is smaller. Single-threaded by default (as ``bench inference``; 2-thread OpenMP
-runs stall on a shared 2-core machine); ``LEAPBOT_BENCH_THREADS`` overrides.
+Trainer's ``on_step_start`` hook). Figures are medians (``steps_per_s``, ``samples_per_s``;
+``steps_per_s_best`` from the fastest steps, the least disturbed by other processes on a
+shared machine). Single-threaded by default (as ``bench inference``; 2-thread OpenMP runs stall
+on a shared 2-core machine); ``LEAPBOT_BENCH_THREADS`` overrides.
 """
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import json
 import logging
@@ -43,25 +34,11 @@ from pathlib import Path
 import torch
 
 from leapbot_lite.config import ConfigError, get_scale, seed_everything
-from leapbot_lite.policy.attention import use_factorised, use_joint
 from leapbot_lite.policy.model import PolicyConfig, WorldActionModel
 
 log = logging.getLogger(__name__)
 
-WARMUP_STEPS = 4  # untimed steps (two of each form) before the clock starts
-
-
-def synthetic_batch(mot_cfg, batch: int, seed: int = 0) -> dict:
-    """A latent-dataset-shaped batch (see ``WorldActionModel``) from ``mot.synthetic``, with
-    random object targets ``obj_xy (b, 4)`` for the presets' object loss."""
-    from leapbot_lite.mot.synthetic import synthetic_inputs
-
-    x = synthetic_inputs(mot_cfg, batch=batch, seed=seed)
-    ctx = x.pop("context")
-    g = torch.Generator().manual_seed(seed + 7)  # object targets (policy.objects), in metres
-    obj = 0.3 * torch.rand(batch, 4, generator=g) - 0.15
-    return {**x, "proprio": ctx["proprio"], "text": ctx["text"], "text_mask": ctx["text_mask"],
-            "obj_xy": obj}
+WARMUP_STEPS = 4  # untimed steps before the clock starts
 
 
 def synthetic_latents(out_dir: str | Path, scale: str, episodes: int = 24, steps: int = 40,
@@ -109,25 +86,6 @@ def synthetic_latents(out_dir: str | Path, scale: str, episodes: int = 24, steps
     return out_dir
 
 
-def check_equivalence(model: WorldActionModel, batch: dict, seed: int = 0) -> dict:
-    """Loss and every gradient of the joint vs factorised form on a jittered copy of ``model``."""
-    from leapbot_lite.mot.model import jitter_parameters_
-
-    m = copy.deepcopy(model)
-    jitter_parameters_(m.mot, std=0.05, seed=seed)
-    out = {}
-    for form, switch in (("joint", use_joint), ("factorised", use_factorised)):
-        switch(m.mot)
-        m.zero_grad(set_to_none=True)
-        loss, _ = m.loss(batch, generator=torch.Generator().manual_seed(seed))
-        loss.backward()
-        out[form] = (loss.detach(), [p.grad.clone() for p in m.parameters() if p.grad is not None])
-    use_joint(m.mot)
-    (lj, gj), (lf, gf) = out["joint"], out["factorised"]
-    return {"max_abs_diff_loss": float((lj - lf).abs()),
-            "max_abs_diff_grad": max(float((a - b).abs().max()) for a, b in zip(gj, gf))}
-
-
 class _BudgetSpent(Exception):
     """Raised by the step hook to end ``Trainer.fit`` once the time budget is spent."""
 
@@ -165,27 +123,23 @@ def _measure(scale: str, seconds: float, seed: int, mask_variant: str | None, la
     model, record, train_ds, held_ds = setup_policy(pcfg, lat_dir, full, train_eps, held_eps,
                                                     out_dir)
     mcfg = model.mot_cfg
-    equiv = check_equivalence(model, synthetic_batch(mcfg, 4, seed + 1), seed)
     drawn = train_ds
     if pcfg.early_repeat > 1 and pcfg.early_steps > 0:
         drawn = RepeatedWindows(train_ds, pcfg.early_steps, pcfg.early_repeat)
     tc = policy_train_config(pcfg.train, pcfg.train.steps)
 
-    forms = (("joint", use_joint), ("factorised", use_factorised))
-    times: dict[str, list[float]] = {"joint": [], "factorised": []}
-    state = {"last": None, "form": None, "start": None}
+    times: list[float] = []
+    state = {"last": None, "start": None}
 
     def on_step_start(step: int, total: int) -> None:
         now = time.perf_counter()
         if state["last"] is not None and step > WARMUP_STEPS:
-            times[state["form"]].append(now - state["last"])
+            times.append(now - state["last"])
         if step == WARMUP_STEPS:
             state["start"] = now
         if (state["start"] is not None and now - state["start"] >= seconds
-                and len(times["factorised"]) >= 3) or step == total - 1:
+                and len(times) >= 3) or step == total - 1:
             raise _BudgetSpent
-        state["form"], switch = forms[step % 2]
-        switch(model.mot)
         state["last"] = now
 
     model.on_step_start = on_step_start
@@ -196,22 +150,12 @@ def _measure(scale: str, seconds: float, seed: int, mask_variant: str | None, la
         pass
     finally:
         del model.on_step_start
-        use_joint(model.mot)
     b = pcfg.train.batch_size
-    med = {k: 1.0 / statistics.median(v) for k, v in times.items()}
-    best = {k: 1.0 / min(v) for k, v in times.items()}
-    n_s, n_a = mcfg.n_anchor + mcfg.n_future, mcfg.horizon
+    med = 1.0 / statistics.median(times)
     return {
-        "steps_per_s": round(med["joint"], 3),
-        "steps_per_s_best": round(best["joint"], 3),
-        "joint_samples_per_s": round(b * med["joint"], 2),
-        "factorised_samples_per_s": round(b * med["factorised"], 2),
-        "ratio": round(med["factorised"] / med["joint"], 4),
-        "ratio_best": round(best["factorised"] / best["joint"], 4),
-        "attention_score_ratio": round((n_s ** 2 + n_a * (n_s + n_a)) / (n_s + n_a) ** 2, 4),
-        **{k: float(f"{v:.3g}") for k, v in equiv.items()},
-        "batch_size": b, "steps_timed": len(times["factorised"]),
-        "tokens": {"anchor": mcfg.n_anchor, "future": mcfg.n_future, "action": n_a},
+        "steps_per_s": round(med, 3), "steps_per_s_best": round(1.0 / min(times), 3),
+        "samples_per_s": round(b * med, 2), "batch_size": b, "steps_timed": len(times),
+        "tokens": {"anchor": mcfg.n_anchor, "future": mcfg.n_future, "action": mcfg.horizon},
         "mask_variant": pcfg.mot.mask_variant, "threads": torch.get_num_threads(),
     }
 
@@ -231,7 +175,6 @@ def bench_train_throughput(args) -> dict:
     if overrides:
         out["overrides"] = overrides
     out["note"] = ("steps_per_s = optimiser steps/s of the policy stage's Trainer step (data "
-                   "loading included, joint attention); ratio = factorised / joint (same model, "
-                   "alternating steps); > 1 means the factorised form is faster")
+                   "loading included)")
     log.info("train-throughput bench: %s", json.dumps(out))
     return out
