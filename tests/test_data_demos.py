@@ -6,7 +6,7 @@ import pytest
 
 from leapbot_lite.data.demos import generate_demos
 from leapbot_lite.data.episodes import EpisodeDir, EpisodeError, episode_filename
-from leapbot_lite.data.synthetic import SyntheticConfig, synthetic_backend
+from tests.data_synthetic import SyntheticConfig, synthetic_backend
 
 CFG = SyntheticConfig()
 

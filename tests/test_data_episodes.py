@@ -18,7 +18,7 @@ from leapbot_lite.data.episodes import (
     read_manifest,
     write_episode,
 )
-from leapbot_lite.data.synthetic import (
+from tests.data_synthetic import (
     SyntheticAgent,
     SyntheticConfig,
     SyntheticEnv,

@@ -106,7 +106,7 @@ def test_pickled_episode_is_refused_by_binding(tmp_path):
 
 def test_viewer_refuses_a_manifest_pointing_outside_the_dataset(tmp_path):
     from leapbot_lite.data.episodes import write_episode
-    from leapbot_lite.data.synthetic import (
+    from tests.data_synthetic import (
         SyntheticAgent,
         SyntheticConfig,
         SyntheticEnv,
@@ -272,7 +272,7 @@ SLOW_BACKEND = '''
 import os, time
 from pathlib import Path
 from leapbot_lite.data.demos import Backend
-from leapbot_lite.data.synthetic import SyntheticAgent, SyntheticEnv, synthetic_rollout
+from tests.data_synthetic import SyntheticAgent, SyntheticEnv, synthetic_rollout
 
 def slow_rollout(env, agent, seed, **kw):
     Path(os.environ["H1DATA_STARTED"], str(os.getpid())).touch()
@@ -282,7 +282,7 @@ def slow_rollout(env, agent, seed, **kw):
 if __name__ == "__main__":
     import sys
     from leapbot_lite.data.demos import generate_demos
-    from leapbot_lite.data.synthetic import SyntheticConfig
+    from tests.data_synthetic import SyntheticConfig
     generate_demos(sys.argv[1], SyntheticConfig(), episodes=4, progress=False, workers=2,
                    backend=Backend(SyntheticEnv, SyntheticAgent, slow_rollout))
 '''

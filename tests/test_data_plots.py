@@ -7,7 +7,7 @@ from leapbot_lite.config import ConfigError
 from leapbot_lite.data.demos import generate_demos
 from leapbot_lite.data.episodes import EpisodeDir
 from leapbot_lite.data.plots import dataset_stats, filmstrip, filmstrip_indices, side_by_side, tile
-from leapbot_lite.data.synthetic import SyntheticConfig, synthetic_backend
+from tests.data_synthetic import SyntheticConfig, synthetic_backend
 
 
 def test_filmstrip_indices():

@@ -7,7 +7,7 @@ import torch
 from leapbot_lite.config import ConfigError
 from leapbot_lite.data.demos import generate_demos
 from leapbot_lite.data.episodes import EpisodeDir
-from leapbot_lite.data.synthetic import SyntheticConfig, synthetic_backend
+from tests.data_synthetic import SyntheticConfig, synthetic_backend
 from leapbot_lite.data.windows import WindowDataset, action_chunk, future_index, split_episodes
 
 

@@ -18,7 +18,7 @@ from leapbot_lite.isae.isotropy import (
     summary,
 )
 from leapbot_lite.isae.model import ISAE, ISAEConfig
-from leapbot_lite.isae.synthetic import structured_tokens
+from tests.isae_synthetic import structured_tokens
 
 
 

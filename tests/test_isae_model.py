@@ -8,7 +8,7 @@ import torch
 
 from leapbot_lite.config import ConfigError
 from leapbot_lite.isae.model import ISAE, ISAEConfig, beta_at
-from leapbot_lite.isae.synthetic import structured_tokens
+from tests.isae_synthetic import structured_tokens
 
 
 

@@ -13,7 +13,7 @@ import torch
 
 from leapbot_lite.config import ConfigError
 from leapbot_lite.data.demos import generate_demos
-from leapbot_lite.data.synthetic import SyntheticConfig, synthetic_backend
+from tests.data_synthetic import SyntheticConfig, synthetic_backend
 from leapbot_lite.engine.pipeline import StageContext
 from leapbot_lite.isae import stages
 

@@ -30,7 +30,7 @@ def test_overrides_reach_nested_fields_and_are_validated():
 
 def test_suite_jepa_lora_end_to_end(tmp_path):
     from leapbot_lite.data.demos import generate_demos
-    from leapbot_lite.data.synthetic import SyntheticConfig, synthetic_backend
+    from tests.data_synthetic import SyntheticConfig, synthetic_backend
     from leapbot_lite.engine.pipeline import run_stage
     from leapbot_lite.jepa import load_feature_extractor
 

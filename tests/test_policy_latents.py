@@ -9,7 +9,7 @@ import torch
 
 from leapbot_lite.config import ConfigError
 from leapbot_lite.data.demos import Backend, generate_demos
-from leapbot_lite.data.synthetic import SyntheticAgent, SyntheticConfig, SyntheticEnv, synthetic_rollout
+from tests.data_synthetic import SyntheticAgent, SyntheticConfig, SyntheticEnv, synthetic_rollout
 from leapbot_lite.policy.latents import (FORMAT_VERSION, META, LatentDataset, LatentsConfig,
                                          RepeatedWindows, build_latent_dataset, read_meta)
 

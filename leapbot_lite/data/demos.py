@@ -61,7 +61,7 @@ log = logging.getLogger(__name__)
 class Backend:
     """Where episodes come from: ``make_env(cfg, perturb=...)``, ``make_agent(env)`` and
     ``rollout(env, agent, seed)`` (the ``leapbot_lite.sim`` contract). Tests swap in a synthetic
-    one (:mod:`leapbot_lite.data.synthetic`)."""
+    one (``tests/data_synthetic.py``)."""
 
     make_env: Callable[..., Any]
     make_agent: Callable[[Any], Any]

@@ -5,7 +5,6 @@
 * :mod:`~leapbot_lite.isae.isotropy` - diagnostics of any ``(n, d)`` sample set;
 * :mod:`~leapbot_lite.isae.compare` - raw tokens vs KL-only vs KL + SIGReg (Table 4 ablation);
 * :mod:`~leapbot_lite.isae.stages` - pipeline stage ``isae`` and :func:`load_isae`;
-* :mod:`~leapbot_lite.isae.synthetic` - structured synthetic tokens for tests.
 """
 
 from leapbot_lite.isae.isotropy import isotropy_report
