@@ -3,7 +3,8 @@ import json
 import pytest
 
 from leapbot_lite.config import EVAL_SEED_OFFSET, ConfigError
-from leapbot_lite.evaluation.evaluate import eval_seeds, evaluate, parse_perturb
+from leapbot_lite.evaluation.evaluate import eval_seeds, evaluate
+from leapbot_lite.sim.perturbations import parse_perturb
 from leapbot_lite.evaluation import tables
 
 

@@ -5,7 +5,7 @@ import pytest
 
 from leapbot_lite.config import ConfigError
 from leapbot_lite.sim import PERTURBATION_AXES, props
-from leapbot_lite.sim.perturbations import parse_perturb_args, validate_perturb
+from leapbot_lite.sim.perturbations import parse_perturb, validate_perturb
 from leapbot_lite.sim.task import WorldConfig, make_env
 
 MODEL_FIELDS = ("cam_pos", "cam_quat", "cam_fovy", "light_pos", "light_dir", "light_diffuse",
@@ -136,6 +136,6 @@ def test_validation_names_axis_and_level():
         validate_perturb({"weather": 0.5})
     with pytest.raises(ConfigError, match="lighting"):
         validate_perturb({"lighting": 1.5})
-    assert parse_perturb_args(["lighting=0.5", "camera=1"]) == {"lighting": 0.5, "camera": 1.0}
+    assert parse_perturb(["lighting=0.5", "camera=1"]) == {"lighting": 0.5, "camera": 1.0}
     with pytest.raises(ConfigError, match="AXIS=LEVEL"):
-        parse_perturb_args(["lighting"])
+        parse_perturb(["lighting"])

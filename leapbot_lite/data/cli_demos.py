@@ -84,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
     from leapbot_lite.data.demos import check_out_dir, generate_demos
     from leapbot_lite.data.stages import default_workers
     from leapbot_lite.engine.pipeline import resolve
-    from leapbot_lite.evaluation.evaluate import parse_perturb
+    from leapbot_lite.sim.perturbations import parse_perturb
 
     # every option is checked before anything is logged or written (a refusal is one line)
     scale = get_scale(args.scale)

@@ -102,7 +102,8 @@ def check_args(args: argparse.Namespace) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from leapbot_lite.evaluation.evaluate import evaluate, parse_perturb, policy_world
+    from leapbot_lite.evaluation.evaluate import evaluate, policy_world
+    from leapbot_lite.sim.perturbations import parse_perturb
     from leapbot_lite.sim import WorldConfig
 
     logging.basicConfig(level=logging.WARNING)

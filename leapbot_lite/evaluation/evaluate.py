@@ -28,24 +28,6 @@ def eval_seeds(seed: int, episodes: int) -> list[int]:
     return [EVAL_SEED_OFFSET + seed + i for i in range(episodes)]
 
 
-def parse_perturb(items: list[str] | None) -> dict[str, float]:
-    """``["lighting=0.5", "camera=1"]`` -> ``{"lighting": 0.5, "camera": 1.0}`` (validated;
-    ``leapbot eval`` and ``leapbot demos`` both take ``--perturb AXIS=LEVEL``)."""
-    from leapbot_lite.config import parse_assignments
-    from leapbot_lite.sim.perturbations import PERTURBATION_AXES
-
-    out: dict[str, float] = {}
-    for axis, level in parse_assignments(items or [], "--perturb", "AXIS=LEVEL").items():
-        check(axis in PERTURBATION_AXES, "--perturb axis", f"one of {PERTURBATION_AXES}", axis)
-        try:
-            value = float(level)
-        except ValueError:
-            value = float("nan")
-        check(0.0 <= value <= 1.0, f"--perturb {axis}", "a level in [0, 1]", level)
-        out[axis] = value
-    return out
-
-
 def check_out_dir(path, field: str) -> Path:
     """``path`` as a directory to write into: refused (``ConfigError`` naming ``field``) when
     it, or the first of its parents that exists, is not a directory."""

@@ -31,7 +31,6 @@ never used silently.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import logging
 from pathlib import Path
@@ -41,7 +40,7 @@ import torch
 from torch.utils.data import Dataset
 
 from leapbot_lite.config import ConfigError, check, config_hash
-from leapbot_lite.io import atomic_path, atomic_write_json
+from leapbot_lite.io import atomic_path, atomic_write_json, file_sha256
 from leapbot_lite.policy.encode import OBS_CLIPS, embed_instructions, encode_frames
 from leapbot_lite.progress import progress
 
@@ -54,11 +53,7 @@ META = "latents.json"
 
 # ---------------------------------------------------------------- fingerprints of the sources
 def _sha(path: Path, length: int = 16) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()[:length]
+    return file_sha256(path)[:length]
 
 
 def artifact_fingerprint(path: str | Path) -> dict:

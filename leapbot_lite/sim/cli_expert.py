@@ -58,9 +58,9 @@ def evaluate_expert(episodes: int, seed: int = 0, perturb: dict | None = None,
 
 
 def run(args: argparse.Namespace) -> int:
-    from leapbot_lite.sim.perturbations import parse_perturb_args
+    from leapbot_lite.sim.perturbations import parse_perturb
 
-    result = evaluate_expert(args.episodes, args.seed, parse_perturb_args(args.perturb),
+    result = evaluate_expert(args.episodes, args.seed, parse_perturb(args.perturb),
                              args.scale)
     from leapbot_lite.cli import print_result
 

@@ -23,7 +23,7 @@ import math
 
 import numpy as np
 
-from leapbot_lite.config import check
+from leapbot_lite.config import check, parse_assignments
 
 PERTURBATION_AXES = ("camera", "robot", "language", "lighting", "background", "noise", "layout")
 
@@ -53,17 +53,19 @@ def validate_perturb(perturb: dict | None) -> dict[str, float]:
     return {a: float(v) for a, v in perturb.items() if float(v) > 0.0}
 
 
-def parse_perturb_args(items: list[str] | None) -> dict[str, float]:
-    """``["lighting=0.5", "camera=1"]`` -> ``{"lighting": 0.5, "camera": 1.0}`` (validated)."""
-    out = {}
-    for item in items or []:
-        check("=" in item, "--perturb", "AXIS=LEVEL", item)
-        axis, level = item.split("=", 1)
+def parse_perturb(items: list[str] | None) -> dict[str, float]:
+    """``["lighting=0.5", "camera=1"]`` -> ``{"lighting": 0.5, "camera": 1.0}`` (validated; the
+    ``--perturb AXIS=LEVEL`` of ``leapbot eval``, ``leapbot demos`` and ``leapbot expert``)."""
+    out: dict[str, float] = {}
+    for axis, level in parse_assignments(items or [], "--perturb", "AXIS=LEVEL").items():
+        check(axis in PERTURBATION_AXES, "--perturb axis", f"one of {PERTURBATION_AXES}", axis)
         try:
-            out[axis.strip()] = float(level)
+            value = float(level)
         except ValueError:
-            check(False, f"--perturb {axis}", "a number in [0, 1]", level)
-    return validate_perturb(out)
+            value = float("nan")
+        check(0.0 <= value <= 1.0, f"--perturb {axis}", "a level in [0, 1]", level)
+        out[axis] = value
+    return out
 
 
 def axis_rng(seed: int, axis: str) -> np.random.Generator:
