@@ -66,6 +66,14 @@ VARIANTS: dict[str, dict] = {
     "varied_camera_robot_nodrop": {"demos": {"perturb": {"camera": TRAIN_VARIATION,
                                                          "robot": TRAIN_VARIATION}},
                                    "policy": {"proprio_dropout": 0.0}},
+    # the appearance axes and the robot's start pose, without proprio dropout; then with the
+    # step-0 windows drawn 16x instead of 80x as often (the later windows get more draws)
+    "varied_appearance_robot_nodrop": {"demos": {"perturb": {a: TRAIN_VARIATION for a in (
+        "camera", "robot", "language", "lighting", "background", "noise")}},
+        "policy": {"proprio_dropout": 0.0}},
+    "varied_appearance_robot_r16": {"demos": {"perturb": {a: TRAIN_VARIATION for a in (
+        "camera", "robot", "language", "lighting", "background", "noise")}},
+        "policy": {"proprio_dropout": 0.0, "early_repeat": 16}},
     # the same training with other seeds (the spread of one training)
     "full_seed1": {"policy": {"train.seed": 1}},
     "full_seed2": {"policy": {"train.seed": 2}},
@@ -84,7 +92,8 @@ VARIANTS: dict[str, dict] = {
 }
 # the variants trained on varied demonstrations (each also evaluated on every perturbation axis)
 VARIED = ("varied_demos", "varied_camera", "varied_camera_robot", "varied_no_robot",
-          "varied_appearance", "varied_layout", "varied_camera_robot_nodrop")
+          "varied_appearance", "varied_layout", "varied_camera_robot_nodrop",
+          "varied_appearance_robot_nodrop", "varied_appearance_robot_r16")
 # variants evaluated on as many clean episodes as the full model (the others: ablation_episodes)
 FULL_BUDGET = ("paper_faithful", "full_joint", "parity", "full_seed1", "full_seed2", "paper_faithful_seed1",
                "paper_faithful_seed2", *VARIED)
@@ -114,6 +123,10 @@ VARIANT_LABELS = {
     "varied_camera_robot_nodrop": f"full model without proprio dropout, on demonstrations whose "
                                   f"camera pose and robot start pose vary (severity <= "
                                   f"{TRAIN_VARIATION})",
+    "varied_appearance_robot_nodrop": f"full model without proprio dropout, on demonstrations "
+                                      f"varied along every axis but the layout (severity <= "
+                                      f"{TRAIN_VARIATION})",
+    "varied_appearance_robot_r16": "the same, step-0 windows drawn 16x (not 80x) as often",
     "full_seed1": "full model, training seed 1",
     "full_seed2": "full model, training seed 2",
     "paper_faithful_seed1": "the paper's objective and sampler, training seed 1",

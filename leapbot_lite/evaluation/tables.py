@@ -98,6 +98,10 @@ def perturbation_table(r: dict) -> str:
                                                    "pose and robot start pose"),
                            ("varied_camera_robot_nodrop", "ours: the same, no proprio "
                                                           "dropout"),
+                           ("varied_appearance_robot_nodrop", "ours: no proprio dropout, demos "
+                                                              "varied along all but layout"),
+                           ("varied_appearance_robot_r16", "ours: the same, step-0 windows "
+                                                           "16x (not 80x)"),
                            ("varied_camera_robot_tool", "ours: the same, tool-target actions "
                                                         "(commit fdb038f)"),
                            ("varied_no_layout_tool", "ours: tool-target actions, demos varied "
