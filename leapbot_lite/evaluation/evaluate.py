@@ -40,22 +40,26 @@ def check_out_dir(path, field: str) -> Path:
     return path
 
 
-def check_rollout_dir(path, field: str = "save_dir") -> Path:
-    """``path`` for saved rollouts: new, empty, or the rollouts of an earlier evaluation
-    (``manifest.json`` of kind ``evaluation``, which is overwritten). A directory holding
-    anything else (a dataset, another artifact) is refused, so evaluation never overwrites it."""
+def check_kind_dir(path, field: str, kind: str, what: str) -> Path:
+    """``path`` to write episodes into: new, empty, or ``what`` (a ``manifest.json`` whose
+    generator is of ``kind``, which is overwritten). A directory holding anything else (a
+    dataset, another artifact) is refused, so nothing else is ever overwritten."""
     import json
 
     path = check_out_dir(path, field)
     if path.is_dir() and any(path.iterdir()):
         try:
-            manifest = json.loads((path / "manifest.json").read_text())
-            kind = manifest.get("generator", {}).get("kind")
-        except (OSError, ValueError, AttributeError):
-            kind = None
-        check(kind == "evaluation", field, "a new or empty directory, or the rollouts of an "
-              "earlier evaluation", f"{path}: a non-empty directory of other files")
+            found = json.loads((path / "manifest.json").read_text())["generator"]["kind"]
+        except (OSError, ValueError, KeyError, TypeError):
+            found = None
+        check(found == kind, field, f"a new or empty directory, or {what}",
+              f"{path}: a non-empty directory of other files")
     return path
+
+
+def check_rollout_dir(path, field: str = "save_dir") -> Path:
+    """``path`` for saved rollouts (:func:`check_kind_dir`, kind ``evaluation``)."""
+    return check_kind_dir(path, field, "evaluation", "the rollouts of an earlier evaluation")
 
 
 def read_policy_record(policy_dir) -> dict:

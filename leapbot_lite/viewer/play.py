@@ -86,20 +86,10 @@ class RolloutSaver:
 
 def check_play_dir(path, field: str = "--save") -> Path:
     """``path`` for played episodes: new, empty, or an earlier ``leapbot play --save``."""
-    import json
+    from leapbot_lite.evaluation.evaluate import check_kind_dir
 
-    from leapbot_lite.evaluation.evaluate import check_out_dir
-
-    path = check_out_dir(path, field)
-    if path.is_dir() and any(path.iterdir()):
-        try:
-            kind = json.loads((path / "manifest.json").read_text())["generator"]["kind"]
-        except (OSError, ValueError, KeyError, TypeError):
-            kind = None
-        check(kind == RolloutSaver.KIND, field, "a new or empty directory, or the episodes "
-              "of an earlier 'leapbot play --save'", f"{path}: a non-empty directory of "
-              "other files")
-    return path
+    return check_kind_dir(path, field, RolloutSaver.KIND,
+                          "the episodes of an earlier 'leapbot play --save'")
 
 
 class PlaySession:
