@@ -34,7 +34,7 @@ from pathlib import Path
 import torch
 
 from leapbot_lite.config import ConfigError, get_scale, seed_everything
-from leapbot_lite.policy.model import PolicyConfig, WorldActionModel
+from leapbot_lite.policy.model import PolicyConfig
 
 log = logging.getLogger(__name__)
 

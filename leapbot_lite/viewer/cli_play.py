@@ -18,9 +18,10 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import sys
 
 from leapbot_lite.config import check, get_scale
+from leapbot_lite.viewer.cli_view import (add_server_arguments, check_port, warn_exposed,
+                                          warn_port_moved)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -30,9 +31,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "$LEAPBOT_SCALE): the pipeline policy used without --checkpoint")
     parser.add_argument("--pretrained", default=None, metavar="NAME",
                         help="the shipped weights pretrained/NAME (e.g. small)")
-    parser.add_argument("--port", type=int, default=0, help="port (0 = pick a free one)")
-    parser.add_argument("--host", default="127.0.0.1",
-                        help="interface to bind (default 127.0.0.1; others warn)")
+    add_server_arguments(parser)
     parser.add_argument("--seed", type=int, default=0, help="scene seed of the first episode")
     parser.add_argument("--save", default=None, metavar="DIR",
                         help="write every finished episode to DIR (episode format)")
@@ -46,7 +45,7 @@ def check_args(args: argparse.Namespace) -> None:
     from leapbot_lite.viewer.play import check_play_dir
     from leapbot_lite.viewer.player import check_bindable
 
-    check(0 <= args.port <= 65535, "--port", "an int in [0, 65535] (0 = free port)", args.port)
+    check_port(args.port)
     check(args.seed >= 0, "--seed", "an int >= 0", args.seed)
     get_scale(args.scale)
     if getattr(args, "pretrained", None) is not None:
@@ -103,18 +102,11 @@ def make_server(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
-    from leapbot_lite.viewer.cli_view import is_loopback
-
     logging.basicConfig(level=logging.WARNING)
     check_args(args)
-    if not is_loopback(args.host):
-        print(f"leapbot play: warning: binding {args.host!r} makes the page reachable from "
-              f"other machines, and it has no authentication; the default is 127.0.0.1",
-              file=sys.stderr)
+    warn_exposed("play", args.host)
     play = make_server(args)
-    if args.port and play.port != args.port:
-        print(f"leapbot play: warning: port {args.port} was busy, using {play.port}",
-              file=sys.stderr)
+    warn_port_moved("play", args.port, play.port)
     if args.json:
         print(json.dumps({"url": play.url, "port": play.port, "save": args.save}), flush=True)
     else:

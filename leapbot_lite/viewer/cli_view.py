@@ -18,11 +18,33 @@ import sys
 from leapbot_lite.config import check
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("path", help="dataset directory or one episode file (.npz)")
+def add_server_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--port`` and ``--host`` of ``leapbot view`` and ``leapbot play``."""
     parser.add_argument("--port", type=int, default=0, help="port (0 = pick a free one)")
     parser.add_argument("--host", default="127.0.0.1",
                         help="interface to bind (default 127.0.0.1; others warn)")
+
+
+def check_port(port: int) -> None:
+    check(0 <= port <= 65535, "--port", "an int in [0, 65535] (0 = free port)", port)
+
+
+def warn_exposed(verb: str, host: str) -> None:
+    """One warning line when ``host`` is not a loopback address (the page has no login)."""
+    if not is_loopback(host):
+        print(f"leapbot {verb}: warning: binding {host!r} makes the page reachable from other "
+              f"machines, and it has no authentication; the default is 127.0.0.1",
+              file=sys.stderr)
+
+
+def warn_port_moved(verb: str, asked: int, got: int) -> None:
+    if asked and got != asked:
+        print(f"leapbot {verb}: warning: port {asked} was busy, using {got}", file=sys.stderr)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("path", help="dataset directory or one episode file (.npz)")
+    add_server_arguments(parser)
     parser.add_argument("--episode", type=int, default=0, help="episode shown first / recorded")
     parser.add_argument("--record", metavar="OUT.html", default=None,
                         help="record the episode to OUT.html + OUT.viser and exit")
@@ -42,7 +64,7 @@ def is_loopback(host: str) -> bool:
 
 
 def run(args: argparse.Namespace) -> int:
-    check(0 <= args.port <= 65535, "--port", "an int in [0, 65535] (0 = free port)", args.port)
+    check_port(args.port)
     check(args.episode >= 0, "--episode", "a non-negative index", args.episode)
     if args.record is None:
         from leapbot_lite.viewer.player import check_bindable
@@ -59,16 +81,11 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(out) if args.json else
               f"recorded {viser_file} ({out['viser_bytes']} bytes) and {html}")
         return 0
-    if not is_loopback(args.host):
-        print(f"leapbot view: warning: binding {args.host!r} makes the viewer reachable from "
-              f"other machines, and it has no authentication; the default is 127.0.0.1",
-              file=sys.stderr)
+    warn_exposed("view", args.host)
     from leapbot_lite.viewer.player import EpisodeViewer
 
     viewer = EpisodeViewer(args.path, host=args.host, port=args.port, episode=args.episode)
-    if args.port and viewer.port != args.port:
-        print(f"leapbot view: warning: port {args.port} was busy, using {viewer.port}",
-              file=sys.stderr)
+    warn_port_moved("view", args.port, viewer.port)
     n = len(viewer.source)
     if args.json:
         print(json.dumps({"url": viewer.url, "port": viewer.port, "episodes": n}), flush=True)
