@@ -74,6 +74,10 @@ VARIANTS: dict[str, dict] = {
     "varied_appearance_robot_r16": {"demos": {"perturb": {a: TRAIN_VARIATION for a in (
         "camera", "robot", "language", "lighting", "background", "noise")}},
         "policy": {"proprio_dropout": 0.0, "early_repeat": 16}},
+    # ... and with twice the training steps (12000)
+    "varied_appearance_robot_12k": {"demos": {"perturb": {a: TRAIN_VARIATION for a in (
+        "camera", "robot", "language", "lighting", "background", "noise")}},
+        "policy": {"proprio_dropout": 0.0, "train.steps": 12000}},
     # the same training with other seeds (the spread of one training)
     "full_seed1": {"policy": {"train.seed": 1}},
     "full_seed2": {"policy": {"train.seed": 2}},
@@ -93,7 +97,8 @@ VARIANTS: dict[str, dict] = {
 # the variants trained on varied demonstrations (each also evaluated on every perturbation axis)
 VARIED = ("varied_demos", "varied_camera", "varied_camera_robot", "varied_no_robot",
           "varied_appearance", "varied_layout", "varied_camera_robot_nodrop",
-          "varied_appearance_robot_nodrop", "varied_appearance_robot_r16")
+          "varied_appearance_robot_nodrop", "varied_appearance_robot_r16",
+          "varied_appearance_robot_12k")
 # variants evaluated on as many clean episodes as the full model (the others: ablation_episodes)
 FULL_BUDGET = ("paper_faithful", "full_joint", "parity", "full_seed1", "full_seed2", "paper_faithful_seed1",
                "paper_faithful_seed2", *VARIED)
@@ -127,6 +132,7 @@ VARIANT_LABELS = {
                                       f"varied along every axis but the layout (severity <= "
                                       f"{TRAIN_VARIATION})",
     "varied_appearance_robot_r16": "the same, step-0 windows drawn 16x (not 80x) as often",
+    "varied_appearance_robot_12k": "the same as varied_appearance_robot_nodrop, 12000 steps",
     "full_seed1": "full model, training seed 1",
     "full_seed2": "full model, training seed 2",
     "paper_faithful_seed1": "the paper's objective and sampler, training seed 1",

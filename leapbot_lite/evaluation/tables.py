@@ -102,6 +102,9 @@ def perturbation_table(r: dict) -> str:
                                                               "varied along all but layout"),
                            ("varied_appearance_robot_r16", "ours: the same, step-0 windows "
                                                            "16x (not 80x)"),
+                           ("varied_appearance_robot_12k", "ours: no proprio dropout, demos "
+                                                           "varied along all but layout, 12000 "
+                                                           "steps"),
                            ("varied_camera_robot_tool", "ours: the same, tool-target actions "
                                                         "(commit fdb038f)"),
                            ("varied_no_layout_tool", "ours: tool-target actions, demos varied "
