@@ -508,10 +508,10 @@ def run_stage(
 
     First :func:`check_target`: a directory this build may not write into raises
     ``ConfigError`` with nothing changed, or with ``force`` is set aside (renamed, nothing
-    deleted) and built afresh. Then ``stage.json``
-    is written and a stale ``done.json`` removed, so an interrupted rebuild is never mistaken
-    for a finished one; a ``ConfigError`` from the build itself takes that record back. Under ``torchrun`` every rank runs ``build`` (the Trainer shards the
-    work); only rank 0 checks and writes the records. ``cfg``: the stage's resolved config
+    deleted) and built afresh. Then ``stage.json`` is written and a stale ``done.json``
+    removed, so an interrupted rebuild is never mistaken for a finished one; a ``ConfigError``
+    from the build itself takes that record back. Under ``torchrun`` every rank runs ``build``
+    (the Trainer shards the work); only rank 0 checks and writes the records. ``cfg``: the stage's resolved config
     (default: the preset with ``overrides``).
     """
     if cfg is None:
