@@ -511,8 +511,8 @@ def run_stage(
     deleted) and built afresh. Then ``stage.json`` is written and a stale ``done.json``
     removed, so an interrupted rebuild is never mistaken for a finished one; a ``ConfigError``
     from the build itself takes that record back. Under ``torchrun`` every rank runs ``build``
-    (the Trainer shards the work); only rank 0 checks and writes the records. ``cfg``: the stage's resolved config
-    (default: the preset with ``overrides``).
+    (the Trainer shards the work); only rank 0 checks and writes the records. ``cfg``: the
+    stage's resolved config (default: the preset with ``overrides``).
     """
     if cfg is None:
         cfg = stage_config(stage, scale, **(overrides or {}))
