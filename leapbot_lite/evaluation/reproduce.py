@@ -30,6 +30,15 @@ RESULTS_VERSION = 1
 # robustness must generalise beyond what training saw.
 TRAIN_VARIATION = 0.25
 
+
+def _no_layout_no_dropout(policy: dict) -> dict:
+    """Demos varied along every axis but the layout at TRAIN_VARIATION, policy without proprio
+    dropout, plus ``policy``'s own fields."""
+    return {"demos": {"perturb": {a: TRAIN_VARIATION for a in (
+        "camera", "robot", "language", "lighting", "background", "noise")}},
+        "policy": {"proprio_dropout": 0.0, **policy}}
+
+
 # Ablation variants as pipeline overrides (flags of the same code path, never code copies).
 VARIANTS: dict[str, dict] = {
     "full": {},
@@ -68,16 +77,10 @@ VARIANTS: dict[str, dict] = {
                                    "policy": {"proprio_dropout": 0.0}},
     # the appearance axes and the robot's start pose, without proprio dropout; then with the
     # step-0 windows drawn 16x instead of 80x as often (the later windows get more draws)
-    "varied_appearance_robot_nodrop": {"demos": {"perturb": {a: TRAIN_VARIATION for a in (
-        "camera", "robot", "language", "lighting", "background", "noise")}},
-        "policy": {"proprio_dropout": 0.0}},
-    "varied_appearance_robot_r16": {"demos": {"perturb": {a: TRAIN_VARIATION for a in (
-        "camera", "robot", "language", "lighting", "background", "noise")}},
-        "policy": {"proprio_dropout": 0.0, "early_repeat": 16}},
+    "varied_appearance_robot_nodrop": _no_layout_no_dropout({}),
+    "varied_appearance_robot_r16": _no_layout_no_dropout({"early_repeat": 16}),
     # ... and with twice the training steps (12000)
-    "varied_appearance_robot_12k": {"demos": {"perturb": {a: TRAIN_VARIATION for a in (
-        "camera", "robot", "language", "lighting", "background", "noise")}},
-        "policy": {"proprio_dropout": 0.0, "train.steps": 12000}},
+    "varied_appearance_robot_12k": _no_layout_no_dropout({"train.steps": 12000}),
     # the same training with other seeds (the spread of one training)
     "full_seed1": {"policy": {"train.seed": 1}},
     "full_seed2": {"policy": {"train.seed": 2}},
