@@ -10,10 +10,14 @@ exported target encoder and of the context encoder:
 * ``vcreg``: ``w * (25 * mean_k relu(1 - std_k) + sum_{k != l} cov_kl^2 / d)``, VICReg's
   variance and covariance terms on the same embeddings.
 
-Ranks are measured on the third-person and wrist clips (every 4th step) of the last 20 demos
-episodes and on 320 suite clips. Command::
+``--suite-appearance A`` trains on suite videos whose look varies per video instead (the small
+suite's domains, seeds and actions; :func:`vary_appearance`: colours, skybox, light, camera
+tilt at severity ``A``), rendered into ``OUT-suite``; ``--suite-videos N`` sets the videos per
+domain. Ranks are measured on the third-person and wrist clips (every 4th step) of the last 20
+demos episodes and on 320 clips of the small preset's (unvaried) suite. Command::
 
     python -m experiments.jepa_collapse --term vcreg --weight 1 --set ema_start=0.99 --out runs/jepa_vcreg
+    python -m experiments.jepa_collapse --suite-appearance 1 --out runs/jepa_suite_look
 """
 
 from __future__ import annotations
@@ -58,6 +62,83 @@ def add_term(model, term: str, weight: float):
     return model
 
 
+def _tilt(rng: np.random.Generator, max_deg: float) -> np.ndarray:
+    """A unit quaternion (w, x, y, z): a rotation of up to ``max_deg`` about a random axis."""
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    half = np.deg2rad(rng.uniform(0, max_deg)) / 2
+    return np.concatenate([[np.cos(half)], np.sin(half) * axis])
+
+
+def vary_appearance(physics, base: dict, rng: np.random.Generator, a: float, camera_id: int) -> None:
+    """Redraw the look of ``physics`` from its unvaried ``base`` arrays at severity ``a``.
+
+    Each material's rgb moves a fraction ``a * U(0, 1)`` towards a random colour, each light's
+    diffuse colour is scaled by ``U(1 - 0.6a, 1 + 0.4a)`` per channel, the skybox texture by
+    ``1 - a + a * U(0, 1.5)`` per channel (re-uploaded to the GL context), and the camera turns
+    by up to ``20a`` degrees about a random axis. ``base``: copies of ``mat_rgba``,
+    ``light_diffuse``, ``tex_data`` and ``cam_quat`` taken before the first video.
+    """
+    import mujoco
+
+    m = physics.model
+    mix = a * rng.uniform(0, 1, (m.nmat, 1))
+    m.mat_rgba[:, :3] = (1 - mix) * base["mat_rgba"][:, :3] + mix * rng.uniform(0, 1, (m.nmat, 3))
+    m.light_diffuse[:] = np.clip(
+        base["light_diffuse"] * rng.uniform(1 - 0.6 * a, 1 + 0.4 * a, (m.nlight, 3)), 0, 1)
+    for t in np.flatnonzero(m.tex_type == mujoco.mjtTexture.mjTEXTURE_SKYBOX):
+        ch, adr = int(m.tex_nchannel[t]), int(m.tex_adr[t])
+        n = int(m.tex_width[t] * m.tex_height[t]) * ch
+        src = base["tex_data"][adr: adr + n].reshape(-1, ch).astype(np.float32)
+        tint = 1 - a + a * rng.uniform(0, 1.5, ch)
+        m.tex_data[adr: adr + n] = np.clip(src * tint, 0, 255).astype(np.uint8).reshape(-1)
+        with physics.contexts.gl.make_current():
+            mujoco.mjr_uploadTexture(m.ptr, physics.contexts.mujoco.ptr, int(t))
+    quat = np.empty(4)
+    mujoco.mju_mulQuat(quat, _tilt(rng, 20 * a), base["cam_quat"][camera_id])
+    m.cam_quat[camera_id] = quat
+
+
+def render_varied_suite(out: Path, appearance: float, videos_per_domain: int | None = None) -> Path:
+    """The small suite (its domains, seeds, actions) with :func:`vary_appearance` per video,
+    written as a ``suite`` artifact (``<domain>.npz`` + ``manifest.json``) in ``out``."""
+    import dataclasses
+
+    from dm_control import suite
+
+    from leapbot_lite.io import atomic_write_json
+    from leapbot_lite.jepa.suite_videos import SUITE_TASKS, SuiteConfig
+
+    cfg = SuiteConfig.preset("small")
+    if videos_per_domain:
+        cfg = dataclasses.replace(cfg, videos_per_domain=videos_per_domain)
+    out.mkdir(parents=True, exist_ok=True)
+    s = cfg.image_size
+    for domain in cfg.domains:
+        seed = cfg.seed + 1000 * list(SUITE_TASKS).index(domain)
+        env = suite.load(domain, SUITE_TASKS[domain], task_kwargs={"random": seed})
+        rng, look = np.random.default_rng(seed), np.random.default_rng([seed, 1])
+        spec, m = env.action_spec(), env.physics.model
+        m.light_castshadow[:] = 0
+        m.mat_reflectance[:] = 0
+        base = {k: getattr(m, k).copy() for k in ("mat_rgba", "light_diffuse", "tex_data", "cam_quat")}
+        videos = np.zeros((cfg.videos_per_domain, cfg.frames_per_video, s, s, 3), np.uint8)
+        for i in range(cfg.videos_per_domain):
+            env.reset()
+            vary_appearance(env.physics, base, look, appearance, cfg.camera_id)
+            for f in range(cfg.frames_per_video):
+                videos[i, f] = env.physics.render(s, s, camera_id=cfg.camera_id)
+                a = rng.uniform(spec.minimum, spec.maximum).astype(spec.dtype)
+                for _ in range(cfg.action_repeat):
+                    env.step(a)
+        env.close()
+        np.savez_compressed(out / f"{domain}.npz", videos=videos)
+    atomic_write_json(out / "manifest.json", {
+        "domains": list(cfg.domains), "videos_per_domain": cfg.videos_per_domain,
+        "frames_per_video": cfg.frames_per_video, "image_size": s, "appearance": appearance})
+    return out
+
+
 def ranks(model, demos_dir: Path, suite_dir: Path) -> dict:
     """Effective ranks of mean-pooled features, target and context encoder (module doc)."""
     from leapbot_lite.data import EpisodeDir
@@ -88,11 +169,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                     help="override a field of the jepa stage's config (repeatable)")
     ap.add_argument("--steps", type=int, default=None)
+    ap.add_argument("--suite-appearance", type=float, default=0.0,
+                    help="train on suite videos varied per video at this severity (0: the preset's)")
+    ap.add_argument("--suite-videos", type=int, default=None, help="videos per suite domain")
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
     try:
         check(args.term in TERMS, "--term", f"one of {TERMS}", args.term)
         check(args.weight >= 0, "--weight", ">= 0", args.weight)
+        check(0 <= args.suite_appearance <= 1, "--suite-appearance", "in [0, 1]",
+              args.suite_appearance)
+        check(args.suite_videos is None or args.suite_videos >= 1, "--suite-videos", ">= 1",
+              args.suite_videos)
         torch.set_num_threads(1)
         init = jepa_model.JEPA.__init__
 
@@ -104,14 +192,20 @@ def main(argv: list[str] | None = None) -> int:
         suite = pipeline.ensure("suite", "small", progress=False)
         demos = pipeline.ensure("demos", "small", progress=False)
         out = Path(args.out)
-        summary = pipeline.run_stage("jepa", "small", out, {"suite": suite},
+        train_suite = suite
+        if args.suite_appearance > 0 or args.suite_videos:
+            train_suite = render_varied_suite(out.parent / (out.name + "-suite"),
+                                              args.suite_appearance, args.suite_videos)
+        summary = pipeline.run_stage("jepa", "small", out, {"suite": train_suite},
                                      overrides=parse_assignments(args.set), steps=args.steps,
                                      progress=False, force=True)
         jepa_model.JEPA.__init__ = init
         from leapbot_lite.jepa.stages import load_base_jepa
 
         res = {"term": args.term, "weight": args.weight, "set": args.set,
-               "final_loss": summary["final_loss"], **ranks(load_base_jepa(out), demos, suite)}
+               "suite_appearance": args.suite_appearance, "suite_videos": args.suite_videos,
+               "final_loss": summary["final_loss"],
+               "effective_rank_training_suite": summary["effective_rank_suite"], **ranks(load_base_jepa(out), demos, suite)}
     except ConfigError as e:
         print(f"python -m experiments.jepa_collapse: error: {e}", file=sys.stderr)
         return 2

@@ -221,7 +221,8 @@ def test_variants_that_reuse_or_rebuild_the_full_models_stages():
     names = ["full", "full_joint", "raw_visual", "varied_demos", "varied_camera",
              "varied_camera_robot", "varied_no_robot", "varied_appearance", "full_seed1",
              "varied_camera_robot_nodrop", "varied_layout", "varied_appearance_robot_nodrop",
-             "varied_appearance_robot_r16", "varied_appearance_robot_12k"]
+             "varied_appearance_robot_r16", "varied_appearance_robot_12k",
+             "varied_appearance_robot_18k"]
     plans = resolve_variants("small", names)
     key = {v: {s: stage_key(s, "small", configs=plans[v]) for s in ("demos", "latents", "policy")}
            for v in names}
@@ -262,6 +263,8 @@ def test_variants_that_reuse_or_rebuild_the_full_models_stages():
     assert (plans[a]["policy"].early_repeat, plans[b]["policy"].early_repeat) == (80, 16)
     c = "varied_appearance_robot_12k"
     assert key[c]["latents"] == key[a]["latents"] and plans[c]["policy"].train.steps == 12000
+    d = "varied_appearance_robot_18k"
+    assert key[d]["latents"] == key[a]["latents"] and plans[d]["policy"].train.steps == 18000
 
 
 def test_leave_one_out_variants_cover_every_switch_not_in_the_paper():

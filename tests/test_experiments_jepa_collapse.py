@@ -1,9 +1,11 @@
-"""The anti-collapse terms of experiments.jepa_collapse: what they penalise, how they are added."""
+"""experiments.jepa_collapse: the anti-collapse terms (what they penalise, how they are added)
+and the per-video look of the varied suite."""
 
+import numpy as np
 import pytest
 import torch
 
-from experiments.jepa_collapse import add_term, main, vcreg
+from experiments.jepa_collapse import add_term, main, vary_appearance, vcreg
 from leapbot_lite.jepa.model import JEPA
 from leapbot_lite.jepa.vit import JEPAConfig
 
@@ -34,3 +36,36 @@ def test_a_bad_term_is_one_line_and_exit_2(capsys, tmp_path):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--term" in err[0] and "bogus" in err[0]
     assert not (tmp_path / "j").exists()
+
+
+def test_the_varied_look_redraws_colours_sky_light_and_camera_and_is_seeded():
+    pytest.importorskip("dm_control")
+    from dm_control import suite
+
+    env = suite.load("cartpole", "swingup", task_kwargs={"random": 0})
+    m = env.physics.model
+    keys = ("mat_rgba", "light_diffuse", "tex_data", "cam_quat")
+    base = {k: getattr(m, k).copy() for k in keys}
+    plain = env.physics.render(32, 32, camera_id=0)
+
+    def look(seed, a):
+        vary_appearance(env.physics, base, np.random.default_rng(seed), a, 0)
+        return {k: getattr(m, k).copy() for k in keys}, env.physics.render(32, 32, camera_id=0)
+
+    still, frame0 = look(0, 0.0)  # severity 0 keeps every array and the frame
+    assert all(np.array_equal(still[k], base[k]) for k in keys)
+    assert np.array_equal(frame0, plain)
+    a, frame_a = look(0, 1.0)
+    assert all(not np.array_equal(a[k], base[k]) for k in keys)
+    assert np.abs(frame_a.astype(int) - plain).mean() > 5
+    assert np.isclose(np.linalg.norm(a["cam_quat"][0]), 1.0)
+    b, frame_b = look(0, 1.0)  # redrawn from base: the same seed gives the same look
+    assert all(np.array_equal(a[k], b[k]) for k in keys) and np.array_equal(frame_a, frame_b)
+    env.close()
+
+
+def test_a_bad_suite_appearance_is_one_line_and_exit_2(capsys, tmp_path):
+    assert main(["--suite-appearance", "2", "--out", str(tmp_path / "j")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--suite-appearance" in err[0] and "2" in err[0]
+    assert not (tmp_path / "j").exists() and not (tmp_path / "j-suite").exists()

@@ -105,6 +105,7 @@ def perturbation_table(r: dict) -> str:
                            ("varied_appearance_robot_12k", "ours: no proprio dropout, demos "
                                                            "varied along all but layout, 12000 "
                                                            "steps"),
+                           ("varied_appearance_robot_18k", "ours: the same, 18000 steps"),
                            ("varied_camera_robot_tool", "ours: the same, tool-target actions "
                                                         "(commit fdb038f)"),
                            ("varied_no_layout_tool", "ours: tool-target actions, demos varied "
