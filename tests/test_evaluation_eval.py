@@ -210,6 +210,13 @@ def test_reproduce_no_progress_reaches_the_run(tmp_path, monkeypatch, capsys):
     assert seen["progress"] is False
     assert cli.main(["reproduce", "--scale", "toy", "--out", str(tmp_path / "r")]) == 0
     assert seen["progress"] is True
+    # the toy run's last lines: its success, then where the trained small weights are
+    out, err = capsys.readouterr()
+    assert out.strip().splitlines()[-1].startswith("full model success 0.000")
+    assert "--pretrained small" in err.strip().splitlines()[-1]
+    assert cli.main(["reproduce", "--scale", "toy", "--out", str(tmp_path / "r"), "--json"]) == 0
+    out, err = capsys.readouterr()
+    assert json.loads(out)["success_rate"] == 0.0 and "--pretrained" not in err
 
 
 def test_variants_that_reuse_or_rebuild_the_full_models_stages():

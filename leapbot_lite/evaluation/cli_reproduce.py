@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import sys
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -67,4 +68,8 @@ def run(args: argparse.Namespace) -> int:
                "results": f"{out}/results.json"}
     print(json.dumps(summary) if args.json else
           f"full model success {full['success_rate']:.3f} {full['ci95']} -> {out}/results.json")
+    if scale == "toy" and not args.json:
+        print("toy scale checks that every stage runs; its policy is too small to succeed. "
+              "The trained small weights: leapbot eval --pretrained small --episodes 100",
+              file=sys.stderr)
     return 0
