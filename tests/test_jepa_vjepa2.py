@@ -7,7 +7,18 @@ import torch
 from leapbot_lite.config import ConfigError
 
 pytest.importorskip("transformers")
-from leapbot_lite.jepa.vjepa2 import CHECKPOINTS, VJEPA2FeatureExtractor, tiny_config  # noqa: E402
+from leapbot_lite.jepa.vjepa2 import (CHECKPOINTS, VJEPA2FeatureExtractor,  # noqa: E402
+                                      require_transformers)
+
+
+def tiny_config(crop_size: int = 64, **overrides):
+    """A tiny random ``VJEPA2Config`` (offline): d = 96, 2 layers, patch 16."""
+    VJEPA2Config, _ = require_transformers()
+    kw = dict(crop_size=crop_size, patch_size=16, tubelet_size=2, frames_per_clip=2,
+              hidden_size=96, num_attention_heads=4, num_hidden_layers=2, mlp_ratio=2.0,
+              pred_hidden_size=48, pred_num_attention_heads=4, pred_num_hidden_layers=1)
+    kw.update(overrides)
+    return VJEPA2Config(**kw)
 
 
 @pytest.fixture(scope="module")

@@ -5,7 +5,27 @@ import torch
 
 from leapbot_lite.config import ConfigError
 from leapbot_lite.mot import MoTConfig, WorldActionMoT
-from leapbot_lite.mot.text import HashTokenizer, OfflineTextEncoder, T5TextEncoder, hash_tokens
+from leapbot_lite.mot.text import OfflineTextEncoder, T5TextEncoder, hash_tokens
+
+
+class HashTokenizer:
+    """A tokenizer with the call signature ``T5TextEncoder`` uses, built on ``hash_tokens``.
+
+    Lets a randomly initialised T5 or BERT run offline; id 1 is appended as end-of-sequence.
+    """
+
+    def __init__(self, vocab_size: int):
+        assert vocab_size >= 3
+        self.vocab_size = vocab_size
+
+    def __call__(self, texts, padding="max_length", truncation=True, max_length=64,
+                 return_tensors="pt"):
+        ids = torch.zeros(len(texts), max_length, dtype=torch.long)
+        for i, text in enumerate(texts):
+            row = [2 + j % (self.vocab_size - 2) for j in hash_tokens(text, 1 << 30)]
+            row = (row[: max_length - 1] if truncation else row) + [1]
+            ids[i, : len(row)] = torch.tensor(row)
+        return {"input_ids": ids, "attention_mask": (ids > 0).long()}
 
 
 def test_offline_encoder_deterministic_and_masked():

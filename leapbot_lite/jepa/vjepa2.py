@@ -60,16 +60,6 @@ def require_transformers():
     return VJEPA2Config, VJEPA2Model
 
 
-def tiny_config(crop_size: int = 64, **overrides):
-    """A tiny random ``VJEPA2Config`` (offline tests, notebooks): d = 96, 2 layers, patch 16."""
-    VJEPA2Config, _ = require_transformers()
-    kw = dict(crop_size=crop_size, patch_size=16, tubelet_size=2, frames_per_clip=2,
-              hidden_size=96, num_attention_heads=4, num_hidden_layers=2, mlp_ratio=2.0,
-              pred_hidden_size=48, pred_num_attention_heads=4, pred_num_hidden_layers=1)
-    kw.update(overrides)
-    return VJEPA2Config(**kw)
-
-
 class VJEPA2FeatureExtractor:
     """``encode(frames uint8 (b, t, H, W, 3)) -> float32 (b, t', n, d)`` with a V-JEPA 2 model."""
 

@@ -155,23 +155,3 @@ class MiniLMTextEncoder(T5TextEncoder):
         model = BertModel.from_pretrained(path, local_files_only=True)
         tokenizer = BertTokenizerFast.from_pretrained(path, local_files_only=True)
         return cls(model, tokenizer, max_len, device)
-
-
-class HashTokenizer:
-    """A tokenizer with the call signature ``T5TextEncoder`` uses, built on ``hash_tokens``.
-
-    Lets a randomly initialised T5 run offline (tests); id 1 is appended as end-of-sequence.
-    """
-
-    def __init__(self, vocab_size: int):
-        check(vocab_size >= 3, "vocab_size", "an int >= 3", vocab_size)
-        self.vocab_size = vocab_size
-
-    def __call__(self, texts, padding="max_length", truncation=True, max_length=64,
-                 return_tensors="pt"):
-        ids = torch.zeros(len(texts), max_length, dtype=torch.long)
-        for i, text in enumerate(texts):
-            row = [2 + j % (self.vocab_size - 2) for j in hash_tokens(text, 1 << 30)]
-            row = (row[: max_length - 1] if truncation else row) + [1]
-            ids[i, : len(row)] = torch.tensor(row)
-        return {"input_ids": ids, "attention_mask": (ids > 0).long()}
