@@ -13,9 +13,10 @@ the thread spent preempted by other processes (on an idle machine it equals the 
 
 ``ideal_ratio`` is the token-count prediction ``(n_anchor + steps * n_a) / (steps * (n_anchor +
 n_future + n_a))`` (both streams have the same width, so a token costs the same in either);
-``ideal_ratio_flops`` also counts attention and context cross-attention FLOPs. The measured
-ratio exceeds them when fixed per-call costs (Python, kernel launches, small matmuls) dominate,
-i.e. at toy size: each action-only step then costs nearly as much as a joint step.
+``ideal_ratio_flops`` also counts attention and context cross-attention FLOPs. Fixed per-call
+costs (Python, kernel launches, small matmuls) push the measured ratio above the token count at
+the small size; at toy size it falls slightly below, near ``ideal_ratio_flops``, since a joint
+step also pays attention over all its tokens (``docs/performance.md``).
 Single-threaded by default (see ``measure``); ``LEAPBOT_BENCH_THREADS`` overrides.
 """
 
