@@ -175,11 +175,15 @@ def bench_inference(args) -> dict:
                           "only instantiated on the meta device), got 'paper'")
     out = {"bench": "inference", "scale": scale, "mask_variant": cfg.mask_variant,
            **measure(cfg, seconds, threads=int(os.environ.get("LEAPBOT_BENCH_THREADS", "1")))}
+    above = out["ratio"] > out["ideal_ratio"]
     out["note"] = ("ratio = cached / joint per-chunk latency (ratio_cpu: thread CPU time, immune "
-                   "to preemption on a shared machine); both exceed ideal_ratio because an "
-                   "action-only step costs more than its token share of a joint step "
-                   "(action_step_ms / joint_step_ms > action_step_token_share): ~200 small "
-                   "kernel calls per step run far below peak rate; at toy size this fixed "
-                   "per-call cost dominates")
+                   "to preemption on a shared machine); " + (
+                       "above ideal_ratio: an action-only step costs more than its token share "
+                       "of a joint step (action_step_ms / joint_step_ms against "
+                       "action_step_token_share), its ~200 small kernel calls run far below "
+                       "peak rate" if above else
+                       "below ideal_ratio: a joint step also pays attention over all its tokens "
+                       "and both streams' context cross-attention, which the token count does "
+                       "not see (ideal_ratio_flops counts them)"))
     log.info("inference bench: %s", out)
     return out
