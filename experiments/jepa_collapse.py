@@ -104,38 +104,30 @@ def render_varied_suite(out: Path, appearance: float, videos_per_domain: int | N
     written as a ``suite`` artifact (``<domain>.npz`` + ``manifest.json``) in ``out``."""
     import dataclasses
 
-    from dm_control import suite
-
     from leapbot_lite.io import atomic_write_json
-    from leapbot_lite.jepa.suite_videos import SUITE_TASKS, SuiteConfig
+    from leapbot_lite.jepa.suite_videos import SuiteConfig, render_domain
 
     cfg = SuiteConfig.preset("small")
     if videos_per_domain:
         cfg = dataclasses.replace(cfg, videos_per_domain=videos_per_domain)
     out.mkdir(parents=True, exist_ok=True)
-    s = cfg.image_size
     for domain in cfg.domains:
-        seed = cfg.seed + 1000 * list(SUITE_TASKS).index(domain)
-        env = suite.load(domain, SUITE_TASKS[domain], task_kwargs={"random": seed})
-        rng, look = np.random.default_rng(seed), np.random.default_rng([seed, 1])
-        spec, m = env.action_spec(), env.physics.model
-        m.light_castshadow[:] = 0
-        m.mat_reflectance[:] = 0
-        base = {k: getattr(m, k).copy() for k in ("mat_rgba", "light_diffuse", "tex_data", "cam_quat")}
-        videos = np.zeros((cfg.videos_per_domain, cfg.frames_per_video, s, s, 3), np.uint8)
-        for i in range(cfg.videos_per_domain):
-            env.reset()
-            vary_appearance(env.physics, base, look, appearance, cfg.camera_id)
-            for f in range(cfg.frames_per_video):
-                videos[i, f] = env.physics.render(s, s, camera_id=cfg.camera_id)
-                a = rng.uniform(spec.minimum, spec.maximum).astype(spec.dtype)
-                for _ in range(cfg.action_repeat):
-                    env.step(a)
-        env.close()
+        state = {}
+
+        def vary(physics, seed, video):
+            if not state:  # the unvaried arrays, before the first video's change
+                m = physics.model
+                state["base"] = {k: getattr(m, k).copy() for k in
+                                 ("mat_rgba", "light_diffuse", "tex_data", "cam_quat")}
+                state["rng"] = np.random.default_rng([seed, 1])
+            vary_appearance(physics, state["base"], state["rng"], appearance, cfg.camera_id)
+
+        videos = render_domain(cfg, domain, show_progress=False, on_reset=vary)
         np.savez_compressed(out / f"{domain}.npz", videos=videos)
     atomic_write_json(out / "manifest.json", {
         "domains": list(cfg.domains), "videos_per_domain": cfg.videos_per_domain,
-        "frames_per_video": cfg.frames_per_video, "image_size": s, "appearance": appearance})
+        "frames_per_video": cfg.frames_per_video, "image_size": cfg.image_size,
+        "appearance": appearance})
     return out
 
 

@@ -27,6 +27,8 @@ from pathlib import Path
 STAGES = ("demos", "suite", "jepa", "jepa-lora", "isae", "latents")
 # the phases reported per stage: (label, the end of the function's file name, its name);
 # a phase's time is the cumulative time (callees included) of the outermost such function
+TRAINING = (("training steps (Trainer.fit)", "engine/trainer.py", "fit"),
+            ("backward", "~", "<method 'run_backward' of 'torch._C._EngineBase' objects>"))
 PHASES = {
     "demos": (("environment step", "sim/task.py", "step"),
               ("physics (mj_step)", "~", "<built-in method mujoco._functions.mj_step>"),
@@ -35,17 +37,11 @@ PHASES = {
               ("episode write (npz)", "data/episodes.py", "write_episode")),
     "suite": (("rendering", "dm_control/mujoco/engine.py", "render"),
               ("physics", "dm_control/rl/control.py", "step")),
-    "jepa": (("training steps (Trainer.fit)", "engine/trainer.py", "fit"),
-             ("backward", "~", "<method 'run_backward' of 'torch._C._EngineBase' objects>"),
-             ("collapse check (pooled_rank)", "jepa/probes.py", "pooled_rank")),
-    "jepa-lora": (("training steps (Trainer.fit)", "engine/trainer.py", "fit"),
-                  ("backward", "~", "<method 'run_backward' of 'torch._C._EngineBase' objects>"),
-                  ("collapse check (pooled_rank)", "jepa/probes.py", "pooled_rank")),
+    "jepa": (*TRAINING, ("collapse check (pooled_rank)", "jepa/probes.py", "pooled_rank")),
+    "jepa-lora": (*TRAINING, ("collapse check (pooled_rank)", "jepa/probes.py", "pooled_rank")),
     "isae": (("JEPA token extraction", "isae/stages.py", "extract_tokens"),
              ("episode decoding (zlib)", "~", "<method 'decompress' of 'zlib.Decompress' objects>"),
-             ("training steps (Trainer.fit)", "engine/trainer.py", "fit"),
-             ("backward", "~", "<method 'run_backward' of 'torch._C._EngineBase' objects>"),
-             ("SIGReg (forward)", "isae/sigreg.py", "forward")),
+             *TRAINING, ("SIGReg (forward)", "isae/sigreg.py", "forward")),
     "latents": (("episode decoding", "data/episodes.py", "episode"),
                 ("JEPA + ISAE encoding", "policy/encode.py", "encode_clips"),
                 ("windows", "data/windows.py", "__getitem__")),

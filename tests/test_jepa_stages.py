@@ -96,3 +96,22 @@ def test_pooled_rank_counts_directions_and_leaves_the_encoder_as_it_was():
     same = np.repeat(clips[:1], 40, 0)
     assert pooled_rank(enc, clips) > 3.0 and pooled_rank(enc, same) < 1.01  # one clip = 0 rows of spread
     assert enc.training and all(p.requires_grad for p in enc.parameters())
+
+
+def test_render_domains_reset_hook_runs_before_each_videos_first_frame():
+    pytest.importorskip("dm_control")
+    from leapbot_lite.jepa.suite_videos import SuiteConfig, render_domain
+
+    cfg = SuiteConfig(domains=("cartpole",), videos_per_domain=2, frames_per_video=2,
+                      image_size=16)
+    plain = render_domain(cfg, "cartpole", show_progress=False)
+    calls = []
+
+    def darken(physics, seed, video):
+        calls.append((seed, video))
+        physics.model.mat_rgba[:, :3] *= 0.2
+
+    dark = render_domain(cfg, "cartpole", show_progress=False, on_reset=darken)
+    assert calls == [(cfg.seed, 0), (cfg.seed, 1)]  # cartpole is domain 0: seed + 1000 * 0
+    assert dark.shape == plain.shape and dark.mean() < plain.mean()
+    assert np.array_equal(render_domain(cfg, "cartpole", show_progress=False), plain)

@@ -76,8 +76,12 @@ class SuiteConfig:
         raise ConfigError(f"scale: expected one of ('toy', 'small', 'paper'), got {scale!r}")
 
 
-def render_domain(cfg: SuiteConfig, domain: str, show_progress: bool = True) -> np.ndarray:
-    """All videos of one domain: uint8 (n, L, H, W, 3). Imports dm_control (only here)."""
+def render_domain(cfg: SuiteConfig, domain: str, show_progress: bool = True,
+                  on_reset=None) -> np.ndarray:
+    """All videos of one domain: uint8 (n, L, H, W, 3). Imports dm_control (only here).
+
+    ``on_reset(physics, seed, video)``, if given, runs after each reset, before the video's
+    first frame (``seed``: the domain's seed), e.g. to change the scene's look."""
     os.environ.setdefault("MUJOCO_GL", "egl")
     from dm_control import suite
 
@@ -97,6 +101,8 @@ def render_domain(cfg: SuiteConfig, domain: str, show_progress: bool = True) -> 
                    leave=False)
     for i in bar:
         env.reset()
+        if on_reset is not None:
+            on_reset(env.physics, seed, i)
         for f in range(cfg.frames_per_video):
             out[i, f] = env.physics.render(s, s, camera_id=cfg.camera_id)
             a = rng.uniform(spec.minimum, spec.maximum).astype(spec.dtype)
