@@ -181,6 +181,7 @@ def test_sigreg_term_is_the_isae_regulariser_on_the_clips_tokens():
     assert "sigreg" not in t_plain
     tokens = reg.encoder(reg.inputs(batch))  # (b, n, d): every token of each whole clip
     r = SIGReg(SIGRegConfig(num_slices=64, seed=0))(tokens, step=0)
-    assert torch.allclose(l_reg, l_plain + 0.5 * r) and t_reg["sigreg"] == pytest.approx(float(r))
+    assert torch.allclose(l_reg, l_plain + 0.5 * r)
+    assert t_reg["sigreg"] == pytest.approx(float(r.detach()))
     l_reg.backward()
     assert reg.encoder.blocks[0].attn.qkv.weight.grad.abs().sum() > 0
