@@ -70,7 +70,8 @@ def _tilt(rng: np.random.Generator, max_deg: float) -> np.ndarray:
     return np.concatenate([[np.cos(half)], np.sin(half) * axis])
 
 
-def vary_appearance(physics, base: dict, rng: np.random.Generator, a: float, camera_id: int) -> None:
+def vary_appearance(physics, base: dict, rng: np.random.Generator, a: float,
+                    camera_id: int) -> None:
     """Redraw the look of ``physics`` from its unvaried ``base`` arrays at severity ``a``.
 
     Each material's rgb moves a fraction ``a * U(0, 1)`` towards a random colour, each light's
@@ -162,7 +163,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="override a field of the jepa stage's config (repeatable)")
     ap.add_argument("--steps", type=int, default=None)
     ap.add_argument("--suite-appearance", type=float, default=0.0,
-                    help="train on suite videos varied per video at this severity (0: the preset's)")
+                    help="train on suite videos varied per video at this severity "
+                         "(0: the preset's)")
     ap.add_argument("--suite-videos", type=int, default=None, help="videos per suite domain")
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
@@ -197,7 +199,8 @@ def main(argv: list[str] | None = None) -> int:
         res = {"term": args.term, "weight": args.weight, "set": args.set,
                "suite_appearance": args.suite_appearance, "suite_videos": args.suite_videos,
                "final_loss": summary["final_loss"],
-               "effective_rank_training_suite": summary["effective_rank_suite"], **ranks(load_base_jepa(out), demos, suite)}
+               "effective_rank_training_suite": summary["effective_rank_suite"],
+               **ranks(load_base_jepa(out), demos, suite)}
     except ConfigError as e:
         print(f"python -m experiments.jepa_collapse: error: {e}", file=sys.stderr)
         return 2

@@ -17,14 +17,12 @@ from __future__ import annotations
 
 import argparse
 import cProfile
-import io
 import pstats
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-STAGES = ("demos", "suite", "jepa", "jepa-lora", "isae", "latents")
 # the phases reported per stage: (label, the end of the function's file name, its name);
 # a phase's time is the cumulative time (callees included) of the outermost such function
 TRAINING = (("training steps (Trainer.fit)", "engine/trainer.py", "fit"),
@@ -107,6 +105,7 @@ def _latents(tmp: Path) -> None:
 
 SLICES = {"demos": _demos, "suite": _suite, "jepa": _stage("jepa", 20),
           "jepa-lora": _stage("jepa-lora", 20), "isae": _stage("isae", 40), "latents": _latents}
+STAGES = tuple(SLICES)
 
 
 def profile(name: str, top: int = 12) -> str:
@@ -118,7 +117,8 @@ def profile(name: str, top: int = 12) -> str:
         wall = time.perf_counter() - t0
     stats = pstats.Stats(prof)
     rows = stats.stats  # (file, line, fn) -> (cc, nc, tottime, cumtime, callers)
-    lines = [f"### {name}: {wall:.1f} s" + (f", {note}" if note else ""), "", "| phase (cumulative) | s | share |", "|---|---:|---:|"]
+    lines = [f"### {name}: {wall:.1f} s" + (f", {note}" if note else ""), "",
+             "| phase (cumulative) | s | share |", "|---|---:|---:|"]
     for label, file, fn in PHASES[name]:
         cum = max((v[3] for k, v in rows.items() if k[0].endswith(file) and k[2] == fn),
                   default=0.0)
@@ -144,11 +144,8 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     torch.set_num_threads(1)
-    out = io.StringIO()
     for name in names:
-        report = profile(name, args.top)
-        print(report, flush=True)
-        out.write(report)
+        print(profile(name, args.top), flush=True)
     return 0
 
 

@@ -29,14 +29,20 @@ RESULTS_VERSION = 1
 # episode draws every perturbation axis at up to this severity, half the test's 0.5, so that
 # robustness must generalise beyond what training saw.
 TRAIN_VARIATION = 0.25
+# the seven perturbation axes (sim.PERTURBATION_AXES, named here so that no sim import is needed)
+_ALL_AXES = ("camera", "robot", "language", "lighting", "background", "noise", "layout")
+
+
+def _no_dropout(axes, policy: dict) -> dict:
+    """Demos varied along ``axes`` at TRAIN_VARIATION, policy without proprio dropout, plus
+    ``policy``'s own fields."""
+    return {"demos": {"perturb": {a: TRAIN_VARIATION for a in axes}},
+            "policy": {"proprio_dropout": 0.0, **policy}}
 
 
 def _no_layout_no_dropout(policy: dict) -> dict:
-    """Demos varied along every axis but the layout at TRAIN_VARIATION, policy without proprio
-    dropout, plus ``policy``'s own fields."""
-    return {"demos": {"perturb": {a: TRAIN_VARIATION for a in (
-        "camera", "robot", "language", "lighting", "background", "noise")}},
-        "policy": {"proprio_dropout": 0.0, **policy}}
+    """:func:`_no_dropout` along every axis but the layout."""
+    return _no_dropout([a for a in _ALL_AXES if a != "layout"], policy)
 
 
 # Ablation variants as pipeline overrides (flags of the same code path, never code copies).
@@ -56,8 +62,7 @@ VARIANTS: dict[str, dict] = {
     # the asymmetric mask with no action -> future attention: cached equals joint sampling
     "parity": {"policy": {"mot.mask_variant": "parity"}},
     # demonstrations varied along all seven perturbation axes at up to TRAIN_VARIATION
-    "varied_demos": {"demos": {"perturb": {a: TRAIN_VARIATION for a in (
-        "camera", "robot", "language", "lighting", "background", "noise", "layout")}}},
+    "varied_demos": {"demos": {"perturb": {a: TRAIN_VARIATION for a in _ALL_AXES}}},
     # demonstrations whose third-person camera pose varies up to TRAIN_VARIATION
     "varied_camera": {"demos": {"perturb": {"camera": TRAIN_VARIATION}}},
     # demonstrations whose camera pose and robot start pose both vary up to TRAIN_VARIATION
@@ -83,9 +88,7 @@ VARIANTS: dict[str, dict] = {
     "varied_appearance_robot_12k": _no_layout_no_dropout({"train.steps": 12000}),
     "varied_appearance_robot_18k": _no_layout_no_dropout({"train.steps": 18000}),
     # all seven axes (the layout too), no proprio dropout, 18000 steps
-    "varied_demos_nodrop_18k": {"demos": {"perturb": {a: TRAIN_VARIATION for a in (
-        "camera", "robot", "language", "lighting", "background", "noise", "layout")}},
-        "policy": {"proprio_dropout": 0.0, "train.steps": 18000}},
+    "varied_demos_nodrop_18k": _no_dropout(_ALL_AXES, {"train.steps": 18000}),
     # the same training with other seeds (the spread of one training)
     "full_seed1": {"policy": {"train.seed": 1}},
     "full_seed2": {"policy": {"train.seed": 2}},
