@@ -6,9 +6,16 @@
 #   bash scripts/render_notebooks.sh notebooks/04_mot_training.ipynb
 # Each rendered notebook must hold an image and stay under 3 MB; a notebook whose execution fails
 # is left as it was. CI's nbmake still runs them fresh at toy scale.
+# The stages are built into an empty artifact root that is removed afterwards, so the outputs show
+# the current code (the cache keys hash the configs, not the code); set LEAPBOT_ARTIFACTS to reuse one.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-.venv/bin/python}
+if [ -z "${LEAPBOT_ARTIFACTS:-}" ]; then
+  LEAPBOT_ARTIFACTS=$(mktemp -d -t leapbot-render-XXXXXX)
+  trap 'rm -rf "$LEAPBOT_ARTIFACTS"' EXIT
+fi
+export LEAPBOT_ARTIFACTS
 export LEAPBOT_SCALE=${LEAPBOT_SCALE:-toy} LEAPBOT_PRETRAINED=${LEAPBOT_PRETRAINED:-small}
 export MUJOCO_GL=${MUJOCO_GL:-egl} LEAPBOT_PROGRESS=0
 unset MPLBACKEND  # the kernel's inline backend, so that figures are stored as images
