@@ -1,0 +1,204 @@
+"""Which part of the layout perturbation does a policy fail on?
+
+The ``layout`` axis at severity s (``sim.layout.sample_layout``) changes three things at once:
+where the containers stand (jitter +-(2 + 5 s) cm, wider yaw), where the fruits lie (slot
+jitter +-(2 + 10 s) cm in a wider region, wider yaw) and ``round(3 s)`` distractors on the table.
+This probe rolls a policy out with one part at a time, taken from the layout the axis draws at
+``--severity`` and the rest from the episode's clean layout:
+
+* ``all``: the axis itself (the same scenes as ``leapbot eval --perturb layout=S``);
+* ``containers``: the perturbed containers, the clean fruits, no distractors;
+* ``fruits``: the clean containers, the perturbed fruits, no distractors;
+* ``fruit_xy`` / ``fruit_yaw``: the fruits' perturbed positions with their clean yaws, or the
+  reverse, the containers clean, no distractors;
+* ``distractors``: the clean layout plus the perturbed layout's distractors; one that would
+  overlap a clean object is redrawn in the perturbed placement region (up to 200 tries, else
+  it stays parked).
+
+Episodes run in this process (the patched layout function does not reach spawned workers).
+Writes ``OUT.json`` and ``OUT.md``. Command::
+
+    python -m experiments.layout_parts --pretrained small --episodes 50 --out runs/layout_parts
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import sys
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+
+from leapbot_lite.config import ConfigError, check
+from leapbot_lite.io import atomic_write_bytes, atomic_write_json
+
+PARTS = ("all", "containers", "fruits", "fruit_xy", "fruit_yaw", "distractors")
+# the named fruit's distance from the nearest slot (as slot_offsets measures it), in m
+OFFSET_BINS = (("<= 2 cm", 0.0, 0.0201), ("2-4 cm", 0.0201, 0.04), (">= 4 cm", 0.04, np.inf))
+
+
+def _overlaps(xy, radius, placed) -> bool:
+    from leapbot_lite.sim.layout import GAP
+
+    return any(np.hypot(xy[0] - px, xy[1] - py) <= radius + pr + GAP for px, py, pr in placed)
+
+
+def combine(part: str, clean: dict, perturbed: dict, fruits, containers,
+            severity: float = 0.5, rng: np.random.Generator | None = None) -> dict:
+    """The layout of ``part`` from a ``clean`` and a ``perturbed`` draw of ``sample_layout``
+    (``{"containers": {name: (x, y, yaw)}, "free": {name: (x, y, z, yaw)}}``); ``rng`` redraws
+    the distractors that overlap a clean object, in the placement region of ``severity``."""
+    from leapbot_lite.sim import props
+    from leapbot_lite.sim.layout import FRUIT_REGION, FRUIT_REGION_WIDE
+
+    check(part in PARTS, "part", f"one of {PARTS}", part)
+    if part == "all":
+        return perturbed
+    cont_src = perturbed if part == "containers" else clean
+    fruit_src = perturbed if part == "fruits" else clean
+    out = {"containers": {c: cont_src["containers"][c] for c in containers},
+           "free": {f: fruit_src["free"][f] for f in fruits}}
+    if part in ("fruit_xy", "fruit_yaw"):
+        xy_src, yaw_src = (perturbed, clean) if part == "fruit_xy" else (clean, perturbed)
+        out["free"] = {f: (*xy_src["free"][f][:3], yaw_src["free"][f][3]) for f in fruits}
+    if part == "distractors":
+        placed = [(x, y, props.CONTAINERS[c].radius) for c, (x, y, _) in out["containers"].items()]
+        placed += [(x, y, props.FRUITS[f].radius) for f, (x, y, _, _) in out["free"].items()]
+        rng = rng if rng is not None else np.random.default_rng(0)
+        (x0, x1), (y0, y1) = FRUIT_REGION
+        (wx0, wx1), (wy0, wy1) = FRUIT_REGION_WIDE
+        box = [a + (b - a) * severity for a, b in ((x0, wx0), (x1, wx1), (y0, wy0), (y1, wy1))]
+        for name, pose in perturbed["free"].items():
+            if name not in props.DISTRACTORS:
+                continue
+            for _ in range(200):
+                if not _overlaps(pose[:2], 0.035, placed):
+                    out["free"][name] = pose
+                    placed.append((pose[0], pose[1], 0.035))
+                    break
+                pose = (rng.uniform(box[0], box[1]), rng.uniform(box[2], box[3]), *pose[2:])
+    return out
+
+
+def slot_offsets(layout: dict, fruits) -> dict[str, float]:
+    """Each fruit's distance (m, the larger of |dx| and |dy|, as the jitter is drawn) from the
+    nearest fruit slot; training's demonstrations hold it within ``FRUIT_JITTER`` (2 cm)."""
+    from leapbot_lite.sim.layout import FRUIT_SLOT_Y, FRUIT_SLOTS_X
+
+    out = {}
+    for f in fruits:
+        x, y = layout["free"][f][:2]
+        out[f] = min(max(abs(x - sx), abs(y - FRUIT_SLOT_Y)) for sx in FRUIT_SLOTS_X)
+    return out
+
+
+@contextmanager
+def layout_part(part: str, offsets: list | None = None):
+    """Patch the task's ``sample_layout`` so that a ``layout`` perturbation applies only
+    ``part`` (a clean episode, severity 0, is left as it is); each layout's
+    :func:`slot_offsets` are appended to ``offsets``."""
+    from leapbot_lite.sim import task
+
+    original = task.sample_layout
+
+    def sample(fruits, containers, rng, severity=0.0, layout_rng=None, fruit_layout="uniform"):
+        if not severity or layout_rng is None:
+            out = original(fruits, containers, rng, severity, layout_rng, fruit_layout)
+        else:
+            clean = original(fruits, containers, copy.deepcopy(rng), 0.0, None, fruit_layout)
+            perturbed = original(fruits, containers, rng, severity, layout_rng, fruit_layout)
+            out = combine(part, clean, perturbed, fruits, containers, severity, layout_rng)
+        if offsets is not None:
+            offsets.append(slot_offsets(out, fruits))
+        return out
+
+    task.sample_layout = sample
+    try:
+        yield
+    finally:
+        task.sample_layout = original
+
+
+def run(checkpoint: str, parts=PARTS, episodes: int = 50, severity: float = 0.5,
+        seed: int = 0, progress: bool = True) -> list[dict]:
+    """One evaluation per part (``evaluate`` in this process); rows of the table."""
+    from leapbot_lite.evaluation.cli_eval import make_agent_factory
+    from leapbot_lite.evaluation.evaluate import evaluate, policy_world
+
+    world = policy_world(checkpoint)
+    factory = make_agent_factory(checkpoint)
+    rows = []
+    for part in parts:
+        offsets: list[dict] = []
+        with layout_part(part, offsets):
+            res = evaluate(factory, world, episodes, seed, {"layout": severity}, workers=1,
+                           progress_bar=progress, desc=part)
+        check(len(offsets) == episodes, "layouts drawn", f"one per episode ({episodes})",
+              len(offsets))
+        bins = {name: [0, 0] for name, _, _ in OFFSET_BINS}
+        for ep, off in zip(res["per_episode"], offsets):
+            named = [f for f in off if f in ep["instruction"]]
+            d = off[named[0]]
+            name = next(n for n, lo, hi in OFFSET_BINS if lo <= d < hi)
+            bins[name][0] += int(ep["success"])
+            bins[name][1] += 1
+        rows.append({"part": part, "successes": res["successes"], "episodes": episodes,
+                     "ci95": res["ci95"], "failure_reasons": res["failure_reasons"],
+                     "by_named_fruit_offset": bins})
+    return rows
+
+
+def table(rows: list[dict], checkpoint: str, severity: float) -> str:
+    lines = [f"Layout parts at severity {severity}, policy `{Path(checkpoint).name}`:", "",
+             "| part | success | 95% Wilson | failures | "
+             + " | ".join(f"named fruit {n} from its slot" for n, _, _ in OFFSET_BINS) + " |",
+             "|---|---|---|---|" + "---|" * len(OFFSET_BINS)]
+    for r in rows:
+        lo, hi = r["ci95"]
+        by = " | ".join(f"{k}/{n}" for k, n in r["by_named_fruit_offset"].values())
+        lines.append(f"| {r['part']} | {r['successes']}/{r['episodes']} | "
+                     f"[{100 * lo:.1f}%, {100 * hi:.1f}%] | {r['failure_reasons']} | {by} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m experiments.layout_parts", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--checkpoint", default=None, help="policy artifact directory")
+    p.add_argument("--pretrained", default=None, metavar="NAME", help="pretrained/NAME instead")
+    p.add_argument("--parts", default=",".join(PARTS), help=f"comma list of {PARTS}")
+    p.add_argument("--episodes", type=int, default=50)
+    p.add_argument("--severity", type=float, default=0.5)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="runs/layout_parts")
+    p.add_argument("--no-progress", action="store_true")
+    args = p.parse_args(argv)
+    try:
+        from leapbot_lite.evaluation.cli_eval import resolve_pretrained
+
+        parts = tuple(s for s in args.parts.split(",") if s)
+        bad = [s for s in parts if s not in PARTS]
+        check(parts and not bad, "--parts", f"a comma list of {PARTS}", args.parts)
+        check(args.episodes >= 1, "--episodes", "an int >= 1", args.episodes)
+        check(0 < args.severity <= 1, "--severity", "in (0, 1]", args.severity)
+        resolve_pretrained(args)
+        rows = run(args.checkpoint, parts, args.episodes, args.severity, args.seed,
+                   not args.no_progress)
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    md = table(rows, args.checkpoint, args.severity)
+    atomic_write_json(out.with_suffix(".json"), {"checkpoint": args.checkpoint,
+                                                  "severity": args.severity, "rows": rows})
+    atomic_write_bytes(out.with_suffix(".md"), md.encode())
+    print(md, end="")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
