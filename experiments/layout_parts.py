@@ -16,9 +16,14 @@ This probe rolls a policy out with one part at a time, taken from the layout the
   it stays parked).
 
 Episodes run in this process (the patched layout function does not reach spawned workers).
+``--object-head`` also asks whether the policy's representation holds where the moved fruit
+is: on each scene's first observation of the ``fruit_xy`` part it reads the object head
+(``policy.objects``, trained with ``lambda_obj > 0``) from the joint forward with pure-noise
+actions and future latents (t = 1), and gives the median error of its named-fruit xy by the
+fruit's distance from its slot (and on the clean scenes, for reference).
 Writes ``OUT.json`` and ``OUT.md``. Command::
 
-    python -m experiments.layout_parts --pretrained small --episodes 50 --out runs/layout_parts
+    python -m experiments.layout_parts --pretrained small --episodes 50 --object-head --out runs/layout_parts
 """
 
 from __future__ import annotations
@@ -30,6 +35,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from leapbot_lite.config import ConfigError, check
 from leapbot_lite.io import atomic_write_bytes, atomic_write_json
@@ -150,6 +156,59 @@ def run(checkpoint: str, parts=PARTS, episodes: int = 50, severity: float = 0.5,
     return rows
 
 
+def nearest_slot(x: float, y: float) -> tuple[float, float]:
+    from leapbot_lite.sim.layout import FRUIT_SLOT_Y, FRUIT_SLOTS_X
+
+    return min(FRUIT_SLOTS_X, key=lambda sx: abs(x - sx)), FRUIT_SLOT_Y
+
+
+@torch.no_grad()
+def object_head_errors(checkpoint: str, episodes: int = 50, severity: float = 0.5,
+                       seed: int = 0, part: str = "fruit_xy") -> dict:
+    """The object head's named-fruit xy on the first observation of each scene of ``part``
+    (severity 0: the clean scenes) against the truth: the median error (m) by the fruit's
+    :func:`slot_offsets` bin, ``{bin: [median error, scenes]}``."""
+    from leapbot_lite.evaluation.agent import WorldActionAgent
+    from leapbot_lite.evaluation.evaluate import eval_seeds, policy_world
+    from leapbot_lite.policy.encode import encode_observation
+    from leapbot_lite.policy.objects import OBJ_SCALE, named_objects
+    from leapbot_lite.sim import make_env
+
+    agent = WorldActionAgent(checkpoint)
+    model = agent.model
+    check(model.obj_head is not None, "checkpoint", "a policy trained with lambda_obj > 0",
+          checkpoint)
+    model.eval()
+    world = policy_world(checkpoint)
+    env = make_env(world, perturb={"layout": severity} if severity else {})
+    gen = torch.Generator().manual_seed(seed)
+    cfg = model.mot_cfg
+    errors = {name: [] for name, _, _ in OFFSET_BINS}
+    offsets: list[dict] = []
+    with layout_part(part, offsets):
+        for s in eval_seeds(seed, episodes):
+            obs = env.reset(s)
+            fruit, _ = named_objects(obs["instruction"], world.fruits, world.containers)
+            a = env.free_qadr[fruit]
+            xy = np.asarray(env.data.qpos[a:a + 2], dtype=np.float64)
+            z_obs = encode_observation(agent.fx, agent.isae, obs, obs_clip=agent.obs_clip)
+            text, mask = model.embed_text([obs["instruction"]])
+            ctx = model.batch_context({"text": text, "text_mask": mask,
+                                       "proprio": torch.as_tensor(obs["proprio"]).float()[None]})
+            a_t = torch.randn(1, cfg.horizon, cfg.action_dim, generator=gen)
+            z_t = torch.randn(z_obs.shape, generator=gen)
+            one = torch.ones(1)
+            h_a = model.mot(z_obs.float(), z_t, a_t, one, one, ctx)["h_a"]
+            pred = model.obj_head(h_a)[0, :2].double().numpy() * OBJ_SCALE
+            d = offsets[-1][fruit]
+            name = next(n for n, lo, hi in OFFSET_BINS if lo <= d < hi)
+            errors[name].append(float(np.linalg.norm(pred - xy)))
+    env.close()
+    return {"part": part if severity else "clean", "episodes": episodes,
+            "median_error_m": {n: [float(np.median(e)) if e else None, len(e)]
+                               for n, e in errors.items()}}
+
+
 def table(rows: list[dict], checkpoint: str, severity: float) -> str:
     lines = [f"Layout parts at severity {severity}, policy `{Path(checkpoint).name}`:", "",
              "| part | success | 95% Wilson | failures | "
@@ -160,6 +219,17 @@ def table(rows: list[dict], checkpoint: str, severity: float) -> str:
         by = " | ".join(f"{k}/{n}" for k, n in r["by_named_fruit_offset"].values())
         lines.append(f"| {r['part']} | {r['successes']}/{r['episodes']} | "
                      f"[{100 * lo:.1f}%, {100 * hi:.1f}%] | {r['failure_reasons']} | {by} |")
+    return "\n".join(lines) + "\n"
+
+
+def head_table(heads: list[dict]) -> str:
+    title = "Object head, named fruit's xy on each scene's first observation (median error, scenes):"
+    header = " | ".join(f"named fruit {n} from its slot" for n, _, _ in OFFSET_BINS)
+    lines = ["", title, "", f"| scenes | {header} |", "|---|" + "---|" * len(OFFSET_BINS)]
+    for h in heads:
+        cells = [f"{'-' if m is None else f'{100 * m:.1f} cm'} ({k})"
+                 for m, k in h["median_error_m"].values()]
+        lines.append(f"| {h['part']} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -174,6 +244,8 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="runs/layout_parts")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--object-head", action="store_true",
+                   help="also read the object head on the fruit_xy scenes (module doc)")
     args = p.parse_args(argv)
     try:
         from leapbot_lite.evaluation.cli_eval import resolve_pretrained
@@ -184,6 +256,8 @@ def main(argv=None) -> int:
         check(args.episodes >= 1, "--episodes", "an int >= 1", args.episodes)
         check(0 < args.severity <= 1, "--severity", "in (0, 1]", args.severity)
         resolve_pretrained(args)
+        heads = ([object_head_errors(args.checkpoint, args.episodes, sev, args.seed)
+                  for sev in (0.0, args.severity)] if args.object_head else None)
         rows = run(args.checkpoint, parts, args.episodes, args.severity, args.seed,
                    not args.no_progress)
     except ConfigError as e:
@@ -191,9 +265,10 @@ def main(argv=None) -> int:
         return 2
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    md = table(rows, args.checkpoint, args.severity)
+    md = table(rows, args.checkpoint, args.severity) + (head_table(heads) if heads else "")
     atomic_write_json(out.with_suffix(".json"), {"checkpoint": args.checkpoint,
-                                                  "severity": args.severity, "rows": rows})
+                                                  "severity": args.severity, "rows": rows,
+                                                  "object_head": heads})
     atomic_write_bytes(out.with_suffix(".md"), md.encode())
     print(md, end="")
     return 0

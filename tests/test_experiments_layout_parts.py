@@ -4,7 +4,8 @@ from the clean one; ``all`` is the axis itself; bad input is one line."""
 import numpy as np
 import pytest
 
-from experiments.layout_parts import PARTS, combine, layout_part, main, slot_offsets
+from experiments.layout_parts import (PARTS, combine, head_table, layout_part, main,
+                                      object_head_errors, slot_offsets)
 from leapbot_lite.sim import WorldConfig, props
 from leapbot_lite.sim.layout import sample_layout
 
@@ -89,3 +90,18 @@ def test_bad_parts_are_one_line_and_exit_2(capsys, tmp_path):
     assert len(err) == 1 and "--parts" in err[0] and "bogus" in err[0]
     assert not list(tmp_path.iterdir())
     assert set(PARTS) == {"all", "containers", "fruits", "fruit_xy", "fruit_yaw", "distractors"}
+
+
+def test_the_shipped_object_head_finds_clean_fruits_and_misses_moved_ones():
+    pytest.importorskip("dm_control")
+    from leapbot_lite.pretrained import bundle_dir, policy_of
+
+    ck = str(policy_of(bundle_dir("small")))
+    clean = object_head_errors(ck, 6, 0.0)
+    moved = object_head_errors(ck, 6, 0.5)
+    err, n = clean["median_error_m"]["<= 2 cm"]
+    assert n == 6 and err < 0.03                           # every clean fruit on its slot, found
+    far = moved["median_error_m"][">= 4 cm"]
+    assert far[1] >= 2 and far[0] > 0.05                   # a fruit moved off its slot is not
+    assert sum(k for _, k in moved["median_error_m"].values()) == 6
+    assert "| clean |" in head_table([clean, moved]) and "| fruit_xy |" in head_table([moved])
