@@ -87,8 +87,9 @@ VARIANTS: dict[str, dict] = {
     # ... and with two and three times the training steps (12000, 18000)
     "varied_appearance_robot_12k": _no_layout_no_dropout({"train.steps": 12000}),
     "varied_appearance_robot_18k": _no_layout_no_dropout({"train.steps": 18000}),
-    # all seven axes (the layout too), no proprio dropout, 18000 steps
+    # all seven axes (the layout too), no proprio dropout, 18000 and 30000 steps
     "varied_demos_nodrop_18k": _no_dropout(_ALL_AXES, {"train.steps": 18000}),
+    "varied_demos_nodrop_30k": _no_dropout(_ALL_AXES, {"train.steps": 30000}),
     # the same training with other seeds (the spread of one training)
     "full_seed1": {"policy": {"train.seed": 1}},
     "full_seed2": {"policy": {"train.seed": 2}},
@@ -110,7 +111,7 @@ VARIED = ("varied_demos", "varied_camera", "varied_camera_robot", "varied_no_rob
           "varied_appearance", "varied_layout", "varied_camera_robot_nodrop",
           "varied_appearance_robot_nodrop", "varied_appearance_robot_r16",
           "varied_appearance_robot_12k", "varied_appearance_robot_18k",
-          "varied_demos_nodrop_18k")
+          "varied_demos_nodrop_18k", "varied_demos_nodrop_30k")
 # variants evaluated on as many clean episodes as the full model (the others: ablation_episodes)
 FULL_BUDGET = ("paper_faithful", "full_joint", "parity", "full_seed1", "full_seed2", "paper_faithful_seed1",
                "paper_faithful_seed2", *VARIED)
@@ -148,6 +149,7 @@ VARIANT_LABELS = {
     "varied_appearance_robot_18k": "the same as varied_appearance_robot_nodrop, 18000 steps",
     "varied_demos_nodrop_18k": "full model, demos varied along all seven axes, no proprio "
                                "dropout, 18000 steps",
+    "varied_demos_nodrop_30k": "the same as varied_demos_nodrop_18k, 30000 steps",
     "full_seed1": "full model, training seed 1",
     "full_seed2": "full model, training seed 2",
     "paper_faithful_seed1": "the paper's objective and sampler, training seed 1",
