@@ -229,7 +229,7 @@ def test_variants_that_reuse_or_rebuild_the_full_models_stages():
              "varied_camera_robot", "varied_no_robot", "varied_appearance", "full_seed1",
              "varied_camera_robot_nodrop", "varied_layout", "varied_appearance_robot_nodrop",
              "varied_appearance_robot_r16", "varied_appearance_robot_12k",
-             "varied_appearance_robot_18k", "varied_demos_nodrop_18k", "varied_demos_nodrop_30k"]
+             "varied_appearance_robot_18k", "varied_demos_nodrop_18k", "varied_appearance_18k"]
     plans = resolve_variants("small", names)
     key = {v: {s: stage_key(s, "small", configs=plans[v]) for s in ("demos", "latents", "policy")}
            for v in names}
@@ -276,9 +276,11 @@ def test_variants_that_reuse_or_rebuild_the_full_models_stages():
     e = "varied_demos_nodrop_18k"
     assert key[e]["latents"] == key["varied_demos"]["latents"]
     assert plans[e]["policy"].train.steps == 18000 and plans[e]["policy"].proprio_dropout == 0.0
-    f = "varied_demos_nodrop_30k"
-    assert key[f]["latents"] == key[e]["latents"] and key[f]["policy"] != key[e]["policy"]
-    assert plans[f]["policy"].train.steps == 30000 and plans[f]["policy"].proprio_dropout == 0.0
+    # the appearance axes for 18000 steps: varied_appearance's data and dropout, its own policy
+    f = "varied_appearance_18k"
+    assert key[f]["latents"] == key["varied_appearance"]["latents"]
+    assert key[f]["policy"] != key["varied_appearance"]["policy"]
+    assert plans[f]["policy"].train.steps == 18000 and plans[f]["policy"].proprio_dropout == 0.5
 
 
 def test_leave_one_out_variants_cover_every_switch_not_in_the_paper():

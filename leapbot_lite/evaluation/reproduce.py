@@ -31,6 +31,8 @@ RESULTS_VERSION = 1
 TRAIN_VARIATION = 0.25
 # the seven perturbation axes (sim.PERTURBATION_AXES, named here so that no sim import is needed)
 _ALL_AXES = ("camera", "robot", "language", "lighting", "background", "noise", "layout")
+# the axes that move neither an object nor the arm
+_APPEARANCE = ("camera", "language", "lighting", "background", "noise")
 
 
 def _no_dropout(axes, policy: dict) -> dict:
@@ -72,8 +74,7 @@ VARIANTS: dict[str, dict] = {
     "varied_no_robot": {"demos": {"perturb": {a: TRAIN_VARIATION for a in (
         "camera", "language", "lighting", "background", "noise", "layout")}}},
     # ... and along the axes that move neither an object nor the arm (no robot, no layout)
-    "varied_appearance": {"demos": {"perturb": {a: TRAIN_VARIATION for a in (
-        "camera", "language", "lighting", "background", "noise")}}},
+    "varied_appearance": {"demos": {"perturb": {a: TRAIN_VARIATION for a in _APPEARANCE}}},
     # demonstrations whose object layout varies up to TRAIN_VARIATION (jitter, yaw, a distractor)
     "varied_layout": {"demos": {"perturb": {"layout": TRAIN_VARIATION}}},
     # the camera and start-pose training without proprio dropout
@@ -87,9 +88,11 @@ VARIANTS: dict[str, dict] = {
     # ... and with two and three times the training steps (12000, 18000)
     "varied_appearance_robot_12k": _no_layout_no_dropout({"train.steps": 12000}),
     "varied_appearance_robot_18k": _no_layout_no_dropout({"train.steps": 18000}),
-    # all seven axes (the layout too), no proprio dropout, 18000 and 30000 steps
+    # all seven axes (the layout too), no proprio dropout, 18000 steps
     "varied_demos_nodrop_18k": _no_dropout(_ALL_AXES, {"train.steps": 18000}),
-    "varied_demos_nodrop_30k": _no_dropout(_ALL_AXES, {"train.steps": 30000}),
+    # the appearance axes alone (varied_appearance's demos and policy), 18000 steps
+    "varied_appearance_18k": {"demos": {"perturb": {a: TRAIN_VARIATION for a in _APPEARANCE}},
+                              "policy": {"train.steps": 18000}},
     # the same training with other seeds (the spread of one training)
     "full_seed1": {"policy": {"train.seed": 1}},
     "full_seed2": {"policy": {"train.seed": 2}},
@@ -111,7 +114,7 @@ VARIED = ("varied_demos", "varied_camera", "varied_camera_robot", "varied_no_rob
           "varied_appearance", "varied_layout", "varied_camera_robot_nodrop",
           "varied_appearance_robot_nodrop", "varied_appearance_robot_r16",
           "varied_appearance_robot_12k", "varied_appearance_robot_18k",
-          "varied_demos_nodrop_18k", "varied_demos_nodrop_30k")
+          "varied_demos_nodrop_18k", "varied_appearance_18k")
 # variants evaluated on as many clean episodes as the full model (the others: ablation_episodes)
 FULL_BUDGET = ("paper_faithful", "full_joint", "parity", "full_seed1", "full_seed2", "paper_faithful_seed1",
                "paper_faithful_seed2", *VARIED)
@@ -149,7 +152,7 @@ VARIANT_LABELS = {
     "varied_appearance_robot_18k": "the same as varied_appearance_robot_nodrop, 18000 steps",
     "varied_demos_nodrop_18k": "full model, demos varied along all seven axes, no proprio "
                                "dropout, 18000 steps",
-    "varied_demos_nodrop_30k": "the same as varied_demos_nodrop_18k, 30000 steps",
+    "varied_appearance_18k": "the same as varied_appearance, 18000 steps",
     "full_seed1": "full model, training seed 1",
     "full_seed2": "full model, training seed 2",
     "paper_faithful_seed1": "the paper's objective and sampler, training seed 1",

@@ -108,7 +108,9 @@ def perturbation_table(r: dict) -> str:
                            ("varied_appearance_robot_18k", "ours: the same, 18000 steps"),
                            ("varied_demos_nodrop_18k", "ours: no proprio dropout, demos "
                                                        "varied along all seven axes, 18000 steps"),
-                           ("varied_demos_nodrop_30k", "ours: the same, 30000 steps"),
+                           ("varied_appearance_18k", "ours: full model, demos varied along "
+                                                     "camera, language, lighting, background, "
+                                                     "noise, 18000 steps"),
                            ("varied_camera_robot_tool", "ours: the same, tool-target actions "
                                                         "(commit fdb038f)"),
                            ("varied_no_layout_tool", "ours: tool-target actions, demos varied "
