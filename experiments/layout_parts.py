@@ -246,6 +246,8 @@ def main(argv=None) -> int:
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--object-head", action="store_true",
                    help="also read the object head on the fruit_xy scenes (module doc)")
+    p.add_argument("--head-only", action="store_true",
+                   help="only the object head's readout (clean and fruit_xy scenes), no rollouts")
     args = p.parse_args(argv)
     try:
         from leapbot_lite.evaluation.cli_eval import resolve_pretrained
@@ -257,15 +259,17 @@ def main(argv=None) -> int:
         check(0 < args.severity <= 1, "--severity", "in (0, 1]", args.severity)
         resolve_pretrained(args)
         heads = ([object_head_errors(args.checkpoint, args.episodes, sev, args.seed)
-                  for sev in (0.0, args.severity)] if args.object_head else None)
-        rows = run(args.checkpoint, parts, args.episodes, args.severity, args.seed,
-                   not args.no_progress)
+                  for sev in (0.0, args.severity)] if args.object_head or args.head_only
+                 else None)
+        rows = [] if args.head_only else run(args.checkpoint, parts, args.episodes,
+                                             args.severity, args.seed, not args.no_progress)
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    md = table(rows, args.checkpoint, args.severity) + (head_table(heads) if heads else "")
+    md = (table(rows, args.checkpoint, args.severity) if rows else "") + \
+        (head_table(heads) if heads else "")
     atomic_write_json(out.with_suffix(".json"), {"checkpoint": args.checkpoint,
                                                   "severity": args.severity, "rows": rows,
                                                   "object_head": heads})

@@ -1,11 +1,20 @@
 """experiments.layout_parts: each part takes its objects from the perturbed draw and the rest
 from the clean one; ``all`` is the axis itself; bad input is one line."""
 
+import json
+
 import numpy as np
 import pytest
 
-from experiments.layout_parts import (PARTS, combine, head_table, layout_part, main,
-                                      object_head_errors, slot_offsets)
+from experiments.layout_parts import (
+    PARTS,
+    combine,
+    head_table,
+    layout_part,
+    main,
+    object_head_errors,
+    slot_offsets,
+)
 from leapbot_lite.sim import WorldConfig, props
 from leapbot_lite.sim.layout import sample_layout
 
@@ -105,3 +114,13 @@ def test_the_shipped_object_head_finds_clean_fruits_and_misses_moved_ones():
     assert far[1] >= 2 and far[0] > 0.05                   # a fruit moved off its slot is not
     assert sum(k for _, k in moved["median_error_m"].values()) == 6
     assert "| clean |" in head_table([clean, moved]) and "| fruit_xy |" in head_table([moved])
+
+
+def test_head_only_writes_the_readout_and_no_rollout_table(tmp_path, capsys):
+    pytest.importorskip("dm_control")
+    out = tmp_path / "h"
+    assert main(["--pretrained", "small", "--head-only", "--episodes", "2", "--out", str(out)]) == 0
+    rec = json.loads(out.with_suffix(".json").read_text())
+    assert rec["rows"] == [] and [h["part"] for h in rec["object_head"]] == ["clean", "fruit_xy"]
+    text = out.with_suffix(".md").read_text()
+    assert "| clean |" in text and "| part |" not in text
