@@ -229,7 +229,8 @@ def test_variants_that_reuse_or_rebuild_the_full_models_stages():
              "varied_camera_robot", "varied_no_robot", "varied_appearance", "full_seed1",
              "varied_camera_robot_nodrop", "varied_layout", "varied_appearance_robot_nodrop",
              "varied_appearance_robot_r16", "varied_appearance_robot_12k",
-             "varied_appearance_robot_18k", "varied_demos_nodrop_18k", "varied_appearance_18k"]
+             "varied_appearance_robot_18k", "varied_demos_nodrop_18k", "varied_appearance_18k",
+             "varied_appearance_robot_3000"]
     plans = resolve_variants("small", names)
     key = {v: {s: stage_key(s, "small", configs=plans[v]) for s in ("demos", "latents", "policy")}
            for v in names}
@@ -276,6 +277,12 @@ def test_variants_that_reuse_or_rebuild_the_full_models_stages():
     e = "varied_demos_nodrop_18k"
     assert key[e]["latents"] == key["varied_demos"]["latents"]
     assert plans[e]["policy"].train.steps == 18000 and plans[e]["policy"].proprio_dropout == 0.0
+    # three times the demonstrations: their own data, the same recipe otherwise
+    g = "varied_appearance_robot_3000"
+    assert plans[g]["demos"].episodes == 3000 and plans[a]["demos"].episodes == 1000
+    assert plans[g]["demos"].perturb == plans[a]["demos"].perturb
+    assert key[g]["latents"] != key[a]["latents"]
+    assert plans[g]["policy"].proprio_dropout == 0.0 and plans[g]["policy"].train.steps == 6000
     # the appearance axes for 18000 steps: varied_appearance's data and dropout, its own policy
     f = "varied_appearance_18k"
     assert key[f]["latents"] == key["varied_appearance"]["latents"]

@@ -209,6 +209,8 @@ def test_object_loss_trains_the_head_and_the_policy_reloads(latents, tmp_path):
                                 "total"}
     assert s["losses"]["object"] < 0.5 * s["initial_losses"]["object"], s
     assert "object" in s["heldout_losses"]
+    # the object head at t = 1 on each held-out episode's first window (policy.objects)
+    assert s["first_frame_windows"] >= 1 and 0 <= s["first_frame_fruit_m"] < 10, s
     model = load_policy(out)
     assert model.obj_head is not None
     z = torch.zeros(2, 1, 4, 4, 3)

@@ -164,3 +164,8 @@ def test_fresh_heldout_windows_of_the_shipped_policy(tmp_path):
     assert err < 0.1 * hold, (err, hold)
     now, later = analysis.frames_for(ds, ch["episode"][0], ch["step"][0])
     assert now.shape == later.shape and now.dtype.name == "uint8"
+    # the first frame alone (the object head at t = 1) places each new scene's named fruit
+    from leapbot_lite.policy.objects import first_frame_error
+
+    ff = first_frame_error(model, ds.attach_objects())
+    assert ff["first_frame_windows"] == 2 and ff["first_frame_fruit_m"] < 0.04, ff

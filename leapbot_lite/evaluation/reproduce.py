@@ -35,16 +35,16 @@ _ALL_AXES = ("camera", "robot", "language", "lighting", "background", "noise", "
 _APPEARANCE = ("camera", "language", "lighting", "background", "noise")
 
 
-def _no_dropout(axes, policy: dict) -> dict:
-    """Demos varied along ``axes`` at TRAIN_VARIATION, policy without proprio dropout, plus
-    ``policy``'s own fields."""
-    return {"demos": {"perturb": {a: TRAIN_VARIATION for a in axes}},
+def _no_dropout(axes, policy: dict, **demos) -> dict:
+    """Demos varied along ``axes`` at TRAIN_VARIATION (plus ``demos``' own fields), policy
+    without proprio dropout, plus ``policy``'s own fields."""
+    return {"demos": {"perturb": {a: TRAIN_VARIATION for a in axes}, **demos},
             "policy": {"proprio_dropout": 0.0, **policy}}
 
 
-def _no_layout_no_dropout(policy: dict) -> dict:
+def _no_layout_no_dropout(policy: dict, **demos) -> dict:
     """:func:`_no_dropout` along every axis but the layout."""
-    return _no_dropout([a for a in _ALL_AXES if a != "layout"], policy)
+    return _no_dropout([a for a in _ALL_AXES if a != "layout"], policy, **demos)
 
 
 # Ablation variants as pipeline overrides (flags of the same code path, never code copies).
@@ -88,6 +88,8 @@ VARIANTS: dict[str, dict] = {
     # ... and with two and three times the training steps (12000, 18000)
     "varied_appearance_robot_12k": _no_layout_no_dropout({"train.steps": 12000}),
     "varied_appearance_robot_18k": _no_layout_no_dropout({"train.steps": 18000}),
+    # ... and on three times the demonstrations (3000 scenes, each first frame drawn a third as often)
+    "varied_appearance_robot_3000": _no_layout_no_dropout({}, episodes=3000),
     # all seven axes (the layout too), no proprio dropout, 18000 steps
     "varied_demos_nodrop_18k": _no_dropout(_ALL_AXES, {"train.steps": 18000}),
     # the appearance axes alone (varied_appearance's demos and policy), 18000 steps
@@ -114,7 +116,8 @@ VARIED = ("varied_demos", "varied_camera", "varied_camera_robot", "varied_no_rob
           "varied_appearance", "varied_layout", "varied_camera_robot_nodrop",
           "varied_appearance_robot_nodrop", "varied_appearance_robot_r16",
           "varied_appearance_robot_12k", "varied_appearance_robot_18k",
-          "varied_demos_nodrop_18k", "varied_appearance_18k")
+          "varied_appearance_robot_3000", "varied_demos_nodrop_18k",
+          "varied_appearance_18k")
 # variants evaluated on as many clean episodes as the full model (the others: ablation_episodes)
 FULL_BUDGET = ("paper_faithful", "full_joint", "parity", "full_seed1", "full_seed2", "paper_faithful_seed1",
                "paper_faithful_seed2", *VARIED)
@@ -153,6 +156,7 @@ VARIANT_LABELS = {
     "varied_demos_nodrop_18k": "full model, demos varied along all seven axes, no proprio "
                                "dropout, 18000 steps",
     "varied_appearance_18k": "the same as varied_appearance, 18000 steps",
+    "varied_appearance_robot_3000": "the same as varied_appearance_robot_nodrop, 3000 demos",
     "full_seed1": "full model, training seed 1",
     "full_seed2": "full model, training seed 2",
     "paper_faithful_seed1": "the paper's objective and sampler, training seed 1",

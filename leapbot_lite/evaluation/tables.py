@@ -106,6 +106,9 @@ def perturbation_table(r: dict) -> str:
                                                            "varied along all but layout, 12000 "
                                                            "steps"),
                            ("varied_appearance_robot_18k", "ours: the same, 18000 steps"),
+                           ("varied_appearance_robot_3000", "ours: no proprio dropout, demos "
+                                                            "varied along all but layout, 3000 "
+                                                            "demos"),
                            ("varied_demos_nodrop_18k", "ours: no proprio dropout, demos "
                                                        "varied along all seven axes, 18000 steps"),
                            ("varied_appearance_18k", "ours: full model, demos varied along "

@@ -228,6 +228,10 @@ def build_policy(ctx) -> dict:
     if drawn is not train_ds:
         summary["early_share"] = round(drawn.early_share, 4)  # share of draws from early windows
     summary.update(heldout_action_mse(model, held_ds, cfg.heldout_windows, seed + 3))
+    if model.obj_head is not None:  # where the first frame alone places the named fruit
+        from leapbot_lite.policy.objects import first_frame_error
+
+        summary.update(first_frame_error(model, held_ds, seed + 4))
     return summary
 
 
