@@ -171,7 +171,7 @@ def object_head_errors(checkpoint: str, episodes: int = 50, severity: float = 0.
     from leapbot_lite.evaluation.agent import WorldActionAgent
     from leapbot_lite.evaluation.evaluate import eval_seeds, policy_world
     from leapbot_lite.policy.encode import encode_observation
-    from leapbot_lite.policy.objects import OBJ_SCALE, named_objects
+    from leapbot_lite.policy.objects import fruit_xy_at_t1, named_objects
     from leapbot_lite.sim import make_env
 
     agent = WorldActionAgent(checkpoint)
@@ -182,7 +182,6 @@ def object_head_errors(checkpoint: str, episodes: int = 50, severity: float = 0.
     world = policy_world(checkpoint)
     env = make_env(world, perturb={"layout": severity} if severity else {})
     gen = torch.Generator().manual_seed(seed)
-    cfg = model.mot_cfg
     errors = {name: [] for name, _, _ in OFFSET_BINS}
     offsets: list[dict] = []
     with layout_part(part, offsets):
@@ -195,11 +194,7 @@ def object_head_errors(checkpoint: str, episodes: int = 50, severity: float = 0.
             text, mask = model.embed_text([obs["instruction"]])
             ctx = model.batch_context({"text": text, "text_mask": mask,
                                        "proprio": torch.as_tensor(obs["proprio"]).float()[None]})
-            a_t = torch.randn(1, cfg.horizon, cfg.action_dim, generator=gen)
-            z_t = torch.randn(z_obs.shape, generator=gen)
-            one = torch.ones(1)
-            h_a = model.mot(z_obs.float(), z_t, a_t, one, one, ctx)["h_a"]
-            pred = model.obj_head(h_a)[0, :2].double().numpy() * OBJ_SCALE
+            pred = fruit_xy_at_t1(model, z_obs, ctx, gen)[0].double().numpy()
             d = offsets[-1][fruit]
             name = next(n for n, lo, hi in OFFSET_BINS if lo <= d < hi)
             errors[name].append(float(np.linalg.norm(pred - xy)))

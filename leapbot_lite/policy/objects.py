@@ -95,32 +95,36 @@ def object_loss(head: ObjectHead, h_a: torch.Tensor, target_m: torch.Tensor):
 
 
 @torch.no_grad()
-def first_frame_error(model, ds, seed: int = 0) -> dict:
-    """The object head read at flow time t = 1 on the step-0 window of every episode of ``ds``
-    (objects attached): pure-noise actions and future latents, so that only the scene, the
-    instruction and the proprio can place the named fruit. The training's ``object_fruit_m`` is
-    measured at random t, where the noisy action tokens also say where the arm is going.
-
-    Returns ``{"first_frame_fruit_m": median named-fruit xy error (m), "first_frame_windows": n}``.
-    """
+def fruit_xy_at_t1(model, z_obs: torch.Tensor, ctx: dict,
+                   generator: torch.Generator | None = None) -> torch.Tensor:
+    """The object head's named-fruit xy (m), ``(b, 2)``, read from the joint forward at flow
+    time t = 1: pure-noise actions and future latents, so that only the scene ``z_obs (b, v, t,
+    h, w, d_z)`` and the context (instruction, proprio) can place the fruit. The training's
+    ``object_fruit_m`` is measured at random t, where the noisy action tokens also say where
+    the arm is going."""
     check(model.obj_head is not None, "model.obj_head", "an object head (lambda_obj > 0)", None)
+    cfg, n = model.mot_cfg, z_obs.shape[0]
+    a_t = torch.randn(n, cfg.horizon, cfg.action_dim, generator=generator)
+    z_t = torch.randn(z_obs.shape, generator=generator)
+    use_s = model.cfg.use_semantic and (model.cfg.lambda_s > 0 or model.cfg.lambda_f > 0)
+    one = torch.ones(n)
+    was = model.training
+    model.eval()
+    out = model.mot(z_obs.float(), z_t if use_s else None, a_t, one if use_s else None, one, ctx)
+    model.train(was)
+    return model.obj_head(out["h_a"])[:, :2] * OBJ_SCALE
+
+
+def first_frame_error(model, ds, seed: int = 0) -> dict:
+    """:func:`fruit_xy_at_t1` on the step-0 window of every episode of ``ds`` (objects
+    attached) against the recorded positions: ``{"first_frame_fruit_m": median named-fruit xy
+    error (m), "first_frame_windows": n}``."""
     idx = torch.nonzero(ds.w["step"] == 0).flatten()
     check(len(idx) > 0 and "obj_xy" in ds.w, "ds", "step-0 windows with objects attached",
           f"{len(idx)} windows")
     items = [ds[int(i)] for i in idx]
     b = {k: torch.stack([it[k] for it in items]) for k in items[0]}
-    was = model.training
-    model.eval()
-    g = torch.Generator().manual_seed(seed)
-    cfg, n = model.mot_cfg, len(idx)
-    z_obs = b["z_obs"].float()
-    a_t = torch.randn(n, cfg.horizon, cfg.action_dim, generator=g)
-    z_t = torch.randn(z_obs.shape, generator=g)
-    use_s = model.cfg.use_semantic and (model.cfg.lambda_s > 0 or model.cfg.lambda_f > 0)
-    one = torch.ones(n)
-    out = model.mot(z_obs, z_t if use_s else None, a_t, one if use_s else None, one,
-                    model.batch_context(b))
-    model.train(was)
-    pred = model.obj_head(out["h_a"])[:, :2] * OBJ_SCALE
+    pred = fruit_xy_at_t1(model, b["z_obs"], model.batch_context(b),
+                          torch.Generator().manual_seed(seed))
     err = (pred - b["obj_xy"][:, :2].to(pred.dtype)).norm(dim=1)
-    return {"first_frame_fruit_m": float(err.median()), "first_frame_windows": n}
+    return {"first_frame_fruit_m": float(err.median()), "first_frame_windows": len(idx)}
