@@ -13,6 +13,8 @@ read from the demos' recorded ``qpos``:
     L_train += lambda_obj L_object                      (``PolicyConfig.lambda_obj``, 0 = off)
 
 At inference the head is unused (no privileged state): it only shapes what ``H_a`` encodes.
+As a diagnostic, :func:`first_frame_error` reads it at flow time t = 1 on each episode's first
+window, where only the scene can tell where the named fruit is.
 
 It pairs with ``PolicyConfig.early_steps`` / ``early_repeat`` (the step-0 windows, the
 only ones that must read the scene, drawn more often); their measured effect is in
