@@ -45,6 +45,11 @@ PARTS = ("all", "containers", "fruits", "fruit_xy", "fruit_yaw", "distractors")
 OFFSET_BINS = (("<= 2 cm", 0.0, 0.0201), ("2-4 cm", 0.0201, 0.04), (">= 4 cm", 0.04, np.inf))
 
 
+def offset_bin(d: float) -> str:
+    """The name of the :data:`OFFSET_BINS` bin holding the distance ``d`` (m)."""
+    return next(n for n, lo, hi in OFFSET_BINS if lo <= d < hi)
+
+
 def _overlaps(xy, radius, placed) -> bool:
     from leapbot_lite.sim.layout import GAP
 
@@ -132,6 +137,7 @@ def run(checkpoint: str, parts=PARTS, episodes: int = 50, severity: float = 0.5,
     """One evaluation per part (``evaluate`` in this process); rows of the table."""
     from leapbot_lite.evaluation.cli_eval import make_agent_factory
     from leapbot_lite.evaluation.evaluate import evaluate, policy_world
+    from leapbot_lite.policy.objects import named_objects
 
     world = policy_world(checkpoint)
     factory = make_agent_factory(checkpoint)
@@ -145,21 +151,14 @@ def run(checkpoint: str, parts=PARTS, episodes: int = 50, severity: float = 0.5,
               len(offsets))
         bins = {name: [0, 0] for name, _, _ in OFFSET_BINS}
         for ep, off in zip(res["per_episode"], offsets):
-            named = [f for f in off if f in ep["instruction"]]
-            d = off[named[0]]
-            name = next(n for n, lo, hi in OFFSET_BINS if lo <= d < hi)
+            fruit, _ = named_objects(ep["instruction"], world.fruits, world.containers)
+            name = offset_bin(off[fruit])
             bins[name][0] += int(ep["success"])
             bins[name][1] += 1
         rows.append({"part": part, "successes": res["successes"], "episodes": episodes,
                      "ci95": res["ci95"], "failure_reasons": res["failure_reasons"],
                      "by_named_fruit_offset": bins})
     return rows
-
-
-def nearest_slot(x: float, y: float) -> tuple[float, float]:
-    from leapbot_lite.sim.layout import FRUIT_SLOT_Y, FRUIT_SLOTS_X
-
-    return min(FRUIT_SLOTS_X, key=lambda sx: abs(x - sx)), FRUIT_SLOT_Y
 
 
 @torch.no_grad()
@@ -195,9 +194,7 @@ def object_head_errors(checkpoint: str, episodes: int = 50, severity: float = 0.
             ctx = model.batch_context({"text": text, "text_mask": mask,
                                        "proprio": torch.as_tensor(obs["proprio"]).float()[None]})
             pred = fruit_xy_at_t1(model, z_obs, ctx, gen)[0].double().numpy()
-            d = offsets[-1][fruit]
-            name = next(n for n, lo, hi in OFFSET_BINS if lo <= d < hi)
-            errors[name].append(float(np.linalg.norm(pred - xy)))
+            errors[offset_bin(offsets[-1][fruit])].append(float(np.linalg.norm(pred - xy)))
     env.close()
     return {"part": part if severity else "clean", "episodes": episodes,
             "median_error_m": {n: [float(np.median(e)) if e else None, len(e)]
