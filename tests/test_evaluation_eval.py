@@ -230,7 +230,7 @@ def test_variants_that_reuse_or_rebuild_the_full_models_stages():
              "varied_camera_robot_nodrop", "varied_layout", "varied_appearance_robot_nodrop",
              "varied_appearance_robot_r16", "varied_appearance_robot_12k",
              "varied_appearance_robot_18k", "varied_demos_nodrop_18k", "varied_appearance_18k",
-             "varied_appearance_robot_3000"]
+             "varied_appearance_robot_3000", "varied_appearance_robot_t1"]
     plans = resolve_variants("small", names)
     key = {v: {s: stage_key(s, "small", configs=plans[v]) for s in ("demos", "latents", "policy")}
            for v in names}
@@ -283,6 +283,10 @@ def test_variants_that_reuse_or_rebuild_the_full_models_stages():
     assert plans[g]["demos"].perturb == plans[a]["demos"].perturb
     assert key[g]["latents"] != key[a]["latents"]
     assert plans[g]["policy"].proprio_dropout == 0.0 and plans[g]["policy"].train.steps == 6000
+    # the step-0 object loss also at t = 1: the same data, its own policy
+    h = "varied_appearance_robot_t1"
+    assert key[h]["latents"] == key[a]["latents"] and key[h]["policy"] != key[a]["policy"]
+    assert plans[h]["policy"].obj_t1_windows == 8 and plans[a]["policy"].obj_t1_windows == 0
     # the appearance axes for 18000 steps: varied_appearance's data and dropout, its own policy
     f = "varied_appearance_18k"
     assert key[f]["latents"] == key["varied_appearance"]["latents"]

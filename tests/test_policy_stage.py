@@ -223,6 +223,18 @@ def test_object_loss_trains_the_head_and_the_policy_reloads(latents, tmp_path):
         model.loss(batch)
 
 
+def test_object_loss_at_t1_trains_the_first_frame_readout(latents, tmp_path):
+    """``obj_t1_windows > 0``: the step-0 windows' object loss read at flow time t = 1 is a term
+    of its own, and it falls; the option needs the object head (``lambda_obj > 0``)."""
+    s = train(latents, tmp_path / "t1", {"obj_t1_windows": "4", "early_steps": "1",
+                                         "early_repeat": "8"}, steps=STEPS)
+    assert {"object_t1", "object_t1_fruit_m"} <= set(s["losses"]), s["losses"]
+    assert s["losses"]["object_t1"] < s["initial_losses"]["object_t1"], s
+    with pytest.raises(ConfigError, match="obj_t1_windows"):
+        train(latents, tmp_path / "bad", {"lambda_obj": "0", "obj_t1_windows": "4"}, steps=1)
+    assert not (tmp_path / "bad").exists()
+
+
 @pytest.mark.parametrize("damage", ["not json", "unknown field", "not an object"])
 def test_a_damaged_policy_record_is_refused_naming_the_file(trained, tmp_path, damage):
     from leapbot_lite.policy.stages import POLICY_FILE

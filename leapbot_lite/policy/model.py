@@ -126,6 +126,10 @@ class PolicyConfig:
     # on the action stream regresses the named fruit's and container's xy from the demos' qpos
     # (toy/small presets: NOT_IN_PAPER above).
     lambda_obj: float = 0.0
+    # Not in the paper (and off in every preset): up to this many step-0 windows of each batch
+    # also take the object loss read at flow time t = 1 (pure-noise actions and future latents,
+    # policy.objects.object_loss_at_t1), where only the scene can place the named fruit.
+    obj_t1_windows: int = 0
     # Not in the paper: in training, each window's proprio is replaced by the zero (= mean)
     # vector with this probability, so that part of every batch must be solved from the scene.
     proprio_dropout: float = 0.0
@@ -164,6 +168,9 @@ class PolicyConfig:
               and self.raw_visual % 8 == 0, "raw_visual", "0 or a multiple of 8 (pixels)",
               self.raw_visual)
         check(self.actions in ACTION_REPRS, "actions", f"one of {ACTION_REPRS}", self.actions)
+        check(isinstance(self.obj_t1_windows, int) and self.obj_t1_windows >= 0
+              and (self.obj_t1_windows == 0 or self.lambda_obj > 0), "obj_t1_windows",
+              "an int >= 0, and 0 unless lambda_obj > 0", self.obj_t1_windows)
         for name in ("heldout_episodes", "heldout_windows", "early_repeat"):
             v = getattr(self, name)
             check(isinstance(v, int) and v >= 1, name, "an int >= 1", v)
@@ -326,6 +333,14 @@ class WorldActionModel(nn.Module):
             metrics.update(semantic=terms["semantic"], future=terms["future"])
         if aux is not None:
             metrics.update(object=terms["object"], object_fruit_m=terms["object_fruit_m"])
+        if aux is not None and c.obj_t1_windows > 0:  # the step-0 windows' object loss at t = 1
+            from leapbot_lite.policy.objects import object_loss_at_t1
+
+            first = torch.nonzero(batch["step"] == 0).flatten()[:c.obj_t1_windows]
+            if len(first):
+                L1, t1 = object_loss_at_t1(self, batch, ctx, first, generator)
+                total = total + c.lambda_obj * L1
+                metrics.update(object_t1=t1["object"], object_t1_fruit_m=t1["object_fruit_m"])
         metrics["total"] = float(total.detach())
         return total, metrics
 

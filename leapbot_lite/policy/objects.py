@@ -12,6 +12,10 @@ read from the demos' recorded ``qpos``:
     L_object = || o_hat - o / OBJ_SCALE ||^2            o = (x_fruit, y_fruit, x_cont, y_cont)
     L_train += lambda_obj L_object                      (``PolicyConfig.lambda_obj``, 0 = off)
 
+With ``PolicyConfig.obj_t1_windows`` > 0 the first such step-0 windows of each batch also take
+``L_object`` read at flow time t = 1 (:func:`object_loss_at_t1`, one more forward of those
+windows), where the noisy actions cannot say where the arm is going.
+
 At inference the head is unused (no privileged state): it only shapes what ``H_a`` encodes.
 As a diagnostic, :func:`first_frame_error` reads it at flow time t = 1 on each episode's first
 window, where only the scene can tell where the named fruit is.
@@ -90,31 +94,51 @@ def object_loss(head: ObjectHead, h_a: torch.Tensor, target_m: torch.Tensor):
     """``(L_object, {"object": float, "object_fruit_m": median fruit-xy error in m})``."""
     check(tuple(target_m.shape) == (h_a.shape[0], OBJ_DIM), "obj_xy",
           f"shape ({h_a.shape[0]}, {OBJ_DIM})", tuple(target_m.shape))
-    pred = head(h_a)
+    return _loss_terms(head(h_a), target_m)
+
+
+def _loss_terms(pred: torch.Tensor, target_m: torch.Tensor):
     loss = (pred - target_m.to(pred.dtype) / OBJ_SCALE).pow(2).mean()
     err = ((pred[:, :2].detach() * OBJ_SCALE - target_m[:, :2]).norm(dim=1).median())
     return loss, {"object": float(loss.detach()), "object_fruit_m": float(err)}
 
 
-@torch.no_grad()
-def fruit_xy_at_t1(model, z_obs: torch.Tensor, ctx: dict,
-                   generator: torch.Generator | None = None) -> torch.Tensor:
-    """The object head's named-fruit xy (m), ``(b, 2)``, read from the joint forward at flow
-    time t = 1: pure-noise actions and future latents, so that only the scene ``z_obs (b, v, t,
-    h, w, d_z)`` and the context (instruction, proprio) can place the fruit. The training's
-    ``object_fruit_m`` is measured at random t, where the noisy action tokens also say where
-    the arm is going."""
+def _head_at_t1(model, z_obs: torch.Tensor, ctx: dict,
+                generator: torch.Generator | None = None) -> torch.Tensor:
+    """The object head's output ``(b, 4)`` (units of ``OBJ_SCALE``) from the joint forward at
+    flow time t = 1: pure-noise actions and future latents, so that only the scene ``z_obs (b,
+    v, t, h, w, d_z)`` and the context (instruction, proprio) can place the objects."""
     check(model.obj_head is not None, "model.obj_head", "an object head (lambda_obj > 0)", None)
     cfg, n = model.mot_cfg, z_obs.shape[0]
     a_t = torch.randn(n, cfg.horizon, cfg.action_dim, generator=generator)
     z_t = torch.randn(z_obs.shape, generator=generator)
     use_s = model.cfg.use_semantic and (model.cfg.lambda_s > 0 or model.cfg.lambda_f > 0)
     one = torch.ones(n)
+    out = model.mot(z_obs.float(), z_t if use_s else None, a_t, one if use_s else None, one, ctx)
+    return model.obj_head(out["h_a"])
+
+
+@torch.no_grad()
+def fruit_xy_at_t1(model, z_obs: torch.Tensor, ctx: dict,
+                   generator: torch.Generator | None = None) -> torch.Tensor:
+    """The object head's named-fruit xy (m), ``(b, 2)``, read at flow time t = 1
+    (:func:`_head_at_t1`, in eval mode). The training's ``object_fruit_m`` is measured at
+    random t, where the noisy action tokens also say where the arm is going."""
     was = model.training
     model.eval()
-    out = model.mot(z_obs.float(), z_t if use_s else None, a_t, one if use_s else None, one, ctx)
+    xy = _head_at_t1(model, z_obs, ctx, generator)[:, :2] * OBJ_SCALE
     model.train(was)
-    return model.obj_head(out["h_a"])[:, :2] * OBJ_SCALE
+    return xy
+
+
+def object_loss_at_t1(model, batch: dict, ctx: dict, rows: torch.Tensor,
+                      generator: torch.Generator | None = None):
+    """``L_object`` of the windows ``rows (m,)`` of ``batch`` read at t = 1
+    (:func:`_head_at_t1`, with gradients; ``PolicyConfig.obj_t1_windows``) ->
+    ``(L, {"object", "object_fruit_m"})`` as :func:`object_loss`."""
+    pred = _head_at_t1(model, batch["z_obs"][rows], {k: v[rows] for k, v in ctx.items()},
+                       generator)
+    return _loss_terms(pred, batch["obj_xy"][rows])
 
 
 def first_frame_error(model, ds, seed: int = 0) -> dict:
