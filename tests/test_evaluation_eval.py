@@ -230,7 +230,8 @@ def test_variants_that_reuse_or_rebuild_the_full_models_stages():
              "varied_camera_robot_nodrop", "varied_layout", "varied_appearance_robot_nodrop",
              "varied_appearance_robot_r16", "varied_appearance_robot_12k",
              "varied_appearance_robot_18k", "varied_demos_nodrop_18k", "varied_appearance_18k",
-             "varied_appearance_robot_3000", "varied_appearance_robot_t1"]
+             "varied_appearance_robot_3000", "varied_appearance_robot_t1",
+             "varied_appearance_robot_swap"]
     plans = resolve_variants("small", names)
     key = {v: {s: stage_key(s, "small", configs=plans[v]) for s in ("demos", "latents", "policy")}
            for v in names}
@@ -287,6 +288,9 @@ def test_variants_that_reuse_or_rebuild_the_full_models_stages():
     h = "varied_appearance_robot_t1"
     assert key[h]["latents"] == key[a]["latents"] and key[h]["policy"] != key[a]["policy"]
     assert plans[h]["policy"].obj_t1_windows == 8 and plans[a]["policy"].obj_t1_windows == 0
+    w = "varied_appearance_robot_swap"
+    assert key[w]["latents"] == key[a]["latents"] and key[w]["policy"] != key[h]["policy"]
+    assert (plans[w]["policy"].obj_t1_windows, plans[w]["policy"].obj_t1_alternatives) == (8, 3)
     # the appearance axes for 18000 steps: varied_appearance's data and dropout, its own policy
     f = "varied_appearance_18k"
     assert key[f]["latents"] == key["varied_appearance"]["latents"]

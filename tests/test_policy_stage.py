@@ -235,6 +235,35 @@ def test_object_loss_at_t1_trains_the_first_frame_readout(latents, tmp_path):
     assert not (tmp_path / "bad").exists()
 
 
+def test_alternative_instructions_ask_the_same_scene_for_other_objects(latents, tmp_path):
+    """``attach_objects(alternatives=J)``: each step-0 window gets J other instructions and
+    their objects' positions in its own scene (here the fake's function of step and
+    instruction); later windows repeat their own. Training with them reports the t = 1 term."""
+    from leapbot_lite.policy.latents import LatentDataset
+
+    ds = LatentDataset(latents).attach_objects(alternatives=2, seed=5)
+    first = torch.nonzero(ds.w["step"] == 0).flatten()
+    later = torch.nonzero(ds.w["step"] > 0).flatten()
+    own, alt = ds.w["instruction_id"], ds.w["alt_id"]
+    assert len(first) >= 2 and (alt[first] != own[first, None]).all()
+    assert (alt[later] == own[later, None]).all()
+    i = int(first[1])
+    item = ds[i]
+    for j in range(2):
+        u = alt[i, j]
+        want = fake_object_positions(None, ds.w["episode"][i:i + 1], ds.w["step"][i:i + 1],
+                                     u[None], ds.meta["instructions"])[0]
+        assert torch.equal(item["alt_obj_xy"][j], want)
+        assert torch.equal(item["alt_text"][j], ds.text[u])
+    again = LatentDataset(latents).attach_objects(alternatives=2, seed=5)
+    assert torch.equal(again.w["alt_id"], alt)  # drawn once, from the seed
+    s = train(latents, tmp_path / "alt", {"obj_t1_windows": "4", "obj_t1_alternatives": "2",
+                                          "early_steps": "1", "early_repeat": "8"}, steps=STEPS)
+    assert s["losses"]["object_t1"] < s["initial_losses"]["object_t1"], s
+    with pytest.raises(ConfigError, match="obj_t1_alternatives"):
+        train(latents, tmp_path / "bad", {"obj_t1_alternatives": "2"}, steps=1)
+
+
 @pytest.mark.parametrize("damage", ["not json", "unknown field", "not an object"])
 def test_a_damaged_policy_record_is_refused_naming_the_file(trained, tmp_path, damage):
     from leapbot_lite.policy.stages import POLICY_FILE

@@ -92,6 +92,9 @@ VARIANTS: dict[str, dict] = {
     "varied_appearance_robot_3000": _no_layout_no_dropout({}, episodes=3000),
     # ... and 8 step-0 windows of each batch also taking the object loss at flow time t = 1
     "varied_appearance_robot_t1": _no_layout_no_dropout({"obj_t1_windows": 8}),
+    # ... and that readout asked, in the same scene, for what one of 3 other instructions names
+    "varied_appearance_robot_swap": _no_layout_no_dropout({"obj_t1_windows": 8,
+                                                           "obj_t1_alternatives": 3}),
     # all seven axes (the layout too), no proprio dropout, 18000 steps
     "varied_demos_nodrop_18k": _no_dropout(_ALL_AXES, {"train.steps": 18000}),
     # the appearance axes alone (varied_appearance's demos and policy), 18000 steps
@@ -119,6 +122,7 @@ VARIED = ("varied_demos", "varied_camera", "varied_camera_robot", "varied_no_rob
           "varied_appearance_robot_nodrop", "varied_appearance_robot_r16",
           "varied_appearance_robot_12k", "varied_appearance_robot_18k",
           "varied_appearance_robot_3000", "varied_appearance_robot_t1",
+          "varied_appearance_robot_swap",
           "varied_demos_nodrop_18k",
           "varied_appearance_18k")
 # variants evaluated on as many clean episodes as the full model (the others: ablation_episodes)
@@ -162,6 +166,8 @@ VARIANT_LABELS = {
     "varied_appearance_robot_3000": "the same as varied_appearance_robot_nodrop, 3000 demos",
     "varied_appearance_robot_t1": "the same as varied_appearance_robot_nodrop, the step-0 "
                                   "windows' object loss also read at t = 1",
+    "varied_appearance_robot_swap": "the same as varied_appearance_robot_t1, that readout "
+                                    "asked for the objects other instructions name",
     "full_seed1": "full model, training seed 1",
     "full_seed2": "full model, training seed 2",
     "paper_faithful_seed1": "the paper's objective and sampler, training seed 1",

@@ -264,7 +264,8 @@ class LatentDataset(Dataset):
 
     Item: ``z_obs, z_fut (v, t, h, w, d_z)``, ``actions (H, 7)`` raw units, ``action_mask (H,)``
     bool, ``proprio (7,)``, ``text (n_text, text_dim)``, ``text_mask (n_text,)`` bool,
-    ``episode``, ``step`` (0-d int64), ``obj_xy (4,)`` after :meth:`attach_objects` and
+    ``episode``, ``step`` (0-d int64), ``obj_xy (4,)`` (and the ``alt_*`` keys) after
+    :meth:`attach_objects` and
     ``pixels (v, s, s, 3)`` uint8 after :meth:`attach_pixels`. The
     whole file is held in memory (small by design).
     """
@@ -295,22 +296,45 @@ class LatentDataset(Dataset):
             rows = rows[torch.isin(t["episode"], wanted)]
         self.rows = rows
         keys = ("obs_frame", "fut_frame", "actions", "proprio", "episode", "step",
-                "instruction_id") + (("obj_xy",) if "obj_xy" in t else ())
+                "instruction_id") + tuple(k for k in ("obj_xy", "alt_id", "alt_obj_xy") if k in t)
         self.w = {k: t[k][rows] for k in keys}
         self.w["action_mask"] = t["action_mask"][rows].bool()
 
-    def attach_objects(self) -> "LatentDataset":
+    def attach_objects(self, alternatives: int = 0, seed: int = 0) -> "LatentDataset":
         """Add ``obj_xy (4,)`` to every item: the named fruit's and container's xy (m) at the
         window's step, from the demos' ``qpos`` (``policy.objects``; computed once, in memory
-        only, and shared with subsets made afterwards). Returns ``self``."""
+        only, and shared with subsets made afterwards). With ``alternatives = J > 0`` each
+        step-0 window also gets J other instructions, drawn once with ``seed``, and where the
+        objects they name lie in its scene: items then carry ``alt_text (J, n_text,
+        text_dim)``, ``alt_text_mask (J, n_text)`` and ``alt_obj_xy (J, 4)``
+        (``PolicyConfig.obj_t1_alternatives``; other windows repeat their own). Returns
+        ``self``."""
         from leapbot_lite.policy.objects import object_positions
 
-        if "obj_xy" not in self._t:
-            t = self._t
-            self._t["obj_xy"] = object_positions(
-                self.meta["sources"]["demos"]["path"], t["episode"], t["step"],
-                t["instruction_id"], self.meta["instructions"])
-        self.w["obj_xy"] = self._t["obj_xy"][self.rows]
+        t = self._t
+        demos = self.meta["sources"]["demos"]["path"]
+        if "obj_xy" not in t:
+            t["obj_xy"] = object_positions(demos, t["episode"], t["step"], t["instruction_id"],
+                                           self.meta["instructions"])
+        if alternatives > 0 and t.get("alt_id", torch.empty(0, 0)).shape[1:] != (alternatives,):
+            check(len(self.meta["instructions"]) >= 2, "instructions",
+                  "at least two for alternatives", len(self.meta["instructions"]))
+            n_u, own = len(self.meta["instructions"]), t["instruction_id"]
+            g = torch.Generator().manual_seed(seed)
+            # another instruction id: own + k (mod U), k in [1, U)
+            alt = (own[:, None] + torch.randint(1, n_u, (len(own), alternatives), generator=g)) % n_u
+            first = torch.nonzero(t["step"] == 0).flatten()
+            alt_xy = t["obj_xy"][:, None, :].repeat(1, alternatives, 1)
+            for j in range(alternatives):
+                alt_xy[first, j] = object_positions(demos, t["episode"][first], t["step"][first],
+                                                    alt[first, j], self.meta["instructions"])
+            keep = torch.ones(len(own), dtype=torch.bool)
+            keep[first] = False
+            alt[keep] = own[keep, None]
+            t["alt_id"], t["alt_obj_xy"] = alt, alt_xy
+        for k in ("obj_xy", "alt_id", "alt_obj_xy"):
+            if k in t:
+                self.w[k] = t[k][self.rows]
         return self
 
     def attach_pixels(self, size: int) -> "LatentDataset":
@@ -345,6 +369,8 @@ class LatentDataset(Dataset):
                 "text": self.text[u], "text_mask": self.text_mask[u],
                 "episode": w["episode"], "step": w["step"],
                 **({"obj_xy": w["obj_xy"]} if "obj_xy" in w else {}),
+                **({"alt_text": self.text[w["alt_id"]], "alt_text_mask": self.text_mask[w["alt_id"]],
+                    "alt_obj_xy": w["alt_obj_xy"]} if "alt_id" in w else {}),
                 **({"pixels": self._t["pixels"][w["obs_frame"]]} if "pixels" in self._t else {})}
 
 

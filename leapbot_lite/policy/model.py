@@ -130,6 +130,10 @@ class PolicyConfig:
     # also take the object loss read at flow time t = 1 (pure-noise actions and future latents,
     # policy.objects.object_loss_at_t1), where only the scene can place the named fruit.
     obj_t1_windows: int = 0
+    # Not in the paper (off in every preset): that readout pairs each window's scene with one of
+    # this many other instructions drawn for it, its target then the objects that instruction
+    # names in this scene (counterfactual instructions; 0: the window's own instruction).
+    obj_t1_alternatives: int = 0
     # Not in the paper: in training, each window's proprio is replaced by the zero (= mean)
     # vector with this probability, so that part of every batch must be solved from the scene.
     proprio_dropout: float = 0.0
@@ -171,6 +175,10 @@ class PolicyConfig:
         check(isinstance(self.obj_t1_windows, int) and self.obj_t1_windows >= 0
               and (self.obj_t1_windows == 0 or self.lambda_obj > 0), "obj_t1_windows",
               "an int >= 0, and 0 unless lambda_obj > 0", self.obj_t1_windows)
+        check(isinstance(self.obj_t1_alternatives, int) and self.obj_t1_alternatives >= 0
+              and (self.obj_t1_alternatives == 0 or self.obj_t1_windows > 0),
+              "obj_t1_alternatives", "an int >= 0, and 0 unless obj_t1_windows > 0",
+              self.obj_t1_alternatives)
         for name in ("heldout_episodes", "heldout_windows", "early_repeat"):
             v = getattr(self, name)
             check(isinstance(v, int) and v >= 1, name, "an int >= 1", v)

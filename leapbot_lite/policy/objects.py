@@ -14,7 +14,9 @@ read from the demos' recorded ``qpos``:
 
 With ``PolicyConfig.obj_t1_windows`` > 0 the first such step-0 windows of each batch also take
 ``L_object`` read at flow time t = 1 (:func:`object_loss_at_t1`, one more forward of those
-windows), where the noisy actions cannot say where the arm is going.
+windows), where the noisy actions cannot say where the arm is going; with
+``obj_t1_alternatives`` > 0 it is asked, in the same scene, for the objects another
+instruction names (a scene seen with one instruction only can otherwise be recalled whole).
 
 At inference the head is unused (no privileged state): it only shapes what ``H_a`` encodes.
 As a diagnostic, :func:`first_frame_error` reads it at flow time t = 1 on each episode's first
@@ -135,10 +137,24 @@ def object_loss_at_t1(model, batch: dict, ctx: dict, rows: torch.Tensor,
                       generator: torch.Generator | None = None):
     """``L_object`` of the windows ``rows (m,)`` of ``batch`` read at t = 1
     (:func:`_head_at_t1`, with gradients; ``PolicyConfig.obj_t1_windows``) ->
-    ``(L, {"object", "object_fruit_m"})`` as :func:`object_loss`."""
-    pred = _head_at_t1(model, batch["z_obs"][rows], {k: v[rows] for k, v in ctx.items()},
-                       generator)
-    return _loss_terms(pred, batch["obj_xy"][rows])
+    ``(L, {"object", "object_fruit_m"})`` as :func:`object_loss`. With
+    ``obj_t1_alternatives`` > 0 each row's instruction is one of its ``alt_text`` (drawn from
+    ``generator``) and the target where the objects it names lie (``alt_obj_xy``)."""
+    sub = {k: v[rows] for k, v in ctx.items()}
+    target = batch["obj_xy"][rows]
+    if model.cfg.obj_t1_alternatives > 0:
+        check("alt_obj_xy" in batch, "batch.alt_obj_xy", "alternative instructions when "
+              "obj_t1_alternatives > 0 (LatentDataset.attach_objects)", sorted(batch))
+        j = torch.randint(batch["alt_obj_xy"].shape[1], (len(rows),), generator=generator)
+        alt = model.batch_context({"text": batch["alt_text"][rows, j],
+                                   "text_mask": batch["alt_text_mask"][rows, j],
+                                   "proprio": batch["proprio"][rows],
+                                   **({"pixels": batch["pixels"][rows]} if "pixels" in batch
+                                      else {})})
+        sub = {**alt, "proprio": sub["proprio"]}  # the window's proprio as trained (dropout)
+        target = batch["alt_obj_xy"][rows, j]
+    pred = _head_at_t1(model, batch["z_obs"][rows], sub, generator)
+    return _loss_terms(pred, target)
 
 
 def first_frame_error(model, ds, seed: int = 0) -> dict:

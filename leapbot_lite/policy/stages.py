@@ -162,7 +162,8 @@ def setup_policy(cfg: PolicyConfig, lat_dir: Path, full: LatentDataset, train_ep
     ``out_dir`` -> ``(model, record, train_ds, held_ds)``."""
     meta = read_meta(lat_dir)
     if cfg.lambda_obj > 0:
-        full.attach_objects()  # policy.objects: the auxiliary head's targets, before subsetting
+        # policy.objects: the auxiliary head's targets, before subsetting
+        full.attach_objects(cfg.obj_t1_alternatives, cfg.train.seed)
     if cfg.raw_visual:
         full.attach_pixels(cfg.raw_visual)  # policy.raw_visual: the ablation's camera frames
     train_ds, held_ds = full.subset(train_eps), full.subset(held_eps)
