@@ -166,8 +166,8 @@ VARIANT_LABELS = {
     "varied_appearance_robot_3000": "the same as varied_appearance_robot_nodrop, 3000 demos",
     "varied_appearance_robot_t1": "the same as varied_appearance_robot_nodrop, the step-0 "
                                   "windows' object loss also read at t = 1",
-    "varied_appearance_robot_swap": "the same as varied_appearance_robot_t1, that readout "
-                                    "asked for the objects other instructions name",
+    "varied_appearance_robot_swap": "the same as varied_appearance_robot_nodrop, the step-0 "
+                                    "object loss also at t = 1, for other instructions",
     "full_seed1": "full model, training seed 1",
     "full_seed2": "full model, training seed 2",
     "paper_faithful_seed1": "the paper's objective and sampler, training seed 1",

@@ -112,8 +112,10 @@ def perturbation_table(r: dict) -> str:
                            ("varied_appearance_robot_t1", "ours: no proprio dropout, demos "
                                                           "varied along all but layout, step-0 "
                                                           "object loss also at t = 1"),
-                           ("varied_appearance_robot_swap", "ours: the same, that t = 1 "
-                                                            "readout for other instructions"),
+                           ("varied_appearance_robot_swap", "ours: no proprio dropout, demos "
+                                                            "varied along all but layout, step-0 "
+                                                            "object loss at t = 1 for other "
+                                                            "instructions"),
                            ("varied_demos_nodrop_18k", "ours: no proprio dropout, demos "
                                                        "varied along all seven axes, 18000 steps"),
                            ("varied_appearance_18k", "ours: full model, demos varied along "
