@@ -312,11 +312,12 @@ class LatentDataset(Dataset):
         from leapbot_lite.policy.objects import object_positions
 
         t = self._t
-        demos = self.meta["sources"]["demos"]["path"]
         if "obj_xy" not in t:
-            t["obj_xy"] = object_positions(demos, t["episode"], t["step"], t["instruction_id"],
+            t["obj_xy"] = object_positions(self.meta["sources"]["demos"]["path"], t["episode"],
+                                           t["step"], t["instruction_id"],
                                            self.meta["instructions"])
         if alternatives > 0 and t.get("alt_id", torch.empty(0, 0)).shape[1:] != (alternatives,):
+            demos = self.meta["sources"]["demos"]["path"]
             check(len(self.meta["instructions"]) >= 2, "instructions",
                   "at least two for alternatives", len(self.meta["instructions"]))
             n_u, own = len(self.meta["instructions"]), t["instruction_id"]
