@@ -259,6 +259,9 @@ def read_meta(path: str | Path) -> dict:
     return meta
 
 
+OBJECT_KEYS = ("obj_xy", "alt_id", "alt_obj_xy")  # per-window tensors of attach_objects
+
+
 class LatentDataset(Dataset):
     """Windows of a latent dataset, optionally restricted to some ``episodes``.
 
@@ -296,7 +299,7 @@ class LatentDataset(Dataset):
             rows = rows[torch.isin(t["episode"], wanted)]
         self.rows = rows
         keys = ("obs_frame", "fut_frame", "actions", "proprio", "episode", "step",
-                "instruction_id") + tuple(k for k in ("obj_xy", "alt_id", "alt_obj_xy") if k in t)
+                "instruction_id") + tuple(k for k in OBJECT_KEYS if k in t)
         self.w = {k: t[k][rows] for k in keys}
         self.w["action_mask"] = t["action_mask"][rows].bool()
 
@@ -316,24 +319,24 @@ class LatentDataset(Dataset):
             t["obj_xy"] = object_positions(self.meta["sources"]["demos"]["path"], t["episode"],
                                            t["step"], t["instruction_id"],
                                            self.meta["instructions"])
-        if alternatives > 0 and t.get("alt_id", torch.empty(0, 0)).shape[1:] != (alternatives,):
-            demos = self.meta["sources"]["demos"]["path"]
-            check(len(self.meta["instructions"]) >= 2, "instructions",
-                  "at least two for alternatives", len(self.meta["instructions"]))
-            n_u, own = len(self.meta["instructions"]), t["instruction_id"]
+        if alternatives > 0 and ("alt_id" not in t or t["alt_id"].shape[1] != alternatives):
+            demos, instructions = self.meta["sources"]["demos"]["path"], self.meta["instructions"]
+            check(len(instructions) >= 2, "instructions", "at least two for alternatives",
+                  len(instructions))
+            n_u, own = len(instructions), t["instruction_id"]
             g = torch.Generator().manual_seed(seed)
-            # another instruction id: own + k (mod U), k in [1, U)
-            alt = (own[:, None] + torch.randint(1, n_u, (len(own), alternatives), generator=g)) % n_u
+            # another instruction id: own + k (mod U), k in [1, U); kept for the step-0 windows
+            k = torch.randint(1, n_u, (len(own), alternatives), generator=g)
+            drawn = (own[:, None] + k) % n_u
             first = torch.nonzero(t["step"] == 0).flatten()
+            alt = own[:, None].repeat(1, alternatives)
+            alt[first] = drawn[first]
             alt_xy = t["obj_xy"][:, None, :].repeat(1, alternatives, 1)
             for j in range(alternatives):
                 alt_xy[first, j] = object_positions(demos, t["episode"][first], t["step"][first],
-                                                    alt[first, j], self.meta["instructions"])
-            keep = torch.ones(len(own), dtype=torch.bool)
-            keep[first] = False
-            alt[keep] = own[keep, None]
+                                                    alt[first, j], instructions)
             t["alt_id"], t["alt_obj_xy"] = alt, alt_xy
-        for k in ("obj_xy", "alt_id", "alt_obj_xy"):
+        for k in OBJECT_KEYS:
             if k in t:
                 self.w[k] = t[k][self.rows]
         return self
@@ -370,7 +373,8 @@ class LatentDataset(Dataset):
                 "text": self.text[u], "text_mask": self.text_mask[u],
                 "episode": w["episode"], "step": w["step"],
                 **({"obj_xy": w["obj_xy"]} if "obj_xy" in w else {}),
-                **({"alt_text": self.text[w["alt_id"]], "alt_text_mask": self.text_mask[w["alt_id"]],
+                **({"alt_text": self.text[w["alt_id"]],
+                    "alt_text_mask": self.text_mask[w["alt_id"]],
                     "alt_obj_xy": w["alt_obj_xy"]} if "alt_id" in w else {}),
                 **({"pixels": self._t["pixels"][w["obs_frame"]]} if "pixels" in self._t else {})}
 
