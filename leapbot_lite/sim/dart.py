@@ -1,33 +1,18 @@
-"""Noise-injected demonstrations (not in the paper): the expert's arm is pushed off its path in
-short bursts while the recorded actions stay the expert's own.
+"""Noise-injected demonstrations (DART, Laskey et al. 2017; not in the paper): the executed
+actions are perturbed during collection, the stored actions stay the expert's own, so the data
+holds displaced states labelled with the way back (against compounding error and the "copycat"
+shortcut of behaviour cloning).
 
-Behaviour cloning from clean demonstrations only ever sees states on the expert's path; in
-closed loop the policy's small errors take it off that path, where it was never shown how to
-come back (compounding error), and mid-reach the arm's own motion already tells where it is
-going, so the policy need not read the scene (the "copycat" shortcut). DART (Laskey et al.,
-2017, "DART: Noise Injection for Robust Imitation Learning") perturbs the *executed* actions
-during data collection and trains on the expert's *intended* actions: the data then holds
-displaced states labelled with the way back, and the arm's motion no longer gives the answer.
+A burst adds a fixed offset ``delta ~ N(0, sigma^2 I)`` (rad, per arm joint) to the executed
+joint targets for ``L ~ U{min_len..max_len}`` control steps (ramped in over two steps); a burst
+starts at each quiet step with probability ``p_start``. The gripper is never perturbed, and the
+expert does not see the push (it keeps its own commanded pose).
 
-Here a burst adds a fixed random offset ``delta ~ N(0, sigma^2 I)`` (rad, per arm joint) to the
-executed joint targets for ``L ~ U{min_len..max_len}`` control steps (ramped in over two steps);
-a burst starts at each quiet step with probability ``p_start``. The gripper is never perturbed.
-The expert keeps its own commanded pose (it does not see the push), so the labels that follow a
-burst lead back to its plan; a grasp spoilt by a burst is retried by the expert's state machine.
-
-Small world, 30 expert episodes: ``sigma=0.04, p_start=0.05`` displaces the commanded tool by
-2.8 cm on the noisy steps (19 % of steps), 30/30 successes, mean length 54.7 (clean: 50.9).
-
-Forced misses (``miss_p > 0``): random bursts are rarely long enough, at the right moment, to spoil
-a grasp, so the expert's retry (lift, see the fruit still on the table, re-open, approach again)
-is almost never demonstrated, and a policy that misses does not recover. With probability
-``miss_p`` per episode, from the step the expert starts its first descent until it lifts, the
-shoulder-pan joint is pushed by ``+-miss_pan * U(0.75, 1.25)`` rad (ramped in over four steps,
-out over the four steps of the lift): the fingers close beside the fruit, the expert lifts,
-finds the grasp failed and retries from the true pose. The stored actions are still the
-expert's own, so the windows of that descent are labelled with the way back to the fruit, and
-the lift after it with the retry. This needs
-the agent's phase (``Expert.step_info()["phase"]``); ``rollout`` passes it.
+Forced misses (``miss_p > 0``): with probability ``miss_p`` per episode, from the expert's first
+``descend`` until its lift, the shoulder-pan joint is pushed by ``+-miss_pan * U(0.75, 1.25)``
+rad (ramped in over four steps, out over four): the grasp misses and the expert's retry is
+demonstrated. This needs the agent's phase (``Expert.step_info()["phase"]``; ``rollout`` passes
+it).
 """
 
 from __future__ import annotations
@@ -68,23 +53,22 @@ class ActionNoise:
     def enabled(self) -> bool:
         return self.sigma > 0 or self.miss_p > 0
 
-    def episode(self, seed: int) -> "BurstNoise":
+    def episode(self, seed: int) -> BurstNoise:
         """The noise process of the episode with scene seed ``seed`` (a function of it only)."""
-        return BurstNoise(self, np.random.default_rng([int(seed), 7]),
-                          np.random.default_rng([int(seed), 8]))
+        return BurstNoise(self, seed)
 
 
 class BurstNoise:
     """One episode's noise: ``noise(action, phase) -> executed action`` (``action`` (7,),
     unchanged; ``phase``: the expert's phase after choosing ``action``, for forced misses)."""
 
-    def __init__(self, cfg: ActionNoise, rng: np.random.Generator,
-                 miss_rng: np.random.Generator | None = None):
-        self.cfg, self.rng = cfg, rng
+    def __init__(self, cfg: ActionNoise, seed: int):
+        self.cfg, self.rng = cfg, np.random.default_rng([int(seed), 7])
         self.left, self.k, self.offset, self.on = 0, 0, np.zeros(6), False
-        # forced misses draw from their own stream: miss_p = 0 leaves the bursts' draws as they were
+        # forced misses draw from their own stream, so the bursts' draws do not depend on miss_p
         self.miss_planned, self.miss_offset = False, 0.0
-        if cfg.miss_p > 0 and miss_rng is not None:
+        if cfg.miss_p > 0:
+            miss_rng = np.random.default_rng([int(seed), 8])
             self.miss_planned = bool(miss_rng.random() < cfg.miss_p)
             self.miss_offset = (float(miss_rng.choice([-1.0, 1.0])) * cfg.miss_pan
                                 * float(miss_rng.uniform(0.75, 1.25)))

@@ -4,9 +4,8 @@ Phases: approach (above the fruit) -> descend -> grasp -> lift -> carry (above t
 -> place (lower) -> release -> retreat. Each control step moves a commanded tool pose towards
 the phase's waypoint (speed-capped), turns it into joint targets by damped least-squares IK on
 the TCP site (``dq = Jᵀ (J Jᵀ + λ² I)⁻¹ e``, position + orientation error, tool pointing down),
-and sends ``[q_target (6), gripper]``. The expert reads the simulator state (privileged), but
-acts only through ``env.step(action)`` like a learned policy. A failed grasp (fruit not lifted)
-is retried.
+and sends ``[q_target (6), gripper]``. The expert reads the simulator state (privileged) but
+acts only through ``env.step(action)``. A failed grasp (fruit not lifted) is retried.
 """
 
 from __future__ import annotations
@@ -20,6 +19,13 @@ from leapbot_lite.sim import props, ur5
 
 SAFE_Z, CARRY_Z = 0.13, 0.16      # TCP heights above the table (m)
 MIN_TCP_Z = ur5.FINGER_TIP - ur5.TCP_OFFSET + 0.006   # fingertips 6 mm above the table
+
+
+# phase -> (next phase, TCP error (m) that ends it once its waypoint is reached, step limit)
+_NEXT = {"approach": ("descend", 0.015, None), "descend": ("grasp", 0.008, 15),
+         "grasp": ("lift", None, 3), "lift": ("carry", 0.02, None),
+         "carry": ("place", 0.015, None), "place": ("release", 0.01, 12),
+         "release": ("retreat", None, 2)}
 
 
 def tool_down_matrix(yaw: float) -> np.ndarray:
@@ -82,7 +88,6 @@ class Expert:
         self.p_cmd = env.tcp_position()
         R = env.data.site_xmat[env.tcp_site].reshape(3, 3)
         self.yaw_cmd = math.atan2(R[1, 0], R[0, 0])
-        self.grip = 0.0
         self.retries = 0
         self._last_t = env.t - 1
         self._enter("approach")
@@ -109,44 +114,31 @@ class Expert:
         cp, _ = env.object_pose(env.container)
         spec_f, spec_c = props.FRUITS[env.fruit], props.CONTAINERS[env.container]
         grasp_z = max(fp[2], MIN_TCP_Z)
-        if self.phase in ("approach", "descend", "grasp"):
-            if self.phase == "approach" or not hasattr(self, "grasp_xy"):
-                self.grasp_xy, self.grasp_yaw = fp[:2].copy(), self._grasp_yaw()
-            z = {"approach": SAFE_Z, "descend": grasp_z, "grasp": grasp_z}[self.phase]
-            return np.array([*self.grasp_xy, z]), self.grasp_yaw, float(self.phase == "grasp")
-        if self.phase == "lift":
-            return np.array([*self.grasp_xy, CARRY_Z]), self.grasp_yaw, 1.0
         place_z = cp[2] + spec_c.floor_z + spec_f.rest_z + 0.025
-        if self.phase == "carry":
-            return np.array([cp[0], cp[1], CARRY_Z]), self.grasp_yaw, 1.0
-        if self.phase == "place":
-            return np.array([cp[0], cp[1], place_z]), self.grasp_yaw, 1.0
-        if self.phase == "release":
-            return np.array([cp[0], cp[1], place_z]), self.grasp_yaw, 0.0
-        return np.array([cp[0], cp[1], CARRY_Z + 0.04]), self.grasp_yaw, 0.0   # retreat
+        z, grip = {"approach": (SAFE_Z, 0.0), "descend": (grasp_z, 0.0), "grasp": (grasp_z, 1.0),
+                   "lift": (CARRY_Z, 1.0), "carry": (CARRY_Z, 1.0), "place": (place_z, 1.0),
+                   "release": (place_z, 0.0), "retreat": (CARRY_Z + 0.04, 0.0)}[self.phase]
+        if self.phase == "approach" or (self.phase in ("descend", "grasp")
+                                        and not hasattr(self, "grasp_xy")):
+            self.grasp_xy, self.grasp_yaw = fp[:2].copy(), self._grasp_yaw()
+        xy = self.grasp_xy if self.phase in ("approach", "descend", "grasp", "lift") else cp[:2]
+        return np.array([*xy, z]), self.grasp_yaw, grip
 
     def _advance(self, reached: bool, err: float) -> None:
-        env, p, n = self.env, self.phase, self.phase_steps
-        fp, _ = env.object_pose(env.fruit)
-        if p == "approach" and reached and err < 0.015:
-            self._enter("descend")
-        elif p == "descend" and reached and err < 0.008 or p == "descend" and n > 15:
-            self._enter("grasp")
-        elif p == "grasp" and n >= 4:
-            self._enter("lift")
-        elif p == "lift" and reached and err < 0.02:
-            if fp[2] < 0.05 and self.retries < self.max_retries:   # grasp failed: retry
+        """Next phase once the waypoint is reached within the phase's TCP error, or after its
+        step limit; a failed grasp (fruit not lifted) goes back to ``approach``."""
+        if self.phase not in _NEXT:   # retreat
+            return
+        nxt, tol, limit = _NEXT[self.phase]
+        if not (tol is not None and reached and err < tol
+                or limit is not None and self.phase_steps > limit):
+            return
+        if self.phase == "lift" and self.retries < self.max_retries:
+            fp, _ = self.env.object_pose(self.env.fruit)
+            if fp[2] < 0.05:
                 self.retries += 1
-                self.grip = 0.0
-                self._enter("approach")
-            else:
-                self._enter("carry")
-        elif p == "carry" and reached and err < 0.015:
-            self._enter("place")
-        elif p == "place" and reached and err < 0.01 or p == "place" and n > 12:
-            self._enter("release")
-        elif p == "release" and n >= 3:
-            self._enter("retreat")
+                nxt = "approach"
+        self._enter(nxt)
 
     # ------------------------------------------------------------------ act
     def act(self, obs=None) -> np.ndarray:
