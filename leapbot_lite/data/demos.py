@@ -1,31 +1,17 @@
 """Expert demonstrations: run the scripted expert and write an episode directory, resumably.
 
 ``generate_demos(out_dir, cfg, episodes=N, seed=S)`` rolls out ``sim.Expert`` in
-``sim.make_env(cfg, perturb)`` for the episode seeds ``S, S+1, ..., S+N-1`` (episode ``i`` uses
-seed ``S + i``) and writes ``episode_{i:06d}.npz`` plus ``manifest.json`` (format in
-:mod:`leapbot_lite.data.episodes`).
+``sim.make_env(cfg, perturb)``; episode ``i`` uses seed ``S + i`` and is written to
+``episode_{i:06d}.npz``, plus ``manifest.json`` (format: :mod:`leapbot_lite.data.episodes`).
+Every episode is stored, successful or not, so a dataset is a pure function of
+``(cfg, N, S, perturb)``; consumers choose (``WindowDataset`` uses the successful ones).
 
-Policy on failures: **every** episode is stored, successful or not, with its ``success`` flag and
-``failure_reason``; the directory therefore always holds exactly the seeds ``S..S+N-1`` (so a
-dataset is a pure function of ``(cfg, N, S, perturb)``), and consumers choose: ``WindowDataset``
-and :func:`~leapbot_lite.data.windows.split_episodes` use the successful ones by default.
-
-Resume: episode ``i`` is kept when its file is listed in the manifest with the seed ``S + i``
-and a matching SHA-256, or (killed between writing the file and updating the manifest, or the
-manifest entry lost) when the whole file reads back (every member decompresses with a good CRC
-and passes the format checks) as an episode of the expected seed, perturbation and model; it is
-then adopted into the manifest. Every other episode (file missing, truncated, any member
-corrupt, foreign, other settings) is regenerated, and temporary files of a killed writer are
-removed. Kept episodes are never rewritten. The manifest is rewritten atomically after every
-episode. Because each episode depends only on its own seed, an interrupted-and-resumed run
-produces the same bytes as an uninterrupted one, the manifest included.
-
-Refused (:class:`~leapbot_lite.data.episodes.EpisodeError`, one line naming the directory,
-nothing written): a directory generated with different settings (seed, world config,
-perturbation, action noise, MJCF); a manifest that is not valid
-(:func:`~leapbot_lite.data.episodes.read_manifest`); an ``out_dir`` that is a file; and with
-``foreign_ok=False`` (``leapbot demos --out`` without ``--force``) a directory holding anything
-but episodes, a manifest and temporary files.
+Resume and refusals: docs/episode_format.md. An episode is kept when the manifest lists it with
+its seed and SHA-256, or when the whole file reads back as an episode of the expected seed,
+perturbation and model (then adopted into the manifest); every other one is regenerated. A
+directory generated with other settings, a bad manifest, an ``out_dir`` that is a file, and
+(``foreign_ok=False``) a directory holding other files are refused with an
+:class:`~leapbot_lite.data.episodes.EpisodeError` before anything is written.
 
 Pool workers (``workers > 1``) die with the process that started them, even when it is killed.
 """
@@ -184,29 +170,14 @@ def _die_with_parent() -> None:
     threading.Thread(target=watch, name="die-with-parent", daemon=True).start()
 
 
-def _worker_init(
-    backend: Backend,
-    cfg: Any,
-    perturbation: dict,
-    signature: str,
-    out: str,
-    env: Any = None,
-    agent: Any = None,
-    noise: Any = None,
-) -> None:
+def _worker_init(backend: Backend, cfg: Any, settings: dict, env: Any = None,
+                 agent: Any = None) -> None:
+    """``settings``: perturbation, signature, out, noise; a pool process builds its own env."""
     if env is None:  # a pool process
         _die_with_parent()
-        env = backend.make_env(cfg, perturb=perturbation or None)
+        env = backend.make_env(cfg, perturb=settings["perturbation"] or None)
         agent = backend.make_agent(env)
-    _W.update(
-        backend=backend,
-        env=env,
-        agent=agent,
-        perturbation=perturbation,
-        signature=signature,
-        out=Path(out),
-        noise=noise,
-    )
+    _W.update(settings, backend=backend, env=env, agent=agent)
 
 
 def _worker_episode(job: tuple[int, int]) -> tuple[int, dict]:
@@ -241,20 +212,11 @@ def generate_demos(
     """Write ``episodes`` expert episodes (seeds ``seed..seed+episodes-1``) into ``out_dir``.
 
     ``cfg``: the world config (``sim.WorldConfig``); ``perturb``: axis -> severity in [0, 1],
-    applied to every episode. Resumes a partial directory (see module docstring).
-    ``foreign_ok=False`` refuses a directory that holds other files (:func:`check_out_dir`;
-    ``leapbot demos --out`` without ``--force``). The caller must be the only writer of
-    ``out_dir`` (``leapbot demos`` and ``ensure`` hold its stage lock).
-    ``workers > 1`` rolls out episodes in that many processes (same bytes as ``workers=1``:
-    each episode depends only on its seed). ``action_noise``: fields of
-    :class:`~leapbot_lite.sim.dart.ActionNoise` (DART demonstrations: the executed actions are
-    perturbed, the stored ones are the expert's; ``None`` = clean).
-
-    Returns a JSON-able summary: ``episodes``, ``successes``, ``success_rate``,
-    ``failure_reasons`` (reason -> count), ``steps`` (control steps stored), ``frames``
-    (camera images stored = steps x 2 views), ``generated`` / ``skipped`` episodes this call,
-    ``seconds``, ``frames_per_s`` (images rendered and written per second by this call, null
-    when nothing was generated), ``bytes``, ``model_signature``, ``out``.
+    applied to every episode. The caller must be the only writer of ``out_dir`` (``leapbot
+    demos`` and ``ensure`` hold its stage lock). ``workers > 1``: that many rollout processes
+    (same bytes). ``action_noise``: fields of :class:`~leapbot_lite.sim.dart.ActionNoise`
+    (``None`` = clean). Returns a JSON-able summary (counts, ``failure_reasons``, ``frames``,
+    ``frames_per_s`` of this call or null, ``bytes``, ``model_signature``, ``out``, ...).
     """
     check(isinstance(episodes, int) and episodes >= 1, "episodes", "an int >= 1", episodes)
     check(isinstance(seed, int) and seed >= 0, "seed", "a non-negative int", seed)
@@ -313,17 +275,16 @@ def generate_demos(
     bar = progress_bar(
         total=episodes, initial=skipped, desc=f"demos -> {out.name}", enable=progress, unit="ep"
     )
+    settings = {"perturbation": perturbation, "signature": signature, "out": out, "noise": noise}
     if workers > 1 and len(todo) > 1:
         ctx = multiprocessing.get_context("spawn")  # fresh GL contexts, no forked MuJoCo state
         pool = ctx.Pool(
-            min(workers, len(todo)),
-            initializer=_worker_init,
-            initargs=(backend, cfg, perturbation, signature, str(out), None, None, noise),
+            min(workers, len(todo)), initializer=_worker_init, initargs=(backend, cfg, settings)
         )
         results = pool.imap_unordered(_worker_episode, [(i, seed + i) for i in todo])
     else:
         pool = None
-        _worker_init(backend, cfg, perturbation, signature, str(out), env, agent, noise)
+        _worker_init(backend, cfg, settings, env, agent)
         results = (_worker_episode((i, seed + i)) for i in todo)
     try:
         for i, entry in results:

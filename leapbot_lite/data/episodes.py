@@ -1,15 +1,9 @@
-"""The on-disk episode format: one ``.npz`` per episode plus a ``manifest.json``.
+"""The on-disk episode format (``leapbot-episodes``): one ``.npz`` per episode plus a
+``manifest.json`` (summary and guarantees: docs/episode_format.md).
 
-A demonstration directory looks like::
-
-    DIR/manifest.json
-    DIR/episode_000000.npz
-    DIR/episode_000001.npz
-    ...
-
-**Episode file** (format ``leapbot-episodes``, version :data:`FORMAT_VERSION`): a zip archive
-readable by ``numpy.load`` (``allow_pickle=False``) with one ``.npy`` member per key. Row ``t``
-of every array is the observation *before* action ``t`` (``T`` = number of control steps)::
+**Episode file** (version :data:`FORMAT_VERSION`): a zip archive readable by ``numpy.load``
+(``allow_pickle=False``), one ``.npy`` member per key. Row ``t`` of every array is the
+observation *before* action ``t`` (``T`` = number of control steps)::
 
     third    (T, H, W, 3) uint8    third-person camera
     wrist    (T, H, W, 3) uint8    wrist camera
@@ -17,31 +11,18 @@ of every array is the observation *before* action ``t`` (``T`` = number of contr
     actions  (T, 7)       float32  6 joint targets (rad) + gripper command in [0, 1] (1 = closed)
     qpos     (T, nq)      float32  full MuJoCo ``qpos`` (for the viewer)
     tcp      (T, 3)       float32  tool-centre point in the world frame
-    meta     ()           unicode  JSON object, see below
+    meta     ()           unicode  JSON object: :data:`META_KEYS`, ``format``, ``steps`` (= T),
+                                   plus whatever else the rollout reported
     agent_info ()         unicode  optional JSON list, one entry per step (agent's step_info)
 
-``meta`` holds at least ``format`` (= ``"leapbot-episodes"``), ``format_version``,
-``instruction``, ``success``, ``failure_reason``, ``seed``, ``perturbation`` (axis -> severity),
-``model_signature`` (hash of the MJCF the episode was recorded with), ``control_hz`` and
-``steps`` (= ``T``), plus whatever else the rollout reported.
+Files are byte-for-byte reproducible: fixed member order, zip timestamp (1980-01-01) and
+permissions, deflate level :data:`COMPRESS_LEVEL`, JSON with sorted keys (``numpy.savez`` would
+stamp the current time).
 
-Files are byte-for-byte reproducible: members are written in a fixed order, with a fixed zip
-timestamp (1980-01-01) and permissions, deflate level :data:`COMPRESS_LEVEL`, and the JSON is
-dumped with sorted keys. (``numpy.savez`` stamps the current time into each member, so two
-identical episodes written a second apart would differ; that is why we do not use it.)
-
-**Manifest** ``manifest.json`` (same format name and version) records the generator settings
-(``generator``: seed, perturbation, world config), the ``model_signature`` shared by every
-episode, and one entry per episode (``index``, ``file``, ``seed``, ``steps``, ``success``,
-``failure_reason``, ``instruction``, ``bytes``, ``sha256``). It holds no timestamps or timings,
-so it is reproducible too. :func:`read_manifest` checks every entry: all those keys present and
-typed, ``index`` an int >= 0 (not a bool) and unique, and ``file == episode_filename(index)``,
-so a manifest never points outside its directory. Episode files and the manifest are written
-atomically (:mod:`leapbot_lite.io`); temporary files (``.episode_*.tmp``) left by a killed
-writer are never read (a resumed ``generate_demos`` removes them).
-
-A truncated, corrupt or foreign file, or a bad manifest, raises :class:`EpisodeError` (a
-:class:`~leapbot_lite.config.ConfigError`), one line naming the file (and the manifest entry).
+**Manifest**: the generator settings, the ``model_signature`` shared by every episode and one
+entry per episode (:data:`_ENTRY_SPEC`); no timestamps. Episode files and the manifest are
+written atomically (:mod:`leapbot_lite.io`). A truncated, corrupt or foreign file, or a bad
+manifest, raises :class:`EpisodeError`, one line naming the file (and the manifest entry).
 Nothing is ever unpickled: :func:`read_episode` is the one reader of episode files.
 """
 
@@ -52,8 +33,8 @@ import io
 import json
 import logging
 import zipfile
-from pathlib import Path
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -66,7 +47,7 @@ log = logging.getLogger(__name__)
 FORMAT_NAME = "leapbot-episodes"
 FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
-COMPRESS_LEVEL = 1  # deflate level: ~4x smaller images at ~10 ms per episode
+COMPRESS_LEVEL = 1  # deflate level
 _ZIP_TIME = (1980, 1, 1, 0, 0, 0)  # fixed member timestamp (the zip epoch): reproducible bytes
 
 IMAGE_KEYS = ("third", "wrist")
@@ -119,19 +100,13 @@ def dumps(obj: Any) -> str:
 # ----------------------------------------------------------------------------- writing
 
 
-def episode_meta(ep: dict) -> dict:
-    """The ``meta`` dict stored in a file, from a ``sim.rollout`` result (``ep["meta"]``)."""
+def encode_episode(ep: dict) -> bytes:
+    """Serialise a rollout dict (arrays + ``meta``) to reproducible ``.npz`` bytes."""
     meta = json.loads(dumps(dict(ep.get("meta", {}))))  # plain JSON types only
     meta.update(format=FORMAT_NAME, format_version=FORMAT_VERSION, steps=len(ep["actions"]))
     missing = [k for k in META_KEYS if k not in meta]
     if missing:
         raise EpisodeError(f"episode meta: expected keys {list(META_KEYS)}, missing {missing}")
-    return meta
-
-
-def encode_episode(ep: dict) -> bytes:
-    """Serialise a rollout dict (arrays + ``meta``) to reproducible ``.npz`` bytes."""
-    meta = episode_meta(ep)
     arrays = {}
     for key in ARRAY_KEYS:
         if key not in ep or ep[key] is None:
@@ -199,16 +174,20 @@ def _validate(arrays: dict, meta: dict, where: str) -> None:
         raise EpisodeError(f"{where}: meta steps={meta['steps']} but arrays have {T} rows")
 
 
-def _check_meta(meta: Any, where: str) -> dict:
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT_NAME:
-        fmt = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
-        raise EpisodeError(f"{where}: not a {FORMAT_NAME} file (format={fmt!r})")
-    version = meta.get("format_version")
+def _check_format(obj: Any, where: str, what: str, hint: str = "") -> None:
+    """``obj`` is a JSON object of this format, of a version this reader knows."""
+    if not isinstance(obj, dict) or obj.get("format") != FORMAT_NAME:
+        fmt = obj.get("format") if isinstance(obj, dict) else type(obj).__name__
+        raise EpisodeError(f"{where}: not a {FORMAT_NAME} {what} (format={fmt!r})")
+    version = obj.get("format_version")
     if not isinstance(version, int) or version > FORMAT_VERSION:
         raise EpisodeError(
-            f"{where}: format_version: expected <= {FORMAT_VERSION} "
-            f"(upgrade leapbot-lite?), got {version!r}"
+            f"{where}: format_version: expected <= {FORMAT_VERSION}{hint}, got {version!r}"
         )
+
+
+def _check_meta(meta: Any, where: str) -> dict:
+    _check_format(meta, where, "file", " (upgrade leapbot-lite?)")
     missing = [k for k in META_KEYS if k not in meta]
     if missing:
         raise EpisodeError(f"{where}: meta is missing keys {missing}")
@@ -289,12 +268,7 @@ def read_manifest(directory: str | Path) -> dict:
         manifest = json.loads(path.read_text())
     except (OSError, ValueError, RecursionError) as e:  # ValueError: bad JSON, UTF-8 or number
         raise EpisodeError(f"{path}: corrupt manifest ({type(e).__name__}: {e})") from e
-    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT_NAME:
-        fmt = manifest.get("format") if isinstance(manifest, dict) else type(manifest).__name__
-        raise EpisodeError(f"{path}: not a {FORMAT_NAME} manifest (format={fmt!r})")
-    version = manifest.get("format_version")
-    if not isinstance(version, int) or version > FORMAT_VERSION:
-        raise EpisodeError(f"{path}: format_version: expected <= {FORMAT_VERSION}, got {version!r}")
+    _check_format(manifest, str(path), "manifest")
     if not isinstance(manifest.get("episodes"), list):
         raise EpisodeError(
             f"{path}: 'episodes': expected a list, got {type(manifest.get('episodes')).__name__}"
@@ -324,8 +298,7 @@ _ENTRY_SPEC: dict[str, tuple[str, Callable[[Any], bool]]] = {
 
 
 def _check_entry(entry: Any, where: str, seen: set[int]) -> None:
-    """One manifest entry: every key of :data:`_ENTRY_SPEC` well typed, a unique ``index``
-    and ``file == episode_filename(index)`` (a manifest never points outside its directory)."""
+    """One manifest entry; ``file == episode_filename(index)``: never outside its directory."""
     if not isinstance(entry, dict):
         raise EpisodeError(f"{where}: expected an object, got {type(entry).__name__}")
     missing = [key for key in _ENTRY_SPEC if key not in entry]

@@ -1,9 +1,7 @@
 """Figures for ``notebooks/00_the_ur5_world``: image grids, filmstrips, dataset statistics.
 
-The array logic (which frames, how tiles are laid out, what the statistics are) is in plain
-functions that the tests check; the ``plot_*`` / ``show_*`` functions only draw it with
-matplotlib. World-dependent helpers (:func:`perturbation_grid`, :func:`pretty_views`) import the
-sim lazily.
+The array logic is in plain functions; the ``plot_*`` / ``show_*`` functions only draw it with
+matplotlib. :func:`perturbation_grid` imports the sim lazily.
 """
 
 from __future__ import annotations
@@ -34,11 +32,9 @@ def tile(images: np.ndarray, pad: int = 2, value: int = 255) -> np.ndarray:
         images.ndim == 5 and images.shape[-1] == 3, "images", "shape (R, C, H, W, 3)", images.shape
     )
     R, C, H, W, _ = images.shape
-    out = np.full((R * H + (R - 1) * pad, C * W + (C - 1) * pad, 3), value, images.dtype)
-    for r in range(R):
-        for c in range(C):
-            out[r * (H + pad) : r * (H + pad) + H, c * (W + pad) : c * (W + pad) + W] = images[r, c]
-    return out
+    out = np.pad(images, ((0, 0), (0, 0), (0, pad), (0, pad), (0, 0)), constant_values=value)
+    out = out.transpose(0, 2, 1, 3, 4).reshape(R * (H + pad), C * (W + pad), 3)
+    return out[: R * (H + pad) - pad, : C * (W + pad) - pad]
 
 
 def side_by_side(*images: np.ndarray, pad: int = 2) -> np.ndarray:
@@ -71,11 +67,7 @@ def dataset_stats(directory: str | Path | EpisodeDir, bins: int = 30) -> dict:
     )
     instructions = Counter(d.meta(i)["instruction"] for i in range(len(d)))
     actions = np.concatenate([d.episode(i, keys=("actions",))["actions"] for i in range(len(d))])
-    counts, edges = [], []
-    for j in range(actions.shape[1]):
-        c, e = np.histogram(actions[:, j], bins=bins)
-        counts.append(c)
-        edges.append(e)
+    counts, edges = zip(*(np.histogram(a, bins=bins) for a in actions.T))
     return {
         "episodes": len(d),
         "lengths": lengths,

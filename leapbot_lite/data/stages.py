@@ -1,9 +1,8 @@
 """Pipeline stage ``demos``: expert demonstrations of the UR5 world (first stage of the pipeline).
 
-``config(scale)`` returns the :class:`DemoConfig` preset; ``build(ctx)`` writes the episode
-directory (``manifest.json`` + ``episode_*.npz``) into ``ctx.out_dir`` and returns the summary
-of :func:`~leapbot_lite.data.demos.generate_demos`. Interrupted builds resume (``ensure`` only
-trusts a directory with ``done.json``; ``generate_demos`` skips the episodes already there).
+``config(scale)``: the :class:`DemoConfig` preset; ``build(ctx)``: the episode directory in
+``ctx.out_dir`` (interrupted builds resume), returns the summary of
+:func:`~leapbot_lite.data.demos.generate_demos`.
 """
 
 from __future__ import annotations
@@ -15,17 +14,12 @@ from typing import Any
 
 from leapbot_lite.config import check, get_scale
 
-# Episode counts per scale. toy: a notebook-sized set; small: 1000 scene layouts (a probe that
-# must find the fruits generalises from 800 layouts and not from 200: docs/experiments.md);
-# paper: LIBERO's protocol of 50
-# expert demonstrations per task over the 40 LIBERO tasks the paper trains on (section
-# "Experiments", LIBERO & LIBERO-plus) = 2000 episodes (never generated here).
+# Episode counts per scale. small: 1000 scene layouts (docs/experiments.md); paper: LIBERO's
+# protocol of 50 expert demonstrations per task over the 40 LIBERO tasks the paper trains on
+# (section "Experiments", LIBERO & LIBERO-plus; never generated here).
 EPISODES = {"toy": 20, "small": 1000, "paper": 2000}
 
-# DART-style burst noise on the executed joint targets (sim.dart, Laskey et al. 2017; not in
-# the paper, whose demonstrations are clean: paper preset None). Toy stays clean. Forced misses
-# of the first grasp (``miss_p``, sim.dart) are an option outside the presets. Measured effects:
-# docs/experiments.md.
+# DART burst noise (sim.dart; not in the paper, whose demonstrations are clean).
 ACTION_NOISE = {"toy": None, "small": {"sigma": 0.04, "p_start": 0.05}, "paper": None}
 
 
@@ -33,16 +27,13 @@ ACTION_NOISE = {"toy": None, "small": {"sigma": 0.04, "p_start": 0.05}, "paper":
 class DemoConfig:
     """What the ``demos`` stage generates.
 
-    episodes: number of episodes (seeds ``seed .. seed + episodes - 1``; all are stored,
-        successful or not, see :mod:`leapbot_lite.data.demos`).
+    episodes: number of episodes (seeds ``seed .. seed + episodes - 1``, all stored).
     seed: first episode seed (demonstrations live below ``config.EVAL_SEED_OFFSET``).
     perturb: axis -> severity in [0, 1] applied to every episode (empty = the clean world).
     world: overrides of ``sim.WorldConfig.preset(scale)`` fields, e.g. ``{"image_size": 32}``.
     scale: the scale whose world preset is used.
     sim_version: ``sim.SIM_VERSION`` when the preset was made (keys the artifact cache).
-    action_noise: fields of :class:`~leapbot_lite.sim.dart.ActionNoise` (not in the paper):
-        DART bursts on the executed joint targets, the stored actions stay the expert's.
-        ``None`` = clean demonstrations (the paper preset).
+    action_noise: fields of :class:`~leapbot_lite.sim.dart.ActionNoise`; ``None`` = clean.
     """
 
     episodes: int
@@ -113,7 +104,7 @@ def recorded_world(demos_dir):
     world = read_manifest(demos_dir).get("generator", {}).get("world")
     check(isinstance(world, dict), f"{demos_dir}/manifest.json generator.world",
           "the recorded WorldConfig fields", world)
-    # manifests written before ``fruit_layout`` existed had the only layout then, "uniform"
+    # a manifest without ``fruit_layout`` was generated with "uniform"
     world = {"fruit_layout": "uniform", **world}
     names = {f.name for f in dataclasses.fields(WorldConfig)}
     unknown = sorted(set(world) - names)
@@ -123,14 +114,11 @@ def recorded_world(demos_dir):
 
 
 def config(scale: str) -> DemoConfig:
-    """The ``demos`` preset for ``scale`` (overrides: ``pipeline.stage_config("demos", scale,
-    episodes=50)``)."""
     return DemoConfig.preset(scale)
 
 
 def default_workers(env: str = "LEAPBOT_DEMO_WORKERS") -> int:
-    """Rollout processes: ``$env`` (``LEAPBOT_DEMO_WORKERS`` for demos), else ``min(2, cpu
-    count)``. The bytes written do not depend on it (each episode depends only on its seed)."""
+    """Rollout processes: ``$env``, else ``min(2, cpu count)`` (the bytes do not depend on it)."""
     value = os.environ.get(env)
     if value is None:
         return max(1, min(2, os.cpu_count() or 1))

@@ -24,6 +24,29 @@ RENDER_MODES = ("fast", "pretty")
 FAST_QUALITY = {"numslices": 8, "numstacks": 4, "numquads": 1, "offsamples": 0}
 
 
+def _with_quality(model: mujoco.MjModel, mode: str, make):
+    """``make()`` with the ``fast`` mode's :data:`FAST_QUALITY` baked into the GL context it
+    creates (the model's own values are restored afterwards)."""
+    q = model.vis.quality
+    saved = {k: getattr(q, k) for k in FAST_QUALITY}
+    if mode == "fast":
+        for k, v in FAST_QUALITY.items():
+            setattr(q, k, v)
+    try:
+        return make()
+    finally:
+        for k, v in saved.items():
+            setattr(q, k, v)
+
+
+class _GLOwner:
+    def __del__(self):  # pragma: no cover - best effort GL cleanup
+        try:
+            self.close()
+        except Exception:  # noqa: BLE001
+            pass
+
+
 def _set_flags(scene: mujoco.MjvScene, mode: str) -> None:
     fast = mode == "fast"
     scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0 if fast else 1
@@ -31,7 +54,7 @@ def _set_flags(scene: mujoco.MjvScene, mode: str) -> None:
     scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = 0 if fast else 1
 
 
-class MultiViewRenderer:
+class MultiViewRenderer(_GLOwner):
     """All dataset views in one pass: one GL context, one scene, one viewport per camera side by
     side in a single offscreen buffer, one ``glReadPixels`` for all of them.
 
@@ -58,16 +81,8 @@ class MultiViewRenderer:
             self._cams.append(cam)
         self._gl = gl_context.GLContext(n * size, size)
         self._gl.make_current()
-        q = model.vis.quality
-        saved = {k: getattr(q, k) for k in FAST_QUALITY}
-        if mode == "fast":
-            for k, v in FAST_QUALITY.items():
-                setattr(q, k, v)
-        try:
-            self._con = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150)
-        finally:
-            for k, v in saved.items():
-                setattr(q, k, v)
+        self._con = _with_quality(
+            model, mode, lambda: mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150))
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._con)
         self._scene = mujoco.MjvScene(model, maxgeom=1000)
         _set_flags(self._scene, mode)
@@ -96,12 +111,6 @@ class MultiViewRenderer:
             self._gl.free()
             self._gl = None
 
-    def __del__(self):  # pragma: no cover - best effort GL cleanup
-        try:
-            self.close()
-        except Exception:  # noqa: BLE001
-            pass
-
 
 def _default_option() -> mujoco.MjvOption:
     opt = mujoco.MjvOption()
@@ -111,7 +120,7 @@ def _default_option() -> mujoco.MjvOption:
     return opt
 
 
-class CameraRenderer:
+class CameraRenderer(_GLOwner):
     """Renders named cameras of one model at ``(height, width)``.
 
     Holds one ``mujoco.Renderer`` per camera so each keeps its own scene; ``render(data, cam)``
@@ -138,16 +147,8 @@ class CameraRenderer:
     def _renderer(self, cam: str) -> mujoco.Renderer:
         r = self._renderers.get(cam)
         if r is None:
-            q = self.model.vis.quality
-            saved = {k: getattr(q, k) for k in FAST_QUALITY}
-            if self.mode == "fast":
-                for k, v in FAST_QUALITY.items():
-                    setattr(q, k, v)
-            try:
-                r = mujoco.Renderer(self.model, self.height, self.width)
-            finally:
-                for k, v in saved.items():
-                    setattr(q, k, v)
+            r = _with_quality(self.model, self.mode,
+                              lambda: mujoco.Renderer(self.model, self.height, self.width))
             _set_flags(r.scene, self.mode)
             self._renderers[cam] = r
         return r
@@ -162,9 +163,3 @@ class CameraRenderer:
         for r in self._renderers.values():
             r.close()
         self._renderers.clear()
-
-    def __del__(self):  # pragma: no cover - best effort GL cleanup
-        try:
-            self.close()
-        except Exception:  # noqa: BLE001
-            pass

@@ -84,12 +84,9 @@ class WorldConfig:
 
     @classmethod
     def preset(cls, scale: str | None = None) -> "WorldConfig":
-        scale = get_scale(scale)
-        if scale == "toy":
-            return cls(image_size=64, control_hz=10, max_steps=80)
-        if scale == "small":
-            return cls(image_size=64, control_hz=10, max_steps=100)   # JEPA works on 64x64 frames
-        return cls(image_size=384, control_hz=10, max_steps=120)   # paper: 384x384 frames
+        scale = get_scale(scale)   # paper: 384x384 frames; JEPA here works on 64x64 frames
+        return cls(image_size=384 if scale == "paper" else 64, control_hz=10,
+                   max_steps={"toy": 80, "small": 100, "paper": 120}[scale])
 
 
 @dataclass(frozen=True, eq=False)
@@ -332,14 +329,11 @@ class UR5FruitEnv:
         self._warnings = n
         return bool(bad)
 
-    def fruit_in_contact_with_pads(self, name: str | None = None) -> bool:
-        geoms = self.body_geoms[name or self.fruit]
-        d = self.data
-        for i in range(d.ncon):
-            g1, g2 = int(d.contact.geom1[i]), int(d.contact.geom2[i])
-            if (g1 in self.pad_geoms and g2 in geoms) or (g2 in self.pad_geoms and g1 in geoms):
-                return True
-        return False
+    def fruit_in_contact_with_pads(self) -> bool:
+        geoms, n = self.body_geoms[self.fruit], self.data.ncon
+        return any(g1 in self.pad_geoms and g2 in geoms or g2 in self.pad_geoms and g1 in geoms
+                   for g1, g2 in zip(self.data.contact.geom1[:n].tolist(),
+                                     self.data.contact.geom2[:n].tolist()))
 
     def inside(self, fruit: str, container: str) -> bool:
         """Is ``fruit`` within the footprint of ``container`` and low (resting on its floor or
