@@ -1,15 +1,8 @@
-"""Demonstration datasets of the UR5 world.
+"""Demonstration datasets of the UR5 world: the episode format (``episodes``), expert
+demonstrations (``demos``, stage ``demos``, ``leapbot demos``), training windows (``windows``)
+and the figures of notebook 00 (``plots``).
 
-* :mod:`~leapbot_lite.data.episodes` - the on-disk format (one ``.npz`` per episode + a
-  manifest), :func:`read_episode`, :class:`EpisodeDir`, :class:`EpisodeError`;
-* :mod:`~leapbot_lite.data.demos` - :func:`generate_demos` (scripted expert, resumable);
-* :mod:`~leapbot_lite.data.windows` - :class:`WindowDataset` (observation, action chunk with a
-  pad mask, future frames) and :func:`split_episodes`;
-* :mod:`~leapbot_lite.data.stages` - pipeline stage ``demos``; ``cli_demos`` - ``leapbot demos``;
-* :mod:`~leapbot_lite.data.plots` - figures of the notebook ``00_the_ur5_world``.
-
-Importing this package imports neither MuJoCo (only generating demonstrations does) nor
-torch (only :class:`WindowDataset` does).
+Importing this package imports neither MuJoCo nor torch (only :class:`WindowDataset` does).
 """
 
 from leapbot_lite.data.episodes import EpisodeDir, EpisodeError, read_episode
@@ -21,7 +14,7 @@ _LAZY = {
 }
 
 
-def __getattr__(name):  # torch is imported only when WindowDataset is used (fast worker start)
+def __getattr__(name):
     if name in _LAZY:
         import importlib
 

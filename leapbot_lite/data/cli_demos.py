@@ -2,16 +2,11 @@
 
     leapbot demos --scale toy --episodes 20 --seed 0 --out DIR [--perturb lighting=0.5 ...] --json
 
-Without ``--out`` the episodes go to the pipeline's artifact directory of stage ``demos`` (the
-same one ``ensure("demos")`` uses), so later stages reuse them. With ``--json`` the last stdout
-line is the summary as JSON (``episodes``, ``success_rate``, ``frames``, ``frames_per_s``,
-``out``, ...); the progress bar and logs go to stderr.
-
-``--out DIR`` is locked (the pipeline's stage lock beside it): a second run on the same
-directory is refused at once. A fresh ``DIR`` must be empty or an episode dataset (its settings
-are then checked); a directory holding other files is refused unless ``--force`` (the episodes
-are then written beside those files, which are left as they are). Every option is checked
-before anything is written; a refusal is one line on stderr and exit code 2.
+Without ``--out`` the episodes go to the pipeline's artifact directory of stage ``demos``, so
+later stages reuse them. With ``--json`` the last stdout line is the summary as JSON.
+``--out DIR`` is locked (a second run on it is refused at once) and must be empty or an episode
+dataset, unless ``--force``. Every option is checked before anything is written; a refusal is
+one line on stderr and exit code 2.
 """
 
 from __future__ import annotations

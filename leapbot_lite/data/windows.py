@@ -11,10 +11,8 @@ target extracted from frames ``k`` steps ahead)::
     action_mask                (H,)   bool               False where padded (t + j >= T)
     instruction str, episode int, step int
 
-Padded action rows repeat the episode's last action (a "hold" command), so a loss that forgets
-the mask still sees plausible values; the mask is the authority. Future frames clamp to the
-last frame. ``split_episodes`` splits by *episode* (never by window), so held-out windows come
-from scenes the model never saw.
+Padded action rows repeat the episode's last action (a "hold" command); the mask is the
+authority. ``split_episodes`` splits by *episode* (never by window).
 """
 
 from __future__ import annotations

@@ -13,10 +13,8 @@ import importlib
 
 from leapbot_lite.sim.perturbations import PERTURBATION_AXES  # noqa: F401 (no MuJoCo at import)
 
-# The simulator's behaviour version: part of the ``demos`` stage's config, hence of every cache
-# key. Bump it whenever a change under sim/ changes what an episode contains (the world, its
-# presets, the renderer, the expert, the noise); a change that leaves episodes as they are
-# (comments, refactors) keeps it, and so keeps every cached artifact.
+# The simulator's behaviour version, part of every cache key (via the ``demos`` config): bump it
+# whenever a change under sim/ changes what an episode contains.
 SIM_VERSION = 1
 
 _LAZY = {
