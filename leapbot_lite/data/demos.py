@@ -75,14 +75,13 @@ def _entry(index: int, ep_meta: dict, file_info: dict) -> dict:
 
 
 def _existing(
-    out: Path, manifest: dict | None, index: int, seed: int, perturbation: dict, signature: str
+    out: Path, entry: dict | None, index: int, seed: int, perturbation: dict, signature: str
 ) -> dict | None:
-    """The manifest entry of episode ``index`` if its file on disk is complete, else None."""
+    """The manifest entry of episode ``index`` (``entry``: the listed one) if its file on disk
+    is complete, else None."""
     path = out / episode_filename(index)
     if not path.is_file():
         return None
-    listed = {e["index"]: e for e in (manifest or {}).get("episodes", [])}
-    entry = listed.get(index)
     if entry is not None and entry.get("seed") == seed and entry.get("sha256") == file_sha256(path):
         return entry
     try:  # written but not yet recorded (killed before the manifest update), or altered:
@@ -263,7 +262,7 @@ def generate_demos(
     skipped = 0
     todo = []
     for i in range(episodes):  # keep finished episodes (adopt files the manifest missed)
-        entry = _existing(out, manifest, i, seed + i, perturbation, signature)
+        entry = _existing(out, stored.get(i), i, seed + i, perturbation, signature)
         if entry is None:
             todo.append(i)
             continue
@@ -271,7 +270,6 @@ def generate_demos(
         if stored.get(i) != entry:
             stored[i] = entry
             write_manifest(out, {**manifest, "episodes": list(stored.values())})
-    generated = new_steps = 0
     bar = progress_bar(
         total=episodes, initial=skipped, desc=f"demos -> {out.name}", enable=progress, unit="ep"
     )
@@ -290,8 +288,6 @@ def generate_demos(
         for i, entry in results:
             stored[i] = entry
             write_manifest(out, {**manifest, "episodes": list(stored.values())})
-            generated += 1
-            new_steps += entry["steps"]
             bar.update(1)
             ok = sum(e["success"] for e in stored.values())
             bar.set_postfix(success=f"{ok}/{len(stored)}")
@@ -301,6 +297,7 @@ def generate_demos(
             pool.terminate()
             pool.join()
     seconds = time.perf_counter() - t0
+    new_steps = sum(stored[i]["steps"] for i in todo)
 
     entries = [stored[i] for i in range(episodes)]
     extra = sorted(set(stored) - set(range(episodes)))
@@ -316,10 +313,10 @@ def generate_demos(
         "failure_reasons": dict(sorted(reasons.items())),
         "steps": steps,
         "frames": steps * len(IMAGE_KEYS),
-        "generated": generated,
+        "generated": len(todo),
         "skipped": skipped,
         "seconds": round(seconds, 3),
-        "frames_per_s": round(new_steps * len(IMAGE_KEYS) / seconds, 1) if generated else None,
+        "frames_per_s": round(new_steps * len(IMAGE_KEYS) / seconds, 1) if todo else None,
         "bytes": sum(e["bytes"] for e in entries),
         "model_signature": signature,
         "seed": seed,

@@ -106,7 +106,6 @@ class ModelPerturber:
         self.nominal = {f: getattr(model, f).copy() for f in self.fields}
         hl = model.vis.headlight
         self.nominal_headlight = (hl.ambient.copy(), hl.diffuse.copy())
-        self.cam_target = None
 
     def restore(self) -> None:
         for f in self.fields:

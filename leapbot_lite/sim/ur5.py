@@ -65,7 +65,6 @@ def dh_fk(q: np.ndarray, tcp_offset: float = 0.0) -> np.ndarray:
                       [0.0, 0.0, 0.0, 1.0]])
         T = T @ A
     if tcp_offset:
-        T = T.copy()
         T[:3, 3] += T[:3, 2] * tcp_offset
     return T
 
