@@ -56,8 +56,8 @@ def dataset_stats(directory: str | Path | EpisodeDir, bins: int = 30) -> dict:
     """Per-episode lengths, success, failure reasons, and per-dimension action statistics.
 
     Returns ``lengths (E,)``, ``success (E,) bool``, ``failure_reasons`` (reason -> count),
-    ``instructions`` (text -> count), ``action_min/max/mean/std (7,)`` and
-    ``action_hist``: ``(counts (7, bins), edges (7, bins + 1))``, over all episodes.
+    ``action_min/max/mean/std (7,)`` and ``action_hist``: ``(counts (7, bins), edges (7,
+    bins + 1))``, over all episodes.
     """
     d = directory if isinstance(directory, EpisodeDir) else EpisodeDir(directory)
     lengths = np.array(d.lengths(), dtype=int)
@@ -65,7 +65,6 @@ def dataset_stats(directory: str | Path | EpisodeDir, bins: int = 30) -> dict:
     reasons = Counter(
         d.meta(i)["failure_reason"] or "unknown" for i in range(len(d)) if not success[i]
     )
-    instructions = Counter(d.meta(i)["instruction"] for i in range(len(d)))
     actions = np.concatenate([d.episode(i, keys=("actions",))["actions"] for i in range(len(d))])
     counts, edges = zip(*(np.histogram(a, bins=bins) for a in actions.T))
     return {
@@ -74,7 +73,6 @@ def dataset_stats(directory: str | Path | EpisodeDir, bins: int = 30) -> dict:
         "success": success,
         "success_rate": float(success.mean()) if len(d) else 0.0,
         "failure_reasons": dict(reasons),
-        "instructions": dict(instructions),
         "action_min": actions.min(0),
         "action_max": actions.max(0),
         "action_mean": actions.mean(0),
@@ -86,14 +84,13 @@ def dataset_stats(directory: str | Path | EpisodeDir, bins: int = 30) -> dict:
 # ----------------------------------------------------------------------------- world helpers
 
 
-def perturbation_grid(cfg, seed: int = 0, levels=(0.0, 0.5, 1.0), axes=None, view: str = "third"):
-    """First observation of episode ``seed`` for each axis (rows) at each severity (columns).
-
-    Returns ``(images (A, L, H, W, 3) uint8, instructions [[str] * L] * A, axes)``.
+def perturbation_grid(cfg, seed: int = 0, levels=(0.0, 0.5, 1.0)):
+    """First third-person frame of episode ``seed`` for each axis (rows) at each severity
+    (columns): ``(images (A, L, H, W, 3) uint8, instructions [[str] * L] * A, axes)``.
     """
-    from leapbot_lite.sim import PERTURBATION_AXES, make_env
+    from leapbot_lite.sim import PERTURBATION_AXES as axes
+    from leapbot_lite.sim import make_env
 
-    axes = tuple(PERTURBATION_AXES if axes is None else axes)
     env = make_env(cfg)  # one env (one GL context); the perturbation changes at each reset
     images, texts = [], []
     for axis in axes:
@@ -101,7 +98,7 @@ def perturbation_grid(cfg, seed: int = 0, levels=(0.0, 0.5, 1.0), axes=None, vie
         for level in levels:
             env.set_perturbation({axis: float(level)} if level > 0 else None)
             obs = env.reset(seed)
-            row.append(obs[view])
+            row.append(obs["third"])
             row_text.append(obs["instruction"])
         images.append(np.stack(row))
         texts.append(row_text)
@@ -125,21 +122,12 @@ def show_image(img: np.ndarray, title: str = "", width: float = 10.0):
     return fig
 
 
-def show_grid(
-    images: np.ndarray,
-    row_labels=(),
-    col_labels=(),
-    title: str = "",
-    cell: float = 1.6,
-    captions=None,
-):
-    """A labelled grid of ``(R, C, H, W, 3)`` images; ``captions[r][c]`` under each cell."""
+def show_grid(images: np.ndarray, row_labels=(), col_labels=(), cell: float = 1.6):
+    """A labelled grid of ``(R, C, H, W, 3)`` images."""
     import matplotlib.pyplot as plt
 
     R, C = images.shape[:2]
-    fig, axs = plt.subplots(
-        R, C, figsize=(cell * C, cell * R * (1.25 if captions else 1.0)), squeeze=False
-    )
+    fig, axs = plt.subplots(R, C, figsize=(cell * C, cell * R), squeeze=False)
     for r in range(R):
         for c in range(C):
             ax = axs[r, c]
@@ -150,19 +138,15 @@ def show_grid(
                 ax.set_title(str(col_labels[c]), fontsize=9)
             if c == 0 and r < len(row_labels):
                 ax.set_ylabel(str(row_labels[r]), fontsize=9)
-            if captions:
-                ax.set_xlabel(captions[r][c], fontsize=5, wrap=True)
-    if title:
-        fig.suptitle(title)
     fig.tight_layout()
     return fig
 
 
-def plot_dataset_stats(stats: dict, action_names=None):
+def plot_dataset_stats(stats: dict):
     """Episode lengths, success, and the histogram of each action dimension."""
     import matplotlib.pyplot as plt
 
-    names = action_names or ["pan", "lift", "elbow", "wrist1", "wrist2", "wrist3", "gripper"]
+    names = ["pan", "lift", "elbow", "wrist1", "wrist2", "wrist3", "gripper"]
     fig = plt.figure(figsize=(12, 5.5))
     gs = fig.add_gridspec(2, 7)
     ax = fig.add_subplot(gs[0, :4])
@@ -191,8 +175,7 @@ def plot_dataset_stats(stats: dict, action_names=None):
     for j in range(counts.shape[0]):
         ax = fig.add_subplot(gs[1, j])
         ax.stairs(counts[j], edges[j], fill=True)
-        name = names[j] if j < len(names) else f"a{j}"
-        ax.set_title(f"{name}\n[{edges[j][0]:.2f}, {edges[j][-1]:.2f}]", fontsize=8)
+        ax.set_title(f"{names[j]}\n[{edges[j][0]:.2f}, {edges[j][-1]:.2f}]", fontsize=8)
         ax.ticklabel_format(axis="x", useOffset=False)
         ax.set_xticks([])
         ax.set_yticks([])

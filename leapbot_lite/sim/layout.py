@@ -6,12 +6,11 @@ region and the jitters widen with s, and ``round(3 s)`` distractors are added.
 
 Fruits (``fruit_layout``, a ``WorldConfig`` field):
 
-* ``"slots"`` (the default): the fruits are shuffled over four fixed slots in a
-  row and jittered by +-2 cm, yaw within +-27 degrees, as LIBERO's fixed initial states with
-  small noise (its robustness suite, LIBERO-plus, perturbs the layout from there, as our
-  ``layout`` axis does: jitter +-(2 + 10 s) cm, yaw up to +-180 degrees at s = 1);
+* ``"slots"`` (the default): the fruits are shuffled over four fixed slots in a row and
+  jittered by +-2 cm, yaw within +-27 degrees, as LIBERO's fixed initial states with small noise
+  (LIBERO-plus perturbs the layout from there, as our ``layout`` axis does: jitter
+  +-(2 + 10 s) cm, yaw up to +-180 degrees at s = 1);
 * ``"uniform"``: anywhere in the fruit region, any yaw (docs/experiments.md compares the two).
-  Its RNG draws do not depend on the ``"slots"`` code, so its layouts stay as they were.
 """
 
 from __future__ import annotations

@@ -1,11 +1,7 @@
 """Cameras to pixels: a fast renderer for datasets and a "pretty" one for figures.
 
-Fast mode (dataset generation, evaluation): :class:`MultiViewRenderer` draws both cameras into
-side-by-side viewports of one small offscreen buffer (GL context, scene and coarse meshes built
-once, one pixel read-back per step), shadows, reflections and skybox off. :class:`CameraRenderer`
-(one reused ``mujoco.Renderer`` per camera) serves single views at any size. Pretty mode keeps
-shadows, reflections, the skybox and fine meshes (figures, the notebook). ``MUJOCO_GL`` is
-chosen by :mod:`leapbot_lite.config` before mujoco is imported.
+Fast mode (datasets, evaluation): coarse meshes, no shadows, reflections or skybox; pretty
+mode keeps them (figures, the notebook). ``MUJOCO_GL`` is chosen by :mod:`leapbot_lite.config`.
 """
 
 from __future__ import annotations
@@ -18,9 +14,8 @@ import numpy as np
 from leapbot_lite.config import check
 
 RENDER_MODES = ("fast", "pretty")
-# Baked into a GL context at creation: the tessellation of the built-in meshes (spheres,
-# capsules, cylinders) and the multisampling of the offscreen buffer. On llvmpipe at 64x64
-# vertex work and 4x MSAA dominate, so the fast mode uses coarse meshes and no MSAA.
+# Baked into a GL context at creation: the tessellation of the built-in meshes and the
+# multisampling of the offscreen buffer (the fast mode: coarse meshes, no MSAA).
 FAST_QUALITY = {"numslices": 8, "numstacks": 4, "numquads": 1, "offsamples": 0}
 
 

@@ -138,8 +138,7 @@ class UR5FruitEnv:
         self.pad_geoms = {m.geom("pad_left").id, m.geom("pad_right").id}
         self.body = {n: m.body(props.body_name(n)).id
                      for n in (*cfg.fruits, *cfg.containers, *props.DISTRACTORS)}
-        self.free_qadr = {n: m.jnt_qposadr[m.body_jntadr[self.body[n]]]
-                          for n in (*cfg.fruits, *cfg.containers, *props.DISTRACTORS)}
+        self.free_qadr = {n: m.jnt_qposadr[m.body_jntadr[b]] for n, b in self.body.items()}
         self.body_geoms = {n: set(np.flatnonzero(m.geom_bodyid == b)) for n, b in self.body.items()}
         self.perturber = ModelPerturber(m, world.TABLE_MATERIALS, world.FLOOR_MATERIALS)
         self._renderer: MultiViewRenderer | None = None
