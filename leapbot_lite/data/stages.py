@@ -12,7 +12,7 @@ import os
 from dataclasses import dataclass, field
 from typing import Any
 
-from leapbot_lite.config import check, get_scale
+from leapbot_lite.config import EVAL_SEED_OFFSET, check, get_scale
 
 # Episode counts per scale. small: 1000 scene layouts (docs/experiments.md); paper: LIBERO's
 # protocol of 50 expert demonstrations per task over the 40 LIBERO tasks the paper trains on
@@ -45,8 +45,6 @@ class DemoConfig:
     action_noise: dict | None = None
 
     def __post_init__(self):
-        from leapbot_lite.config import EVAL_SEED_OFFSET
-
         check(
             isinstance(self.episodes, int) and self.episodes >= 1,
             "episodes",
