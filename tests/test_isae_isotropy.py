@@ -104,7 +104,9 @@ def test_three_way_table_written(tmp_path):
         "cos_within_0.05",
         "all",
     }
-    md, js = compare.write_table(result, tmp_path / "cmp", "cmd --x", "title")
+    from experiments.isae_compare import write_table
+
+    md, js = write_table(result, tmp_path / "cmp", "cmd --x", "title")
     text = md.read_text()
     assert "cmd --x" in text and compare.SIG in text and "Verdict" in text
     assert json.loads(js.read_text())["command"] == "cmd --x"

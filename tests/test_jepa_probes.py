@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 import torch
 
-from leapbot_lite.jepa.probes import (PAPER, TARGETS, ProbeConfig, clip_indices, effective_rank,
-                                      episode_targets, fit_probes, format_seed_table, format_table,
-                                      mean_pool_of, pool_tokens, ridge_path, summarise_seeds)
+from leapbot_lite.jepa.probes import (PAPER, ProbeConfig, clip_indices, effective_rank,
+                                      episode_targets, fit_probes, format_table, mean_pool_of,
+                                      pool_tokens, ridge_path)
 
 
 def test_ridge_recovers_a_linear_map():
@@ -62,33 +62,3 @@ def test_mean_pool_of_pooled_features_is_the_one_token_pool():
     two_views = lambda pool: torch.cat([pool_tokens(z, (4, 4), pool)] * 2, 1).numpy()  # noqa: E731
     assert np.allclose(mean_pool_of(two_views(2), 2), two_views(1), atol=1e-6)
     assert np.allclose(mean_pool_of(two_views(4), 4), two_views(1), atol=1e-6)
-
-
-def test_seed_table_reports_mean_spread_and_how_many_seeds_improve():
-    def run(base, adapted):
-        enc = lambda v: {k: {"mse": v} for k in TARGETS} | {"effective_rank": 20.0,  # noqa: E731
-                                                           "effective_rank_mean_pool": 2.0}
-        return {"base": enc(base), "adapted": enc(adapted),
-                "improvement": {k: (base - adapted) / base for k in TARGETS}}
-    seeds = {"0": run(0.5, 0.4), "1": run(0.5, 0.6), "2": run(0.4, 0.3)}
-    summ = summarise_seeds(seeds)
-    assert summ["base"]["act"]["mean"] == pytest.approx(1.4 / 3)
-    assert summ["base"]["act"]["std"] == pytest.approx(np.std([0.5, 0.5, 0.4], ddof=1))
-    assert summ["adapted_better"] == {k: 2 for k in TARGETS}  # seeds 0 and 2 improve
-    assert summ["improvement"]["dyn"]["min"] == pytest.approx(-0.2)
-    res = {"seeds": seeds, "summary": summ,
-           "paper": {**PAPER, "improvement": {"act": 0.046, "dyn": 0.379, "prop": 0.285}}}
-    md = format_seed_table(res)
-    assert "(2/3 seeds better)" in md and "0.4667 +- 0.0577" in md and "37.9%" in md
-    assert all(f"| {name} | {s} | " in md for name in ("Base JEPA", "+ Stage I LoRA") for s in seeds)
-
-
-@pytest.mark.parametrize("seeds", ["a,b", "0,0", ""])
-def test_bad_seeds_are_refused_before_anything_is_built(seeds, tmp_path, monkeypatch):
-    from leapbot_lite.config import ConfigError
-    from leapbot_lite.jepa.probes import main
-
-    monkeypatch.setenv("LEAPBOT_ARTIFACTS", str(tmp_path))
-    with pytest.raises(ConfigError, match="--seeds"):
-        main(["--scale", "toy", "--seeds", seeds, "--no-progress"])
-    assert list(tmp_path.iterdir()) == []

@@ -14,24 +14,16 @@ The latents the downstream flow model sees are ``mu`` (the CONTRACTS ``isae.enco
 convention), so the diagnostics are computed on ``mu``. Reconstruction quality is the mean
 per-token cosine of ``decode(mu)`` against the tokens (standardised units).
 
-Command line (writes ``<out>.md`` and ``<out>.json``; builds or reuses the cached stages, or
-compares two existing runs with ``--sig-dir`` / ``--kl-dir``)::
-
-    python -m leapbot_lite.isae.compare --scale small --out figures/isae_isotropy_small
+``python -m experiments.isae_compare`` writes the comparison as a table.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
-import shlex
-import sys
 from pathlib import Path
 
 import torch
 
 from leapbot_lite.config import check
-from leapbot_lite.io import atomic_write_bytes, atomic_write_json
 from leapbot_lite.isae.isotropy import isotropy_report, summary
 from leapbot_lite.isae.model import ISAE
 
@@ -179,24 +171,12 @@ def markdown(result: dict, command: str, title: str, notes: str = "") -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_table(
-    result: dict, out: str | Path, command: str, title: str, notes: str = ""
-) -> tuple[Path, Path]:
-    """Write ``<out>.md`` and ``<out>.json`` (the JSON holds the rows, verdict and full reports)."""
-    out = Path(out)
-    md, js = out.with_suffix(".md"), out.with_suffix(".json")
-    atomic_write_bytes(md, markdown(result, command, title, notes).encode())
-    atomic_write_json(js, {"command": command, **result})
-    return md, js
-
-
 def load_pair(sig_dir, kl_dir, split: str = "eval") -> tuple[torch.Tensor, ISAE, ISAE]:
     """``(tokens, isae_kl, isae_sig)`` of two ``isae`` artifacts, checked to share the tokens."""
     from safetensors.torch import load_file
 
-    from leapbot_lite.isae.stages import load_isae
-
     from leapbot_lite.engine.checkpoint import verify_recorded_digest
+    from leapbot_lite.isae.stages import load_isae
 
     for d in (sig_dir, kl_dir):
         verify_recorded_digest(Path(d) / "tokens.safetensors")
@@ -217,79 +197,3 @@ def compare_artifacts(sig_dir, kl_dir, split: str = "eval", seed: int = 0) -> di
     result = three_way(tokens, kl, sig, seed=seed)
     result["artifacts"] = {"sigreg": str(sig_dir), "kl_only": str(kl_dir)}
     return result
-
-
-def save_figure(result: dict, sig_dir, kl_dir, path: Path) -> Path:
-    """Spectra of the three latent sets and their projection on one direction, as a PNG."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from leapbot_lite.io import atomic_path
-    from leapbot_lite.isae import plots
-
-    tokens, kl, sig = load_pair(sig_dir, kl_dir)
-    sets = latent_sets(tokens, kl, sig)
-    fig, axes = plt.subplots(1, 4, figsize=(18, 3.8))
-    plots.plot_spectra({k: result["reports"][k] for k in sets}, ax=axes[0])
-    plots.plot_projection_hist(sets, direction=0, axes=axes[1:])
-    for ax in axes[1:]:
-        ax.title.set_fontsize(8)
-    axes[0].legend(fontsize=6)
-    fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=110)
-    plt.close("all")
-    return path
-
-
-def main(argv=None) -> int:
-    """Build (or reuse) both ISAEs and write the table; ``--sig-dir/--kl-dir`` use existing runs."""
-    import logging
-
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--scale", default=None)
-    p.add_argument("--out", required=True, help="output path without suffix (writes .md and .json)")
-    p.add_argument(
-        "--set", action="append", default=[], help="isae override field=value (both runs)"
-    )
-    p.add_argument("--sig-dir", default=None, help="an existing isae artifact trained with SIGReg")
-    p.add_argument(
-        "--kl-dir", default=None, help="an existing isae artifact trained with lambda_iso=0"
-    )
-    p.add_argument("--threads", type=int, default=None, help="torch intra-op threads")
-    p.add_argument("--notes", default="", help="text appended to the markdown")
-    p.add_argument(
-        "--png", action="store_true", help="also write <out>.png (spectra + projections)"
-    )
-    a = p.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, stream=sys.stderr)
-    if a.threads:
-        torch.set_num_threads(a.threads)
-    if a.sig_dir and a.kl_dir:
-        sig, kl = Path(a.sig_dir), Path(a.kl_dir)
-    else:
-        from leapbot_lite.engine.pipeline import ensure
-
-        over = dict(s.split("=", 1) for s in a.set)
-        sig = ensure("isae", a.scale, overrides={"isae": over})
-        kl = ensure("isae", a.scale, overrides={"isae": {**over, "model.lambda_iso": 0.0}})
-    result = compare_artifacts(sig, kl)
-    args = list(argv if argv is not None else sys.argv[1:])
-    if "--notes" in args:  # the notes are printed under the table, not in the command line
-        i = args.index("--notes")
-        args = args[:i] + args[i + 2 :]
-    command = "python -m leapbot_lite.isae.compare " + shlex.join(args)
-    md, js = write_table(
-        result, a.out, command, f"ISAE isotropy, scale={a.scale or 'env'}", a.notes
-    )
-    files = {"md": str(md), "json": str(js)}
-    if a.png:
-        files["png"] = str(save_figure(result, sig, kl, Path(a.out).with_suffix(".png")))
-    print(json.dumps({**files, "verdict": result["verdict"]}))
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
