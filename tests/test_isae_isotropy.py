@@ -12,7 +12,6 @@ from leapbot_lite.isae.isotropy import (
     effective_rank,
     isotropy_report,
     projection_moments,
-    qq_data,
     sliced_wasserstein,
     spectrum,
     summary,
@@ -40,16 +39,13 @@ def test_effective_rank_and_condition_number_known_cases():
     assert effective_rank(e2) < 3 and condition_number(e2) > 5000
 
 
-def test_moments_qq_and_sliced_wasserstein():
+def test_moments_and_sliced_wasserstein():
     x = gauss(20000, 4)
     h = x @ torch.eye(4, dtype=torch.float64)
     m = projection_moments(h)
     assert m["skew"].abs().max() < 0.1 and m["excess_kurtosis"].abs().max() < 0.15
     lap = torch.distributions.Laplace(0.0, 1.0).sample((20000, 1)).double()
     assert float(projection_moments(lap)["excess_kurtosis"][0]) == pytest.approx(3.0, abs=0.5)
-    qq = qq_data(x[:500], direction=3)
-    assert len(qq["theoretical"]) == len(qq["sample"]) == 500
-    assert qq["sample"] == sorted(qq["sample"])
     y = x[:4000]
     assert sliced_wasserstein(y, num_directions=64) < 0.06
     assert sliced_wasserstein(y + 2.0, num_directions=64) > 1.0
@@ -79,8 +75,6 @@ def test_report_input_errors():
     bad[0, 0] = float("nan")
     with pytest.raises(ConfigError, match="NaN"):
         isotropy_report(bad)
-    with pytest.raises(ConfigError, match="direction"):
-        qq_data(torch.randn(10, 3), direction=99)
 
 
 def test_three_way_table_written(tmp_path):

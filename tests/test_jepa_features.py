@@ -24,17 +24,13 @@ def test_encode_shapes_views_and_batching(tmp_path):
     save_encoder(Encoder(CFG), tmp_path, {"kind": "base"})
     fx = load_feature_extractor(tmp_path, batch_size=4)
     assert fx.dim == 32 and fx.grid == (1, 8, 8) and fx.info["kind"] == "base"
-    third, wrist = frames(5, seed=1), frames(5, seed=2)
+    third = frames(5, seed=1)
     z = fx.encode(third)
     assert z.shape == (5, 1, 64, 32) and z.dtype == torch.float32 and not z.requires_grad
     assert fx.encode(frames(2, t=4)).shape == (2, 2, 64, 32)  # longer clip -> more tubelets
     assert fx.encode(frames(2, t=1)).shape == (2, 1, 64, 32)  # single image -> one tubelet
     one_by_one = torch.cat([fx.encode(third[i:i + 1]) for i in range(5)])
     assert torch.allclose(z, one_by_one, atol=1e-5)  # batching (chunks of 4 + 1) changes nothing
-    both = fx.encode_views(third, wrist)
-    assert both.shape == (5, 2, 1, 64, 32)
-    assert torch.equal(both[:, 0], z) and not torch.allclose(both[:, 0], both[:, 1])
-    assert fx.pooled(third).shape == (5, 32)
 
 
 def test_artifact_round_trip_and_errors(tmp_path):

@@ -11,7 +11,6 @@ Used to read the ISAE ablation (paper Table 4 ``tab:main_ablation``: "ISAE (No S
   fresh directions, next to its **Gaussian reference**: the same statistic on ``n`` samples of
   N(0, I_d) with the same directions (expected ~1.05, the floor);
 * excess kurtosis and skewness of the 1-D projections (both 0 for a Gaussian);
-* Q-Q data of one projection against standard-normal quantiles;
 * **sliced Wasserstein-2** distance to N(0, I): sorted projections against the normal quantiles
   ``Phi^-1((i - 1/2) / n)``, with the same quantity for a N(0, I) sample as reference.
 """
@@ -74,35 +73,12 @@ def normal_quantiles(n: int, dtype=torch.float64) -> torch.Tensor:
     return torch.special.ndtri(p)
 
 
-def qq_data(x, direction: int = 0, num_directions: int = 64, seed: int = 0) -> dict:
-    """Sorted projection on one fresh direction vs standard-normal quantiles (for a Q-Q plot)."""
-    x = _samples(x)
-    a = directions(x.shape[1], num_directions, seed)
-    check(0 <= direction < num_directions, "direction", f"in [0, {num_directions})", direction)
-    h = (x @ a[:, direction]).sort().values
-    return {"theoretical": normal_quantiles(x.shape[0]).tolist(), "sample": h.tolist()}
-
-
 def sliced_wasserstein(x, num_directions: int = 256, seed: int = 0) -> float:
     """Sliced W2 distance of the samples to N(0, I) (sorted projections vs normal quantiles)."""
     x = _samples(x)
     h = (x @ directions(x.shape[1], num_directions, seed)).sort(dim=0).values  # (n, M)
     q = normal_quantiles(x.shape[0])[:, None]
     return float((h - q).pow(2).mean().sqrt())
-
-
-def epps_pulley_vs_reference(x, num_directions: int = 256, seed: int = 0) -> dict[str, float]:
-    """Sliced Epps-Pulley of ``x`` and of a same-size N(0, I) sample, on the same directions."""
-    x = _samples(x)
-    n, d = x.shape
-    a = directions(d, num_directions, seed)
-    g = torch.Generator().manual_seed(seed + 99991)
-    ref = torch.randn(n, d, generator=g, dtype=torch.float64)
-    return {
-        "epps_pulley": float(epps_pulley((x @ a).float()).mean()),
-        "epps_pulley_gaussian_ref": float(epps_pulley((ref @ a).float()).mean()),
-        "epps_pulley_floor": gaussian_floor(),
-    }
 
 
 def isotropy_report(
@@ -122,11 +98,12 @@ def isotropy_report(
     a = directions(d, num_directions, seed)
     h = x @ a
     mom = projection_moments(h)
-    ep = epps_pulley_vs_reference(x, num_directions, seed)
+    # the same directions on a same-size N(0, I) sample: the Epps-Pulley reference
+    ep_ref = torch.randn(n, d, generator=torch.Generator().manual_seed(seed + 99991),
+                         dtype=torch.float64)
     # shape-only version: the same test after dividing by the overall RMS (separates "wrong
     # scale" from "wrong shape")
     rms = x.pow(2).mean().sqrt().clamp_min(1e-12)
-    ep_rescaled = float(epps_pulley((h / rms).float()).mean())
     g = torch.Generator().manual_seed(seed + 7)
     ref = torch.randn(n, d, generator=g, dtype=torch.float64)
     return {
@@ -140,8 +117,10 @@ def isotropy_report(
         "std": x.std(0).tolist(),
         "mean_abs_mean": float(x.mean(0).abs().mean()),
         "mean_std": float(x.std(0).mean()),
-        **ep,
-        "epps_pulley_rescaled": ep_rescaled,
+        "epps_pulley": float(epps_pulley(h.float()).mean()),
+        "epps_pulley_gaussian_ref": float(epps_pulley((ep_ref @ a).float()).mean()),
+        "epps_pulley_floor": gaussian_floor(),
+        "epps_pulley_rescaled": float(epps_pulley((h / rms).float()).mean()),
         "skew_mean_abs": float(mom["skew"].abs().mean()),
         "excess_kurtosis_mean": float(mom["excess_kurtosis"].mean()),
         "excess_kurtosis_mean_abs": float(mom["excess_kurtosis"].abs().mean()),
@@ -168,18 +147,3 @@ SUMMARY_KEYS = (
 def summary(report: dict) -> dict[str, float]:
     """The scalar entries of :func:`isotropy_report` (drops the per-dimension lists)."""
     return {k: report[k] for k in SUMMARY_KEYS}
-
-
-__all__ = [
-    "condition_number",
-    "directions",
-    "effective_rank",
-    "epps_pulley_vs_reference",
-    "isotropy_report",
-    "normal_quantiles",
-    "projection_moments",
-    "qq_data",
-    "sliced_wasserstein",
-    "spectrum",
-    "summary",
-]

@@ -16,22 +16,14 @@ parameters; camera identity is added downstream by the MoT's view embeddings)::
 ``beta`` is warmed up linearly from 0 to ``beta_max`` over the first 20 % of training (appendix
 "Training Objectives"), via the engine hook ``on_step_start(step, total_steps)``.
 
-Conventions (the paper leaves them open; chosen here and documented): the tokens are
-standardised per channel with statistics stored as buffers ``token_mean`` / ``token_std``
-(``(d,)``, applied inside :meth:`ISAE.encode` / :meth:`ISAE.decode`); ``L_rec`` is computed on
-standardised tokens with the squared error *averaged* over channels; ``L_KL`` is summed over the
-``d_z`` latent channels and averaged over tokens; SIGReg sees the rows of every token, flattened
-to ``(b * n, d_z)``. ``beta_max``, ``lambda_cos``, ``lambda_iso`` and the transformer width are not
-given in the paper; the values below are this project's.
+Conventions the paper leaves open: the tokens are standardised per channel with the buffers
+``token_mean`` / ``token_std`` ``(d,)`` inside :meth:`ISAE.encode` / :meth:`ISAE.decode`;
+``L_rec`` is on standardised tokens, the squared error averaged over channels; ``L_KL`` is summed
+over ``d_z`` and averaged over tokens; SIGReg sees every token's row, ``(b * n, d_z)``.
+``beta_max``, ``lambda_cos``, ``lambda_iso`` and the width are this project's values.
 
-**Which latent SIGReg sees** (``sigreg_input``). The paper writes ``R_SIGReg(z)`` with the
-*sampled* ``z``; the default here is ``"mu"``, the deterministic latent the downstream flow model
-is trained on (CONTRACTS: "deterministic latent = mu"). Measured on toy-scale real JEPA tokens
-(d_z = 8, 200 steps): with ``"z"`` the encoder satisfies SIGReg by keeping a large posterior noise
-(mean sigma 0.65, SIGReg on ``z`` 1.2, at its floor) while ``mu`` stays anisotropic (Epps-Pulley of
-``mu`` 93, condition number 13.8) and reconstruction drops (cos 0.80 vs 0.87 KL-only); with
-``"mu"``: Epps-Pulley 4.6, condition number 1.45, effective rank 7.94 / 8, cos 0.84.
-``sigreg_input="z"`` reproduces the paper's literal formula.
+``sigreg_input``: SIGReg on ``mu`` (default), the deterministic latent the flow model is trained
+on, or on the sampled ``z`` (``"z"``, the paper's literal ``R_SIGReg(z)``).
 """
 
 from __future__ import annotations
@@ -47,10 +39,8 @@ from leapbot_lite.config import ConfigError, check, get_scale
 from leapbot_lite.isae.sigreg import SIGReg, SIGRegConfig
 
 
-# The presets, per scale (the fields they set; the dataclass defaults otherwise).
-# toy / small: fewer slices than the paper's 1024 (d_z is 8 / 16; the statistic's cost is
-# rows x slices x knots and dominates a CPU step); small d_z 32: 16 lost where the fruits are
-# (probe error 3x the JEPA tokens').
+# The presets, per scale (the fields they set; the dataclass defaults otherwise). toy / small:
+# fewer SIGReg slices than the paper's 1024 (cost rows x slices x knots).
 # paper: appendix Table "Architecture hyperparameters": d_z 96, 3 + 3 blocks, 16 heads, FFN 2048,
 # V-JEPA width 1664; SIGReg 1024 projections. Width 1024 = 16 heads x 64 is ours.
 PRESETS = {
@@ -79,9 +69,7 @@ class ISAEConfig:
     beta_max: float = 1e-3
     kl_warmup_frac: float = 0.2  # paper: first 20 % of training
     lambda_iso: float = 0.05
-    sigreg_input: str = (
-        "mu"  # "mu" (the deterministic latent, default) or "z" (paper's literal R(z))
-    )
+    sigreg_input: str = "mu"  # "mu" (the deterministic latent) or "z" (paper's literal R(z))
     sigreg_slices: int = 256  # paper: 1024
     sigreg_knots: int = 17
     sigreg_t_max: float = 3.0

@@ -19,13 +19,10 @@ Algorithm (one call, samples ``z`` of shape ``(n, d_z)``):
        T = n * sum_k w_k exp(-t_k^2/2) err_k      (mean over slices)
 
 **The floor is not zero.** For truly Gaussian samples ``E[n err_k] = 1 - exp(-t_k^2)`` exactly (the
-variance of an empirical characteristic function), so the statistic does not go to 0: it sits at
+variance of an empirical characteristic function), so the statistic sits at
 ``gaussian_floor() = sum_k w_k exp(-t_k^2/2) (1 - exp(-t_k^2)) ~= 1.05`` for *every* ``n``
-(17 knots on [0, 3]). A training curve that flattens near 1 has reached "indistinguishable from
-N(0, I) at this sample size"; deviations from N(0, I) grow *linearly* with ``n`` (std 0.5 or 2 give
-a few hundred at n = 1024, a mean shift of 3 gives ~1.5e3), so ``lambda_iso`` effectively scales
-with the number of rows - which is why the rows are capped (``max_rows``). Without the ``n``
-factor the floor would be ``~1/n``.
+(17 knots on [0, 3]). Deviations from N(0, I) grow *linearly* with ``n``, so ``lambda_iso``
+effectively scales with the number of rows, which are therefore capped (``max_rows``).
 
 Numerics: directions are built in float32 with a clamped norm (a zero column must never produce
 NaN), and the statistic is evaluated in float32 even under autocast.
@@ -179,15 +176,3 @@ def sliced_epps_pulley(
     z = _check_samples(z, "z")
     a = random_directions(z.shape[1], num_slices, step_generator(seed, 0)).to(z.device)
     return epps_pulley(z.float() @ a, knots, t_max)
-
-
-__all__ = [
-    "SIGReg",
-    "SIGRegConfig",
-    "epps_pulley",
-    "gaussian_floor",
-    "quadrature",
-    "random_directions",
-    "sliced_epps_pulley",
-    "step_generator",
-]

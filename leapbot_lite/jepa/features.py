@@ -1,11 +1,9 @@
 """Frozen JEPA features: ``load_feature_extractor(artifact_dir).encode(frames) -> tokens``.
 
-This is the paper's "frozen V-JEPA encoder" as the rest of the pipeline sees it (appendix,
-``F^(v) in R^{T x 576 x 1664}`` per camera view; here ``(T', h*w, d)``). The stages ``jepa``
-and ``jepa-lora`` both write ``encoder.safetensors`` (the EMA target encoder, LoRA already
-merged into the weights, so base and adapted encoders have the same architecture and speed)
-and ``encoder.json`` (its :class:`JEPAConfig`). ``encode`` runs batched, under
-``torch.inference_mode``, and accepts the dataset's frame format for either camera view.
+The paper's "frozen V-JEPA encoder" (appendix, ``F^(v) in R^{T x 576 x 1664}`` per camera
+view; here ``(T', h*w, d)``). The stages ``jepa`` and ``jepa-lora`` both write
+``encoder.safetensors`` (the EMA target encoder, LoRA merged) and ``encoder.json`` (its
+:class:`JEPAConfig`).
 """
 
 from __future__ import annotations
@@ -83,14 +81,6 @@ class FeatureExtractor:
         z = torch.cat(outs)
         t, h, w = self.grid_for(x.shape[1])
         return z.view(x.shape[0], t, h * w, self.cfg.dim)
-
-    def encode_views(self, third, wrist) -> torch.Tensor:
-        """Both cameras: (b, t, H, W, 3) each -> (b, v=2, t', n, d) (0 = third, 1 = wrist)."""
-        return torch.stack([self.encode(third), self.encode(wrist)], dim=1)
-
-    def pooled(self, frames) -> torch.Tensor:
-        """Mean over tokens and time: (b, t, H, W, 3) -> (b, d) (the probes' input)."""
-        return self.encode(frames).mean(dim=(1, 2))
 
 
 def load_encoder(artifact_dir: str | Path) -> tuple[Encoder, dict]:

@@ -7,31 +7,14 @@ FeatureExtractor`: ``encode(frames uint8 (b, t, H, W, 3)) -> float32 (b, t', n, 
 positions from ``crop_size // patch_size``, so another size would silently get wrong
 positions): resize them first.
 
-Public checkpoints (Hugging Face Hub, ``facebook/``), V-JEPA 2 (ViT patch 16, tubelet 2):
-
-=================================  =======  ========  =====  =======================
-name                               params   crop      d      tokens per tubelet
-=================================  =======  ========  =====  =======================
-``facebook/vjepa2-vitl-fpc64-256``  0.3 B   256       1024   256 (16 x 16)
-``facebook/vjepa2-vith-fpc64-256``  0.65 B  256       1280   256
-``facebook/vjepa2-vitg-fpc64-256``  1 B     256       1408   256
-``facebook/vjepa2-vitg-fpc64-384``  1 B     384       1408   576 (24 x 24)
-=================================  =======  ========  =====  =======================
-
-The paper's anchor is V-JEPA 2.1 ViT-G/16 at 384 px (d = 1664, 576 tokens per frame). 2.1 is
-distributed by ``facebookresearch/vjepa2`` (torch.hub entries, e.g. ``vjepa2_1_vit_gigantic_384``)
-and community ports on the Hub that need ``trust_remote_code``; transformers' ``VJEPA2Model``
-implements 2.0. The 2.0 ``vitg-fpc64-384`` is the closest drop-in here.
-
-On a GPU (nothing is downloaded at run time in this project, so fetch the weights once, on a
-machine with network, into the Hugging Face cache)::
+The paper's anchor is V-JEPA 2.1 ViT-G/16 at 384 px (d = 1664, 576 tokens per frame); 2.1 is
+distributed by ``facebookresearch/vjepa2`` (torch.hub), while transformers' ``VJEPA2Model``
+implements 2.0, whose ``vitg-fpc64-384`` (:data:`CHECKPOINTS`) is the closest drop-in. Nothing is
+downloaded at run time: fetch the weights into the Hugging Face cache once, then::
 
     fx = VJEPA2FeatureExtractor.from_pretrained("facebook/vjepa2-vitg-fpc64-384",
                                                 device="cuda", dtype=torch.bfloat16)
     tokens = fx.encode(frames_uint8)          # (b, t/2, 576, 1408), float32 on CPU
-
-ViT-g in bf16 needs about 2 GB of weights plus activations (~10 GB for batch 32 of
-2-frame clips at 384 px); use ``batch_size`` to bound memory.
 """
 
 from __future__ import annotations
@@ -42,6 +25,7 @@ import torch
 from leapbot_lite.config import ConfigError, check
 from leapbot_lite.jepa.model import IMAGENET_MEAN, IMAGENET_STD
 
+# The public V-JEPA 2 checkpoints on the Hub (ViT patch 16, tubelet 2): crop size and width d.
 CHECKPOINTS = {
     "facebook/vjepa2-vitl-fpc64-256": {"crop_size": 256, "dim": 1024},
     "facebook/vjepa2-vith-fpc64-256": {"crop_size": 256, "dim": 1280},
