@@ -168,7 +168,6 @@ class ISAE(nn.Module):
         self.beta = 0.0 if cfg.kl_warmup_frac > 0 else cfg.beta_max
         self._step = 0
 
-    # ---- token standardisation -------------------------------------------------------------
     @torch.no_grad()
     def fit_token_stats(self, tokens: torch.Tensor) -> None:
         """Set ``token_mean`` / ``token_std`` ``(d,)`` from sample tokens ``(..., d)``."""
@@ -194,7 +193,6 @@ class ISAE(nn.Module):
     def standardise(self, F: torch.Tensor) -> torch.Tensor:
         return (F - self.token_mean) / self.token_std
 
-    # ---- model -----------------------------------------------------------------------------
     def _encode_std(self, Fn: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         h = self.enc_in(Fn) + sinusoidal_positions(Fn.shape[1], self.cfg.width, Fn.device)
         mu, logvar = self.enc_out(self.encoder(h)).chunk(2, dim=-1)
@@ -224,7 +222,6 @@ class ISAE(nn.Module):
         """Deterministic latent ``mu`` ``(b, n, d_z)``."""
         return self.encode(F)[0]
 
-    # ---- training ----------------------------------------------------------------------------
     def on_step_start(self, step: int, total_steps: int) -> None:
         """Engine hook: KL warm-up ``beta(step)`` and the SIGReg direction seed follow the step."""
         self._step = int(step)

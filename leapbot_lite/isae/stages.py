@@ -84,9 +84,6 @@ def config(scale: str) -> ISAEStageConfig:
     return ISAEStageConfig.preset(scale)
 
 
-# --------------------------------------------------------------------------- tokens
-
-
 def clip_length(fx) -> int:
     """Frames per clip the feature extractor expects (``fx.config`` field, else the grid's t')."""
     for name in ("frames", "num_frames", "clip_frames", "clip_len", "frames_per_clip"):

@@ -1,11 +1,9 @@
 """Stage I: LoRA on the frozen base encoder's attention projections (paper, "Training Paradigm").
 
-``W x + b  ->  W x + b + (alpha / r) * B A x`` with ``A (r, d_in)`` random (Kaiming-uniform, as
-in LoRA/peft), ``B (d_out, r)`` zero, so the adapted encoder starts *exactly* at the base
-encoder. The base ``W, b`` stay frozen; Stage I optimises only the ``A, B`` residuals and the
-masked predictor with the same JEPA objective (see :mod:`leapbot_lite.jepa.model`).
-``merge_lora`` folds ``W + (alpha / r) B A`` back into plain ``nn.Linear`` layers, so the merged
-encoder has the base architecture and state-dict names (and runs at base speed).
+``W x + b  ->  W x + b + (alpha / r) * B A x`` with ``A (r, d_in)`` Kaiming-uniform (as in
+LoRA/peft) and ``B (d_out, r)`` zero, so the adapted encoder starts at the base encoder. Stage I
+trains only ``A, B`` and the predictor, with the same JEPA objective. ``merge_lora`` folds
+``W + (alpha / r) B A`` back into plain ``nn.Linear`` layers (the base state-dict names).
 """
 
 from __future__ import annotations
@@ -73,17 +71,13 @@ class LoRALinear(nn.Module):
         out = self.base(x)
         return out + F.linear(F.linear(x, self.lora_A), self.lora_B) * self.scaling
 
-    def delta(self) -> torch.Tensor:
-        """(d_out, d_in) weight update ``(alpha / r) B A``."""
-        return (self.lora_B @ self.lora_A) * self.scaling
-
     def merged(self) -> nn.Linear:
         """A plain ``nn.Linear`` with ``W + (alpha / r) B A`` (same bias)."""
         out = nn.Linear(self.base.in_features, self.base.out_features,
                         bias=self.base.bias is not None, device=self.base.weight.device,
                         dtype=self.base.weight.dtype)
         with torch.no_grad():
-            out.weight.copy_(self.base.weight + self.delta())
+            out.weight.copy_(self.base.weight + (self.lora_B @ self.lora_A) * self.scaling)
             if self.base.bias is not None:
                 out.bias.copy_(self.base.bias)
         return out
@@ -125,12 +119,9 @@ def lora_parameter_names(module: nn.Module) -> list[str]:
 
 
 def adapt_jepa(base, cfg: LoRAConfig):
-    """A Stage I model from a trained base :class:`~leapbot_lite.jepa.model.JEPA`.
-
-    The frozen base is the base run's EMA *target* encoder (the one whose features are used
-    downstream); both the online and the target encoder get identical LoRA residuals (B = 0),
-    the predictor continues from the base predictor. Trainable: LoRA A/B + predictor only.
-    """
+    """A Stage I model from a trained base :class:`~leapbot_lite.jepa.model.JEPA`: the base
+    EMA target encoder, frozen, with identical LoRA residuals in the online and target encoder;
+    trainable: LoRA A/B + the base predictor."""
     model = copy.deepcopy(base)
     model.encoder.load_state_dict(base.target_encoder.state_dict())
     apply_lora(model.encoder, cfg)

@@ -5,17 +5,13 @@ ratio log-uniform in ``aspect``) are drawn; their union, repeated over all ``t'`
 steps, is the *target* set, its complement the *context* set, so the two are disjoint by
 construction (V-JEPA's "tube" masking, short- and long-range generators as separate specs).
 
-Placement and the coverage bias (a known bias of I-JEPA-style block sampling). If a block's top-left corner is drawn
-only where the block fits inside the grid (``placement="inside"``), a border patch is covered
-by 1 of the ``g - s + 1`` placements and a central one by ``s`` of them: centre patches are
-targeted several times more often than border patches, and the context over-represents the
-borders. The default ``placement="uniform"`` draws the corner from ``[-(s-1), g-1]`` and clips
-the block to the grid; every patch is then covered by exactly ``s`` of the ``g + s - 1``
-placements, so every position is a target equally often (tested over many draws).
+Placement: with the corner drawn only where the block fits (``placement="inside"``, I-JEPA
+style) centre patches are targeted several times more often than border patches. The default
+``"uniform"`` draws the corner from ``[-(s-1), g-1]`` and clips the block to the grid, so every
+patch is covered by exactly ``s`` of the ``g + s - 1`` placements.
 
-A batch needs equal token counts per sample: each sample's context and target index lists are
-cut to the batch minimum by a *random* subset (cutting the sorted list would drop the
-bottom-right patches, another positional bias).
+Each sample's context and target lists are cut to the batch minimum by a *random* subset
+(cutting the sorted list would drop the bottom-right patches).
 """
 
 from __future__ import annotations
@@ -64,9 +60,8 @@ class MaskConfig:
 
     @classmethod
     def preset(cls, scale: str) -> "MaskConfig":
-        # V-JEPA: short-range 8 blocks of 0.15 + long-range 2 blocks of 0.7 (~90 % masked).
-        # On an 8x8 grid the long-range mask leaves too few context patches for a tiny
-        # model, so toy/small use 0.4; paper keeps V-JEPA's values.
+        # V-JEPA: short-range 8 blocks of 0.15 + long-range 2 blocks of 0.7; toy/small use 0.4
+        # for the long range (an 8x8 grid would keep too few context patches).
         if scale == "paper":
             return cls()
         return cls(specs=(BlockSpec(8, (0.15, 0.15)), BlockSpec(2, (0.4, 0.4))))
@@ -146,10 +141,7 @@ def sample_mask_set(rng: np.random.Generator, batch: int, grid: tuple[int, int, 
 
 def coverage(cfg: MaskConfig, grid: tuple[int, int, int], draws: int, seed: int = 0,
              spec_index: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """Fraction of draws in which each spatial patch is a target / a context token: (h, w) each.
-
-    Used by the coverage-bias test and by notebook 01 (as an image).
-    """
+    """Fraction of draws in which each spatial patch is a target / a context token: (h, w) each."""
     rng = np.random.default_rng(seed)
     _, g_h, g_w = grid
     tgt = np.zeros((g_h, g_w))

@@ -12,13 +12,10 @@ One training step (V-JEPA ``app/vjepa/train.py``, re-implemented):
    regulariser on the tokens of each whole clip (rows ``b * n``, capped as in the ISAE), against
    the collapse of a small encoder trained on little video (``isae.sigreg``).
 
-After each optimiser step ``after_optimizer_step`` moves the target towards the context
-encoder, ``theta_bar <- m theta_bar + (1 - m) theta``, with ``m`` rising linearly from
-``ema[0]`` to ``ema[1]`` over training (V-JEPA's momentum schedule). The target encoder has
-``requires_grad=False`` everywhere, so the Trainer never optimises it.
-
-Frames enter as uint8 ``(b, t, H, W, 3)`` (the dataset format) or float ``(b, t, 3, H, W)``
-already normalised; :func:`preprocess` converts the former with ImageNet statistics.
+After each optimiser step the target moves towards the context encoder,
+``theta_bar <- m theta_bar + (1 - m) theta``, ``m`` rising linearly from ``ema.start`` to
+``ema.end`` (V-JEPA's momentum schedule). Frames enter as uint8 ``(b, t, H, W, 3)`` or float
+``(b, t, 3, H, W)`` already normalised (:func:`preprocess`).
 """
 
 from __future__ import annotations
@@ -43,8 +40,7 @@ IMAGENET_STD = (0.229, 0.224, 0.225)
 def preprocess(frames: torch.Tensor, cfg: JEPAConfig, field_name: str = "frames") -> torch.Tensor:
     """uint8 (b, t, H, W, 3) -> float (b, t, 3, H, W) normalised (ImageNet mean/std).
 
-    Clear errors for the wrong dtype, rank, channel order or size. A clip shorter than the
-    tubelet is repeated in time (as transformers' V-JEPA 2 does for a single image).
+    A clip shorter than the tubelet is repeated in time (as transformers' V-JEPA 2 does).
     """
     if isinstance(frames, np.ndarray):
         frames = torch.from_numpy(frames)
@@ -112,20 +108,17 @@ class JEPA(nn.Module):
         self._step = 0
         self.momentum = self.objective.ema.start
 
-    # -- Trainer hooks -----------------------------------------------------------------------
     def on_step_start(self, step: int, total_steps: int) -> None:
         self._step = int(step)  # masks are drawn from (seed, step): same data on resume
 
     @torch.no_grad()
     def after_optimizer_step(self, step: int, total_steps: int) -> None:
-        """EMA update of the target encoder (V-JEPA momentum schedule)."""
         e = self.objective.ema
         frac = min(1.0, (step + 1) / max(total_steps, 1))
         self.momentum = e.start + (e.end - e.start) * frac
         ema_update(self.target_encoder, self.encoder, self.momentum)
         self._step = int(step) + 1
 
-    # -- objective ---------------------------------------------------------------------------
     def inputs(self, batch) -> torch.Tensor:
         """The clip tensor of a batch: dict with ``"video"`` or a tensor; -> (b, t, 3, H, W)."""
         x = batch["video"] if isinstance(batch, dict) else batch
@@ -164,21 +157,11 @@ class JEPA(nn.Module):
         self._step += 1  # advanced again by the hooks when the Trainer calls them
         return total, terms
 
-    @torch.no_grad()
-    def features(self, x: torch.Tensor, target: bool = True) -> torch.Tensor:
-        """All tokens of a normalised clip (b, t, 3, H, W) -> (b, n, d) (target encoder)."""
-        enc = self.target_encoder if target else self.encoder
-        return enc(x)
-
 
 @torch.no_grad()
 def ema_update(target: nn.Module, online: nn.Module, m: float) -> None:
-    """theta_bar <- m * theta_bar + (1 - m) * theta for the online encoder's *trainable* tensors.
-
-    The update itself is the trainer's EMA step (:func:`leapbot_lite.engine.optim.ema_step`).
-    Frozen tensors (the base weights under LoRA) are identical in both encoders and are left
-    bit-for-bit untouched.
-    """
+    """theta_bar <- m * theta_bar + (1 - m) * theta for the online encoder's *trainable* tensors
+    (frozen base weights under LoRA stay untouched)."""
     for pt, po in zip(target.parameters(), online.parameters()):
         if po.requires_grad:
             ema_step(pt, po, m)

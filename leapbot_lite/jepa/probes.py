@@ -12,13 +12,10 @@ targets and reports MSE: Act. (the action), Dyn. (environment dynamics) and Prop
   features, ``lambda`` chosen on validation episodes carved from the training episodes, then
   refit on all of them; MSE on *held-out episodes* (never seen by Stage I either).
 
-Targets are standardised per dimension with the training episodes' mean and std, so an MSE
-of 1.0 is "predict the training mean" and the three MSEs are comparable with each other. The
-paper's absolute MSEs are in its own (unstated) units, so only the *relative* improvement
-``(base - adapted) / base`` is comparable with the paper: 4.6 % (Act.), 37.9 % (Dyn.),
-28.5 % (Prop.).
-
-``python -m experiments.probe_table`` builds (or reuses) the stages and writes the table.
+Targets are standardised per dimension with the training episodes' mean and std (MSE 1.0 =
+predicting the training mean); the paper's MSEs are in its own units, so only the relative
+improvement ``(base - adapted) / base`` compares with it. ``experiments.probe_table`` writes
+the table.
 """
 
 from __future__ import annotations
@@ -65,9 +62,6 @@ class ProbeConfig:
         if scale == "toy":
             return cls(pool=2, max_train_episodes=12, max_test_episodes=4)
         return cls(max_train_episodes=40, max_test_episodes=50, step_stride=2)
-
-
-# --------------------------------------------------------------------------- features
 
 
 def clip_indices(length: int, t: int) -> np.ndarray:
@@ -118,9 +112,6 @@ def episode_targets(ep: dict) -> dict[str, np.ndarray]:
     return {"act": a[:-1], "dyn": p[1:] - p[:-1], "prop": p[:-1]}
 
 
-# --------------------------------------------------------------------------- ridge
-
-
 def effective_rank(x: np.ndarray) -> float:
     """exp(entropy) of the normalised singular-value energy of centred rows (collapse check)."""
     s = np.linalg.svd(x - x.mean(0), compute_uv=False) ** 2
@@ -129,8 +120,8 @@ def effective_rank(x: np.ndarray) -> float:
 
 
 def pooled_features(encoder, clips: np.ndarray) -> np.ndarray:
-    """An encoder's mean-pooled features (n, d) of ``clips`` (n, t, H, W, 3) uint8: one mean
-    token per clip (the encoder is not changed)."""
+    """An encoder's mean-pooled features (n, d) of ``clips`` (n, t, H, W, 3) uint8 (the encoder
+    is copied, not changed)."""
     import copy
 
     from leapbot_lite.jepa.features import FeatureExtractor
@@ -141,8 +132,7 @@ def pooled_features(encoder, clips: np.ndarray) -> np.ndarray:
 
 
 def pooled_rank(encoder, clips: np.ndarray) -> float:
-    """Effective rank of :func:`pooled_features`: the collapse check of the JEPA stages'
-    summaries."""
+    """Effective rank of :func:`pooled_features` (the JEPA stages' collapse check)."""
     return round(effective_rank(pooled_features(encoder, clips)), 2)
 
 
@@ -166,11 +156,8 @@ class Standardiser:
 
 
 def ridge_path(x: np.ndarray, y: np.ndarray, lambdas) -> list[np.ndarray]:
-    """Ridge weights (f+1, k) for each lambda (penalty lambda * n, bias unpenalised).
-
-    One thin SVD of the centred features serves every lambda and every target column:
-    ``W = V diag(s / (s^2 + lambda n)) U^T Y`` (cheap whether rows or features dominate).
-    """
+    """Ridge weights (f+1, k) for each lambda (penalty lambda * n, bias unpenalised), from one
+    thin SVD of the centred features: ``W = V diag(s / (s^2 + lambda n)) U^T Y``."""
     xt = torch.from_numpy(x).double()
     yt = torch.from_numpy(y).double()
     n = xt.shape[0]
@@ -191,10 +178,8 @@ def predict(x: np.ndarray, w: np.ndarray) -> np.ndarray:
 
 def fit_probes(x_tr, ys_tr: dict, groups_tr, x_te, ys_te: dict, cfg: ProbeConfig,
                seed: int = 0) -> dict:
-    """All targets at once: lambda per target on validation episodes, refit, test MSE.
-
-    Returns ``{target: {mse, lambda, train_mse}}`` (standardised targets, see module doc).
-    """
+    """``{target: {mse, lambda, train_mse}}``: lambda per target chosen on validation
+    episodes, refit on all training rows, MSE on the test rows (standardised targets)."""
     xs = Standardiser(x_tr)
     x_tr, x_te = xs(x_tr), xs(x_te)
     names = list(ys_tr)

@@ -140,9 +140,6 @@ def lora_config(scale: str) -> LoRAStageConfig:
     return LoRAStageConfig.preset(scale)
 
 
-# --------------------------------------------------------------------------- builds
-
-
 def build_suite(ctx) -> dict:
     from leapbot_lite.jepa.suite_videos import build_suite_videos
 

@@ -5,13 +5,9 @@ The encoder sees clips ``(b, t, 3, H, W)`` (frames first, channels second, as tr
 adds fixed 3-D sin-cos positions and runs pre-norm transformer blocks. Tokens are flattened
 frame-major ``(t', h, w)``, so token ``i`` has time ``i // (h*w)`` and spatial index ``i % (h*w)``.
 
-``Encoder.forward(x, keep=idx)`` embeds every patch but keeps only the ``keep`` tokens before
-the blocks: the context encoder never sees masked tokens (V-JEPA's ``apply_masks`` right after
-``patch_embed``; transformers' encoder instead encodes all tokens).
-
-The predictor is a narrow transformer over ``[context tokens ; mask tokens]``: context
-features are projected to ``pred_dim``, a learned mask token plus the target positions stands
-in for each target, and the outputs at the mask tokens are projected back to ``dim``.
+``Encoder.forward(x, keep=idx)`` keeps only the ``keep`` tokens before the blocks (V-JEPA's
+``apply_masks`` after ``patch_embed``). The predictor is a narrow transformer over
+``[context tokens ; mask tokens]`` (a learned mask token plus the target positions per target).
 """
 
 from __future__ import annotations
@@ -82,10 +78,6 @@ class JEPAConfig:
         return cls(**PRESETS[scale])
 
 
-# ---------------------------------------------------------------------------------------------
-# Positions
-
-
 def sincos_1d(pos: torch.Tensor, dim: int) -> torch.Tensor:
     """Sin-cos embedding of positions ``pos`` (n,) -> (n, dim); ``dim`` even."""
     omega = 1.0 / 10000 ** (torch.arange(dim // 2, dtype=torch.float64) / max(dim // 2, 1))
@@ -106,10 +98,6 @@ def sincos_3d(grid: tuple[int, int, int], dim: int) -> torch.Tensor:
     if d_t > 0:
         parts.insert(0, sincos_1d(tt.flatten(), d_t))
     return torch.cat(parts, dim=1)
-
-
-# ---------------------------------------------------------------------------------------------
-# Blocks
 
 
 class Attention(nn.Module):
@@ -158,10 +146,6 @@ def _init_weights(module: nn.Module) -> None:
 def gather_tokens(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     """x (b, n, d), idx (b, k) long -> (b, k, d): V-JEPA's ``apply_masks`` for one mask."""
     return torch.gather(x, 1, idx[..., None].expand(-1, -1, x.shape[-1]))
-
-
-# ---------------------------------------------------------------------------------------------
-# Encoder and predictor
 
 
 class Encoder(nn.Module):
