@@ -2,19 +2,14 @@
 
 Same held-out JEPA tokens, three latent sets of the same width ``d_z``:
 
-1. **raw**: the tokens standardised per channel, then a *random orthonormal projection* to
-   ``d_z`` (seeded). A projection rather than PCA: PCA would sort the variance onto the first
-   axes by construction and make the baseline look worse than the geometry of the tokens is;
-   an orthonormal map keeps the average variance at 1, so the N(0, I) tests compare like with
-   like. (The full-width standardised tokens are reported as an extra row.)
-2. **ISAE, KL only** (``lambda_iso = 0``, the "No SIGReg" row of Table 4): deterministic ``mu``;
-3. **ISAE, KL + SIGReg**: deterministic ``mu``.
+1. **raw**: the tokens standardised per channel, then a seeded *random orthonormal projection*
+   to ``d_z`` (unlike PCA it keeps the average variance at 1); the full-width standardised
+   tokens are an extra row;
+2. **ISAE, KL only** (``lambda_iso = 0``, the "No SIGReg" row of Table 4): ``mu``;
+3. **ISAE, KL + SIGReg**: ``mu`` (the latent the flow model sees).
 
-The latents the downstream flow model sees are ``mu`` (the CONTRACTS ``isae.encode``
-convention), so the diagnostics are computed on ``mu``. Reconstruction quality is the mean
-per-token cosine of ``decode(mu)`` against the tokens (standardised units).
-
-``python -m experiments.isae_compare`` writes the comparison as a table.
+Reconstruction quality is the mean per-token cosine of ``decode(mu)`` against the tokens
+(standardised units). ``python -m experiments.isae_compare`` writes the table.
 """
 
 from __future__ import annotations

@@ -1,15 +1,10 @@
 """Pipeline stage ``isae`` (paper Stage II, "Generative Alignment via ISAE").
 
-``build(ctx)`` encodes the demonstration frames of *both* camera views with the frozen,
-LoRA-merged JEPA (``ctx.deps["jepa-lora"]``, contract ``load_feature_extractor``), caches the
-tokens in ``out_dir/tokens.safetensors`` (train / eval clips; resumable), fits the token
-standardisation, and trains one shared-weight :class:`~leapbot_lite.isae.model.ISAE` on the
-engine's Trainer. Outputs: ``model.safetensors``, ``isae_config.json``, ``metrics.jsonl``,
-``tokens.safetensors``; :func:`load_isae` reads them back.
-
-``config(scale)`` is :class:`ISAEStageConfig`: the model's fields under ``model``
-(``lambda_iso``, ``d_z``, ``beta_max`` ...), the optimisation under ``train`` (``steps``,
-``lr`` ...), so the ablation is ``leapbot train isae --set model.lambda_iso=0``.
+``build(ctx)`` encodes the demos' frames of both camera views with the frozen, LoRA-merged
+JEPA (``ctx.deps["jepa-lora"]``), caches the tokens in ``tokens.safetensors`` (train / eval
+clips), and trains one shared-weight :class:`~leapbot_lite.isae.model.ISAE` on the engine's
+Trainer (``model.safetensors``, ``isae_config.json``; :func:`load_isae` reads them back). The
+ablation is ``leapbot train isae --set model.lambda_iso=0``.
 """
 
 from __future__ import annotations
@@ -49,8 +44,8 @@ PRESETS = {
 
 @dataclass
 class ISAEStageConfig:
-    """The ``isae`` stage: the model (``model``, an :class:`ISAEConfig`; ``d`` is set from the
-    feature extractor at build time), token extraction and optimisation (``train``)."""
+    """The ``isae`` stage: the model (``d`` is set from the feature extractor at build time),
+    token extraction and optimisation (``train``)."""
 
     model: ISAEConfig = field(default_factory=ISAEConfig)
     train: TrainConfig = field(default_factory=lambda: TrainConfig(**PRESETS["toy"]["train"]))
@@ -233,42 +228,10 @@ def load_or_extract_tokens(
     return tokens
 
 
-def train_isae(
-    model_cfg: ISAEConfig,
-    c: ISAEStageConfig,
-    tokens: dict,
-    out_dir,
-    train: TrainConfig | None = None,
-    resume: bool = True,
-    progress: bool = True,
-) -> tuple[ISAE, dict]:
-    """Fit the standardisation on the train tokens and train on the engine's Trainer
-    (``train``: default ``c.train``)."""
-    from leapbot_lite.engine.trainer import Trainer
-
-    tc = train or c.train
-    seed_everything(tc.seed)
-    model = ISAE(model_cfg)
-    model.fit_token_stats(tokens["train"])
-    out_dir = Path(out_dir)
-    atomic_write_json(out_dir / "isae_config.json", config_to_dict(model_cfg))
-    result = Trainer(
-        model,
-        TokenDataset(tokens["train"]),
-        tc,
-        out_dir,
-        eval_dataset=TokenDataset(tokens["eval"]),
-        config_record={"isae": config_to_dict(model_cfg), "stage": config_to_dict(c)},
-    ).fit(resume=resume, progress=progress)
-    model.eval()
-    summary = result.summary()
-    summary["reconstruction"] = model.reconstruction_cosine(tokens["eval"])
-    return model, summary
-
-
 def build(ctx) -> dict:
     """Stage ``isae``: JEPA tokens of the demos (both views) -> trained ISAE in ``ctx.out_dir``."""
     from leapbot_lite.data import EpisodeDir
+    from leapbot_lite.engine.trainer import Trainer
     from leapbot_lite.isae.isotropy import isotropy_report
     from leapbot_lite.isae.isotropy import summary as iso_summary
     from leapbot_lite.jepa import load_feature_extractor
@@ -281,9 +244,22 @@ def build(ctx) -> dict:
         log.info("isae: token width d=%d taken from the feature extractor (preset %d)", fx.dim,
                  c.model.d)
     model_cfg = dataclasses.replace(c.model, d=int(fx.dim))
-    model, summary = train_isae(
-        model_cfg, c, tokens, ctx.out_dir, ctx.train_config(), ctx.resume, ctx.progress
-    )
+    tc = ctx.train_config()
+    seed_everything(tc.seed)
+    model = ISAE(model_cfg)
+    model.fit_token_stats(tokens["train"])  # the standardisation, on the train tokens
+    atomic_write_json(Path(ctx.out_dir) / "isae_config.json", config_to_dict(model_cfg))
+    result = Trainer(
+        model,
+        TokenDataset(tokens["train"]),
+        tc,
+        Path(ctx.out_dir),
+        eval_dataset=TokenDataset(tokens["eval"]),
+        config_record={"isae": config_to_dict(model_cfg), "stage": config_to_dict(c)},
+    ).fit(resume=ctx.resume, progress=ctx.progress)
+    model.eval()
+    summary = result.summary()
+    summary["reconstruction"] = model.reconstruction_cosine(tokens["eval"])
     with torch.no_grad():
         mu = model.encode(tokens["eval"])[0].reshape(-1, model_cfg.d_z)
     summary["isotropy_eval"] = iso_summary(isotropy_report(mu))

@@ -2,12 +2,7 @@
 
 Paper, "Training Paradigm", Stage I: "For multi-camera datasets, we maintain a fixed
 third-person-to-wrist-view ratio of 7:3". :class:`RobotClipDataset` holds every clip start of
-the chosen episodes for the third-person view and a seeded random subset of ``3/7`` as many
-wrist clips, so the dataset (and, in expectation, every shuffled batch) is exactly 7:3.
-
-Frames come from the demos episode directory through :mod:`leapbot_lite.data` (any object
-with ``__len__`` and ``episode(i, keys)`` returning ``"third"``/``"wrist"`` arrays works, which
-is how the tests use a fake source).
+the third-person view and a seeded random subset of ``3/7`` as many wrist clips.
 """
 
 from __future__ import annotations

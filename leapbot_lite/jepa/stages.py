@@ -1,17 +1,11 @@
 """Pipeline stages ``suite`` -> ``jepa`` (base JEPA) -> ``jepa-lora`` (Stage I adaptation).
 
-* ``suite``: dm_control-suite videos (:mod:`~leapbot_lite.jepa.suite_videos`), the stand-in for
-  V-JEPA 2's web-scale pretraining video;
-* ``jepa``: a JEPA trained from scratch on them with the engine's Trainer; the artifact holds
-  the Trainer's files (``model.safetensors`` = context + target encoder + predictor) and the
-  frozen feature encoder (``encoder.safetensors``, the EMA target; see :mod:`.features`);
-* ``jepa-lora``: paper Stage I. The base encoder is frozen, LoRA residuals on the attention
-  projections and the predictor are trained with the same masked objective on UR5 frames from
-  both cameras at 7:3; the exported encoder has LoRA merged.
-
-Every config has ``preset(scale)`` (the tables at the top); ``--set`` names a field by its
-dotted path (``--set model.dim=96``, ``--set lora.rank=4``, ``--set train.lr=1e-3``), applied by
-:func:`leapbot_lite.config.apply_overrides`.
+* ``suite``: dm_control-suite videos, the stand-in for V-JEPA 2's web-scale pretraining video;
+* ``jepa``: a JEPA trained from scratch on them; the artifact holds the Trainer's files
+  (``model.safetensors`` = context + target encoder + predictor) and the EMA target encoder
+  (``encoder.safetensors``, :mod:`.features`);
+* ``jepa-lora``: paper Stage I, LoRA + predictor on UR5 frames of both cameras at 7:3; the
+  exported encoder has LoRA merged.
 """
 
 from __future__ import annotations
@@ -228,9 +222,8 @@ def build_lora(ctx) -> dict:
 
 
 def held_out_ranks(cfg: LoRAStageConfig, demos_dir: Path, base, adapted) -> dict:
-    """Effective rank of the mean-pooled features (d numbers per clip) of the base and the
-    adapted encoder, per view, on clips of up to 20 episodes that Stage I held out: the
-    collapse check (a rank near 1 = every frame maps to nearly one direction)."""
+    """The collapse check: effective rank of the base and the adapted encoder's mean-pooled
+    features, per view, on clips of up to 20 episodes that Stage I held out."""
     from leapbot_lite.jepa.probes import pooled_rank
 
     out = {}

@@ -1,15 +1,10 @@
 """The base pretraining domain: short dm_control-suite videos, standing in for web-scale video.
 
-The paper's anchor starts from V-JEPA 2.1, pretrained on internet video, and Stage I adapts it
-to robot video. Here the "internet" is dm_control's suite (cartpole, walker, cheetah, finger,
-reacher, ...): other bodies, other cameras, other colours than the UR5 scene. Each video is a
-rollout with uniformly random actions (held for ``action_repeat`` physics steps), rendered at
-``image_size`` from the domain's camera 0. Everything is seeded: domain ``k`` uses
-``seed + 1000 * k`` for the task's initial states (one per reset) and for the actions.
-
-Files (stage ``suite``): ``<domain>.npz`` with ``videos (n, L, H, W, 3) uint8``, written
-atomically one domain at a time (an interrupted build resumes at the first missing domain),
-plus ``manifest.json``. :class:`ClipDataset` cuts them into training clips.
+The paper's anchor starts from V-JEPA 2.1, pretrained on internet video; here the "internet" is
+dm_control's suite (other bodies, cameras and colours than the UR5 scene). Each video is a
+rollout with uniformly random actions (held for ``action_repeat`` physics steps) from camera 0;
+domain ``k`` is seeded with ``seed + 1000 * k``. Stage ``suite`` writes ``<domain>.npz``
+(``videos (n, L, H, W, 3) uint8``, atomically, one domain at a time) and ``manifest.json``.
 """
 
 from __future__ import annotations
@@ -47,7 +42,7 @@ class SuiteConfig:
     image_size: int = 64
     action_repeat: int = 4  # physics steps per rendered frame (motion between frames)
     camera_id: int = 0
-    shadows: bool = False  # software GL: shadow + reflection passes cost ~3x per frame
+    shadows: bool = False  # shadow and reflection render passes
     seed: int = 0
 
     def __post_init__(self):
@@ -88,8 +83,7 @@ def render_domain(cfg: SuiteConfig, domain: str, show_progress: bool = True,
     d_idx = list(SUITE_TASKS).index(domain)
     s = cfg.image_size
     out = np.zeros((cfg.videos_per_domain, cfg.frames_per_video, s, s, 3), dtype=np.uint8)
-    # One environment (one GL context) per domain; successive resets draw new initial states
-    # from the task's seeded RNG, the actions from a second seeded stream.
+    # One environment per domain; resets draw initial states from the task's seeded RNG.
     seed = cfg.seed + 1000 * d_idx
     env = suite.load(domain, SUITE_TASKS[domain], task_kwargs={"random": seed})
     rng = np.random.default_rng(seed)
