@@ -75,7 +75,6 @@ def test_same_seed_same_directions_and_rows_different_step_different():
     v2 = reg(z, step=10)
     assert torch.equal(v1, v2)
     assert not torch.equal(v1, reg(z, step=11))
-    assert torch.equal(reg.directions(8, step=10), a1)
 
 
 def test_internal_counter_advances():

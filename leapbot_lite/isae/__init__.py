@@ -1,10 +1,5 @@
-"""The Isotropic Semantic Autoencoder (paper "Diffusion-Friendly Semantic Autoencoding").
-
-* :mod:`~leapbot_lite.isae.model` - :class:`ISAEConfig`, :class:`ISAE` (encode / decode / loss);
-* :mod:`~leapbot_lite.isae.sigreg` - the sliced Epps-Pulley regulariser (floor ~1.05, not 0);
-* :mod:`~leapbot_lite.isae.isotropy` - diagnostics of any ``(n, d)`` sample set;
-* :mod:`~leapbot_lite.isae.compare` - raw tokens vs KL-only vs KL + SIGReg (Table 4 ablation);
-* :mod:`~leapbot_lite.isae.stages` - pipeline stage ``isae`` and :func:`load_isae`;
+"""The Isotropic Semantic Autoencoder (paper "Diffusion-Friendly Semantic Autoencoding"): the
+model, the SIGReg regulariser, isotropy diagnostics and the Table 4 comparison, stage ``isae``.
 """
 
 from leapbot_lite.isae.isotropy import isotropy_report

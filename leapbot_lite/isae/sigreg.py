@@ -143,14 +143,6 @@ class SIGReg(torch.nn.Module):
     def set_step(self, step: int) -> None:
         self.step = int(step)
 
-    def directions(self, d: int, step: int | None = None) -> torch.Tensor:
-        """The ``(d, M)`` unit directions used at ``step``."""
-        return random_directions(
-            d,
-            self.cfg.num_slices,
-            step_generator(self.cfg.seed, self.step if step is None else step),
-        )
-
     def forward(self, z: torch.Tensor, step: int | None = None) -> torch.Tensor:
         z = _check_samples(z, "z")
         use_step = self.step if step is None else int(step)

@@ -183,28 +183,21 @@ def load_base_jepa(artifact_dir: Path):
     return load_model_weights(model, artifact_dir)
 
 
-def robot_dataset(cfg: LoRAStageConfig, demos_dir: Path, frames_per_clip: int):
-    """Stage I data: the non-held-out demos episodes, both cameras at ``view_ratio``."""
-    from leapbot_lite.data import EpisodeDir, split_episodes
-    from leapbot_lite.jepa.robot_frames import RobotClipDataset, load_view_frames
-
-    d = EpisodeDir(demos_dir)
-    train, _ = split_episodes(d, held_out=cfg.held_out, seed=cfg.split_seed, only_success=False)
-    train = train[: cfg.max_episodes]
-    frames = load_view_frames(d, train)
-    return RobotClipDataset(frames, frames_per_clip, cfg.view_ratio, cfg.start_stride,
-                            cfg.train.seed)
-
-
 def build_lora(ctx) -> dict:
     """Stage I: LoRA + predictor on UR5 frames (7:3 views); export the merged encoder."""
+    from leapbot_lite.data import EpisodeDir, split_episodes
     from leapbot_lite.jepa.features import save_encoder
     from leapbot_lite.jepa.lora import adapt_jepa, lora_parameter_names, merge_lora
     from leapbot_lite.jepa.model import EMAConfig, JEPAObjective
+    from leapbot_lite.jepa.robot_frames import RobotClipDataset, load_view_frames
 
     cfg: LoRAStageConfig = ctx.config
     base = load_base_jepa(ctx.deps["jepa"])
-    ds = robot_dataset(cfg, ctx.deps["demos"], base.cfg.frames_per_clip)
+    d = EpisodeDir(ctx.deps["demos"])  # Stage I data: the demos episodes not held out
+    train, _ = split_episodes(d, held_out=cfg.held_out, seed=cfg.split_seed, only_success=False)
+    ds = RobotClipDataset(load_view_frames(d, train[: cfg.max_episodes]),
+                          base.cfg.frames_per_clip, cfg.view_ratio, cfg.start_stride,
+                          cfg.train.seed)
     seed_everything(cfg.train.seed)
     model = adapt_jepa(base, cfg.lora)
     model.objective = JEPAObjective(cfg.mask, EMAConfig(cfg.ema_start, cfg.ema_end),

@@ -143,6 +143,14 @@ def _init_weights(module: nn.Module) -> None:
         nn.init.zeros_(module.bias)
 
 
+def cached_positions(cache: dict, grid: tuple[int, int, int], dim: int, device) -> torch.Tensor:
+    """(n, dim) sin-cos positions of a grid, cached in ``cache`` per grid and device."""
+    key = (tuple(grid), str(device))
+    if key not in cache:
+        cache[key] = sincos_3d(grid, dim).to(device)
+    return cache[key]
+
+
 def gather_tokens(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     """x (b, n, d), idx (b, k) long -> (b, k, d): V-JEPA's ``apply_masks`` for one mask."""
     return torch.gather(x, 1, idx[..., None].expand(-1, -1, x.shape[-1]))
@@ -167,24 +175,11 @@ class Encoder(nn.Module):
         p, k = self.cfg.patch_size, self.cfg.tubelet
         return (t // k, h // p, w // p)
 
-    def pos(self, grid: tuple[int, int, int], device) -> torch.Tensor:
-        """(n, d) fixed positions of a grid (cached per grid and device)."""
-        key = (grid, str(device))
-        if key not in self._pos:
-            self._pos[key] = sincos_3d(grid, self.cfg.dim).to(device)
-        return self._pos[key]
-
-    def embed(self, x: torch.Tensor) -> tuple[torch.Tensor, tuple[int, int, int]]:
-        """x (b, t, c, H, W) -> patch tokens with positions (b, n, d) and the grid (t', h, w)."""
-        b, t, c, hh, ww = x.shape
-        z = self.patch_embed(x.transpose(1, 2))  # (b, d, t', h, w)
-        grid = tuple(z.shape[2:])
-        z = z.flatten(2).transpose(1, 2)  # (b, n, d), frame-major
-        return z + self.pos(grid, z.device).to(z.dtype), grid
-
     def forward(self, x: torch.Tensor, keep: torch.Tensor | None = None) -> torch.Tensor:
         """x (b, t, c, H, W); keep (b, n_c) token indices or None -> (b, n_c or n, d)."""
-        z, _ = self.embed(x)
+        z = self.patch_embed(x.transpose(1, 2))  # (b, d, t', h, w)
+        pos = cached_positions(self._pos, tuple(z.shape[2:]), self.cfg.dim, z.device)
+        z = z.flatten(2).transpose(1, 2) + pos.to(z.dtype)  # (b, n, d), frame-major
         if keep is not None:
             z = gather_tokens(z, keep)  # only context tokens enter the blocks
         for blk in self.blocks:
@@ -213,10 +208,8 @@ class Predictor(nn.Module):
     def forward(self, ctx: torch.Tensor, ctx_idx: torch.Tensor, tgt_idx: torch.Tensor,
                 grid: tuple[int, int, int]) -> torch.Tensor:
         """ctx (b, n_c, d) features at ctx_idx (b, n_c); tgt_idx (b, n_t) -> (b, n_t, d)."""
-        key = (tuple(grid), str(ctx.device))
-        if key not in self._pos:
-            self._pos[key] = sincos_3d(grid, self.cfg.pred_dim).to(ctx.device)
-        pos = self._pos[key].to(ctx.dtype)[None].expand(ctx.shape[0], -1, -1)  # (b, n, pd)
+        pos = cached_positions(self._pos, grid, self.cfg.pred_dim, ctx.device)
+        pos = pos.to(ctx.dtype)[None].expand(ctx.shape[0], -1, -1)  # (b, n, pd)
         x = self.embed(ctx) + gather_tokens(pos, ctx_idx)
         m = self.mask_token.to(ctx.dtype) + gather_tokens(pos, tgt_idx)  # (b, n_t, pd)
         z = torch.cat([x, m], dim=1)
