@@ -64,8 +64,7 @@ def quadrature(knots: int = 17, t_max: float = 3.0) -> tuple[torch.Tensor, torch
     t = torch.linspace(0.0, t_max, knots, dtype=torch.float32)
     dt = t_max / (knots - 1)
     w = torch.full((knots,), 2.0 * dt)
-    w[0] = dt
-    w[-1] = dt
+    w[[0, -1]] = dt
     return t, w * torch.exp(-0.5 * t**2)
 
 

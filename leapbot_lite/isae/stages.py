@@ -203,25 +203,12 @@ def load_or_extract_tokens(
         return load_file(str(path))
     train_idx, eval_idx = _split_episodes(len(demos), c.eval_fraction)
     n_eval_clips = max(8, int(c.max_clips * c.eval_fraction))
+    splits = {"train": (train_idx, c.max_clips), "eval": (eval_idx or train_idx[-1:], n_eval_clips)}
     tokens = {
-        "train": extract_tokens(
-            fx,
-            _Subset(demos, train_idx),
-            c.views,
-            c.clip_stride,
-            c.max_clips,
-            c.feature_batch,
-            progress,
-        ),
-        "eval": extract_tokens(
-            fx,
-            _Subset(demos, eval_idx or train_idx[-1:]),
-            c.views,
-            c.clip_stride,
-            n_eval_clips,
-            c.feature_batch,
-            progress,
-        ),
+        name: extract_tokens(
+            fx, _Subset(demos, idx), c.views, c.clip_stride, n, c.feature_batch, progress
+        )
+        for name, (idx, n) in splits.items()
     }
     with atomic_path(path) as tmp:
         save_file({k: v.contiguous() for k, v in tokens.items()}, str(tmp))
