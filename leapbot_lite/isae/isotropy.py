@@ -1,18 +1,9 @@
 """Isotropy diagnostics for any sample set ``x`` ``(n, d)``: how close is it to N(0, I)?
 
-Used to read the ISAE ablation (paper Table 4 ``tab:main_ablation``: "ISAE (No SIGReg)" vs
-"ISAE (SIGReg)") on numbers rather than on faith. Every function takes float samples ``(n, d)``.
-
-* covariance eigen-spectrum (descending), **effective rank** ``exp(H(p))`` with ``p = lambda / sum
-  lambda`` (Roy & Vetterli 2007: ``d`` for an isotropic cloud, 1 for a line), **condition number**
-  ``lambda_max / lambda_min``;
-* per-dimension mean and std (N(0, I): 0 and 1);
-* the sliced **Epps-Pulley** statistic (:mod:`leapbot_lite.isae.sigreg`, with the ``n`` factor) on
-  fresh directions, next to its **Gaussian reference**: the same statistic on ``n`` samples of
-  N(0, I_d) with the same directions (expected ~1.05, the floor);
-* excess kurtosis and skewness of the 1-D projections (both 0 for a Gaussian);
-* **sliced Wasserstein-2** distance to N(0, I): sorted projections against the normal quantiles
-  ``Phi^-1((i - 1/2) / n)``, with the same quantity for a N(0, I) sample as reference.
+The numbers behind the ISAE ablation (paper Table 4 ``tab:main_ablation``): covariance spectrum,
+effective rank (Roy & Vetterli 2007) and condition number; per-dimension mean and std; the
+sliced Epps-Pulley statistic (:mod:`~leapbot_lite.isae.sigreg`), skewness, excess kurtosis and
+sliced Wasserstein-2 of fresh 1-D projections, each next to a same-size N(0, I) reference.
 """
 
 from __future__ import annotations

@@ -147,11 +147,8 @@ def _stack(width: int, heads: int, ffn: int, layers: int, dropout: float) -> nn.
 
 
 class ISAE(nn.Module):
-    """Transformer encoder-decoder over one view's tokens, shared across views.
-
-    ``encode(F)`` ``(b, n, d) -> (mu, logvar)``, each ``(b, n, d_z)``; ``decode(z)``
-    ``(b, n, d_z) -> (b, n, d)``; both in raw JEPA units (standardisation is internal).
-    """
+    """Transformer encoder-decoder over one view's tokens, shared across views (raw JEPA units
+    in and out; the standardisation is internal)."""
 
     def __init__(self, cfg: ISAEConfig):
         super().__init__()

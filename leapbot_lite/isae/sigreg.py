@@ -127,11 +127,10 @@ class SIGRegConfig:
 
 
 class SIGReg(torch.nn.Module):
-    """``R_SIGReg(z)``: mean sliced Epps-Pulley statistic (with the ``n`` factor, floor ~1.05).
+    """``R_SIGReg(z)``: mean sliced Epps-Pulley statistic of the rows of ``z`` ``(..., n, d_z)``.
 
-    ``forward(z, step)``: ``z`` ``(..., n, d_z)`` is flattened to rows; directions and the row
-    subsample depend only on ``(cfg.seed, step)``. Without ``step`` the module's own counter is
-    used and incremented (call :meth:`set_step` from a training hook to follow the global step).
+    Directions and row subsample depend only on ``(cfg.seed, step)``; without ``step`` the
+    module's own counter (:meth:`set_step`) is used and incremented.
     """
 
     def __init__(self, cfg: SIGRegConfig | None = None):

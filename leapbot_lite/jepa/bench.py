@@ -1,9 +1,7 @@
 """``leapbot bench jepa``: feature-extraction throughput, batched vs one clip at a time.
 
-Both measurements run in the same process on the same encoder (the scale's ``JEPAConfig``,
-randomly initialised: throughput does not depend on the weights) and the same frames, both
-through :meth:`FeatureExtractor.encode` (uint8 in, float32 tokens out, no gradients). The
-result is ``frames/s`` for each and their ``ratio``; nothing is asserted about the speed.
+Both run :meth:`FeatureExtractor.encode` on the same randomly initialised encoder (the scale's
+``JEPAConfig``) and the same frames; the result is ``frames/s`` for each and their ``ratio``.
 """
 
 from __future__ import annotations

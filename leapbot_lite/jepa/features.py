@@ -37,11 +37,8 @@ def save_encoder(encoder: Encoder, out_dir: Path, extra: dict | None = None) -> 
 
 
 class FeatureExtractor:
-    """Frames -> JEPA tokens, batched and without gradients.
-
-    ``encode(frames uint8 (b, t, H, W, 3)) -> float32 (b, t', n, d)`` with ``t' = t / tubelet``
-    (a single frame is repeated to one tubelet), ``n = h * w`` patches in row-major order.
-    """
+    """Frames -> JEPA tokens, batched and without gradients (``t' = t / tubelet``, a single
+    frame is repeated to one tubelet; ``n = h * w`` patches in row-major order)."""
 
     def __init__(self, encoder: Encoder, device: str | torch.device = "cpu", batch_size: int = 64,
                  info: dict | None = None):
