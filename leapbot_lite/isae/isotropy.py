@@ -92,8 +92,7 @@ def isotropy_report(
     # the same directions on a same-size N(0, I) sample: the Epps-Pulley reference
     ep_ref = torch.randn(n, d, generator=torch.Generator().manual_seed(seed + 99991),
                          dtype=torch.float64)
-    # shape-only version: the same test after dividing by the overall RMS (separates "wrong
-    # scale" from "wrong shape")
+    # shape only: the same test after dividing by the overall RMS ("wrong scale" vs "wrong shape")
     rms = x.pow(2).mean().sqrt().clamp_min(1e-12)
     g = torch.Generator().manual_seed(seed + 7)
     ref = torch.randn(n, d, generator=g, dtype=torch.float64)
