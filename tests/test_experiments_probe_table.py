@@ -23,13 +23,14 @@ def test_seed_table_reports_mean_spread_and_how_many_seeds_improve():
            "paper": {**PAPER, "improvement": {"act": 0.046, "dyn": 0.379, "prop": 0.285}}}
     md = format_seed_table(res)
     assert "(2/3 seeds better)" in md and "0.4667 +- 0.0577" in md and "37.9%" in md
-    assert all(f"| {name} | {s} | " in md for name in ("Base JEPA", "+ Stage I LoRA") for s in seeds)
+    assert all(f"| {name} | {s} | " in md
+               for name in ("Base JEPA", "+ Stage I LoRA") for s in seeds)
 
 
 @pytest.mark.parametrize("seeds", ["a,b", "0,0", ""])
 def test_bad_seeds_are_refused_before_anything_is_built(seeds, tmp_path, monkeypatch):
-    from leapbot_lite.config import ConfigError
     from experiments.probe_table import main
+    from leapbot_lite.config import ConfigError
 
     monkeypatch.setenv("LEAPBOT_ARTIFACTS", str(tmp_path))
     with pytest.raises(ConfigError, match="--seeds"):
