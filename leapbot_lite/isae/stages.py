@@ -90,12 +90,8 @@ def clip_length(fx) -> int:
 
 
 def clip_starts(lengths: list[int], clip: int, stride: int) -> list[tuple[int, int]]:
-    """``(episode, first frame)`` of every full clip (one clip at 0 for episodes shorter than ``clip``)."""
-    out = []
-    for e, n in enumerate(lengths):
-        starts = list(range(0, max(1, n - clip + 1), stride))
-        out += [(e, s) for s in starts]
-    return out
+    """``(episode, first frame)`` of every full clip (one at 0 for episodes shorter than ``clip``)."""
+    return [(e, s) for e, n in enumerate(lengths) for s in range(0, max(1, n - clip + 1), stride)]
 
 
 def _even_subset(items: list, k: int) -> list:
@@ -158,11 +154,6 @@ def extract_tokens(
     return torch.cat(out)
 
 
-def _split_episodes(n: int, eval_fraction: float) -> tuple[list[int], list[int]]:
-    n_eval = max(1, round(n * eval_fraction)) if n > 1 else 0
-    return list(range(n - n_eval)), list(range(n - n_eval, n))
-
-
 class TokenDataset:
     """``dataset[i] -> {"tokens": (n, D)}`` over a ``(clips, n, D)`` tensor."""
 
@@ -201,7 +192,9 @@ def load_or_extract_tokens(
     path = Path(ctx_out) / "tokens.safetensors"
     if path.exists():
         return load_file(str(path))
-    train_idx, eval_idx = _split_episodes(len(demos), c.eval_fraction)
+    n_eps = len(demos)  # the last episodes are held out for evaluation
+    n_eval = max(1, round(n_eps * c.eval_fraction)) if n_eps > 1 else 0
+    train_idx, eval_idx = list(range(n_eps - n_eval)), list(range(n_eps - n_eval, n_eps))
     n_eval_clips = max(8, int(c.max_clips * c.eval_fraction))
     splits = {"train": (train_idx, c.max_clips), "eval": (eval_idx or train_idx[-1:], n_eval_clips)}
     tokens = {
