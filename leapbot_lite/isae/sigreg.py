@@ -19,13 +19,10 @@ Algorithm (one call, samples ``z`` of shape ``(n, d_z)``):
        T = n * sum_k w_k exp(-t_k^2/2) err_k      (mean over slices)
 
 **The floor is not zero.** For truly Gaussian samples ``E[n err_k] = 1 - exp(-t_k^2)`` exactly (the
-variance of an empirical characteristic function), so the statistic does not go to 0: it sits at
+variance of an empirical characteristic function), so the statistic sits at
 ``gaussian_floor() = sum_k w_k exp(-t_k^2/2) (1 - exp(-t_k^2)) ~= 1.05`` for *every* ``n``
-(17 knots on [0, 3]). A training curve that flattens near 1 has reached "indistinguishable from
-N(0, I) at this sample size"; deviations from N(0, I) grow *linearly* with ``n`` (std 0.5 or 2 give
-a few hundred at n = 1024, a mean shift of 3 gives ~1.5e3), so ``lambda_iso`` effectively scales
-with the number of rows - which is why the rows are capped (``max_rows``). Without the ``n``
-factor the floor would be ``~1/n``.
+(17 knots on [0, 3]). Deviations from N(0, I) grow *linearly* with ``n``, so ``lambda_iso``
+effectively scales with the number of rows, which are therefore capped (``max_rows``).
 
 Numerics: directions are built in float32 with a clamped norm (a zero column must never produce
 NaN), and the statistic is evaluated in float32 even under autocast.
@@ -67,8 +64,7 @@ def quadrature(knots: int = 17, t_max: float = 3.0) -> tuple[torch.Tensor, torch
     t = torch.linspace(0.0, t_max, knots, dtype=torch.float32)
     dt = t_max / (knots - 1)
     w = torch.full((knots,), 2.0 * dt)
-    w[0] = dt
-    w[-1] = dt
+    w[[0, -1]] = dt
     return t, w * torch.exp(-0.5 * t**2)
 
 
@@ -131,11 +127,10 @@ class SIGRegConfig:
 
 
 class SIGReg(torch.nn.Module):
-    """``R_SIGReg(z)``: mean sliced Epps-Pulley statistic (with the ``n`` factor, floor ~1.05).
+    """``R_SIGReg(z)``: mean sliced Epps-Pulley statistic of the rows of ``z`` ``(..., n, d_z)``.
 
-    ``forward(z, step)``: ``z`` ``(..., n, d_z)`` is flattened to rows; directions and the row
-    subsample depend only on ``(cfg.seed, step)``. Without ``step`` the module's own counter is
-    used and incremented (call :meth:`set_step` from a training hook to follow the global step).
+    Directions and row subsample depend only on ``(cfg.seed, step)``; without ``step`` the
+    module's own counter (:meth:`set_step`) is used and incremented.
     """
 
     def __init__(self, cfg: SIGRegConfig | None = None):
@@ -145,14 +140,6 @@ class SIGReg(torch.nn.Module):
 
     def set_step(self, step: int) -> None:
         self.step = int(step)
-
-    def directions(self, d: int, step: int | None = None) -> torch.Tensor:
-        """The ``(d, M)`` unit directions used at ``step``."""
-        return random_directions(
-            d,
-            self.cfg.num_slices,
-            step_generator(self.cfg.seed, self.step if step is None else step),
-        )
 
     def forward(self, z: torch.Tensor, step: int | None = None) -> torch.Tensor:
         z = _check_samples(z, "z")
@@ -179,15 +166,3 @@ def sliced_epps_pulley(
     z = _check_samples(z, "z")
     a = random_directions(z.shape[1], num_slices, step_generator(seed, 0)).to(z.device)
     return epps_pulley(z.float() @ a, knots, t_max)
-
-
-__all__ = [
-    "SIGReg",
-    "SIGRegConfig",
-    "epps_pulley",
-    "gaussian_floor",
-    "quadrature",
-    "random_directions",
-    "sliced_epps_pulley",
-    "step_generator",
-]

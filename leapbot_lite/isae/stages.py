@@ -1,15 +1,10 @@
 """Pipeline stage ``isae`` (paper Stage II, "Generative Alignment via ISAE").
 
-``build(ctx)`` encodes the demonstration frames of *both* camera views with the frozen,
-LoRA-merged JEPA (``ctx.deps["jepa-lora"]``, contract ``load_feature_extractor``), caches the
-tokens in ``out_dir/tokens.safetensors`` (train / eval clips; resumable), fits the token
-standardisation, and trains one shared-weight :class:`~leapbot_lite.isae.model.ISAE` on the
-engine's Trainer. Outputs: ``model.safetensors``, ``isae_config.json``, ``metrics.jsonl``,
-``tokens.safetensors``; :func:`load_isae` reads them back.
-
-``config(scale)`` is :class:`ISAEStageConfig`: the model's fields under ``model``
-(``lambda_iso``, ``d_z``, ``beta_max`` ...), the optimisation under ``train`` (``steps``,
-``lr`` ...), so the ablation is ``leapbot train isae --set model.lambda_iso=0``.
+``build(ctx)`` encodes the demos' frames of both camera views with the frozen, LoRA-merged
+JEPA (``ctx.deps["jepa-lora"]``), caches the tokens in ``tokens.safetensors`` (train / eval
+clips), and trains one shared-weight :class:`~leapbot_lite.isae.model.ISAE` on the engine's
+Trainer (``model.safetensors``, ``isae_config.json``; :func:`load_isae` reads them back). The
+ablation is ``leapbot train isae --set model.lambda_iso=0``.
 """
 
 from __future__ import annotations
@@ -49,8 +44,8 @@ PRESETS = {
 
 @dataclass
 class ISAEStageConfig:
-    """The ``isae`` stage: the model (``model``, an :class:`ISAEConfig`; ``d`` is set from the
-    feature extractor at build time), token extraction and optimisation (``train``)."""
+    """The ``isae`` stage: the model (``d`` is set from the feature extractor at build time),
+    token extraction and optimisation (``train``)."""
 
     model: ISAEConfig = field(default_factory=ISAEConfig)
     train: TrainConfig = field(default_factory=lambda: TrainConfig(**PRESETS["toy"]["train"]))
@@ -84,9 +79,6 @@ def config(scale: str) -> ISAEStageConfig:
     return ISAEStageConfig.preset(scale)
 
 
-# --------------------------------------------------------------------------- tokens
-
-
 def clip_length(fx) -> int:
     """Frames per clip the feature extractor expects (``fx.config`` field, else the grid's t')."""
     for name in ("frames", "num_frames", "clip_frames", "clip_len", "frames_per_clip"):
@@ -98,12 +90,8 @@ def clip_length(fx) -> int:
 
 
 def clip_starts(lengths: list[int], clip: int, stride: int) -> list[tuple[int, int]]:
-    """``(episode, first frame)`` of every full clip (one clip at 0 for episodes shorter than ``clip``)."""
-    out = []
-    for e, n in enumerate(lengths):
-        starts = list(range(0, max(1, n - clip + 1), stride))
-        out += [(e, s) for s in starts]
-    return out
+    """``(episode, first frame)`` of every full clip (one at 0 for episodes shorter than ``clip``)."""
+    return [(e, s) for e, n in enumerate(lengths) for s in range(0, max(1, n - clip + 1), stride)]
 
 
 def _even_subset(items: list, k: int) -> list:
@@ -166,11 +154,6 @@ def extract_tokens(
     return torch.cat(out)
 
 
-def _split_episodes(n: int, eval_fraction: float) -> tuple[list[int], list[int]]:
-    n_eval = max(1, round(n * eval_fraction)) if n > 1 else 0
-    return list(range(n - n_eval)), list(range(n - n_eval, n))
-
-
 class TokenDataset:
     """``dataset[i] -> {"tokens": (n, D)}`` over a ``(clips, n, D)`` tensor."""
 
@@ -209,69 +192,26 @@ def load_or_extract_tokens(
     path = Path(ctx_out) / "tokens.safetensors"
     if path.exists():
         return load_file(str(path))
-    train_idx, eval_idx = _split_episodes(len(demos), c.eval_fraction)
+    n_eps = len(demos)  # the last episodes are held out for evaluation
+    n_eval = max(1, round(n_eps * c.eval_fraction)) if n_eps > 1 else 0
+    train_idx, eval_idx = list(range(n_eps - n_eval)), list(range(n_eps - n_eval, n_eps))
     n_eval_clips = max(8, int(c.max_clips * c.eval_fraction))
+    splits = {"train": (train_idx, c.max_clips), "eval": (eval_idx or train_idx[-1:], n_eval_clips)}
     tokens = {
-        "train": extract_tokens(
-            fx,
-            _Subset(demos, train_idx),
-            c.views,
-            c.clip_stride,
-            c.max_clips,
-            c.feature_batch,
-            progress,
-        ),
-        "eval": extract_tokens(
-            fx,
-            _Subset(demos, eval_idx or train_idx[-1:]),
-            c.views,
-            c.clip_stride,
-            n_eval_clips,
-            c.feature_batch,
-            progress,
-        ),
+        name: extract_tokens(
+            fx, _Subset(demos, idx), c.views, c.clip_stride, n, c.feature_batch, progress
+        )
+        for name, (idx, n) in splits.items()
     }
     with atomic_path(path) as tmp:
         save_file({k: v.contiguous() for k, v in tokens.items()}, str(tmp))
     return tokens
 
 
-def train_isae(
-    model_cfg: ISAEConfig,
-    c: ISAEStageConfig,
-    tokens: dict,
-    out_dir,
-    train: TrainConfig | None = None,
-    resume: bool = True,
-    progress: bool = True,
-) -> tuple[ISAE, dict]:
-    """Fit the standardisation on the train tokens and train on the engine's Trainer
-    (``train``: default ``c.train``)."""
-    from leapbot_lite.engine.trainer import Trainer
-
-    tc = train or c.train
-    seed_everything(tc.seed)
-    model = ISAE(model_cfg)
-    model.fit_token_stats(tokens["train"])
-    out_dir = Path(out_dir)
-    atomic_write_json(out_dir / "isae_config.json", config_to_dict(model_cfg))
-    result = Trainer(
-        model,
-        TokenDataset(tokens["train"]),
-        tc,
-        out_dir,
-        eval_dataset=TokenDataset(tokens["eval"]),
-        config_record={"isae": config_to_dict(model_cfg), "stage": config_to_dict(c)},
-    ).fit(resume=resume, progress=progress)
-    model.eval()
-    summary = result.summary()
-    summary["reconstruction"] = model.reconstruction_cosine(tokens["eval"])
-    return model, summary
-
-
 def build(ctx) -> dict:
     """Stage ``isae``: JEPA tokens of the demos (both views) -> trained ISAE in ``ctx.out_dir``."""
     from leapbot_lite.data import EpisodeDir
+    from leapbot_lite.engine.trainer import Trainer
     from leapbot_lite.isae.isotropy import isotropy_report
     from leapbot_lite.isae.isotropy import summary as iso_summary
     from leapbot_lite.jepa import load_feature_extractor
@@ -284,9 +224,22 @@ def build(ctx) -> dict:
         log.info("isae: token width d=%d taken from the feature extractor (preset %d)", fx.dim,
                  c.model.d)
     model_cfg = dataclasses.replace(c.model, d=int(fx.dim))
-    model, summary = train_isae(
-        model_cfg, c, tokens, ctx.out_dir, ctx.train_config(), ctx.resume, ctx.progress
-    )
+    tc = ctx.train_config()
+    seed_everything(tc.seed)
+    model = ISAE(model_cfg)
+    model.fit_token_stats(tokens["train"])  # the standardisation, on the train tokens
+    atomic_write_json(Path(ctx.out_dir) / "isae_config.json", config_to_dict(model_cfg))
+    result = Trainer(
+        model,
+        TokenDataset(tokens["train"]),
+        tc,
+        Path(ctx.out_dir),
+        eval_dataset=TokenDataset(tokens["eval"]),
+        config_record={"isae": config_to_dict(model_cfg), "stage": config_to_dict(c)},
+    ).fit(resume=ctx.resume, progress=ctx.progress)
+    model.eval()
+    summary = result.summary()
+    summary["reconstruction"] = model.reconstruction_cosine(tokens["eval"])
     with torch.no_grad():
         mu = model.encode(tokens["eval"])[0].reshape(-1, model_cfg.d_z)
     summary["isotropy_eval"] = iso_summary(isotropy_report(mu))

@@ -1,17 +1,11 @@
 """Pipeline stages ``suite`` -> ``jepa`` (base JEPA) -> ``jepa-lora`` (Stage I adaptation).
 
-* ``suite``: dm_control-suite videos (:mod:`~leapbot_lite.jepa.suite_videos`), the stand-in for
-  V-JEPA 2's web-scale pretraining video;
-* ``jepa``: a JEPA trained from scratch on them with the engine's Trainer; the artifact holds
-  the Trainer's files (``model.safetensors`` = context + target encoder + predictor) and the
-  frozen feature encoder (``encoder.safetensors``, the EMA target; see :mod:`.features`);
-* ``jepa-lora``: paper Stage I. The base encoder is frozen, LoRA residuals on the attention
-  projections and the predictor are trained with the same masked objective on UR5 frames from
-  both cameras at 7:3; the exported encoder has LoRA merged.
-
-Every config has ``preset(scale)`` (the tables at the top); ``--set`` names a field by its
-dotted path (``--set model.dim=96``, ``--set lora.rank=4``, ``--set train.lr=1e-3``), applied by
-:func:`leapbot_lite.config.apply_overrides`.
+* ``suite``: dm_control-suite videos, the stand-in for V-JEPA 2's web-scale pretraining video;
+* ``jepa``: a JEPA trained from scratch on them; the artifact holds the Trainer's files
+  (``model.safetensors`` = context + target encoder + predictor) and the EMA target encoder
+  (``encoder.safetensors``, :mod:`.features`);
+* ``jepa-lora``: paper Stage I, LoRA + predictor on UR5 frames of both cameras at 7:3; the
+  exported encoder has LoRA merged.
 """
 
 from __future__ import annotations
@@ -140,9 +134,6 @@ def lora_config(scale: str) -> LoRAStageConfig:
     return LoRAStageConfig.preset(scale)
 
 
-# --------------------------------------------------------------------------- builds
-
-
 def build_suite(ctx) -> dict:
     from leapbot_lite.jepa.suite_videos import build_suite_videos
 
@@ -192,28 +183,21 @@ def load_base_jepa(artifact_dir: Path):
     return load_model_weights(model, artifact_dir)
 
 
-def robot_dataset(cfg: LoRAStageConfig, demos_dir: Path, frames_per_clip: int):
-    """Stage I data: the non-held-out demos episodes, both cameras at ``view_ratio``."""
-    from leapbot_lite.data import EpisodeDir, split_episodes
-    from leapbot_lite.jepa.robot_frames import RobotClipDataset, load_view_frames
-
-    d = EpisodeDir(demos_dir)
-    train, _ = split_episodes(d, held_out=cfg.held_out, seed=cfg.split_seed, only_success=False)
-    train = train[: cfg.max_episodes]
-    frames = load_view_frames(d, train)
-    return RobotClipDataset(frames, frames_per_clip, cfg.view_ratio, cfg.start_stride,
-                            cfg.train.seed)
-
-
 def build_lora(ctx) -> dict:
     """Stage I: LoRA + predictor on UR5 frames (7:3 views); export the merged encoder."""
+    from leapbot_lite.data import EpisodeDir, split_episodes
     from leapbot_lite.jepa.features import save_encoder
     from leapbot_lite.jepa.lora import adapt_jepa, lora_parameter_names, merge_lora
     from leapbot_lite.jepa.model import EMAConfig, JEPAObjective
+    from leapbot_lite.jepa.robot_frames import RobotClipDataset, load_view_frames
 
     cfg: LoRAStageConfig = ctx.config
     base = load_base_jepa(ctx.deps["jepa"])
-    ds = robot_dataset(cfg, ctx.deps["demos"], base.cfg.frames_per_clip)
+    d = EpisodeDir(ctx.deps["demos"])  # Stage I data: the demos episodes not held out
+    train, _ = split_episodes(d, held_out=cfg.held_out, seed=cfg.split_seed, only_success=False)
+    ds = RobotClipDataset(load_view_frames(d, train[: cfg.max_episodes]),
+                          base.cfg.frames_per_clip, cfg.view_ratio, cfg.start_stride,
+                          cfg.train.seed)
     seed_everything(cfg.train.seed)
     model = adapt_jepa(base, cfg.lora)
     model.objective = JEPAObjective(cfg.mask, EMAConfig(cfg.ema_start, cfg.ema_end),
@@ -231,9 +215,8 @@ def build_lora(ctx) -> dict:
 
 
 def held_out_ranks(cfg: LoRAStageConfig, demos_dir: Path, base, adapted) -> dict:
-    """Effective rank of the mean-pooled features (d numbers per clip) of the base and the
-    adapted encoder, per view, on clips of up to 20 episodes that Stage I held out: the
-    collapse check (a rank near 1 = every frame maps to nearly one direction)."""
+    """The collapse check: effective rank of the base and the adapted encoder's mean-pooled
+    features, per view, on clips of up to 20 episodes that Stage I held out."""
     from leapbot_lite.jepa.probes import pooled_rank
 
     out = {}

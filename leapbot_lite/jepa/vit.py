@@ -5,13 +5,9 @@ The encoder sees clips ``(b, t, 3, H, W)`` (frames first, channels second, as tr
 adds fixed 3-D sin-cos positions and runs pre-norm transformer blocks. Tokens are flattened
 frame-major ``(t', h, w)``, so token ``i`` has time ``i // (h*w)`` and spatial index ``i % (h*w)``.
 
-``Encoder.forward(x, keep=idx)`` embeds every patch but keeps only the ``keep`` tokens before
-the blocks: the context encoder never sees masked tokens (V-JEPA's ``apply_masks`` right after
-``patch_embed``; transformers' encoder instead encodes all tokens).
-
-The predictor is a narrow transformer over ``[context tokens ; mask tokens]``: context
-features are projected to ``pred_dim``, a learned mask token plus the target positions stands
-in for each target, and the outputs at the mask tokens are projected back to ``dim``.
+``Encoder.forward(x, keep=idx)`` keeps only the ``keep`` tokens before the blocks (V-JEPA's
+``apply_masks`` after ``patch_embed``). The predictor is a narrow transformer over
+``[context tokens ; mask tokens]`` (a learned mask token plus the target positions per target).
 """
 
 from __future__ import annotations
@@ -82,10 +78,6 @@ class JEPAConfig:
         return cls(**PRESETS[scale])
 
 
-# ---------------------------------------------------------------------------------------------
-# Positions
-
-
 def sincos_1d(pos: torch.Tensor, dim: int) -> torch.Tensor:
     """Sin-cos embedding of positions ``pos`` (n,) -> (n, dim); ``dim`` even."""
     omega = 1.0 / 10000 ** (torch.arange(dim // 2, dtype=torch.float64) / max(dim // 2, 1))
@@ -106,10 +98,6 @@ def sincos_3d(grid: tuple[int, int, int], dim: int) -> torch.Tensor:
     if d_t > 0:
         parts.insert(0, sincos_1d(tt.flatten(), d_t))
     return torch.cat(parts, dim=1)
-
-
-# ---------------------------------------------------------------------------------------------
-# Blocks
 
 
 class Attention(nn.Module):
@@ -155,13 +143,17 @@ def _init_weights(module: nn.Module) -> None:
         nn.init.zeros_(module.bias)
 
 
+def cached_positions(cache: dict, grid: tuple[int, int, int], dim: int, device) -> torch.Tensor:
+    """(n, dim) sin-cos positions of a grid, cached in ``cache`` per grid and device."""
+    key = (tuple(grid), str(device))
+    if key not in cache:
+        cache[key] = sincos_3d(grid, dim).to(device)
+    return cache[key]
+
+
 def gather_tokens(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     """x (b, n, d), idx (b, k) long -> (b, k, d): V-JEPA's ``apply_masks`` for one mask."""
     return torch.gather(x, 1, idx[..., None].expand(-1, -1, x.shape[-1]))
-
-
-# ---------------------------------------------------------------------------------------------
-# Encoder and predictor
 
 
 class Encoder(nn.Module):
@@ -183,24 +175,11 @@ class Encoder(nn.Module):
         p, k = self.cfg.patch_size, self.cfg.tubelet
         return (t // k, h // p, w // p)
 
-    def pos(self, grid: tuple[int, int, int], device) -> torch.Tensor:
-        """(n, d) fixed positions of a grid (cached per grid and device)."""
-        key = (grid, str(device))
-        if key not in self._pos:
-            self._pos[key] = sincos_3d(grid, self.cfg.dim).to(device)
-        return self._pos[key]
-
-    def embed(self, x: torch.Tensor) -> tuple[torch.Tensor, tuple[int, int, int]]:
-        """x (b, t, c, H, W) -> patch tokens with positions (b, n, d) and the grid (t', h, w)."""
-        b, t, c, hh, ww = x.shape
-        z = self.patch_embed(x.transpose(1, 2))  # (b, d, t', h, w)
-        grid = tuple(z.shape[2:])
-        z = z.flatten(2).transpose(1, 2)  # (b, n, d), frame-major
-        return z + self.pos(grid, z.device).to(z.dtype), grid
-
     def forward(self, x: torch.Tensor, keep: torch.Tensor | None = None) -> torch.Tensor:
         """x (b, t, c, H, W); keep (b, n_c) token indices or None -> (b, n_c or n, d)."""
-        z, _ = self.embed(x)
+        z = self.patch_embed(x.transpose(1, 2))  # (b, d, t', h, w)
+        pos = cached_positions(self._pos, tuple(z.shape[2:]), self.cfg.dim, z.device)
+        z = z.flatten(2).transpose(1, 2) + pos.to(z.dtype)  # (b, n, d), frame-major
         if keep is not None:
             z = gather_tokens(z, keep)  # only context tokens enter the blocks
         for blk in self.blocks:
@@ -229,10 +208,8 @@ class Predictor(nn.Module):
     def forward(self, ctx: torch.Tensor, ctx_idx: torch.Tensor, tgt_idx: torch.Tensor,
                 grid: tuple[int, int, int]) -> torch.Tensor:
         """ctx (b, n_c, d) features at ctx_idx (b, n_c); tgt_idx (b, n_t) -> (b, n_t, d)."""
-        key = (tuple(grid), str(ctx.device))
-        if key not in self._pos:
-            self._pos[key] = sincos_3d(grid, self.cfg.pred_dim).to(ctx.device)
-        pos = self._pos[key].to(ctx.dtype)[None].expand(ctx.shape[0], -1, -1)  # (b, n, pd)
+        pos = cached_positions(self._pos, grid, self.cfg.pred_dim, ctx.device)
+        pos = pos.to(ctx.dtype)[None].expand(ctx.shape[0], -1, -1)  # (b, n, pd)
         x = self.embed(ctx) + gather_tokens(pos, ctx_idx)
         m = self.mask_token.to(ctx.dtype) + gather_tokens(pos, tgt_idx)  # (b, n_t, pd)
         z = torch.cat([x, m], dim=1)
