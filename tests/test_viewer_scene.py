@@ -80,18 +80,6 @@ def test_qpos_poses_match_forward_kinematics_and_only_moved_bodies_are_sent(serv
         sc.set_qpos(np.zeros(m.nq + 1))
 
 
-def test_body_poses_directly(server):
-    m = toy_arm_model()
-    sc = MujocoScene(server, m)
-    xpos = np.zeros((m.nbody, 3))
-    xpos[:, 2] = np.arange(m.nbody)
-    xquat = np.tile([1.0, 0, 0, 0], (m.nbody, 1))
-    assert sc.set_body_poses(xpos, xquat) == len(sc.moving)
-    np.testing.assert_allclose(sc.body_nodes[m.body("cube").id].position, [0, 0, 5])
-    with pytest.raises(ConfigError, match="xquat"):
-        sc.set_body_poses(xpos, xquat[:, :3])
-
-
 def test_camera_pose_is_in_viser_camera_convention(server):
     m = toy_arm_model()
     sc = MujocoScene(server, m)

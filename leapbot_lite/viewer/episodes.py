@@ -1,36 +1,19 @@
-"""Where the viewer's episodes and world model come from, and the checks on them.
-
-* :class:`EpisodeSource`: a dataset directory (``manifest.json`` + ``episode_*.npz``), one
-  episode file, or an in-memory episode dict (a ``sim.rollout`` result).
-* :func:`world_model`: the MuJoCo model of the world (``sim.make_env``) and its signature.
-* :func:`check_episode`: the episode matches the model (``qpos`` width, ``model_signature``).
-* :func:`normalize_plan`: predicted tool paths (``predicted_tcp``) in the contract's format,
-  ``[(step, positions (H, 3), R executed), ...]``, or read from ``ep["agent_info"]`` entries
-  that carry ``"predicted_tcp"`` (``(H, 3)`` list) and optionally ``"executed"`` (R).
-"""
+"""Where the viewer's episodes and world model come from, and the checks on them."""
 
 from __future__ import annotations
 
-import logging
+import dataclasses
 from pathlib import Path
 
 import numpy as np
 
 from leapbot_lite.config import ConfigError, check, get_scale
 
-log = logging.getLogger(__name__)
-
-
-def _data_api():
-    try:
-        from leapbot_lite.data import EpisodeDir, read_episode
-    except ImportError:  # the data package exports these from its episodes module
-        from leapbot_lite.data.episodes import EpisodeDir, read_episode
-    return EpisodeDir, read_episode
-
 
 class EpisodeSource:
-    """Episodes to view: ``len(src)``, ``src.labels`` (for the picker), ``src.load(i)``."""
+    """Episodes to view from a dataset directory (``manifest.json`` + ``episode_*.npz``), one
+    episode file or an episode dict: ``len(src)``, ``src.labels`` (the picker), ``src.load(i)``.
+    """
 
     def __init__(self, source):
         self.dir = None
@@ -41,7 +24,8 @@ class EpisodeSource:
             return
         path = Path(source)
         self.where = str(path)
-        EpisodeDir, _ = _data_api()
+        from leapbot_lite.data import EpisodeDir
+
         if path.is_dir():
             self.dir = EpisodeDir(path)
             check(len(self.dir) > 0, f"{path}", "a directory with at least one episode", 0)
@@ -64,7 +48,8 @@ class EpisodeSource:
         if self.dir is not None:
             return self.dir.episode(int(i))
         if self._episodes[0] is None:
-            _, read_episode = _data_api()
+            from leapbot_lite.data import read_episode
+
             return read_episode(self._path)
         return self._episodes[0]
 
@@ -88,26 +73,23 @@ def _label(i: int, meta: dict, name: str | None = None) -> str:
     return f"{i}: {outcome} - {instr}" if instr else f"{i}: {outcome}"
 
 
-def world_model(scale: str | None = None, image_size: int | None = None):
-    """``(mujoco.MjModel, signature)`` of the world built by ``leapbot_lite.sim.make_env``.
+def _world_config(scale: str | None, image_size: int | None):
+    """The scale's ``WorldConfig`` at ``image_size`` (the episode's frame size, part of the
+    world's MJCF and so of its signature; default: the preset's)."""
+    from leapbot_lite.sim import WorldConfig
 
-    ``image_size``: the episode's frame size (part of the world's MJCF, so of its signature);
-    default: the scale's preset.
-    """
-    import dataclasses
-
-    try:
-        from leapbot_lite.sim import WorldConfig, make_env
-    except ImportError as e:
-        raise ConfigError(f"model: expected leapbot_lite.sim (make_env) to build the world, but "
-                          f"it cannot be imported ({e}); pass model= explicitly") from e
     cfg = WorldConfig.preset(get_scale(scale))
     if image_size is not None and image_size != cfg.image_size:
         cfg = dataclasses.replace(cfg, image_size=int(image_size))
-    env = make_env(cfg)
-    model = env.physics.model
-    model = getattr(model, "ptr", model)  # dm_control wrapper -> mujoco.MjModel
-    return model, str(env.model_signature())
+    return cfg
+
+
+def world_model(scale: str | None = None, image_size: int | None = None):
+    """``(mujoco.MjModel, signature)`` of the world built by ``leapbot_lite.sim.make_env``."""
+    from leapbot_lite.sim import make_env
+
+    env = make_env(_world_config(scale, image_size))
+    return env.model, str(env.model_signature())
 
 
 CAMERA_FIELDS = ("cam_pos", "cam_quat", "cam_fovy")
@@ -124,19 +106,12 @@ def perturbed_cameras(meta: dict, image_size: int | None = None) -> dict | None:
     pert = dict(meta.get("perturbation") or {})
     if not pert.get("camera") or meta.get("seed") is None:
         return None
-    import dataclasses
+    from leapbot_lite.sim import make_env
 
-    from leapbot_lite.sim import WorldConfig, make_env
-
-    cfg = WorldConfig.preset(get_scale())
-    if image_size is not None and image_size != cfg.image_size:
-        cfg = dataclasses.replace(cfg, image_size=int(image_size))
-    env = make_env(cfg, perturb=pert)
+    env = make_env(_world_config(None, image_size), perturb=pert)
     env.reset(int(meta["seed"]), images=False)
-    m = getattr(env.physics.model, "ptr", env.physics.model)
-    out = {f: np.array(getattr(m, f), copy=True) for f in CAMERA_FIELDS}
-    if hasattr(env, "close"):
-        env.close()
+    out = {f: np.array(getattr(env.model, f), copy=True) for f in CAMERA_FIELDS}
+    env.close()
     return out
 
 
@@ -172,7 +147,8 @@ def normalize_plan(predicted_tcp, T: int, agent_info=None) -> list[tuple[int, np
     """Predicted tool paths as a sorted list of ``(step, positions (H, 3) float, R executed)``.
 
     ``predicted_tcp``: the contract's list of ``(step, (H, 3), R)``; ``None`` reads decision
-    steps from ``agent_info`` (entries with a ``"predicted_tcp"`` key), else no plan.
+    steps from ``agent_info`` (entries with a ``"predicted_tcp"`` and optionally ``"executed"``
+    key), else no plan.
     """
     if predicted_tcp is None and agent_info:
         predicted_tcp = [(t, e["predicted_tcp"], e.get("executed", len(e["predicted_tcp"])))
@@ -203,5 +179,4 @@ def normalize_plan(predicted_tcp, T: int, agent_info=None) -> list[tuple[int, np
 
 def active_plan(plan_steps: list[int], t: int) -> int:
     """Index of the decision in force at step ``t`` (the last one at or before ``t``), or -1."""
-    k = int(np.searchsorted(np.asarray(plan_steps), t, side="right")) - 1
-    return k
+    return int(np.searchsorted(np.asarray(plan_steps), t, side="right")) - 1

@@ -15,7 +15,6 @@ Scene tree: ``/world/<body>/<geom>`` (robot and props), ``/cameras/{third,wrist}
 
 from __future__ import annotations
 
-import logging
 import threading
 import time
 import weakref
@@ -27,18 +26,14 @@ from leapbot_lite.viewer.episodes import (CAMERA_FIELDS, EpisodeSource, active_p
                                           perturbed_cameras, world_model)
 from leapbot_lite.viewer.scene import MujocoScene
 
-log = logging.getLogger(__name__)
-
 VIEWS = ("third", "wrist")
 EXECUTED_RGB, PLANNED_RGB, TCP_RGB = (40, 180, 60), (245, 140, 20), (120, 120, 130)
 SPEEDS = ("0.25x", "0.5x", "1x", "2x", "4x")
 
 
 def _remember_missing_image_codecs() -> None:
-    """viser encodes images with OpenCV if ``import cv2`` works, else with imageio, whose
-    Pillow plugin tries ``import pillow_heif``; when absent, both imports are retried for every
-    image, a scan of ``sys.path`` costing ~1 ms. Record each miss once (``sys.modules[name] =
-    None`` makes later imports fail at once, as they would anyway)."""
+    """viser tries ``import cv2`` (and imageio ``import pillow_heif``) for every image; record
+    each missing one once (``sys.modules[name] = None`` makes later imports fail at once)."""
     import importlib.util
     import sys
 
@@ -63,14 +58,9 @@ def encode_jpeg(image: np.ndarray, quality: int = 80) -> bytes:
 
 
 def set_image(handle, image: np.ndarray, jpeg: bytes | None = None) -> None:
-    """Show ``image`` on a frustum or GUI image handle, from pre-encoded ``jpeg`` when given.
-
-    ``handle.image = image`` re-encodes on every call (~0.5 ms with viser's imageio path);
-    an episode's frames are encoded once at load instead (``EpisodePlayer.load``) and the
-    bytes assigned to the handle's image field (``_image_data`` on frustums, ``_data`` on GUI
-    images: what viser's own setter assigns), falling back to the setter if those fields are
-    not there.
-    """
+    """Show ``image`` on a frustum or GUI image handle, from pre-encoded ``jpeg`` when given:
+    the bytes go to the field viser's own setter assigns (``_image_data`` on frustums, ``_data``
+    on GUI images), else the setter encodes ``image``."""
     hints = getattr(handle, "_prop_hints", {})
     field = "_image_data" if "_image_data" in hints else "_data" if "_data" in hints else None
     if jpeg is None or field is None or "_format" not in hints:
@@ -91,7 +81,6 @@ def check_bindable(host: str, port: int = 0, field: str = "host", timeout: float
     then bound at port 0."""
     import errno
     import socket
-    import threading
 
     from leapbot_lite.config import ConfigError
 
@@ -131,10 +120,8 @@ _START_LOCK = threading.Lock()
 
 def start_server(host: str = "127.0.0.1", port: int = 0, label: str = "leapbot viewer"):
     """A ``viser.ViserServer`` whose console banner goes to stderr (stdout stays for --json);
-    a ``host`` that cannot be bound is refused first (:func:`check_bindable`).
-
-    The daemon threads that appear while the server starts (viser's event-loop thread) are
-    remembered for :func:`stop_server`."""
+    a ``host`` that cannot be bound is refused first (:func:`check_bindable`). The daemon
+    threads it starts are remembered for :func:`stop_server`."""
     import contextlib
     import sys
 
@@ -185,7 +172,8 @@ class EpisodePlayer:
 
     def _set_initial_camera(self) -> None:
         """Start where the model's ``overview`` camera looks from, else from ``model.stat``."""
-        center, extent = self.scene.view_bounds()
+        stat = self.model.stat
+        center, extent = np.asarray(stat.center, np.float64), float(stat.extent)
         cam = self.server.initial_camera
         ov = self.scene.camera_id("overview")
         if ov >= 0:
@@ -228,8 +216,7 @@ class EpisodePlayer:
                 self._tcp = s.add_icosphere("/overlay/tcp", radius=0.012, color=(230, 40, 200),
                                             position=tcp[0])
                 self._nodes.append(self._tcp)
-            for k, (step, pos, R) in enumerate(self.plan):
-                self._plan_nodes.append(self._add_plan(step, pos, R))
+            self._plan_nodes = [self._add_plan(*p) for p in self.plan]
             self._nodes += self._plan_nodes
             for view, cam in self.cameras.items():
                 img = ep.get(view)
@@ -320,16 +307,10 @@ def info_markdown(meta: dict, T: int) -> str:
 class ServedLoop:
     """A viser server with one background loop thread: :meth:`start`, :meth:`serve` (until
     Ctrl-C) and :meth:`stop`. Subclasses set ``server``, ``_stop`` (an Event) and ``_thread =
-    None``, and define :meth:`_run` (the loop); ``_before_stop`` runs after the stop is set."""
+    None``, and define ``_run`` (the loop)."""
 
     _thread_name = "leapbot-viewer"
     _join_timeout = 5.0
-
-    def _run(self) -> None:  # pragma: no cover - defined by subclasses
-        raise NotImplementedError
-
-    def _before_stop(self) -> None:
-        pass
 
     @property
     def port(self) -> int:
@@ -364,7 +345,6 @@ class ServedLoop:
 
     def stop(self) -> None:
         self._stop.set()
-        self._before_stop()
         if self._thread is not None:
             self._thread.join(timeout=self._join_timeout)
             self._thread = None
@@ -402,7 +382,6 @@ class EpisodeViewer(ServedLoop):
         except BaseException:   # a bad episode: do not leave the server running
             stop_server(self.server)
             raise
-
 
     # ------------------------------------------------------------------ GUI
     def _build_gui(self) -> None:
@@ -484,7 +463,7 @@ class EpisodeViewer(ServedLoop):
     def playing(self) -> bool:
         return self._playing.is_set()
 
-    def _loop(self) -> None:
+    def _run(self) -> None:
         while not self._stop.is_set():
             hz = float((self.player.ep.get("meta") or {}).get("control_hz", 10) or 10)
             dt = 1.0 / (hz * float(self.speed.value.rstrip("x")))
@@ -500,14 +479,6 @@ class EpisodeViewer(ServedLoop):
             self.set_step(nxt)
             self._stop.wait(max(0.0, dt - (time.perf_counter() - t0)))
 
-    def _run(self) -> None:
-        self._loop()
-
-    def _before_stop(self) -> None:
+    def stop(self) -> None:
         self._playing.clear()
-
-    def __enter__(self) -> "EpisodeViewer":
-        return self.start()
-
-    def __exit__(self, *exc) -> None:
-        self.stop()
+        super().stop()

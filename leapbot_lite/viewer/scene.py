@@ -5,16 +5,9 @@ Layout of the scene tree (``root`` defaults to ``/world``)::
     /world/<body>            a frame per body (world pose = MuJoCo ``xpos`` / ``xquat``)
     /world/<body>/<geom>     its geoms at the static ``geom_pos`` / ``geom_quat``
 
-Per frame only the bodies that can move (not welded to the world) are updated, and only those
-whose pose changed, so a frame is at most 2 small messages per moving body (viser's setters send
-only the changed part). Poses come from logged joint positions (``set_qpos``: ``mj_kinematics``
-on a private ``MjData``) or from body poses (``set_body_poses``). MuJoCo's quaternion
-convention (w, x, y, z) is viser's ``wxyz``.
-
-Geom types: plane (thin box), sphere, capsule, ellipsoid, cylinder, box, mesh. Colour: the
-geom's ``rgba``, or its material's when the geom rgba is MuJoCo's default (MuJoCo's rule).
-Names: MuJoCo names may contain ``/`` (dm_control namespaces, ``arm/shoulder``); viser reads
-``/`` as hierarchy, so they become ``arm.shoulder``.
+Per frame only the bodies that can move (not welded to the world) and whose pose changed are
+sent, from logged joint positions (``set_qpos``: ``mj_kinematics`` on a private ``MjData``).
+MuJoCo's quaternion convention (w, x, y, z) is viser's ``wxyz``.
 """
 
 from __future__ import annotations
@@ -37,16 +30,6 @@ _INFINITE_PLANE = 3.0  # half-size drawn for a plane of size 0 (infinite)
 def node_name(name: str) -> str:
     """A MuJoCo element name as one viser path component (``/`` and spaces -> ``.`` / ``_``)."""
     return name.replace("/", ".").replace(" ", "_")
-
-
-def body_label(model, b: int) -> str:
-    name = model.body(b).name
-    return node_name(name) if name else f"body{b}"
-
-
-def geom_label(model, g: int) -> str:
-    name = model.geom(g).name
-    return node_name(name) if name else f"geom{g}"
 
 
 def geom_rgba(model, g: int) -> np.ndarray:
@@ -81,13 +64,8 @@ def mesh_geometry(model, g: int):
 
 
 class MujocoScene:
-    """Build the viser scene of a MuJoCo ``model`` and move it frame by frame.
-
-    ``server``: a ``viser.ViserServer``. ``groups``: geom groups drawn. A frame's poses are set
-    with the node handles' ``position`` / ``wxyz`` setters inside ``server.atomic()`` (one
-    websocket window, applied together by clients).
-    Thread-safe: ``set_qpos`` / ``set_body_poses`` hold a lock (viser callbacks run on a pool).
-    """
+    """Build the viser scene of a MuJoCo ``model`` (geom ``groups`` drawn) and move it frame by
+    frame; ``set_qpos`` holds a lock (viser callbacks run on a pool)."""
 
     def __init__(self, server, model, root: str = "/world", groups=DEFAULT_GROUPS):
         import mujoco
@@ -102,7 +80,8 @@ class MujocoScene:
         self._lock = threading.RLock()
         self.body_nodes: dict[int, object] = {}
         self.geom_nodes: dict[int, object] = {}
-        self.body_names = [body_label(model, b) for b in range(model.nbody)]
+        self.body_names = [node_name(model.body(b).name) or f"body{b}"
+                           for b in range(model.nbody)]
         mocap = np.asarray(model.body_mocapid) >= 0
         self.moving = np.flatnonzero((np.asarray(model.body_weldid) != 0) | mocap)
         self._sent_pos = np.full((model.nbody, 3), np.nan)
@@ -141,7 +120,8 @@ class MujocoScene:
         T = mujoco.mjtGeom
         gtype = int(m.geom_type[g])
         size = np.asarray(m.geom_size[g], np.float64)
-        name = f"{self.node(int(m.geom_bodyid[g]))}/{geom_label(m, g)}"
+        label = node_name(m.geom(g).name) or f"geom{g}"
+        name = f"{self.node(int(m.geom_bodyid[g]))}/{label}"
         pose = dict(position=np.asarray(m.geom_pos[g], np.float64),
                     wxyz=np.asarray(m.geom_quat[g], np.float64))
         style = dict(color=_rgb255(rgba))
@@ -191,17 +171,9 @@ class MujocoScene:
             mujoco.mj_camlight(self.model, self.data)
             return self._push(self.data.xpos, self.data.xquat)
 
-    def set_body_poses(self, xpos, xquat) -> int:
-        """Pose bodies directly: ``xpos (nbody, 3)``, ``xquat (nbody, 4)`` (w, x, y, z)."""
-        xpos, xquat = np.asarray(xpos, np.float64), np.asarray(xquat, np.float64)
-        nb = self.model.nbody
-        check(xpos.shape == (nb, 3), "xpos", f"shape ({nb}, 3)", xpos.shape)
-        check(xquat.shape == (nb, 4), "xquat", f"shape ({nb}, 4)", xquat.shape)
-        with self._lock:
-            return self._push(xpos, xquat)
-
     def _push(self, xpos: np.ndarray, xquat: np.ndarray) -> int:
-        """Send the moved bodies' poses; returns how many bodies were updated."""
+        """Send the moved bodies' poses (viser's setters send only a changed value, inside one
+        ``server.atomic()`` window); returns how many bodies were updated."""
         ids = self.moving
         dp = np.abs(xpos[ids] - self._sent_pos[ids]).max(axis=1)
         dq = np.abs(xquat[ids] - self._sent_quat[ids]).max(axis=1)
@@ -241,10 +213,6 @@ class MujocoScene:
     def camera_fovy(self, cam: int) -> float:
         """Vertical field of view of camera ``cam`` in radians."""
         return float(np.deg2rad(self.model.cam_fovy[cam]))
-
-    def view_bounds(self) -> tuple[np.ndarray, float]:
-        """Centre and extent of the model (``model.stat``) for the initial camera."""
-        return np.asarray(self.model.stat.center, np.float64), float(self.model.stat.extent)
 
 
 def _quat_z(wxyz: np.ndarray) -> np.ndarray:
