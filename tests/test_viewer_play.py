@@ -96,7 +96,7 @@ def test_move_fruit_to_a_slot_swaps_and_nudges(env):
 
 def test_server_shows_refusals_and_perturbations(env):
     from leapbot_lite.sim import Expert
-    from leapbot_lite.viewer.play_gui import PlayServer
+    from leapbot_lite.viewer.play import PlayServer
 
     play = PlayServer(env, Expert(env), seed=0)
     try:

@@ -35,19 +35,15 @@ def check_sampler(sampler: str) -> str:
 
 
 class WorldActionAgent:
-    """Wraps a trained ``policy`` artifact for closed-loop control.
+    """A trained ``policy`` artifact (its JEPA and ISAE found from its recorded latent sources)
+    for closed-loop control.
 
-    Args:
-        policy_dir: artifact directory of the ``policy`` stage (``load_policy`` reads it); the
-            JEPA and ISAE it was trained with are found from its recorded latent sources.
-        execute: R, how many actions of each predicted chunk are executed (``None`` = the policy
-            config's ``execute_fraction`` of H: all H at toy/small, H / 2 at paper).
-        steps: Euler steps per chunk (``None`` = the policy's default).
-        seed: seeds the sampler's noise for every episode (reset re-seeds it).
-        temperature: the flow starts from ``temperature * eps`` (``None`` = the policy preset's,
-            config's ``temperature``: 0 at toy/small, the paper's 1 at paper scale).
-        sampler: ``"cached"`` (the static semantic cache) or ``"joint"`` (both streams
-            denoised at every Euler step), see ``WorldActionModel.sample_normalized``.
+    ``execute``: R, actions executed per chunk (``None``: the policy config's
+    ``execute_fraction`` of H). ``steps``: Euler steps per chunk (``None``: the policy's
+    default). ``seed`` seeds the sampler's noise (re-seeded at every reset). ``temperature``:
+    the flow starts from ``temperature * eps`` (``None``: the policy preset's). ``sampler``:
+    ``"cached"`` (the static semantic cache) or ``"joint"`` (both streams denoised at every
+    Euler step), see ``WorldActionModel.sample_normalized``.
     """
 
     needs_images = True
@@ -59,43 +55,37 @@ class WorldActionAgent:
         from leapbot_lite.jepa import load_feature_extractor
         from leapbot_lite.policy.stages import load_policy, policy_source
 
-        self.model = load_policy(policy_dir)
-        rec = self.model.record
-        self.fx = load_feature_extractor(policy_source(policy_dir, rec, "encoder"))
-        self.isae = load_isae(policy_source(policy_dir, rec, "isae"))
-        self.horizon = int(self.model.mot_cfg.horizon)
-        self.execute = self.model.execute(execute)
-        self.steps, self.seed = check_steps(steps), int(seed)
-        self.temperature = self.model.temperature(temperature)
-        self.sampler = check_sampler(sampler)
-        self._set_obs_clip(None)
-        self._queue: list[np.ndarray] = []
-        self._info: dict = {}
+        model = load_policy(policy_dir)
+        rec = model.record
+        self._setup(model, load_feature_extractor(policy_source(policy_dir, rec, "encoder")),
+                    load_isae(policy_source(policy_dir, rec, "isae")), execute, steps, seed,
+                    temperature, None, sampler)
 
     @classmethod
     def from_model(cls, model, fx, isae, execute: int | None = None, steps=None, seed: int = 0,
                    temperature: float | None = None, obs_clip: str | None = None,
                    sampler: str = "cached"):
-        """Build from objects already in memory (notebooks, tests); ``obs_clip`` defaults to the
-        one the model's latents were encoded with."""
+        """Build from objects already in memory (notebooks, tests)."""
         self = cls.__new__(cls)
+        self._setup(model, fx, isae, execute, steps, seed, temperature, obs_clip, sampler)
+        return self
+
+    def _setup(self, model, fx, isae, execute, steps, seed, temperature, obs_clip,
+               sampler) -> None:
+        """``obs_clip``: the observation clip (default: the one the model's latents were
+        encoded with); ``_keep``: how many earlier frames it needs."""
         self.model, self.fx, self.isae = model, fx, isae
-        self._set_obs_clip(obs_clip)
+        rec = getattr(model, "record", None) or {}
+        self.obs_clip = obs_clip or rec.get("latents", {}).get("obs_clip", "repeat")
+        self._keep = clip_frames(fx, self.obs_clip) - 1
+        self._history: list[dict] = []
         self.horizon = int(model.mot_cfg.horizon)
         self.execute = model.execute(execute)
         self.steps, self.seed = check_steps(steps), int(seed)
         self.temperature = model.temperature(temperature)
         self.sampler = check_sampler(sampler)
-        self._queue, self._info = [], {}
-        return self
-
-    def _set_obs_clip(self, obs_clip: str | None) -> None:
-        """The observation clip (default: the one the model's latents were encoded with) and
-        how many earlier frames it needs."""
-        rec = getattr(self.model, "record", None) or {}
-        self.obs_clip = obs_clip or rec.get("latents", {}).get("obs_clip", "repeat")
-        self._keep = clip_frames(self.fx, self.obs_clip) - 1
-        self._history: list[dict] = []
+        self._queue: list[np.ndarray] = []
+        self._info: dict = {}
 
     def settings(self) -> dict:
         """How this agent samples and executes (recorded beside every evaluation)."""

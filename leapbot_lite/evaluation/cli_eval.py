@@ -68,8 +68,8 @@ def resolve_pretrained(args: argparse.Namespace) -> None:
 
 def check_args(args: argparse.Namespace) -> None:
     """Refuse bad values before any model is loaded or episode run."""
-    from leapbot_lite.evaluation.evaluate import (check_rollout_dir, eval_seeds,
-                                                  read_policy_record)
+    from leapbot_lite.evaluation.evaluate import (check_policy_format, check_rollout_dir,
+                                                  eval_seeds)
 
     resolve_pretrained(args)
 
@@ -94,11 +94,7 @@ def check_args(args: argparse.Namespace) -> None:
     if args.save is not None:
         check_rollout_dir(args.save, "--save")
     if args.checkpoint != "expert":
-        from leapbot_lite.policy.stages import POLICY_FORMAT
-
-        path = f"{args.checkpoint}/policy.json"
-        version = read_policy_record(args.checkpoint).get("format_version")
-        check(version == POLICY_FORMAT, f"{path} format_version", POLICY_FORMAT, version)
+        check_policy_format(args.checkpoint)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -77,6 +77,28 @@ def read_policy_record(policy_dir) -> dict:
     return rec
 
 
+def check_policy_format(policy_dir) -> None:
+    """Refuse a policy record of another ``format_version`` than ``policy.stages.POLICY_FORMAT``."""
+    from leapbot_lite.policy.stages import POLICY_FORMAT
+
+    version = read_policy_record(policy_dir).get("format_version")
+    check(version == POLICY_FORMAT, f"{policy_dir}/policy.json format_version", POLICY_FORMAT,
+          version)
+
+
+def save_episode(directory: Path, manifest: dict, i: int, ep: dict) -> Path:
+    """Write ``ep`` as episode ``i`` of ``directory``, then ``manifest`` with its entry (both
+    atomic); returns the episode file."""
+    from leapbot_lite.data.demos import _entry
+    from leapbot_lite.data.episodes import episode_filename, write_episode, write_manifest
+
+    path = directory / episode_filename(i)
+    info = write_episode(path, ep)
+    manifest["episodes"].append(_entry(i, ep["meta"], info))
+    write_manifest(directory, manifest)
+    return path
+
+
 def policy_world(policy_dir):
     """The world a policy is evaluated in: the ``world`` its ``policy.json`` records (written
     at training and in a pretrained bundle), else the ``WorldConfig`` its demos were generated
@@ -111,9 +133,7 @@ def evaluate(make_agent: Callable, world_cfg=None, episodes: int = 20, seed: int
     ``mean_length``, ``failure_reasons`` (counts), ``wall_s``, ``steps_per_s``, ``per_episode``
     and ``saved`` (the rollout directory, when ``save_dir``).
     """
-    from leapbot_lite.data.demos import _entry
-    from leapbot_lite.data.episodes import (episode_filename, new_manifest, write_episode,
-                                            write_manifest)
+    from leapbot_lite.data.episodes import new_manifest
     from leapbot_lite.evaluation.workers import AgentFactory, RolloutPool
     from leapbot_lite.sim import make_env
 
@@ -137,9 +157,7 @@ def evaluate(make_agent: Callable, world_cfg=None, episodes: int = 20, seed: int
                                 "steps": meta["steps"], "failure_reason": meta["failure_reason"],
                                 "instruction": meta["instruction"]})
             if manifest is not None and i < save:
-                info = write_episode(save_dir / episode_filename(i), ep)
-                manifest["episodes"].append(_entry(i, meta, info))
-                write_manifest(save_dir, manifest)
+                save_episode(save_dir, manifest, i, ep)
             bar.update(1)
             bar.set_postfix(success=f"{np.mean([e['success'] for e in per_episode]):.2f}")
     finally:

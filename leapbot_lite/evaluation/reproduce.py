@@ -47,67 +47,46 @@ def _no_layout_no_dropout(policy: dict, **demos) -> dict:
     return _no_dropout([a for a in _ALL_AXES if a != "layout"], policy, **demos)
 
 
-# Ablation variants as pipeline overrides (flags of the same code path, never code copies).
+# Ablation variants as pipeline overrides (flags of the same code path, never code copies);
+# VARIANT_LABELS says what each one is. "agent": how its policy is sampled (variant_agent).
 VARIANTS: dict[str, dict] = {
     "full": {},
-    "no_semantic": {"policy": {"use_semantic": False}},          # no semantic context, no vision
-    # (a) as the paper runs it: no semantic stream, raw camera frames + proprio (policy.raw_visual)
+    "no_semantic": {"policy": {"use_semantic": False}},
     "raw_visual": {"policy": {"use_semantic": False, "raw_visual": 32}},
-    "no_future": {"policy": {"lambda_s": 0.0, "lambda_f": 0.0}},  # (b) context, no future prediction
-    "no_sigreg": {"isae": {"model.lambda_iso": 0.0}},             # ISAE without SIGReg
-    "base_jepa": {"substitute": {"jepa-lora": "jepa"}},           # no Stage I adaptation
-    # the paper's objective and sampler: every policy switch not in the paper off (the world,
-    # the DART demonstrations and the CPU-scale model sizes stay ours)
-    "paper_faithful": {"policy": "paper"},
-    # the full model's policy sampled by joint denoising of both streams (no cache)
+    "no_future": {"policy": {"lambda_s": 0.0, "lambda_f": 0.0}},
+    "no_sigreg": {"isae": {"model.lambda_iso": 0.0}},
+    "base_jepa": {"substitute": {"jepa-lora": "jepa"}},
+    "paper_faithful": {"policy": "paper"},   # policy.model.paper_settings()
     "full_joint": {"agent": {"sampler": "joint"}},
-    # the asymmetric mask with no action -> future attention: cached equals joint sampling
     "parity": {"policy": {"mot.mask_variant": "parity"}},
-    # demonstrations varied along all seven perturbation axes at up to TRAIN_VARIATION
     "varied_demos": {"demos": {"perturb": {a: TRAIN_VARIATION for a in _ALL_AXES}}},
-    # demonstrations whose third-person camera pose varies up to TRAIN_VARIATION
     "varied_camera": {"demos": {"perturb": {"camera": TRAIN_VARIATION}}},
-    # demonstrations whose camera pose and robot start pose both vary up to TRAIN_VARIATION
     "varied_camera_robot": {"demos": {"perturb": {"camera": TRAIN_VARIATION,
                                                   "robot": TRAIN_VARIATION}}},
-    # demonstrations varied along every axis but the robot's start pose
     "varied_no_robot": {"demos": {"perturb": {a: TRAIN_VARIATION for a in (
         "camera", "language", "lighting", "background", "noise", "layout")}}},
-    # ... and along the axes that move neither an object nor the arm (no robot, no layout)
     "varied_appearance": {"demos": {"perturb": {a: TRAIN_VARIATION for a in _APPEARANCE}}},
-    # demonstrations whose object layout varies up to TRAIN_VARIATION (jitter, yaw, a distractor)
     "varied_layout": {"demos": {"perturb": {"layout": TRAIN_VARIATION}}},
-    # the camera and start-pose training without proprio dropout
     "varied_camera_robot_nodrop": {"demos": {"perturb": {"camera": TRAIN_VARIATION,
                                                          "robot": TRAIN_VARIATION}},
                                    "policy": {"proprio_dropout": 0.0}},
-    # the appearance axes and the robot's start pose, without proprio dropout; then with the
-    # step-0 windows drawn 16x instead of 80x as often (the later windows get more draws)
     "varied_appearance_robot_nodrop": _no_layout_no_dropout({}),
     "varied_appearance_robot_r16": _no_layout_no_dropout({"early_repeat": 16}),
-    # ... and with two and three times the training steps (12000, 18000)
     "varied_appearance_robot_12k": _no_layout_no_dropout({"train.steps": 12000}),
     "varied_appearance_robot_18k": _no_layout_no_dropout({"train.steps": 18000}),
-    # ... and on three times the demonstrations (3000 scenes, each first frame drawn a third as often)
     "varied_appearance_robot_3000": _no_layout_no_dropout({}, episodes=3000),
-    # ... and 8 step-0 windows of each batch also taking the object loss at flow time t = 1
     "varied_appearance_robot_t1": _no_layout_no_dropout({"obj_t1_windows": 8}),
-    # ... and that readout asked, in the same scene, for what one of 3 other instructions names
     "varied_appearance_robot_swap": _no_layout_no_dropout({"obj_t1_windows": 8,
                                                            "obj_t1_alternatives": 3}),
-    # all seven axes (the layout too), no proprio dropout, 18000 steps
     "varied_demos_nodrop_18k": _no_dropout(_ALL_AXES, {"train.steps": 18000}),
-    # the appearance axes alone (varied_appearance's demos and policy), 18000 steps
     "varied_appearance_18k": {"demos": {"perturb": {a: TRAIN_VARIATION for a in _APPEARANCE}},
                               "policy": {"train.steps": 18000}},
-    # the same training with other seeds (the spread of one training)
     "full_seed1": {"policy": {"train.seed": 1}},
     "full_seed2": {"policy": {"train.seed": 2}},
     "paper_faithful_seed1": {"policy": "paper", "policy_seed": 1},
     "paper_faithful_seed2": {"policy": "paper", "policy_seed": 2},
-    # leave-one-out: the full model with one switch that is not in the paper set to the paper's
-    # value (policy.model.NOT_IN_PAPER, NOT_IN_PAPER_SAMPLING); the last two change the sampler
-    # of the full model's own policy only
+    # leave-one-out: one switch not in the paper (policy.model.NOT_IN_PAPER,
+    # NOT_IN_PAPER_SAMPLING) set to the paper's value
     "no_object_loss": {"policy": {"lambda_obj": 0.0}},
     "uniform_windows": {"policy": {"early_steps": 0, "early_repeat": 1}},
     "no_proprio_dropout": {"policy": {"proprio_dropout": 0.0}},
@@ -117,17 +96,10 @@ VARIANTS: dict[str, dict] = {
     "execute_half": {"agent": {"execute_fraction": 0.5}},
 }
 # the variants trained on varied demonstrations (each also evaluated on every perturbation axis)
-VARIED = ("varied_demos", "varied_camera", "varied_camera_robot", "varied_no_robot",
-          "varied_appearance", "varied_layout", "varied_camera_robot_nodrop",
-          "varied_appearance_robot_nodrop", "varied_appearance_robot_r16",
-          "varied_appearance_robot_12k", "varied_appearance_robot_18k",
-          "varied_appearance_robot_3000", "varied_appearance_robot_t1",
-          "varied_appearance_robot_swap",
-          "varied_demos_nodrop_18k",
-          "varied_appearance_18k")
+VARIED = tuple(v for v in VARIANTS if v.startswith("varied_"))
 # variants evaluated on as many clean episodes as the full model (the others: ablation_episodes)
-FULL_BUDGET = ("paper_faithful", "full_joint", "parity", "full_seed1", "full_seed2", "paper_faithful_seed1",
-               "paper_faithful_seed2", *VARIED)
+FULL_BUDGET = ("paper_faithful", "full_joint", "parity", "full_seed1", "full_seed2",
+               "paper_faithful_seed1", "paper_faithful_seed2", *VARIED)
 VARIANT_LABELS = {
     "full": "full model (semantic context + anchor dynamics, SIGReg ISAE, adapted JEPA)",
     "no_semantic": "no semantic context and no vision (instruction + proprio only)",

@@ -12,6 +12,40 @@ log = logging.getLogger(__name__)
 
 AXES = ("camera", "robot", "language", "lighting", "background", "noise", "layout")
 
+# the rows of the perturbation table, in order: (variant, label); the "_tool" ones come from
+# records merged from commit fdb038f
+PERTURBATION_ROWS = (
+    ("full", "ours: full model"),
+    ("varied_demos", "ours: full model, demos varied along all seven axes"),
+    ("varied_no_robot", "ours: full model, demos varied along all but robot"),
+    ("varied_appearance", "ours: full model, demos varied along all but robot and layout"),
+    ("varied_camera", "ours: full model, demos with varied camera pose"),
+    ("varied_layout", "ours: full model, demos with varied layout"),
+    ("varied_camera_robot", "ours: full model, demos with varied camera pose and robot start pose"),
+    ("varied_camera_robot_nodrop", "ours: the same, no proprio dropout"),
+    ("varied_appearance_robot_nodrop", "ours: no proprio dropout, demos varied along all but "
+                                       "layout"),
+    ("varied_appearance_robot_r16", "ours: the same, step-0 windows 16x (not 80x)"),
+    ("varied_appearance_robot_12k", "ours: no proprio dropout, demos varied along all but "
+                                    "layout, 12000 steps"),
+    ("varied_appearance_robot_18k", "ours: the same, 18000 steps"),
+    ("varied_appearance_robot_3000", "ours: no proprio dropout, demos varied along all but "
+                                     "layout, 3000 demos"),
+    ("varied_appearance_robot_t1", "ours: no proprio dropout, demos varied along all but layout, "
+                                   "step-0 object loss also at t = 1"),
+    ("varied_appearance_robot_swap", "ours: no proprio dropout, demos varied along all but "
+                                     "layout, step-0 object loss at t = 1 for other instructions"),
+    ("varied_demos_nodrop_18k", "ours: no proprio dropout, demos varied along all seven axes, "
+                                "18000 steps"),
+    ("varied_appearance_18k", "ours: full model, demos varied along camera, language, lighting, "
+                              "background, noise, 18000 steps"),
+    ("varied_camera_robot_tool", "ours: the same, tool-target actions (commit fdb038f)"),
+    ("varied_no_layout_tool", "ours: tool-target actions, demos varied along all but layout "
+                              "(commit fdb038f)"),
+    ("raw_visual", "ours: (a) raw frames, no semantic"),
+    ("no_semantic", "ours: no semantic, no vision"),
+)
+
 
 def _pct(res: dict | None) -> str:
     if not res:
@@ -29,10 +63,6 @@ def _label(name: str, res: dict | None, ev: dict, budget: str = "clean") -> str:
         return name
     ref = ev.get(f"{base}/{budget}") or ev.get(f"{base}/clean")
     return f"{name}; measured against `{base}`, whose full model gives {_pct(ref)}"
-
-
-def _write(path: Path, text: str) -> None:
-    atomic_write_bytes(path, text.encode())
 
 
 def main_table(r: dict) -> str:
@@ -87,46 +117,7 @@ def perturbation_table(r: dict) -> str:
              "Analog of the paper's Table 3 (LIBERO-Plus). Ours: success % over the episodes "
              "per axis of each row (20 episodes: about +-20 points).", "",
              head, "|" + "---|" * (len(AXES) + 3)]
-    for variant, label in (("full", "ours: full model"),
-                           ("varied_demos", "ours: full model, demos varied along all seven axes"),
-                           ("varied_no_robot", "ours: full model, demos varied along all but robot"),
-                           ("varied_appearance", "ours: full model, demos varied along all but "
-                                                 "robot and layout"),
-                           ("varied_camera", "ours: full model, demos with varied camera pose"),
-                           ("varied_layout", "ours: full model, demos with varied layout"),
-                           ("varied_camera_robot", "ours: full model, demos with varied camera "
-                                                   "pose and robot start pose"),
-                           ("varied_camera_robot_nodrop", "ours: the same, no proprio "
-                                                          "dropout"),
-                           ("varied_appearance_robot_nodrop", "ours: no proprio dropout, demos "
-                                                              "varied along all but layout"),
-                           ("varied_appearance_robot_r16", "ours: the same, step-0 windows "
-                                                           "16x (not 80x)"),
-                           ("varied_appearance_robot_12k", "ours: no proprio dropout, demos "
-                                                           "varied along all but layout, 12000 "
-                                                           "steps"),
-                           ("varied_appearance_robot_18k", "ours: the same, 18000 steps"),
-                           ("varied_appearance_robot_3000", "ours: no proprio dropout, demos "
-                                                            "varied along all but layout, 3000 "
-                                                            "demos"),
-                           ("varied_appearance_robot_t1", "ours: no proprio dropout, demos "
-                                                          "varied along all but layout, step-0 "
-                                                          "object loss also at t = 1"),
-                           ("varied_appearance_robot_swap", "ours: no proprio dropout, demos "
-                                                            "varied along all but layout, step-0 "
-                                                            "object loss at t = 1 for other "
-                                                            "instructions"),
-                           ("varied_demos_nodrop_18k", "ours: no proprio dropout, demos "
-                                                       "varied along all seven axes, 18000 steps"),
-                           ("varied_appearance_18k", "ours: full model, demos varied along "
-                                                     "camera, language, lighting, background, "
-                                                     "noise, 18000 steps"),
-                           ("varied_camera_robot_tool", "ours: the same, tool-target actions "
-                                                        "(commit fdb038f)"),
-                           ("varied_no_layout_tool", "ours: tool-target actions, demos varied "
-                                                     "along all but layout (commit fdb038f)"),
-                           ("raw_visual", "ours: (a) raw frames, no semantic"),
-                           ("no_semantic", "ours: no semantic, no vision")):
+    for variant, label in PERTURBATION_ROWS:
         rows = [ev.get(f"{variant}/perturb/{a}") for a in AXES]
         if not any(rows):
             continue
@@ -248,7 +239,7 @@ def write_all(r: dict, out: Path) -> list[Path]:
                 k.endswith("/clean") and k.split("/")[0] not in ("full", "expert", *FULL_BUDGET)
                 for k in r["evaluations"]):
             continue
-        _write(out / f"{name}.md", fn(r))
+        atomic_write_bytes(out / f"{name}.md", fn(r).encode())
         written.append(out / f"{name}.md")
     if "efficiency" in r:
         efficiency_figure(r, out / "efficiency.png")

@@ -8,10 +8,6 @@ Public API (see docs/CONTRACTS.md)::
     show_recording(html)                                       # inline in a notebook
 
 ``predicted_tcp``: a list over decision steps of ``(step, (H, 3) positions, R executed)``.
-Modules: ``scene`` (MuJoCo -> viser), ``player`` (playback + GUI), ``record`` (offline),
-``episodes`` (sources and checks), ``cli_view`` (``leapbot view``), ``bench`` (``bench viewer``),
-``play`` / ``play_gui`` / ``cli_play`` (``leapbot play``: the world and a policy live, typed
-instructions, perturbations and moved fruit; ``bench play``).
 Imports are lazy: ``import leapbot_lite.viewer`` loads neither viser nor MuJoCo.
 """
 

@@ -1,23 +1,11 @@
-"""``leapbot bench viewer``: recording size and server-side time per frame, 200-step episode.
+"""``leapbot bench viewer``: recording size and server-side time per frame, 200-step episode
+of scripted-expert rollouts with a predicted tool path every 4 steps (``synthetic_plan``).
 
-The episode comes from the real world (``leapbot_lite.sim``: scripted-expert rollouts from
-seeds 0, 1, ... concatenated and cut to 200 steps, camera images included) with a predicted
-tool path every 4 steps (``synthetic_plan``: the logged TCP ahead plus drift, shaped
-like a policy's chunks). Figures, all measured in this run:
-
-* ``recording_bytes``: the ``.viser`` file (scene + 200 frames + images), against the 2 MB
-  limit and the episode's own ``.npz`` (``baseline_episode_npz_bytes``);
-  ``html_bytes - client_bytes`` is what the standalone page adds to viser's client.
-* ``frame_ms``: ``EpisodePlayer.apply_frame`` (kinematics, body poses, frustums + images, TCP,
-  plan overlay), median / p95 wall time and median CPU time of the calling thread, against
-  the 5 ms limit; ``gui_frame_ms`` adds the GUI (slider, camera images) of ``EpisodeViewer``.
-* baseline ``per_geom_frame_ms``: the same poses sent the naive way, one node per geom at its
-  world pose (``geom_xpos`` / ``geom_xmat``), every geom every frame, through viser's public
-  pose setters (no images: a lower bound for that approach); and ``kinematics_ms``
-  (``mj_kinematics`` alone), the floor.
-
-Wall times on a shared machine include waiting for the CPU; ``frame_cpu_ms`` (CPU time of the
-thread applying the frame) is the cost itself.
+``recording_bytes`` (the ``.viser`` file) is held against ``SIZE_LIMIT_MB`` and the episode's
+``.npz``; ``frame_ms`` (``EpisodePlayer.apply_frame``: wall median / p95, and the calling
+thread's CPU time ``frame_cpu_ms``) against ``FRAME_LIMIT_MS``; ``gui_frame_ms`` adds the GUI of
+``EpisodeViewer``. Baselines: one node per geom at its world pose, every frame
+(``per_geom_frame_ms``), and ``mj_kinematics`` alone (``kinematics_ms``).
 """
 
 from __future__ import annotations
@@ -88,12 +76,8 @@ class PerGeomBaseline:
 
 
 def synthetic_plan(episode: dict, every: int = 4, horizon: int = 8, seed: int = 0) -> list:
-    """Predicted tool paths for ``episode`` in the ``predicted_tcp`` format of the contract.
-
-    A list over decision steps ``(step, positions (H, 3), R executed)``: every ``every`` steps,
-    the logged TCP ``horizon`` steps ahead plus a small drift (what a policy would predict),
-    of which the first ``every`` were executed (receding horizon).
-    """
+    """``predicted_tcp`` for ``episode``: every ``every`` steps, the logged TCP ``horizon``
+    steps ahead plus a small drift, of which the first ``every`` were executed."""
     rng = np.random.default_rng(seed)
     tcp = np.asarray(episode["tcp"], dtype=np.float64)
     T = len(tcp)

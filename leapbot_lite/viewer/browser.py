@@ -1,10 +1,7 @@
-"""Drive a viser page in Debian's headless Chromium (Playwright, no browser download).
+"""Drive a viser page in Debian's headless Chromium (Playwright, WebGL on SwiftShader).
 
-Used by ``tests/test_viewer_browser.py`` and to take ``figures/viewer.png``. Chromium is the
-system one (``/usr/bin/chromium``); WebGL runs on SwiftShader (software), so a page renders on
-a CPU-only machine. The viser client exposes its scene graph as
-``window.__viserMutable.nodeRefFromName`` (name -> three.js object), which is how a test sees
-the scene tree and node poses.
+The viser client exposes its scene graph as ``window.__viserMutable.nodeRefFromName`` (name ->
+three.js object), which is how a test sees the scene tree and node poses.
 """
 
 from __future__ import annotations
@@ -102,16 +99,29 @@ def image_stats(pixels: np.ndarray) -> dict:
             "colours": int(len(np.unique(flat[:: max(1, len(flat) // 50_000)], axis=0)))}
 
 
-def screenshot_episode(out_png, step_fraction: float = 0.7, viewport=(1280, 760)) -> dict:
-    """Serve a scripted-expert episode of the real world, move to ``step_fraction`` of it in the
-    browser (GUI step input), and save a screenshot of the page to ``out_png``.
-
-    ``python -m leapbot_lite.viewer.browser figures/viewer.png`` makes the README figure.
-    Returns the canvas pixel statistics (see :func:`image_stats`).
-    """
-    import time
-
+def _screenshot(url, out_png, viewport, ready) -> dict:
+    """Open ``url``, wait for the robot, then ``ready(page)``; save a screenshot of the page to
+    ``out_png`` and return the canvas pixel statistics (:func:`image_stats`)."""
     from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as pw:
+        ctx = launch(pw, viewport)
+        page = ctx.new_page()
+        page.goto(url)
+        wait_for_nodes(page, ["/world/forearm_link", "/cameras/wrist"], 180_000)
+        ready(page)
+        png = page.screenshot(timeout=180_000)
+        stats = image_stats(canvas_pixels(page, png))
+        ctx.close()
+    Path(out_png).parent.mkdir(parents=True, exist_ok=True)
+    Path(out_png).write_bytes(png)
+    return stats
+
+
+def screenshot_episode(out_png, step_fraction: float = 0.7, viewport=(1280, 760)) -> dict:
+    """A scripted-expert episode served and moved to ``step_fraction`` of it, screenshot to
+    ``out_png`` (``python -m leapbot_lite.viewer.browser figures/viewer.png``)."""
+    import time
 
     from leapbot_lite.sim import Expert, WorldConfig, make_env, rollout
     from leapbot_lite.viewer.bench import synthetic_plan
@@ -121,25 +131,18 @@ def screenshot_episode(out_png, step_fraction: float = 0.7, viewport=(1280, 760)
     ep = rollout(env, Expert(env), seed=0)
     step = int(step_fraction * (len(ep["qpos"]) - 1))
     viewer = EpisodeViewer(ep, predicted_tcp=synthetic_plan(ep)).start()
+
+    def ready(page) -> None:
+        before = node_pose(page, "/world/forearm_link")
+        viewer.set_step(step)
+        wait_pose_changed(page, "/world/forearm_link", before, 180_000)
+        dismiss_notifications(page)
+        time.sleep(2.0)
+
     try:
-        with sync_playwright() as pw:
-            ctx = launch(pw, viewport)
-            page = ctx.new_page()
-            page.goto(viewer.url)
-            wait_for_nodes(page, ["/world/forearm_link", "/cameras/wrist"], 180_000)
-            before = node_pose(page, "/world/forearm_link")
-            viewer.set_step(step)
-            wait_pose_changed(page, "/world/forearm_link", before, 180_000)
-            dismiss_notifications(page)
-            time.sleep(2.0)
-            png = page.screenshot(timeout=180_000)
-            stats = image_stats(canvas_pixels(page, png))
-            ctx.close()
+        return _screenshot(viewer.url, out_png, viewport, ready)
     finally:
         viewer.stop()
-    Path(out_png).parent.mkdir(parents=True, exist_ok=True)
-    Path(out_png).write_bytes(png)
-    return stats
 
 
 def interrupt(proc, timeout_s: float = 30.0) -> None:
@@ -157,42 +160,28 @@ def interrupt(proc, timeout_s: float = 30.0) -> None:
 
 def screenshot_play(out_png, pretrained: str = "small", seconds: float = 4.0,
                     viewport=(1280, 1180)) -> dict:
-    """Start ``leapbot play --pretrained NAME --autoplay`` (the shipped weights, live at the
-    control rate), let it play ``seconds`` of the first episode in the browser, and save a
-    screenshot of the page to ``out_png``.
-
-    ``python -m leapbot_lite.viewer.browser --play figures/play.png`` makes the README figure.
-    Returns the canvas pixel statistics (see :func:`image_stats`).
+    """``leapbot play --pretrained NAME --autoplay`` played ``seconds`` in the browser,
+    screenshot to ``out_png`` (``python -m leapbot_lite.viewer.browser --play figures/play.png``).
     """
     import json
     import subprocess
     import sys
     import time
 
-    from playwright.sync_api import sync_playwright
-
     proc = subprocess.Popen([sys.executable, "-m", "leapbot_lite.cli", "play", "--pretrained",
                              pretrained, "--autoplay", "--json"], stdout=subprocess.PIPE,
                             stderr=subprocess.DEVNULL, text=True)
+
+    def ready(page) -> None:
+        page.wait_for_function("() => document.body.innerText.includes('Outcome:')",
+                               timeout=180_000)
+        time.sleep(seconds)
+        dismiss_notifications(page)
+
     try:
-        url = json.loads(proc.stdout.readline())["url"]
-        with sync_playwright() as pw:
-            ctx = launch(pw, viewport)
-            page = ctx.new_page()
-            page.goto(url)
-            wait_for_nodes(page, ["/world/forearm_link", "/cameras/wrist"], 180_000)
-            page.wait_for_function("() => document.body.innerText.includes('Outcome:')",
-                                   timeout=180_000)
-            time.sleep(seconds)
-            dismiss_notifications(page)
-            png = page.screenshot(timeout=180_000)
-            stats = image_stats(canvas_pixels(page, png))
-            ctx.close()
+        return _screenshot(json.loads(proc.stdout.readline())["url"], out_png, viewport, ready)
     finally:
         interrupt(proc)
-    Path(out_png).parent.mkdir(parents=True, exist_ok=True)
-    Path(out_png).write_bytes(png)
-    return stats
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1,16 +1,9 @@
 """``leapbot play [--checkpoint DIR | --scale S] [--port P] [--host H] [--save DIR]
-[--autoplay] [--json]``.
+[--autoplay] [--json]``: the world and a policy live in viser (``viewer/play.py``).
 
-Serves the world and a policy running live in viser (``viewer/play_gui.py``): type an
-instruction or pick one of the world's, reset with a seed, pause / step, change R and the
-Euler steps, a perturbation, move the named fruit. ``--checkpoint`` is a ``policy`` artifact
-directory, or ``expert`` for the scripted expert; without it the pipeline's ``policy`` of
-``--scale`` (default ``$LEAPBOT_SCALE``) is used, trained first if missing. The world is the
-one the policy's demos were generated in. With ``--save DIR`` every finished episode is
-written there in the episode format (``leapbot view DIR`` plays them). Binds 127.0.0.1 unless
-``--host`` says otherwise; every value is checked before anything is loaded or built.
-
-``leapbot bench play`` (:func:`bench_play`) times the live loop on the toy policy.
+Without ``--checkpoint`` the pipeline's ``policy`` of ``--scale`` is used, trained first if
+missing; the world is the one the policy's demos were generated in. Every value is checked
+before anything is loaded or built. ``leapbot bench play`` (:func:`bench_play`) times the loop.
 """
 
 from __future__ import annotations
@@ -53,18 +46,12 @@ def check_args(args: argparse.Namespace) -> None:
 
         resolve_pretrained(args)
     if args.checkpoint not in (None, "expert"):
-        check_checkpoint(args.checkpoint)
+        from leapbot_lite.evaluation.evaluate import check_policy_format
+
+        check_policy_format(args.checkpoint)
     if args.save is not None:
         check_play_dir(args.save)
     check_bindable(args.host, args.port, field="--host")
-
-
-def check_checkpoint(path: str) -> None:
-    from leapbot_lite.evaluation.evaluate import read_policy_record
-    from leapbot_lite.policy.stages import POLICY_FORMAT
-
-    version = read_policy_record(path).get("format_version")
-    check(version == POLICY_FORMAT, f"{path}/policy.json format_version", POLICY_FORMAT, version)
 
 
 def load(checkpoint: str | None, scale: str | None):
@@ -87,8 +74,7 @@ def load(checkpoint: str | None, scale: str | None):
 
 def make_server(args: argparse.Namespace):
     from leapbot_lite.pretrained import decoder_beside
-    from leapbot_lite.viewer.play import RolloutSaver
-    from leapbot_lite.viewer.play_gui import PlayServer
+    from leapbot_lite.viewer.play import PlayServer, RolloutSaver
 
     env, agent, seen = load(args.checkpoint, args.scale)
     saver = RolloutSaver(args.save, env.model_signature()) if args.save else None

@@ -1,22 +1,10 @@
 """Offline playback: an episode recorded to a ``.viser`` file and a standalone HTML page.
 
-``record_episode(episode, "ep.html")`` builds the episode's scene in a private viser server
-(127.0.0.1, a free port, no client needed), records every frame with viser's scene serializer
-(``server.get_scene_serializer()``: the scene state, then each frame's messages separated by
-``insert_sleep(1 / control_hz)``), and writes
-
-* ``ep.viser``: the recording (zstd-compressed msgpack); it plays in any viser client at
-  ``index.html?playbackPath=<url of ep.viser>``;
-* ``ep.html``: one self-contained page (viser's client + the recording, base64) that opens from
-  ``file://`` with no server: play/pause (space bar), a time slider, speed, looping.
-
-GUI elements are not part of a recording (viser excludes them), so the instruction and the
-outcome are in the scene as a label (``/info``). ``show_recording("ep.html")`` returns an
-IPython object that shows the page inline in a notebook::
-
-    from leapbot_lite.viewer import record_episode, show_recording
-    html = record_episode(ep, "artifacts/rollout.html", predicted_tcp=policy_plans)
-    show_recording(html)          # last expression of a notebook cell
+``record_episode(episode, "ep.html")`` builds the episode's scene in a private viser server and
+records every frame with viser's scene serializer (frames ``1 / control_hz`` apart), writing
+``ep.viser`` (the recording; any viser client plays it at ``?playbackPath=<its url>``) and
+``ep.html`` (viser's client + the recording in one page that opens from ``file://``).
+GUI elements are not recorded, so the instruction and outcome are a scene label (``/info``).
 """
 
 from __future__ import annotations
@@ -37,13 +25,13 @@ log = logging.getLogger(__name__)
 def record_episode(episode_path_or_dict, out_html, predicted_tcp=None, *, episode: int = 0,
                    model=None, signature: str | None = None, images: bool = True,
                    dark_mode: bool = False) -> Path:
-    """Record an episode to ``out_html`` (standalone page) and ``out_html`` with ``.viser``.
+    """Record an episode to ``out_html`` (standalone page) and ``out_html`` with ``.viser``;
+    returns the HTML path.
 
-    ``episode_path_or_dict``: an episode file, a dataset directory (then ``episode`` picks
-    which), or an episode dict. ``predicted_tcp``: the contract's list of ``(step, (H, 3), R)``
-    (tool paths drawn per decision step). ``model``/``signature``: the world (default: the one
-    ``leapbot_lite.sim`` builds; the episode's ``model_signature`` must match). ``images``:
-    show the camera images on the frustums (most of the file size). Returns the HTML path.
+    ``episode_path_or_dict``: an episode file, a dataset directory (``episode`` picks which),
+    or an episode dict. ``predicted_tcp``: the contract's list of ``(step, (H, 3), R)``.
+    ``model``/``signature``: the world (default: the one ``leapbot_lite.sim`` builds).
+    ``images``: show the camera images on the frustums.
     """
     out_html = Path(out_html)
     check(out_html.suffix.lower() in (".html", ".htm"), "out_html", "a path ending in .html",
@@ -79,8 +67,7 @@ def record_bytes(episode_path_or_dict, predicted_tcp=None, *, episode: int = 0, 
         player = EpisodePlayer(server, model)
         player.load(ep, predicted_tcp, signature, source.file(episode), cams)
         hz = float((ep.get("meta") or {}).get("control_hz") or 10)
-        # Two serializers see the same messages: one becomes the .viser file, the other the
-        # HTML page (a serializer can be consumed once).
+        # one serializer for the .viser file, one for the page (each is consumed once)
         recorders = [server.get_scene_serializer(), server.get_scene_serializer()]
         for t in range(1, player.T):
             for r in recorders:
@@ -103,9 +90,8 @@ def client_html_bytes() -> int:
 
 
 def show_recording(path, height: int = 520):
-    """An IPython ``HTML`` object showing a recorded page inline (works offline and in saved
-    notebooks: the page is embedded as the iframe's ``srcdoc``). ``path``: the ``.html`` file
-    written by :func:`record_episode`."""
+    """An IPython ``HTML`` object showing the page :func:`record_episode` wrote at ``path``
+    inline (embedded as the iframe's ``srcdoc``)."""
     from IPython.display import HTML
 
     path = Path(path)
