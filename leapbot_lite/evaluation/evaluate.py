@@ -42,8 +42,7 @@ def check_out_dir(path, field: str) -> Path:
 
 def check_kind_dir(path, field: str, kind: str, what: str) -> Path:
     """``path`` to write episodes into: new, empty, or ``what`` (a ``manifest.json`` whose
-    generator is of ``kind``, which is overwritten). A directory holding anything else (a
-    dataset, another artifact) is refused, so nothing else is ever overwritten."""
+    generator is of ``kind``, which is overwritten); anything else is refused."""
     import json
 
     path = check_out_dir(path, field)
@@ -63,8 +62,7 @@ def check_rollout_dir(path, field: str = "save_dir") -> Path:
 
 
 def read_policy_record(policy_dir) -> dict:
-    """``POLICY_DIR/policy.json`` as a dict; a clear ``ConfigError`` naming the path when the
-    directory or the file is missing, unreadable, not JSON or not a policy record."""
+    """``POLICY_DIR/policy.json`` as a dict (``ConfigError`` naming the path if it is not one)."""
     from leapbot_lite.io import read_json
 
     path = Path(policy_dir) / "policy.json"
@@ -100,10 +98,8 @@ def save_episode(directory: Path, manifest: dict, i: int, ep: dict) -> Path:
 
 
 def policy_world(policy_dir):
-    """The world a policy is evaluated in: the ``world`` its ``policy.json`` records (written
-    at training and in a pretrained bundle), else the ``WorldConfig`` its demos were generated
-    with (``policy.json`` -> latents -> demos manifest), so that a layout, image size or episode
-    length chosen for training is the one evaluated. A policy with neither is refused."""
+    """The world a policy is evaluated in: the ``world`` its ``policy.json`` records, else the
+    ``WorldConfig`` its demos were generated with (``policy.json`` -> latents -> demos)."""
     from leapbot_lite.config import config_from_dict
     from leapbot_lite.data.stages import recorded_world
     from leapbot_lite.sim import WorldConfig
@@ -122,16 +118,11 @@ def evaluate(make_agent: Callable, world_cfg=None, episodes: int = 20, seed: int
              perturb: dict | None = None, save_dir: str | Path | None = None, save: int = 4,
              progress_bar: bool = True, desc: str = "eval", workers: int = 1,
              pool=None) -> dict:
-    """Roll out ``make_agent(env)`` on ``episodes`` held-out scenes; return the figures.
+    """Roll out ``make_agent(env)`` on ``episodes`` held-out scenes; return the figures
+    (JSON-able: ``success_rate``, ``ci95`` (Wilson), ``mean_length``, ``failure_reasons``, ...).
 
-    ``workers > 1`` rolls the episodes out in that many processes (``make_agent`` must then be
-    picklable: ``workers.AgentFactory`` or ``Expert``); ``pool`` (a ``workers.RolloutPool`` of
-    this agent and world) reuses one across evaluations. The figures do not depend on either
-    (every rollout runs torch on one thread, each episode depends only on its seed).
-
-    Returns a JSON-able dict: ``success_rate``, ``ci95`` (Wilson), ``successes``, ``episodes``,
-    ``mean_length``, ``failure_reasons`` (counts), ``wall_s``, ``steps_per_s``, ``per_episode``
-    and ``saved`` (the rollout directory, when ``save_dir``).
+    ``workers > 1`` rolls them out in that many processes, or in ``pool`` (a
+    ``workers.RolloutPool`` of this agent and world); the figures do not depend on either.
     """
     from leapbot_lite.data.episodes import new_manifest
     from leapbot_lite.evaluation.workers import AgentFactory, RolloutPool

@@ -1,20 +1,13 @@
-"""Closed-loop episodes rolled out in worker processes (both cores of a laptop).
+"""Closed-loop episodes rolled out in worker processes.
 
-An evaluation episode depends only on its scene seed, the perturbation and the agent (the
-learned agent re-seeds its sampler from the scene seed at every reset), so episodes can run in
-any order and in any process. :class:`RolloutPool` keeps ``workers`` spawned processes for a run
-of evaluations: each builds the agent once (``make_agent`` must be picklable, e.g.
-:class:`AgentFactory` or the ``Expert`` class) and one environment per perturbation it is asked
-for, and returns each episode's record in seed order.
-
-Every rollout, in a worker or in-process (:func:`run_episodes`), runs PyTorch on one thread
-(:data:`EVAL_THREADS`), so the actions, and so every success and failure, are the same bytes
-whatever ``workers`` is.
+An evaluation episode depends only on its scene seed, the perturbation and the agent (which
+re-seeds its sampler from the scene seed at every reset), so episodes can run in any order and
+process. Every rollout runs PyTorch on :data:`EVAL_THREADS` threads, so the results are the same
+bytes whatever ``workers`` is.
 """
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import json
 import multiprocessing
@@ -50,19 +43,6 @@ class AgentFactory:
 
 
 _AGENTS: dict[AgentFactory, object] = {}
-
-
-@contextlib.contextmanager
-def eval_threads() -> Iterator[None]:
-    """PyTorch on :data:`EVAL_THREADS` threads inside the block (restored after)."""
-    import torch
-
-    previous = torch.get_num_threads()
-    torch.set_num_threads(EVAL_THREADS)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(previous)
 
 
 def _key(perturb: dict | None) -> str:
@@ -106,9 +86,9 @@ def _episode(job: tuple[int, int, dict, bool]) -> tuple[int, dict]:
 
 
 class RolloutPool:
-    """``workers`` processes rolling out episodes of one agent in one world (any
-    perturbations). ``workers=1`` runs them in this process. Use as a context manager or call
-    :meth:`close`."""
+    """``workers`` spawned processes rolling out episodes of one agent (``make_agent`` must be
+    picklable: :class:`AgentFactory` or ``Expert``) in one world, one environment per
+    perturbation; ``workers=1`` runs them in this process. A context manager, or :meth:`close`."""
 
     def __init__(self, make_agent: Callable, world_cfg, workers: int = 1):
         from leapbot_lite.config import check
@@ -129,9 +109,15 @@ class RolloutPool:
         if self._pool is not None:
             yield from self._pool.imap(_episode, jobs)
             return
-        with eval_threads():
+        import torch
+
+        previous = torch.get_num_threads()
+        torch.set_num_threads(EVAL_THREADS)
+        try:
             for job in jobs:
                 yield _run(self._local, job)
+        finally:
+            torch.set_num_threads(previous)
 
     def agent(self, perturb: dict | None = None):
         """The in-process agent for ``perturb`` (``None`` when the episodes ran in workers)."""

@@ -16,7 +16,6 @@ from __future__ import annotations
 import logging
 import queue
 import re
-import threading
 import time
 from collections import deque
 from pathlib import Path
@@ -25,8 +24,7 @@ import numpy as np
 
 from leapbot_lite.config import ConfigError, check
 from leapbot_lite.viewer.episodes import CAMERA_FIELDS
-from leapbot_lite.viewer.player import (VIEWS, EpisodePlayer, ServedLoop, encode_jpeg, set_image,
-                                        start_server, stop_server)
+from leapbot_lite.viewer.player import VIEWS, EpisodePlayer, ServedLoop, encode_jpeg, set_image
 
 log = logging.getLogger(__name__)
 _WORD = re.compile(r"[a-z0-9]+")
@@ -276,15 +274,8 @@ class PlayServer(ServedLoop):
         self.stats = {"steps": 0, "late": 0, "step_s": []}
         self._recent: deque = deque(maxlen=20)
         self._requests: queue.Queue = queue.Queue()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self.server = start_server(host, port, label="leapbot play")
-        try:
-            self.player = LivePlayer(self.server, env.model)
-            self._build_gui(seed, env)
-        except BaseException:
-            stop_server(self.server)
-            raise
+        self._open(host, port, "leapbot play", lambda server: LivePlayer(server, env.model),
+                   lambda: self._build_gui(seed, env))
         # the first episode starts on the thread that runs the loop: the renderer's GL
         # context belongs to the thread that made it
         self.request(lambda: self.reset(seed, None))

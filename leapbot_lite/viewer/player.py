@@ -306,11 +306,23 @@ def info_markdown(meta: dict, T: int) -> str:
 
 class ServedLoop:
     """A viser server with one background loop thread: :meth:`start`, :meth:`serve` (until
-    Ctrl-C) and :meth:`stop`. Subclasses set ``server``, ``_stop`` (an Event) and ``_thread =
-    None``, and define ``_run`` (the loop)."""
+    Ctrl-C) and :meth:`stop`. Subclasses call :meth:`_open` and define ``_run`` (the loop)."""
 
     _thread_name = "leapbot-viewer"
     _join_timeout = 5.0
+
+    def _open(self, host: str, port: int, label: str, player, build) -> None:
+        """Start the server and ``self.player = player(server)``, then ``build()`` (the GUI);
+        the server is stopped again if that fails (a bad episode)."""
+        self._stop = threading.Event()
+        self._thread = None
+        self.server = start_server(host, port, label)
+        try:
+            self.player = player(self.server)
+            build()
+        except BaseException:
+            stop_server(self.server)
+            raise
 
     @property
     def port(self) -> int:
@@ -371,20 +383,12 @@ class EpisodeViewer(ServedLoop):
         self._plans = predicted_tcp if isinstance(predicted_tcp, dict) else {0: predicted_tcp}
         self._lock = threading.RLock()
         self._playing = threading.Event()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
         self.episode = -1
-        self.server = start_server(host, port)
-        try:
-            self.player = EpisodePlayer(self.server, model)
-            self._build_gui()
-            self.select_episode(episode)
-        except BaseException:   # a bad episode: do not leave the server running
-            stop_server(self.server)
-            raise
+        self._open(host, port, "leapbot viewer", lambda server: EpisodePlayer(server, model),
+                   lambda: self._build_gui(episode))
 
     # ------------------------------------------------------------------ GUI
-    def _build_gui(self) -> None:
+    def _build_gui(self, episode: int) -> None:
         import viser
 
         gui = self.server.gui
@@ -419,6 +423,8 @@ class EpisodeViewer(ServedLoop):
         def _(_event) -> None:
             with self._lock:
                 self.player.set_show_plan(self.plan_box.value)
+
+        self.select_episode(episode)
 
     # ------------------------------------------------------------------ control
     def select_episode(self, i: int) -> None:
