@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 from leapbot_lite.config import check, diff_configs, get_scale
+from leapbot_lite.evaluation.tables import AXES as _ALL_AXES
 from leapbot_lite.io import atomic_write_json, read_json
 
 log = logging.getLogger(__name__)
@@ -29,8 +30,6 @@ RESULTS_VERSION = 1
 # episode draws every perturbation axis at up to this severity, half the test's 0.5, so that
 # robustness must generalise beyond what training saw.
 TRAIN_VARIATION = 0.25
-# the seven perturbation axes (sim.PERTURBATION_AXES, named here so that no sim import is needed)
-_ALL_AXES = ("camera", "robot", "language", "lighting", "background", "noise", "layout")
 # the axes that move neither an object nor the arm
 _APPEARANCE = ("camera", "language", "lighting", "background", "noise")
 
@@ -335,9 +334,8 @@ def _close_pools() -> None:
 def _evaluate_cached(results: Results, key: str, policy_dir: Path, world, episodes: int,
                      seed: int, perturb: dict | None, save_dir: Path | None, progress: bool,
                      agent: tuple = ()) -> dict:
-    """``evaluate`` in ``world`` (the ``WorldConfig`` of the policy's demos config), unless
-    ``results`` already holds this evaluation; the episodes run in the policy's pool of
-    rollout processes (``workers.default_workers()``)."""
+    """``evaluate`` in ``world`` in the policy's pool of rollout processes, unless ``results``
+    already holds this evaluation."""
     from leapbot_lite.evaluation.evaluate import evaluate
 
     factory = _agent_factory(str(policy_dir), seed, agent)
@@ -388,10 +386,9 @@ def reproduce(scale: str | None = None, out: str | Path = "runs/reproduce", abla
     """Run the pipeline and the evaluations; return the ``results.json`` content.
 
     ``ablations``: ``False`` (none), ``True`` / ``"all"``, or a list of variant names.
-    ``overrides``: ``{stage: {dotted field: value}}`` for every variant (``--set
-    policy.train.lr=3e-4``). Every stage config of every variant is resolved here, once, before
-    anything runs. An ``out`` whose ``results.json`` has other settings is refused unless
-    ``force``."""
+    ``overrides``: ``{stage: {dotted field: value}}`` for every variant. Every stage config of
+    every variant is resolved once, before anything runs; an ``out`` whose ``results.json`` has
+    other settings is refused unless ``force``."""
     from leapbot_lite.evaluation.evaluate import check_out_dir
 
     scale = get_scale(scale)
@@ -402,10 +399,8 @@ def reproduce(scale: str | None = None, out: str | Path = "runs/reproduce", abla
     _agent_factory.cache_clear()   # policy directories may have been rebuilt since
     cfg = cfg or ReproduceConfig.preset(scale)
     out = check_out_dir(out, "out")
-    header = results_header(scale, cfg, overrides)
-    check_results_file(out, header, force)
     out.mkdir(parents=True, exist_ok=True)
-    results = Results(out / "results.json", header, force)
+    results = Results(out / "results.json", results_header(scale, cfg, overrides), force)
 
     try:
         return _reproduce(scale, out, chosen, plans, worlds, cfg, results, progress)

@@ -2,13 +2,10 @@
 
 from __future__ import annotations
 
-import logging
 from pathlib import Path
 
 from leapbot_lite.evaluation import paper_numbers as paper
 from leapbot_lite.io import atomic_write_bytes
-
-log = logging.getLogger(__name__)
 
 AXES = ("camera", "robot", "language", "lighting", "background", "noise", "layout")
 

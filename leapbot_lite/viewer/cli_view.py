@@ -1,11 +1,8 @@
 """``leapbot view PATH [--port P] [--host H] [--record OUT.html] [--episode I] [--json]``.
 
-PATH is a dataset directory (``manifest.json`` + episodes: the GUI has an episode picker) or one
-episode file. Without ``--record`` it serves the viewer until Ctrl-C and prints its URL; with
-``--record OUT.html`` it writes ``OUT.html`` (standalone page) and ``OUT.viser`` and exits.
-The server binds 127.0.0.1 unless ``--host`` says otherwise (a warning is printed: the viewer
-has no authentication); a host this machine cannot bind is refused before anything is loaded.
-``--port 0`` (default) picks a free port.
+PATH is a dataset directory or one episode file. Without ``--record`` it serves the viewer
+until Ctrl-C and prints its URL; with ``--record OUT.html`` it writes ``OUT.html`` and
+``OUT.viser`` and exits. A host other than loopback is warned about (the page has no login).
 """
 
 from __future__ import annotations

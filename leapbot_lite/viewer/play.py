@@ -253,9 +253,8 @@ class LivePlayer(EpisodePlayer):
         self.apply_frame(self.T - 1)
 
     def add_plan(self, plan) -> None:
-        step, pos, R = plan
-        node = self._add_plan(step, pos, R)
-        self.plan.append((step, pos, R))
+        node = self._add_plan(*plan)
+        self.plan.append(plan)
         self._plan_nodes.append(node)
         self._nodes.append(node)
         self.apply_frame(self.T - 1)

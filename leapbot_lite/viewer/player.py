@@ -1,13 +1,7 @@
 """Play an episode in viser: the robot, the two camera frustums, the predicted tool path.
 
-:class:`EpisodePlayer` draws one episode into a server's scene and applies frame ``t``
-(``apply_frame``): body poses from ``qpos[t]``, the camera frustums at the model's ``third`` and
-``wrist`` cameras showing the logged images, the TCP marker, and the predicted action chunk in
-force at ``t`` as the tool path it implies (executed part green, the rest orange: receding
-horizon). It has no GUI, so the recorder (``record.py``) uses it as is.
-
-:class:`EpisodeViewer` adds a server and the GUI: timeline slider, play/pause, speed, loop, an
-episode picker for a dataset directory, the instruction and outcome, and the camera images.
+:class:`EpisodePlayer` (no GUI; the recorder uses it) draws one episode into a server's scene;
+:class:`EpisodeViewer` adds a server and the GUI (timeline, play/pause, episode picker).
 
 Scene tree: ``/world/<body>/<geom>`` (robot and props), ``/cameras/{third,wrist}``,
 ``/overlay/tcp``, ``/overlay/tcp_path``, ``/overlay/plan/d<step>/{executed,planned}``, ``/info``.
@@ -73,12 +67,9 @@ def set_image(handle, image: np.ndarray, jpeg: bytes | None = None) -> None:
 
 
 def check_bindable(host: str, port: int = 0, field: str = "host", timeout: float = 3.0) -> None:
-    """Refuse (``ConfigError`` naming ``field``) a ``host`` this machine cannot listen on.
-
-    viser takes every ``OSError`` of its bind for a busy port and tries the next one, forever;
-    so ``host`` is resolved here (at most ``timeout`` seconds) and a socket bound to
-    ``(host, port)``. A busy ``port`` is left to viser (it moves to a free one): the host is
-    then bound at port 0."""
+    """Refuse (``ConfigError`` naming ``field``) a ``host`` this machine cannot listen on
+    (viser retries any failed bind on the next port, forever): resolved within ``timeout`` s,
+    then bound at ``port``, or at port 0 when ``port`` is busy (viser moves off it)."""
     import errno
     import socket
 
@@ -139,9 +130,8 @@ def start_server(host: str = "127.0.0.1", port: int = 0, label: str = "leapbot v
 
 
 def stop_server(server, timeout: float = 10.0) -> None:
-    """``server.stop()`` with its "Server stopped" line on stderr: the threads
-    :func:`start_server` saw start are joined (``timeout`` s in all) before stdout is restored,
-    as that line is printed by viser's event-loop thread as it exits."""
+    """``server.stop()`` with its "Server stopped" line (printed by viser's event-loop thread)
+    on stderr: the server's threads are joined (``timeout`` s in all) before stdout is restored."""
     import contextlib
     import sys
 
@@ -153,7 +143,9 @@ def stop_server(server, timeout: float = 10.0) -> None:
 
 
 class EpisodePlayer:
-    """One episode in ``server``'s scene; ``apply_frame(t)`` shows step ``t``."""
+    """One episode in ``server``'s scene; ``apply_frame(t)`` shows step ``t``: body poses, the
+    frustums at the ``third`` and ``wrist`` cameras with their images, the TCP marker and the
+    tool path of the chunk in force (executed part green, the rest orange: receding horizon)."""
 
     def __init__(self, server, model, jpeg_quality: int = 80, frustum_scale: float = 0.08):
         self.server, self.model = server, model
@@ -366,11 +358,9 @@ class ServedLoop:
 class EpisodeViewer(ServedLoop):
     """A viser server playing episodes of a dataset directory, an episode file or dict.
 
-    ``EpisodeViewer(path).serve()`` blocks (Ctrl-C stops); ``start()`` returns at once (tests,
-    notebooks). ``model``/``signature`` default to the world of ``leapbot_lite.sim``.
-    ``predicted_tcp``: the contract's list of ``(step, (H, 3), R)`` for a single episode, or a
-    dict ``{episode index: list}``. Binds ``127.0.0.1`` unless told otherwise; ``port=0`` picks
-    a free port (``viewer.port``, ``viewer.url``).
+    ``serve()`` blocks until Ctrl-C; ``start()`` returns at once. ``model``/``signature``
+    default to the world of ``leapbot_lite.sim``. ``predicted_tcp``: the contract's list of
+    ``(step, (H, 3), R)`` for a single episode, or a dict ``{episode index: list}``.
     """
 
     def __init__(self, path, host: str = "127.0.0.1", port: int = 0, *, model=None,

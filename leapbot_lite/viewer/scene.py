@@ -156,9 +156,8 @@ class MujocoScene:
 
     # ------------------------------------------------------------------ updates
     def set_qpos(self, qpos) -> int:
-        """Pose every body from joint positions ``qpos (nq,)`` (forward kinematics).
-
-        Returns the number of body nodes whose pose was sent (the ones that moved)."""
+        """Pose every body from joint positions ``qpos (nq,)`` (forward kinematics), sending
+        the moved bodies' poses in one ``server.atomic()`` window; returns how many moved."""
         import mujoco
 
         qpos = np.asarray(qpos, dtype=np.float64)
@@ -169,39 +168,28 @@ class MujocoScene:
             mujoco.mj_kinematics(self.model, self.data)
             mujoco.mj_comPos(self.model, self.data)
             mujoco.mj_camlight(self.model, self.data)
-            return self._push(self.data.xpos, self.data.xquat)
-
-    def _push(self, xpos: np.ndarray, xquat: np.ndarray) -> int:
-        """Send the moved bodies' poses (viser's setters send only a changed value, inside one
-        ``server.atomic()`` window); returns how many bodies were updated."""
-        ids = self.moving
-        dp = np.abs(xpos[ids] - self._sent_pos[ids]).max(axis=1)
-        dq = np.abs(xquat[ids] - self._sent_quat[ids]).max(axis=1)
-        changed = ids[~((dp < 1e-6) & (dq < 1e-6))]  # NaN (never sent) counts as changed
-        with self.server.atomic():
-            for b in changed:
-                handle = self.body_nodes[b]
-                handle.position = xpos[b]
-                handle.wxyz = xquat[b]
-        self._sent_pos[changed], self._sent_quat[changed] = xpos[changed], xquat[changed]
-        return len(changed)
+            xpos, xquat, ids = self.data.xpos, self.data.xquat, self.moving
+            dp = np.abs(xpos[ids] - self._sent_pos[ids]).max(axis=1)
+            dq = np.abs(xquat[ids] - self._sent_quat[ids]).max(axis=1)
+            changed = ids[~((dp < 1e-6) & (dq < 1e-6))]  # NaN (never sent) counts as changed
+            with self.server.atomic():
+                for b in changed:
+                    handle = self.body_nodes[b]
+                    handle.position = xpos[b]
+                    handle.wxyz = xquat[b]
+            self._sent_pos[changed], self._sent_quat[changed] = xpos[changed], xquat[changed]
+            return len(changed)
 
     # ------------------------------------------------------------------ cameras
     def camera_id(self, name: str) -> int:
         """Id of the camera called ``name`` or ending in ``/name`` (dm_control namespaces)."""
-        m = self.model
-        names = [m.camera(i).name for i in range(m.ncam)]
-        for i, n in enumerate(names):
-            if n == name or n.endswith("/" + name):
-                return i
-        return -1
+        names = [self.model.camera(i).name for i in range(self.model.ncam)]
+        return next((i for i, n in enumerate(names) if n == name or n.endswith("/" + name)), -1)
 
     def camera_pose(self, cam: int) -> tuple[np.ndarray, np.ndarray]:
-        """World pose of camera ``cam`` in viser's (OpenCV) camera convention: position, wxyz.
-
-        MuJoCo cameras look along -z with +y up; viser frustums look along +z with +y down,
-        so the frame is turned by pi about its x axis. Valid after ``set_qpos``.
-        """
+        """World pose of camera ``cam`` in viser's (OpenCV) convention: position, wxyz (MuJoCo
+        cameras look along -z with +y up, viser's along +z with +y down). Valid after
+        ``set_qpos``."""
         import mujoco
 
         with self._lock:
