@@ -12,7 +12,7 @@ import time
 
 import pytest
 
-from leapbot_lite.viewer import browser
+from tests import viewer_browser as browser
 
 pytestmark = [
     pytest.mark.browser,

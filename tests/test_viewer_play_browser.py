@@ -16,7 +16,7 @@ import time
 import numpy as np
 import pytest
 
-from leapbot_lite.viewer import browser
+from tests import viewer_browser as browser
 
 pytestmark = [
     pytest.mark.browser,

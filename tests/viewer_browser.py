@@ -120,7 +120,7 @@ def _screenshot(url, out_png, viewport, ready) -> dict:
 
 def screenshot_episode(out_png, step_fraction: float = 0.7, viewport=(1280, 760)) -> dict:
     """A scripted-expert episode served and moved to ``step_fraction`` of it, screenshot to
-    ``out_png`` (``python -m leapbot_lite.viewer.browser figures/viewer.png``)."""
+    ``out_png`` (``python -m tests.viewer_browser figures/viewer.png``)."""
     import time
 
     from leapbot_lite.sim import Expert, WorldConfig, make_env, rollout
@@ -161,7 +161,7 @@ def interrupt(proc, timeout_s: float = 30.0) -> None:
 def screenshot_play(out_png, pretrained: str = "small", seconds: float = 4.0,
                     viewport=(1280, 1180)) -> dict:
     """``leapbot play --pretrained NAME --autoplay`` played ``seconds`` in the browser,
-    screenshot to ``out_png`` (``python -m leapbot_lite.viewer.browser --play figures/play.png``).
+    screenshot to ``out_png`` (``python -m tests.viewer_browser --play figures/play.png``).
     """
     import json
     import subprocess
