@@ -99,6 +99,7 @@ VARIED = tuple(v for v in VARIANTS if v.startswith("varied_"))
 # variants evaluated on as many clean episodes as the full model (the others: ablation_episodes)
 FULL_BUDGET = ("paper_faithful", "full_joint", "parity", "full_seed1", "full_seed2",
                "paper_faithful_seed1", "paper_faithful_seed2", *VARIED)
+_SEV = f" (severity <= {TRAIN_VARIATION})"   # the end of the varied_* labels
 VARIANT_LABELS = {
     "full": "full model (semantic context + anchor dynamics, SIGReg ISAE, adapted JEPA)",
     "no_semantic": "no semantic context and no vision (instruction + proprio only)",
@@ -110,24 +111,19 @@ VARIANT_LABELS = {
                       "proprio dropout, lambda_f = 0, shared t, T = 1, R = H/2)",
     "full_joint": "full model sampled by joint denoising (no static cache)",
     "parity": "full model trained with the parity mask (cached = joint sampling)",
-    "varied_demos": f"full model on demonstrations varied along all seven axes (severity <= "
-                    f"{TRAIN_VARIATION})",
-    "varied_camera": f"full model on demonstrations whose camera pose varies (severity <= "
-                     f"{TRAIN_VARIATION})",
-    "varied_camera_robot": f"full model on demonstrations whose camera pose and robot start pose "
-                           f"vary (severity <= {TRAIN_VARIATION})",
-    "varied_no_robot": f"full model on demonstrations varied along every axis but the robot's "
-                       f"start pose (severity <= {TRAIN_VARIATION})",
-    "varied_appearance": f"full model on demonstrations varied along camera, language, lighting, "
-                         f"background and noise (severity <= {TRAIN_VARIATION})",
-    "varied_layout": f"full model on demonstrations whose object layout varies (severity <= "
-                     f"{TRAIN_VARIATION})",
-    "varied_camera_robot_nodrop": f"full model without proprio dropout, on demonstrations whose "
-                                  f"camera pose and robot start pose vary (severity <= "
-                                  f"{TRAIN_VARIATION})",
-    "varied_appearance_robot_nodrop": f"full model without proprio dropout, on demonstrations "
-                                      f"varied along every axis but the layout (severity <= "
-                                      f"{TRAIN_VARIATION})",
+    "varied_demos": "full model on demonstrations varied along all seven axes" + _SEV,
+    "varied_camera": "full model on demonstrations whose camera pose varies" + _SEV,
+    "varied_camera_robot": "full model on demonstrations whose camera pose and robot start pose "
+                           "vary" + _SEV,
+    "varied_no_robot": "full model on demonstrations varied along every axis but the robot's start "
+                       "pose" + _SEV,
+    "varied_appearance": "full model on demonstrations varied along camera, language, lighting, "
+                         "background and noise" + _SEV,
+    "varied_layout": "full model on demonstrations whose object layout varies" + _SEV,
+    "varied_camera_robot_nodrop": "full model without proprio dropout, on demonstrations whose "
+                                  "camera pose and robot start pose vary" + _SEV,
+    "varied_appearance_robot_nodrop": "full model without proprio dropout, on demonstrations "
+                                      "varied along every axis but the layout" + _SEV,
     "varied_appearance_robot_r16": "the same, step-0 windows drawn 16x (not 80x) as often",
     "varied_appearance_robot_12k": "the same as varied_appearance_robot_nodrop, 12000 steps",
     "varied_appearance_robot_18k": "the same as varied_appearance_robot_nodrop, 18000 steps",

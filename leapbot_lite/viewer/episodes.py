@@ -16,10 +16,10 @@ class EpisodeSource:
     """
 
     def __init__(self, source):
-        self.dir = None
+        self.dir, self._episode = None, None
         self.where = "<episode dict>"
         if isinstance(source, dict):
-            self._episodes = [source]
+            self._episode = source
             self.labels = [_label(0, source.get("meta", {}))]
             return
         path = Path(source)
@@ -31,15 +31,13 @@ class EpisodeSource:
             check(len(self.dir) > 0, f"{path}", "a directory with at least one episode", 0)
             self.labels = [_label(i, e) for i, e in enumerate(self.dir.entries)]
         elif path.is_file():
-            self._episodes = [None]
-            self._path = path
-            self.labels = [_label(0, {}, path.name)]
+            self.labels = [f"0: {path.name}"]
         else:
             raise ConfigError(f"{path}: expected an episode file (.npz) or a dataset directory, "
                               f"but it does not exist")
 
     def __len__(self) -> int:
-        return len(self.dir) if self.dir is not None else len(self._episodes)
+        return len(self.dir) if self.dir is not None else 1
 
     def load(self, i: int = 0) -> dict:
         """Episode ``i`` (arrays + ``meta``); clear :class:`ConfigError` naming the file."""
@@ -47,16 +45,14 @@ class EpisodeSource:
               f"an index in [0, {len(self)})", i)
         if self.dir is not None:
             return self.dir.episode(int(i))
-        if self._episodes[0] is None:
+        if self._episode is None:
             from leapbot_lite.data import read_episode
 
-            return read_episode(self._path)
-        return self._episodes[0]
+            return read_episode(Path(self.where))
+        return self._episode
 
     def file(self, i: int) -> str:
-        if self.dir is not None:
-            return str(self.dir.file(i))
-        return self.where
+        return str(self.dir.file(i)) if self.dir is not None else self.where
 
 
 def episode_image_size(ep: dict) -> int | None:
@@ -65,9 +61,7 @@ def episode_image_size(ep: dict) -> int | None:
     return int(np.asarray(img).shape[1]) if img is not None and np.ndim(img) == 4 else None
 
 
-def _label(i: int, meta: dict, name: str | None = None) -> str:
-    if name:
-        return f"{i}: {name}"
+def _label(i: int, meta: dict) -> str:
     outcome = "success" if meta.get("success") else (meta.get("failure_reason") or "failure")
     instr = str(meta.get("instruction", ""))[:40]
     return f"{i}: {outcome} - {instr}" if instr else f"{i}: {outcome}"
