@@ -92,10 +92,9 @@ CAMERA_FIELDS = ("cam_pos", "cam_quat", "cam_fovy")
 def perturbed_cameras(meta: dict, image_size: int | None = None) -> dict | None:
     """The camera fields (``cam_pos``, ``cam_quat``, ``cam_fovy``) an episode was recorded with.
 
-    The world's camera perturbation moves the third-person camera per episode (from the seed),
-    without changing the model signature; the episode stores only the severity. Rebuilding the
-    world with the episode's ``perturbation`` and ``reset(seed)`` reproduces the camera, so the
-    frustum sits where the images were taken. ``None`` when there is no camera perturbation.
+    The camera perturbation moves the camera per episode (from the seed) without changing the
+    model signature, so the world is rebuilt with the episode's ``perturbation`` and reset to
+    its seed. ``None`` when there is no camera perturbation.
     """
     pert = dict(meta.get("perturbation") or {})
     if not pert.get("camera") or meta.get("seed") is None:
