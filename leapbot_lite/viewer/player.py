@@ -1,13 +1,7 @@
 """Play an episode in viser: the robot, the two camera frustums, the predicted tool path.
 
-:class:`EpisodePlayer` draws one episode into a server's scene and applies frame ``t``
-(``apply_frame``): body poses from ``qpos[t]``, the camera frustums at the model's ``third`` and
-``wrist`` cameras showing the logged images, the TCP marker, and the predicted action chunk in
-force at ``t`` as the tool path it implies (executed part green, the rest orange: receding
-horizon). It has no GUI, so the recorder (``record.py``) uses it as is.
-
-:class:`EpisodeViewer` adds a server and the GUI: timeline slider, play/pause, speed, loop, an
-episode picker for a dataset directory, the instruction and outcome, and the camera images.
+:class:`EpisodePlayer` (no GUI; the recorder uses it) draws one episode into a server's scene;
+:class:`EpisodeViewer` adds a server and the GUI (timeline, play/pause, episode picker).
 
 Scene tree: ``/world/<body>/<geom>`` (robot and props), ``/cameras/{third,wrist}``,
 ``/overlay/tcp``, ``/overlay/tcp_path``, ``/overlay/plan/d<step>/{executed,planned}``, ``/info``.
@@ -15,7 +9,6 @@ Scene tree: ``/world/<body>/<geom>`` (robot and props), ``/cameras/{third,wrist}
 
 from __future__ import annotations
 
-import logging
 import threading
 import time
 import weakref
@@ -27,18 +20,14 @@ from leapbot_lite.viewer.episodes import (CAMERA_FIELDS, EpisodeSource, active_p
                                           perturbed_cameras, world_model)
 from leapbot_lite.viewer.scene import MujocoScene
 
-log = logging.getLogger(__name__)
-
 VIEWS = ("third", "wrist")
 EXECUTED_RGB, PLANNED_RGB, TCP_RGB = (40, 180, 60), (245, 140, 20), (120, 120, 130)
 SPEEDS = ("0.25x", "0.5x", "1x", "2x", "4x")
 
 
 def _remember_missing_image_codecs() -> None:
-    """viser encodes images with OpenCV if ``import cv2`` works, else with imageio, whose
-    Pillow plugin tries ``import pillow_heif``; when absent, both imports are retried for every
-    image, a scan of ``sys.path`` costing ~1 ms. Record each miss once (``sys.modules[name] =
-    None`` makes later imports fail at once, as they would anyway)."""
+    """viser tries ``import cv2`` (and imageio ``import pillow_heif``) for every image; record
+    each missing one once (``sys.modules[name] = None`` makes later imports fail at once)."""
     import importlib.util
     import sys
 
@@ -63,14 +52,9 @@ def encode_jpeg(image: np.ndarray, quality: int = 80) -> bytes:
 
 
 def set_image(handle, image: np.ndarray, jpeg: bytes | None = None) -> None:
-    """Show ``image`` on a frustum or GUI image handle, from pre-encoded ``jpeg`` when given.
-
-    ``handle.image = image`` re-encodes on every call (~0.5 ms with viser's imageio path);
-    an episode's frames are encoded once at load instead (``EpisodePlayer.load``) and the
-    bytes assigned to the handle's image field (``_image_data`` on frustums, ``_data`` on GUI
-    images: what viser's own setter assigns), falling back to the setter if those fields are
-    not there.
-    """
+    """Show ``image`` on a frustum or GUI image handle, from pre-encoded ``jpeg`` when given:
+    the bytes go to the field viser's own setter assigns (``_image_data`` on frustums, ``_data``
+    on GUI images), else the setter encodes ``image``."""
     hints = getattr(handle, "_prop_hints", {})
     field = "_image_data" if "_image_data" in hints else "_data" if "_data" in hints else None
     if jpeg is None or field is None or "_format" not in hints:
@@ -83,15 +67,11 @@ def set_image(handle, image: np.ndarray, jpeg: bytes | None = None) -> None:
 
 
 def check_bindable(host: str, port: int = 0, field: str = "host", timeout: float = 3.0) -> None:
-    """Refuse (``ConfigError`` naming ``field``) a ``host`` this machine cannot listen on.
-
-    viser takes every ``OSError`` of its bind for a busy port and tries the next one, forever;
-    so ``host`` is resolved here (at most ``timeout`` seconds) and a socket bound to
-    ``(host, port)``. A busy ``port`` is left to viser (it moves to a free one): the host is
-    then bound at port 0."""
+    """Refuse (``ConfigError`` naming ``field``) a ``host`` this machine cannot listen on
+    (viser retries any failed bind on the next port, forever): resolved within ``timeout`` s,
+    then bound at ``port``, or at port 0 when ``port`` is busy (viser moves off it)."""
     import errno
     import socket
-    import threading
 
     from leapbot_lite.config import ConfigError
 
@@ -131,10 +111,8 @@ _START_LOCK = threading.Lock()
 
 def start_server(host: str = "127.0.0.1", port: int = 0, label: str = "leapbot viewer"):
     """A ``viser.ViserServer`` whose console banner goes to stderr (stdout stays for --json);
-    a ``host`` that cannot be bound is refused first (:func:`check_bindable`).
-
-    The daemon threads that appear while the server starts (viser's event-loop thread) are
-    remembered for :func:`stop_server`."""
+    a ``host`` that cannot be bound is refused first (:func:`check_bindable`). The daemon
+    threads it starts are remembered for :func:`stop_server`."""
     import contextlib
     import sys
 
@@ -152,9 +130,8 @@ def start_server(host: str = "127.0.0.1", port: int = 0, label: str = "leapbot v
 
 
 def stop_server(server, timeout: float = 10.0) -> None:
-    """``server.stop()`` with its "Server stopped" line on stderr: the threads
-    :func:`start_server` saw start are joined (``timeout`` s in all) before stdout is restored,
-    as that line is printed by viser's event-loop thread as it exits."""
+    """``server.stop()`` with its "Server stopped" line (printed by viser's event-loop thread)
+    on stderr: the server's threads are joined (``timeout`` s in all) before stdout is restored."""
     import contextlib
     import sys
 
@@ -166,7 +143,9 @@ def stop_server(server, timeout: float = 10.0) -> None:
 
 
 class EpisodePlayer:
-    """One episode in ``server``'s scene; ``apply_frame(t)`` shows step ``t``."""
+    """One episode in ``server``'s scene; ``apply_frame(t)`` shows step ``t``: body poses, the
+    frustums at the ``third`` and ``wrist`` cameras with their images, the TCP marker and the
+    tool path of the chunk in force (executed part green, the rest orange: receding horizon)."""
 
     def __init__(self, server, model, jpeg_quality: int = 80, frustum_scale: float = 0.08):
         self.server, self.model = server, model
@@ -185,7 +164,8 @@ class EpisodePlayer:
 
     def _set_initial_camera(self) -> None:
         """Start where the model's ``overview`` camera looks from, else from ``model.stat``."""
-        center, extent = self.scene.view_bounds()
+        stat = self.model.stat
+        center, extent = np.asarray(stat.center, np.float64), float(stat.extent)
         cam = self.server.initial_camera
         ov = self.scene.camera_id("overview")
         if ov >= 0:
@@ -228,8 +208,7 @@ class EpisodePlayer:
                 self._tcp = s.add_icosphere("/overlay/tcp", radius=0.012, color=(230, 40, 200),
                                             position=tcp[0])
                 self._nodes.append(self._tcp)
-            for k, (step, pos, R) in enumerate(self.plan):
-                self._plan_nodes.append(self._add_plan(step, pos, R))
+            self._plan_nodes = [self._add_plan(*p) for p in self.plan]
             self._nodes += self._plan_nodes
             for view, cam in self.cameras.items():
                 img = ep.get(view)
@@ -319,17 +298,23 @@ def info_markdown(meta: dict, T: int) -> str:
 
 class ServedLoop:
     """A viser server with one background loop thread: :meth:`start`, :meth:`serve` (until
-    Ctrl-C) and :meth:`stop`. Subclasses set ``server``, ``_stop`` (an Event) and ``_thread =
-    None``, and define :meth:`_run` (the loop); ``_before_stop`` runs after the stop is set."""
+    Ctrl-C) and :meth:`stop`. Subclasses call :meth:`_open` and define ``_run`` (the loop)."""
 
     _thread_name = "leapbot-viewer"
     _join_timeout = 5.0
 
-    def _run(self) -> None:  # pragma: no cover - defined by subclasses
-        raise NotImplementedError
-
-    def _before_stop(self) -> None:
-        pass
+    def _open(self, host: str, port: int, label: str, player, build) -> None:
+        """Start the server and ``self.player = player(server)``, then ``build()`` (the GUI);
+        the server is stopped again if that fails (a bad episode)."""
+        self._stop = threading.Event()
+        self._thread = None
+        self.server = start_server(host, port, label)
+        try:
+            self.player = player(self.server)
+            build()
+        except BaseException:
+            stop_server(self.server)
+            raise
 
     @property
     def port(self) -> int:
@@ -364,7 +349,6 @@ class ServedLoop:
 
     def stop(self) -> None:
         self._stop.set()
-        self._before_stop()
         if self._thread is not None:
             self._thread.join(timeout=self._join_timeout)
             self._thread = None
@@ -374,11 +358,9 @@ class ServedLoop:
 class EpisodeViewer(ServedLoop):
     """A viser server playing episodes of a dataset directory, an episode file or dict.
 
-    ``EpisodeViewer(path).serve()`` blocks (Ctrl-C stops); ``start()`` returns at once (tests,
-    notebooks). ``model``/``signature`` default to the world of ``leapbot_lite.sim``.
-    ``predicted_tcp``: the contract's list of ``(step, (H, 3), R)`` for a single episode, or a
-    dict ``{episode index: list}``. Binds ``127.0.0.1`` unless told otherwise; ``port=0`` picks
-    a free port (``viewer.port``, ``viewer.url``).
+    ``serve()`` blocks until Ctrl-C; ``start()`` returns at once. ``model``/``signature``
+    default to the world of ``leapbot_lite.sim``. ``predicted_tcp``: the contract's list of
+    ``(step, (H, 3), R)`` for a single episode, or a dict ``{episode index: list}``.
     """
 
     def __init__(self, path, host: str = "127.0.0.1", port: int = 0, *, model=None,
@@ -391,21 +373,12 @@ class EpisodeViewer(ServedLoop):
         self._plans = predicted_tcp if isinstance(predicted_tcp, dict) else {0: predicted_tcp}
         self._lock = threading.RLock()
         self._playing = threading.Event()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
         self.episode = -1
-        self.server = start_server(host, port)
-        try:
-            self.player = EpisodePlayer(self.server, model)
-            self._build_gui()
-            self.select_episode(episode)
-        except BaseException:   # a bad episode: do not leave the server running
-            stop_server(self.server)
-            raise
-
+        self._open(host, port, "leapbot viewer", lambda server: EpisodePlayer(server, model),
+                   lambda: self._build_gui(episode))
 
     # ------------------------------------------------------------------ GUI
-    def _build_gui(self) -> None:
+    def _build_gui(self, episode: int) -> None:
         import viser
 
         gui = self.server.gui
@@ -440,6 +413,8 @@ class EpisodeViewer(ServedLoop):
         def _(_event) -> None:
             with self._lock:
                 self.player.set_show_plan(self.plan_box.value)
+
+        self.select_episode(episode)
 
     # ------------------------------------------------------------------ control
     def select_episode(self, i: int) -> None:
@@ -484,7 +459,7 @@ class EpisodeViewer(ServedLoop):
     def playing(self) -> bool:
         return self._playing.is_set()
 
-    def _loop(self) -> None:
+    def _run(self) -> None:
         while not self._stop.is_set():
             hz = float((self.player.ep.get("meta") or {}).get("control_hz", 10) or 10)
             dt = 1.0 / (hz * float(self.speed.value.rstrip("x")))
@@ -500,14 +475,6 @@ class EpisodeViewer(ServedLoop):
             self.set_step(nxt)
             self._stop.wait(max(0.0, dt - (time.perf_counter() - t0)))
 
-    def _run(self) -> None:
-        self._loop()
-
-    def _before_stop(self) -> None:
+    def stop(self) -> None:
         self._playing.clear()
-
-    def __enter__(self) -> "EpisodeViewer":
-        return self.start()
-
-    def __exit__(self, *exc) -> None:
-        self.stop()
+        super().stop()
