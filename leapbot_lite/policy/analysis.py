@@ -1,18 +1,6 @@
 """What notebook 04 shows about a trained policy: loss curves, sampled chunks against the
-expert's, and the anchor's imagined future decoded back to JEPA tokens (as token-PCA images).
-
-* :func:`heldout_dataset`: windows the policy never trained on; :func:`fresh_heldout` records
-  and encodes new held-out episodes for a policy whose training data is elsewhere (shipped).
-* :func:`read_curves` / :func:`plot_curves`: every loss term of ``metrics.jsonl`` (train and
-  held-out ``eval/``) against the step.
-* :func:`heldout_chunks`: sampled action chunks (cached inference, real units) and the expert's
-  chunks on evenly spaced held-out windows; :func:`plot_chunks` draws them joint by joint.
-* :func:`imagined_future`: the future head's ``z_future_hat`` (appendix "Future Semantic
-  Head") from the anchor tokens of the current observation. ``L_future`` compares
-  ``LN(z_future_hat)`` with ``LN(z_fut)``, so the head is trained only up to a per-token
-  offset and scale; we give it the current observation's per-token mean and std before
-  decoding (no information from the true future is used). :func:`token_pca_images` decodes
-  latents with the ISAE decoder and maps tokens to RGB with one PCA basis shared by all panels.
+expert's, and the future head's imagined latents (appendix "Future Semantic Head") decoded back
+to JEPA tokens as token-PCA images.
 """
 
 from __future__ import annotations
@@ -61,9 +49,8 @@ def plot_curves(curves: dict, axes=None, label: str = ""):
 
 
 def heldout_dataset(model, latents_dir: str | Path | None = None):
-    """Held-out windows of a policy loaded with ``load_policy`` (never trained on): the held-out
-    episodes of its own latent dataset, or every window of ``latents_dir`` (``fresh_heldout``,
-    for a shipped policy whose training data is not on this machine)."""
+    """Held-out windows of a ``load_policy`` model: its latent dataset's held-out episodes, or
+    every window of ``latents_dir`` (``fresh_heldout``, for a shipped policy)."""
     from leapbot_lite.policy.latents import LatentDataset
 
     if latents_dir is not None:
@@ -74,10 +61,9 @@ def heldout_dataset(model, latents_dir: str | Path | None = None):
 
 def fresh_heldout(policy_dir: str | Path, out: str | Path, episodes: int = 4, seed: int = 0,
                   show_progress: bool = False) -> Path:
-    """Record ``episodes`` expert episodes on held-out scenes (``eval_seeds(seed, episodes)``,
-    disjoint from every demonstration) in the world of the policy at ``policy_dir``, and encode
-    them with that policy's own JEPA and ISAE into a latent dataset at ``out/latents`` (its
-    windows as the latents stage writes them); returns that directory. Resumes what exists."""
+    """Record ``episodes`` expert episodes on held-out scenes (``eval_seeds``) in the world of
+    the policy at ``policy_dir`` and encode them with its own JEPA and ISAE into
+    ``out/latents`` (returned; resumes what exists)."""
     from leapbot_lite.data.demos import generate_demos
     from leapbot_lite.evaluation.evaluate import eval_seeds, policy_world
     from leapbot_lite.policy.latents import META, LatentsConfig, build_latent_dataset
@@ -102,8 +88,7 @@ def fresh_heldout(policy_dir: str | Path, out: str | Path, episodes: int = 4, se
 
 
 def frames_for(ds, episode: int, step: int, view: str = "third"):
-    """The demo frames of a window of the latent dataset ``ds``: current ``(H, W, 3)`` and
-    future (k steps ahead, clamped)."""
+    """A window's current and future (k steps ahead) demo frames ``(H, W, 3)``."""
     from leapbot_lite.data import EpisodeDir
 
     meta = ds.meta
@@ -111,7 +96,7 @@ def frames_for(ds, episode: int, step: int, view: str = "third"):
     return video[int(step)], video[min(int(step) + meta["config"]["future_k"], len(video) - 1)]
 
 
-def _batch(ds, n: int, full_chunks: bool = False) -> dict:
+def spaced_batch(ds, n: int, full_chunks: bool = False) -> dict:
     """``n`` evenly spaced windows (with ``full_chunks``: only windows with no padded step)."""
     pool = torch.arange(len(ds))
     if full_chunks and bool(ds.w["action_mask"].all(1).any()):
@@ -123,12 +108,9 @@ def _batch(ds, n: int, full_chunks: bool = False) -> dict:
 
 @torch.no_grad()
 def heldout_chunks(model, ds, n: int = 4, seed: int = 0) -> dict:
-    """Sampled (cached inference) vs expert chunks on ``n`` evenly spaced windows of ``ds``
-    whose chunk has no padding.
-
-    Returns ``pred, expert (n, H, 7)`` real units, ``mask (n, H)``, ``episode``, ``step``.
-    """
-    b = _batch(ds, n, full_chunks=True)
+    """Sampled (cached) vs expert chunks ``(n, H, 7)`` in real units, ``mask``, ``episode``,
+    ``step`` on ``n`` evenly spaced unpadded windows of ``ds``."""
+    b = spaced_batch(ds, n, full_chunks=True)
     z = model.sample_normalized(b["z_obs"], model.batch_context(b),
                                 generator=torch.Generator().manual_seed(seed))
     return {"pred": model.decode_actions(z, b["proprio"]), "expert": b["actions"],
@@ -137,13 +119,10 @@ def heldout_chunks(model, ds, n: int = 4, seed: int = 0) -> dict:
 
 @torch.no_grad()
 def sampler_gap(model, ds, n: int = 64, seed: int = 0) -> dict:
-    """Cached against joint sampling of the same noise on ``n`` held-out windows of ``ds``.
-
-    Returns ``rel`` = ||a_cached - a_joint|| / ||a_joint|| over the normalised chunks (0 with
-    the ``parity`` mask; the ``paper`` mask trains the action stream on noisy future tokens
-    that the cache does not hold), ``joint_mse`` and ``cached_mse`` (rad^2, joints only,
-    against the expert's chunks)."""
-    b = _batch(ds, n, full_chunks=True)
+    """Cached against joint sampling of the same noise on ``n`` windows of ``ds``: ``rel`` =
+    ||a_cached - a_joint|| / ||a_joint|| (0 with the ``parity`` mask), and each one's joint
+    MSE against the expert."""
+    b = spaced_batch(ds, n, full_chunks=True)
     ctx = model.batch_context(b)
     out = {}
     for sampler in ("cached", "joint"):
@@ -182,12 +161,9 @@ def plot_chunks(chunks: dict, joints=range(7)):
 
 @torch.no_grad()
 def imagined_future(model, ds, n: int = 3) -> dict:
-    """The anchor's predicted future latents for ``n`` windows of ``ds``, in latent units.
-
-    Returns ``z_obs, z_fut, z_hat (n, v, t, h, w, d_z)`` (``z_hat`` rescaled per token to the
-    current observation's mean/std, see module docstring), ``episode``, ``step``.
-    """
-    b = _batch(ds, n)
+    """``z_obs, z_fut, z_hat (n, v, t, h, w, d_z)`` (:func:`future_latents`), ``episode``,
+    ``step`` for ``n`` windows of ``ds``."""
+    b = spaced_batch(ds, n)
     z_hat = future_latents(model, b["z_obs"], model.batch_context(b))
     return {"z_obs": b["z_obs"], "z_fut": b["z_fut"], "z_hat": z_hat, "episode": b["episode"],
             "step": b["step"]}
@@ -195,9 +171,8 @@ def imagined_future(model, ds, n: int = 3) -> dict:
 
 @torch.no_grad()
 def future_latents(model, z_obs: torch.Tensor, ctx) -> torch.Tensor:
-    """The future head's latents k steps after ``z_obs (b, v, t, h, w, d_z)`` under the
-    context ``ctx`` (``model.batch_context``), rescaled per token to the current observation's
-    mean and std (``L_future`` fixes them only up to that); same shape as ``z_obs``."""
+    """The future head's latents k steps after ``z_obs (b, v, t, h, w, d_z)``, rescaled per
+    token to the current observation's mean and std (``L_future`` compares LN'd latents)."""
     mot = model.mot
     a = torch.zeros(len(z_obs), mot.cfg.horizon, mot.cfg.action_dim)
     t = torch.zeros(len(z_obs))
@@ -208,10 +183,9 @@ def future_latents(model, z_obs: torch.Tensor, ctx) -> torch.Tensor:
 
 @torch.no_grad()
 def future_head_error(model, ds, n: int = 256) -> dict:
-    """How well the future head predicts: ``L_future`` = SmoothL1(LN(z_future_hat), LN(z_fut))
-    on ``n`` evenly spaced windows of ``ds`` (the anchor sees only the current observation),
-    against ``copy``: the same loss for the current latents taken as the prediction."""
-    b = _batch(ds, n)
+    """``L_future`` of the head on ``n`` windows of ``ds``, against ``copy``: the same loss
+    with the current latents as the prediction."""
+    b = spaced_batch(ds, n)
     z_hat = future_latents(model, b["z_obs"], model.batch_context(b))  # LN undoes its rescale
 
     def ln(x):
@@ -224,8 +198,8 @@ def future_head_error(model, ds, n: int = 256) -> dict:
 
 @torch.no_grad()
 def token_pca_images(isae, latents: list[torch.Tensor], grid) -> list[torch.Tensor]:
-    """Decode each ``(t, h, w, d_z)`` latent with the ISAE, project its JEPA tokens on the
-    first 3 principal components of *all* panels together -> RGB images ``(h, w, 3)`` in [0, 1]."""
+    """ISAE-decode each ``(t, h, w, d_z)`` latent and project its JEPA tokens on the first 3
+    principal components of all panels together -> RGB ``(h, w, 3)`` in [0, 1]."""
     t, h, w = grid
     toks = [isae.decode(z.reshape(1, t * h * w, -1).float())[0] for z in latents]  # (n, D)
     allt = torch.cat(toks)

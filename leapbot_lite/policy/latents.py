@@ -1,8 +1,7 @@
 """The latent dataset: demonstration windows encoded once by the frozen JEPA and the ISAE.
 
-Stage III trains the MoT in ISAE latent space with both encoders frozen (paper appendix,
-"Stage III: Asymmetric World-Action Co-Diffusion"), so images are encoded exactly once, here,
-and policy training never touches pixels.
+Stage III trains the MoT in ISAE latent space with both encoders frozen (appendix "Stage III:
+Asymmetric World-Action Co-Diffusion"), so images are encoded once, here.
 
 Format (``FORMAT_VERSION`` = 1), a directory written atomically (``latents.json`` last):
 
@@ -21,11 +20,8 @@ Format (``FORMAT_VERSION`` = 1), a directory written atomically (``latents.json`
     encoder, ISAE and demos directories: dir name, config hash, weight-file hashes),
     ``text_encoder`` (its config), ``instructions`` (strings, by id), ``grid``, shapes, counts.
 
-Frames are stored once and windows index them (a window's future frame is another window's
-current frame), so the file is half the size of a window-major layout. :class:`LatentDataset`
-refuses a directory whose format version differs or whose recorded sources changed (a
-re-trained encoder or ISAE) with a :class:`~leapbot_lite.config.ConfigError` - a stale cache is
-never used silently.
+:class:`LatentDataset` refuses a directory whose format version or recorded sources changed
+with a :class:`~leapbot_lite.config.ConfigError`.
 """
 
 from __future__ import annotations
@@ -51,17 +47,13 @@ TENSORS = "latents.safetensors"
 META = "latents.json"
 
 
-# ---------------------------------------------------------------- fingerprints of the sources
 def _sha(path: Path, length: int = 16) -> str:
     return file_sha256(path)[:length]
 
 
 def artifact_fingerprint(path: str | Path) -> dict:
-    """What identifies an upstream artifact: its dir name, config hash and weight-file hashes.
-
-    The config comes from ``done.json`` (pipeline stages) or ``config.json`` (engine runs); the
-    demos directory is identified by its ``manifest.json``.
-    """
+    """An upstream artifact's dir name, config hash (``done.json`` or ``config.json``),
+    ``manifest.json`` hash (demos) and weight-file hashes."""
     path = Path(path)
     check(path.is_dir(), "source artifact", "an existing directory", str(path))
     fp: dict = {"dir": path.name}
@@ -90,7 +82,6 @@ def check_sources(meta: dict, where: str) -> None:
                 f"(expected fingerprint {rec['fingerprint']}, got {now}); rebuild the 'latents' stage")
 
 
-# ---------------------------------------------------------------------------- config + build
 TEXT_ENCODERS = ("hashed", "minilm")
 
 
@@ -103,13 +94,10 @@ class LatentsConfig:
     views: tuple[str, ...] = ("third", "wrist")
     encode_batch: int = 64
     encoder: str = "jepa-lora"  # "jepa-lora" (Stage I adapted) | "jepa" (base: the ablation)
-    # the observation's JEPA clip (policy.encode.OBS_CLIPS): "history" = the frames ending at the
-    # step, the ISAE's Stage II input form; "repeat" = the step's frame alone (not in the paper)
-    obs_clip: str = "history"
-    # the instruction encoder (mot.text): "hashed" = the offline stand-in for the paper's frozen
-    # T5; "minilm" = all-MiniLM-L6-v2's token states (not in the paper; the sentence extra)
+    obs_clip: str = "history"  # the observation's JEPA clip, policy.encode.OBS_CLIPS
+    # "hashed" (the offline stand-in for the paper's frozen T5) | "minilm" (mot.text)
     text_encoder: str = "hashed"
-    # the hashed encoder's width and length (the MoT's text_dim / text_len); minilm: 384 x 24
+    # the hashed encoder's width and length (the MoT's text_dim / text_len)
     text_dim: int = 32
     text_len: int = 8
 
@@ -141,14 +129,11 @@ class LatentsConfig:
 def build_latent_dataset(demos_dir, encoder_dir, isae_dir, out_dir, cfg: LatentsConfig,
                          text_encoder, show_progress: bool = True, fx=None, isae=None,
                          text_record: dict | None = None) -> dict:
-    """Encode every window of ``demos_dir`` into ``out_dir`` (see module docstring); returns a summary.
+    """Encode every window of ``demos_dir`` into ``out_dir`` (module docstring) -> a summary.
 
-    ``text_encoder``: the mot text encoder (offline default); ``text_record`` (how to rebuild it,
-    see ``stages.make_text_encoder``) is stored in ``latents.json``. ``fx`` /
-    ``isae``: already-loaded encoders (default: loaded from ``encoder_dir`` / ``isae_dir``).
-    Per-episode frame latents are written to ``out_dir/parts/`` first, so an interrupted build
-    resumes where it stopped; the final files are written atomically, ``latents.json`` last.
-    """
+    ``text_record`` (``stages.make_text_encoder``) is stored in ``latents.json``; ``fx`` /
+    ``isae``: already-loaded encoders. Per-episode latents go to ``out_dir/parts/`` first, so an
+    interrupted build resumes."""
     from safetensors.torch import load_file, save_file
 
     from leapbot_lite.data import EpisodeDir, WindowDataset
@@ -181,8 +166,7 @@ def build_latent_dataset(demos_dir, encoder_dir, isae_dir, out_dir, cfg: Latents
     windows = WindowDataset(demos_dir, horizon=cfg.horizon, future_k=cfg.future_k, views=())
     episodes = list(windows.episodes)  # directory indices (successful episodes by default)
 
-    # 1) every step of every episode (its observation clip) through JEPA -> ISAE (mu), once;
-    #    resumable per episode.
+    # 1) every step of every episode through JEPA -> ISAE (mu), resumable per episode
     grid = None
     for e in progress(episodes, desc="latents: encode", enable=show_progress):
         part = parts / f"episode_{e:06d}.safetensors"
@@ -247,7 +231,6 @@ def build_latent_dataset(demos_dir, encoder_dir, isae_dir, out_dir, cfg: Latents
             "bytes": (out_dir / TENSORS).stat().st_size}
 
 
-# ---------------------------------------------------------------------------------- reading
 def read_meta(path: str | Path) -> dict:
     """``latents.json`` of a latent dataset, with the format version checked."""
     path = Path(path)
@@ -263,14 +246,12 @@ OBJECT_KEYS = ("obj_xy", "alt_id", "alt_obj_xy")  # per-window tensors of attach
 
 
 class LatentDataset(Dataset):
-    """Windows of a latent dataset, optionally restricted to some ``episodes``.
+    """Windows of a latent dataset (held in memory), optionally of some ``episodes`` only.
 
-    Item: ``z_obs, z_fut (v, t, h, w, d_z)``, ``actions (H, 7)`` raw units, ``action_mask (H,)``
+    Item: ``z_obs, z_fut (v, t, h, w, d_z)``, ``actions (H, 7)`` raw, ``action_mask (H,)``
     bool, ``proprio (7,)``, ``text (n_text, text_dim)``, ``text_mask (n_text,)`` bool,
-    ``episode``, ``step`` (0-d int64), ``obj_xy (4,)`` (and the ``alt_*`` keys) after
-    :meth:`attach_objects` and
-    ``pixels (v, s, s, 3)`` uint8 after :meth:`attach_pixels`. The
-    whole file is held in memory (small by design).
+    ``episode``, ``step``; ``obj_xy (4,)`` and ``alt_*`` after :meth:`attach_objects`,
+    ``pixels (v, s, s, 3)`` uint8 after :meth:`attach_pixels`.
     """
 
     def __init__(self, path: str | Path, episodes=None, verify_sources: bool = True,
@@ -304,14 +285,11 @@ class LatentDataset(Dataset):
         self.w["action_mask"] = t["action_mask"][rows].bool()
 
     def attach_objects(self, alternatives: int = 0, seed: int = 0) -> "LatentDataset":
-        """Add ``obj_xy (4,)`` to every item: the named fruit's and container's xy (m) at the
-        window's step, from the demos' ``qpos`` (``policy.objects``; computed once, in memory
-        only, and shared with subsets made afterwards). With ``alternatives = J > 0`` each
-        step-0 window also gets J other instructions, drawn once with ``seed``, and where the
-        objects they name lie in its scene: items then carry ``alt_text (J, n_text,
-        text_dim)``, ``alt_text_mask (J, n_text)`` and ``alt_obj_xy (J, 4)``
-        (``PolicyConfig.obj_t1_alternatives``; other windows repeat their own). Returns
-        ``self``."""
+        """Add ``obj_xy (4,)``, the named fruit's and container's xy (m) at the window's step
+        (``policy.objects``; in memory, shared with later subsets). With ``alternatives = J >
+        0`` each step-0 window also gets J other instructions drawn with ``seed`` and where the
+        objects they name lie: ``alt_text``, ``alt_text_mask``, ``alt_obj_xy (J, 4)`` (other
+        windows repeat their own). Returns ``self``."""
         from leapbot_lite.policy.objects import object_positions
 
         t = self._t
@@ -342,9 +320,8 @@ class LatentDataset(Dataset):
         return self
 
     def attach_pixels(self, size: int) -> "LatentDataset":
-        """Add ``pixels (v, size, size, 3)`` uint8 to every item: the window's current camera
-        frames from the demos, downsampled (``policy.raw_visual``; in memory only, shared with
-        subsets made afterwards). Returns ``self``."""
+        """Add ``pixels (v, size, size, 3)`` uint8, the window's current camera frames
+        downsampled (``policy.raw_visual``; in memory, shared with later subsets)."""
         from leapbot_lite.policy.raw_visual import pixel_table
 
         if "pixels" not in self._t:
@@ -380,10 +357,8 @@ class LatentDataset(Dataset):
 
 
 class RepeatedWindows(Dataset):
-    """``ds`` with every window whose start step is below ``early_steps`` listed ``repeat`` times,
-    the rest once: a seeded shuffle over this index list draws those windows that much more
-    often. Items are ``ds``'s own; ``rows (n,)`` maps this dataset's index to ``ds``'s;
-    ``early_share``: the early windows' share of the draws."""
+    """``ds`` with every window starting before ``early_steps`` listed ``repeat`` times;
+    ``rows (n,)`` maps to ``ds``'s index, ``early_share`` is those windows' share of draws."""
 
     def __init__(self, ds: LatentDataset, early_steps: int, repeat: int):
         check(isinstance(early_steps, int) and early_steps >= 0, "early_steps", "an int >= 0",

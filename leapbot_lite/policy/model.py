@@ -14,25 +14,14 @@ with ``a`` the normalised action chunk, ``z_fut`` the ISAE latents of the frames
 independent schedulers, each ``t = s u / (1 + (s - 1) u)``, ``u ~ U(0, 1)``, shift ``s = 5``
 (appendix "Training Objectives and Optimization").
 
-Loss weights. The paper's training table and Sec. "Training Objectives" give
-``lambda_a = lambda_s = 1, lambda_f = 0`` (the "main experiments" values: the paper preset uses
-them). The paper is not consistent: its Stage III text sets ``lambda_act = 0.1`` and
-``lambda_jepa = 1.0`` (``L_total = lambda_act L_act + lambda_jepa L_jepa``), its Training
-section ``lambda_jepa = 0.1``, and its ablation table turns on future prediction with weight 0.2
-for the best row. Our toy/small presets use that best ablation row: ``lambda_f = 0.2``.
-
-The loss itself is the mot's ``flow.world_action_loss`` (interpolant, shifted schedulers,
-masked action MSE, future head); this module adds the normalisers, the variants and sampling.
-
-``use_semantic=False`` is the ablation baseline of the paper's first ablation row: the action
-stream sees no semantic tokens (only its own tokens and the context), and no semantic loss is
-computed. Action and proprio normalisation: :mod:`leapbot_lite.policy.normalize`.
+Loss weights: the paper's training table gives ``lambda_a = lambda_s = 1, lambda_f = 0`` (the
+paper preset); the toy/small presets use its best ablation row, ``lambda_f = 0.2``.
+``use_semantic=False`` is the ablation baseline "without semantic context" (first ablation row).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import logging
 from dataclasses import dataclass, field
 
 import torch
@@ -45,35 +34,18 @@ from leapbot_lite.mot.masks import MaskVariant
 from leapbot_lite.policy.normalize import (Normalizer, Normalizers, from_model_actions,
                                            to_model_actions)
 
-log = logging.getLogger(__name__)
-
 ACTION_REPRS = ("absolute", "delta")
 
 
-# The toy and small presets' training switches that are not in the paper (the paper preset keeps
-# its training table verbatim): the object-position loss, step-0 windows drawn 80x as often and
-# proprio dropout (remedies for the wrong-fruit reach), independent timesteps for the two
-# streams, and the future head's weight 0.2 (the paper's best ablation row; its training table
-# says 0). Their measured effect: docs/experiments.md.
+# Not in the paper, for the toy and small presets: the object-position loss, step-0 windows drawn
+# 80x as often, proprio dropout, independent timesteps for the two streams, lambda_f = 0.2.
 NOT_IN_PAPER = dict(lambda_obj=1.0, early_steps=1, early_repeat=80, proprio_dropout=0.5,
                     independent_t=True, lambda_f=0.2)
 
-# Not in the paper, for the toy and small presets: the sampling temperature 0 (the Euler
-# integration starts from the noise's mode, a = 0, instead of "pure Gaussian noise", T = 1) and
-# R = H (the whole chunk executed; the paper executes "only the first R actions" and gives no R:
-# the paper preset executes H / 2). Each new chunk starts from a state the demonstrations hardly
-# hold, so replanning costs success. Inference settings (``leapbot eval --temperature/--execute``
-# override them); their measured effect: docs/experiments.md.
+# Not in the paper, for the toy and small presets: sampling from the noise's mode (temperature 0)
+# and R = H (the whole chunk executed); ``leapbot eval --temperature/--execute`` override them.
 NOT_IN_PAPER_SAMPLING = dict(temperature=0.0, execute_fraction=1.0)
 
-# The presets, per scale: the stage's own fields and its TrainConfig (``mot`` is
-# ``MoTConfig.preset(scale)``). The policy stage fits warm-up, checkpoint and log intervals to
-# the steps it runs (``policy.stages.policy_train_config``); ``eval_every=0`` there means a
-# quarter of the steps.
-# small: 6000 x 32 windows ~ 3.5 passes over the 1000 demos' windows, 2 x 2 latents merged per
-# token (80 tokens per sample).
-# paper: training table verbatim (lambda_a = lambda_s = 1, lambda_f = 0; AdamW 1e-4, wd 0.05,
-# betas (0.9, 0.95), 5k warmup, 400k steps, global batch 256, clip 1.0).
 SAMPLERS = ("cached", "joint")  # closed-loop inference (WorldActionModel.sample_normalized)
 
 
@@ -84,6 +56,7 @@ def paper_settings() -> dict:
     return {k: defaults[k] for k in {**NOT_IN_PAPER, **NOT_IN_PAPER_SAMPLING}}
 
 
+# The presets per scale (paper: its training table verbatim).
 PRESETS = {
     "toy": dict(heldout_episodes=2, heldout_windows=64, **NOT_IN_PAPER, **NOT_IN_PAPER_SAMPLING,
                 train=dict(steps=300, batch_size=32, lr=1e-3, warmup_steps=20, ckpt_every=100,
@@ -100,10 +73,8 @@ PRESETS = {
 
 @dataclass
 class PolicyConfig:
-    """Stage III: the MoT (``mot``, its sizes, mask and tokenisation), the optimisation
-    (``train``, the engine's ``TrainConfig``), loss weights and variant switches. ``mot`` is
-    fitted to the latent dataset and the text encoder when the model is built
-    (:func:`mot_config_for`)."""
+    """Stage III: the MoT (fitted to the latents when built, :func:`mot_config_for`), the
+    optimisation (``train``), loss weights and variant switches."""
 
     scale: str = "toy"
     mot: MoTConfig | None = None  # None: MoTConfig.preset(scale)
@@ -112,44 +83,33 @@ class PolicyConfig:
     lambda_s: float = 1.0
     lambda_f: float = 0.0  # the paper's training table (toy/small: 0.2, see NOT_IN_PAPER)
     use_semantic: bool = True
-    # The paper's ablation (a) baseline "without semantic context" keeps raw visual input: both
-    # camera frames, downsampled to raw_visual x raw_visual px and patch-embedded, join the
-    # action stream's context (policy.raw_visual; 0 = no raw frames)
+    # ablation (a) "without semantic context": camera frames as context tokens (policy.raw_visual)
     raw_visual: int = 0
-    # Not in the paper (which is silent on window sampling): windows starting before step
-    # ``early_steps`` are drawn ``early_repeat`` times as often. Only the first windows of an
-    # episode must find the named fruit; later ones can extrapolate the arm's own motion, which
-    # the policy sees (the copycat problem; keyframe up-weighting, Wen et al. 2021).
+    # Not in the paper: windows starting before step ``early_steps`` are drawn ``early_repeat``
+    # times as often (keyframe up-weighting, Wen et al. 2021)
     early_steps: int = 0
     early_repeat: int = 1
-    # Not in the paper: weight of the auxiliary object-position loss (policy.objects): a head
-    # on the action stream regresses the named fruit's and container's xy from the demos' qpos
-    # (toy/small presets: NOT_IN_PAPER above).
+    # Not in the paper: weight of the auxiliary object-position loss (policy.objects)
     lambda_obj: float = 0.0
-    # Not in the paper (and off in every preset): up to this many step-0 windows of each batch
-    # also take the object loss read at flow time t = 1 (pure-noise actions and future latents,
-    # policy.objects.object_loss_at_t1), where only the scene can place the named fruit.
+    # Not in the paper: up to this many step-0 windows per batch also take the object loss
+    # read at flow time t = 1 (policy.objects.object_loss_at_t1)
     obj_t1_windows: int = 0
-    # Not in the paper (off in every preset): that readout pairs each window's scene with one of
-    # this many other instructions drawn for it, its target then the objects that instruction
-    # names in this scene (counterfactual instructions; 0: the window's own instruction).
+    # Not in the paper: that readout uses one of this many other instructions, its target the
+    # objects that instruction names in the same scene (0: the window's own instruction)
     obj_t1_alternatives: int = 0
-    # Not in the paper: in training, each window's proprio is replaced by the zero (= mean)
-    # vector with this probability, so that part of every batch must be solved from the scene.
+    # Not in the paper: in training, each window's proprio is zeroed (= mean) with this probability
     proprio_dropout: float = 0.0
-    # what the flow models (not in the paper, which is silent): "delta" = joint targets minus the
-    # current joint angles (gripper absolute), or "absolute" targets; see policy.normalize.
+    # what the flow models (not in the paper): "delta" or "absolute" targets (policy.normalize)
     actions: str = "delta"
     # evaluation on held-out episodes
     heldout_episodes: int = 2  # the last N episodes of the demos are never trained on
     heldout_windows: int = 64  # windows sampled (evenly) for the held-out action MSE
     euler_steps: int | None = None  # None: the MoT preset's value
-    # Sampling: the flow starts from ``temperature * eps`` (the paper: pure Gaussian noise, 1),
-    # and R = ``execute_fraction`` * H actions of each chunk are executed (the paper gives no R).
+    # Sampling: the flow starts from ``temperature * eps`` (the paper: 1), and R =
+    # ``execute_fraction`` * H actions of each chunk are executed (the paper gives no R)
     temperature: float = 1.0
     execute_fraction: float = 0.5
-    # Not in the paper's main text, which draws one timestep for both streams: t_z and t_a
-    # drawn independently (its appendix's two schedulers; the toy and small presets).
+    # t_z and t_a drawn independently (the appendix's two schedulers; the main text shares one)
     independent_t: bool = False
 
     def __post_init__(self):
@@ -223,12 +183,8 @@ NO_SEMANTIC = MaskVariant(
 
 
 def _no_semantic_mot(mot_cfg):
-    """A ``WorldActionMoT`` whose action rows of M block every semantic key (the ablation).
-
-    Only the mask differs (the mot's mask variants are data, ``masks.MaskVariant``); weights,
-    tokens and the cache code are the mot's own. Cross-attention to the context (instruction +
-    proprio) is the action stream's only input besides its own tokens.
-    """
+    """A ``WorldActionMoT`` whose action rows of M block every semantic key (the ablation):
+    the action stream reads only its own tokens and the context."""
     from leapbot_lite.mot import WorldActionMoT
     from leapbot_lite.mot.masks import build_mask
 
@@ -242,11 +198,7 @@ def _no_semantic_mot(mot_cfg):
 
 class WorldActionModel(nn.Module):
     """``mot.WorldActionMoT`` + action/proprio normalisers + the Stage III loss and sampler.
-
-    Batch (from :class:`~leapbot_lite.policy.latents.LatentDataset`, collated): ``z_obs, z_fut
-    (b, v, t, h, w, d_z)``, ``actions (b, H, 7)`` raw, ``action_mask (b, H)``, ``proprio (b, 7)``
-    raw, ``text (b, n_text, text_dim)``, ``text_mask (b, n_text)``.
-    """
+    Batches are collated :class:`~leapbot_lite.policy.latents.LatentDataset` items."""
 
     def __init__(self, cfg: PolicyConfig, mot_cfg, normalizers: Normalizers | None = None,
                  text_encoder=None):
@@ -272,7 +224,6 @@ class WorldActionModel(nn.Module):
         self._text_encoder = text_encoder  # not a submodule: frozen, rebuilt from its config
         self._text_cache: dict[str, tuple[torch.Tensor, torch.Tensor]] = {}
 
-    # ----------------------------------------------------------------------- helpers
     @property
     def normalizers(self) -> Normalizers:
         return Normalizers(self.action_norm, self.proprio_norm)
@@ -288,9 +239,8 @@ class WorldActionModel(nn.Module):
                                   self.cfg.actions)
 
     def batch_context(self, batch: dict) -> dict:
-        """The MoT's context of a batch: ``text (b, n, text_dim)``, ``text_mask (b, n)`` and
-        the normalised ``proprio (b, 7)`` (the paper's c = [text; proprio]); with
-        ``raw_visual`` the camera frames' tokens (``policy.raw_visual``) follow the text."""
+        """The MoT's context c = [text; proprio] of a batch (proprio normalised); with
+        ``raw_visual`` the camera frames' tokens follow the text."""
         proprio = self.proprio_norm.normalize(batch["proprio"].float())
         text, mask = batch["text"].float(), batch["text_mask"].bool()
         if self.visual is not None:
@@ -302,15 +252,11 @@ class WorldActionModel(nn.Module):
                                                device=mask.device)], 1)
         return {"text": text, "text_mask": mask, "proprio": proprio}
 
-    # -------------------------------------------------------------------------- loss
     def loss(self, batch: dict, generator: torch.Generator | None = None):
         """Stage III loss (module docstring) -> ``(total, {action, semantic, future, total})``.
 
-        The no-semantic variant trains the action stream alone. With ``lambda_s = lambda_f = 0``
-        (semantic context without future prediction: the current observation's tokens as static
-        inputs) no future tokens enter the sequence at all. In both cases only ``action`` and
-        ``total`` are reported.
-        """
+        Without semantic context, or with ``lambda_s = lambda_f = 0``, no future tokens enter
+        the sequence and only ``action`` and ``total`` are reported."""
         from leapbot_lite.mot import world_action_loss
 
         c = self.cfg
@@ -352,7 +298,6 @@ class WorldActionModel(nn.Module):
         metrics["total"] = float(total.detach())
         return total, metrics
 
-    # ---------------------------------------------------------------------- sampling
     def embed_text(self, instructions: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
         """``text (b, n, text_dim), text_mask (b, n)`` of b instructions (cached per string)."""
         from leapbot_lite.policy.encode import embed_instructions
@@ -368,14 +313,13 @@ class WorldActionModel(nn.Module):
                 torch.stack([self._text_cache[s][1] for s in instructions]))
 
     def temperature(self, temperature: float | None = None) -> float:
-        """``temperature``, or the config's ``temperature`` when None (validated)."""
+        """``temperature``, or the config's when None (validated)."""
         t = self.cfg.temperature if temperature is None else temperature
         check(isinstance(t, (int, float)) and t >= 0, "temperature", "a number >= 0", t)
         return float(t)
 
     def execute(self, execute: int | None = None) -> int:
-        """R, the actions executed per chunk: ``execute``, or the config's ``execute_fraction``
-        of H when None (validated: 1 <= R <= H)."""
+        """R, the actions executed per chunk: ``execute``, or ``execute_fraction`` of H."""
         horizon = int(self.mot_cfg.horizon)
         r = max(1, round(self.cfg.execute_fraction * horizon)) if execute is None else execute
         check(isinstance(r, int) and 1 <= r <= horizon, "execute", f"an int in [1, H={horizon}]",
@@ -386,14 +330,9 @@ class WorldActionModel(nn.Module):
     def sample_normalized(self, z_obs, context, generator=None, steps=None,
                           temperature: float | None = None,
                           sampler: str = "cached") -> torch.Tensor:
-        """Euler sampling -> normalised ``(b, H, 7)``. ``sampler`` (:data:`SAMPLERS`):
-        ``"cached"``, the static semantic cache (``mot.sample_actions``: the anchor runs once
-        on ``z_obs``, then only the action stream steps; paper appendix *Inference*), or
-        ``"joint"``, both streams denoised together at every step (``mot.sample_joint``, the
-        training-time computation under any mask).
-
-        The flow starts from ``temperature * eps`` (None: the config's ``temperature``);
-        eps is drawn from ``generator`` at every temperature, so seeds line up across them."""
+        """Euler sampling -> normalised ``(b, H, 7)``: ``"cached"`` (the static semantic cache,
+        ``mot.sample_actions``; appendix *Inference*) or ``"joint"`` (``mot.sample_joint``).
+        The flow starts from ``temperature * eps`` (None: the config's)."""
         from leapbot_lite.mot import build_semantic_cache, sample_actions, sample_joint
 
         check(sampler in SAMPLERS, "sampler", f"one of {SAMPLERS}", sampler)
@@ -412,13 +351,9 @@ class WorldActionModel(nn.Module):
     @torch.no_grad()
     def predict_chunk(self, latents_obs, proprio, instruction, generator=None, steps=None,
                       temperature: float | None = None, sampler: str = "cached", pixels=None):
-        """Action chunk in real units (joint targets in rad, gripper in [0, 1]).
-
-        ``latents_obs (v, t, h, w, d_z)`` or batched ``(b, ...)``; ``proprio (7,)`` or ``(b, 7)``
-        raw; ``instruction`` str or list of b str. Returns ``(H, 7)`` or ``(b, H, 7)``.
-        ``temperature``, ``sampler``: see :meth:`sample_normalized`. ``pixels (v, s, s, 3)``
-        or ``(b, v, s, s, 3)`` uint8: the camera frames, with ``raw_visual`` only.
-        """
+        """Action chunk ``(H, 7)`` or ``(b, H, 7)`` in real units from ``latents_obs (v, t, h,
+        w, d_z)`` or ``(b, ...)``, raw ``proprio (7,)`` or ``(b, 7)``, ``instruction`` (str or b
+        str) and, with ``raw_visual``, ``pixels (v, s, s, 3)`` or ``(b, ...)`` uint8."""
         z = torch.as_tensor(latents_obs, dtype=torch.float32)
         single = z.ndim == 5
         z = z[None] if single else z

@@ -1,16 +1,8 @@
-"""Pipeline stages ``latents`` and ``policy`` (registered in ``engine/pipeline.py``).
+"""Pipeline stages ``latents`` (:mod:`leapbot_lite.policy.latents`) and ``policy``.
 
-* ``latents`` (deps ``jepa-lora``, ``isae``, ``demos``): encodes every demo window once, see
-  :mod:`leapbot_lite.policy.latents`.
-* ``policy`` (dep ``latents``): trains :class:`~leapbot_lite.policy.model.WorldActionModel` with
-  the engine's Trainer on all but the last ``heldout_episodes`` episodes, then measures the
-  held-out action MSE of sampled chunks (real units). Artifact: the Trainer's files
-  (``model.safetensors``, ``config.json``, ``metrics.jsonl``, ``checkpoints/``) plus
-  ``policy.json`` (everything :func:`load_policy` needs: configs, normalisers, encoder sources).
-
-``leapbot train policy --scale S [--set lambda_f=0] [--set mot.mask_variant=parity]
-[--set use_semantic=false] [--set train.lr=3e-4]`` overrides
-:class:`~leapbot_lite.policy.model.PolicyConfig` fields by dotted path.
+``policy`` trains :class:`~leapbot_lite.policy.model.WorldActionModel` with the engine's Trainer
+on all but the last ``heldout_episodes`` episodes, then measures the held-out action MSE. Its
+artifact: the Trainer's files plus ``policy.json`` (what :func:`load_policy` needs).
 """
 
 from __future__ import annotations
@@ -26,6 +18,7 @@ from leapbot_lite.config import (ConfigError, check, config_from_dict, config_to
                                  seed_everything)
 from leapbot_lite.data.stages import recorded_world
 from leapbot_lite.io import atomic_write_json, read_json
+from leapbot_lite.policy.analysis import spaced_batch
 from leapbot_lite.policy.latents import (LatentDataset, LatentsConfig, RepeatedWindows,
                                          build_latent_dataset, read_meta)
 from leapbot_lite.policy.model import PolicyConfig, WorldActionModel, mot_config_for
@@ -37,15 +30,13 @@ POLICY_FILE = "policy.json"
 POLICY_FORMAT = 3  # 2: PolicyConfig nests its TrainConfig as "train"; 3: sampling fields
 
 
-# ------------------------------------------------------------------------------- latents
 def latents_config(scale: str) -> LatentsConfig:
     return LatentsConfig.preset(scale)
 
 
 def make_text_encoder(cfg: LatentsConfig) -> tuple[object, dict]:
-    """The instruction encoder of ``cfg.text_encoder`` and the record that rebuilds it: the
-    hashed stand-in (``cfg.text_dim`` wide, ``cfg.text_len`` tokens) or MiniLM (its weights'
-    SHA-256 recorded, so a policy never runs on other weights than it was trained with)."""
+    """The instruction encoder of ``cfg.text_encoder`` and the record that rebuilds it (for
+    MiniLM with its weights' SHA-256)."""
     if cfg.text_encoder == "minilm":
         from leapbot_lite.io import file_sha256
         from leapbot_lite.mot.text import MINILM_MAX_LEN, MiniLMTextEncoder, minilm_dir
@@ -76,8 +67,8 @@ def text_encoder_from_record(rec: dict):
 
 
 def encoder_dir(ctx) -> Path:
-    """The JEPA artifact to encode with: the adapted one, or (``encoder="jepa"``, the no-Stage-I
-    ablation) the base JEPA that ``jepa-lora`` was adapted from (its recorded prerequisite)."""
+    """The JEPA artifact to encode with: ``jepa-lora``, or (``encoder="jepa"``, the no-Stage-I
+    ablation) the base JEPA it was adapted from."""
     lora = Path(ctx.deps["jepa-lora"])
     if ctx.config.encoder == "jepa-lora":
         return lora
@@ -94,7 +85,6 @@ def build_latents(ctx) -> dict:
                                 text_record=rec)
 
 
-# -------------------------------------------------------------------------------- policy
 def policy_config(scale: str) -> PolicyConfig:
     return PolicyConfig.preset(scale)
 
@@ -106,15 +96,9 @@ def split_episodes(episodes: list[int], heldout: int) -> tuple[list[int], list[i
     return episodes[:-heldout], episodes[-heldout:]
 
 
-def _fixed_batch(ds: LatentDataset, n: int) -> dict:
-    idx = torch.linspace(0, len(ds) - 1, min(n, len(ds))).round().long().unique()
-    items = [ds[int(i)] for i in idx]
-    return {k: torch.stack([it[k] for it in items]) for k in items[0]}
-
-
 @torch.no_grad()
 def fixed_losses(model: WorldActionModel, batch: dict, seed: int) -> dict:
-    """Every loss term on a fixed batch with fixed noise and timesteps (comparable across steps)."""
+    """Every loss term on a fixed batch with fixed noise and timesteps."""
     was = model.training
     model.eval()
     _, m = model.loss(batch, generator=torch.Generator().manual_seed(seed))
@@ -125,12 +109,10 @@ def fixed_losses(model: WorldActionModel, batch: dict, seed: int) -> dict:
 @torch.no_grad()
 def heldout_action_mse(model: WorldActionModel, ds: LatentDataset, n: int, seed: int,
                        temperature: float = 1.0) -> dict:
-    """MSE between sampled chunks and the expert's on up to ``n`` held-out windows (valid steps).
-
-    Sampled at ``temperature`` 1 (the paper's sampler) unless told, so the figure stays
-    comparable across presets whatever their inference temperature."""
+    """MSE between sampled chunks (at ``temperature``, the paper's 1 by default) and the
+    expert's on up to ``n`` held-out windows (valid steps)."""
     model.eval()
-    batch = _fixed_batch(ds, n)
+    batch = spaced_batch(ds, n)
     g = torch.Generator().manual_seed(seed)
     ctx = model.batch_context(batch)
     pred = []
@@ -146,7 +128,7 @@ def heldout_action_mse(model: WorldActionModel, ds: LatentDataset, n: int, seed:
     def mse(x, y, dims=slice(None)):
         return float(((x - y)[..., dims].pow(2).mean(-1) * valid).sum() / valid.sum())
 
-    # reference: "hold still" (every joint target = the current joint position), joints only
+    # reference: "hold still" (every joint target = the current joint position)
     hold = batch["proprio"][:, None, :].expand_as(batch["actions"])
     joints = slice(0, 6)
     return {"heldout_action_mse": mse(pred_real, batch["actions"]),
@@ -158,11 +140,10 @@ def heldout_action_mse(model: WorldActionModel, ds: LatentDataset, n: int, seed:
 
 def setup_policy(cfg: PolicyConfig, lat_dir: Path, full: LatentDataset, train_eps: list[int],
                  held_eps: list[int], out_dir: Path):
-    """Normalisers fitted on ``train_eps``, a seeded fresh model, and ``policy.json`` written to
-    ``out_dir`` -> ``(model, record, train_ds, held_ds)``."""
+    """Normalisers fitted on ``train_eps``, a seeded model, ``policy.json`` in ``out_dir`` ->
+    ``(model, record, train_ds, held_ds)``."""
     meta = read_meta(lat_dir)
     if cfg.lambda_obj > 0:
-        # policy.objects: the auxiliary head's targets, before subsetting
         full.attach_objects(cfg.obj_t1_alternatives, cfg.train.seed)
     if cfg.raw_visual:
         full.attach_pixels(cfg.raw_visual)  # policy.raw_visual: the ablation's camera frames
@@ -190,9 +171,8 @@ def setup_policy(cfg: PolicyConfig, lat_dir: Path, full: LatentDataset, train_ep
 
 
 def policy_train_config(train, steps: int, **overrides):
-    """``train`` (a ``PolicyConfig.train``) fitted to a run of ``steps`` steps: warm-up at most a
-    tenth of them, checkpoint and log intervals at most ``steps``, ``eval_every=0`` read as a
-    quarter of them; ``overrides`` then replace fields."""
+    """``train`` fitted to ``steps`` steps: warm-up at most a tenth, intervals at most
+    ``steps``, ``eval_every=0`` read as a quarter; then ``overrides``."""
     fitted = dataclasses.replace(
         train, steps=steps, warmup_steps=min(train.warmup_steps, max(steps // 10, 1)),
         ckpt_every=min(train.ckpt_every, steps), log_every=min(train.log_every, steps),
@@ -210,7 +190,7 @@ def build_policy(ctx) -> dict:
     model, record, train_ds, held_ds = setup_policy(cfg, lat_dir, full, train_eps, held_eps,
                                                     Path(ctx.out_dir))
 
-    probe_train, probe_held = _fixed_batch(train_ds, 64), _fixed_batch(held_ds, 64)
+    probe_train, probe_held = spaced_batch(train_ds, 64), spaced_batch(held_ds, 64)
     seed = cfg.train.seed
     initial = fixed_losses(model, probe_train, seed + 1)
     tc = policy_train_config(cfg.train, ctx.train_config().steps)
@@ -248,10 +228,9 @@ def policy_record(cfg, mot_cfg, norms: Normalizers, meta: dict, lat_dir: Path) -
 
 
 def policy_source(policy_dir: str | Path, rec: dict, role: str) -> Path:
-    """The directory of source ``role`` (``encoder``, ``isae``, ``demos``) that a policy was
-    trained with, from its ``policy.json`` record ``rec``: an absolute path as recorded (the
-    artifact cache), or a path relative to ``policy_dir`` that stays inside its parent (a
-    pretrained bundle, :mod:`leapbot_lite.pretrained`)."""
+    """The directory of source ``role`` (``encoder``, ``isae``, ``demos``) in ``policy.json``
+    ``rec``: absolute as recorded, or relative to ``policy_dir`` inside its parent (a
+    pretrained bundle)."""
     where = f"{Path(policy_dir) / POLICY_FILE} latents.sources.{role}.path"
     src = rec.get("latents", {}).get("sources", {}).get(role) if isinstance(rec, dict) else None
     given = src.get("path") if isinstance(src, dict) else None
@@ -266,8 +245,7 @@ def policy_source(policy_dir: str | Path, rec: dict, role: str) -> Path:
 
 
 def training_summary(policy_dir: str | Path) -> dict:
-    """The policy stage's summary of a trained policy (losses, held-out MSE, steps): its
-    ``done.json``'s, or a shipped bundle's ``summary.json`` (``leapbot_lite.pretrained``)."""
+    """The policy stage's summary: ``done.json``'s, or a shipped bundle's ``summary.json``."""
     policy_dir = Path(policy_dir)
     for name, where in (("done.json", "summary"), ("summary.json", None)):
         if (policy_dir / name).is_file():
@@ -279,11 +257,8 @@ def training_summary(policy_dir: str | Path) -> dict:
 
 
 def load_policy(artifact_dir: str | Path) -> WorldActionModel:
-    """Rebuild a trained :class:`WorldActionModel` (weights, normalisers, text encoder).
-
-    ``model.record["latents"]["sources"]`` names the JEPA and ISAE directories the policy was
-    trained with (``encoder``, ``isae``): closed-loop evaluation must encode with those.
-    """
+    """Rebuild a trained :class:`WorldActionModel`; ``model.record`` is its ``policy.json``
+    (whose ``latents.sources`` name the JEPA and ISAE it must encode with)."""
     from leapbot_lite.engine.checkpoint import load_model_weights
     from leapbot_lite.mot import MoTConfig
 
