@@ -1,23 +1,12 @@
 """``leapbot bench inference``: cached inference against joint denoising of both streams.
 
-Same model, same Euler step count (``cfg.euler_steps`` = 10), same run, batch 1 (one chunk
-per control step). Measurements alternate between the two paths until the time budget is
-spent; the figures are the median per-chunk latencies (``ratio`` of medians; ``ratio_best``
-is the ratio of the minima, the least disturbed by other processes on a shared machine), and
-the median CPU time of the (single) computing thread, ``ratio_cpu``, which does not count time
-the thread spent preempted by other processes (on an idle machine it equals the latency).
-
-* cached: ``build_semantic_cache`` (semantic stream once, anchor tokens only) + 10 action-only
-  steps (``sample_actions``);
-* joint: 10 full joint forwards over [anchor; future; action] (``sample_joint``).
-
+Same model, same Euler steps, batch 1, the two paths alternating until the time budget is
+spent: cached = ``build_semantic_cache`` + action-only steps (``sample_actions``), joint = full
+joint forwards over [anchor; future; action] (``sample_joint``). Figures: median latencies
+(``ratio``), minima (``ratio_best``) and median thread CPU time (``ratio_cpu``).
 ``ideal_ratio`` is the token-count prediction ``(n_anchor + steps * n_a) / (steps * (n_anchor +
-n_future + n_a))`` (both streams have the same width, so a token costs the same in either);
-``ideal_ratio_flops`` also counts attention and context cross-attention FLOPs. Fixed per-call
-costs (Python, kernel launches, small matmuls) push the measured ratio above the token count at
-the small size; at toy size it falls slightly below, near ``ideal_ratio_flops``, since a joint
-step also pays attention over all its tokens (``docs/performance.md``).
-Single-threaded by default (see ``measure``); ``LEAPBOT_BENCH_THREADS`` overrides.
+n_future + n_a))``; ``ideal_ratio_flops`` also counts attention FLOPs. Single-threaded unless
+``LEAPBOT_BENCH_THREADS``.
 """
 
 from __future__ import annotations
@@ -64,12 +53,8 @@ def ideal_ratios(cfg: MoTConfig, steps: int) -> dict[str, float]:
 
 
 def measure(cfg: MoTConfig, seconds: float = 4.0, seed: int = 0, threads: int = 1) -> dict:
-    """Median per-chunk latency (ms) of cached vs joint inference, alternating, same model.
-
-    Runs with ``threads`` intra-op threads (default 1: on the shared 2-core machine OpenMP
-    barriers of a 2-thread run stall whenever another process holds a core, which swamps
-    the measurement; both paths get the same setting).
-    """
+    """Median per-chunk latency (ms) of cached vs joint inference, alternating, same model,
+    on ``threads`` intra-op threads."""
     previous = torch.get_num_threads()
     torch.set_num_threads(threads)
     try:
@@ -115,7 +100,7 @@ def _measure(cfg: MoTConfig, seconds: float, seed: int) -> dict:
         "cached_ms": round(ms["cached"], 3),
         "joint_ms": round(ms["joint"], 3),
         "ratio": round(ms["cached"] / ms["joint"], 4),
-        "ratio_best": round(best["cached"] / best["joint"], 4),  # from minima: least interference
+        "ratio_best": round(best["cached"] / best["joint"], 4),
         "cached_cpu_ms": round(cpu_ms["cached"], 3),
         "joint_cpu_ms": round(cpu_ms["joint"], 3),
         "ratio_cpu": round(cpu_ms["cached"] / cpu_ms["joint"], 4),
@@ -132,13 +117,8 @@ def _measure(cfg: MoTConfig, seconds: float, seed: int) -> dict:
 
 
 def _decompose(model, z_obs, context, noise, noise_z, reps: int = 7) -> dict:
-    """Best-of-``reps`` ms of the pieces: cache build, one action-only step, one joint forward
-    (minima: the least disturbed by other processes).
-
-    ``ratio_from_parts`` = (build + steps * step) / (steps * joint); an action-only step would
-    cost ``action_step_token_share`` (n_a / S) of a joint step if only tokens counted, and costs
-    ``action_step_ms / joint_step_ms`` of it: the excess is fixed per-call cost.
-    """
+    """Best-of-``reps`` ms of the cache build, one action-only step and one joint forward;
+    ``ratio_from_parts`` = (build + steps * step) / (steps * joint)."""
     cfg = model.cfg
     t = torch.full((1,), 0.5)
     cache = build_semantic_cache(model, z_obs, context)

@@ -1,23 +1,10 @@
-"""``leapbot bench train-throughput``: optimiser steps/s of the policy stage's training step, as
-the stage trains it.
+"""``leapbot bench train-throughput``: optimiser steps/s of the policy stage's training step.
 
-The step timed is the stage's own: ``build_policy``'s setup (normalisers, seeded model,
-``RepeatedWindows`` early-window draws, the preset's ``TrainConfig`` for its full step count)
-and ``Trainer.fit``, so each step includes drawing the batch from the latent dataset and
-collating it, ``WorldActionModel.loss`` (the mot's flow-matching loss over anchor, future and
-action tokens plus the object loss), backward, gradient clipping, the AdamW step, the schedule
-and the Trainer's bookkeeping (metrics, a ``metrics.jsonl`` line every ``log_every`` steps). The
-latents are those of ``LEAPBOT_BENCH_LATENTS`` (a ``latents`` stage artifact) when set, else
-synthetic latents of the scale's shapes (``synthetic_latents``), written to a temporary
-directory with the Trainer's files. The run stops once the time budget is spent, so the
-checkpoints and evaluations a full run makes every ``ckpt_every`` / ``eval_every`` steps are
-not timed.
-
-A step's time runs from the start of one optimiser step to the start of the next (the
-Trainer's ``on_step_start`` hook). Figures are medians (``steps_per_s``, ``samples_per_s``;
-``steps_per_s_best`` from the fastest steps, the least disturbed by other processes on a
-shared machine). Single-threaded by default (as ``bench inference``; 2-thread OpenMP runs stall
-on a shared 2-core machine); ``LEAPBOT_BENCH_THREADS`` overrides.
+The step timed is the stage's own (``setup_policy``, ``RepeatedWindows``, ``Trainer.fit``):
+batch drawing and collation, ``WorldActionModel.loss``, backward, clipping, AdamW, schedule and
+bookkeeping, from one ``on_step_start`` to the next, until the time budget is spent. Latents:
+``LEAPBOT_BENCH_LATENTS`` (a ``latents`` artifact) or ``synthetic_latents``. Medians
+(``steps_per_s_best`` from the fastest step); single-threaded unless ``LEAPBOT_BENCH_THREADS``.
 """
 
 from __future__ import annotations
@@ -43,10 +30,8 @@ WARMUP_STEPS = 4  # untimed steps before the clock starts
 
 def synthetic_latents(out_dir: str | Path, scale: str, episodes: int = 24, steps: int = 40,
                       seed: int = 0) -> Path:
-    """A ``latents`` stage artifact of ``scale``'s shapes in ``out_dir``: Gaussian frame latents,
-    ``episodes`` episodes of ``steps`` windows each (the last ``horizon - 1`` padded), random
-    actions, proprio and object targets (``obj_xy``, so no demos are read), and the offline text
-    encoder's embeddings of a few instructions. Returns ``out_dir``."""
+    """A ``latents`` artifact of ``scale``'s shapes in ``out_dir`` (returned): Gaussian latents,
+    random actions, proprio and ``obj_xy`` (no demos read), ``episodes`` x ``steps`` windows."""
     from safetensors.torch import save_file
 
     from leapbot_lite.io import atomic_path, atomic_write_json
@@ -93,8 +78,8 @@ class _BudgetSpent(Exception):
 def measure(scale: str, seconds: float, seed: int = 0, threads: int = 1,
             mask_variant: str | None = None, latents: str | Path | None = None,
             overrides: dict | None = None) -> dict:
-    """Steps/s of the policy stage's training step (module doc) for the preset of ``scale``
-    with ``overrides`` (dotted policy config fields) on ``threads`` intra-op threads."""
+    """Steps/s of the policy stage's training step for the preset of ``scale`` with
+    ``overrides`` on ``threads`` intra-op threads."""
     previous = torch.get_num_threads()
     torch.set_num_threads(threads)
     try:

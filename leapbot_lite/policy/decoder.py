@@ -1,16 +1,11 @@
 """A picture of an ISAE latent: a small convolutional decoder from latents to camera frames.
 
-Not in the paper (a visualisation probe): the ISAE decodes latents back to JEPA tokens, never
-to pixels, so neither the paper nor the model can show what a predicted future latent looks
-like. This decoder is trained afterwards, on the demonstrations' latents and frames, with both
-encoders frozen and nothing flowing back into them:
+Not in the paper (a visualisation probe; the ISAE decodes to JEPA tokens, never to pixels).
+Trained afterwards on the demos' latents and frames, with both encoders frozen:
 
     z (b, h, w, d_z) --1x1 conv--> (c_0, h, w) --[2x upsample, 3x3 conv, GELU] x k--> sigmoid
     x_hat (b, S, S, 3) in [0, 1],    S = h * 2^k
     L_dec = || x_hat - x / 255 ||^2
-
-so an image of ``z_future_hat`` (notebook 04, the viewer) shows what the anchor imagines, as far
-as this probe can draw it (blurry where the latent leaves the pixels open).
 """
 
 from __future__ import annotations
@@ -31,8 +26,8 @@ from leapbot_lite.io import atomic_write_json
 
 @dataclass
 class DecoderConfig:
-    """Latent grid and width in, image size out; ``width`` channels after the first 2x
-    upsampling, halved after each further one (at least 8)."""
+    """Latent grid and width in, image size out; ``width`` channels, halved after each 2x
+    upsampling but the first (at least 8)."""
 
     d_z: int = 32
     grid: tuple[int, int] = (8, 8)
@@ -85,8 +80,7 @@ class LatentDecoder(nn.Module):
 
 @torch.no_grad()
 def decode_images(decoder: LatentDecoder, z: torch.Tensor) -> np.ndarray:
-    """Latents ``(..., h, w, d_z)`` (for example ``(v, t', h, w, d_z)``) -> uint8 images
-    ``(..., S, S, 3)``."""
+    """Latents ``(..., h, w, d_z)`` -> uint8 images ``(..., S, S, 3)``."""
     z = torch.as_tensor(z).float()
     lead = z.shape[:-3]
     x = decoder(z.reshape(-1, *z.shape[-3:]))
@@ -111,8 +105,8 @@ DECODER_CONFIG = "decoder_config.json"
 
 @dataclass
 class DecoderStageConfig:
-    """The ``decoder`` stage: the model (``d_z``, ``grid`` and ``image_size`` are set from the
-    latent dataset and its demos at build time), how many frames it sees, ``train``."""
+    """The ``decoder`` stage: the model (``d_z``, ``grid``, ``image_size`` set from the latents
+    at build time), the frames it sees, ``train``."""
 
     model: DecoderConfig = field(default_factory=DecoderConfig)
     train: TrainConfig = field(default_factory=lambda: TrainConfig(**PRESETS["toy"]["train"]))
@@ -136,8 +130,7 @@ def config(scale: str) -> DecoderStageConfig:
 
 
 class FrameDataset(torch.utils.data.Dataset):
-    """Items ``{"z": (h, w, d_z), "image": (S, S, 3) uint8}`` of ``z (n, v, h, w, d_z)`` and
-    ``pixels (n, v, S, S, 3)``, one per frame and view."""
+    """Items ``{"z": (h, w, d_z), "image": (S, S, 3) uint8}``, one per frame and view."""
 
     def __init__(self, z: torch.Tensor, pixels: torch.Tensor):
         self.z, self.pixels = z, pixels
@@ -151,8 +144,8 @@ class FrameDataset(torch.utils.data.Dataset):
 
 
 def frame_split(lat, cfg: DecoderStageConfig) -> dict[str, FrameDataset]:
-    """Train and held-out frames of a ``LatentDataset``: the last ``eval_fraction`` of its
-    episodes are held out; ``max_frames`` rows of each split, evenly spaced."""
+    """Train and held-out (the last ``eval_fraction`` of the episodes) frames of a
+    ``LatentDataset``, ``max_frames`` of each, evenly spaced."""
     from leapbot_lite.data.episodes import episode_filename, read_episode
     from leapbot_lite.policy.raw_visual import pixel_table
 

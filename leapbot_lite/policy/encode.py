@@ -1,15 +1,12 @@
 """Observation -> ISAE latent, and instruction -> text tokens: the one code path shared by the
-latent dataset (training) and the closed-loop policy (evaluation), so both see identical latents.
+latent dataset (training) and the closed-loop policy (evaluation).
 
     clips (b, c, H, W, 3) uint8 --JEPA--> tokens (b, t', n, d) --ISAE mu--> z (b, t', h, w, d_z)
 
-The observation at step t is the JEPA clip of the ``c`` frames ending at t (``OBS_CLIPS``):
-``"history"`` gives the encoder the same form of input the ISAE was trained on at Stage II
-(consecutive frames of the video, ``c`` = the JEPA's ``frames_per_clip``); ``"repeat"`` gives it
-the frame at t alone, repeated to one tubelet. Frames before an episode's start repeat its first.
-The ISAE standardises JEPA tokens itself (``token_mean`` / ``token_std`` buffers) and its
-deterministic latent is the posterior mean ``mu`` (paper Sec. "Diffusion-Friendly Semantic
-Autoencoding"; ``z = mu`` at Stage III, where the ISAE is frozen).
+The observation at step t is the clip of the ``c`` frames ending at t (``OBS_CLIPS``):
+``"history"``, consecutive frames as the ISAE saw at Stage II; ``"repeat"``, the frame at t
+alone. Frames before an episode's start repeat its first. ``z = mu`` at Stage III (paper Sec.
+"Diffusion-Friendly Semantic Autoencoding").
 """
 
 from __future__ import annotations
@@ -23,8 +20,7 @@ OBS_CLIPS = ("history", "repeat")
 
 
 def clip_frames(fx, obs_clip: str) -> int:
-    """Frames ``c`` per observation clip: for ``"history"`` the clip length the ISAE was trained
-    on (``isae.stages.clip_length``), 1 for ``"repeat"``."""
+    """Frames ``c`` per observation clip: the ISAE's clip length (``"history"``) or 1."""
     from leapbot_lite.isae.stages import clip_length
 
     check(obs_clip in OBS_CLIPS, "obs_clip", f"one of {OBS_CLIPS}", obs_clip)
@@ -41,8 +37,7 @@ def history_clips(video, c: int) -> np.ndarray:
 
 @torch.no_grad()
 def encode_clips(fx, isae, clips, batch: int = 64) -> torch.Tensor:
-    """``clips (b, c, H, W, 3)`` uint8 of one view -> ISAE ``mu`` as ``(b, t', h, w, d_z)``
-    float32 (a clip shorter than a tubelet is repeated to one by the JEPA)."""
+    """``clips (b, c, H, W, 3)`` uint8 of one view -> ISAE ``mu`` ``(b, t', h, w, d_z)``."""
     clips = torch.as_tensor(np.asarray(clips))
     check(clips.ndim == 5 and clips.shape[-1] == 3, "clips", "(b, c, H, W, 3)", tuple(clips.shape))
     check(clips.dtype == torch.uint8, "clips dtype", "uint8", clips.dtype)
@@ -60,8 +55,8 @@ def encode_clips(fx, isae, clips, batch: int = 64) -> torch.Tensor:
 
 @torch.no_grad()
 def encode_frames(fx, isae, video, batch: int = 64, obs_clip: str = "history") -> torch.Tensor:
-    """Every step of one view's ``video (T, H, W, 3)`` uint8 -> ISAE ``mu`` ``(T, t', h, w, d_z)``:
-    the observation clip ending at each step (see ``OBS_CLIPS``)."""
+    """Every step's observation clip of one view's ``video (T, H, W, 3)`` uint8 -> ISAE ``mu``
+    ``(T, t', h, w, d_z)``."""
     video = np.asarray(video)
     check(video.ndim == 4 and video.shape[-1] == 3, "frames", "(T, H, W, 3)", video.shape)
     return encode_clips(fx, isae, history_clips(video, clip_frames(fx, obs_clip)), batch)
@@ -70,10 +65,8 @@ def encode_frames(fx, isae, video, batch: int = 64, obs_clip: str = "history") -
 @torch.no_grad()
 def encode_observation(fx, isae, obs: dict, views=("third", "wrist"), previous=(),
                        obs_clip: str = "history") -> torch.Tensor:
-    """One observation dict (``obs[view]`` ``(H, W, 3)`` uint8) -> ``z_obs (1, v, t', h, w, d_z)``.
-
-    ``previous``: the earlier observations of the episode, oldest first (the clip's earlier
-    frames; missing ones repeat the oldest available, as at an episode's start)."""
+    """One observation dict (``obs[view]`` ``(H, W, 3)`` uint8) -> ``z_obs (1, v, t', h, w,
+    d_z)``; ``previous``: the episode's earlier observations, oldest first."""
     c = clip_frames(fx, obs_clip)
     seq = [*list(previous)[-(c - 1):], obs] if c > 1 else [obs]
     seq = [seq[0]] * (c - len(seq)) + seq

@@ -1,26 +1,12 @@
-"""Normalisation of actions and proprioception from dataset statistics.
+"""Normalisation of actions and proprioception from the training episodes' statistics.
 
-Flow matching corrupts data with unit Gaussian noise, ``x_t = (1 - t) x + t eps`` (appendix
-"Flow-Matching Objectives"), so the data should live on the same scale as the noise. We use
-**per-dimension mean / standard deviation** (z-scoring), computed on the *training* episodes only
-(held-out episodes never leak into the statistics):
+Flow matching corrupts data with unit Gaussian noise (appendix "Flow-Matching Objectives"), so
+each dimension is z-scored, ``x_norm = (x - mean) / max(std, std_floor)``; action statistics use
+the valid (un-padded) steps only. The statistics are buffers, saved with the weights.
 
-    x_norm = (x - mean) / max(std, std_floor)
-
-Why mean/std and not min/max: min/max maps to ``[-1, 1]`` and is dominated by rare extreme joint
-angles, while flow matching's noise is Gaussian; z-scoring gives every dimension unit variance,
-like the noise. ``std_floor`` keeps a (nearly) constant dimension - e.g. a gripper that never
-moves in a tiny toy dataset - from blowing up; such a dimension is then only centred.
-
-Action representation (``PolicyConfig.actions``, not in the paper). ``"absolute"``: the flow
-models the joint targets themselves. ``"delta"``: it models ``a[:, :6] - s[:6]``, each target
-minus the current joint angles ``s`` (the gripper command stays absolute), as openpi does for
-joint-space robots. Absolute targets are mostly explained by the current pose, so their loss
-barely rewards reading the scene; the deltas are the motion itself.
-
-Action statistics use only the valid (un-padded) steps of each chunk (``action_mask``). The
-statistics live in the model as buffers (so they are saved in ``model.safetensors`` with the
-weights) and as JSON beside the checkpoint (``normalizer.json``) for humans and tools.
+Action representation (``PolicyConfig.actions``, not in the paper): ``"absolute"`` joint
+targets, or ``"delta"``: ``a[:, :6] - s[:6]``, each target minus the current joint angles (the
+gripper stays absolute), as openpi does for joint-space robots.
 """
 
 from __future__ import annotations
@@ -36,33 +22,29 @@ STD_FLOOR = 1e-2
 N_JOINTS = 6   # action / proprio dims 0..5 are joint angles; dim 6 is the gripper
 
 
-def to_model_actions(actions: torch.Tensor, proprio: torch.Tensor, kind: str) -> torch.Tensor:
-    """Raw chunk ``(..., H, 7)`` -> the represented chunk (``kind``: absolute | delta);
-    ``proprio (..., 7)`` is the state the chunk starts from."""
+def to_model_actions(actions: torch.Tensor, proprio: torch.Tensor, kind: str,
+                     inverse: bool = False) -> torch.Tensor:
+    """Raw chunk ``(..., H, 7)`` -> the represented chunk (``kind``: absolute | delta), or back
+    with ``inverse``; ``proprio (..., 7)`` is the state the chunk starts from."""
     if kind == "absolute":
         return actions
     check(kind == "delta", "actions", "'absolute' or 'delta'", kind)
     out = actions.clone()
-    out[..., :N_JOINTS] -= proprio[..., None, :N_JOINTS].to(actions)
+    if inverse:
+        out[..., :N_JOINTS] += proprio[..., None, :N_JOINTS].to(actions)
+    else:
+        out[..., :N_JOINTS] -= proprio[..., None, :N_JOINTS].to(actions)
     return out
 
 
 def from_model_actions(actions: torch.Tensor, proprio: torch.Tensor, kind: str) -> torch.Tensor:
     """Inverse of :func:`to_model_actions`."""
-    if kind == "absolute":
-        return actions
-    check(kind == "delta", "actions", "'absolute' or 'delta'", kind)
-    out = actions.clone()
-    out[..., :N_JOINTS] += proprio[..., None, :N_JOINTS].to(actions)
-    return out
+    return to_model_actions(actions, proprio, kind, inverse=True)
 
 
 class Normalizer(nn.Module):
-    """Per-dimension z-scoring with stored statistics; ``normalize`` / ``unnormalize`` invert.
-
-    Buffers: ``mean (D,)``, ``std (D,)`` (already floored). Works on any tensor whose last axis
-    is ``D``.
-    """
+    """Per-dimension z-scoring of ``(..., D)`` tensors; buffers ``mean (D,)``, ``std (D,)``
+    (floored)."""
 
     def __init__(self, dim: int, std_floor: float = STD_FLOOR):
         super().__init__()

@@ -1,30 +1,16 @@
 """Auxiliary object-position loss for Stage III (not in the paper).
 
-Why: without it, closed-loop rollouts at small scale reach for the wrong fruit: the
-flow-matched action chunk alone does not teach the action stream to find the named object in
-the semantic tokens. This module adds that supervision as an
-auxiliary head on the action stream (privileged state used only as a training target, as in
-auxiliary-task behaviour cloning): from the action stream's last hidden states ``H_a (b, H, d)``
-it regresses the named fruit's and the named container's table xy at the window's current step,
-read from the demos' recorded ``qpos``:
+A head on the action stream's last hidden states ``H_a (b, H, d)`` regresses the named fruit's
+and container's table xy at the window's step, read from the demos' ``qpos`` (privileged state,
+a training target only; the head is unused at inference):
 
     o_hat = W LN(mean_h H_a[:, h])                      (b, 4), units of ``OBJ_SCALE`` metres
     L_object = || o_hat - o / OBJ_SCALE ||^2            o = (x_fruit, y_fruit, x_cont, y_cont)
     L_train += lambda_obj L_object                      (``PolicyConfig.lambda_obj``, 0 = off)
 
-With ``PolicyConfig.obj_t1_windows`` > 0 the first such step-0 windows of each batch also take
-``L_object`` read at flow time t = 1 (:func:`object_loss_at_t1`, one more forward of those
-windows), where the noisy actions cannot say where the arm is going; with
-``obj_t1_alternatives`` > 0 it is asked, in the same scene, for the objects another
-instruction names (a scene seen with one instruction only can otherwise be recalled whole).
-
-At inference the head is unused (no privileged state): it only shapes what ``H_a`` encodes.
-As a diagnostic, :func:`first_frame_error` reads it at flow time t = 1 on each episode's first
-window, where only the scene can tell where the named fruit is.
-
-It pairs with ``PolicyConfig.early_steps`` / ``early_repeat`` (the step-0 windows, the
-only ones that must read the scene, drawn more often); their measured effect is in
-docs/experiments.md.
+``PolicyConfig.obj_t1_windows`` / ``obj_t1_alternatives`` add the loss read at flow time t = 1
+(:func:`object_loss_at_t1`), where only the scene can place the objects;
+:func:`first_frame_error` reads the head there as a diagnostic.
 """
 
 from __future__ import annotations
@@ -53,8 +39,8 @@ def named_objects(instruction: str, fruits, containers) -> tuple[str, str]:
 
 def object_positions(demos_dir, episode: torch.Tensor, step: torch.Tensor,
                      instruction_id: torch.Tensor, instructions: list[str]) -> torch.Tensor:
-    """``(M, 4)`` xy (m) of each window's named fruit and container at its step ``step (M,)``
-    of demo ``episode (M,)``, from the recorded ``qpos`` (each episode file read once)."""
+    """``(M, 4)`` xy (m) of each window's named fruit and container at step ``step (M,)`` of
+    demo ``episode (M,)``, from the recorded ``qpos``."""
     from leapbot_lite.data.episodes import episode_filename, read_episode
     from leapbot_lite.data.stages import recorded_world
     from leapbot_lite.sim import make_env
@@ -107,9 +93,8 @@ def _loss_terms(pred: torch.Tensor, target_m: torch.Tensor):
 
 def _head_at_t1(model, z_obs: torch.Tensor, ctx: dict,
                 generator: torch.Generator | None = None) -> torch.Tensor:
-    """The object head's output ``(b, 4)`` (units of ``OBJ_SCALE``) from the joint forward at
-    flow time t = 1: pure-noise actions and future latents, so that only the scene ``z_obs (b,
-    v, t, h, w, d_z)`` and the context (instruction, proprio) can place the objects."""
+    """The object head's output ``(b, 4)`` from the joint forward at flow time t = 1
+    (pure-noise actions and future latents): only the scene and the context place them."""
     check(model.obj_head is not None, "model.obj_head", "an object head (lambda_obj > 0)", None)
     cfg, n = model.mot_cfg, z_obs.shape[0]
     a_t = torch.randn(n, cfg.horizon, cfg.action_dim, generator=generator)
@@ -123,9 +108,7 @@ def _head_at_t1(model, z_obs: torch.Tensor, ctx: dict,
 @torch.no_grad()
 def fruit_xy_at_t1(model, z_obs: torch.Tensor, ctx: dict,
                    generator: torch.Generator | None = None) -> torch.Tensor:
-    """The object head's named-fruit xy (m), ``(b, 2)``, read at flow time t = 1
-    (:func:`_head_at_t1`, in eval mode). The training's ``object_fruit_m`` is measured at
-    random t, where the noisy action tokens also say where the arm is going."""
+    """The object head's named-fruit xy (m), ``(b, 2)``, at flow time t = 1 (eval mode)."""
     was = model.training
     model.eval()
     xy = _head_at_t1(model, z_obs, ctx, generator)[:, :2] * OBJ_SCALE
@@ -135,11 +118,9 @@ def fruit_xy_at_t1(model, z_obs: torch.Tensor, ctx: dict,
 
 def object_loss_at_t1(model, batch: dict, ctx: dict, rows: torch.Tensor,
                       generator: torch.Generator | None = None):
-    """``L_object`` of the windows ``rows (m,)`` of ``batch`` read at t = 1
-    (:func:`_head_at_t1`, with gradients; ``PolicyConfig.obj_t1_windows``) ->
-    ``(L, {"object", "object_fruit_m"})`` as :func:`object_loss`. With
-    ``obj_t1_alternatives`` > 0 each row's instruction is one of its ``alt_text`` (drawn from
-    ``generator``) and the target where the objects it names lie (``alt_obj_xy``)."""
+    """``L_object`` of the windows ``rows (m,)`` of ``batch`` read at t = 1, as
+    :func:`object_loss`. With ``obj_t1_alternatives`` > 0 each row's instruction is one of its
+    ``alt_text`` (drawn from ``generator``), its target ``alt_obj_xy``."""
     sub = {k: v[rows] for k, v in ctx.items()}
     target = batch["obj_xy"][rows]
     if model.cfg.obj_t1_alternatives > 0:
@@ -158,9 +139,8 @@ def object_loss_at_t1(model, batch: dict, ctx: dict, rows: torch.Tensor,
 
 
 def first_frame_error(model, ds, seed: int = 0) -> dict:
-    """:func:`fruit_xy_at_t1` on the step-0 window of every episode of ``ds`` (objects
-    attached) against the recorded positions: ``{"first_frame_fruit_m": median named-fruit xy
-    error (m), "first_frame_windows": n}``."""
+    """Median named-fruit xy error (m) of :func:`fruit_xy_at_t1` on the step-0 windows of
+    ``ds`` (objects attached): ``first_frame_fruit_m``, ``first_frame_windows``."""
     idx = torch.nonzero(ds.w["step"] == 0).flatten()
     check(len(idx) > 0 and "obj_xy" in ds.w, "ds", "step-0 windows with objects attached",
           f"{len(idx)} windows")

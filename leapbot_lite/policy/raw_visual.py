@@ -1,17 +1,13 @@
-"""Raw camera frames as context tokens: the paper's ablation (a) baseline, "without semantic
-context", which keeps raw visual input and proprioception (paper Sec. "Ablation Studies").
+"""Raw camera frames as context tokens: the paper's ablation (a) baseline "without semantic
+context", which keeps raw visual input and proprioception (Sec. "Ablation Studies").
 
-With ``PolicyConfig.raw_visual = s > 0`` both camera frames of the current observation are
-downsampled to ``s x s`` px and cut into 8 x 8 patches, each embedded by one learned linear map
-(a strided convolution) plus a learned position-and-view embedding:
+With ``PolicyConfig.raw_visual = s > 0`` both camera frames are downsampled to ``s x s`` px and
+cut into 8 x 8 patches, each embedded linearly, plus a learned position-and-view embedding:
 
     pixels (b, v, s, s, 3) uint8 -> x = pixels / 255 - 1/2
     tokens (b, v * (s/8)^2, text_dim) = Conv_8x8/8(x) + e_pos
 
-The tokens join the instruction tokens in the context ``c`` that the action stream
-cross-attends (``WorldActionModel.batch_context``), so the action stream sees the scene only
-through them when the semantic stream is off (``use_semantic=False``). The frames come from the
-demonstrations (training, :func:`pixel_table`) or from the observation (closed loop).
+The tokens join the instruction tokens in the action stream's context.
 """
 
 from __future__ import annotations
@@ -28,8 +24,7 @@ PATCH = 8  # pixels per patch side
 
 
 def downsample(frames, size: int) -> np.ndarray:
-    """``(..., H, W, 3)`` uint8 -> ``(..., size, size, 3)`` uint8 by area averaging (``H`` and
-    ``W`` multiples of ``size``)."""
+    """``(..., H, W, 3)`` uint8 -> ``(..., size, size, 3)`` uint8 by area averaging."""
     x = np.asarray(frames)
     h, w = x.shape[-3:-1]
     check(h % size == 0 and w % size == 0, "frames", f"H, W multiples of {size}", (h, w))
@@ -47,8 +42,8 @@ def observation_pixels(obs: dict, size: int, views=("third", "wrist")) -> torch.
 
 def pixel_table(demos_dir, frame_episode: torch.Tensor, frame_step: torch.Tensor, size: int,
                 views=("third", "wrist")) -> torch.Tensor:
-    """``(F, v, size, size, 3)`` uint8: the frames of the latent dataset's rows (demo
-    ``frame_episode (F,)``, step ``frame_step (F,)``), each episode file read once."""
+    """``(F, v, size, size, 3)`` uint8: the demo frames at ``frame_episode (F,)``,
+    ``frame_step (F,)``."""
     from leapbot_lite.data.episodes import episode_filename, read_episode
 
     out = torch.zeros(len(frame_episode), len(views), size, size, 3, dtype=torch.uint8)
