@@ -123,7 +123,7 @@ def _reference_velocity(model, cache, a_t, t_a):
         O = F.scaled_dot_product_attention(q_a, torch.cat([k_s, k_a], 2),
                                            torch.cat([v_s, v_a], 2), attn_mask=cache.action_mask)
         H_a = blk.a.after_attention(H_a, O, m_a[2])
-        H_a = blk.a.cross(H_a, ckv, cache.ctx_mask)
+        H_a = blk.a.cross_masked(H_a, ckv, cache.ctx_mask[:, None, None, :])
         H_a = blk.a.feed_forward(H_a, *m_a[3:])
     return model.final_a(H_a, c_a)
 

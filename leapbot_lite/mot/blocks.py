@@ -1,20 +1,16 @@
 """Transformer blocks of the asymmetric MoT: per-stream weights, one joint masked attention.
 
 Appendix "Detailed Formulation of Asymmetric MoT Denoising". Each block holds two
-``StreamLayer``s, ``s`` (Anchor DiT) and ``a`` (Action DiT), with separate weights for
-everything (AdaLN-Zero modulation, QKV, output projection, cross-attention, FFN). One block:
+``StreamLayer``s, ``s`` (Anchor DiT) and ``a`` (Action DiT), with separate weights:
 
-1. AdaLN (eq. AdaLN(X, t) = gamma(t) * LN(X) + beta(t)) per stream, from that stream's
-   timestep embedding; modulation may differ per token (anchor tokens use t = 0).
+1. AdaLN (eq. AdaLN(X, t) = gamma(t) * LN(X) + beta(t)) per stream (anchor tokens use t = 0).
 2. Per-stream Q, K, V; 3D RoPE on (Q_s, K_s), 1D RoPE on (Q_a, K_a).
-3. Joint attention over [H_s; H_a]: ``Softmax(Q K^T / sqrt(d) + M) V`` with the asymmetric
-   mask M (eq. Attn_asym), split back per stream, gated residual (AdaLN-Zero gate).
+3. Joint attention over [H_s; H_a] with the asymmetric mask M (eq. Attn_asym), gated residual.
 4. Per-stream cross-attention to the shared context C (eq. CrossAttn), plain residual.
 5. Per-stream AdaLN-modulated FFN, gated residual (eq. Feed-Forward Updates).
 
-AdaLN-Zero (DiT): the modulation Linear is zero-initialised, so each block is the identity at
-initialisation. Shapes: ``b`` batch, ``n`` tokens, ``d`` d_model, ``k``
-number of distinct conditions (1 for actions, 2 for semantic tokens: t = 0 and t_z).
+AdaLN-Zero (DiT): the modulation Linear is zero-initialised, so each block starts as the
+identity. ``k``: distinct conditions (1 for actions; 2 for semantic tokens, t = 0 and t_z).
 """
 
 from __future__ import annotations
@@ -32,8 +28,7 @@ TIME_SCALE = 1000.0  # the embedding sees 1000 * t (DiT scale; t in [0, 1] would
 
 
 def modulate(x: torch.Tensor, shift: torch.Tensor, gamma: torch.Tensor) -> torch.Tensor:
-    """AdaLN: ``gamma * x + beta`` with ``gamma = 1 + scale``, ``beta = shift`` (x already
-    LayerNorm'd; the modulations hand over ``gamma`` itself)."""
+    """AdaLN: ``gamma * x + beta`` with ``gamma = 1 + scale``, ``beta = shift`` (x LN'd)."""
     return x * gamma + shift
 
 
@@ -61,7 +56,7 @@ class TimestepEmbedder(nn.Module):
 
 
 def select_conditions(mod: torch.Tensor, select: torch.Tensor | None) -> torch.Tensor:
-    """Per-token modulation: mod (b, k, m), select (n,) in [0, k) -> (b, n, m); None: (b, k, m)."""
+    """Per-token modulation: mod (b, k, m), select (n,) in [0, k) -> (b, n, m)."""
     return mod if select is None else mod[:, select]
 
 
@@ -119,15 +114,9 @@ class StreamLayer(nn.Module):
         k, v = self.W_kv_x(C).chunk(2, dim=-1)
         return self._heads(k), self._heads(v)
 
-    def cross(self, H: torch.Tensor, ctx_kv: tuple[torch.Tensor, torch.Tensor],
-              ctx_mask: torch.Tensor) -> torch.Tensor:
-        """H + CrossAttn(LN(H), C); ctx_mask (b, n_c) True = valid context token."""
-        return self.cross_masked(H, ctx_kv, ctx_mask[:, None, None, :])
-
     def cross_masked(self, H: torch.Tensor, ctx_kv: tuple[torch.Tensor, torch.Tensor],
                      attn_mask: torch.Tensor | None) -> torch.Tensor:
-        """:meth:`cross` with the attention mask already in SDPA form: bool or additive
-        ``(b, 1, 1, n_c)``, or None when every context token is valid."""
+        """H + CrossAttn(LN(H), C); ``attn_mask`` bool or additive ``(b, 1, 1, n_c)``, or None."""
         q = self._heads(self.W_q_x(self.norm_x(H)))
         O = F.scaled_dot_product_attention(q, *ctx_kv, attn_mask=attn_mask)
         return H + self.W_o_x(self.merge(O))
@@ -149,15 +138,8 @@ class MoTBlock(nn.Module):
                 sel_s: torch.Tensor | None, c_a: torch.Tensor, rope_s: torch.Tensor,
                 rope_a: torch.Tensor, M: torch.Tensor, C: torch.Tensor,
                 ctx_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Joint forward.
-
-        Args:
-            H_s (b, n_s, d), H_a (b, n_a, d): stream tokens; c_s (b, k, d) semantic conditions
-            indexed per token by sel_s (n_s,); c_a (b, 1, d); rope_* (2, n_*, dh / 2) tables;
-            M (n_s + n_a, n_s + n_a) bool; C (b, n_c, d); ctx_mask (b, n_c) bool.
-        Returns:
-            (H_s, H_a) after the block, same shapes.
-        """
+        """Joint forward of H_s (b, n_s, d) and H_a (b, n_a, d); c_s (b, k, d) is indexed per
+        token by sel_s (n_s,), M (n_s + n_a, n_s + n_a) bool, ctx_mask (b, n_c) bool."""
         n_s = H_s.shape[1]
         m_s = self.s.modulation(c_s, sel_s)
         m_a = self.a.modulation(c_a, None)
@@ -168,8 +150,8 @@ class MoTBlock(nn.Module):
                                            torch.cat([v_s, v_a], 2), attn_mask=M)
         H_s = self.s.after_attention(H_s, O[:, :, :n_s], m_s[2])
         H_a = self.a.after_attention(H_a, O[:, :, n_s:], m_a[2])
-        H_s = self.s.cross(H_s, self.s.context_kv(C), ctx_mask)
-        H_a = self.a.cross(H_a, self.a.context_kv(C), ctx_mask)
+        H_s = self.s.cross_masked(H_s, self.s.context_kv(C), ctx_mask[:, None, None, :])
+        H_a = self.a.cross_masked(H_a, self.a.context_kv(C), ctx_mask[:, None, None, :])
         H_s = self.s.feed_forward(H_s, *m_s[3:])
         H_a = self.a.feed_forward(H_a, *m_a[3:])
         return H_s, H_a
@@ -201,11 +183,8 @@ class FinalLayer(nn.Module):
 
 
 class FutureHead(nn.Module):
-    """Appendix "Future Semantic Head": g(H_s^L) = MLP(LN(H_s^L) + e_tau).
-
-    Applied to the final anchor tokens: the token of frame ``tau`` predicts the latent of the
-    future frame ``tau`` at the same view and position, told which by ``e_tau``.
-    """
+    """Appendix "Future Semantic Head": g(H_s^L) = MLP(LN(H_s^L) + e_tau) on the final anchor
+    tokens, the token of frame ``tau`` predicting future frame ``tau`` at its position."""
 
     def __init__(self, d: int, n_frames: int, out: int):
         super().__init__()

@@ -2,24 +2,11 @@
 
 Appendix "Inference with Static Semantic Cache": ``H_s,cache = f_sem(o_0, c)`` is computed
 once per observation; every Euler step then runs the action stream only, with
-``MHA(Q_a, [K_s,cache; K_a], [V_s,cache; V_a])``.
-
-``build_semantic_cache`` runs the semantic stream on the anchor tokens alone (t = 0, no future
-tokens) and keeps, per layer, the anchor keys/values after RoPE, plus the action stream's
-cross-attention keys/values of the context (also constant over the Euler steps). The cache is
-an immutable tuple of tensors that the steps never write into (the in-place ``DynamicCache``
-pitfall of transformers): each chunk's steps copy it once into their own per-layer K/V buffers
-``[K_cache; K_a]`` and overwrite only the action rows at each step (``CachedActionStream``). Masks are
-handed to the attention kernel once per chunk in the form it reads without converting: None
-when every entry is True (the unmasked kernel), else the additive 0 / -inf float mask it would
-build from the boolean one on every call; the results are bit-identical to ``torch.cat`` and
-boolean masks.
-
-Anchor tokens attend only to anchor tokens and are modulated with t = 0, so their per-layer
-K/V are the same as in any joint forward: with the ``parity`` mask the action stream then
-reads exactly the keys it read in training and cached inference equals the joint forward
-(``tests/test_mot_cache.py``). With the ``paper`` mask the action stream also read the future
-tokens during training; at inference they are absent, so the two differ by design.
+``MHA(Q_a, [K_s,cache; K_a], [V_s,cache; V_a])``. The cache holds per layer the anchor keys /
+values after RoPE and the action stream's cross-attention K/V of the context; steps never
+write into it. Anchor tokens attend only to anchors at t = 0, so with the ``parity`` mask
+cached inference equals the joint forward; with the ``paper`` mask the action stream also read
+future tokens in training, so the two differ by design.
 """
 
 from __future__ import annotations
@@ -50,10 +37,7 @@ class SemanticCache:
 
 
 def build_semantic_cache(model, z_obs: torch.Tensor, context: dict) -> SemanticCache:
-    """Run the semantic stream once on the current observation; keep its per-layer K/V.
-
-    z_obs (b, V, t, h, w, d_z), context as in ``WorldActionMoT.forward``.
-    """
+    """Run the semantic stream once on ``z_obs (b, V, t, h, w, d_z)``; keep its per-layer K/V."""
     cfg = model.cfg
     model.check_latents(z_obs, "z_obs")
     b = z_obs.shape[0]
@@ -80,18 +64,16 @@ def build_semantic_cache(model, z_obs: torch.Tensor, context: dict) -> SemanticC
 
 
 def sdpa_mask(mask: torch.Tensor, dtype: torch.dtype) -> torch.Tensor | None:
-    """A boolean attention mask (True = may attend) as ``scaled_dot_product_attention`` reads it
-    without converting it, with the same result: None when every entry is True, else the
-    additive float mask (0 where True, -inf where False) in the queries' ``dtype``."""
+    """A boolean mask (True = may attend) as SDPA reads it without converting, same result:
+    None when all True, else the additive 0 / -inf mask in ``dtype``."""
     if bool(mask.all()):
         return None
     return torch.zeros(mask.shape, dtype=dtype, device=mask.device).masked_fill(~mask, float("-inf"))
 
 
 class CachedActionStream:
-    """One chunk's action-only steps against ``cache``: the masks in SDPA form, and per layer
-    K/V buffers ``(b, heads, n_anchor + n_a, dh)`` whose anchor rows hold the cached K/V (copied
-    once) and whose action rows each step overwrites (what ``torch.cat([K_cache, K_a])`` builds)."""
+    """One chunk's action-only steps against ``cache``: per layer K/V buffers ``(b, heads,
+    n_anchor + n_a, dh)``, the cached rows copied once, the action rows overwritten each step."""
 
     def __init__(self, model, cache: SemanticCache):
         self.model, self.cache = model, cache
@@ -127,13 +109,9 @@ _MODULATIONS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # model -
 
 
 def action_modulations(model, t_a: torch.Tensor):
-    """The action stream's AdaLN-Zero terms at timestep ``t_a (b,)``: per block the six
-    (b, 1, d) shift/scale/gate tensors, and the final layer's (shift, scale).
-
-    They depend on t alone, and every chunk runs the same Euler grid, so they are computed
-    once per (t, weights) and reused (the same tensors, so the same numbers): the key holds
-    the in-place version of every weight they read, which any update of those weights bumps.
-    """
+    """The action stream's AdaLN-Zero terms at ``t_a (b,)``: per block the six (b, 1, d)
+    tensors, and the final layer's (shift, scale). Without autograd they are memoised per (t,
+    the in-place versions of the weights they read)."""
     def compute():
         c_a = model.t_embed_a(t_a)[:, None]
         return ([blk.a.modulation(c_a, None) for blk in model.blocks],
@@ -167,12 +145,8 @@ def _noise(shape, generator, device) -> torch.Tensor:
 def sample_actions(model, z_obs: torch.Tensor, context: dict, steps: int | None = None,
                    generator: torch.Generator | None = None, cache: SemanticCache | None = None,
                    noise: torch.Tensor | None = None, temperature: float = 1.0) -> torch.Tensor:
-    """Cached inference: build (or reuse) the cache, then ``steps`` action-only Euler steps.
-
-    Returns the normalised action chunk (b, H, A). ``noise`` (b, H, A) overrides the initial
-    Gaussian draw (otherwise from ``generator``); the flow starts at ``temperature * noise``
-    (1: the paper's "pure Gaussian noise"; 0: the noise's mode, a deterministic chunk).
-    """
+    """Cached inference: build (or reuse) the cache, then ``steps`` action-only Euler steps
+    from ``temperature * noise`` (drawn from ``generator`` unless given) -> (b, H, A)."""
     cfg = model.cfg
     steps = cfg.euler_steps if steps is None else steps
     cache = cache if cache is not None else build_semantic_cache(model, z_obs, context)
@@ -189,13 +163,8 @@ def sample_joint(model, z_obs: torch.Tensor, context: dict, steps: int | None = 
                  generator: torch.Generator | None = None, noise: torch.Tensor | None = None,
                  noise_z: torch.Tensor | None = None,
                  temperature: float = 1.0) -> tuple[torch.Tensor, torch.Tensor]:
-    """Joint denoising of both streams (no cache): every step runs the full joint forward.
-
-    The future latents and the actions start from ``temperature`` times noise at t = 1 (the
-    actions' noise is drawn first, as in :func:`sample_actions`) and share the grid. Returns
-    (actions (b, H, A), z_future (b, V, t, h, w, d_z)). This is the cost baseline of the
-    cached path, and with the ``parity`` mask it yields the same actions.
-    """
+    """Joint denoising of both streams, a full joint forward per step (the actions' noise
+    drawn first) -> (actions (b, H, A), z_future (b, V, t, h, w, d_z))."""
     cfg = model.cfg
     steps = cfg.euler_steps if steps is None else steps
     b = z_obs.shape[0]

@@ -1,11 +1,6 @@
-"""Live checks of the asymmetric MoT's invariants (notebook 03; unit-tested in test_mot_checks).
-
-Each function runs one experiment on a model and returns plain numbers / booleans:
-
-* ``action_perturbation``: perturb the action tokens (and t_a) -> are the semantic outputs
-  bitwise unchanged? (They must be: M blocks every semantic -> action edge.)
-* ``gradient_flow``: which inputs and weights receive gradient from L_semantic and L_action?
-* ``cache_equivalence``: max |u^a(cached) - u^a(joint forward)| with and without future tokens.
+"""Live checks of the asymmetric MoT's invariants (notebook 03): the semantic outputs are
+bitwise unchanged by the action tokens, which losses reach which weights, and cached against
+joint action velocities.
 """
 
 from __future__ import annotations

@@ -1,18 +1,12 @@
 """``MoTConfig``: sizes of the asymmetric Mixture-of-Transformers at the three scales.
 
-Token counts (one sample): each of ``n_views`` views contributes ``t * (h / ph) * (w / pw)``
-anchor tokens (current observation) and as many future tokens, where ``grid = (t, h, w)`` is
-the ISAE latent grid and ``patch = (ph, pw)`` merges ``ph x pw`` neighbouring latents into one
-token (concatenated, then ``Proj``); the action chunk gives ``horizon`` tokens; the context is
-``text_len`` text tokens plus one proprioception token.
+Each of ``n_views`` views gives ``t * (h / ph) * (w / pw)`` anchor tokens and as many future
+tokens (``grid = (t, h, w)``, the ISAE latent grid; ``patch = (ph, pw)`` latents merged per
+token), the chunk ``horizon`` action tokens, the context ``text_len`` + 1 (proprio) tokens.
 
-**Paper preset and the 1664 / 24 inconsistency.** The appendix (Table "Architecture
-hyperparameters") gives both DiTs 30 blocks, hidden 1664 and 24 heads, but 1664 / 24 = 69.33
-is not a head width. We keep all three numbers and choose ``head_dim = 64`` (V-JEPA 2.1's and
-Wan's head width family; even, and 3D RoPE splits it 24/20/20), so attention runs in an inner
-width of 24 x 64 = 1536 with the Q/K/V projections ``1664 -> 1536`` and the output projection
-``1536 -> 1664``. (The alternative, 26 heads of 64 = 1664, changes the paper's head count.)
-Values the paper does not state are marked "not in the paper" below.
+Paper preset: the appendix gives both DiTs 30 blocks, hidden 1664 and 24 heads, but 1664 / 24
+is not a head width; we keep all three and choose ``head_dim = 64``, so attention runs in an
+inner width of 24 x 64 = 1536 (Q/K/V ``1664 -> 1536``, output ``1536 -> 1664``).
 """
 
 from __future__ import annotations
@@ -25,12 +19,10 @@ from leapbot_lite.mot.masks import MASK_VARIANTS
 
 # The presets, per scale.
 # toy: 2 views x 2x2 tokens (8x8 latents merged 4x4) -> 8 anchor + 8 future + 8 actions.
-# small: 2 views x 8x8 latents merged 2x2 -> 32 anchor + 32 future + 16 actions: cached inference
-# costs (32 + 10 * 16) / (10 * 80) = 0.24 of joint denoising in token counts.
-# paper: appendix tables: 30 blocks, hidden 1664, 24 heads (head_dim 64, see module doc), ISAE
-# latent 96, shift 5.0; 576 V-JEPA tokens per frame = 24 x 24, a 2-frame clip is one tubelet
-# (t' = 1). Not in the paper: views = 2 (LIBERO's agent-view + wrist), horizon 16, MLP ratio 4,
-# text width 4096 (T5-XXL's d_model), 512 tokens.
+# small: 2 views x 8x8 latents merged 2x2 -> 32 anchor + 32 future + 16 actions.
+# paper: the appendix tables (30 blocks, hidden 1664, 24 heads, ISAE latent 96, shift 5.0,
+# 24 x 24 V-JEPA tokens per frame). Not in the paper: views = 2, horizon 16, MLP ratio 4, text
+# width 4096 (T5-XXL's d_model), 512 tokens.
 PRESETS = {
     "toy": dict(d_model=32, depth=2, heads=2, d_z=8, grid=(1, 8, 8), patch=(4, 4), horizon=8,
                 text_dim=32, text_len=8),
@@ -88,7 +80,6 @@ class MoTConfig:
               self.mask_variant)
         check(self.shift > 0, "shift", "> 0", self.shift)
 
-    # Derived sizes -------------------------------------------------------------------------
     @property
     def dim_head(self) -> int:
         return self.head_dim if self.head_dim is not None else self.d_model // self.heads

@@ -1,16 +1,10 @@
 """Flow matching for the world-action model: interpolant, shifted schedulers, loss, Euler sampler.
 
-Time convention (pi0 / FastWAM, eq. "z^t = (1 - t) z + t eps"): **t = 1 is noise, t = 0 is
-data**, ``x_t = (1 - t) x + t eps``, and the model regresses the velocity ``u = eps - x``
-(appendix "Flow-Matching Objectives"). Sampling integrates ``dx/dt = u`` from t = 1 down to 0.
-
-**Timestep shift, applied exactly once.** ``shift_time(u, s) = s u / (1 + (s - 1) u)`` maps a
-uniform u to the time the model sees. It is applied in exactly two places, both in
-``FlowScheduler``: ``sample`` (training: u ~ U(0, 1) -> t) and ``grid`` (inference: u =
-linspace(1, 0, N + 1) -> t). Neither the interpolant, nor the loss, nor the model shifts
-again (a timestep shifted twice is a known diffusers pitfall). With s = 5 only 1/6 of training
-times fall below 0.5. The semantic latents z and the actions a have independent schedulers
-(appendix "Training Objectives"), so their times are drawn independently.
+Time convention (appendix "Flow-Matching Objectives"): **t = 1 is noise, t = 0 is data**,
+``x_t = (1 - t) x + t eps``, and the model regresses the velocity ``u = eps - x``; sampling
+integrates ``dx/dt = u`` from t = 1 down to 0. The timestep shift ``s u / (1 + (s - 1) u)`` is
+applied once, in ``FlowScheduler`` (``sample`` for training, ``grid`` for inference). z and a
+have independent schedulers (appendix "Training Objectives").
 """
 
 from __future__ import annotations
@@ -74,11 +68,8 @@ def velocity_target(x: torch.Tensor, eps: torch.Tensor) -> torch.Tensor:
 
 def euler_sample(velocity: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
                  x_init: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
-    """Integrate dx/dt = velocity(x, t) along ``grid`` (from 1 to 0) with Euler steps.
-
-    ``x_init`` (b, ...) is the noise at t = grid[0]; ``velocity(x, t)`` gets t as (b,);
-    ``x <- x + (t_{k+1} - t_k) v``. Returns x at grid[-1] (= 0: data).
-    """
+    """Integrate dx/dt = velocity(x, t (b,)) from ``x_init`` along ``grid`` (1 to 0) with
+    Euler steps ``x <- x + (t_{k+1} - t_k) v``."""
     x = x_init
     b = x.shape[0]
     for k in range(len(grid) - 1):
@@ -100,24 +91,12 @@ def world_action_loss(model, z_obs: torch.Tensor, z_fut: torch.Tensor | None,
                       generator: torch.Generator | None = None,
                       aux: Callable[[dict], tuple[torch.Tensor, dict]] | None = None,
                       shared_t: bool = False) -> tuple[torch.Tensor, dict]:
-    """L = lambda_a L_action + lambda_s L_semantic + lambda_f L_future (eq. L_train).
+    """L = lambda_a L_action + lambda_s L_semantic + lambda_f L_future (eq. L_train)
+    -> (loss, {"action", "semantic", "future", "loss"} as floats).
 
-    Args:
-        model: a ``WorldActionMoT``.
-        z_obs (b, V, t, h, w, d_z): clean current latents (anchor, t = 0).
-        z_fut (b, V, t, h, w, d_z) or None: clean future latents (noised here with t_z); None
-            trains the action stream alone (then lambda_s and lambda_f must be 0).
-        actions (b, H, A): normalised action chunk; action_mask (b, H) bool, False = padding
-            (excluded from L_action).
-        lambda_*: loss weights (paper main experiments: 1, 1, 0).
-        sched_z, sched_a: the two streams' schedulers (default: shift = model.cfg.shift).
-        shared_t: one timestep per sample for both streams, ``t_z = t_a`` (the paper's main
-            text, Sec. "Asymmetric Latent Dynamics Distillation"); False draws ``t_z`` from
-            ``sched_z`` independently (its appendix's two schedulers).
-        aux: optional ``aux(out) -> (weighted loss, terms)`` on the model's outputs, added to
-            the total (not in the paper: ``policy.objects``' object-position loss).
-    Returns:
-        (loss, {"action", "semantic", "future", "loss"} as floats).
+    ``z_fut`` None trains the action stream alone; ``action_mask (b, H)`` False = padding;
+    ``shared_t``: ``t_z = t_a`` (the main text), else drawn from ``sched_z`` (the appendix);
+    ``aux(out) -> (weighted loss, terms)`` is added to the total (``policy.objects``).
     """
     b = actions.shape[0]
     sched_z = sched_z or FlowScheduler(model.cfg.shift)

@@ -5,26 +5,16 @@ Appendix "Asymmetric Joint Self-Attention" writes the mask over ``H = [H_s; H_a]
     M = [[0 (N_s x N_s), -inf (N_s x N_a)],
          [0 (N_a x N_s),    0 (N_a x N_a)]]
 
-so semantic queries never see action keys. The semantic sequence here has two kinds of token,
-the current-observation **anchor** tokens (clean, t = 0) and the noisy **future** tokens, and
-every variant adds the rule *anchor tokens see only anchor tokens*: that makes
-the anchor keys/values independent of the future tokens and of the diffusion time, which is
-the precondition of the static semantic cache (``cache.py``). (The paper's upper-left block is
-all zeros; letting anchors see future tokens would make a cache computed from ``o_0`` alone
-differ from training by construction, so we do not offer that.)
-
-Variants (query type -> key types it may attend):
+so semantic queries never see action keys. The semantic tokens are the clean **anchor**
+tokens (current observation) and the noisy **future** tokens; every variant adds the rule
+*anchor tokens see only anchor tokens*, the precondition of the static semantic cache.
 
 | variant  | anchor  | future           | action                   |
 |----------|---------|------------------|--------------------------|
 | paper    | anchor  | anchor, future   | anchor, future, action   |
 | parity   | anchor  | anchor, future   | anchor, action           |
 
-``paper`` is the paper's M (action attends every semantic token). ``parity`` lets action
-queries read only current-observation tokens, so training and cached inference (where future
-tokens are absent) see exactly the same keys: cached inference then equals the joint forward.
-
-Booleans here mean "may attend" (True), the convention of ``F.scaled_dot_product_attention``;
+With ``parity`` cached inference equals the joint forward. Booleans mean "may attend" (True);
 ``additive_mask`` gives the paper's 0 / -inf form.
 """
 
@@ -83,10 +73,8 @@ def token_types(n_anchor: int, n_future: int, n_action: int) -> torch.Tensor:
 
 def build_mask(variant: str | MaskVariant, n_anchor: int, n_future: int,
                n_action: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """The boolean mask M (S, S) (True = query row may attend key column) and token types (S,).
-
-    ``S = n_anchor + n_future + n_action`` in the model's sequence order [anchor; future; action].
-    """
+    """The boolean mask M (S, S) (True = query row may attend key column) and token types (S,)
+    in the sequence order [anchor; future; action]."""
     v = variant if isinstance(variant, MaskVariant) else get_variant(variant)
     types = token_types(n_anchor, n_future, n_action)
     table = torch.tensor(v.table, dtype=torch.bool)
@@ -107,16 +95,13 @@ def allowed_keys(M: torch.Tensor, types: torch.Tensor, query: int) -> dict[str, 
 
 def draw_mask(M: torch.Tensor, types: torch.Tensor, ax=None, query: int | None = None,
               title: str | None = None):
-    """Draw M as an image (rows = queries, columns = keys) with the type blocks outlined.
-
-    With ``query`` the row of that token is highlighted. Returns the matplotlib axes.
-    """
+    """Draw M (rows = queries, columns = keys), type blocks outlined, row ``query``
+    highlighted; returns the axes."""
     import matplotlib.pyplot as plt
     from matplotlib.colors import ListedColormap
 
     if ax is None:
         _, ax = plt.subplots(figsize=(4.5, 4.5))
-    # Colour each allowed cell by the key's type; blocked cells white.
     img = torch.where(M, types[None, :] + 1, torch.zeros_like(types[None, :])).numpy()
     cmap = ListedColormap(["white", "tab:blue", "tab:orange", "tab:green"])
     ax.imshow(img, cmap=cmap, vmin=0, vmax=3, interpolation="nearest")

@@ -1,26 +1,18 @@
 """``WorldActionMoT``: the asymmetric Mixture-of-Transformers (Anchor DiT + Action DiT).
 
-Inputs (shape letters from ``leapbot_lite/__init__.py``; ``V`` views, grid ``(t, h, w)``):
+Inputs (``V`` views, grid ``(t, h, w)``): ``z_obs`` (b, V, t, h, w, d_z) clean current latents
+(anchor); ``z_fut_t`` (same shape) or None, noisy future latents; ``a_t`` (b, H, A) noisy
+actions; ``t_z``, ``t_a`` (b,); ``context``: ``text`` (b, n_text, text_dim), optional
+``text_mask`` (b, n_text) bool, ``proprio`` (b, proprio_dim).
 
-* ``z_obs``   (b, V, t, h, w, d_z): clean ISAE latents of the current observation (anchor);
-* ``z_fut_t`` (b, V, t, h, w, d_z) or None: noisy future latents z^t;
-* ``a_t``     (b, H, A): noisy action chunk a^t;  ``t_z``, ``t_a`` (b,): their times in [0, 1];
-* ``context``: dict ``text`` (b, n_text, text_dim), ``text_mask`` (b, n_text) bool (True =
-  token present; optional), ``proprio`` (b, proprio_dim).
+Tokens: semantic ``H_s = Proj(Norm(z)) + e_view + e_type`` (eq. "View-Aware Residual
+Conditioning"), 3D RoPE, anchors modulated with t = 0 and future tokens with t_z; action
+``H_a = Linear(a^t)``, 1D RoPE, modulated with t_a; context ``C = [Linear(text);
+Linear(proprio)]``, cross-attended by both streams.
 
-Tokens:
-
-* semantic: ``H_s = Proj(Norm(z)) + e_view + e_type`` (eq. "View-Aware Residual
-  Conditioning"; ``e_type`` tells anchor from future), 3D RoPE inside attention; anchor tokens
-  are modulated with t = 0 (they are the clean observation), future tokens with t_z;
-* action: ``H_a = Linear(a^t)``, 1D RoPE over the chunk index k, modulated with t_a;
-* context: ``C = [Linear(text); Linear(proprio)]`` shared by both streams (cross-attention).
-
-``forward`` returns ``dict(v_s, v_a, z_future_hat, h_a)``: the semantic velocity u^s on the
-future tokens (None without future tokens), the action velocity u^a, the future head's
-prediction of ``z_fut`` from the final anchor tokens, and the action stream's last hidden
-states ``h_a (b, H, d)`` (for auxiliary heads, ``policy.objects``). The module knows nothing of flow
-matching (``flow.py``) or caching (``cache.py``).
+``forward`` returns ``dict(v_s, v_a, z_future_hat, h_a)``: u^s on the future tokens (None
+without them), u^a, the future head's prediction of ``z_fut`` from the final anchor tokens, and
+the action stream's last hidden states ``h_a (b, H, d)`` (``policy.objects``).
 """
 
 from __future__ import annotations
@@ -39,12 +31,6 @@ SEMANTIC_PREFIXES = ("norm_z", "proj_s", "e_view", "e_type", "t_embed_s", "final
                      "future_head")
 ACTION_PREFIXES = ("proj_a", "t_embed_a", "final_a")
 SHARED_PREFIXES = ("text_proj", "proprio_proj")
-
-
-def action_rope_angles(cfg: MoTConfig) -> torch.Tensor:
-    """RoPE angles (H, dh / 2) of the H action tokens: the paper's RoPE_1D over the whole head,
-    pair i of token k at angle k * theta^(-i / n_pairs)."""
-    return rope_1d_angles(torch.arange(cfg.horizon), cfg.dim_head, cfg.rope_theta)
 
 
 def patchify(z: torch.Tensor, patch: tuple[int, int]) -> torch.Tensor:
@@ -78,21 +64,18 @@ class WorldActionMoT(nn.Module):
         self.future_head = FutureHead(d, t, cfg.token_dim)
         for emb in (self.e_view, self.e_type):
             nn.init.normal_(emb.weight, std=0.02)
-        # Fixed tables (not parameters): RoPE angles, per-token view / frame indices.
+        # Fixed tables: RoPE angles, per-token view / frame indices
         n = cfg.n_anchor
         pos_obs = semantic_positions(cfg.n_views, t, h, w)
         pos_fut = semantic_positions(cfg.n_views, t, h, w, t_offset=t)
         hd, theta = cfg.dim_head, cfg.rope_theta
         for name, angles in (("rope_anchor", rope_3d_angles(pos_obs, hd, theta)),
                              ("rope_future", rope_3d_angles(pos_fut, hd, theta)),
-                             ("rope_a", action_rope_angles(cfg))):
+                             ("rope_a", rope_1d_angles(torch.arange(cfg.horizon), hd, theta))):
             self.register_buffer(name, rope_tables(angles), persistent=False)  # (2, n, dh / 2)
         view_index = torch.arange(cfg.n_views).repeat_interleave(n // cfg.n_views)
         self.register_buffer("view_index", view_index, persistent=False)
         self.register_buffer("frame_index", pos_obs[:, 0].clone(), persistent=False)
-
-    # ------------------------------------------------------------------------------------------
-    # Input validation and embeddings
 
     def check_latents(self, z: torch.Tensor, name: str) -> None:
         c = self.cfg
@@ -128,7 +111,6 @@ class WorldActionMoT(nn.Module):
         return C, ctx_mask
 
     def patchify(self, z: torch.Tensor) -> torch.Tensor:
-        """(b, V, t, h, w, d_z) -> (b, V*t*h'*w', ph*pw*d_z) (module-level ``patchify``)."""
         return patchify(z, self.cfg.patch)
 
     def unpatchify(self, x: torch.Tensor) -> torch.Tensor:
@@ -149,8 +131,6 @@ class WorldActionMoT(nn.Module):
         zeros = torch.zeros(b, device=device)
         t = zeros[:, None] if t_z is None else torch.stack([zeros, t_z.to(zeros.dtype)], dim=1)
         return self.t_embed_s(t)
-
-    # ------------------------------------------------------------------------------------------
 
     def mask(self, n_future: int) -> tuple[torch.Tensor, torch.Tensor]:
         """M (S, S) bool and token types (S,) for this config with ``n_future`` future tokens."""
@@ -198,9 +178,6 @@ class WorldActionMoT(nn.Module):
         return {"v_s": v_s, "v_a": v_a, "z_future_hat": z_future_hat, "h_a": H_a}
 
 
-# ----------------------------------------------------------------------------------------------
-# Parameter accounting
-
 
 def branch_of(name: str) -> str:
     """'semantic' (Anchor DiT), 'action' (Action DiT) or 'shared' for a parameter name."""
@@ -217,12 +194,8 @@ def branch_of(name: str) -> str:
 
 
 def inference_parameter(name: str, depth: int) -> bool:
-    """Whether cached inference (``build_semantic_cache`` + action steps) uses this parameter.
-
-    The semantic stream runs once on the anchor tokens: its input layers, t = 0 embedding,
-    blocks 0..L-2 in full, and in the last block only the modulation and W_qkv (for K, V). Its
-    velocity readout and future head are never used at inference.
-    """
+    """Whether cached inference uses this parameter: not the semantic readout nor the future
+    head, and in the last block only the semantic modulation and W_qkv (for K, V)."""
     branch = branch_of(name)
     if branch != "semantic":
         return True
@@ -235,8 +208,8 @@ def inference_parameter(name: str, depth: int) -> bool:
 
 
 def count_parameters(model: WorldActionMoT) -> dict[str, int]:
-    """Parameter counts: per branch, shared context layers, total, the inference path, and the
-    share of the per-block AdaLN-Zero modulation Linears (``adaln``, both branches)."""
+    """Parameter counts: per branch, shared, total, the inference path, and the per-block
+    AdaLN-Zero modulation Linears (``adaln``)."""
     out = {"anchor_dit": 0, "action_dit": 0, "shared": 0, "inference_path": 0, "adaln": 0}
     key = {"semantic": "anchor_dit", "action": "action_dit", "shared": "shared"}
     for name, p in model.named_parameters():
@@ -251,11 +224,8 @@ def count_parameters(model: WorldActionMoT) -> dict[str, int]:
 
 @torch.no_grad()
 def jitter_parameters_(model: nn.Module, std: float = 0.05, seed: int = 0) -> nn.Module:
-    """Add seeded Gaussian noise to every parameter, in place (tests and notebook only).
-
-    AdaLN-Zero makes every block the identity and every readout zero at initialisation, which
-    would make invariance checks pass trivially; jittering gives a generic network.
-    """
+    """Add seeded Gaussian noise to every parameter, in place, so that invariance checks do not
+    pass trivially on AdaLN-Zero's identity init (tests and notebook)."""
     g = torch.Generator().manual_seed(seed)
     for p in model.parameters():
         p.add_(std * torch.randn(p.shape, generator=g).to(p.device, p.dtype))

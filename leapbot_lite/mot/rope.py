@@ -1,22 +1,11 @@
 """Rotary position embeddings: 3D RoPE over (t, h, w) for semantic tokens, 1D RoPE for actions.
 
 Appendix "Modality-Specific Positional Encoding": ``(Q_s, K_s) <- RoPE_3D(Q_s, K_s)`` and
-``(Q_a, K_a) <- RoPE_1D(Q_a, K_a)``. A head of width ``d`` (even) is ``d/2`` rotation pairs;
-pair ``i`` of position ``p`` is rotated by the angle ``p * theta ** (-i / n_pairs)``.
-
-**Axis split of the head dimension (3D).** We use Wan2.1's split: the h and w
-axes get ``2 * (d // 6)`` channels each (``d // 6`` pairs) and the time axis the rest,
-``d - 4 * (d // 6)`` channels, so the three parts are always even and always sum to ``d``
-(d = 16: 8/4/4, d = 32: 12/10/10, d = 64: 24/20/20). Each axis has its own frequency ladder
-over its own pairs. The pairs are interleaved channels ``(2i, 2i + 1)``.
-
-**Positions.** A semantic token of view ``v``, frame ``tau``, row ``y``, column ``x`` sits at
-``(tau, y, x + v * w)``: views are placed side by side so two cameras never share a position;
-future frames continue the time axis after the observation frames. Action
-token ``k`` of a chunk sits at ``k``; the semantic and action tables both start at 0.
-
-The defining property, tested in ``tests/test_mot_rope.py``: for rotated ``q_i`` and ``k_j``
-the dot product depends only on the offset ``i - j`` (per axis for 3D).
+``(Q_a, K_a) <- RoPE_1D(Q_a, K_a)``. Pair ``i`` (channels ``2i, 2i + 1``) of position ``p`` turns
+by ``p * theta ** (-i / n_pairs)``. 3D split (Wan2.1): h and w get ``2 * (d // 6)`` channels
+each, time the rest, each axis its own frequency ladder. A semantic token of view ``v``, frame
+``tau``, row ``y``, column ``x`` sits at ``(tau, y, x + v * w)``; future frames continue the
+time axis; action token ``k`` sits at ``k``.
 """
 
 from __future__ import annotations
@@ -63,10 +52,8 @@ def rope_tables(angles: torch.Tensor) -> torch.Tensor:
 
 
 def apply_rope(x: torch.Tensor, table: torch.Tensor) -> torch.Tensor:
-    """Rotate ``x`` (..., n, d) by ``table`` (2, n, d / 2) from ``rope_tables``.
-
-    Pair ``(x[2i], x[2i + 1])`` of token ``n`` turns by that token's angle ``i``.
-    """
+    """Rotate pair ``(x[2i], x[2i + 1])`` of ``x`` (..., n, d) by angle ``i`` of ``table``
+    (2, n, d / 2) from ``rope_tables``."""
     if not (table.ndim == 3 and table.shape[0] == 2 and x.shape[-1] == 2 * table.shape[-1]
             and x.shape[-2] == table.shape[1]):  # the message is built only on failure
         check(False, "rope table",
@@ -79,12 +66,8 @@ def apply_rope(x: torch.Tensor, table: torch.Tensor) -> torch.Tensor:
 
 
 def semantic_positions(n_views: int, t: int, h: int, w: int, t_offset: int = 0) -> torch.Tensor:
-    """(t, h, w) positions of ``n_views`` views x ``t`` frames x ``h`` x ``w`` tokens -> (n, 3).
-
-    Token order is (view, frame, row, column), matching the model's flattening; views sit side
-    by side along w (column ``x + v * w``); frames start at ``t_offset`` (future frames use
-    ``t_offset = t_obs``).
-    """
+    """(t, h, w) positions (n, 3) of tokens in (view, frame, row, column) order; views side by
+    side along w, frames from ``t_offset``."""
     v, tt, yy, xx = torch.meshgrid(torch.arange(n_views), torch.arange(t), torch.arange(h),
                                    torch.arange(w), indexing="ij")
     pos = torch.stack([tt + t_offset, yy, xx + v * w], dim=-1)

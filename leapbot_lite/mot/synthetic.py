@@ -1,8 +1,5 @@
-"""Synthetic inputs for the MoT (tests, notebook 03, benchmark): no data needed.
-
-Latents are standard Gaussian (what an isotropic ISAE produces), the instruction goes through
-the offline text encoder, proprioception and actions are Gaussian too.
-"""
+"""Synthetic MoT inputs (tests, notebook 03, benchmark): Gaussian latents, proprio and actions,
+the offline text encoder's instructions."""
 
 from __future__ import annotations
 
