@@ -206,7 +206,7 @@ def test_delta_actions_add_the_current_joints_back_in_real_units():
 def test_proprio_dropout_zeroes_some_windows_in_training_only(monkeypatch):
     """``proprio_dropout``: in training a seeded share of windows sees the zero (= mean) proprio,
     the others their own; in eval mode every window keeps its proprio."""
-    import leapbot_lite.mot as mot
+    import leapbot_lite.policy.model as policy_model
 
     seen = []
 
@@ -214,7 +214,7 @@ def test_proprio_dropout_zeroes_some_windows_in_training_only(monkeypatch):
         seen.append(ctx["proprio"].clone())
         return a.sum() * 0, {"action": 0.0, "semantic": 0.0, "future": 0.0}
 
-    monkeypatch.setattr(mot, "world_action_loss", capture)
+    monkeypatch.setattr(policy_model, "world_action_loss", capture)
     model, batch = make_model(proprio_dropout=0.5), make_batch()
     batch = {k: v.repeat(20, *[1] * (v.ndim - 1)) for k, v in batch.items()}  # 60 windows
     own = model.batch_context(batch)["proprio"]

@@ -21,7 +21,9 @@ from torch import nn
 
 from leapbot_lite.config import check, config_from_dict, config_to_dict, seed_everything
 from leapbot_lite.engine.train_config import TrainConfig
-from leapbot_lite.io import atomic_write_json
+from leapbot_lite.io import atomic_write_json, read_json
+from leapbot_lite.policy.latents import LatentDataset
+from leapbot_lite.policy.raw_visual import pixel_table
 
 
 @dataclass
@@ -147,7 +149,6 @@ def frame_split(lat, cfg: DecoderStageConfig) -> dict[str, FrameDataset]:
     """Train and held-out (the last ``eval_fraction`` of the episodes) frames of a
     ``LatentDataset``, ``max_frames`` of each, evenly spaced."""
     from leapbot_lite.data.episodes import episode_filename, read_episode
-    from leapbot_lite.policy.raw_visual import pixel_table
 
     t = lat._t
     episodes = lat.meta["episodes"]
@@ -172,7 +173,6 @@ def frame_split(lat, cfg: DecoderStageConfig) -> dict[str, FrameDataset]:
 def build(ctx) -> dict:
     """Stage ``decoder``: latents and frames of the demos -> trained ``LatentDecoder``."""
     from leapbot_lite.engine.trainer import Trainer
-    from leapbot_lite.policy.latents import LatentDataset
 
     c: DecoderStageConfig = ctx.config
     lat = LatentDataset(ctx.deps["latents"])
@@ -204,7 +204,6 @@ def build(ctx) -> dict:
 def load_decoder(artifact_dir) -> LatentDecoder:
     """The trained decoder of a ``decoder`` artifact directory (eval mode, weights verified)."""
     from leapbot_lite.engine.checkpoint import load_model_weights
-    from leapbot_lite.io import read_json
 
     artifact_dir = Path(artifact_dir)
     rec = read_json(artifact_dir / DECODER_CONFIG, "a decoder config (decoder_config.json)")

@@ -37,7 +37,10 @@ from torch.utils.data import Dataset
 
 from leapbot_lite.config import ConfigError, check, config_hash
 from leapbot_lite.io import atomic_path, atomic_write_json, file_sha256
+from leapbot_lite.mot import MoTConfig
 from leapbot_lite.policy.encode import OBS_CLIPS, embed_instructions, encode_frames
+from leapbot_lite.policy.objects import object_positions
+from leapbot_lite.policy.raw_visual import pixel_table
 from leapbot_lite.progress import progress
 
 log = logging.getLogger(__name__)
@@ -119,8 +122,6 @@ class LatentsConfig:
 
     @classmethod
     def preset(cls, scale: str) -> "LatentsConfig":
-        from leapbot_lite.mot import MoTConfig
-
         m = MoTConfig.preset(scale)
         return cls(horizon=m.horizon, future_k=m.horizon, text_dim=m.text_dim, text_len=m.text_len,
                    encode_batch={"toy": 64, "small": 64, "paper": 256}[scale])
@@ -290,8 +291,6 @@ class LatentDataset(Dataset):
         0`` each step-0 window also gets J other instructions drawn with ``seed`` and where the
         objects they name lie: ``alt_text``, ``alt_text_mask``, ``alt_obj_xy (J, 4)`` (other
         windows repeat their own). Returns ``self``."""
-        from leapbot_lite.policy.objects import object_positions
-
         t = self._t
         if "obj_xy" not in t:
             t["obj_xy"] = object_positions(self.meta["sources"]["demos"]["path"], t["episode"],
@@ -322,8 +321,6 @@ class LatentDataset(Dataset):
     def attach_pixels(self, size: int) -> "LatentDataset":
         """Add ``pixels (v, size, size, 3)`` uint8, the window's current camera frames
         downsampled (``policy.raw_visual``; in memory, shared with later subsets)."""
-        from leapbot_lite.policy.raw_visual import pixel_table
-
         if "pixels" not in self._t:
             t = self._t
             self._t["pixels"] = pixel_table(self.meta["sources"]["demos"]["path"],

@@ -29,10 +29,14 @@ from torch import nn
 
 from leapbot_lite.config import apply_overrides, check, get_scale
 from leapbot_lite.engine.train_config import TrainConfig
-from leapbot_lite.mot.config import MoTConfig
-from leapbot_lite.mot.masks import MaskVariant
+from leapbot_lite.mot import (MoTConfig, WorldActionMoT, build_semantic_cache, sample_actions,
+                              sample_joint, world_action_loss)
+from leapbot_lite.mot.masks import MaskVariant, build_mask
+from leapbot_lite.policy.encode import embed_instructions
 from leapbot_lite.policy.normalize import (Normalizer, Normalizers, from_model_actions,
                                            to_model_actions)
+from leapbot_lite.policy.objects import ObjectHead, object_loss, object_loss_at_t1
+from leapbot_lite.policy.raw_visual import RawVisualEmbed
 
 ACTION_REPRS = ("absolute", "delta")
 
@@ -182,18 +186,13 @@ NO_SEMANTIC = MaskVariant(
     "ablation baseline: action queries attend only action keys (no semantic context)")
 
 
-def _no_semantic_mot(mot_cfg):
+class NoSemanticMoT(WorldActionMoT):
     """A ``WorldActionMoT`` whose action rows of M block every semantic key (the ablation):
     the action stream reads only its own tokens and the context."""
-    from leapbot_lite.mot import WorldActionMoT
-    from leapbot_lite.mot.masks import build_mask
 
-    class NoSemanticMoT(WorldActionMoT):
-        def mask(self, n_future: int):
-            c = self.cfg
-            return build_mask(NO_SEMANTIC, c.n_anchor, n_future, c.horizon)
-
-    return NoSemanticMoT(mot_cfg)
+    def mask(self, n_future: int):
+        c = self.cfg
+        return build_mask(NO_SEMANTIC, c.n_anchor, n_future, c.horizon)
 
 
 class WorldActionModel(nn.Module):
@@ -203,23 +202,17 @@ class WorldActionModel(nn.Module):
     def __init__(self, cfg: PolicyConfig, mot_cfg, normalizers: Normalizers | None = None,
                  text_encoder=None):
         super().__init__()
-        from leapbot_lite.mot import WorldActionMoT
-
         self.cfg, self.mot_cfg = cfg, mot_cfg
-        self.mot = WorldActionMoT(mot_cfg) if cfg.use_semantic else _no_semantic_mot(mot_cfg)
+        self.mot = (WorldActionMoT if cfg.use_semantic else NoSemanticMoT)(mot_cfg)
         action_dim = getattr(mot_cfg, "action_dim", 7)
         proprio_dim = getattr(mot_cfg, "proprio_dim", 7)
         norms = normalizers or Normalizers(Normalizer(action_dim), Normalizer(proprio_dim))
         self.action_norm, self.proprio_norm = norms.action, norms.proprio
         self.visual = None
         if cfg.raw_visual:  # policy.raw_visual: camera frames as context tokens (ablation a)
-            from leapbot_lite.policy.raw_visual import RawVisualEmbed
-
             self.visual = RawVisualEmbed(cfg.raw_visual, mot_cfg.text_dim, mot_cfg.n_views)
         self.obj_head = None
         if cfg.lambda_obj > 0:  # policy.objects: training-only auxiliary head
-            from leapbot_lite.policy.objects import ObjectHead
-
             self.obj_head = ObjectHead(mot_cfg.d_model)
         self._text_encoder = text_encoder  # not a submodule: frozen, rebuilt from its config
         self._text_cache: dict[str, tuple[torch.Tensor, torch.Tensor]] = {}
@@ -257,15 +250,11 @@ class WorldActionModel(nn.Module):
 
         Without semantic context, or with ``lambda_s = lambda_f = 0``, no future tokens enter
         the sequence and only ``action`` and ``total`` are reported."""
-        from leapbot_lite.mot import world_action_loss
-
         c = self.cfg
         use_s = c.use_semantic and (c.lambda_s > 0 or c.lambda_f > 0)
         a = self.encode_actions(batch["actions"], batch["proprio"])  # (b, H, 7)
         aux = None
         if self.obj_head is not None:
-            from leapbot_lite.policy.objects import object_loss
-
             check("obj_xy" in batch, "batch.obj_xy", "object positions when lambda_obj > 0 "
                   "(LatentDataset.attach_objects)", sorted(batch))
 
@@ -288,8 +277,6 @@ class WorldActionModel(nn.Module):
         if aux is not None:
             metrics.update(object=terms["object"], object_fruit_m=terms["object_fruit_m"])
         if aux is not None and c.obj_t1_windows > 0:  # the step-0 windows' object loss at t = 1
-            from leapbot_lite.policy.objects import object_loss_at_t1
-
             first = torch.nonzero(batch["step"] == 0).flatten()[:c.obj_t1_windows]
             if len(first):
                 L1, t1 = object_loss_at_t1(self, batch, ctx, first, generator)
@@ -300,8 +287,6 @@ class WorldActionModel(nn.Module):
 
     def embed_text(self, instructions: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
         """``text (b, n, text_dim), text_mask (b, n)`` of b instructions (cached per string)."""
-        from leapbot_lite.policy.encode import embed_instructions
-
         check(self._text_encoder is not None, "WorldActionModel.text_encoder",
               "a text encoder (load the model with load_policy)", None)
         missing = [s for s in dict.fromkeys(instructions) if s not in self._text_cache]
@@ -333,8 +318,6 @@ class WorldActionModel(nn.Module):
         """Euler sampling -> normalised ``(b, H, 7)``: ``"cached"`` (the static semantic cache,
         ``mot.sample_actions``; appendix *Inference*) or ``"joint"`` (``mot.sample_joint``).
         The flow starts from ``temperature * eps`` (None: the config's)."""
-        from leapbot_lite.mot import build_semantic_cache, sample_actions, sample_joint
-
         check(sampler in SAMPLERS, "sampler", f"one of {SAMPLERS}", sampler)
         steps = steps or self.cfg.euler_steps or self.mot_cfg.euler_steps
         if sampler == "joint":

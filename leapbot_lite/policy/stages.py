@@ -17,12 +17,15 @@ import torch
 from leapbot_lite.config import (ConfigError, check, config_from_dict, config_to_dict,
                                  seed_everything)
 from leapbot_lite.data.stages import recorded_world
-from leapbot_lite.io import atomic_write_json, read_json
+from leapbot_lite.io import atomic_write_json, file_sha256, read_json
+from leapbot_lite.mot import MoTConfig
+from leapbot_lite.mot.text import MINILM_MAX_LEN, MiniLMTextEncoder, OfflineTextEncoder, minilm_dir
 from leapbot_lite.policy.analysis import spaced_batch
 from leapbot_lite.policy.latents import (LatentDataset, LatentsConfig, RepeatedWindows,
                                          build_latent_dataset, read_meta)
 from leapbot_lite.policy.model import PolicyConfig, WorldActionModel, mot_config_for
 from leapbot_lite.policy.normalize import Normalizers, to_model_actions
+from leapbot_lite.policy.objects import first_frame_error
 
 log = logging.getLogger(__name__)
 
@@ -38,9 +41,6 @@ def make_text_encoder(cfg: LatentsConfig) -> tuple[object, dict]:
     """The instruction encoder of ``cfg.text_encoder`` and the record that rebuilds it (for
     MiniLM with its weights' SHA-256)."""
     if cfg.text_encoder == "minilm":
-        from leapbot_lite.io import file_sha256
-        from leapbot_lite.mot.text import MINILM_MAX_LEN, MiniLMTextEncoder, minilm_dir
-
         rec = {"class": "MiniLMTextEncoder", "kwargs": {"max_len": MINILM_MAX_LEN},
                "sha256": file_sha256(minilm_dir() / "model.safetensors")}
         return MiniLMTextEncoder.from_package(**rec["kwargs"]), rec  # hashed once, just now
@@ -51,16 +51,11 @@ def make_text_encoder(cfg: LatentsConfig) -> tuple[object, dict]:
 
 
 def text_encoder_from_record(rec: dict):
-    from leapbot_lite.mot.text import MiniLMTextEncoder, OfflineTextEncoder
-
     cls = rec.get("class")
     check(cls in ("OfflineTextEncoder", "MiniLMTextEncoder"), "text_encoder.class",
           "'OfflineTextEncoder' or 'MiniLMTextEncoder'", cls)
     if cls == "OfflineTextEncoder":
         return OfflineTextEncoder(**rec["kwargs"])
-    from leapbot_lite.io import file_sha256
-    from leapbot_lite.mot.text import minilm_dir
-
     got = file_sha256(minilm_dir() / "model.safetensors")
     check(got == rec["sha256"], "text_encoder.sha256", rec["sha256"], got)
     return MiniLMTextEncoder.from_package(**rec["kwargs"])
@@ -210,8 +205,6 @@ def build_policy(ctx) -> dict:
         summary["early_share"] = round(drawn.early_share, 4)  # share of draws from early windows
     summary.update(heldout_action_mse(model, held_ds, cfg.heldout_windows, seed + 3))
     if model.obj_head is not None:  # where the first frame alone places the named fruit
-        from leapbot_lite.policy.objects import first_frame_error
-
         summary.update(first_frame_error(model, held_ds, seed + 4))
     return summary
 
@@ -260,7 +253,6 @@ def load_policy(artifact_dir: str | Path) -> WorldActionModel:
     """Rebuild a trained :class:`WorldActionModel`; ``model.record`` is its ``policy.json``
     (whose ``latents.sources`` name the JEPA and ISAE it must encode with)."""
     from leapbot_lite.engine.checkpoint import load_model_weights
-    from leapbot_lite.mot import MoTConfig
 
     artifact_dir = Path(artifact_dir)
     path = artifact_dir / POLICY_FILE
