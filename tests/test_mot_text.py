@@ -62,7 +62,8 @@ def test_t5_encoder_offline_tiny_random():
     transformers = pytest.importorskip("transformers")
     config = transformers.T5Config(vocab_size=64, d_model=32, d_kv=8, d_ff=64, num_layers=2,
                                    num_heads=4, dropout_rate=0.0)
-    enc = T5TextEncoder.from_config(config, HashTokenizer(64), max_len=10)
+    torch.manual_seed(0)
+    enc = T5TextEncoder(transformers.T5EncoderModel(config), HashTokenizer(64), max_len=10)
     out = enc(["pick up the red cube", "open"])
     assert out["text"].shape == (2, 10, 32) and out["text_mask"].dtype == torch.bool
     assert out["text_mask"].sum(1).tolist() == [6, 2]  # words + end-of-sequence

@@ -25,7 +25,7 @@ def test_embedding_gives_one_token_per_patch_and_view():
     emb = RawVisualEmbed(16, dim=32, n_views=2)
     pix = torch.randint(0, 255, (3, 2, 16, 16, 3), dtype=torch.uint8)
     tok = emb(pix)
-    assert tok.shape == (3, 2 * 4, 32) == (3, emb.n_tokens, 32)
+    assert tok.shape == (3, 2 * 4, 32) == (3, emb.pos.shape[1], 32)
     other = pix.clone()
     other[0, 1] = 0  # the wrist view of sample 0 only
     diff = (emb(other) - tok).abs().sum(-1)
@@ -47,7 +47,7 @@ def test_raw_visual_ablation_sees_the_frames_and_not_the_semantic_tokens():
     model.eval()
     seed = lambda: torch.Generator().manual_seed(3)  # noqa: E731
     ctx = model.batch_context(batch)
-    assert ctx["text"].shape[1] == batch["text"].shape[1] + model.visual.n_tokens
+    assert ctx["text"].shape[1] == batch["text"].shape[1] + model.visual.pos.shape[1]
     a = model.sample_normalized(batch["z_obs"], ctx, generator=seed(), steps=2)
     # the semantic latents do not reach the actions; the frames do, in both samplers
     z_other = torch.randn_like(batch["z_obs"])

@@ -288,7 +288,7 @@ def test_raw_visual_variant_trains_on_the_demos_frames_and_reloads(latents, tmp_
     s = train(latents, tmp_path / "rv", {"use_semantic": "false", "raw_visual": "8"}, steps=4)
     assert s["variant"] == "no-semantic"
     model = load_policy(tmp_path / "rv")
-    assert model.visual is not None and model.visual.n_tokens == 2  # one 8 px patch per view
+    assert model.visual is not None and model.visual.pos.shape[1] == 2  # one 8 px patch per view
     z = torch.zeros(2, 1, 4, 4, 3)
     pix = torch.zeros(2, 8, 8, 3, dtype=torch.uint8)
     g = lambda: torch.Generator().manual_seed(0)  # noqa: E731

@@ -18,7 +18,7 @@ import time
 
 import torch
 
-from leapbot_lite.config import get_scale, seed_everything
+from leapbot_lite.config import ConfigError, get_scale, seed_everything
 from leapbot_lite.mot.cache import (
     CachedActionStream,
     build_semantic_cache,
@@ -96,7 +96,7 @@ def _measure(cfg: MoTConfig, seconds: float, seed: int) -> dict:
     ms = {k: 1000 * statistics.median(v) for k, v in times.items()}
     best = {k: 1000 * min(v) for k, v in times.items()}
     cpu_ms = {k: 1000 * statistics.median(v) for k, v in cpu.items()}
-    out = {
+    return {
         "cached_ms": round(ms["cached"], 3),
         "joint_ms": round(ms["joint"], 3),
         "ratio": round(ms["cached"] / ms["joint"], 4),
@@ -113,7 +113,6 @@ def _measure(cfg: MoTConfig, seconds: float, seed: int) -> dict:
         "params": count_parameters(model),
         "threads": torch.get_num_threads(),
     }
-    return out
 
 
 def _decompose(model, z_obs, context, noise, noise_z, reps: int = 7) -> dict:
@@ -149,8 +148,6 @@ def bench_inference(args) -> dict:
     seconds = getattr(args, "seconds", None) or (2.0 if scale == "toy" else 6.0)
     cfg = MoTConfig.preset(scale)
     if scale == "paper":
-        from leapbot_lite.config import ConfigError
-
         raise ConfigError("scale: expected toy or small for a timed run (the paper preset is "
                           "only instantiated on the meta device), got 'paper'")
     out = {"bench": "inference", "scale": scale, "mask_variant": cfg.mask_variant,

@@ -95,15 +95,6 @@ class T5TextEncoder:
         tokenizer = AutoTokenizer.from_pretrained(name_or_path, **kwargs)
         return cls(model, tokenizer, max_len, device)
 
-    @classmethod
-    def from_config(cls, config, tokenizer, max_len: int = 64, seed: int = 0,
-                    device: str | torch.device = "cpu") -> T5TextEncoder:
-        """A randomly initialised encoder from a ``T5Config`` (offline tests)."""
-        from transformers import T5EncoderModel
-
-        torch.manual_seed(seed)
-        return cls(T5EncoderModel(config), tokenizer, max_len, device)
-
     @torch.no_grad()
     def __call__(self, texts: list[str]) -> dict[str, torch.Tensor]:
         tok = self.tokenizer(list(texts), padding="max_length", truncation=True,

@@ -168,7 +168,6 @@ def build_latent_dataset(demos_dir, encoder_dir, isae_dir, out_dir, cfg: Latents
     episodes = list(windows.episodes)  # directory indices (successful episodes by default)
 
     # 1) every step of every episode through JEPA -> ISAE (mu), resumable per episode
-    grid = None
     for e in progress(episodes, desc="latents: encode", enable=show_progress):
         part = parts / f"episode_{e:06d}.safetensors"
         if part.exists():

@@ -67,10 +67,6 @@ class RawVisualEmbed(nn.Module):
         n = n_views * (size // PATCH) ** 2
         self.pos = nn.Parameter(torch.randn(1, n, dim) * 0.02)
 
-    @property
-    def n_tokens(self) -> int:
-        return self.pos.shape[1]
-
     def forward(self, pixels: torch.Tensor) -> torch.Tensor:
         b, v, s = pixels.shape[:3]
         check(tuple(pixels.shape[1:]) == (self.n_views, self.size, self.size, 3), "pixels",
