@@ -30,7 +30,7 @@ def one_thread():
 def synthetic_objects():
     """The synthetic demos have no UR5 objects: the presets' object targets come from a fake."""
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr("leapbot_lite.policy.objects.object_positions", fake_object_positions)
+        mp.setattr("leapbot_lite.policy.latents.object_positions", fake_object_positions)
         yield
 
 
@@ -120,7 +120,7 @@ def test_notebook_analysis_helpers(trained):
     imgs = analysis.token_pca_images(FakeISAE(), [fut["z_obs"][0, 0], fut["z_hat"][0, 0]], (1, 4, 4))
     assert imgs[0].shape == (4, 4, 3) and 0 <= float(imgs[0].min()) <= float(imgs[0].max()) <= 1
     err = analysis.future_head_error(model, held, n=4)
-    b = analysis._batch(held, 4)
+    b = analysis.spaced_batch(held, 4)
     ln = lambda x: torch.nn.functional.layer_norm(x, x.shape[-1:])  # noqa: E731
     assert err["windows"] == 4 and err["head"] > 0
     assert err["copy"] == pytest.approx(float(torch.nn.functional.smooth_l1_loss(

@@ -157,7 +157,7 @@ def test_fresh_heldout_windows_of_the_shipped_policy(tmp_path):
     assert ds.meta["n_episodes"] == 2 and ds.meta["config"]["obs_clip"] == "history"
     assert analysis.fresh_heldout(pol, tmp_path, episodes=2) == lat  # resumed, not rebuilt
     ch = analysis.heldout_chunks(model, ds, n=8)
-    b = analysis._batch(ds, 8, full_chunks=True)
+    b = analysis.spaced_batch(ds, 8, full_chunks=True)
     m = ch["mask"][..., None].float()
     err = (((ch["pred"] - ch["expert"]) ** 2 * m)[..., :6].sum() / m.sum()).item()
     hold = (((b["proprio"][:, None, :6] - ch["expert"][..., :6]) ** 2 * m).sum() / m.sum()).item()

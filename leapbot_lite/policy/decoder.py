@@ -89,8 +89,7 @@ def decode_images(decoder: LatentDecoder, z: torch.Tensor) -> np.ndarray:
     return (x * 255).round().clamp(0, 255).to(torch.uint8).reshape(*lead, *x.shape[1:]).numpy()
 
 
-# --------------------------------------------------------------------------- the stage
-# Presets per scale: frames per view kept (evenly spaced) and the TrainConfig.
+# The stage's presets per scale: frames per view kept (evenly spaced) and the TrainConfig.
 PRESETS = {
     "toy": dict(width=32, max_frames=256, train=dict(steps=150, batch_size=16, lr=2e-3,
                                                      warmup_steps=10, log_every=10,
