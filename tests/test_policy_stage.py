@@ -30,7 +30,7 @@ def one_thread():
 def synthetic_objects():
     """The synthetic demos have no UR5 objects: the presets' object targets come from a fake."""
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr("leapbot_lite.policy.objects.object_positions", fake_object_positions)
+        mp.setattr("leapbot_lite.policy.latents.object_positions", fake_object_positions)
         yield
 
 
@@ -120,7 +120,7 @@ def test_notebook_analysis_helpers(trained):
     imgs = analysis.token_pca_images(FakeISAE(), [fut["z_obs"][0, 0], fut["z_hat"][0, 0]], (1, 4, 4))
     assert imgs[0].shape == (4, 4, 3) and 0 <= float(imgs[0].min()) <= float(imgs[0].max()) <= 1
     err = analysis.future_head_error(model, held, n=4)
-    b = analysis._batch(held, 4)
+    b = analysis.spaced_batch(held, 4)
     ln = lambda x: torch.nn.functional.layer_norm(x, x.shape[-1:])  # noqa: E731
     assert err["windows"] == 4 and err["head"] > 0
     assert err["copy"] == pytest.approx(float(torch.nn.functional.smooth_l1_loss(
@@ -288,7 +288,7 @@ def test_raw_visual_variant_trains_on_the_demos_frames_and_reloads(latents, tmp_
     s = train(latents, tmp_path / "rv", {"use_semantic": "false", "raw_visual": "8"}, steps=4)
     assert s["variant"] == "no-semantic"
     model = load_policy(tmp_path / "rv")
-    assert model.visual is not None and model.visual.n_tokens == 2  # one 8 px patch per view
+    assert model.visual is not None and model.visual.pos.shape[1] == 2  # one 8 px patch per view
     z = torch.zeros(2, 1, 4, 4, 3)
     pix = torch.zeros(2, 8, 8, 3, dtype=torch.uint8)
     g = lambda: torch.Generator().manual_seed(0)  # noqa: E731
