@@ -9,9 +9,7 @@ Shape letters used across the library (docstrings and ``# (b, n, d)`` comments):
     n_c  context tokens            d_z  ISAE latent width
     H    action chunk length       k    future offset of the anchor target
 
-The scale of every preset comes from one switch, ``LEAPBOT_SCALE`` (toy | small | paper),
-read by :func:`leapbot_lite.config.get_scale`. ``MUJOCO_GL`` defaults to ``egl`` but a value
-the user set is never overridden.
+The scale of every preset comes from one switch, ``LEAPBOT_SCALE`` (toy | small | paper).
 """
 
 from leapbot_lite.config import (  # noqa: F401  (public API)

@@ -1,8 +1,5 @@
-"""``leapbot bench NAME``: benchmarks that print figures measured against a baseline in the same run.
-
-Each benchmark is a function ``(args) -> dict`` in its own module; the dict is printed as the
-final JSON line with ``--json``. Add a line to ``BENCHES`` for a new one.
-"""
+"""``leapbot bench NAME``: benchmarks measured against a baseline in the same run; each is a
+function ``(args) -> dict`` named in ``BENCHES``."""
 
 from __future__ import annotations
 
@@ -33,9 +30,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from leapbot_lite.config import check, get_scale
-
-    from leapbot_lite.config import parse_assignments
+    from leapbot_lite.cli import print_result
+    from leapbot_lite.config import check, get_scale, parse_assignments
 
     scale = get_scale(args.scale)  # a bad --scale or --set is refused before any benchmark
     args.overrides = parse_assignments(getattr(args, "set", None) or [])
@@ -47,8 +43,5 @@ def run(args: argparse.Namespace) -> int:
         PolicyConfig.preset(scale if scale != "paper" else "small", **args.overrides)
     check(args.seconds is None or args.seconds > 0, "--seconds", "a number > 0", args.seconds)
     module, func = BENCHES[args.name].split(":")
-    result = getattr(importlib.import_module(module), func)(args)
-    from leapbot_lite.cli import print_result
-
-    print_result(result, args.json)
+    print_result(getattr(importlib.import_module(module), func)(args), args.json)
     return 0

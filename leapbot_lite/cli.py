@@ -1,14 +1,8 @@
 """The ``leapbot`` command line.
 
-Each command lives in its own module, imported only when that command runs (so ``leapbot
-train`` never imports MuJoCo, and ``leapbot --help`` is instant). A command module exposes::
-
-    def add_arguments(parser: argparse.ArgumentParser) -> None: ...
-    def run(args: argparse.Namespace) -> int: ...
-
-Commands that take ``--json`` end with exactly one JSON line on stdout. A user error (a bad
-value, path or file) is one line on stderr, ``leapbot COMMAND: error: ...``, and exit code 2;
-``LEAPBOT_DEBUG=1`` raises it instead, with its traceback.
+Each command is a module, imported only when it runs, with ``add_arguments(parser)`` and
+``run(args) -> int``. ``--json`` ends with one JSON line on stdout. A user error is one line on
+stderr, ``leapbot COMMAND: error: ...``, exit code 2 (``LEAPBOT_DEBUG=1``: raised instead).
 """
 
 from __future__ import annotations
@@ -29,7 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "play": ("leapbot_lite.viewer.cli_play", "play the world and a policy live in viser"),
     "eval": ("leapbot_lite.evaluation.cli_eval", "closed-loop evaluation of a policy"),
     "reproduce": ("leapbot_lite.evaluation.cli_reproduce", "run the whole pipeline"),
-    "export-pretrained": ("leapbot_lite.cli_pretrained", "write a policy's weights as a bundle"),
+    "export-pretrained": ("leapbot_lite.pretrained", "write a policy's weights as a bundle"),
 }
 
 
@@ -49,20 +43,15 @@ def one_line(text: str) -> str:
 
 
 class Parser(argparse.ArgumentParser):
-    """An ``ArgumentParser`` whose errors are one line, ``PROG: error: MESSAGE`` (exit 2);
-    the usage is in ``--help``."""
+    """An ``ArgumentParser`` whose errors are one line, ``PROG: error: MESSAGE`` (exit 2)."""
 
     def error(self, message: str):
         self.exit(2, f"{self.prog}: error: {one_line(message)}\n")
 
 
 def user_error(e: BaseException) -> str | None:
-    """The one-line message of an error a user's input caused, or None for anything else (a
-    bug keeps its traceback): a ``ConfigError``, an OS error on a path (missing, a file where a
-    directory is expected, no permission, an address that cannot be bound, ...), a JSON file
-    that does not parse, or an ``argparse.ArgumentTypeError`` raised while parsing a value."""
-    import json
-
+    """The one-line message of an error a user's input caused (a ``ConfigError``, an OS error,
+    bad JSON or UTF-8, an ``ArgumentTypeError``), or None (a bug keeps its traceback)."""
     from leapbot_lite.config import ConfigError
 
     if isinstance(e, (ConfigError, argparse.ArgumentTypeError)):

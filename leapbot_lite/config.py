@@ -1,14 +1,8 @@
 """Scale switch, seeding, paths, config validation and overrides shared by every module.
 
-* ``get_scale()`` reads ``LEAPBOT_SCALE`` (``toy`` by default); every config dataclass has a
-  ``preset(scale)`` classmethod (its values in a ``PRESETS`` table at the top of its module) so
-  the same code path runs all three scales. The entry point (a ``leapbot`` verb, ``reproduce``,
-  a notebook's first cell) reads the scale once and passes it down.
-* ``apply_overrides(cfg, {"train.lr": "3e-4"})`` is the one override function (dotted paths,
-  text coerced to the field's type); ``parse_assignments`` splits ``--set FIELD=VALUE``.
-* ``seed_everything(seed)`` is the one seeding function of the project.
-* ``repo_root()`` / ``artifacts_root()`` resolve from the package location, never from the
-  working directory (nbmake runs notebooks inside ``notebooks/``).
+``get_scale()`` reads ``LEAPBOT_SCALE`` (every config has a ``preset(scale)``);
+``apply_overrides`` is the one override function; ``seed_everything`` the one seeding
+function; ``repo_root()`` / ``artifacts_root()`` resolve from the package location.
 """
 
 from __future__ import annotations
@@ -21,8 +15,7 @@ import random
 from pathlib import Path
 from typing import Any
 
-# The library picks a headless GL backend before mujoco is imported anywhere, and never
-# overrides a value the user chose (see environment.md).
+# a headless GL backend before mujoco is imported anywhere, unless the user chose one
 os.environ.setdefault("MUJOCO_GL", "egl")
 if os.environ["MUJOCO_GL"] in ("egl", "osmesa"):
     os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
@@ -54,12 +47,9 @@ def seed_everything(seed: int) -> None:
     check(isinstance(seed, int) and seed >= 0, "seed", "a non-negative int", seed)
     random.seed(seed)
     import numpy as np
+    import torch
 
     np.random.seed(seed % 2**32)
-    try:
-        import torch
-    except ImportError:  # pragma: no cover - torch is a hard dependency
-        return
     torch.manual_seed(seed)
     if torch.cuda.is_available():
         torch.cuda.manual_seed_all(seed)
@@ -113,13 +103,18 @@ EVAL_SEED_OFFSET = 1_000_000
 
 
 # --------------------------------------------------------------------------- overrides
-# One override syntax for every verb and for ``ensure(overrides=...)``: dotted field paths
-# (``train.lr``, ``mot.depth``), values given as Python objects or as command-line text. Written
-# here rather than taken from tyro / draccus: those build a whole CLI from a dataclass tree and
-# neither is in constraints.txt; the verbs keep their own argparse options and need only
-# "set these paths of an already resolved config", which is the walk below.
+# One override syntax for every verb and ``ensure(overrides=...)``: dotted field paths, values
+# as Python objects or command-line text.
 
 _WORDS = {"none": None, "null": None, "true": True, "false": False}
+
+
+def _parse_text(text: str) -> Any:
+    """Command-line text as JSON, or ``none`` / ``true`` / ``false``, else the text itself."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return _WORDS.get(text.strip().lower(), text)
 
 
 def parse_assignments(items, what: str = "--set", form: str = "FIELD=VALUE") -> dict[str, str]:
@@ -150,10 +145,9 @@ def _coerce(value: Any, hint: Any, current: Any, field: str) -> Any:
         hint = type(current) if current is not None else Any
     origin, args = typing.get_origin(hint), typing.get_args(hint)
     if origin in (typing.Union, types.UnionType):
-        if isinstance(value, str) and value.strip().lower() in ("none", "null") \
-                and type(None) in args:
-            return None
-        if value is None and type(None) in args:
+        if type(None) in args and (
+            value is None or (isinstance(value, str) and value.strip().lower() in ("none", "null"))
+        ):
             return None
         for arm in (a for a in args if a is not type(None)):
             try:
@@ -163,11 +157,7 @@ def _coerce(value: Any, hint: Any, current: Any, field: str) -> Any:
         raise ConfigError(f"{field}: expected {_describe(hint)}, got {value!r}")
     raw = value  # what an error message shows: the text as given
     if isinstance(value, str) and hint is not str and hint is not Any:
-        text = value.strip()
-        try:
-            value = json.loads(text)
-        except json.JSONDecodeError:
-            value = _WORDS.get(text.lower(), text)
+        value = _parse_text(value.strip())
     if hint is Any:
         return value
     if dataclasses.is_dataclass(hint):
@@ -225,13 +215,10 @@ def config_from_dict(cls, data: dict, where: str = "") -> Any:
 def apply_overrides(cfg: Any, overrides: dict[str, Any] | None, where: str = "") -> Any:
     """A copy of dataclass ``cfg`` with ``overrides`` (dotted path -> value or text) applied.
 
-    ``apply_overrides(cfg, {"train.lr": "3e-4", "mot.depth": 6})`` walks the nested
-    dataclasses; a path may end inside a dict field (``world.image_size``). Text is coerced to
-    the field's annotation (JSON; ``none`` / ``true`` / ``false``; a string field keeps the
-    text), a Python value is checked against it (an int is accepted for a float, a list for a
-    tuple). Every dataclass on a changed path is rebuilt with ``dataclasses.replace``, so its
-    ``__post_init__`` validation runs again. An unknown name raises :class:`ConfigError` naming
-    the dotted field (prefixed with ``where``) and the valid names.
+    ``apply_overrides(cfg, {"train.lr": "3e-4", "mot.depth": 6})``; a path may end inside a dict
+    field. Text is coerced to the field's annotation, a value checked against it. Dataclasses on
+    a changed path are rebuilt with ``dataclasses.replace`` (``__post_init__`` runs again). An
+    unknown name raises :class:`ConfigError` naming the field (after ``where``) and the valid ones.
     """
     if not overrides:
         return cfg
@@ -255,12 +242,7 @@ def apply_overrides(cfg: Any, overrides: dict[str, Any] | None, where: str = "")
             new = dict(current)
             for k, v in sub.items():
                 check("." not in k, f"{where}{head}.{k}", "one key inside a dict field", k)
-                if isinstance(v, str):
-                    try:
-                        v = json.loads(v)
-                    except json.JSONDecodeError:
-                        v = _WORDS.get(v.strip().lower(), v)
-                new[k] = v
+                new[k] = _parse_text(v) if isinstance(v, str) else v
             direct[head] = new
         else:
             check(dataclasses.is_dataclass(current), f"{where}{head}.{next(iter(sub))}",

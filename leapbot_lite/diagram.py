@@ -1,16 +1,10 @@
 """The LeapBot-WA pipeline as a box-and-arrow figure, drawn in code (notebook 00, README).
 
-``pipeline_figure()`` returns a matplotlib ``Figure``: observation -> Predictive Anchor
-(Stage I: frozen V-JEPA + LoRA) -> ISAE (Stage II) -> Asymmetric MoT (Stage III: Anchor DiT and
-Action DiT under the asymmetric mask M) -> actions, with the static semantic cache that replaces
-the Anchor DiT at inference. Names and symbols are the paper's (Sec. "Methodology", appendices
-"Detailed Formulation of Asymmetric MoT Denoising" and "Training Paradigm"). The drawing uses no
-randomness and the PNG carries no date or version metadata, so it is byte-for-byte reproducible
-with the same matplotlib.
-
-Regenerate the committed figure (about 1200 px wide)::
-
-    python -m leapbot_lite.diagram figures/pipeline.png
+Observation -> Predictive Anchor (Stage I: frozen V-JEPA + LoRA) -> ISAE (Stage II) ->
+Asymmetric MoT (Stage III: Anchor DiT and Action DiT under the mask M) -> actions, with the
+static semantic cache; the paper's names and symbols (Sec. "Methodology", appendices "Detailed
+Formulation of Asymmetric MoT Denoising" and "Training Paradigm"). The PNG carries no metadata,
+so it is reproducible byte for byte: ``python -m leapbot_lite.diagram figures/pipeline.png``.
 """
 
 from __future__ import annotations

@@ -1,8 +1,5 @@
-"""Atomic file writes: every dataset file, manifest and checkpoint goes through here.
-
-A write goes to a temporary file in the same directory, is flushed and fsync'd, then renamed
-over the target, so a reader (or a resumed run) never sees a half-written file.
-"""
+"""Atomic file writes (a temporary file beside the target, fsync'd, renamed over it), digests
+and JSON reads."""
 
 from __future__ import annotations
 

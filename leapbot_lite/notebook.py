@@ -1,10 +1,6 @@
-"""Notebook set-up: ``from leapbot_lite.notebook import setup; scale = setup()``.
-
-Seeds everything, keeps headless defaults (never overriding the user's ``MUJOCO_GL`` or
-``MPLBACKEND``), and prints the active scale so the reader knows which numbers they see.
-The ``study_*`` functions give notebooks 04 and 05 the policy they study, by one switch
-(``$LEAPBOT_PRETRAINED``): the shipped ``pretrained/small`` weights, or the stages trained at
-the scale.
+"""Notebook helpers: ``scale = setup()``; the ``study_*`` functions give notebooks 04 and 05
+the policy they study, by one switch (``$LEAPBOT_PRETRAINED``): the shipped
+``pretrained/small`` weights, or the stages trained at the scale.
 """
 
 from __future__ import annotations
@@ -15,8 +11,7 @@ from leapbot_lite.config import artifacts_root, get_scale, seed_everything
 
 
 def setup(seed: int = 0, scale: str | None = None) -> str:
-    """Seed, pick the scale (``$LEAPBOT_SCALE``, default ``toy``) and return it."""
-    os.environ.setdefault("MUJOCO_GL", "egl")
+    """Seed, pick the scale (``$LEAPBOT_SCALE``, default ``toy``), print and return it."""
     scale = get_scale(scale)
     seed_everything(seed)
     print(f"leapbot-lite: scale={scale!r} (set LEAPBOT_SCALE=toy|small|paper), seed={seed}, "
@@ -35,13 +30,9 @@ def shown(path) -> str:
 
 
 def show_source(obj, start: str | None = None, lines: int | None = None):
-    """The library source of a function, class or method, as Markdown for a notebook cell.
-
-    Shown from the installed package itself (``inspect.getsource``), so the excerpt beside an
-    equation can never drift from the code that runs. ``start``: begin at the first line that
-    contains this text (for example ``"def loss"``); ``lines``: keep at most this many lines.
-    Returns an ``IPython.display.Markdown`` when IPython is present, else the text.
-    """
+    """The source of a function, class or method (``inspect.getsource``) as Markdown (text
+    without IPython). ``start``: from the first line that contains this text (``"def loss"``);
+    ``lines``: at most this many lines."""
     import inspect
     import textwrap
 
@@ -84,9 +75,8 @@ def pretrained_switch() -> str:
 
 
 def study_policy(scale: str, pretrained: str = ""):
-    """The policy directory a notebook studies: the verified bundle ``pretrained/NAME``'s when
-    ``pretrained`` names one (nothing is trained), else the policy stage at ``scale`` (built on
-    first use: minutes at toy)."""
+    """The policy directory a notebook studies: the verified bundle ``pretrained/NAME``'s, else
+    the policy stage at ``scale`` (built on first use)."""
     if pretrained:
         from leapbot_lite.pretrained import bundle_dir, policy_of
 
@@ -97,10 +87,9 @@ def study_policy(scale: str, pretrained: str = ""):
 
 
 def study_heldout(model, policy_dir, pretrained: str = "", episodes: int = 10):
-    """Held-out windows of the studied policy: its own held-out demonstrations, or for shipped
-    weights (whose training data is not in the repository) ``episodes`` new expert episodes on
-    held-out scenes, encoded by the bundle's JEPA and ISAE (``analysis.fresh_heldout``; cached
-    under the artifact root)."""
+    """Held-out windows of the studied policy: its held-out demonstrations, or for shipped
+    weights ``episodes`` new expert episodes on held-out scenes, encoded by the bundle
+    (``analysis.fresh_heldout``, cached under the artifact root)."""
     from leapbot_lite.policy import analysis
 
     if not pretrained:
@@ -111,7 +100,7 @@ def study_heldout(model, policy_dir, pretrained: str = "", episodes: int = 10):
 
 def study_decoder(scale: str, pretrained: str = ""):
     """The latent decoder probe of the studied policy's latents: the bundle's, else the
-    ``decoder`` stage at ``scale`` (trained on first use: seconds at toy)."""
+    ``decoder`` stage at ``scale``."""
     from leapbot_lite.config import check
     from leapbot_lite.policy.decoder import load_decoder
 
@@ -128,11 +117,10 @@ def study_decoder(scale: str, pretrained: str = ""):
 
 
 def study_closed_loop(scale: str, pretrained: str = "") -> dict:
-    """Notebook 05's evaluation: ``{"full": figures of the full model on held-out seeds,
-    "tables": the directory of main.md / perturbation.md / efficiency.md (+ .png), "rollouts":
-    its saved rollouts}``. Trained weights: ``reproduce`` at ``scale`` (at toy with few
-    episodes, so the notebook stays short). Shipped weights: the bundle's policy on 20 held-out
-    seeds, beside the committed small run's tables (``figures/reproduce_small``) it reproduces."""
+    """Notebook 05's evaluation: ``{"full": the full model on held-out seeds, "tables": the
+    directory of the result tables, "rollouts": its saved rollouts}``. Trained weights:
+    ``reproduce`` at ``scale`` (few episodes at toy); shipped weights: the bundle's policy on 20
+    held-out seeds, beside the committed tables of ``figures/reproduce_NAME``."""
     from leapbot_lite.config import repo_root
     from leapbot_lite.evaluation.reproduce import ReproduceConfig, reproduce
 
@@ -157,13 +145,9 @@ def study_closed_loop(scale: str, pretrained: str = "") -> dict:
 
 
 def live(draw, **controls):
-    """An explorable figure: ``draw(**values)`` is drawn in the page at once with each control's
-    current value, then the controls (ipywidgets, e.g. ``IntSlider``, ``Dropdown``, named by
-    their keyword) are shown with an output area under them that every change redraws into.
-
-    Unlike ``ipywidgets.interact``, the first figure is an ordinary cell output: it shows on a
-    rendered page, and a headless execution (nbmake, ``scripts/render_notebooks.sh``) never waits
-    on an Output widget that no browser displays. Returns the output area."""
+    """An explorable figure: ``draw(**values)`` is drawn at once as an ordinary cell output
+    (unlike ``ipywidgets.interact``, it shows on a rendered page), then the controls (ipywidgets
+    by keyword) are shown above an output area that every change redraws; returns that area."""
     import ipywidgets as widgets
     import matplotlib.pyplot as plt
     from IPython.display import display

@@ -1,10 +1,5 @@
-"""Training engine: one Trainer for every stage, exact resume, torchrun DDP, cached stages.
-
-``TrainConfig`` / ``Trainer`` / ``TrainResult`` (:mod:`.trainer`), checkpoints and
-``load_model_weights`` (:mod:`.checkpoint`), data parallelism (:mod:`.distributed`), the stage
-registry and ``ensure`` (:mod:`.pipeline`). Names are imported lazily so that
-``leapbot_lite.engine.pipeline`` stays light (no torch import).
-"""
+"""Training engine: one Trainer for every stage, exact resume, torchrun DDP, cached stages
+(:mod:`.pipeline`). Names are imported lazily: ``engine.pipeline`` imports no torch."""
 
 _LAZY = {
     "TrainConfig": "leapbot_lite.engine.trainer",

@@ -1,24 +1,12 @@
 """Atomic, verifiable training checkpoints and final-weight files.
 
-Layout of one checkpoint (``out_dir/checkpoints/step_00000100/``)::
-
-    model.safetensors   model tensors (shared tensors stored once, aliases in the metadata)
-    ema.safetensors     EMA weights (only with ``ema_decay``)
-    state.pt            optimiser, schedule, sampler, per-rank RNG states, step, config record,
-                        non-tensor model state - plain containers loadable with weights_only=True
-    meta.json           format tag, step and the SHA-256 of every file above (written last)
-
-The directory is assembled under a hidden temporary name (``.step_00000100.<pid>.tmp``),
-every file fsync'd, then renamed into place in one ``os.rename``; a crash at any point leaves
-either the complete checkpoint or a hidden temporary directory that readers never list and
-the next run deletes. Loading verifies the checksums, so a corrupt or foreign file raises
-:class:`CheckpointError` naming it instead of silently resuming from garbage.
-
-Final weights (``model.safetensors`` beside a stage's ``done.json``) are checked the same way:
-``done.json`` records the SHA-256 of every ``*.safetensors`` the stage left, and
-:func:`load_tensors` (hence :func:`load_model_weights`) compares a file listed there before
-reading it. Every file is written with a canonical header (metadata keys sorted, nothing
-time-dependent), so identical tensors give identical bytes.
+A checkpoint ``checkpoints/step_00000100/`` holds ``model.safetensors``, ``ema.safetensors``
+(with ``ema_decay``), ``state.pt`` (optimiser, schedule, sampler, per-rank RNG states, config
+record; plain containers loadable with ``weights_only=True``) and ``meta.json`` (the SHA-256 of
+each, written last). It is assembled under a hidden ``.step_*.tmp`` name, fsync'd and renamed
+into place, so readers see a whole checkpoint or none; loading verifies the checksums. Final
+weights are checked against the digests in their stage's ``done.json``. Headers are canonical
+(metadata keys sorted), so identical tensors give identical bytes.
 """
 
 from __future__ import annotations
@@ -37,7 +25,7 @@ from safetensors.torch import save as safetensors_bytes
 from torch import nn
 
 from leapbot_lite.config import ConfigError
-from leapbot_lite.io import file_sha256, read_json
+from leapbot_lite.io import atomic_path, file_sha256, read_json
 
 log = logging.getLogger(__name__)
 
@@ -64,9 +52,9 @@ def _split_state(state: dict[str, Any]) -> tuple[dict[str, torch.Tensor], dict[s
 def save_tensors(path: Path, tensors: dict[str, torch.Tensor], kind: str, **meta: str) -> None:
     """Write ``tensors`` as safetensors at ``path`` (not atomic by itself; callers rename).
 
-    Tensors sharing storage (tied weights) are stored once; the others are listed as aliases.
+    Tensors sharing storage (tied weights) are stored once, the others listed as aliases
+    (safetensors' own ``save_model`` takes a module, not a dict).
     """
-    # Own aliasing, not safetensors' save_model/load_model: those take a module, never a dict.
     first: dict[tuple, str] = {}  # (device, address, shape, stride, dtype) -> first name
     data: dict[str, torch.Tensor] = {}
     aliases: dict[str, str] = {}
@@ -82,11 +70,8 @@ def save_tensors(path: Path, tensors: dict[str, torch.Tensor], kind: str, **meta
 
 
 def canonical_safetensors(blob: bytes) -> bytes:
-    """``blob`` (a safetensors file) with its metadata keys sorted in the JSON header.
-
-    The library writes the metadata from a hash map, in an order that changes from process to
-    process; the tensor entries and data are already in a fixed order.
-    """
+    """``blob`` (a safetensors file) with its metadata keys sorted in the JSON header (the
+    library writes them from a hash map, in an order that changes between processes)."""
     n = int.from_bytes(blob[:8], "little")
     header = json.loads(blob[8 : 8 + n])
     if "__metadata__" in header:
@@ -97,11 +82,8 @@ def canonical_safetensors(blob: bytes) -> bytes:
 
 
 def verify_recorded_digest(path: str | os.PathLike) -> None:
-    """Raise :class:`CheckpointError` if ``done.json`` beside ``path`` records another SHA-256.
-
-    A file the record does not list (or no record at all) passes: checkpoints carry their own
-    ``meta.json`` and files written before records had digests load as before.
-    """
+    """Raise :class:`CheckpointError` if ``done.json`` beside ``path`` records another SHA-256
+    (a file the record does not list, or no record, passes)."""
     path = Path(path)
     record = path.parent / DONE_RECORD
     if not record.is_file():
@@ -121,10 +103,8 @@ def verify_recorded_digest(path: str | os.PathLike) -> None:
 def load_tensors(
     path: Path, kind: str | None = None, verify: bool = True
 ) -> tuple[dict[str, torch.Tensor], dict]:
-    """Read a file written by :func:`save_tensors`; ``CheckpointError`` names the file.
-
-    ``verify``: compare the file with the digest its stage's ``done.json`` records (if any).
-    """
+    """Read a file written by :func:`save_tensors` (``verify``: against its ``done.json``
+    digest); ``CheckpointError`` names the file."""
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"{path}: no such weights file")
@@ -136,14 +116,26 @@ def load_tensors(
             tensors = {k: f.get_tensor(k) for k in f.keys()}
     except (SafetensorError, OSError, ValueError, RuntimeError) as e:
         raise CheckpointError(f"{path}: not a readable safetensors file ({e})") from e
-    if kind is not None and metadata.get("format") != kind:
-        raise CheckpointError(
-            f"{path}: format: expected {kind!r}, got {metadata.get('format')!r} "
-            "(a file not written by leapbot-lite?)"
-        )
+    if kind is not None:
+        _check_format(path, metadata, kind)
     for alias, target in json.loads(metadata.get("aliases", "{}")).items():
         tensors[alias] = tensors[target]
     return tensors, metadata
+
+
+def _check_format(path: Path, metadata: dict, *kinds: str) -> None:
+    if metadata.get("format") not in kinds:
+        raise CheckpointError(
+            f"{path}: format: expected {kinds[0]!r}, got {metadata.get('format')!r} "
+            "(a file not written by leapbot-lite?)"
+        )
+
+
+def _to_model_device(model: nn.Module, tensors: dict[str, torch.Tensor]) -> dict:
+    device = next(
+        (t.device for t in model.state_dict().values() if isinstance(t, torch.Tensor)), None
+    )
+    return tensors if device is None else {k: v.to(device) for k, v in tensors.items()}
 
 
 def _load_into(model: nn.Module, tensors: dict[str, torch.Tensor], extra: dict, path: Path) -> None:
@@ -164,17 +156,20 @@ def _load_into(model: nn.Module, tensors: dict[str, torch.Tensor], extra: dict, 
     model.load_state_dict({**tensors, **extra}, strict=True)
 
 
+def save_weights(path: str | os.PathLike, tensors: dict[str, torch.Tensor], **meta: str) -> None:
+    """Atomically write ``tensors`` to ``path`` as a final-weights file."""
+    with atomic_path(path) as tmp:
+        save_tensors(tmp, tensors, WEIGHTS_FORMAT, **meta)
+
+
 def save_model_weights(model: nn.Module, path: str | os.PathLike, **meta: str) -> Path:
     """Atomically write ``model``'s tensors to ``path`` (safetensors)."""
-    from leapbot_lite.io import atomic_path
-
     tensors, extra = _split_state(model.state_dict())
     if extra:
         log.warning(
             "%s: non-tensor model state %s is not stored in final weights", path, list(extra)
         )
-    with atomic_path(path) as tmp:
-        save_tensors(tmp, tensors, WEIGHTS_FORMAT, **meta)
+    save_weights(path, tensors, **meta)
     return Path(path)
 
 
@@ -189,24 +184,12 @@ def load_model_weights(model: nn.Module, path: str | os.PathLike) -> nn.Module:
     if path.is_dir():
         path = path / "model.safetensors"
     tensors, meta = load_tensors(path)
-    if meta.get("format") not in (WEIGHTS_FORMAT, FORMAT):
-        raise CheckpointError(
-            f"{path}: format: expected {WEIGHTS_FORMAT!r}, got "
-            f"{meta.get('format')!r} (a file not written by leapbot-lite?)"
-        )
-    device = next(
-        (t.device for t in model.state_dict().values() if isinstance(t, torch.Tensor)), None
-    )
-    if device is not None:
-        tensors = {k: v.to(device) for k, v in tensors.items()}
-    _load_into(model, tensors, {}, path)
+    _check_format(path, meta, WEIGHTS_FORMAT, FORMAT)
+    _load_into(model, _to_model_device(model, tensors), {}, path)
     return model
 
 
 # --------------------------------------------------------------------------- checkpoints
-
-
-_sha256 = file_sha256
 
 
 def _fsync(path: Path) -> None:
@@ -217,21 +200,13 @@ def _fsync(path: Path) -> None:
         os.close(fd)
 
 
-def step_dir_name(step: int) -> str:
-    return f"step_{step:08d}"
-
-
 def list_checkpoints(root: str | os.PathLike) -> list[Path]:
     """Complete checkpoint directories under ``root``, oldest first (temporaries never listed)."""
     root = Path(root)
     if not root.is_dir():
         return []
-    found = [
-        (int(m.group(1)), p)
-        for p in root.iterdir()
-        if p.is_dir() and (m := _STEP_DIR.match(p.name))
-    ]
-    return [p for _, p in sorted(found)]
+    # the step is zero-padded to 8 digits: name order is step order
+    return sorted(p for p in root.iterdir() if p.is_dir() and _STEP_DIR.match(p.name))
 
 
 def latest_checkpoint(root: str | os.PathLike) -> Path | None:
@@ -242,7 +217,7 @@ def latest_checkpoint(root: str | os.PathLike) -> Path | None:
 def remove_temporaries(root: str | os.PathLike) -> list[Path]:
     """Delete half-written checkpoint directories left by a killed run; returns them."""
     root = Path(root)
-    stale = [p for p in root.glob(".step_*.tmp")] if root.is_dir() else []
+    stale = list(root.glob(".step_*.tmp")) if root.is_dir() else []
     for p in stale:
         log.warning("removing incomplete checkpoint %s (interrupted save)", p)
         shutil.rmtree(p, ignore_errors=True)
@@ -258,28 +233,24 @@ def save_checkpoint(
     keep_last: int = 2,
 ) -> Path:
     """Write checkpoint ``step`` under ``root`` atomically; keep the newest ``keep_last``.
-
-    ``state`` must hold only plain containers, numbers, strings and tensors (it is loaded back
-    with ``torch.load(weights_only=True)``).
-    """
+    ``state``: plain containers, numbers, strings and tensors only (``weights_only=True``)."""
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
-    final = root / step_dir_name(step)
+    final = root / f"step_{step:08d}"
     tmp = root / f".{final.name}.{os.getpid()}.tmp"
     if tmp.exists():
         shutil.rmtree(tmp)
     tmp.mkdir()
     tensors, extra = _split_state(model_state)
-    files = {"model.safetensors": lambda p: save_tensors(p, tensors, FORMAT, step=str(step))}
+    save_tensors(tmp / "model.safetensors", tensors, FORMAT, step=str(step))
     if ema_state is not None:
-        files["ema.safetensors"] = lambda p: save_tensors(p, ema_state, FORMAT, step=str(step))
+        save_tensors(tmp / "ema.safetensors", ema_state, FORMAT, step=str(step))
     payload = {"format": FORMAT, "version": VERSION, "step": step, "model_extra": extra, **state}
-    files["state.pt"] = lambda p: torch.save(payload, p)
+    torch.save(payload, tmp / "state.pt")
     digests = {}
-    for name, write in files.items():
-        write(tmp / name)
-        _fsync(tmp / name)
-        digests[name] = _sha256(tmp / name)
+    for f in sorted(tmp.iterdir()):
+        _fsync(f)
+        digests[f.name] = file_sha256(f)
     meta = {"format": FORMAT, "version": VERSION, "step": step, "sha256": digests}
     (tmp / "meta.json").write_text(json.dumps(meta, indent=1, sort_keys=True) + "\n")
     _fsync(tmp / "meta.json")
@@ -298,11 +269,8 @@ def save_checkpoint(
 
 
 def load_checkpoint(path: str | os.PathLike) -> dict:
-    """Verify and read a checkpoint directory.
-
-    Returns ``dict(step, model_tensors, model_extra, ema (or None), state)``; raises
-    :class:`CheckpointError` naming the file that is missing, corrupt or foreign.
-    """
+    """Verify and read a checkpoint directory: ``dict(step, model_tensors, model_extra, ema
+    (or None), state, path)``; :class:`CheckpointError` names a missing, corrupt or foreign file."""
     path = Path(path)
     meta_path = path / "meta.json"
     meta = read_json(meta_path, "a leapbot-lite checkpoint's meta.json", CheckpointError)
@@ -319,7 +287,7 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
         f = path / name
         if not f.is_file():
             raise CheckpointError(f"{f}: missing from checkpoint")
-        if _sha256(f) != digest:
+        if file_sha256(f) != digest:
             raise CheckpointError(f"{f}: checksum mismatch (corrupt or modified file)")
     tensors, _ = load_tensors(path / "model.safetensors", FORMAT, verify=False)  # checked above
     ema = (
@@ -346,12 +314,5 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
 
 
 def restore_model(model: nn.Module, ckpt: dict) -> None:
-    device = next(
-        (t.device for t in model.state_dict().values() if isinstance(t, torch.Tensor)), None
-    )
-    tensors = (
-        {k: v.to(device) for k, v in ckpt["model_tensors"].items()}
-        if device
-        else ckpt["model_tensors"]
-    )
+    tensors = _to_model_device(model, ckpt["model_tensors"])
     _load_into(model, tensors, ckpt["model_extra"], ckpt["path"] / "model.safetensors")

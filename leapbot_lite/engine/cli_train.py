@@ -1,20 +1,11 @@
 """``leapbot train STAGE``: train one pipeline stage (prerequisites built first, cached).
 
     leapbot train isae --scale toy --out runs/isae [--steps N] [--resume] [--set field=value ...]
-                       [--seed N] [--force] [--json]
     torchrun --nproc_per_node N -m leapbot_lite.cli train policy --out runs/policy --json
 
-``--set field=value`` overrides a field of STAGE's config by its dotted path (``train.lr=3e-4``,
-``mot.depth=6``; a path that starts with a stage name, ``isae.model.lambda_iso=0``, is that
-prerequisite's); values are coerced to the field's type by
-:func:`leapbot_lite.config.apply_overrides`, and every config is resolved once, before anything
-runs. An ``--out`` that holds something else (another stage, a dataset, this stage built with
-other settings) is refused with nothing changed unless ``--force`` is given (it is then moved
-aside to ``.<name>.set-aside-<i>``, nothing deleted). Ablations are overrides too:
-``--set isae.model.lambda_iso=0`` (no SIGReg), ``--set use_semantic=false``,
-``--set lambda_f=0``, ``--set mot.mask_variant=parity``.
-With ``--json`` the command ends with one JSON line: the stage summary (training stages:
-``steps``, ``final_loss``, ``losses``, ...) plus ``stage``, ``scale`` and ``out``.
+``--set`` takes a dotted field path of STAGE's config (``train.lr=3e-4``), or of a
+prerequisite's when it starts with a stage name (``isae.model.lambda_iso=0``: no SIGReg).
+``--json`` ends with one JSON line: the stage summary plus ``stage``, ``scale`` and ``out``.
 """
 
 from __future__ import annotations
@@ -71,8 +62,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def build_overrides(args: argparse.Namespace) -> dict[str, dict]:
-    """``{stage: {dotted field: text}}`` from ``--set`` and ``--seed`` (a field path whose first
-    name is a stage is that prerequisite's); values are coerced when the configs resolve."""
+    """``{stage: {dotted field: text}}`` from ``--set`` and ``--seed`` (coerced on resolving)."""
     from leapbot_lite.engine.pipeline import STAGES, all_deps
 
     stage = args.stage
@@ -171,9 +161,8 @@ def run(args: argparse.Namespace) -> int:
     if args.json and info.is_main:
         record = {"stage": args.stage, "scale": scale, "out": str(out), **config_to_dict(summary)}
         print(json.dumps(record, default=str), flush=True)
-    # Leave the process group explicitly, after every rank is done: exiting with it alive can
-    # abort a gloo rank at interpreter teardown (SIGABRT, "terminate called without an active
-    # exception"). Only on success: tearing down while a peer is mid-collective can hang.
+    # Leave the process group once every rank is done (exiting with it alive can abort a gloo
+    # rank at teardown); only on success: tearing down mid-collective can hang.
     D.barrier(info)
     D.shutdown(info)
     return 0

@@ -1,13 +1,8 @@
 """Data parallelism on PyTorch's own engine: ``torchrun`` + ``torch.distributed`` + DDP.
 
-Launch any training command with ``torchrun --nproc_per_node N -m leapbot_lite.cli train ...``
-(or ``torchrun --nproc_per_node N $(which leapbot) train ...``). ``torchrun`` sets ``RANK``,
-``WORLD_SIZE``, ``LOCAL_RANK`` and ``MASTER_ADDR/PORT``; :func:`init_distributed` reads them
-and joins the process group with NCCL on GPUs and Gloo on CPUs. Without those variables every
-function here degrades to the single-process case.
-
-The trainer calls ``model.loss(batch)``, but DDP only synchronises gradients for computation
-that runs through its ``forward``; :class:`LossModule` is the one-line bridge.
+``torchrun --nproc_per_node N -m leapbot_lite.cli train ...``: :func:`init_distributed` reads
+torchrun's environment and joins the process group (NCCL on GPUs, Gloo on CPUs). Without it
+every function here is the single-process case.
 """
 
 from __future__ import annotations
@@ -46,11 +41,8 @@ LOCAL_ONLY_ENV = "LEAPBOT_LOCAL_ONLY"
 
 @contextlib.contextmanager
 def local_only() -> Iterator[None]:
-    """Inside this block the trainer runs single-process even under ``torchrun``.
-
-    Used by ``leapbot train`` to let rank 0 alone build prerequisite stages while the other
-    ranks wait; the process group (if any) is left untouched.
-    """
+    """Inside this block the trainer runs single-process even under ``torchrun`` (rank 0 builds
+    the prerequisite stages alone); the process group is left untouched."""
     old = os.environ.get(LOCAL_ONLY_ENV)
     os.environ[LOCAL_ONLY_ENV] = "1"
     try:
@@ -63,10 +55,8 @@ def local_only() -> Iterator[None]:
 
 
 def init_distributed(device_type: str | None = None, timeout_s: float = 6 * 3600.0) -> DistInfo:
-    """Join the process group described by ``torchrun``'s environment (no-op without it).
-
-    The long default timeout lets ranks wait at a barrier while rank 0 builds prerequisites.
-    """
+    """Join the process group described by ``torchrun``'s environment (no-op without it); the
+    long timeout lets ranks wait at a barrier while rank 0 builds prerequisites."""
     world = int(os.environ.get("WORLD_SIZE", "1"))
     if world <= 1 or os.environ.get(LOCAL_ONLY_ENV):
         return DistInfo()
@@ -82,27 +72,9 @@ def init_distributed(device_type: str | None = None, timeout_s: float = 6 * 3600
     return DistInfo(rank, world, local_rank)
 
 
-def current() -> DistInfo:
-    """The rank / world size of an already-initialised process group (or single-process)."""
-    if dist.is_available() and dist.is_initialized() and not os.environ.get(LOCAL_ONLY_ENV):
-        return DistInfo(
-            dist.get_rank(), dist.get_world_size(), int(os.environ.get("LOCAL_RANK", "0"))
-        )
-    return DistInfo()
-
-
 def barrier(info: DistInfo) -> None:
     if info.enabled:
         dist.barrier()
-
-
-def all_reduce_mean(values: torch.Tensor, info: DistInfo) -> torch.Tensor:
-    """Mean of ``values`` over ranks (the input on one process)."""
-    if not info.enabled:
-        return values
-    out = values.clone()
-    dist.all_reduce(out, op=dist.ReduceOp.SUM)
-    return out / info.world_size
 
 
 def all_reduce_sum(values: torch.Tensor, info: DistInfo) -> torch.Tensor:
@@ -111,6 +83,11 @@ def all_reduce_sum(values: torch.Tensor, info: DistInfo) -> torch.Tensor:
     out = values.clone()
     dist.all_reduce(out, op=dist.ReduceOp.SUM)
     return out
+
+
+def all_reduce_mean(values: torch.Tensor, info: DistInfo) -> torch.Tensor:
+    """Mean of ``values`` over ranks (the input on one process)."""
+    return all_reduce_sum(values, info) / info.world_size if info.enabled else values
 
 
 def all_gather_objects(obj, info: DistInfo) -> list:
@@ -131,7 +108,7 @@ def broadcast_object(obj, info: DistInfo):
 
 
 class LossModule(nn.Module):
-    """``forward(batch) = model.loss(batch)``, so DDP's gradient hooks see the loss graph."""
+    """``forward(batch) = model.loss(batch)``: DDP syncs gradients only through ``forward``."""
 
     def __init__(self, model: nn.Module):
         super().__init__()
@@ -144,7 +121,7 @@ class LossModule(nn.Module):
 def wrap_ddp(
     model: nn.Module, info: DistInfo, device: torch.device, find_unused_parameters: bool = False
 ) -> nn.Module:
-    """A module whose ``forward(batch)`` returns ``model.loss(batch)``, DDP-wrapped when distributed."""
+    """A :class:`LossModule` of ``model``, DDP-wrapped when distributed."""
     module = LossModule(model)
     if not info.enabled:
         return module

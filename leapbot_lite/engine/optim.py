@@ -1,19 +1,12 @@
 """Optimiser, learning-rate schedule and weight EMA shared by every training stage.
 
-The paper (appendix, training hyper-parameters) trains every stage with AdamW
-(lr 1e-4, weight decay 0.05, betas 0.9 / 0.95), a cosine learning-rate schedule with linear
-warm-up (5k steps) and gradient clipping at norm 1.0.
-
-Weight decay goes only on matrices (``ndim >= 2``: linear / conv / attention weights).
-Biases, norm gains and other vectors get none, as in nanoGPT and most ViT recipes: decaying a
-LayerNorm gain towards 0 fights the normalisation instead of regularising capacity. Learned
-embeddings stored as matrices (patch / position / view embeddings) are decayed like any other
-matrix unless the model says otherwise through the optional hook::
+The paper (appendix, training hyper-parameters): AdamW (lr 1e-4, weight decay 0.05, betas
+0.9 / 0.95), cosine schedule with linear warm-up (5k steps), gradient clipping at norm 1.0.
+Weight decay goes on matrices only (``ndim >= 2``), unless the model gives its own groups::
 
     model.optim_groups() -> list[dict(params=[...], lr_scale=1.0, weight_decay=None | float)]
 
-(e.g. LoRA adapters with a 10x learning rate). Parameters with ``requires_grad=False`` are
-never optimised.
+(e.g. LoRA adapters with a 10x learning rate). Frozen parameters are never optimised.
 """
 
 from __future__ import annotations
@@ -31,11 +24,8 @@ def trainable_parameters(model: nn.Module) -> list[tuple[str, nn.Parameter]]:
 
 
 def param_groups(model: nn.Module, weight_decay: float) -> list[dict]:
-    """AdamW parameter groups: decay on matrices, none on vectors; honours ``model.optim_groups``.
-
-    Each group carries ``lr_scale`` (multiplied into the scheduled learning rate) and a
-    ``name`` (for logs). Groups without trainable parameters are dropped.
-    """
+    """AdamW parameter groups (with ``lr_scale`` and ``name``): decay on matrices, none on
+    vectors, or ``model.optim_groups()``. Groups without trainable parameters are dropped."""
     if hasattr(model, "optim_groups"):
         groups = []
         seen: set[int] = set()
@@ -79,17 +69,13 @@ def build_optimizer(
     groups = param_groups(model, weight_decay)
     for g in groups:
         g["lr"] = lr * g["lr_scale"]
-    # foreach=False: the single-tensor path gives bit-identical updates regardless of how
-    # parameters are grouped, which keeps resumed and DDP runs comparable to 1e-6.
+    # foreach=False: the single-tensor path gives the same bits however parameters are grouped
     return torch.optim.AdamW(groups, lr=lr, betas=betas, eps=eps, foreach=False)
 
 
 def cosine_lr_factor(step: int, total_steps: int, warmup_steps: int, min_lr_ratio: float) -> float:
-    """Multiplier of the base learning rate at optimiser step ``step`` (0-based).
-
-    Linear warm-up ``(step + 1) / warmup`` for ``step < warmup``, then cosine decay from 1 to
-    ``min_lr_ratio`` over the remaining steps.
-    """
+    """Multiplier of the base learning rate at 0-based step ``step``: linear warm-up
+    ``(step + 1) / warmup``, then cosine decay from 1 to ``min_lr_ratio``."""
     if step < warmup_steps:
         return (step + 1) / warmup_steps
     span = max(1, total_steps - warmup_steps)
@@ -98,7 +84,7 @@ def cosine_lr_factor(step: int, total_steps: int, warmup_steps: int, min_lr_rati
 
 
 class CosineSchedule:
-    """Sets every group's ``lr = base_lr * lr_scale * cosine_lr_factor(step)``; stateless but for ``step``."""
+    """Sets every group's ``lr = base_lr * lr_scale * cosine_lr_factor(step)``."""
 
     def __init__(
         self,
@@ -109,11 +95,8 @@ class CosineSchedule:
         min_lr_ratio: float = 0.0,
     ):
         self.optimizer, self.base_lr = optimizer, base_lr
-        self.total_steps, self.warmup_steps, self.min_lr_ratio = (
-            total_steps,
-            warmup_steps,
-            min_lr_ratio,
-        )
+        self.total_steps, self.warmup_steps = total_steps, warmup_steps
+        self.min_lr_ratio = min_lr_ratio
         self.step_count = 0
 
     def apply(self, step: int) -> float:
@@ -139,20 +122,14 @@ class CosineSchedule:
 
 @torch.no_grad()
 def ema_step(average: torch.Tensor, value: torch.Tensor, m: float) -> None:
-    """theta_bar <- m * theta_bar + (1 - m) * theta, in place on ``average``.
-
-    The one EMA update of the package: the trainer's weight :class:`EMA` and the JEPA's target
-    encoder (:func:`leapbot_lite.jepa.model.ema_update`) both run it.
-    """
+    """theta_bar <- m * theta_bar + (1 - m) * theta, in place on ``average`` (the one EMA
+    update: :class:`EMA` and the JEPA target encoder's ``ema_update``)."""
     average.mul_(m).add_(value.detach(), alpha=1.0 - m)
 
 
 class EMA:
-    """Exponential moving average of a model's floating-point state (:func:`ema_step`).
-
-    Covers trainable parameters and floating buffers (integer buffers are copied). Used for
-    the final ``ema.safetensors`` weights; the training model itself is untouched.
-    """
+    """Exponential moving average of a model's floating-point state (integer buffers are
+    copied), for the final ``ema.safetensors``; the training model is untouched."""
 
     def __init__(self, model: nn.Module, decay: float):
         check(0.0 < decay < 1.0, "ema_decay", "in (0, 1)", decay)

@@ -1,28 +1,16 @@
 """Pipeline stages cached by config hash: ``ensure(stage, scale)`` returns a stage's artifact.
 
-The pipeline is ``demos -> suite -> jepa -> jepa-lora -> isae -> latents -> policy``; each stage
-declares its prerequisites and ``ensure`` builds them first, so every notebook can run on its own
-and the first one pays the cost. Artifacts live under ``artifacts_root()/<scale>/<stage>-<hash>``
-where the hash covers the stage's config *and* its prerequisites' hashes (a changed encoder
-invalidates everything downstream). A stage is complete when ``done.json`` exists (written
-atomically last, with the SHA-256 of every ``*.safetensors`` the stage left); an incomplete
-directory is resumed, never trusted. ``stage.json`` (written before the build touches anything)
-says which stage and config a directory is being built for.
+``demos -> suite -> jepa -> jepa-lora -> isae -> latents -> policy``: ``ensure`` builds a stage's
+prerequisites first. Artifacts live in ``artifacts_root()/<scale>/<stage>-<hash>``, the hash
+covering the stage's config and its prerequisites' hashes. ``stage.json`` is written before a
+build touches anything; ``done.json`` (written last, with the SHA-256 of every
+``*.safetensors``) marks it complete; an incomplete directory is resumed. A directory that holds
+something else is refused (:func:`check_target`), unchanged, or set aside with ``force``
+(renamed to ``.<name>.set-aside-<i>``, nothing deleted).
 
-Before writing into an existing directory, :func:`run_stage` checks what it holds
-(:func:`check_target`): another stage's artifact, a dataset or other files, a finished artifact
-built with other settings, or a resume with other settings is refused with one
-``ConfigError`` line naming the directory, every byte left as it was (with ``force=True`` the
-directory is set aside first instead: renamed to ``.<name>.set-aside-<i>`` beside it, nothing
-deleted). ``ensure`` sets such a directory aside and builds.
-
-A stage module provides two functions, named in ``STAGES``:
-
-* ``config(scale: str) -> dataclass``  - the stage's preset for that scale (a training stage's
-  config nests its model config and the engine's ``TrainConfig`` as ``train``; overrides are
-  applied by dotted path with :func:`leapbot_lite.config.apply_overrides`);
-* ``build(ctx: StageContext) -> dict``              - writes into ``ctx.out_dir``, returns a
-  JSON-able summary (stored in ``done.json``).
+A stage module provides, named in ``STAGES``, ``config(scale) -> dataclass`` (a training stage's
+nests a ``TrainConfig`` as ``train``) and ``build(ctx: StageContext) -> dict`` (writes into
+``ctx.out_dir``, returns a JSON-able summary stored in ``done.json``).
 """
 
 from __future__ import annotations
@@ -33,14 +21,13 @@ import importlib
 import json
 import logging
 import os
-import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from leapbot_lite.config import (  # noqa: F401  (apply_overrides re-exported)
+from leapbot_lite.config import (
     ConfigError,
     apply_overrides,
     artifacts_root,
@@ -131,9 +118,8 @@ def _load(ref: str) -> Callable:
 
 
 def stage_config(stage: str, scale: str | None = None, **overrides) -> Any:
-    """The config of ``stage`` at ``scale``: the stage's preset with ``overrides`` (dotted
-    field paths, ``"train.lr"``; values or command-line text) applied by
-    :func:`leapbot_lite.config.apply_overrides`. Unknown names raise ``ConfigError``."""
+    """The preset of ``stage`` at ``scale`` with ``overrides`` (dotted field paths, values or
+    command-line text) applied by :func:`leapbot_lite.config.apply_overrides`."""
     check(stage in STAGES, "stage", f"one of {list(STAGES)}", stage)
     cfg = _load(STAGES[stage].config)(get_scale(scale))
     return apply_overrides(cfg, overrides, f"{stage}.")
@@ -156,13 +142,9 @@ def check_overrides(overrides: dict | None) -> dict:
 
 
 def resolve(stage: str, scale: str, overrides: dict | None = None) -> dict[str, Any]:
-    """Every config ``stage`` needs, resolved once: ``{stage name: config}`` for ``stage`` and
-    the prerequisites it builds (after substitutes), plus ``"substitute"`` (the mapping).
-
-    This is what :func:`ensure`, :func:`stage_key`, :func:`check_target` and :func:`run_stage`
-    take as ``configs``: a caller that resolves once (``leapbot`` verbs, ``reproduce``) passes
-    it down and no preset is rebuilt below it.
-    """
+    """Every config ``stage`` needs, resolved once (the ``configs`` of :func:`ensure` and
+    :func:`stage_key`): ``{stage name: config}`` for ``stage`` and the prerequisites it builds
+    (after substitutes), plus ``"substitute"`` (the mapping)."""
     overrides = check_overrides(overrides)
     plan: dict[str, Any] = {SUBSTITUTE: dict(overrides.get(SUBSTITUTE, {}))}
 
@@ -197,24 +179,15 @@ SUBSTITUTE = "substitute"  # overrides key: {prerequisite: stage built in its pl
 
 
 def dep_source(dep: str, overrides: dict | None) -> str:
-    """The stage that provides prerequisite ``dep`` under ``overrides``.
-
-    ``overrides={"substitute": {"jepa-lora": "jepa"}}`` feeds every consumer of the adapted
-    encoder the base encoder instead (the "no Stage I" ablation): the consumers' ``ctx.deps``
-    keep the name ``"jepa-lora"`` but point at the ``jepa`` artifact, and their keys change.
-    """
-    sub = (overrides or {}).get(SUBSTITUTE, {})
-    return sub.get(dep, dep)
+    """The stage that provides prerequisite ``dep`` under ``overrides``: with
+    ``{"substitute": {"jepa-lora": "jepa"}}`` (the "no Stage I" ablation) the consumers'
+    ``ctx.deps["jepa-lora"]`` is the ``jepa`` artifact, and their keys change."""
+    return (overrides or {}).get(SUBSTITUTE, {}).get(dep, dep)
 
 
 def all_deps(stage: str) -> list[str]:
     """Every transitive prerequisite of ``stage``, in build order."""
-    out: list[str] = []
-    for d in STAGES[stage].deps:
-        for x in all_deps(d) + [d]:
-            if x not in out:
-                out.append(x)
-    return out
+    return list(dict.fromkeys(x for d in STAGES[stage].deps for x in [*all_deps(d), d]))
 
 
 DONE = "done.json"
@@ -233,13 +206,9 @@ def _read_record(path: Path) -> dict:
 
 
 def describe_dir(out_dir: Path) -> tuple[str, dict | None]:
-    """What ``out_dir`` holds: ``(kind, record)`` without changing anything.
-
-    kind: ``"empty"`` (absent or empty), ``"finished"`` / ``"building"`` (a stage's
-    ``done.json`` / ``stage.json``: record is that file), ``"run"`` (a training run without a
-    stage record: ``checkpoints/`` or ``config.json``), ``"dataset"`` (``manifest.json`` +
-    ``episode_*.npz``, a ``leapbot demos`` output) or ``"other"``.
-    """
+    """What ``out_dir`` holds, ``(kind, record)``: ``"empty"``, ``"finished"`` /
+    ``"building"`` (record: its ``done.json`` / ``stage.json``), ``"run"`` (``checkpoints/`` or
+    ``config.json``), ``"dataset"`` (a ``leapbot demos`` output) or ``"other"``."""
     out_dir = Path(out_dir)
     if not out_dir.is_dir():
         check(not out_dir.exists(), str(out_dir), "a directory", "a file")
@@ -274,8 +243,7 @@ def _holds(out_dir: Path, kind: str, record: dict | None) -> str:
 
 
 def stage_record(stage: str, scale: str, cfg: Any, deps: dict, steps: int | None) -> dict:
-    """What ``stage.json`` / ``done.json`` say about a build (``done.json`` adds the summary
-    and the weight digests)."""
+    """What ``stage.json`` / ``done.json`` say about a build."""
     return json.loads(json.dumps({
         "stage": stage,
         "scale": scale,
@@ -307,14 +275,12 @@ def check_target(
     own_only: bool = False,
     cfg: Any = None,
 ) -> str | None:
-    """``None`` if ``stage`` may be built into ``out_dir``, else the one-line reason it may not.
+    """``None`` if ``stage`` may be built into ``out_dir``, else the one-line reason (reads only).
 
-    Allowed: an empty directory; this stage's unfinished build (with the same settings when
-    resuming; a non-training stage always resumes its files); this stage's finished artifact
-    with the same settings; a training run without stage record (the Trainer checks its
-    checkpoint) and, for ``demos``, a dataset (the generator checks its manifest), unless
-    ``own_only``. ``cfg``: the stage's resolved config (default: the preset with
-    ``overrides``). Reads only.
+    Allowed: an empty directory; this stage's unfinished build (same settings when resuming; a
+    non-training stage always resumes); its finished artifact with the same settings; unless
+    ``own_only``, a training run without stage record and, for ``demos``, a dataset (their own
+    checks follow). ``cfg``: the resolved config (default: the preset with ``overrides``).
     """
     if cfg is None:
         cfg = stage_config(stage, scale, **(overrides or {}))
@@ -359,35 +325,31 @@ def _set_aside(out_dir: Path, reason: str) -> Path:
     return dest
 
 
-def _rank() -> int:
-    return int(os.environ.get("RANK", "0"))
-
-
-def _distributed() -> bool:
-    return int(os.environ.get("WORLD_SIZE", "1")) > 1 and not os.environ.get(_LOCAL_ONLY_ENV)
-
-
 _LOCAL_ONLY_ENV = "LEAPBOT_LOCAL_ONLY"  # set by distributed.local_only(): one rank builds alone
 
 
+def _is_main() -> bool:
+    """Rank 0 of a ``torchrun`` run, or the only process."""
+    distributed = int(os.environ.get("WORLD_SIZE", "1")) > 1 and not os.environ.get(_LOCAL_ONLY_ENV)
+    return not distributed or int(os.environ.get("RANK", "0")) == 0
+
+
 @contextmanager
-def stage_lock(out_dir: Path, timeout_s: float | None = None, wait: bool = True) -> Iterator[None]:
+def stage_lock(out_dir: Path, wait: bool = True) -> Iterator[None]:
     """An exclusive ``flock`` on ``.<name>.lock`` beside ``out_dir``: one builder per stage.
 
-    Waits for the other process (logging once; ``TimeoutError`` after ``timeout_s``), or with
-    ``wait=False`` raises ``ConfigError`` naming ``out_dir`` at once; under ``torchrun`` only
-    rank 0 locks (all ranks build a training stage together). The holder deletes the lock file
-    before unlocking it; a waiter that then gets the lock on the deleted file sees that the
-    path no longer names it and starts over. The OS releases the lock when its process dies,
-    so a killed build never blocks a rerun (its lock file stays until the next build).
+    Waits for the other process (``wait=False``: raises ``ConfigError`` at once); under
+    ``torchrun`` only rank 0 locks. The holder deletes the lock file before unlocking it; a
+    waiter that then locks the deleted file starts over. The OS releases the lock of a killed
+    process.
     """
-    if _distributed() and _rank() != 0:
+    if not _is_main():
         yield
         return
     out_dir = Path(out_dir)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     lock_path = out_dir.parent / f".{out_dir.name}.lock"
-    fd = _acquire(lock_path, out_dir, timeout_s, wait)
+    fd = _acquire(lock_path, out_dir, wait)
     try:
         yield
     finally:
@@ -397,51 +359,31 @@ def stage_lock(out_dir: Path, timeout_s: float | None = None, wait: bool = True)
             os.close(fd)  # releases the lock
 
 
-def _acquire(lock_path: Path, out_dir: Path, timeout_s: float | None, wait: bool) -> int:
-    """Open and lock ``lock_path``; returns the descriptor of the file the path still names.
-
-    Without ``timeout_s`` the wait is a blocking ``flock``; with it, a 0.1 s poll.
-    """
-    t0, logged = time.monotonic(), False
+def _acquire(lock_path: Path, out_dir: Path, wait: bool) -> int:
+    """Open and lock ``lock_path``; returns the descriptor of the file the path still names."""
+    logged = False
     while True:
         fd = os.open(lock_path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o666)
         try:
-            locked = _flock(fd, block=False)
-            if not locked and not wait:
-                raise ConfigError(
-                    f"{out_dir}: another process is building it (lock {lock_path} held)"
-                )
-            if not locked and not logged:
-                log.info("waiting for another process building %s", out_dir)
-                logged = True
-            if not locked and timeout_s is None:
-                locked = _flock(fd, block=True)
-            if locked and _names(lock_path, fd):
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                if not wait:
+                    raise ConfigError(
+                        f"{out_dir}: another process is building it (lock {lock_path} held)"
+                    ) from None
+                if not logged:
+                    log.info("waiting for another process building %s", out_dir)
+                    logged = True
+                fcntl.flock(fd, fcntl.LOCK_EX)
+            if os.path.samestat(os.fstat(fd), os.stat(lock_path)):
                 return fd
+        except FileNotFoundError:  # its holder deleted the file we locked
+            pass
         except BaseException:
             os.close(fd)
             raise
-        os.close(fd)  # not locked yet, or locked a file its holder has deleted: start over
-        if not locked:
-            if time.monotonic() - t0 > timeout_s:
-                raise TimeoutError(f"{lock_path}: still locked after {timeout_s} s")
-            time.sleep(0.1)
-
-
-def _flock(fd: int, block: bool) -> bool:
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | (0 if block else fcntl.LOCK_NB))
-    except BlockingIOError:
-        return False
-    return True
-
-
-def _names(path: Path, fd: int) -> bool:
-    """Whether ``path`` still names the file open as ``fd``."""
-    try:
-        return os.path.samestat(os.fstat(fd), os.stat(path))
-    except FileNotFoundError:
-        return False
+        os.close(fd)  # locked a file its holder has deleted: start over
 
 
 def ensure(
@@ -451,15 +393,12 @@ def ensure(
     progress: bool = True,
     configs: dict | None = None,
 ) -> Path:
-    """Return the artifact directory of ``stage`` at ``scale``, building it (and deps) if needed.
+    """The artifact directory of ``stage`` at ``scale``, built (with its deps) if needed.
 
-    ``overrides`` maps a stage name to overrides of its config by dotted field path, e.g.
-    ``{"isae": {"model.lambda_iso": 0.0}}`` for the no-SIGReg ablation (downstream hashes
-    change); or pass ``configs``, the :func:`resolve` of the same call, to skip resolving.
-    An incomplete directory (no ``done.json``, e.g. a killed build) is resumed; a file lock
-    makes concurrent callers (two notebooks) wait for one build instead of racing. A cache
-    directory that holds something else (files written there by hand, e.g. ``leapbot demos
-    --out`` with other settings, or another config's record) is renamed aside, not resumed.
+    ``overrides``: ``{stage: {dotted field: value}}``, e.g. ``{"isae": {"model.lambda_iso":
+    0.0}}`` (no SIGReg); or ``configs``, the :func:`resolve` of the same call. An incomplete
+    directory is resumed; a file lock makes concurrent callers wait for one build; a directory
+    that holds something else is set aside.
     """
     scale = get_scale(scale)
     check(stage in STAGES, "stage", f"one of {list(STAGES)}", stage)
@@ -506,18 +445,15 @@ def run_stage(
 ) -> dict:
     """Build one stage into ``out_dir`` and mark it done; returns the stage's summary.
 
-    First :func:`check_target`: a directory this build may not write into raises
-    ``ConfigError`` with nothing changed, or with ``force`` is set aside (renamed, nothing
-    deleted) and built afresh. Then ``stage.json`` is written and a stale ``done.json``
-    removed, so an interrupted rebuild is never mistaken for a finished one; a ``ConfigError``
-    from the build itself takes that record back. Under ``torchrun`` every rank runs ``build``
-    (the Trainer shards the work); only rank 0 checks and writes the records. ``cfg``: the
-    stage's resolved config (default: the preset with ``overrides``).
+    A directory :func:`check_target` refuses raises ``ConfigError`` (``force``: is set aside).
+    ``stage.json`` is written and a stale ``done.json`` removed first; a ``ConfigError`` from
+    the build takes that record back. Under ``torchrun`` every rank builds; rank 0 alone checks
+    and writes the records. ``cfg``: the resolved config (default: preset with ``overrides``).
     """
     if cfg is None:
         cfg = stage_config(stage, scale, **(overrides or {}))
     out_dir = Path(out_dir)
-    main = _rank() == 0 or not _distributed()
+    main = _is_main()
     record = stage_record(stage, scale, cfg, deps, steps)
     done = out_dir / DONE
     created, had_record = not out_dir.exists(), (out_dir / STAGE_RECORD).exists()
@@ -529,8 +465,7 @@ def run_stage(
             _set_aside(out_dir, f"--force: {reason}")
         out_dir.mkdir(parents=True, exist_ok=True)
         atomic_write_json(out_dir / STAGE_RECORD, record)
-        if done.exists():
-            done.unlink()
+        done.unlink(missing_ok=True)
     log.info("building stage %s (%s) into %s", stage, scale, out_dir)
     ctx = StageContext(
         stage, scale, cfg, out_dir, deps, steps=steps, resume=resume, progress=progress

@@ -1,12 +1,9 @@
 """Deterministic, resumable data order: one seeded stream of indices shared by all ranks.
 
-The stream is the concatenation of per-epoch permutations ``randperm(n, seed + epoch)``;
-optimiser step ``s`` consumes the next ``batch_size`` (global batch) indices, so a batch may
-straddle an epoch boundary and no sample is dropped. The state is ``(epoch, pos)``: two ints
-in the checkpoint reproduce the rest of the run exactly. Under data parallelism every rank
-draws the same global batch and keeps its own shard (see :func:`shard`), which is what
-``DistributedSampler`` does per epoch, but at batch granularity - so a run on 1 process and a
-run on N processes see the same global batch at every step.
+The stream concatenates per-epoch permutations ``randperm(n, seed + epoch)``; each optimiser
+step takes the next ``batch_size`` indices (a batch may straddle epochs). The state is
+``(epoch, pos)``. Every rank draws the same global batch and keeps its :func:`shard`, so 1 and
+N processes see the same global batch at every step.
 """
 
 from __future__ import annotations
@@ -14,6 +11,8 @@ from __future__ import annotations
 import torch
 
 from leapbot_lite.config import check
+
+_STATE = ("n", "batch_size", "seed", "shuffle", "epoch", "pos")  # the first four must agree
 
 
 class StepSampler:
@@ -44,17 +43,10 @@ class StepSampler:
         return out
 
     def state_dict(self) -> dict:
-        return {
-            "n": self.n,
-            "batch_size": self.batch_size,
-            "seed": self.seed,
-            "shuffle": self.shuffle,
-            "epoch": self.epoch,
-            "pos": self.pos,
-        }
+        return {k: getattr(self, k) for k in _STATE}
 
     def load_state_dict(self, state: dict) -> None:
-        for key in ("n", "batch_size", "seed", "shuffle"):
+        for key in _STATE[:4]:
             check(
                 state[key] == getattr(self, key),
                 f"sampler.{key}",
@@ -66,10 +58,8 @@ class StepSampler:
 
 
 def shard(indices: list[int], micro_step: int, n_micro: int, rank: int, world: int) -> list[int]:
-    """Indices of micro-batch ``micro_step`` (of ``n_micro``) on ``rank`` (of ``world``).
-
-    The global batch splits into ``n_micro * world`` equal chunks, micro-step major.
-    """
+    """Indices of micro-batch ``micro_step`` (of ``n_micro``) on ``rank`` (of ``world``): the
+    global batch splits into ``n_micro * world`` equal chunks, micro-step major."""
     m = len(indices) // (n_micro * world)
     start = (micro_step * world + rank) * m
     return indices[start : start + m]

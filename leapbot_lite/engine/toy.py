@@ -1,12 +1,8 @@
-"""``toy-regression``: a demonstration stage for the engine's tests and docs (not part of the paper).
+"""``toy-regression``: a demonstration stage for the engine's tests (not part of the paper).
 
 A small MLP (with dropout, so resume exactness covers the RNG) regresses a fixed random
-nonlinear function of Gaussian inputs. It runs in about a second on a CPU and exercises
-everything a real stage uses: a config with presets, the Trainer, checkpoints, ``--resume``,
-``--set`` overrides and DDP. Try::
-
-    leapbot train toy-regression --out /tmp/toy --steps 50 --json
-    torchrun --nproc_per_node 2 -m leapbot_lite.cli train toy-regression --out /tmp/toy2 --json
+nonlinear function of Gaussian inputs, through presets, the Trainer, checkpoints, ``--resume``,
+``--set`` and DDP: ``leapbot train toy-regression --out /tmp/toy --steps 50 --json``.
 """
 
 from __future__ import annotations
@@ -19,8 +15,7 @@ from torch import nn
 from leapbot_lite.config import check
 from leapbot_lite.engine.train_config import TrainConfig
 
-# The presets, per scale: the model, the data and the TrainConfig fields that differ from the
-# toy column (TrainConfig's own defaults otherwise).
+# per scale: the model, the data and the TrainConfig fields (TrainConfig's defaults otherwise)
 _TOY_TRAIN = dict(steps=40, batch_size=16, lr=3e-3, warmup_steps=4, ema_decay=0.9, ckpt_every=10,
                   eval_every=20)
 PRESETS = {
@@ -67,7 +62,7 @@ class ToyRegressionConfig:
 
 
 class RegressionDataset:
-    """``{"x": (dim,), "y": ()}`` with ``y = sin(x @ w1) @ w2 + noise``, ``w1 ~ N(0, 1/dim)``, from fixed seeds."""
+    """``{"x": (dim,), "y": ()}``, ``y = sin(x @ w1) @ w2 + noise``, ``w1 ~ N(0, 1/dim)``."""
 
     def __init__(self, n: int, dim: int, noise: float, seed: int):
         g = torch.Generator().manual_seed(seed)

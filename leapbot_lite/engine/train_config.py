@@ -1,9 +1,5 @@
-"""The trainer's config and result: :class:`TrainConfig` (validated; every training stage's
-config nests one as ``train``, e.g. ``--set train.lr=3e-4``) and :class:`TrainResult` (what
-``fit`` returns).
-
-See :mod:`leapbot_lite.engine.trainer` for batch, precision and randomness semantics.
-"""
+"""The trainer's config (:class:`TrainConfig`, a training stage's ``cfg.train``) and the
+result of ``fit`` (:class:`TrainResult`); semantics in :mod:`leapbot_lite.engine.trainer`."""
 
 from __future__ import annotations
 
@@ -28,8 +24,6 @@ RESUME_IGNORED = (
 
 @dataclass
 class TrainConfig:
-    """Optimisation settings of one training run (a training stage's ``cfg.train``)."""
-
     steps: int  # optimiser steps
     batch_size: int  # global batch per optimiser step (all ranks, all micro-batches)
     lr: float = 1e-4  # peak learning rate (paper: 1e-4)

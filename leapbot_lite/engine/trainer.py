@@ -1,33 +1,18 @@
 """One generic training loop for every stage (the trainer knows no model).
 
 A model exposes ``loss(batch) -> (scalar loss, dict[str, float])`` and optionally the hooks
-``on_step_start(step, total_steps)`` (before the batch of optimiser step ``step``) and
-``after_optimizer_step(step, total_steps)`` (e.g. a JEPA target EMA). The trainer owns the
-rest, following the paper's recipe (appendix, training hyper-parameters): AdamW (betas 0.9 /
-0.95, weight decay 0.05), cosine schedule with linear warm-up, gradient clipping at 1.0,
-bf16 autocast, plus optional weight EMA, gradient accumulation, periodic evaluation, JSON-lines
-metrics, atomic checkpoints with exact resume, and DDP under ``torchrun``.
+``on_step_start(step, total_steps)`` and ``after_optimizer_step(step, total_steps)`` (e.g. a
+JEPA target EMA). The trainer follows the paper's recipe (appendix, training hyper-parameters):
+AdamW (betas 0.9 / 0.95, weight decay 0.05), cosine schedule with linear warm-up, gradient
+clipping at 1.0, bf16 autocast; plus optional weight EMA, gradient accumulation, periodic
+evaluation, JSON-lines metrics, atomic checkpoints with exact resume, and DDP under ``torchrun``.
 
-Batch semantics: ``batch_size`` is the *global* batch of one optimiser step (the paper's
-"global batch size 256"); it is split into ``grad_accum`` micro-batches on each of the
-``world_size`` processes, so ``batch_size`` must be divisible by ``grad_accum * world_size``.
-With a loss that is a per-sample mean, changing ``grad_accum`` or the number of processes
-leaves the update unchanged (up to float rounding).
-
-Precision ``"auto"`` is bf16 autocast on CUDA devices that support it and fp32 elsewhere:
-CPU bf16 autocast is slower than fp32 on most CPUs (no bf16 matrix units) and makes toy runs
-numerically noisier for no gain, while exact-resume tests want fp32. ``"bf16"`` forces it.
-
-Logged metrics are averaged over micro-batches and ranks: exact for per-sample means (MSE,
-cross-entropy), approximate for non-linear summaries (an RMSE averages per-shard RMSEs), so
-report such metrics from the loss terms. ``log_every > 1`` logs the step's value (no window
-average).
-
-Randomness: at the start of a fresh run the trainer calls ``seed_everything(seed + rank)``
-(rank 0 of a DDP run = the single-process run); the data order comes from
-:class:`~leapbot_lite.engine.sampler.StepSampler` seeded with ``seed``. Both, with every RNG
-state of every rank, are saved in checkpoints, so an interrupted and resumed run is
-bit-identical to an uninterrupted one on CPU.
+``batch_size`` is the global batch of one optimiser step, split into ``grad_accum``
+micro-batches on each of the ``world_size`` processes. Precision ``"auto"`` is bf16 autocast on
+CUDA devices that support it, fp32 elsewhere. Logged metrics are averaged over micro-batches
+and ranks (exact for per-sample means). A fresh run calls ``seed_everything(seed + rank)``; the
+data order comes from :class:`~leapbot_lite.engine.sampler.StepSampler`; both, with every RNG
+state of every rank, are checkpointed, so a resumed run is bit-identical on CPU.
 """
 
 from __future__ import annotations
@@ -60,12 +45,7 @@ from leapbot_lite.engine import checkpoint as ckpt_io
 from leapbot_lite.engine import distributed as D
 from leapbot_lite.engine.optim import EMA, CosineSchedule, build_optimizer, trainable_parameters
 from leapbot_lite.engine.sampler import StepSampler, shard
-from leapbot_lite.engine.train_config import (  # noqa: F401  (re-exported)
-    PRECISIONS,
-    RESUME_IGNORED,
-    TrainConfig,
-    TrainResult,
-)
+from leapbot_lite.engine.train_config import RESUME_IGNORED, TrainConfig, TrainResult
 from leapbot_lite.io import atomic_write_bytes, atomic_write_json
 from leapbot_lite.progress import progress as progress_bar
 
@@ -134,7 +114,7 @@ def set_rng_state(state: dict) -> None:
 
 def _as_float_tensor(v: Any, device: torch.device) -> torch.Tensor:
     if isinstance(v, torch.Tensor):
-        return v.detach().float().reshape(())
+        return v.detach().float().reshape(()).to(device)
     return torch.tensor(float(v), device=device)
 
 
@@ -153,20 +133,12 @@ def read_metrics(path: Path, max_step: int | None = None) -> list[dict]:
     return out
 
 
-class _MicroBatchPlan:
+def _micro_batches(sampler: StepSampler, steps: int, n_micro: int, info: D.DistInfo):
     """Batch sampler: this rank's micro-batch index lists for ``steps`` optimiser steps."""
-
-    def __init__(self, sampler: StepSampler, steps: int, n_micro: int, info: D.DistInfo):
-        self.sampler, self.steps, self.n_micro, self.info = sampler, steps, n_micro, info
-
-    def __len__(self) -> int:
-        return self.steps * self.n_micro
-
-    def __iter__(self):
-        for _ in range(self.steps):
-            indices = self.sampler.next_batch()
-            for a in range(self.n_micro):
-                yield shard(indices, a, self.n_micro, self.info.rank, self.info.world_size)
+    for _ in range(steps):
+        indices = sampler.next_batch()
+        for a in range(n_micro):
+            yield shard(indices, a, n_micro, info.rank, info.world_size)
 
 
 # --------------------------------------------------------------------------- trainer
@@ -175,12 +147,11 @@ class _MicroBatchPlan:
 class Trainer:
     """``Trainer(model, train_dataset, cfg, out_dir, ...).fit(resume) -> TrainResult``.
 
-    Writes ``out_dir/metrics.jsonl`` (one JSON object per logged step), ``out_dir/checkpoints/``,
-    ``out_dir/config.json`` and the final ``out_dir/model.safetensors`` (+ ``ema.safetensors``).
-    ``train_dataset[i]`` items are combined by ``collate_fn`` (default: torch's
-    ``default_collate``); ``config_record`` (the model/stage config as a dict) is stored with
-    every checkpoint and compared on resume; ``on_log(out_dir, record)`` is called for every
-    logged step on rank 0.
+    Writes ``out_dir/metrics.jsonl`` (one JSON object per logged step), ``checkpoints/``,
+    ``config.json`` and the final ``model.safetensors`` (+ ``ema.safetensors``). Items are
+    combined by ``collate_fn`` (default ``default_collate``); ``config_record`` (the stage
+    config) is stored with every checkpoint and compared on resume; ``on_log(out_dir, record)``
+    is called for every logged step on rank 0.
     """
 
     def __init__(
@@ -240,18 +211,15 @@ class Trainer:
 
     # ------------------------------------------------------------------ pieces
 
-    def _batch(self, indices: list[int], device: torch.device):
-        return to_device(self.collate_fn([self.train_dataset[i] for i in indices]), device)
+    def _batch(self, ds, indices: list[int], device: torch.device):
+        return to_device(self.collate_fn([ds[i] for i in indices]), device)
 
     @torch.no_grad()
     def evaluate(
         self, module: nn.Module, info: D.DistInfo, device: torch.device, bf16: bool
     ) -> dict:
-        """Mean of every loss metric over ``eval_dataset`` (weighted by batch size), RNG forked.
-
-        Evaluation runs under a fixed seed (``seed + EVAL_SEED_OFFSET``) inside a forked RNG, so
-        it neither perturbs training nor varies between evaluations.
-        """
+        """Mean of every loss metric over ``eval_dataset`` (weighted by batch size), under a
+        fixed seed (``seed + EVAL_SEED_OFFSET``) in a forked RNG: training is not perturbed."""
         ds, bs = self.eval_dataset, self.cfg.eval_batch_size or self.cfg.batch_size
         n = len(ds)
         mine = list(range(info.rank, n, info.world_size))
@@ -264,11 +232,11 @@ class Trainer:
             torch.manual_seed(self.cfg.seed + EVAL_SEED_OFFSET + info.rank)
             for start in range(0, len(mine), bs):
                 idx = mine[start : start + bs]
-                batch = to_device(self.collate_fn([ds[i] for i in idx]), device)
+                batch = self._batch(ds, idx, device)
                 with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
                     loss, metrics = self.model.loss(batch)
                 for k, v in {**metrics, "loss": loss}.items():
-                    sums[k] = sums.get(k, 0) + _as_float_tensor(v, device).to(device) * len(idx)
+                    sums[k] = sums.get(k, 0) + _as_float_tensor(v, device) * len(idx)
                 count += len(idx)
         self.model.train(was)
         # a rank may have seen no eval item (tiny eval set): agree on the keys before reducing
@@ -281,16 +249,15 @@ class Trainer:
     def _loader(self, sampler: StepSampler, start: int, info: D.DistInfo, device: torch.device):
         """With ``num_workers > 0``: an iterator of this rank's micro-batches from step ``start``.
 
-        The plan of indices comes from a copy of the sampler, so the order is the same as
-        in-process loading; the DataLoader draws its worker seeds from its own generator, so the
-        global RNG stream is untouched. Resume stays exact as long as ``dataset[i]`` itself is
-        deterministic (worker-side randomness restarts with the workers).
+        The indices come from a copy of the sampler (the in-process order) and the worker seeds
+        from the DataLoader's own generator (the global RNG stream is untouched); resume is exact
+        when ``dataset[i]`` is deterministic.
         """
         if self.cfg.num_workers == 0:
             return None
         from torch.utils.data import DataLoader
 
-        plan = _MicroBatchPlan(
+        plan = _micro_batches(
             copy.deepcopy(sampler), self.cfg.steps - start, self.cfg.grad_accum, info
         )
         g = torch.Generator().manual_seed(self.cfg.seed + 1 + start)
@@ -346,8 +313,7 @@ class Trainer:
                 for old in ckpt_io.list_checkpoints(self.ckpt_dir):
                     log.warning("fresh run: removing old checkpoint %s", old)
                     shutil.rmtree(old)
-                if self.metrics_path.exists():
-                    self.metrics_path.unlink()
+                self.metrics_path.unlink(missing_ok=True)
             atomic_write_json(self.out_dir / "config.json", self.run_record())
         D.barrier(info)
         return ckpt
@@ -418,7 +384,6 @@ class Trainer:
             enable=progress and info.is_main,
         )
         t0 = time.perf_counter()
-        final_eval = None
         try:
             for step in range(start, total):
                 lr = schedule.apply(step)
@@ -431,9 +396,8 @@ class Trainer:
                     if loader is not None:
                         batch = to_device(next(loader), device)
                     else:
-                        batch = self._batch(
-                            shard(indices, a, n_micro, info.rank, info.world_size), device
-                        )
+                        idx = shard(indices, a, n_micro, info.rank, info.world_size)
+                        batch = self._batch(self.train_dataset, idx, device)
                     sync = contextlib.nullcontext()
                     if info.enabled and a < n_micro - 1:
                         sync = module.no_sync()
@@ -442,11 +406,9 @@ class Trainer:
                             loss, metrics = module(batch)
                         (loss / n_micro).backward()
                     for k, v in {**metrics, "loss": loss}.items():
-                        sums[k] = sums.get(k, 0) + _as_float_tensor(v, device).to(device) / n_micro
-                if cfg.grad_clip is not None:
-                    grad_norm = torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
-                else:
-                    grad_norm = torch.nn.utils.clip_grad_norm_(params, float("inf"))
+                        sums[k] = sums.get(k, 0) + _as_float_tensor(v, device) / n_micro
+                max_norm = cfg.grad_clip if cfg.grad_clip is not None else float("inf")
+                grad_norm = torch.nn.utils.clip_grad_norm_(params, max_norm)
                 optimizer.step()
                 if ema is not None:
                     ema.update(model)
@@ -475,7 +437,6 @@ class Trainer:
                         )
                     if do_eval:
                         rec.update(self.evaluate(model, info, device, bf16))
-                        final_eval = {k: v for k, v in rec.items() if k.startswith("eval/")}
                     history.append(rec)
                     if info.is_main:
                         with open(self.metrics_path, "a") as f:
@@ -491,15 +452,9 @@ class Trainer:
         if info.is_main:
             ckpt_io.save_model_weights(model, self.out_dir / "model.safetensors", step=str(total))
             if ema is not None:
-                ema_model = {k: v for k, v in ema.state_dict().items()}
-                from leapbot_lite.io import atomic_path
-
-                with atomic_path(self.out_dir / "ema.safetensors") as tmp:
-                    ckpt_io.save_tensors(tmp, ema_model, ckpt_io.WEIGHTS_FORMAT, step=str(total))
+                ckpt_io.save_weights(self.out_dir / "ema.safetensors", ema.state_dict(),
+                                     step=str(total))
         D.barrier(info)
-        if final_eval is None and history:
-            evals = [h for h in history if any(k.startswith("eval/") for k in h)]
-            final_eval = (
-                {k: v for k, v in evals[-1].items() if k.startswith("eval/")} if evals else None
-            )
+        evals = [h for h in history if any(k.startswith("eval/") for k in h)]
+        final_eval = {k: v for k, v in evals[-1].items() if k.startswith("eval/")} if evals else None
         return TrainResult(total, float(last_loss), history, model, final_eval)
