@@ -101,10 +101,10 @@ def verify_recorded_digest(path: str | os.PathLike) -> None:
 
 
 def load_tensors(
-    path: Path, kind: str | None = None, verify: bool = True
+    path: Path, *kinds: str, verify: bool = True
 ) -> tuple[dict[str, torch.Tensor], dict]:
-    """Read a file written by :func:`save_tensors` (``verify``: against its ``done.json``
-    digest); ``CheckpointError`` names the file."""
+    """Read a file written by :func:`save_tensors` with one of the format tags ``kinds`` (any
+    if none; ``verify``: against its ``done.json`` digest); ``CheckpointError`` names the file."""
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"{path}: no such weights file")
@@ -116,26 +116,14 @@ def load_tensors(
             tensors = {k: f.get_tensor(k) for k in f.keys()}
     except (SafetensorError, OSError, ValueError, RuntimeError) as e:
         raise CheckpointError(f"{path}: not a readable safetensors file ({e})") from e
-    if kind is not None:
-        _check_format(path, metadata, kind)
-    for alias, target in json.loads(metadata.get("aliases", "{}")).items():
-        tensors[alias] = tensors[target]
-    return tensors, metadata
-
-
-def _check_format(path: Path, metadata: dict, *kinds: str) -> None:
-    if metadata.get("format") not in kinds:
+    if kinds and metadata.get("format") not in kinds:
         raise CheckpointError(
             f"{path}: format: expected {kinds[0]!r}, got {metadata.get('format')!r} "
             "(a file not written by leapbot-lite?)"
         )
-
-
-def _to_model_device(model: nn.Module, tensors: dict[str, torch.Tensor]) -> dict:
-    device = next(
-        (t.device for t in model.state_dict().values() if isinstance(t, torch.Tensor)), None
-    )
-    return tensors if device is None else {k: v.to(device) for k, v in tensors.items()}
+    for alias, target in json.loads(metadata.get("aliases", "{}")).items():
+        tensors[alias] = tensors[target]
+    return tensors, metadata
 
 
 def _load_into(model: nn.Module, tensors: dict[str, torch.Tensor], extra: dict, path: Path) -> None:
@@ -153,7 +141,7 @@ def _load_into(model: nn.Module, tensors: dict[str, torch.Tensor], extra: dict, 
                 f"{path}: {k}: expected shape {tuple(expected[k].shape)}, "
                 f"got {tuple(tensors[k].shape)}"
             )
-    model.load_state_dict({**tensors, **extra}, strict=True)
+    model.load_state_dict({**tensors, **extra}, strict=True)  # copied onto the model's device
 
 
 def save_weights(path: str | os.PathLike, tensors: dict[str, torch.Tensor], **meta: str) -> None:
@@ -174,18 +162,12 @@ def save_model_weights(model: nn.Module, path: str | os.PathLike, **meta: str) -
 
 
 def load_model_weights(model: nn.Module, path: str | os.PathLike) -> nn.Module:
-    """Load final weights into ``model`` (strict).
-
-    ``path``: a ``.safetensors`` file, an artifact/output directory holding
-    ``model.safetensors``, or a checkpoint directory. Errors name the file and the keys or
-    shapes that differ.
-    """
+    """Load final weights into ``model`` (strict) from a ``.safetensors`` file or a directory
+    holding ``model.safetensors`` (an artifact or a checkpoint); errors name keys or shapes."""
     path = Path(path)
     if path.is_dir():
         path = path / "model.safetensors"
-    tensors, meta = load_tensors(path)
-    _check_format(path, meta, WEIGHTS_FORMAT, FORMAT)
-    _load_into(model, _to_model_device(model, tensors), {}, path)
+    _load_into(model, load_tensors(path, WEIGHTS_FORMAT, FORMAT)[0], {}, path)
     return model
 
 
@@ -289,7 +271,7 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
             raise CheckpointError(f"{f}: missing from checkpoint")
         if file_sha256(f) != digest:
             raise CheckpointError(f"{f}: checksum mismatch (corrupt or modified file)")
-    tensors, _ = load_tensors(path / "model.safetensors", FORMAT, verify=False)  # checked above
+    tensors = load_tensors(path / "model.safetensors", FORMAT, verify=False)[0]  # checked above
     ema = (
         load_tensors(path / "ema.safetensors", FORMAT, verify=False)[0]
         if (path / "ema.safetensors").exists()
@@ -314,5 +296,5 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
 
 
 def restore_model(model: nn.Module, ckpt: dict) -> None:
-    tensors = _to_model_device(model, ckpt["model_tensors"])
-    _load_into(model, tensors, ckpt["model_extra"], ckpt["path"] / "model.safetensors")
+    path = ckpt["path"] / "model.safetensors"
+    _load_into(model, ckpt["model_tensors"], ckpt["model_extra"], path)

@@ -55,13 +55,9 @@ log = logging.getLogger(__name__)
 
 
 def resolve_device(name: str, info: D.DistInfo) -> torch.device:
-    if name == "auto":
-        return (
-            torch.device("cuda", info.local_rank)
-            if torch.cuda.is_available()
-            else torch.device("cpu")
-        )
-    if name == "cuda" and info.enabled:
+    if name == "auto" and not torch.cuda.is_available():
+        return torch.device("cpu")
+    if name == "auto" or (name == "cuda" and info.enabled):
         return torch.device("cuda", info.local_rank)
     return torch.device(name)
 
@@ -88,7 +84,7 @@ def rng_state() -> dict:
     py_state = random.getstate()
     return {
         "torch": torch.get_rng_state(),
-        "cuda": [s for s in torch.cuda.get_rng_state_all()] if torch.cuda.is_available() else [],
+        "cuda": list(torch.cuda.get_rng_state_all()) if torch.cuda.is_available() else [],
         "numpy": {
             "name": np_state[0],
             "keys": torch.from_numpy(np_state[1].astype(np.int64)),
@@ -110,6 +106,10 @@ def set_rng_state(state: dict) -> None:
     )
     p = state["python"]
     random.setstate((p["version"], tuple(p["state"]), p["gauss"]))
+
+
+def _resumable(train: dict) -> dict:
+    return {k: v for k, v in train.items() if k not in RESUME_IGNORED}
 
 
 def _as_float_tensor(v: Any, device: torch.device) -> torch.Tensor:
@@ -192,15 +192,11 @@ class Trainer:
 
     def run_record(self) -> dict:
         """What a checkpoint must agree with to be resumed (JSON-normalised)."""
-        train = {k: v for k, v in config_to_dict(self.cfg).items() if k not in RESUME_IGNORED}
-        record = {"train": train, "model": self.config_record}
+        record = {"train": _resumable(config_to_dict(self.cfg)), "model": self.config_record}
         return json.loads(json.dumps(record, default=str))
 
     def _check_record(self, saved: dict, path: Path) -> None:
-        saved = dict(saved)
-        saved["train"] = {
-            k: v for k, v in saved.get("train", {}).items() if k not in RESUME_IGNORED
-        }
+        saved = {**saved, "train": _resumable(saved.get("train", {}))}
         diffs = diff_configs(saved, self.run_record())
         if diffs:
             raise ConfigError(
@@ -215,14 +211,11 @@ class Trainer:
         return to_device(self.collate_fn([ds[i] for i in indices]), device)
 
     @torch.no_grad()
-    def evaluate(
-        self, module: nn.Module, info: D.DistInfo, device: torch.device, bf16: bool
-    ) -> dict:
+    def evaluate(self, info: D.DistInfo, device: torch.device, bf16: bool) -> dict:
         """Mean of every loss metric over ``eval_dataset`` (weighted by batch size), under a
         fixed seed (``seed + EVAL_SEED_OFFSET``) in a forked RNG: training is not perturbed."""
         ds, bs = self.eval_dataset, self.cfg.eval_batch_size or self.cfg.batch_size
-        n = len(ds)
-        mine = list(range(info.rank, n, info.world_size))
+        mine = list(range(info.rank, len(ds), info.world_size))
         was = self.model.training
         self.model.eval()
         sums: dict[str, torch.Tensor] = {}
@@ -353,7 +346,7 @@ class Trainer:
             sampler.load_state_dict(st["sampler"])
             if ema is not None:
                 check(ckpt["ema"] is not None, "ema_decay", "an EMA state in the checkpoint", None)
-                ema.load_state_dict({k: v.to(device) for k, v in ckpt["ema"].items()})
+                ema.load_state_dict(ckpt["ema"])  # copied onto the shadow's device
             rngs = st["rng"]
             if len(rngs) != info.world_size:
                 log.warning(
@@ -436,7 +429,7 @@ class Trainer:
                             f"loss is {last_loss} at step {done} ({self.out_dir})"
                         )
                     if do_eval:
-                        rec.update(self.evaluate(model, info, device, bf16))
+                        rec.update(self.evaluate(info, device, bf16))
                     history.append(rec)
                     if info.is_main:
                         with open(self.metrics_path, "a") as f:
