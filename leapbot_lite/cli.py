@@ -13,6 +13,8 @@ import json
 import os
 import sys
 
+from leapbot_lite.config import ConfigError
+
 # command name -> (module, one-line help). Add a line here for a new command.
 COMMANDS: dict[str, tuple[str, str]] = {
     "demos": ("leapbot_lite.data.cli_demos", "generate expert demonstrations"),
@@ -52,8 +54,6 @@ class Parser(argparse.ArgumentParser):
 def user_error(e: BaseException) -> str | None:
     """The one-line message of an error a user's input caused (a ``ConfigError``, an OS error,
     bad JSON or UTF-8, an ``ArgumentTypeError``), or None (a bug keeps its traceback)."""
-    from leapbot_lite.config import ConfigError
-
     if isinstance(e, (ConfigError, argparse.ArgumentTypeError)):
         return one_line(e)
     if isinstance(e, json.JSONDecodeError):

@@ -9,8 +9,12 @@ so it is reproducible byte for byte: ``python -m leapbot_lite.diagram figures/pi
 
 from __future__ import annotations
 
+import io
 import sys
 from pathlib import Path
+
+from leapbot_lite.config import ConfigError, check
+from leapbot_lite.io import atomic_write_bytes
 
 WIDTH_IN, HEIGHT_IN, DPI = 12.0, 5.0, 100  # 1200 x 500 px
 
@@ -125,8 +129,6 @@ def pipeline_figure():
 
 def png_bytes() -> bytes:
     """:func:`pipeline_figure` as PNG bytes (no metadata), e.g. for ``IPython.display.Image``."""
-    import io
-
     buf = io.BytesIO()
     pipeline_figure().savefig(buf, format="png", dpi=DPI, metadata={"Software": None})
     return buf.getvalue()
@@ -134,9 +136,6 @@ def png_bytes() -> bytes:
 
 def save(path: str | Path) -> Path:
     """Write :func:`png_bytes` to ``path`` (atomic); returns the path."""
-    from leapbot_lite.config import check
-    from leapbot_lite.io import atomic_write_bytes
-
     path = Path(path)
     check(path.suffix.lower() == ".png", "path", "a file name ending in .png", str(path))
     atomic_write_bytes(path, png_bytes())
@@ -145,8 +144,6 @@ def save(path: str | Path) -> Path:
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m leapbot_lite.diagram OUT.png``: exit 2 with one stderr line on a bad path."""
-    from leapbot_lite.config import ConfigError
-
     args = list(sys.argv[1:] if argv is None else argv)
     if len(args) != 1 or args[0] in ("-h", "--help"):
         print("usage: python -m leapbot_lite.diagram OUT.png", file=sys.stderr)

@@ -3,6 +3,7 @@ and JSON reads."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import tempfile
@@ -10,9 +11,19 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator
 
+from leapbot_lite.config import ConfigError
 
 _UMASK = os.umask(0)
 os.umask(_UMASK)
+
+
+def fsync(path: str | os.PathLike) -> None:
+    """Flush a file or directory to disk."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 @contextmanager
@@ -26,8 +37,7 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     tmp_path = Path(tmp)
     try:
         yield tmp_path
-        with open(tmp_path, "rb+") as f:
-            os.fsync(f.fileno())
+        fsync(tmp_path)
         os.replace(tmp_path, path)
     finally:
         if tmp_path.exists():
@@ -45,8 +55,6 @@ def atomic_write_json(path: str | os.PathLike, obj: Any) -> None:
 
 def file_sha256(path: str | os.PathLike) -> str:
     """Hex SHA-256 of a file's bytes (read in 1 MiB chunks)."""
-    import hashlib
-
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for chunk in iter(lambda: f.read(1 << 20), b""):
@@ -57,8 +65,7 @@ def file_sha256(path: str | os.PathLike) -> str:
 def read_json(path: str | os.PathLike, what: str, error: type[Exception] | None = None) -> Any:
     """The parsed JSON of ``path``; ``error`` (default ``ConfigError``) naming the file and
     ``what`` it should hold when the file is missing, unreadable or not JSON. One line."""
-    if error is None:
-        from leapbot_lite.config import ConfigError as error
+    error = error or ConfigError
     path = Path(path)
     if not path.is_file():
         raise error(f"{path}: expected {what}, got no such file")

@@ -6,8 +6,9 @@ the policy they study, by one switch (``$LEAPBOT_PRETRAINED``): the shipped
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
-from leapbot_lite.config import artifacts_root, get_scale, seed_everything
+from leapbot_lite.config import artifacts_root, check, get_scale, repo_root, seed_everything
 
 
 def setup(seed: int = 0, scale: str | None = None) -> str:
@@ -21,10 +22,6 @@ def setup(seed: int = 0, scale: str | None = None) -> str:
 
 def shown(path) -> str:
     """``path`` as a notebook prints it: relative to the repository when inside it."""
-    from pathlib import Path
-
-    from leapbot_lite.config import repo_root
-
     path, root = Path(path).resolve(), repo_root().resolve()
     return str(path.relative_to(root)) if path.is_relative_to(root) else str(path)
 
@@ -35,8 +32,6 @@ def show_source(obj, start: str | None = None, lines: int | None = None):
     ``lines``: at most this many lines."""
     import inspect
     import textwrap
-
-    from leapbot_lite.config import check
 
     src = textwrap.dedent(inspect.getsource(obj)).splitlines()
     if start is not None:
@@ -101,7 +96,6 @@ def study_heldout(model, policy_dir, pretrained: str = "", episodes: int = 10):
 def study_decoder(scale: str, pretrained: str = ""):
     """The latent decoder probe of the studied policy's latents: the bundle's, else the
     ``decoder`` stage at ``scale``."""
-    from leapbot_lite.config import check
     from leapbot_lite.policy.decoder import load_decoder
 
     if pretrained:
@@ -121,7 +115,6 @@ def study_closed_loop(scale: str, pretrained: str = "") -> dict:
     directory of the result tables, "rollouts": its saved rollouts}``. Trained weights:
     ``reproduce`` at ``scale`` (few episodes at toy); shipped weights: the bundle's policy on 20
     held-out seeds, beside the committed tables of ``figures/reproduce_NAME``."""
-    from leapbot_lite.config import repo_root
     from leapbot_lite.evaluation.reproduce import ReproduceConfig, reproduce
 
     if pretrained:
@@ -151,8 +144,6 @@ def live(draw, **controls):
     import ipywidgets as widgets
     import matplotlib.pyplot as plt
     from IPython.display import display
-
-    from leapbot_lite.config import check
 
     check(bool(controls) and all(isinstance(c, widgets.ValueWidget) for c in controls.values()),
           "live controls", "one or more ipywidgets value widgets, by keyword",

@@ -9,15 +9,12 @@ from typing import Iterable, TypeVar
 T = TypeVar("T")
 
 
-def progress_enabled(requested: bool = True) -> bool:
-    """Bars are drawn unless disabled by the caller or ``LEAPBOT_PROGRESS=0``."""
-    return requested and os.environ.get("LEAPBOT_PROGRESS", "1") != "0"
-
-
 def progress(iterable: Iterable[T] | None = None, *, total: int | None = None, desc: str = "",
              enable: bool = True, **kwargs):
-    """``tqdm.auto.tqdm`` writing to stderr (so ``--json`` stdout stays one clean line)."""
+    """``tqdm.auto.tqdm`` writing to stderr (so ``--json`` stdout stays one clean line); off
+    when not ``enable`` or with ``LEAPBOT_PROGRESS=0``."""
     from tqdm.auto import tqdm
 
-    return tqdm(iterable, total=total, desc=desc, disable=not progress_enabled(enable),
+    enable = enable and os.environ.get("LEAPBOT_PROGRESS", "1") != "0"
+    return tqdm(iterable, total=total, desc=desc, disable=not enable,
                 file=sys.stderr, dynamic_ncols=True, **kwargs)

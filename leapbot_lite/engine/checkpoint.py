@@ -25,7 +25,7 @@ from safetensors.torch import save as safetensors_bytes
 from torch import nn
 
 from leapbot_lite.config import ConfigError
-from leapbot_lite.io import atomic_path, file_sha256, read_json
+from leapbot_lite.io import atomic_path, file_sha256, fsync, read_json
 
 log = logging.getLogger(__name__)
 
@@ -174,14 +174,6 @@ def load_model_weights(model: nn.Module, path: str | os.PathLike) -> nn.Module:
 # --------------------------------------------------------------------------- checkpoints
 
 
-def _fsync(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
 def list_checkpoints(root: str | os.PathLike) -> list[Path]:
     """Complete checkpoint directories under ``root``, oldest first (temporaries never listed)."""
     root = Path(root)
@@ -231,12 +223,12 @@ def save_checkpoint(
     torch.save(payload, tmp / "state.pt")
     digests = {}
     for f in sorted(tmp.iterdir()):
-        _fsync(f)
+        fsync(f)
         digests[f.name] = file_sha256(f)
     meta = {"format": FORMAT, "version": VERSION, "step": step, "sha256": digests}
     (tmp / "meta.json").write_text(json.dumps(meta, indent=1, sort_keys=True) + "\n")
-    _fsync(tmp / "meta.json")
-    _fsync(tmp)
+    fsync(tmp / "meta.json")
+    fsync(tmp)
     if final.exists():  # re-saving a step (e.g. after a resume at that step): swap out the old one
         old = root / f".{final.name}.{os.getpid()}.old.tmp"
         os.rename(final, old)
@@ -244,7 +236,7 @@ def save_checkpoint(
         shutil.rmtree(old, ignore_errors=True)
     else:
         os.rename(tmp, final)
-    _fsync(root)
+    fsync(root)
     for stale in list_checkpoints(root)[:-keep_last] if keep_last > 0 else []:
         shutil.rmtree(stale, ignore_errors=True)
     return final

@@ -31,14 +31,10 @@ def param_groups(model: nn.Module, weight_decay: float) -> list[dict]:
         seen: set[int] = set()
         for i, g in enumerate(model.optim_groups()):
             params = [p for p in g["params"] if p.requires_grad]
-            for p in params:
-                check(
-                    id(p) not in seen,
-                    f"optim_groups[{i}]",
-                    "each parameter in one group",
-                    "a repeat",
-                )
-                seen.add(id(p))
+            ids = [id(p) for p in params]
+            ok = len(set(ids)) == len(ids) and seen.isdisjoint(ids)
+            check(ok, f"optim_groups[{i}]", "each parameter in one group", "a repeat")
+            seen.update(ids)
             wd = g.get("weight_decay")
             groups.append(
                 {

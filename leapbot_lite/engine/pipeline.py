@@ -269,21 +269,19 @@ def check_target(
     stage: str,
     scale: str,
     out_dir: Path,
-    overrides: dict | None = None,
+    cfg: Any,
     steps: int | None = None,
     resume: bool = True,
     own_only: bool = False,
-    cfg: Any = None,
 ) -> str | None:
-    """``None`` if ``stage`` may be built into ``out_dir``, else the one-line reason (reads only).
+    """``None`` if ``stage`` (config ``cfg``) may be built into ``out_dir``, else the one-line
+    reason (reads only).
 
     Allowed: an empty directory; this stage's unfinished build (same settings when resuming; a
     non-training stage always resumes); its finished artifact with the same settings; unless
     ``own_only``, a training run without stage record and, for ``demos``, a dataset (their own
-    checks follow). ``cfg``: the resolved config (default: the preset with ``overrides``).
+    checks follow).
     """
-    if cfg is None:
-        cfg = stage_config(stage, scale, **(overrides or {}))
     kind, record = describe_dir(out_dir)
     if kind == "empty":
         return None

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import torch
 from torch import nn
 
-from leapbot_lite.config import check
+from leapbot_lite.config import check, config_to_dict, seed_everything
 from leapbot_lite.engine.train_config import TrainConfig
 
 # per scale: the model, the data and the TrainConfig fields (TrainConfig's defaults otherwise)
@@ -105,7 +105,6 @@ def config(scale: str) -> ToyRegressionConfig:
 
 
 def build(ctx) -> dict:
-    from leapbot_lite.config import config_to_dict, seed_everything
     from leapbot_lite.engine.trainer import Trainer
 
     c: ToyRegressionConfig = ctx.config

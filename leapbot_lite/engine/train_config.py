@@ -4,10 +4,10 @@ result of ``fit`` (:class:`TrainResult`); semantics in :mod:`leapbot_lite.engine
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+
 from torch import nn
 
 from leapbot_lite.config import check
-
 
 PRECISIONS = ("auto", "fp32", "bf16")
 # TrainConfig fields that may change between a run and its resume without changing the result.
