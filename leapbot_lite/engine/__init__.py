@@ -1,14 +1,7 @@
 """Training engine: one Trainer for every stage, exact resume, torchrun DDP, cached stages
 (:mod:`.pipeline`). Names are imported lazily: ``engine.pipeline`` imports no torch."""
 
-_LAZY = {
-    "TrainConfig": "leapbot_lite.engine.trainer",
-    "Trainer": "leapbot_lite.engine.trainer",
-    "TrainResult": "leapbot_lite.engine.trainer",
-    "CheckpointError": "leapbot_lite.engine.checkpoint",
-    "load_model_weights": "leapbot_lite.engine.checkpoint",
-    "save_model_weights": "leapbot_lite.engine.checkpoint",
-}
+_LAZY = {"TrainConfig": "leapbot_lite.engine.trainer", "Trainer": "leapbot_lite.engine.trainer"}
 __all__ = list(_LAZY)
 
 

@@ -264,11 +264,8 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
         if file_sha256(f) != digest:
             raise CheckpointError(f"{f}: checksum mismatch (corrupt or modified file)")
     tensors = load_tensors(path / "model.safetensors", FORMAT, verify=False)[0]  # checked above
-    ema = (
-        load_tensors(path / "ema.safetensors", FORMAT, verify=False)[0]
-        if (path / "ema.safetensors").exists()
-        else None
-    )
+    ema_path = path / "ema.safetensors"
+    ema = load_tensors(ema_path, FORMAT, verify=False)[0] if ema_path.exists() else None
     try:
         state = torch.load(path / "state.pt", map_location="cpu", weights_only=True)
     except Exception as e:  # unpickling errors come in many types

@@ -126,8 +126,7 @@ def run(args: argparse.Namespace) -> int:
         with D.local_only():  # prerequisites are built by rank 0 alone, cached for every rank
             deps = {d: ensure(d, scale, progress=progress, configs=configs)
                     for d in STAGES[args.stage].deps}
-    deps = D.broadcast_object({k: str(v) for k, v in deps.items()}, info)
-    deps = {k: Path(v) for k, v in deps.items()}
+    deps = D.broadcast_object(deps, info)
     with contextlib.ExitStack() as stack:
         # one `leapbot train` per output directory; every rank learns whether rank 0 got it
         error = None

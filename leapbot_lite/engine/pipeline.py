@@ -50,45 +50,26 @@ class StageSpec:
     trains: bool = True  # a Trainer run: its summary has ``steps`` and ``final_loss``
 
 
+def _spec(deps: tuple[str, ...], module: str, config: str, build: str, trains: bool = True):
+    """The :class:`StageSpec` of functions ``config`` and ``build`` of ``leapbot_lite.module``."""
+    module = f"leapbot_lite.{module}"
+    return StageSpec(deps, f"{module}:{config}", f"{module}:{build}", trains)
+
+
 # name -> spec. Order is topological.
 STAGES: dict[str, StageSpec] = {
-    "demos": StageSpec(
-        (), "leapbot_lite.data.stages:config", "leapbot_lite.data.stages:build", trains=False
-    ),
-    "suite": StageSpec(
-        (), "leapbot_lite.jepa.stages:suite_config", "leapbot_lite.jepa.stages:build_suite",
-        trains=False,
-    ),
-    "jepa": StageSpec(
-        ("suite",), "leapbot_lite.jepa.stages:jepa_config", "leapbot_lite.jepa.stages:build_jepa"
-    ),
-    "jepa-lora": StageSpec(
-        ("jepa", "demos"),
-        "leapbot_lite.jepa.stages:lora_config",
-        "leapbot_lite.jepa.stages:build_lora",
-    ),
-    "isae": StageSpec(
-        ("jepa-lora", "demos"), "leapbot_lite.isae.stages:config", "leapbot_lite.isae.stages:build"
-    ),
-    "latents": StageSpec(
-        ("jepa-lora", "isae", "demos"),
-        "leapbot_lite.policy.stages:latents_config",
-        "leapbot_lite.policy.stages:build_latents",
-        trains=False,
-    ),
-    "policy": StageSpec(
-        ("latents",),
-        "leapbot_lite.policy.stages:policy_config",
-        "leapbot_lite.policy.stages:build_policy",
-    ),
+    "demos": _spec((), "data.stages", "config", "build", trains=False),
+    "suite": _spec((), "jepa.stages", "suite_config", "build_suite", trains=False),
+    "jepa": _spec(("suite",), "jepa.stages", "jepa_config", "build_jepa"),
+    "jepa-lora": _spec(("jepa", "demos"), "jepa.stages", "lora_config", "build_lora"),
+    "isae": _spec(("jepa-lora", "demos"), "isae.stages", "config", "build"),
+    "latents": _spec(("jepa-lora", "isae", "demos"), "policy.stages", "latents_config",
+                     "build_latents", trains=False),
+    "policy": _spec(("latents",), "policy.stages", "policy_config", "build_policy"),
     # A picture of ISAE latents (not in the paper): a decoder probe, trained on the latents.
-    "decoder": StageSpec(
-        ("latents",), "leapbot_lite.policy.decoder:config", "leapbot_lite.policy.decoder:build"
-    ),
-    # Demonstration stage for the engine's tests and docs (not part of the paper's pipeline).
-    "toy-regression": StageSpec(
-        (), "leapbot_lite.engine.toy:config", "leapbot_lite.engine.toy:build"
-    ),
+    "decoder": _spec(("latents",), "policy.decoder", "config", "build"),
+    # Demonstration stage for the engine's tests (not part of the paper's pipeline).
+    "toy-regression": _spec((), "engine.toy", "config", "build"),
 }
 PAPER_STAGES = tuple(s for s in STAGES if s != "toy-regression")
 

@@ -2,17 +2,13 @@
 
 A model exposes ``loss(batch) -> (scalar loss, dict[str, float])`` and optionally the hooks
 ``on_step_start(step, total_steps)`` and ``after_optimizer_step(step, total_steps)`` (e.g. a
-JEPA target EMA). The trainer follows the paper's recipe (appendix, training hyper-parameters):
-AdamW (betas 0.9 / 0.95, weight decay 0.05), cosine schedule with linear warm-up, gradient
-clipping at 1.0, bf16 autocast; plus optional weight EMA, gradient accumulation, periodic
-evaluation, JSON-lines metrics, atomic checkpoints with exact resume, and DDP under ``torchrun``.
-
-``batch_size`` is the global batch of one optimiser step, split into ``grad_accum``
-micro-batches on each of the ``world_size`` processes. Precision ``"auto"`` is bf16 autocast on
-CUDA devices that support it, fp32 elsewhere. Logged metrics are averaged over micro-batches
-and ranks (exact for per-sample means). A fresh run calls ``seed_everything(seed + rank)``; the
-data order comes from :class:`~leapbot_lite.engine.sampler.StepSampler`; both, with every RNG
-state of every rank, are checkpointed, so a resumed run is bit-identical on CPU.
+JEPA target EMA). The paper's recipe (appendix, training hyper-parameters): AdamW, cosine
+schedule with linear warm-up, gradient clipping at 1.0, bf16 autocast (``"auto"``: on CUDA
+devices that support it); plus weight EMA, gradient accumulation, evaluation, JSON-lines
+metrics, atomic checkpoints with exact resume, and DDP under ``torchrun``. ``batch_size`` is
+the global batch of one step, split into ``grad_accum`` micro-batches on each of the
+``world_size`` processes. Every RNG state of every rank is checkpointed: a resumed run is
+bit-identical on CPU.
 """
 
 from __future__ import annotations
