@@ -444,6 +444,6 @@ class Trainer:
                 ckpt_io.save_weights(self.out_dir / "ema.safetensors", ema.state_dict(),
                                      step=str(total))
         D.barrier(info)
-        evals = [h for h in history if any(k.startswith("eval/") for k in h)]
-        final_eval = {k: v for k, v in evals[-1].items() if k.startswith("eval/")} if evals else None
-        return TrainResult(total, float(last_loss), history, model, final_eval)
+        evals = [{k: v for k, v in h.items() if k.startswith("eval/")} for h in history]
+        evals = [e for e in evals if e]
+        return TrainResult(total, float(last_loss), history, model, evals[-1] if evals else None)
