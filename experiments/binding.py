@@ -12,7 +12,7 @@ stand-in, all-MiniLM-L6-v2). Same soft-argmax readout as
 (place_n + 0.1 offset_n)``.
 
     python -m experiments.binding --latents DIR [--steps 1500] [--text-encoders hashed,minilm]
-        [--out PATH]
+        [--views wrist,third+wrist] [--out PATH]
 
 Rows: representation (the JEPA tokens the latents were encoded from, or the ISAE latents) x
 views x query. Error: median xy distance (m) over the held-out layouts (the last ``n_test``
@@ -210,6 +210,13 @@ def write_binding_report(report: dict, out: Path) -> list[Path]:
     return [out.with_suffix(".json"), out.with_suffix(".md")]
 
 
+def parse_view_sets(text: str) -> tuple[tuple[str, ...], ...]:
+    """``"third,wrist,third+wrist"`` -> ``(("third",), ("wrist",), ("third", "wrist"))``."""
+    sets = tuple(tuple(v for v in part.split("+") if v) for part in text.split(",") if part)
+    check(bool(sets) and all(sets), "--views", "comma-separated view sets like third+wrist", text)
+    return sets
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m experiments.binding",
                                  description=__doc__.split("\n")[0])
@@ -218,11 +225,14 @@ def main(argv=None) -> int:
     ap.add_argument("--n-test", type=int, default=150)
     ap.add_argument("--text-encoders", default="",
                     help="comma-separated LatentsConfig.text_encoder names to query by")
+    ap.add_argument("--views", default="wrist,third+wrist",
+                    help="comma-separated view sets to probe, views in a set joined by +")
     ap.add_argument("--out", default="runs/binding")
     argv = sys.argv[1:] if argv is None else list(argv)
     args = ap.parse_args(argv)
     encoders = tuple(e for e in args.text_encoders.split(",") if e)
-    report = binding_report(args.latents, args.n_test, args.steps, text_encoders=encoders)
+    report = binding_report(args.latents, args.n_test, args.steps,
+                            view_sets=parse_view_sets(args.views), text_encoders=encoders)
     report["command"] = " ".join(["python -m experiments.binding", *argv])
     for p in write_binding_report(report, Path(args.out)):
         print(p)

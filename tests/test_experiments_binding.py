@@ -1,8 +1,11 @@
 """The named-fruit probe: it finds a named item when the tokens show it, and not from noise."""
 
+import pytest
 import torch
 
-from experiments.binding import fit_query_probe, query_ids, write_binding_report
+from experiments.binding import (fit_query_probe, parse_view_sets, query_ids,
+                                 write_binding_report)
+from leapbot_lite.config import ConfigError
 
 
 def scenes(n=1000, seed=0):
@@ -59,3 +62,11 @@ def test_instruction_encodings_pool_each_string_once():
     texts = ["put the apple in the bowl", "put the pear in the bowl", "put the apple in the bowl"]
     e = instruction_encodings(texts, "hashed")
     assert e.shape == (3, 64) and torch.equal(e[0], e[2]) and not torch.equal(e[0], e[1])
+
+
+def test_view_sets_parse_and_an_empty_set_is_refused():
+    assert parse_view_sets("third,wrist,third+wrist") == (("third",), ("wrist",),
+                                                          ("third", "wrist"))
+    for bad in ("", ",", "third,+"):
+        with pytest.raises(ConfigError, match="--views"):
+            parse_view_sets(bad)
