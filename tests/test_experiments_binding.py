@@ -3,8 +3,7 @@
 import pytest
 import torch
 
-from experiments.binding import (fit_query_probe, parse_view_sets, query_ids,
-                                 write_binding_report)
+from experiments.binding import fit_query_probe, parse_view_sets, query_ids, write_binding_report
 from leapbot_lite.config import ConfigError
 
 
