@@ -12,7 +12,7 @@ stand-in, all-MiniLM-L6-v2). Same soft-argmax readout as
 (place_n + 0.1 offset_n)``.
 
     python -m experiments.binding --latents DIR [--steps 1500] [--text-encoders hashed,minilm]
-        [--views wrist,third+wrist] [--out PATH]
+        [--views wrist,third+wrist] [--proprio] [--out PATH]
 
 Rows: representation (the JEPA tokens the latents were encoded from, or the ISAE latents) x
 views x query. Error: median xy distance (m) over the held-out layouts (the last ``n_test``
@@ -119,6 +119,8 @@ def first_frames(latents_dir, n: int | None = None) -> dict:
            "fruit": [named_objects(t, fruits, world.containers)[0] for t in texts],
            "encoder": meta["sources"]["encoder"]["path"]}
     out["xy"] = Y[torch.arange(len(episodes)), [fruits.index(f) for f in out["fruit"]]]
+    window = {int(f): w for w, f in reversed(list(enumerate(T["obs_frame"].tolist())))}
+    out["proprio"] = T["proprio"][[window[r] for r in rows]].float()  # (N, 7): at step 0
     out["every_xy"] = Y  # (N, k, 2): every fruit, in WorldConfig.preset().fruits order
     out["episode"] = episodes  # the demo episode of each row
     return out
@@ -159,8 +161,10 @@ def instruction_encodings(texts: list[str], encoder: str) -> torch.Tensor:
 
 
 def binding_report(latents_dir, n_test: int = 150, steps: int = 1500, seed: int = 0,
-                   view_sets=(("wrist",), ("third", "wrist")), text_encoders=()) -> dict:
-    """Every (representation, views, query) row of the module docstring."""
+                   view_sets=(("wrist",), ("third", "wrist")), text_encoders=(),
+                   proprio: bool = False) -> dict:
+    """Every (representation, views, query) row of the module docstring; with ``proprio``,
+    every token also carries the step-0 joint positions (a camera that moves with the arm)."""
     data = first_frames(latents_dir)
     queries = {name: query_ids(data[name]) for name in QUERIES}
     for enc in text_encoders:
@@ -175,12 +179,14 @@ def binding_report(latents_dir, n_test: int = 150, steps: int = 1500, seed: int 
             if not set(vs) <= set(views):
                 continue
             X = torch.cat([toks[v] for v in vs], 1)
+            if proprio:
+                X = torch.cat([X, data["proprio"][:, None].expand(-1, X.shape[1], -1)], -1)
             for query, q in queries.items():
                 fit = fit_query_probe(X, q, data["xy"], n_test, steps, seed)
                 n_q = len(set(data["instruction"])) if q.is_floating_point() else int(q.max()) + 1
                 rows.append({"representation": rep, "views": list(vs), "query": query,
                              "n_queries": n_q, **fit})
-    return {"latents": str(latents_dir), "steps": steps, "rows": rows}
+    return {"latents": str(latents_dir), "steps": steps, "proprio": proprio, "rows": rows}
 
 
 def write_binding_report(report: dict, out: Path) -> list[Path]:
@@ -192,7 +198,8 @@ def write_binding_report(report: dict, out: Path) -> list[Path]:
              (f"Named fruit's xy at step 0 from the first frame; {r0['n_train']} train / "
               f"{r0['n_test']} held-out layouts, {report['steps']} probe steps. Median error in m "
               f"(train in brackets); mean-position baseline {r0['mean_baseline_m']:.3f} m; a grasp "
-              "needs ~0.02 m."), ""]
+              "needs ~0.02 m." + (" Every token also carries the step-0 joint positions."
+                                  if report.get("proprio") else "")), ""]
     by = {(r["representation"], tuple(r["views"]), r["query"]): r for r in report["rows"]}
     queries = list(dict.fromkeys(r["query"] for r in report["rows"]))
     counts = {r["query"]: r.get("n_queries") for r in report["rows"]}
@@ -227,12 +234,15 @@ def main(argv=None) -> int:
                     help="comma-separated LatentsConfig.text_encoder names to query by")
     ap.add_argument("--views", default="wrist,third+wrist",
                     help="comma-separated view sets to probe, views in a set joined by +")
+    ap.add_argument("--proprio", action="store_true",
+                    help="give every token the step-0 joint positions too")
     ap.add_argument("--out", default="runs/binding")
     argv = sys.argv[1:] if argv is None else list(argv)
     args = ap.parse_args(argv)
     encoders = tuple(e for e in args.text_encoders.split(",") if e)
     report = binding_report(args.latents, args.n_test, args.steps,
-                            view_sets=parse_view_sets(args.views), text_encoders=encoders)
+                            view_sets=parse_view_sets(args.views), text_encoders=encoders,
+                            proprio=args.proprio)
     report["command"] = " ".join(["python -m experiments.binding", *argv])
     for p in write_binding_report(report, Path(args.out)):
         print(p)
