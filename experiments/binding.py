@@ -119,7 +119,8 @@ def first_frames(latents_dir, n: int | None = None) -> dict:
            "fruit": [named_objects(t, fruits, world.containers)[0] for t in texts],
            "encoder": meta["sources"]["encoder"]["path"]}
     out["xy"] = Y[torch.arange(len(episodes)), [fruits.index(f) for f in out["fruit"]]]
-    window = {int(f): w for w, f in reversed(list(enumerate(T["obs_frame"].tolist())))}
+    window = {f: w for w, (f, s) in enumerate(zip(T["obs_frame"].tolist(), T["step"].tolist()))
+              if s == 0}  # frame row -> its episode's step-0 window
     out["proprio"] = T["proprio"][[window[r] for r in rows]].float()  # (N, 7): at step 0
     out["every_xy"] = Y  # (N, k, 2): every fruit, in WorldConfig.preset().fruits order
     out["episode"] = episodes  # the demo episode of each row
