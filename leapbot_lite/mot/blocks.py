@@ -24,6 +24,7 @@ from torch import nn
 from leapbot_lite.mot.config import MoTConfig
 from leapbot_lite.mot.rope import apply_rope
 
+LN_EPS = 1e-6  # every LayerNorm of the MoT blocks and the final layers
 TIME_SCALE = 1000.0  # the embedding sees 1000 * t (DiT scale; t in [0, 1] would collapse it)
 
 
@@ -68,14 +69,14 @@ class StreamLayer(nn.Module):
         d, inner = cfg.d_model, cfg.inner_dim
         self.heads, self.dim_head = cfg.heads, cfg.dim_head
         self.adaLN = nn.Sequential(nn.SiLU(), nn.Linear(d, 6 * d))
-        self.norm1 = nn.LayerNorm(d, elementwise_affine=False, eps=1e-6)
+        self.norm1 = nn.LayerNorm(d, elementwise_affine=False, eps=LN_EPS)
         self.W_qkv = nn.Linear(d, 3 * inner)
         self.W_o = nn.Linear(inner, d)
-        self.norm_x = nn.LayerNorm(d, eps=1e-6)
+        self.norm_x = nn.LayerNorm(d, eps=LN_EPS)
         self.W_q_x = nn.Linear(d, inner)
         self.W_kv_x = nn.Linear(d, 2 * inner)
         self.W_o_x = nn.Linear(inner, d)
-        self.norm2 = nn.LayerNorm(d, elementwise_affine=False, eps=1e-6)
+        self.norm2 = nn.LayerNorm(d, elementwise_affine=False, eps=LN_EPS)
         hidden = round(cfg.mlp_ratio * d)
         self.ffn = nn.Sequential(nn.Linear(d, hidden), nn.GELU(approximate="tanh"),
                                  nn.Linear(hidden, d))
@@ -162,7 +163,7 @@ class FinalLayer(nn.Module):
 
     def __init__(self, d: int, out: int):
         super().__init__()
-        self.norm = nn.LayerNorm(d, elementwise_affine=False, eps=1e-6)
+        self.norm = nn.LayerNorm(d, elementwise_affine=False, eps=LN_EPS)
         self.adaLN = nn.Sequential(nn.SiLU(), nn.Linear(d, 2 * d))
         self.linear = nn.Linear(d, out)
         for lin in (self.adaLN[1], self.linear):

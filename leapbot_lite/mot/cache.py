@@ -18,6 +18,7 @@ import torch
 import torch.nn.functional as F
 
 from leapbot_lite.config import check
+from leapbot_lite.mot.blocks import LN_EPS
 from leapbot_lite.mot.flow import FlowScheduler, euler_sample, randn_like
 from leapbot_lite.mot.masks import ANCHOR
 
@@ -73,7 +74,12 @@ def sdpa_mask(mask: torch.Tensor, dtype: torch.dtype) -> torch.Tensor | None:
 
 class CachedActionStream:
     """One chunk's action-only steps against ``cache``: per layer K/V buffers ``(b, heads,
-    n_anchor + n_a, dh)``, the cached rows copied once, the action rows overwritten each step."""
+    n_anchor + n_a, dh)``, the cached rows copied once, the action rows overwritten each step.
+
+    ``velocity`` is ``StreamLayer``'s qkv / attention / cross-attention / FFN sequence with its
+    weights and the RoPE tables gathered once per chunk and called functionally: the same
+    kernels on the same operands, so the same bits, with fewer calls per Euler step (RoPE as
+    ``x * C + swap(x) * S``, where ``swap`` exchanges each pair and S carries the sign)."""
 
     def __init__(self, model, cache: SemanticCache):
         self.model, self.cache = model, cache
@@ -86,7 +92,16 @@ class CachedActionStream:
             b, heads, n_s, dh = k_s.shape
             K, V = k_s.new_empty(b, heads, n_s + n_a, dh), v_s.new_empty(b, heads, n_s + n_a, dh)
             K[:, :, :n_s], V[:, :, :n_s] = k_s, v_s
-            self.kv.append((K, V, n_s))
+            self.kv.append((K, V, K[:, :, n_s:], V[:, :, n_s:]))
+        cos, sin = model.rope_a.to(dtype)  # (n_a, dh / 2) each
+        self.rope_c = torch.stack([cos, cos], -1).flatten(-2)   # (n_a, dh): [c, c] per pair
+        self.rope_s = torch.stack([-sin, sin], -1).flatten(-2)  # [-s, s] against [x2, x1]
+        self.layers = [_action_weights(blk.a) for blk in model.blocks]
+
+    def _rope(self, x: torch.Tensor) -> torch.Tensor:
+        """``apply_rope(x, rope_a)`` for x (..., n_a, dh), the same bits."""
+        swapped = x.unflatten(-1, (-1, 2)).flip(-1).flatten(-2)
+        return x * self.rope_c + swapped * self.rope_s
 
     def velocity(self, a_t: torch.Tensor, t_a: torch.Tensor) -> torch.Tensor:
         model, cfg, cache = self.model, self.model.cfg, self.cache
@@ -94,15 +109,37 @@ class CachedActionStream:
         if tuple(a_t.shape) != (b, cfg.horizon, cfg.action_dim):
             check(False, "a_t", f"shape ({b}, {cfg.horizon}, {cfg.action_dim})", tuple(a_t.shape))
         mods, final = action_modulations(model, t_a)
-        H_a = model.proj_a(a_t)
-        for blk, m_a, (K, V, n_s), ckv in zip(model.blocks, mods, self.kv, cache.ctx_kv):
-            q_a, k_a, v_a = blk.a.qkv(H_a, m_a[0], m_a[1], model.rope_a)
-            K[:, :, n_s:], V[:, :, n_s:] = k_a, v_a
-            O = F.scaled_dot_product_attention(q_a, K, V, attn_mask=self.self_mask)
-            H_a = blk.a.after_attention(H_a, O, m_a[2])
-            H_a = blk.a.cross_masked(H_a, ckv, self.ctx_mask)
-            H_a = blk.a.feed_forward(H_a, *m_a[3:])
-        return model.final_a.readout(H_a, *final)
+        n, d, heads, dh = cfg.horizon, cfg.d_model, cfg.heads, cfg.dim_head
+        inner = heads * dh
+        H = F.linear(a_t, model.proj_a.weight, model.proj_a.bias)
+        for w, m, (K, V, K_a, V_a), ckv in zip(self.layers, mods, self.kv, cache.ctx_kv):
+            # AdaLN (LN, then gamma * x + shift), Q/K/V, 1D RoPE on Q and K
+            x = F.layer_norm(H, (d,), None, None, LN_EPS) * m[1] + m[0]
+            qkv = F.linear(x, w[0], w[1]).view(b, n, 3, heads, dh).permute(2, 0, 3, 1, 4)
+            qk = self._rope(qkv[:2])
+            K_a.copy_(qk[1])
+            V_a.copy_(qkv[2])
+            # MHA(Q_a, [K_s,cache; K_a], [V_s,cache; V_a]), gated residual
+            O = F.scaled_dot_product_attention(qk[0], K, V, attn_mask=self.self_mask)
+            H = H + m[2] * F.linear(O.transpose(1, 2).reshape(b, n, inner), w[2], w[3])
+            # cross-attention to the cached context K/V, plain residual
+            q = F.linear(F.layer_norm(H, (d,), w[4], w[5], LN_EPS), w[6], w[7])
+            O = F.scaled_dot_product_attention(q.view(b, n, heads, dh).transpose(1, 2), *ckv,
+                                               attn_mask=self.ctx_mask)
+            H = H + F.linear(O.transpose(1, 2).reshape(b, n, inner), w[8], w[9])
+            # AdaLN-modulated FFN, gated residual
+            x = F.layer_norm(H, (d,), None, None, LN_EPS) * m[4] + m[3]
+            x = F.gelu(F.linear(x, w[10], w[11]), approximate="tanh")
+            H = H + m[5] * F.linear(x, w[12], w[13])
+        fin = model.final_a
+        x = F.layer_norm(H, (d,), None, None, LN_EPS) * final[1] + final[0]
+        return F.linear(x, fin.linear.weight, fin.linear.bias)
+
+
+def _action_weights(a) -> tuple[torch.Tensor, ...]:
+    """A ``StreamLayer``'s weights in the order ``CachedActionStream.velocity`` reads them."""
+    lins = (a.W_qkv, a.W_o, a.norm_x, a.W_q_x, a.W_o_x, a.ffn[0], a.ffn[2])
+    return tuple(t for lin in lins for t in (lin.weight, lin.bias))
 
 
 _MODULATIONS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # model -> {key: terms}
