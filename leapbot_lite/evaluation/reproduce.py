@@ -77,6 +77,9 @@ VARIANTS: dict[str, dict] = {
     "varied_appearance_robot_t1": _no_layout_no_dropout({"obj_t1_windows": 8}),
     "varied_appearance_robot_swap": _no_layout_no_dropout({"obj_t1_windows": 8,
                                                            "obj_t1_alternatives": 3}),
+    "varied_appearance_robot_swap_18k": _no_layout_no_dropout({"obj_t1_windows": 8,
+                                                               "obj_t1_alternatives": 3,
+                                                               "train.steps": 18000}),
     "varied_demos_nodrop_18k": _no_dropout(_ALL_AXES, {"train.steps": 18000}),
     "varied_appearance_18k": {"demos": {"perturb": {a: TRAIN_VARIATION for a in _APPEARANCE}},
                               "policy": {"train.steps": 18000}},
@@ -135,6 +138,7 @@ VARIANT_LABELS = {
                                   "windows' object loss also read at t = 1",
     "varied_appearance_robot_swap": "the same as varied_appearance_robot_nodrop, the step-0 "
                                     "object loss also at t = 1, for other instructions",
+    "varied_appearance_robot_swap_18k": "the same as varied_appearance_robot_swap, 18000 steps",
     "full_seed1": "full model, training seed 1",
     "full_seed2": "full model, training seed 2",
     "paper_faithful_seed1": "the paper's objective and sampler, training seed 1",

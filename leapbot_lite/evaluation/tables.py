@@ -32,6 +32,7 @@ PERTURBATION_ROWS = (
                                    "step-0 object loss also at t = 1"),
     ("varied_appearance_robot_swap", "ours: no proprio dropout, demos varied along all but "
                                      "layout, step-0 object loss at t = 1 for other instructions"),
+    ("varied_appearance_robot_swap_18k", "ours: the same, 18000 steps"),
     ("varied_demos_nodrop_18k", "ours: no proprio dropout, demos varied along all seven axes, "
                                 "18000 steps"),
     ("varied_appearance_18k", "ours: full model, demos varied along camera, language, lighting, "
