@@ -128,11 +128,12 @@ def _reference_velocity(model, cache, a_t, t_a):
     return model.final_a(H_a, c_a)
 
 
-@pytest.mark.parametrize("variant", ["paper", "parity"])
-def test_cached_steps_equal_the_concatenating_reference_bitwise(variant):
+@pytest.mark.parametrize("variant,scale", [("paper", "toy"), ("parity", "toy"),
+                                           ("paper", "small")])
+def test_cached_steps_equal_the_concatenating_reference_bitwise(variant, scale):
     from leapbot_lite.mot.flow import FlowScheduler, euler_sample
 
-    model, cfg = _model(variant)
+    model, cfg = _model(variant, scale)
     x = synthetic_inputs(cfg, batch=3, seed=4)
     x["context"]["text_mask"][1, 2:] = False  # a padded instruction: the context mask matters
     with torch.no_grad():
