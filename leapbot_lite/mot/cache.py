@@ -108,32 +108,35 @@ class CachedActionStream:
         b = cache.batch
         if tuple(a_t.shape) != (b, cfg.horizon, cfg.action_dim):
             check(False, "a_t", f"shape ({b}, {cfg.horizon}, {cfg.action_dim})", tuple(a_t.shape))
-        mods, final = action_modulations(model, t_a)
+        mods, final = action_modulations(model, t_a)  # per block (beta, gamma, gate) x 2
         n, d, heads, dh = cfg.horizon, cfg.d_model, cfg.heads, cfg.dim_head
         inner = heads * dh
-        H = F.linear(a_t, model.proj_a.weight, model.proj_a.bias)
+        H = F.linear(a_t, model.proj_a.weight, model.proj_a.bias)  # H_a = Linear(a^t)
+        # K_a, V_a are views of the last n_a rows of K, V, whose first rows hold K_s,cache, V_s,cache
         for w, m, (K, V, K_a, V_a), ckv in zip(self.layers, mods, self.kv, cache.ctx_kv):
-            # AdaLN (LN, then gamma * x + shift), Q/K/V, 1D RoPE on Q and K
-            x = F.layer_norm(H, (d,), None, None, LN_EPS) * m[1] + m[0]
-            qkv = F.linear(x, w[0], w[1]).view(b, n, 3, heads, dh).permute(2, 0, 3, 1, 4)
+            (W_qkv, b_qkv, W_o, b_o, ln_x_w, ln_x_b, W_qx, b_qx, W_ox, b_ox,
+             W_1, b_1, W_2, b_2) = w
+            beta1, gamma1, gate1, beta2, gamma2, gate2 = m
+            # AdaLN(H, t) = gamma(t) * LN(H) + beta(t); Q, K, V; 1D RoPE on Q and K
+            x = F.layer_norm(H, (d,), None, None, LN_EPS) * gamma1 + beta1
+            qkv = F.linear(x, W_qkv, b_qkv).view(b, n, 3, heads, dh).permute(2, 0, 3, 1, 4)
             qk = self._rope(qkv[:2])
             K_a.copy_(qk[1])
             V_a.copy_(qkv[2])
-            # MHA(Q_a, [K_s,cache; K_a], [V_s,cache; V_a]), gated residual
+            # MHA(Q_a, [K_s,cache; K_a], [V_s,cache; V_a]); residual gated as in DiT's AdaLN-Zero
             O = F.scaled_dot_product_attention(qk[0], K, V, attn_mask=self.self_mask)
-            H = H + m[2] * F.linear(O.transpose(1, 2).reshape(b, n, inner), w[2], w[3])
-            # cross-attention to the cached context K/V, plain residual
-            q = F.linear(F.layer_norm(H, (d,), w[4], w[5], LN_EPS), w[6], w[7])
+            H = H + gate1 * F.linear(O.transpose(1, 2).reshape(b, n, inner), W_o, b_o)
+            # CrossAttn(LN(H), C) against the cached context K/V, plain residual
+            q = F.linear(F.layer_norm(H, (d,), ln_x_w, ln_x_b, LN_EPS), W_qx, b_qx)
             O = F.scaled_dot_product_attention(q.view(b, n, heads, dh).transpose(1, 2), *ckv,
                                                attn_mask=self.ctx_mask)
-            H = H + F.linear(O.transpose(1, 2).reshape(b, n, inner), w[8], w[9])
-            # AdaLN-modulated FFN, gated residual
-            x = F.layer_norm(H, (d,), None, None, LN_EPS) * m[4] + m[3]
-            x = F.gelu(F.linear(x, w[10], w[11]), approximate="tanh")
-            H = H + m[5] * F.linear(x, w[12], w[13])
-        fin = model.final_a
-        x = F.layer_norm(H, (d,), None, None, LN_EPS) * final[1] + final[0]
-        return F.linear(x, fin.linear.weight, fin.linear.bias)
+            H = H + F.linear(O.transpose(1, 2).reshape(b, n, inner), W_ox, b_ox)
+            # FFN(AdaLN(H, t)), gated residual
+            x = F.layer_norm(H, (d,), None, None, LN_EPS) * gamma2 + beta2
+            H = H + gate2 * F.linear(F.gelu(F.linear(x, W_1, b_1), approximate="tanh"), W_2, b_2)
+        beta, gamma = final  # the final layer's AdaLN, then the velocity readout u^a
+        x = F.layer_norm(H, (d,), None, None, LN_EPS) * gamma + beta
+        return F.linear(x, model.final_a.linear.weight, model.final_a.linear.bias)
 
 
 def _action_weights(a) -> tuple[torch.Tensor, ...]:
@@ -147,8 +150,9 @@ _MODULATIONS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # model -
 
 def action_modulations(model, t_a: torch.Tensor):
     """The action stream's AdaLN-Zero terms at ``t_a (b,)``: per block the six (b, 1, d)
-    tensors, and the final layer's (shift, scale). Without autograd they are memoised per (t,
-    the in-place versions of the weights they read)."""
+    tensors (beta = shift, gamma = 1 + scale, gate; for attention, then for the FFN), and the
+    final layer's (beta, gamma). Without autograd they are memoised per (t, the in-place
+    versions of the weights they read)."""
     def compute():
         c_a = model.t_embed_a(t_a)[:, None]
         return ([blk.a.modulation(c_a, None) for blk in model.blocks],
