@@ -112,7 +112,7 @@ class CachedActionStream:
         n, d, heads, dh = cfg.horizon, cfg.d_model, cfg.heads, cfg.dim_head
         inner = heads * dh
         H = F.linear(a_t, model.proj_a.weight, model.proj_a.bias)  # H_a = Linear(a^t)
-        # K_a, V_a are views of the last n_a rows of K, V, whose first rows hold K_s,cache, V_s,cache
+        # K_a, V_a: views of the last n_a rows of K, V; the first rows hold K_s,cache, V_s,cache
         for w, m, (K, V, K_a, V_a), ckv in zip(self.layers, mods, self.kv, cache.ctx_kv):
             (W_qkv, b_qkv, W_o, b_o, ln_x_w, ln_x_b, W_qx, b_qx, W_ox, b_ox,
              W_1, b_1, W_2, b_2) = w
