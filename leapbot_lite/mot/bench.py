@@ -92,7 +92,7 @@ def _measure(cfg: MoTConfig, seconds: float, seed: int) -> dict:
                 fn()
                 times[name].append(time.perf_counter() - t0)
                 cpu[name].append(time.thread_time() - c0)
-        parts = _decompose(model, z_obs, context, noise, noise_z)
+        parts = step_timings(model, z_obs, context, noise, noise_z)
     ms = {k: 1000 * statistics.median(v) for k, v in times.items()}
     best = {k: 1000 * min(v) for k, v in times.items()}
     cpu_ms = {k: 1000 * statistics.median(v) for k, v in cpu.items()}
@@ -115,11 +115,16 @@ def _measure(cfg: MoTConfig, seconds: float, seed: int) -> dict:
     }
 
 
-def _decompose(model, z_obs, context, noise, noise_z, reps: int = 7) -> dict:
-    """Best-of-``reps`` ms of the cache build, one action-only step and one joint forward;
+def step_timings(model, z_obs, context, noise=None, noise_z=None, reps: int = 7) -> dict:
+    """Best-of-``reps`` ms of the cache build, one action-only step (against one chunk's
+    stream, built once) and one joint forward, on the current threads (noise: zeros if None);
     ``ratio_from_parts`` = (build + steps * step) / (steps * joint)."""
     cfg = model.cfg
-    t = torch.full((1,), 0.5)
+    if noise is None:
+        noise = torch.zeros(z_obs.shape[0], cfg.horizon, cfg.action_dim)
+    if noise_z is None:
+        noise_z = torch.zeros_like(z_obs)
+    t = torch.full((z_obs.shape[0],), 0.5)
     cache = build_semantic_cache(model, z_obs, context)
 
     def best(fn) -> float:
