@@ -231,7 +231,8 @@ def test_variants_that_reuse_or_rebuild_the_full_models_stages():
              "varied_appearance_robot_r16", "varied_appearance_robot_12k",
              "varied_appearance_robot_18k", "varied_demos_nodrop_18k", "varied_appearance_18k",
              "varied_appearance_robot_3000", "varied_appearance_robot_t1",
-             "varied_appearance_robot_swap", "varied_appearance_robot_swap_18k"]
+             "varied_appearance_robot_swap", "varied_appearance_robot_swap_18k",
+             "varied_demos_swap_18k"]
     plans = resolve_variants("small", names)
     key = {v: {s: stage_key(s, "small", configs=plans[v]) for s in ("demos", "latents", "policy")}
            for v in names}
@@ -295,6 +296,11 @@ def test_variants_that_reuse_or_rebuild_the_full_models_stages():
     assert key[x]["latents"] == key[a]["latents"] and key[x]["policy"] != key[w]["policy"]
     assert plans[x]["policy"].train.steps == 18000
     assert (plans[x]["policy"].obj_t1_windows, plans[x]["policy"].obj_t1_alternatives) == (8, 3)
+    # the same readout on the seven-axis data: varied_demos_nodrop_18k's latents, its own policy
+    z = "varied_demos_swap_18k"
+    assert key[z]["latents"] == key[e]["latents"] and key[z]["policy"] != key[e]["policy"]
+    assert plans[z]["policy"].train.steps == 18000 and plans[z]["policy"].proprio_dropout == 0.0
+    assert (plans[z]["policy"].obj_t1_windows, plans[z]["policy"].obj_t1_alternatives) == (8, 3)
     # the appearance axes for 18000 steps: varied_appearance's data and dropout, its own policy
     f = "varied_appearance_18k"
     assert key[f]["latents"] == key["varied_appearance"]["latents"]

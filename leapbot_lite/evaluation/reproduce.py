@@ -81,6 +81,8 @@ VARIANTS: dict[str, dict] = {
                                                                "obj_t1_alternatives": 3,
                                                                "train.steps": 18000}),
     "varied_demos_nodrop_18k": _no_dropout(_ALL_AXES, {"train.steps": 18000}),
+    "varied_demos_swap_18k": _no_dropout(_ALL_AXES, {"obj_t1_windows": 8, "obj_t1_alternatives": 3,
+                                                     "train.steps": 18000}),
     "varied_appearance_18k": {"demos": {"perturb": {a: TRAIN_VARIATION for a in _APPEARANCE}},
                               "policy": {"train.steps": 18000}},
     "full_seed1": {"policy": {"train.seed": 1}},
@@ -133,6 +135,8 @@ VARIANT_LABELS = {
     "varied_demos_nodrop_18k": "full model, demos varied along all seven axes, no proprio "
                                "dropout, 18000 steps",
     "varied_appearance_18k": "the same as varied_appearance, 18000 steps",
+    "varied_demos_swap_18k": "the same as varied_demos_nodrop_18k, the step-0 object loss also at "
+                             "t = 1, for other instructions",
     "varied_appearance_robot_3000": "the same as varied_appearance_robot_nodrop, 3000 demos",
     "varied_appearance_robot_t1": "the same as varied_appearance_robot_nodrop, the step-0 "
                                   "windows' object loss also read at t = 1",

@@ -35,6 +35,8 @@ PERTURBATION_ROWS = (
     ("varied_appearance_robot_swap_18k", "ours: the same, 18000 steps"),
     ("varied_demos_nodrop_18k", "ours: no proprio dropout, demos varied along all seven axes, "
                                 "18000 steps"),
+    ("varied_demos_swap_18k", "ours: the same, step-0 object loss at t = 1 for other "
+                              "instructions"),
     ("varied_appearance_18k", "ours: full model, demos varied along camera, language, lighting, "
                               "background, noise, 18000 steps"),
     ("varied_camera_robot_tool", "ours: the same, tool-target actions (commit fdb038f)"),
