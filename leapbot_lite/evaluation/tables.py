@@ -39,7 +39,8 @@ PERTURBATION_ROWS = (
                               "instructions"),
     ("varied_appearance_18k", "ours: full model, demos varied along camera, language, lighting, "
                               "background, noise, 18000 steps"),
-    ("varied_camera_robot_tool", "ours: the same, tool-target actions (commit fdb038f)"),
+    ("varied_camera_robot_tool", "ours: demos with varied camera pose and robot start pose, "
+                                 "tool-target actions (commit fdb038f)"),
     ("varied_no_layout_tool", "ours: tool-target actions, demos varied along all but layout "
                               "(commit fdb038f)"),
     ("raw_visual", "ours: (a) raw frames, no semantic"),
