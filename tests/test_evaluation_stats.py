@@ -25,3 +25,16 @@ def test_wilson_narrows_with_n():
 def test_wilson_bad_input():
     with pytest.raises(ConfigError, match="successes"):
         wilson_interval(11, 10)
+
+
+def test_the_perturbation_table_states_the_interval_of_its_own_episode_counts():
+    from leapbot_lite.evaluation.tables import AXES, perturbation_table
+
+    def record(n):
+        ev = {f"full/perturb/{a}": {"success_rate": 0.5, "episodes": n} for a in AXES}
+        return {"evaluations": ev, "config": {"perturb_level": 0.5}, "scale": "toy"}
+
+    lo, hi = wilson_interval(25, 50)
+    assert f"50 episodes: about +-{50 * (hi - lo):.0f} points" in perturbation_table(record(50))
+    three = perturbation_table(record(3))
+    assert "3 episodes: about +-" in three and "20 episodes" not in three

@@ -111,13 +111,12 @@ def seed_spread(ev: dict, variant: str) -> dict:
 
 
 def perturbation_table(r: dict) -> str:
+    from leapbot_lite.evaluation.stats import wilson_interval
+
     ev = r["evaluations"]
     level = r["config"]["perturb_level"]
     head = "| model | episodes per axis | " + " | ".join(a.capitalize() for a in AXES) + " | Avg. |"
-    lines = [f"# Seven-axis perturbations at severity {level} ({r['scale']} scale)", "",
-             "Analog of the paper's Table 3 (LIBERO-Plus). Ours: success % over the episodes "
-             "per axis of each row (20 episodes: about +-20 points).", "",
-             head, "|" + "---|" * (len(AXES) + 3)]
+    body, counts = [], set()
     for variant, label in PERTURBATION_ROWS:
         rows = [ev.get(f"{variant}/perturb/{a}") for a in AXES]
         if not any(rows):
@@ -126,8 +125,16 @@ def perturbation_table(r: dict) -> str:
         done = [v for v in vals if v == v]
         cells = [f"{v:.0f}" if v == v else "-" for v in vals]
         n = sorted({x["episodes"] for x in rows if x})
-        lines.append(f"| {label} | {'/'.join(map(str, n))} | " + " | ".join(cells)
-                     + f" | {sum(done) / len(done):.1f} |")
+        counts.update(n)
+        body.append(f"| {label} | {'/'.join(map(str, n))} | " + " | ".join(cells)
+                    + f" | {sum(done) / len(done):.1f} |")
+    # the 95% Wilson half-width of a rate near 50 % at each episode count of the table
+    spread = "; ".join(f"{n} episodes: about +-{50 * (hi - lo):.0f} points"
+                       for n in sorted(counts) for lo, hi in [wilson_interval(n // 2, n)])
+    lines = [f"# Seven-axis perturbations at severity {level} ({r['scale']} scale)", "",
+             "Analog of the paper's Table 3 (LIBERO-Plus). Ours: success % over the episodes "
+             f"per axis of each row (95% interval of a rate near 50 %: {spread}).", "",
+             head, "|" + "---|" * (len(AXES) + 3), *body]
     for label, row in (("paper: LeapBot-WA", paper.LIBERO_PLUS),
                        ("paper: Fast-WAM", paper.LIBERO_PLUS_FASTWAM)):
         lines.append(f"| {label} | - | " + " | ".join(f"{row[a]:.1f}" for a in AXES)
