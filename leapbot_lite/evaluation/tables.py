@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from leapbot_lite.evaluation import paper_numbers as paper
+from leapbot_lite.evaluation.stats import wilson_interval
 from leapbot_lite.io import atomic_write_bytes
 
 AXES = ("camera", "robot", "language", "lighting", "background", "noise", "layout")
@@ -110,9 +111,13 @@ def seed_spread(ev: dict, variant: str) -> dict:
             "max": max(rates, default=float("nan"))}
 
 
-def perturbation_table(r: dict) -> str:
-    from leapbot_lite.evaluation.stats import wilson_interval
+def _half_width_at_half(n: int) -> float:
+    """Half-width, in points, of the 95% Wilson interval of a rate near 50 % over ``n``."""
+    lo, hi = wilson_interval(n // 2, n)
+    return 50 * (hi - lo)
 
+
+def perturbation_table(r: dict) -> str:
     ev = r["evaluations"]
     level = r["config"]["perturb_level"]
     head = "| model | episodes per axis | " + " | ".join(a.capitalize() for a in AXES) + " | Avg. |"
@@ -128,9 +133,8 @@ def perturbation_table(r: dict) -> str:
         counts.update(n)
         body.append(f"| {label} | {'/'.join(map(str, n))} | " + " | ".join(cells)
                     + f" | {sum(done) / len(done):.1f} |")
-    # the 95% Wilson half-width of a rate near 50 % at each episode count of the table
-    spread = "; ".join(f"{n} episodes: about +-{50 * (hi - lo):.0f} points"
-                       for n in sorted(counts) for lo, hi in [wilson_interval(n // 2, n)])
+    spread = "; ".join(f"{n} episodes: about +-{_half_width_at_half(n):.0f} points"
+                       for n in sorted(counts))
     lines = [f"# Seven-axis perturbations at severity {level} ({r['scale']} scale)", "",
              "Analog of the paper's Table 3 (LIBERO-Plus). Ours: success % over the episodes "
              f"per axis of each row (95% interval of a rate near 50 %: {spread}).", "",
