@@ -232,7 +232,8 @@ def test_variants_that_reuse_or_rebuild_the_full_models_stages():
              "varied_appearance_robot_18k", "varied_demos_nodrop_18k", "varied_appearance_18k",
              "varied_appearance_robot_3000", "varied_appearance_robot_t1",
              "varied_appearance_robot_swap", "varied_appearance_robot_swap_18k",
-             "varied_demos_swap_18k"]
+             "varied_demos_swap_18k", "varied_layout_swap",
+             "varied_layout_swap16"]
     plans = resolve_variants("small", names)
     key = {v: {s: stage_key(s, "small", configs=plans[v]) for s in ("demos", "latents", "policy")}
            for v in names}
@@ -301,6 +302,15 @@ def test_variants_that_reuse_or_rebuild_the_full_models_stages():
     assert key[z]["latents"] == key[e]["latents"] and key[z]["policy"] != key[e]["policy"]
     assert plans[z]["policy"].train.steps == 18000 and plans[z]["policy"].proprio_dropout == 0.0
     assert (plans[z]["policy"].obj_t1_windows, plans[z]["policy"].obj_t1_alternatives) == (8, 3)
+    # the same readout on the layout-varied data: varied_layout's latents and dropout
+    y = "varied_layout_swap"
+    assert key[y]["latents"] == key["varied_layout"]["latents"]
+    assert key[y]["policy"] != key["varied_layout"]["policy"]
+    assert plans[y]["policy"].proprio_dropout == plans["varied_layout"]["policy"].proprio_dropout
+    assert (plans[y]["policy"].obj_t1_windows, plans[y]["policy"].obj_t1_alternatives) == (8, 3)
+    y16 = "varied_layout_swap16"
+    assert key[y16]["latents"] == key[y]["latents"] and key[y16]["policy"] != key[y]["policy"]
+    assert (plans[y16]["policy"].obj_t1_windows, plans[y16]["policy"].obj_t1_alternatives) == (16, 3)
     # the appearance axes for 18000 steps: varied_appearance's data and dropout, its own policy
     f = "varied_appearance_18k"
     assert key[f]["latents"] == key["varied_appearance"]["latents"]
