@@ -164,24 +164,3 @@ def test_jepa_target_update_is_the_engine_ema():
         shadow.update(online)
     for k, v in target.named_parameters():
         assert torch.equal(shadow.state_dict()[k], v), k
-
-
-def test_sigreg_term_is_the_isae_regulariser_on_the_clips_tokens():
-    """``sigreg_weight`` adds ``w * R_SIGReg(the tokens of the batch's whole clips)`` to
-    the L1 objective (off by default: the loss is then the L1 term alone, bit for bit)."""
-    from leapbot_lite.isae.sigreg import SIGReg, SIGRegConfig
-
-    torch.manual_seed(0)
-    plain = JEPA(tiny())
-    torch.manual_seed(0)
-    reg = JEPA(tiny(), JEPAObjective(sigreg_weight=0.5, sigreg_slices=64))
-    batch = {"video": frames()}
-    l_plain, t_plain = plain.loss(batch)
-    l_reg, t_reg = reg.loss(batch)
-    assert "sigreg" not in t_plain
-    tokens = reg.encoder(reg.inputs(batch))  # (b, n, d): every token of each whole clip
-    r = SIGReg(SIGRegConfig(num_slices=64, seed=0))(tokens, step=0)
-    assert torch.allclose(l_reg, l_plain + 0.5 * r)
-    assert t_reg["sigreg"] == pytest.approx(float(r.detach()))
-    l_reg.backward()
-    assert reg.encoder.blocks[0].attn.qkv.weight.grad.abs().sum() > 0

@@ -6,11 +6,7 @@ One training step (V-JEPA ``app/vjepa/train.py``, re-implemented):
 2. ``z = f_context(x, keep=ctx)``: only the context tokens go through the context encoder;
 3. ``p = g(z, ctx, tgt)``: the predictor fills in the target positions;
 4. ``L = mean |p - h[tgt]|`` (V-JEPA's L1 regression, ``loss_exp = 1``), averaged over the
-   mask generators, each of which has its own share of the batch;
-5. optionally (``sigreg_weight > 0``, not in the paper, which starts from the released V-JEPA
-   2.1) ``+ sigreg_weight * R_SIGReg(f_context(x))``: LeJEPA's sliced isotropic-Gaussian
-   regulariser on the tokens of each whole clip (rows ``b * n``, capped as in the ISAE), against
-   the collapse of a small encoder trained on little video (``isae.sigreg``).
+   mask generators, each of which has its own share of the batch.
 
 After each optimiser step the target moves towards the context encoder,
 ``theta_bar <- m theta_bar + (1 - m) theta``, ``m`` rising linearly from ``ema.start`` to
@@ -84,8 +80,6 @@ class JEPAObjective:
     mask: MaskConfig = field(default_factory=MaskConfig)
     ema: EMAConfig = field(default_factory=EMAConfig)
     seed: int = 0
-    sigreg_weight: float = 0.0  # not in the paper: SIGReg on the clips' tokens (step 5)
-    sigreg_slices: int = 256
 
 
 class JEPA(nn.Module):
@@ -99,12 +93,6 @@ class JEPA(nn.Module):
         self.predictor = Predictor(cfg)
         self.target_encoder = copy.deepcopy(self.encoder)
         self.target_encoder.requires_grad_(False)
-        self.sigreg = None
-        if self.objective.sigreg_weight > 0:
-            from leapbot_lite.isae.sigreg import SIGReg, SIGRegConfig
-
-            self.sigreg = SIGReg(SIGRegConfig(num_slices=self.objective.sigreg_slices,
-                                              seed=self.objective.seed))
         self._step = 0
         self.momentum = self.objective.ema.start
 
@@ -149,10 +137,6 @@ class JEPA(nn.Module):
             total = total + li / len(parts)
             terms[f"l1_mask{i}"] = float(li.detach())
             terms[f"ctx_frac{i}"] = ctx.shape[1] / h.shape[1]
-        if self.sigreg is not None:  # step 5: the tokens of every whole clip of the batch
-            r = self.sigreg(self.encoder(x), step=self._step)
-            total = total + self.objective.sigreg_weight * r
-            terms["sigreg"] = float(r.detach())
         terms["momentum"] = float(self.momentum)
         self._step += 1  # advanced again by the hooks when the Trainer calls them
         return total, terms

@@ -74,13 +74,11 @@ class JEPAStageConfig:
     ema_start: float = 0.996
     ema_end: float = 1.0
     clip_stride: int = 1  # frame step inside a training clip
-    sigreg_weight: float = 0.0  # not in the paper: LeJEPA's SIGReg on the clips' tokens (jepa.model)
 
     def __post_init__(self):
         check(0 <= self.ema_start <= self.ema_end <= 1, "ema_start/ema_end",
               "0 <= ema_start <= ema_end <= 1", (self.ema_start, self.ema_end))
         check(self.clip_stride >= 1, "clip_stride", ">= 1", self.clip_stride)
-        check(self.sigreg_weight >= 0, "sigreg_weight", ">= 0", self.sigreg_weight)
         check(self.train.batch_size >= len(self.mask.specs), "train.batch_size",
               f">= number of mask generators ({len(self.mask.specs)})", self.train.batch_size)
 
@@ -163,7 +161,7 @@ def build_jepa(ctx) -> dict:
     ds = ClipDataset(videos, cfg.model.frames_per_clip, cfg.clip_stride)
     seed_everything(cfg.train.seed)
     model = JEPA(cfg.model, JEPAObjective(cfg.mask, EMAConfig(cfg.ema_start, cfg.ema_end),
-                                          cfg.train.seed, cfg.sigreg_weight))
+                                          cfg.train.seed))
     res = _train(model, ds, cfg, ctx)
     save_encoder(res.model.target_encoder, ctx.out_dir,
                  {"kind": "base", "stage": "jepa", "steps": res.steps})
