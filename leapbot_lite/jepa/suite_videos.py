@@ -42,7 +42,6 @@ class SuiteConfig:
     image_size: int = 64
     action_repeat: int = 4  # physics steps per rendered frame (motion between frames)
     camera_id: int = 0
-    shadows: bool = False  # shadow and reflection render passes
     seed: int = 0
 
     def __post_init__(self):
@@ -88,9 +87,8 @@ def render_domain(cfg: SuiteConfig, domain: str, show_progress: bool = True,
     env = suite.load(domain, SUITE_TASKS[domain], task_kwargs={"random": seed})
     rng = np.random.default_rng(seed)
     spec = env.action_spec()
-    if not cfg.shadows:
-        env.physics.model.light_castshadow[:] = 0
-        env.physics.model.mat_reflectance[:] = 0
+    env.physics.model.light_castshadow[:] = 0  # no shadow or reflection render passes
+    env.physics.model.mat_reflectance[:] = 0
     bar = progress(range(cfg.videos_per_domain), desc=f"suite {domain}", enable=show_progress,
                    leave=False)
     for i in bar:
