@@ -194,22 +194,6 @@ def test_latents_config_validation():
         read_meta("/nonexistent-dir")
 
 
-def test_base_jepa_ablation_encodes_with_the_lora_stage_base(tmp_path):
-    from types import SimpleNamespace
-
-    from leapbot_lite.policy.stages import encoder_dir
-
-    base, lora = tmp_path / "jepa-1", tmp_path / "jepa-lora-2"
-    base.mkdir(), lora.mkdir()
-    (lora / "done.json").write_text(json.dumps({"deps": {"jepa": str(base)}}))
-    ctx = SimpleNamespace(deps={"jepa-lora": lora}, config=LatentsConfig(encoder="jepa"))
-    assert encoder_dir(ctx) == base
-    ctx.config = LatentsConfig()
-    assert encoder_dir(ctx) == lora
-    with pytest.raises(ConfigError, match="encoder"):
-        LatentsConfig(encoder="vjepa")
-
-
 def fake_object_positions(demos_dir, episode, step, instruction_id, instructions):
     """Stands in for ``policy.objects.object_positions`` on the synthetic demos (no UR5 objects):
     a learnable function of the step and the instruction, in metres."""

@@ -96,7 +96,6 @@ class LatentsConfig:
     future_k: int = 8  # k: the anchor's target is the observation k steps ahead (end of chunk)
     views: tuple[str, ...] = ("third", "wrist")
     encode_batch: int = 64
-    encoder: str = "jepa-lora"  # "jepa-lora" (Stage I adapted) | "jepa" (base: the ablation)
     obs_clip: str = "history"  # the observation's JEPA clip, policy.encode.OBS_CLIPS
     # "hashed" (the offline stand-in for the paper's frozen T5) | "minilm" (mot.text)
     text_encoder: str = "hashed"
@@ -112,7 +111,6 @@ class LatentsConfig:
         check(len(self.views) >= 1 and all(v in ("third", "wrist") for v in self.views), "views",
               "a non-empty subset of ('third', 'wrist')", self.views)
         check(self.encode_batch >= 1, "encode_batch", ">= 1", self.encode_batch)
-        check(self.encoder in ("jepa-lora", "jepa"), "encoder", "'jepa-lora' or 'jepa'", self.encoder)
         check(self.obs_clip in OBS_CLIPS, "obs_clip", f"one of {OBS_CLIPS}", self.obs_clip)
         check(self.text_encoder in TEXT_ENCODERS, "text_encoder", f"one of {TEXT_ENCODERS}",
               self.text_encoder)

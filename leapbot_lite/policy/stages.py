@@ -8,7 +8,6 @@ artifact: the Trainer's files plus ``policy.json`` (what :func:`load_policy` nee
 from __future__ import annotations
 
 import dataclasses
-import json
 import logging
 from pathlib import Path
 
@@ -61,21 +60,9 @@ def text_encoder_from_record(rec: dict):
     return MiniLMTextEncoder.from_package(**rec["kwargs"])
 
 
-def encoder_dir(ctx) -> Path:
-    """The JEPA artifact to encode with: ``jepa-lora``, or (``encoder="jepa"``, the no-Stage-I
-    ablation) the base JEPA it was adapted from."""
-    lora = Path(ctx.deps["jepa-lora"])
-    if ctx.config.encoder == "jepa-lora":
-        return lora
-    done = json.loads((lora / "done.json").read_text()) if (lora / "done.json").exists() else {}
-    base = done.get("deps", {}).get("jepa")
-    check(base is not None, f"{lora}/done.json deps.jepa", "the base JEPA directory", None)
-    return Path(base)
-
-
 def build_latents(ctx) -> dict:
     enc, rec = make_text_encoder(ctx.config)
-    return build_latent_dataset(ctx.deps["demos"], encoder_dir(ctx), ctx.deps["isae"],
+    return build_latent_dataset(ctx.deps["demos"], ctx.deps["jepa-lora"], ctx.deps["isae"],
                                 ctx.out_dir, ctx.config, enc, show_progress=ctx.progress,
                                 text_record=rec)
 
