@@ -95,6 +95,33 @@ def test_refuses_to_mix_settings(tmp_path):
         _gen(tmp_path, 3, seed=0, perturb={"lighting": 0.5})
 
 
+def test_resumes_a_manifest_that_records_forced_misses_off(tmp_path):
+    """Manifests written before forced misses were removed list ``miss_p`` and ``miss_pan``
+    under ``action_noise``: off (``miss_p = 0``) they resume, on they are refused."""
+    from leapbot_lite.data.demos import Backend
+    from tests.data_synthetic import SyntheticAgent, SyntheticEnv, synthetic_rollout
+
+    backend = Backend(SyntheticEnv, SyntheticAgent,
+                      lambda env, agent, seed, noise=None, **kw: synthetic_rollout(env, agent, seed,
+                                                                                    **kw))
+    noise = {"sigma": 0.04, "p_start": 0.05}
+
+    def gen(n):
+        return generate_demos(tmp_path, CFG, episodes=n, progress=False, backend=backend,
+                              action_noise=noise)
+
+    gen(2)
+    path = tmp_path / "manifest.json"
+    man = json.loads(path.read_text())
+    man["generator"]["action_noise"].update(miss_p=0.0, miss_pan=0.15)
+    path.write_text(json.dumps(man))
+    assert gen(3)["skipped"] == 2
+    man["generator"]["action_noise"]["miss_p"] = 0.25
+    path.write_text(json.dumps(man))
+    with pytest.raises(EpisodeError, match="other settings.*miss_p"):
+        gen(3)
+
+
 def test_perturbation_is_recorded(tmp_path):
     _gen(tmp_path, 2, perturb={"lighting": 0.5, "camera": 1})
     d = EpisodeDir(tmp_path)

@@ -15,7 +15,7 @@ def env():
 
 
 @pytest.mark.parametrize("field,value", [("sigma", -0.1), ("p_start", 0.0), ("min_len", 0),
-                                         ("max_len", 2), ("miss_p", 1.5), ("miss_pan", 0.0)])
+                                         ("max_len", 2)])
 def test_bad_noise_settings_are_refused_by_name(field, value):
     with pytest.raises(ConfigError, match=field):
         ActionNoise(**{"sigma": 0.05, field: value})
@@ -70,34 +70,3 @@ def test_disabled_noise_is_the_clean_rollout(env):
     np.testing.assert_array_equal(a["actions"], b["actions"])
     assert "noisy_steps" not in b["meta"]
 
-
-def test_forced_misses_leave_the_bursts_alone_and_need_the_descent():
-    a = np.array([0.1, -1.0, 1.2, -1.5, -1.6, 0.3, 1.0], np.float32)
-    plain, missing = ActionNoise(sigma=0.05, p_start=0.1), ActionNoise(sigma=0.05, p_start=0.1,
-                                                                         miss_p=1.0)
-    p, q = plain.episode(seed=3), missing.episode(seed=3)
-    # without the expert's "descend" phase no miss starts: the bursts are the plain ones
-    np.testing.assert_array_equal(np.stack([p(a) for _ in range(200)]),
-                                  np.stack([q(a, "approach") for _ in range(200)]))
-    assert q.missed == 0
-    r = ActionNoise(miss_p=1.0, miss_pan=0.2).episode(seed=3)
-    assert r.cfg.enabled
-    pushes = [r(a, ph)[:6] - a[:6] for ph in ["descend"] * 6 + ["grasp"] * 4 + ["lift"] * 6]
-    pushes = np.stack(pushes)
-    assert r.missed == 1 and np.all(pushes[:, 1:] == 0)   # only the shoulder pan is pushed
-    pan = np.abs(pushes[:, 0])
-    assert 0.15 - 1e-6 <= pan[3:10].min() and pan.max() <= 0.25 + 1e-6   # miss_pan * U(0.75, 1.25)
-    np.testing.assert_allclose(pan[:4], pan[3] * np.arange(1, 5) / 4, rtol=1e-5)  # ramped in
-    assert pan[10] < pan[9] and pan[13:].max() == 0   # ramped out over the lift, then off
-
-
-def test_a_forced_miss_is_retried_by_the_expert_and_labelled_with_its_actions(env):
-    noise = ActionNoise(miss_p=1.0)
-    ep = rollout(env, Expert(env), seed=0, max_steps=120, record=False, noise=noise)
-    phases = [i["phase"] for i in ep["agent_info"]]
-    retried = any(x == "lift" and y == "approach" for x, y in zip(phases, phases[1:]))
-    assert ep["meta"]["forced_miss"] == 1 and retried and ep["meta"]["success"]
-    clean = rollout(env, Expert(env), seed=0, max_steps=120, record=False)
-    cp = [i["phase"] for i in clean["agent_info"]]
-    assert not any(x == "lift" and y == "approach" for x, y in zip(cp, cp[1:]))
-    assert ep["meta"]["steps"] > clean["meta"]["steps"] + 10   # the retry costs time

@@ -241,9 +241,12 @@ def generate_demos(
 
     manifest = read_manifest(out) if (out / MANIFEST).exists() else None
     if manifest is not None:
-        diffs = diff_configs(
-            config_to_dict(manifest.get("generator", {})), config_to_dict(generator)
-        )
+        stored = config_to_dict(manifest.get("generator", {}))
+        noise_rec = stored.get("action_noise")
+        if isinstance(noise_rec, dict) and noise_rec.get("miss_p", 0) == 0:
+            for name in ("miss_p", "miss_pan"):  # forced misses, since removed, were off
+                noise_rec.pop(name, None)
+        diffs = diff_configs(stored, config_to_dict(generator))
         if manifest.get("model_signature") != signature:
             diffs.append(f"model_signature: {manifest.get('model_signature')!r} != {signature!r}")
         if diffs:

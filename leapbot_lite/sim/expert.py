@@ -172,8 +172,7 @@ def rollout(env, agent, seed: int, max_steps: int | None = None, record: bool = 
 
     ``noise``: an optional :class:`~leapbot_lite.sim.dart.ActionNoise`; when enabled, the env
     executes the noisy action while ``actions`` records the agent's own (DART demonstrations),
-    ``meta["noisy_steps"]`` counts the perturbed steps and ``meta["forced_miss"]`` is 1 when
-    the first grasp was pushed aside (``ActionNoise.miss_p``; needs the expert's phase).
+    and ``meta["noisy_steps"]`` counts the perturbed steps.
 
     Returns arrays ``third``/``wrist`` (T, S, S, 3) uint8 (only when ``record``), ``proprio``
     (T, 7), ``actions`` (T, 7), ``qpos`` (T, nq), ``tcp`` (T, 3) - row t is the observation
@@ -196,12 +195,10 @@ def rollout(env, agent, seed: int, max_steps: int | None = None, record: bool = 
         rows["tcp"].append(env.tcp_position().astype(np.float32))
         a = np.asarray(agent.act(obs), dtype=np.float32)
         rows["actions"].append(a)
-        info_t = {}
         if hasattr(agent, "step_info"):
-            info_t = agent.step_info()
-            agent_info.append(info_t)
+            agent_info.append(agent.step_info())
         if push is not None:
-            executed = push(a, info_t.get("phase"))
+            executed = push(a)
             noisy += push.on
         else:
             executed = a
@@ -219,6 +216,5 @@ def rollout(env, agent, seed: int, max_steps: int | None = None, record: bool = 
                   "steps": len(rows["actions"])}
     if push is not None:
         ep["meta"]["noisy_steps"] = int(noisy)
-        ep["meta"]["forced_miss"] = int(push.missed)
     return ep
 
