@@ -233,7 +233,7 @@ def test_variants_that_reuse_or_rebuild_the_full_models_stages():
              "varied_appearance_robot_3000", "varied_appearance_robot_t1",
              "varied_appearance_robot_swap", "varied_appearance_robot_swap_18k",
              "varied_demos_swap_18k", "varied_layout_swap",
-             "varied_layout_swap16"]
+             "varied_layout_swap16", "varied_layout_swap_nodrop"]
     plans = resolve_variants("small", names)
     key = {v: {s: stage_key(s, "small", configs=plans[v]) for s in ("demos", "latents", "policy")}
            for v in names}
@@ -311,6 +311,10 @@ def test_variants_that_reuse_or_rebuild_the_full_models_stages():
     y16 = "varied_layout_swap16"
     assert key[y16]["latents"] == key[y]["latents"] and key[y16]["policy"] != key[y]["policy"]
     assert (plans[y16]["policy"].obj_t1_windows, plans[y16]["policy"].obj_t1_alternatives) == (16, 3)
+    yn = "varied_layout_swap_nodrop"
+    assert key[yn]["latents"] == key[y]["latents"] and key[yn]["policy"] != key[y]["policy"]
+    assert plans[yn]["policy"].proprio_dropout == 0.0 and plans[y]["policy"].proprio_dropout == 0.5
+    assert (plans[yn]["policy"].obj_t1_windows, plans[yn]["policy"].obj_t1_alternatives) == (8, 3)
     # the appearance axes for 18000 steps: varied_appearance's data and dropout, its own policy
     f = "varied_appearance_18k"
     assert key[f]["latents"] == key["varied_appearance"]["latents"]

@@ -68,6 +68,8 @@ VARIANTS: dict[str, dict] = {
     "varied_layout": {"demos": {"perturb": {"layout": TRAIN_VARIATION}}},
     "varied_layout_swap": {"demos": {"perturb": {"layout": TRAIN_VARIATION}},
                            "policy": {"obj_t1_windows": 8, "obj_t1_alternatives": 3}},
+    "varied_layout_swap_nodrop": _no_dropout(["layout"], {"obj_t1_windows": 8,
+                                                          "obj_t1_alternatives": 3}),
     "varied_layout_swap16": {"demos": {"perturb": {"layout": TRAIN_VARIATION}},
                              "policy": {"obj_t1_windows": 16, "obj_t1_alternatives": 3}},
     "varied_camera_robot_nodrop": {"demos": {"perturb": {"camera": TRAIN_VARIATION,
@@ -131,6 +133,7 @@ VARIANT_LABELS = {
     "varied_layout": "full model on demonstrations whose object layout varies" + _SEV,
     "varied_layout_swap": "the same as varied_layout, the step-0 object loss also at t = 1, for "
                           "other instructions",
+    "varied_layout_swap_nodrop": "the same as varied_layout_swap, no proprio dropout",
     "varied_layout_swap16": "the same as varied_layout_swap, 16 step-0 windows per batch (not 8)",
     "varied_camera_robot_nodrop": "full model without proprio dropout, on demonstrations whose "
                                   "camera pose and robot start pose vary" + _SEV,
