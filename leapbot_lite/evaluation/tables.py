@@ -21,7 +21,8 @@ PERTURBATION_ROWS = (
     ("varied_layout", "ours: full model, demos with varied layout"),
     ("varied_layout_swap", "ours: the same, step-0 object loss at t = 1 for other instructions"),
     ("varied_layout_swap16", "ours: the same, 16 step-0 windows per batch"),
-    ("varied_layout_swap_nodrop", "ours: the same as 8 windows, no proprio dropout"),
+    ("varied_layout_swap_nodrop", "ours: demos with varied layout, step-0 object loss at t = 1 for "
+                                  "other instructions, no proprio dropout"),
     ("varied_camera_robot", "ours: full model, demos with varied camera pose and robot start pose"),
     ("varied_camera_robot_nodrop", "ours: the same, no proprio dropout"),
     ("varied_appearance_robot_nodrop", "ours: no proprio dropout, demos varied along all but "
