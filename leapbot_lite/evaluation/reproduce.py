@@ -32,6 +32,9 @@ RESULTS_VERSION = 1
 TRAIN_VARIATION = 0.25
 # the axes that move neither an object nor the arm
 _APPEARANCE = ("camera", "language", "lighting", "background", "noise")
+# the swap readout (not in the paper): 8 step-0 windows per batch also take the object loss at
+# t = 1, each for one of 3 other instructions in its own scene (policy.objects)
+_SWAP = {"obj_t1_windows": 8, "obj_t1_alternatives": 3}
 
 
 def _no_dropout(axes, policy: dict, **demos) -> dict:
@@ -66,12 +69,10 @@ VARIANTS: dict[str, dict] = {
         "camera", "language", "lighting", "background", "noise", "layout")}}},
     "varied_appearance": {"demos": {"perturb": {a: TRAIN_VARIATION for a in _APPEARANCE}}},
     "varied_layout": {"demos": {"perturb": {"layout": TRAIN_VARIATION}}},
-    "varied_layout_swap": {"demos": {"perturb": {"layout": TRAIN_VARIATION}},
-                           "policy": {"obj_t1_windows": 8, "obj_t1_alternatives": 3}},
-    "varied_layout_swap_nodrop": _no_dropout(["layout"], {"obj_t1_windows": 8,
-                                                          "obj_t1_alternatives": 3}),
+    "varied_layout_swap": {"demos": {"perturb": {"layout": TRAIN_VARIATION}}, "policy": {**_SWAP}},
+    "varied_layout_swap_nodrop": _no_dropout(["layout"], _SWAP),
     "varied_layout_swap16": {"demos": {"perturb": {"layout": TRAIN_VARIATION}},
-                             "policy": {"obj_t1_windows": 16, "obj_t1_alternatives": 3}},
+                             "policy": {**_SWAP, "obj_t1_windows": 16}},
     "varied_camera_robot_nodrop": {"demos": {"perturb": {"camera": TRAIN_VARIATION,
                                                          "robot": TRAIN_VARIATION}},
                                    "policy": {"proprio_dropout": 0.0}},
@@ -81,14 +82,10 @@ VARIANTS: dict[str, dict] = {
     "varied_appearance_robot_18k": _no_layout_no_dropout({"train.steps": 18000}),
     "varied_appearance_robot_3000": _no_layout_no_dropout({}, episodes=3000),
     "varied_appearance_robot_t1": _no_layout_no_dropout({"obj_t1_windows": 8}),
-    "varied_appearance_robot_swap": _no_layout_no_dropout({"obj_t1_windows": 8,
-                                                           "obj_t1_alternatives": 3}),
-    "varied_appearance_robot_swap_18k": _no_layout_no_dropout({"obj_t1_windows": 8,
-                                                               "obj_t1_alternatives": 3,
-                                                               "train.steps": 18000}),
+    "varied_appearance_robot_swap": _no_layout_no_dropout(_SWAP),
+    "varied_appearance_robot_swap_18k": _no_layout_no_dropout({**_SWAP, "train.steps": 18000}),
     "varied_demos_nodrop_18k": _no_dropout(_ALL_AXES, {"train.steps": 18000}),
-    "varied_demos_swap_18k": _no_dropout(_ALL_AXES, {"obj_t1_windows": 8, "obj_t1_alternatives": 3,
-                                                     "train.steps": 18000}),
+    "varied_demos_swap_18k": _no_dropout(_ALL_AXES, {**_SWAP, "train.steps": 18000}),
     "varied_appearance_18k": {"demos": {"perturb": {a: TRAIN_VARIATION for a in _APPEARANCE}},
                               "policy": {"train.steps": 18000}},
     "full_seed1": {"policy": {"train.seed": 1}},
