@@ -232,7 +232,7 @@ def test_variants_that_reuse_or_rebuild_the_full_models_stages():
              "varied_appearance_robot_18k", "varied_demos_nodrop_18k", "varied_appearance_18k",
              "varied_appearance_robot_3000", "varied_appearance_robot_t1",
              "varied_appearance_robot_swap", "varied_appearance_robot_swap_18k",
-             "varied_demos_swap_18k", "varied_layout_swap",
+             "varied_demos_swap_18k", "varied_demos_swap", "varied_layout_swap",
              "varied_layout_swap16", "varied_layout_swap_nodrop"]
     plans = resolve_variants("small", names)
     key = {v: {s: stage_key(s, "small", configs=plans[v]) for s in ("demos", "latents", "policy")}
@@ -302,6 +302,11 @@ def test_variants_that_reuse_or_rebuild_the_full_models_stages():
     assert key[z]["latents"] == key[e]["latents"] and key[z]["policy"] != key[e]["policy"]
     assert plans[z]["policy"].train.steps == 18000 and plans[z]["policy"].proprio_dropout == 0.0
     assert (plans[z]["policy"].obj_t1_windows, plans[z]["policy"].obj_t1_alternatives) == (8, 3)
+    # the same at the preset's 6000 steps: the same latents, its own policy
+    zs = "varied_demos_swap"
+    assert key[zs]["latents"] == key[e]["latents"] and key[zs]["policy"] != key[z]["policy"]
+    assert plans[zs]["policy"].train.steps == 6000 and plans[zs]["policy"].proprio_dropout == 0.0
+    assert (plans[zs]["policy"].obj_t1_windows, plans[zs]["policy"].obj_t1_alternatives) == (8, 3)
     # the same readout on the layout-varied data: varied_layout's latents and dropout
     y = "varied_layout_swap"
     assert key[y]["latents"] == key["varied_layout"]["latents"]

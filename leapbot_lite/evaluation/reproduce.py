@@ -85,6 +85,7 @@ VARIANTS: dict[str, dict] = {
     "varied_appearance_robot_swap": _no_layout_no_dropout(_SWAP),
     "varied_appearance_robot_swap_18k": _no_layout_no_dropout({**_SWAP, "train.steps": 18000}),
     "varied_demos_nodrop_18k": _no_dropout(_ALL_AXES, {"train.steps": 18000}),
+    "varied_demos_swap": _no_dropout(_ALL_AXES, _SWAP),
     "varied_demos_swap_18k": _no_dropout(_ALL_AXES, {**_SWAP, "train.steps": 18000}),
     "varied_appearance_18k": {"demos": {"perturb": {a: TRAIN_VARIATION for a in _APPEARANCE}},
                               "policy": {"train.steps": 18000}},
@@ -142,6 +143,8 @@ VARIANT_LABELS = {
     "varied_demos_nodrop_18k": "full model, demos varied along all seven axes, no proprio "
                                "dropout, 18000 steps",
     "varied_appearance_18k": "the same as varied_appearance, 18000 steps",
+    "varied_demos_swap": "full model, demos varied along all seven axes, no proprio dropout, the "
+                         "step-0 object loss also at t = 1, for other instructions",
     "varied_demos_swap_18k": "the same as varied_demos_nodrop_18k, the step-0 object loss also at "
                              "t = 1, for other instructions",
     "varied_appearance_robot_3000": "the same as varied_appearance_robot_nodrop, 3000 demos",

@@ -42,6 +42,8 @@ PERTURBATION_ROWS = (
                                 "18000 steps"),
     ("varied_demos_swap_18k", "ours: the same, step-0 object loss at t = 1 for other "
                               "instructions"),
+    ("varied_demos_swap", "ours: no proprio dropout, demos varied along all seven axes, step-0 "
+                          "object loss at t = 1 for other instructions"),
     ("varied_appearance_18k", "ours: full model, demos varied along camera, language, lighting, "
                               "background, noise, 18000 steps"),
     ("varied_camera_robot_tool", "ours: demos with varied camera pose and robot start pose, "
