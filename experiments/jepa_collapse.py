@@ -7,6 +7,8 @@ exported target encoder and of the context encoder:
 
 * ``none``: the JEPA objective alone;
 * ``pooled-sigreg``: ``w * SIGReg(pooled)`` (LeJEPA's regulariser on the batch's embeddings);
+* ``pooled-sigreg-std``: the same on the batch-standardised embedding ``(pooled - mean) / std``
+  per channel (so the test is not saturated by the embedding's scale);
 * ``vcreg``: ``w * (25 * mean_k relu(1 - std_k) + sum_{k != l} cov_kl^2 / d)``, VICReg's
   variance and covariance terms on the same embeddings.
 
@@ -14,7 +16,8 @@ exported target encoder and of the context encoder:
 suite's domains, seeds and actions; :func:`vary_appearance`: colours, skybox, light, camera
 tilt at severity ``A``), rendered into ``OUT-suite``; ``--suite-videos N`` sets the videos per
 domain. Ranks are measured on the third-person and wrist clips (every 4th step) of the last 20
-demos episodes and on 320 clips of the small preset's (unvaried) suite. Command::
+demos episodes (``--demos DIR``: of that artifact) and on 320 clips of the small preset's
+(unvaried) suite. Command::
 
     python -m experiments.jepa_collapse --term vcreg --weight 1 --set ema_start=0.99 --out runs/jepa_vcreg
     python -m experiments.jepa_collapse --suite-appearance 1 --out runs/jepa_suite_look
@@ -30,7 +33,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-TERMS = ("none", "pooled-sigreg", "vcreg")
+TERMS = ("none", "pooled-sigreg", "pooled-sigreg-std", "vcreg")
 
 
 def vcreg(pooled: torch.Tensor) -> torch.Tensor:
@@ -54,7 +57,9 @@ def add_term(model, term: str, weight: float):
     def with_term(batch):
         total, terms = loss(batch)
         pooled = model.encoder(model.inputs(batch)).mean(1)  # (b, d)
-        r = sig(pooled, step=model._step) if term == "pooled-sigreg" else vcreg(pooled)
+        if term == "pooled-sigreg-std":
+            pooled = (pooled - pooled.mean(0)) / (pooled.var(0) + 1e-4).sqrt()
+        r = vcreg(pooled) if term == "vcreg" else sig(pooled, step=model._step)
         terms[term] = float(r.detach())
         return total + weight * r, terms
 
@@ -166,6 +171,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="train on suite videos varied per video at this severity "
                          "(0: the preset's)")
     ap.add_argument("--suite-videos", type=int, default=None, help="videos per suite domain")
+    ap.add_argument("--demos", default=None,
+                    help="a demos artifact whose last 20 episodes give the UR5 clips (default: "
+                         "the small preset's demos stage)")
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
     try:
@@ -175,6 +183,8 @@ def main(argv: list[str] | None = None) -> int:
               args.suite_appearance)
         check(args.suite_videos is None or args.suite_videos >= 1, "--suite-videos", ">= 1",
               args.suite_videos)
+        check(args.demos is None or (Path(args.demos) / "manifest.json").is_file(), "--demos",
+              "a demos artifact directory (with manifest.json)", args.demos)
         torch.set_num_threads(1)
         init = jepa_model.JEPA.__init__
 
@@ -184,7 +194,8 @@ def main(argv: list[str] | None = None) -> int:
 
         jepa_model.JEPA.__init__ = patched
         suite = pipeline.ensure("suite", "small", progress=False)
-        demos = pipeline.ensure("demos", "small", progress=False)
+        demos = (Path(args.demos) if args.demos
+                 else pipeline.ensure("demos", "small", progress=False))
         out = Path(args.out)
         train_suite = suite
         if args.suite_appearance > 0 or args.suite_videos:

@@ -19,7 +19,7 @@ def test_vcreg_penalises_collapsed_embeddings_not_isotropic_ones():
     assert vcreg(0.1 * iso) == pytest.approx(25 * 0.9, rel=0.05)  # the variance hinge alone
 
 
-@pytest.mark.parametrize("term", ["pooled-sigreg", "vcreg"])
+@pytest.mark.parametrize("term", ["pooled-sigreg", "pooled-sigreg-std", "vcreg"])
 def test_the_term_is_added_to_the_jepa_loss(term):
     cfg = JEPAConfig(dim=32, heads=2, depth=1, pred_dim=16, pred_heads=2, pred_depth=1)
     g = torch.Generator().manual_seed(1)
@@ -29,6 +29,22 @@ def test_the_term_is_added_to_the_jepa_loss(term):
     torch.manual_seed(0)
     total, terms = add_term(JEPA(cfg), term, 2.0).loss(batch)
     assert terms[term] > 0 and float((total - plain).detach()) == pytest.approx(2.0 * terms[term], rel=1e-4)
+
+
+def test_the_standardised_sigreg_term_ignores_the_embedding_scale():
+    cfg = JEPAConfig(dim=32, heads=2, depth=1, pred_dim=16, pred_heads=2, pred_depth=1)
+    g = torch.Generator().manual_seed(1)
+    batch = {"video": torch.randint(0, 255, (8, 2, 64, 64, 3), dtype=torch.uint8, generator=g)}
+    vals = {}
+    for term in ("pooled-sigreg", "pooled-sigreg-std"):
+        for scale in (1.0, 50.0):
+            torch.manual_seed(0)
+            model = add_term(JEPA(cfg), term, 1.0)
+            encode = model.encoder.forward
+            model.encoder.forward = lambda *a, **k: scale * encode(*a, **k)
+            vals[term, scale] = model.loss(batch)[1][term]
+    assert vals["pooled-sigreg-std", 1.0] == pytest.approx(vals["pooled-sigreg-std", 50.0], rel=0.02)
+    assert vals["pooled-sigreg", 50.0] > 2 * vals["pooled-sigreg", 1.0]
 
 
 def test_a_bad_term_is_one_line_and_exit_2(capsys, tmp_path):
@@ -69,3 +85,10 @@ def test_a_bad_suite_appearance_is_one_line_and_exit_2(capsys, tmp_path):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--suite-appearance" in err[0] and "2" in err[0]
     assert not (tmp_path / "j").exists() and not (tmp_path / "j-suite").exists()
+
+
+def test_a_demos_dir_that_is_not_an_artifact_is_one_line_and_exit_2(capsys, tmp_path):
+    assert main(["--demos", str(tmp_path / "nowhere"), "--out", str(tmp_path / "j")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--demos" in err[0] and "nowhere" in err[0]
+    assert not (tmp_path / "j").exists()
