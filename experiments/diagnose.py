@@ -412,7 +412,7 @@ def main(argv=None) -> int:
         from leapbot_lite.evaluation.evaluate import policy_world
         from leapbot_lite.sim import Expert
 
-        world = policy_world(policy, scale)  # the world of the policy's demos
+        world = policy_world(policy)  # the world of the policy's demos
         report["grasp"] = first_grasp(lambda env: WorldActionAgent(policy), world,
                                       episodes=args.grasp)
         report["grasp_expert"] = first_grasp(Expert, world, episodes=args.grasp)

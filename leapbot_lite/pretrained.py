@@ -54,6 +54,7 @@ def export_pretrained(policy_dir: str | Path, out: str | Path, command: str = ""
     """Copy the inference path of ``policy_dir`` (and the ``decoder`` artifact, if given) into
     the bundle ``out`` (new or empty); return its manifest. Written into a temporary sibling and
     renamed, so a bundle is whole or absent."""
+    from leapbot_lite.engine.checkpoint import verify_recorded_digest
     from leapbot_lite.evaluation.evaluate import policy_world, read_policy_record
     from leapbot_lite.policy.stages import policy_source, training_summary
 
@@ -75,9 +76,6 @@ def export_pretrained(policy_dir: str | Path, out: str | Path, command: str = ""
     world = policy_world(policy_dir)
     tmp = out.with_name(f".{out.name}.partial")
     shutil.rmtree(tmp, ignore_errors=True)
-    files = {}
-    from leapbot_lite.engine.checkpoint import verify_recorded_digest
-
     try:
         for part, names in parts.items():
             (tmp / part).mkdir(parents=True)
@@ -97,10 +95,9 @@ def export_pretrained(policy_dir: str | Path, out: str | Path, command: str = ""
         own["latents"].pop("path", None)
         own["world"] = dataclasses.asdict(world)
         atomic_write_json(tmp / "policy" / "policy.json", own)
-        for part, names in parts.items():
-            for name in names:
-                p = tmp / part / name
-                files[f"{part}/{name}"] = {"sha256": file_sha256(p), "bytes": p.stat().st_size}
+        rels = [f"{part}/{name}" for part, names in parts.items() for name in names]
+        files = {rel: {"sha256": file_sha256(tmp / rel), "bytes": (tmp / rel).stat().st_size}
+                 for rel in rels}
         manifest = {"format": BUNDLE_FORMAT, "kind": "leapbot-pretrained", "files": files,
                     "bytes": sum(f["bytes"] for f in files.values()),
                     "command": command, "commit": _commit(), "trained_by": trained_by,
@@ -199,13 +196,10 @@ def policy_results(record: dict, policy_dir: Path, source: str) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
-    from leapbot_lite.evaluation.evaluate import check_out_dir, read_policy_record
-    from leapbot_lite.policy.stages import POLICY_FORMAT
+    from leapbot_lite.evaluation.evaluate import check_out_dir, check_policy_format
 
     check_out_dir(args.out, "--out")
-    version = read_policy_record(args.checkpoint).get("format_version")
-    check(version == POLICY_FORMAT, f"{args.checkpoint}/policy.json format_version",
-          POLICY_FORMAT, version)
+    check_policy_format(args.checkpoint)
     results = read_json(args.results, "a JSON object of results") if args.results else None
     check(results is None or isinstance(results, dict), "--results", "a JSON object",
           type(results).__name__)

@@ -18,6 +18,7 @@ Pool workers (``workers > 1``) die with the process that started them, even when
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import logging
 import multiprocessing
@@ -151,11 +152,9 @@ def _die_with_parent() -> None:
     ppid = parent.pid if parent is not None else os.getppid()
     armed = False
     if sys.platform.startswith("linux"):
-        try:
+        with contextlib.suppress(OSError, AttributeError):
             libc = ctypes.CDLL(None, use_errno=True)
             armed = libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) == 0
-        except (OSError, AttributeError):
-            armed = False
     if os.getppid() != ppid:  # the parent died before the signal was armed
         os._exit(1)
     if armed:
@@ -262,17 +261,15 @@ def generate_demos(
     _remove_temp_files(out)
 
     t0 = time.perf_counter()
-    skipped = 0
     todo = []
     for i in range(episodes):  # keep finished episodes (adopt files the manifest missed)
         entry = _existing(out, stored.get(i), i, seed + i, perturbation, signature)
         if entry is None:
             todo.append(i)
-            continue
-        skipped += 1
-        if stored.get(i) != entry:
+        elif stored.get(i) != entry:
             stored[i] = entry
             write_manifest(out, {**manifest, "episodes": list(stored.values())})
+    skipped = episodes - len(todo)
     bar = progress_bar(
         total=episodes, initial=skipped, desc=f"demos -> {out.name}", enable=progress, unit="ep"
     )

@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from leapbot_lite.config import ConfigError
+from leapbot_lite.config import ConfigError, check
 from leapbot_lite.io import atomic_write_bytes, atomic_write_json
 
 log = logging.getLogger(__name__)
@@ -111,8 +111,7 @@ def encode_episode(ep: dict) -> bytes:
     for key in ARRAY_KEYS:
         if key not in ep or ep[key] is None:
             raise EpisodeError(f"episode: missing array {key!r} (rollout with record=True?)")
-        dtype = _SPEC[key][0]
-        arrays[key] = np.ascontiguousarray(np.asarray(ep[key]), dtype=dtype)
+        arrays[key] = np.ascontiguousarray(ep[key], dtype=_SPEC[key][0])
     _validate(arrays, meta, "<episode being written>")
     arrays["meta"] = np.array(dumps(meta))
     info = ep.get("agent_info")
@@ -128,12 +127,7 @@ def encode_episode(ep: dict) -> bytes:
             np.lib.format.write_array(member, arr, allow_pickle=False)
             zinfo = zipfile.ZipInfo(f"{key}.npy", date_time=_ZIP_TIME)
             zinfo.external_attr = 0o644 << 16
-            zf.writestr(
-                zinfo,
-                member.getvalue(),
-                compress_type=zipfile.ZIP_DEFLATED,
-                compresslevel=COMPRESS_LEVEL,
-            )
+            zf.writestr(zinfo, member.getvalue(), zipfile.ZIP_DEFLATED, COMPRESS_LEVEL)
     return buf.getvalue()
 
 
@@ -186,14 +180,6 @@ def _check_format(obj: Any, where: str, what: str, hint: str = "") -> None:
         )
 
 
-def _check_meta(meta: Any, where: str) -> dict:
-    _check_format(meta, where, "file", " (upgrade leapbot-lite?)")
-    missing = [k for k in META_KEYS if k not in meta]
-    if missing:
-        raise EpisodeError(f"{where}: meta is missing keys {missing}")
-    return meta
-
-
 def read_episode(path: str | Path, keys: tuple[str, ...] | None = None) -> dict:
     """Load one episode file: the arrays (all, or ``keys``) plus ``"meta"`` (a dict).
 
@@ -203,8 +189,7 @@ def read_episode(path: str | Path, keys: tuple[str, ...] | None = None) -> dict:
     path = Path(path)
     keys = ARRAY_KEYS if keys is None else tuple(keys)
     bad = [k for k in keys if k not in _SPEC]
-    if bad:
-        raise ConfigError(f"keys: expected a subset of {ARRAY_KEYS}, got {bad}")
+    check(not bad, "keys", f"a subset of {ARRAY_KEYS}", bad)
     where = str(path)
     if not path.is_file():
         raise EpisodeError(f"{where}: episode file does not exist")
@@ -221,7 +206,11 @@ def read_episode(path: str | Path, keys: tuple[str, ...] | None = None) -> dict:
                     f"{where}: not a {FORMAT_NAME} file (no 'meta' entry; "
                     f"entries: {sorted(names)[:8]})"
                 )
-            meta = _check_meta(json.loads(str(npz["meta"][()])), where)
+            meta = json.loads(str(npz["meta"][()]))
+            _check_format(meta, where, "file", " (upgrade leapbot-lite?)")
+            missing = [k for k in META_KEYS if k not in meta]
+            if missing:
+                raise EpisodeError(f"{where}: meta is missing keys {missing}")
             missing = [k for k in keys if k not in names]
             if missing:
                 raise EpisodeError(f"{where}: missing arrays {missing}")
@@ -230,9 +219,9 @@ def read_episode(path: str | Path, keys: tuple[str, ...] | None = None) -> dict:
                 out["agent_info"] = json.loads(str(npz["agent_info"][()]))
     except EpisodeError:
         raise
-    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError, json.JSONDecodeError) as e:
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as e:
         # BadZipFile: truncated (no central directory) or bad CRC; ValueError: a bad .npy
-        # header or a non-zip file numpy tried to unpickle; zlib errors are OSError/zlib.error.
+        # header, bad JSON, or a non-zip file numpy tried to unpickle.
         raise EpisodeError(
             f"{where}: truncated or corrupt episode file ({type(e).__name__}: {e})"
         ) from e
@@ -319,12 +308,10 @@ def _check_entry(entry: Any, where: str, seen: set[int]) -> None:
 
 
 def write_manifest(directory: str | Path, manifest: dict) -> None:
-    manifest = dict(manifest)
     eps = sorted(manifest["episodes"], key=lambda e: e["index"])
-    manifest["episodes"] = eps
-    manifest["num_episodes"] = len(eps)
-    manifest["num_success"] = sum(bool(e["success"]) for e in eps)
-    manifest["steps"] = sum(int(e["steps"]) for e in eps)
+    manifest = {**manifest, "episodes": eps, "num_episodes": len(eps),
+                "num_success": sum(bool(e["success"]) for e in eps),
+                "steps": sum(int(e["steps"]) for e in eps)}
     atomic_write_json(Path(directory) / MANIFEST, json.loads(dumps(manifest)))
 
 
@@ -362,12 +349,12 @@ class EpisodeDir:
 
     def episode(self, i: int, keys: tuple[str, ...] | None = None) -> dict:
         """Load episode ``i`` (see :func:`read_episode`)."""
-        ep = read_episode(self.file(i), keys)
-        sig = self.manifest.get("model_signature")
-        if sig and ep["meta"].get("model_signature") != sig:
+        path = self.file(i)
+        ep = read_episode(path, keys)
+        sig, got = self.manifest.get("model_signature"), ep["meta"].get("model_signature")
+        if sig and got != sig:
             raise EpisodeError(
-                f"{self.file(i)}: model_signature {ep['meta'].get('model_signature')!r}"
-                f" differs from the manifest's {sig!r}"
+                f"{path}: model_signature {got!r} differs from the manifest's {sig!r}"
             )
         return ep
 

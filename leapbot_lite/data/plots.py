@@ -61,10 +61,8 @@ def dataset_stats(directory: str | Path | EpisodeDir, bins: int = 30) -> dict:
     """
     d = directory if isinstance(directory, EpisodeDir) else EpisodeDir(directory)
     lengths = np.array(d.lengths(), dtype=int)
-    success = np.array([d.meta(i)["success"] for i in range(len(d))], dtype=bool)
-    reasons = Counter(
-        d.meta(i)["failure_reason"] or "unknown" for i in range(len(d)) if not success[i]
-    )
+    success = np.array([e["success"] for e in d.entries], dtype=bool)
+    reasons = Counter(e["failure_reason"] or "unknown" for e in d.entries if not e["success"])
     actions = np.concatenate([d.episode(i, keys=("actions",))["actions"] for i in range(len(d))])
     counts, edges = zip(*(np.histogram(a, bins=bins) for a in actions.T))
     return {
@@ -132,8 +130,7 @@ def show_grid(images: np.ndarray, row_labels=(), col_labels=(), cell: float = 1.
         for c in range(C):
             ax = axs[r, c]
             ax.imshow(images[r, c], interpolation="nearest")
-            ax.set_xticks([])
-            ax.set_yticks([])
+            ax.set(xticks=[], yticks=[])
             if r == 0 and c < len(col_labels):
                 ax.set_title(str(col_labels[c]), fontsize=9)
             if c == 0 and r < len(row_labels):
@@ -177,8 +174,7 @@ def plot_dataset_stats(stats: dict):
         ax.stairs(counts[j], edges[j], fill=True)
         ax.set_title(f"{names[j]}\n[{edges[j][0]:.2f}, {edges[j][-1]:.2f}]", fontsize=8)
         ax.ticklabel_format(axis="x", useOffset=False)
-        ax.set_xticks([])
-        ax.set_yticks([])
+        ax.set(xticks=[], yticks=[])
         ax.tick_params(labelsize=7)
     fig.tight_layout()
     return fig

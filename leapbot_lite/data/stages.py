@@ -45,29 +45,17 @@ class DemoConfig:
     action_noise: dict | None = None
 
     def __post_init__(self):
-        check(
-            isinstance(self.episodes, int) and self.episodes >= 1,
-            "episodes",
-            "an int >= 1",
-            self.episodes,
-        )
-        check(
-            isinstance(self.seed, int) and 0 <= self.seed, "seed", "a non-negative int", self.seed
-        )
-        check(
-            self.seed + self.episodes <= EVAL_SEED_OFFSET,
-            "seed + episodes",
-            f"<= EVAL_SEED_OFFSET ({EVAL_SEED_OFFSET}, evaluation seeds start there)",
-            self.seed + self.episodes,
-        )
+        check(isinstance(self.episodes, int) and self.episodes >= 1, "episodes", "an int >= 1",
+              self.episodes)
+        check(isinstance(self.seed, int) and 0 <= self.seed, "seed", "a non-negative int",
+              self.seed)
+        check(self.seed + self.episodes <= EVAL_SEED_OFFSET, "seed + episodes",
+              f"<= EVAL_SEED_OFFSET ({EVAL_SEED_OFFSET}, evaluation seeds start there)",
+              self.seed + self.episodes)
         check(isinstance(self.perturb, dict), "perturb", "a dict axis -> severity", self.perturb)
         for axis, level in self.perturb.items():
-            check(
-                isinstance(level, (int, float)) and 0.0 <= level <= 1.0,
-                f"perturb.{axis}",
-                "a severity in [0, 1]",
-                level,
-            )
+            check(isinstance(level, (int, float)) and 0.0 <= level <= 1.0, f"perturb.{axis}",
+                  "a severity in [0, 1]", level)
         check(isinstance(self.world, dict), "world", "a dict of WorldConfig overrides", self.world)
         check(self.action_noise is None or isinstance(self.action_noise, dict), "action_noise",
               "None or a dict of sim.dart.ActionNoise fields", self.action_noise)
@@ -129,13 +117,6 @@ def build(ctx) -> dict:
     from leapbot_lite.data.demos import generate_demos
 
     cfg: DemoConfig = ctx.config
-    return generate_demos(
-        ctx.out_dir,
-        cfg.world_config(),
-        episodes=cfg.episodes,
-        seed=cfg.seed,
-        perturb=cfg.perturb or None,
-        progress=ctx.progress,
-        workers=default_workers(),
-        action_noise=cfg.action_noise,
-    )
+    return generate_demos(ctx.out_dir, cfg.world_config(), episodes=cfg.episodes, seed=cfg.seed,
+                          perturb=cfg.perturb or None, progress=ctx.progress,
+                          workers=default_workers(), action_noise=cfg.action_noise)

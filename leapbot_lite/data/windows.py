@@ -61,9 +61,7 @@ def split_episodes(
     if held_out > 0 and len(pool) >= 2:
         n_out = min(max(n_out, 1), len(pool) - 1)
     perm = np.random.default_rng(seed).permutation(len(pool))
-    out = sorted(pool[j] for j in perm[:n_out])
-    train = sorted(pool[j] for j in perm[n_out:])
-    return train, out
+    return sorted(pool[j] for j in perm[n_out:]), sorted(pool[j] for j in perm[:n_out])
 
 
 class WindowDataset(Dataset):

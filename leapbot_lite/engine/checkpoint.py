@@ -100,9 +100,8 @@ def verify_recorded_digest(path: str | os.PathLike) -> None:
         )
 
 
-def load_tensors(
-    path: Path, *kinds: str, verify: bool = True
-) -> tuple[dict[str, torch.Tensor], dict]:
+def load_tensors(path: Path, *kinds: str,
+                 verify: bool = True) -> tuple[dict[str, torch.Tensor], dict]:
     """Read a file written by :func:`save_tensors` with one of the format tags ``kinds`` (any
     if none; ``verify``: against its ``done.json`` digest); ``CheckpointError`` names the file."""
     path = Path(path)
@@ -154,9 +153,8 @@ def save_model_weights(model: nn.Module, path: str | os.PathLike, **meta: str) -
     """Atomically write ``model``'s tensors to ``path`` (safetensors)."""
     tensors, extra = _split_state(model.state_dict())
     if extra:
-        log.warning(
-            "%s: non-tensor model state %s is not stored in final weights", path, list(extra)
-        )
+        log.warning("%s: non-tensor model state %s is not stored in final weights", path,
+                    list(extra))
     save_weights(path, tensors, **meta)
     return Path(path)
 
@@ -198,14 +196,8 @@ def remove_temporaries(root: str | os.PathLike) -> list[Path]:
     return stale
 
 
-def save_checkpoint(
-    root: str | os.PathLike,
-    step: int,
-    model_state: dict,
-    state: dict,
-    ema_state: dict | None = None,
-    keep_last: int = 2,
-) -> Path:
+def save_checkpoint(root: str | os.PathLike, step: int, model_state: dict, state: dict,
+                    ema_state: dict | None = None, keep_last: int = 2) -> Path:
     """Write checkpoint ``step`` under ``root`` atomically; keep the newest ``keep_last``.
     ``state``: plain containers, numbers, strings and tensors only (``weights_only=True``)."""
     root = Path(root)
@@ -229,13 +221,11 @@ def save_checkpoint(
     (tmp / "meta.json").write_text(json.dumps(meta, indent=1, sort_keys=True) + "\n")
     fsync(tmp / "meta.json")
     fsync(tmp)
+    old = root / f".{final.name}.{os.getpid()}.old.tmp"
     if final.exists():  # re-saving a step (e.g. after a resume at that step): swap out the old one
-        old = root / f".{final.name}.{os.getpid()}.old.tmp"
         os.rename(final, old)
-        os.rename(tmp, final)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        os.rename(tmp, final)
+    os.rename(tmp, final)
+    shutil.rmtree(old, ignore_errors=True)
     fsync(root)
     for stale in list_checkpoints(root)[:-keep_last] if keep_last > 0 else []:
         shutil.rmtree(stale, ignore_errors=True)
@@ -254,9 +244,8 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
             f"{meta.get('format') if isinstance(meta, dict) else meta!r}"
         )
     if meta.get("version") != VERSION:
-        raise CheckpointError(
-            f"{meta_path}: version: expected {VERSION}, got {meta.get('version')!r}"
-        )
+        raise CheckpointError(f"{meta_path}: version: expected {VERSION}, "
+                              f"got {meta.get('version')!r}")
     for name, digest in meta.get("sha256", {}).items():
         f = path / name
         if not f.is_file():
@@ -266,22 +255,15 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
     tensors = load_tensors(path / "model.safetensors", FORMAT, verify=False)[0]  # checked above
     ema_path = path / "ema.safetensors"
     ema = load_tensors(ema_path, FORMAT, verify=False)[0] if ema_path.exists() else None
+    state_path = path / "state.pt"
     try:
-        state = torch.load(path / "state.pt", map_location="cpu", weights_only=True)
+        state = torch.load(state_path, map_location="cpu", weights_only=True)
     except Exception as e:  # unpickling errors come in many types
-        raise CheckpointError(
-            f"{path / 'state.pt'}: not loadable with weights_only=True ({e})"
-        ) from e
+        raise CheckpointError(f"{state_path}: not loadable with weights_only=True ({e})") from e
     if not isinstance(state, dict) or state.get("format") != FORMAT:
-        raise CheckpointError(f"{path / 'state.pt'}: not a leapbot-lite training state")
-    return {
-        "step": int(state["step"]),
-        "model_tensors": tensors,
-        "model_extra": state.pop("model_extra", {}),
-        "ema": ema,
-        "state": state,
-        "path": path,
-    }
+        raise CheckpointError(f"{state_path}: not a leapbot-lite training state")
+    return {"step": int(state["step"]), "model_tensors": tensors,
+            "model_extra": state.pop("model_extra", {}), "ema": ema, "state": state, "path": path}
 
 
 def restore_model(model: nn.Module, ckpt: dict) -> None:

@@ -27,34 +27,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     from leapbot_lite.engine.pipeline import STAGES
 
     p.add_argument("stage", help=f"one of {', '.join(STAGES)}")
-    p.add_argument(
-        "--scale", default=None, help="toy | small | paper (default: $LEAPBOT_SCALE or toy)"
-    )
-    p.add_argument(
-        "--out",
-        type=Path,
-        default=None,
-        help="output directory (default: the cached artifact directory of the stage)",
-    )
+    p.add_argument("--scale", default=None,
+                   help="toy | small | paper (default: $LEAPBOT_SCALE or toy)")
+    p.add_argument("--out", type=Path, default=None,
+                   help="output directory (default: the cached artifact directory of the stage)")
     p.add_argument("--steps", type=int, default=None, help="override the preset's training steps")
-    p.add_argument(
-        "--resume", action="store_true", help="continue from the newest checkpoint in --out"
-    )
-    p.add_argument(
-        "--force",
-        action="store_true",
-        help="if --out holds something else (another stage's artifact, a dataset, other files, "
-        "or this stage built with other settings), move it aside to .<name>.set-aside-<i> "
-        "beside it and build afresh (without --force such a run is refused, nothing changed)",
-    )
-    p.add_argument(
-        "--set",
-        dest="sets",
-        action="append",
-        default=[],
-        metavar="FIELD=VALUE",
-        help="override a config field (repeatable; STAGE.FIELD for a prerequisite)",
-    )
+    p.add_argument("--resume", action="store_true",
+                   help="continue from the newest checkpoint in --out")
+    p.add_argument("--force", action="store_true",
+                   help="if --out holds something else (another stage's artifact, a dataset, "
+                   "other files, or this stage built with other settings), move it aside to "
+                   ".<name>.set-aside-<i> beside it and build afresh (without --force such a run "
+                   "is refused, nothing changed)")
+    p.add_argument("--set", dest="sets", action="append", default=[], metavar="FIELD=VALUE",
+                   help="override a config field (repeatable; STAGE.FIELD for a prerequisite)")
     p.add_argument("--seed", type=int, default=None,
                    help="shorthand for --set train.seed=N (seed=N for a stage that does not train)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -99,20 +85,15 @@ def run(args: argparse.Namespace) -> int:
         stage_lock,
     )
 
-    logging.basicConfig(
-        level=logging.INFO, stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s"
-    )
+    logging.basicConfig(level=logging.INFO, stream=sys.stderr,
+                        format="%(levelname)s %(name)s: %(message)s")
     check(args.stage in STAGES, "stage", f"one of {list(STAGES)}", args.stage)
     check(args.steps is None or args.steps >= 1, "--steps", "an int >= 1", args.steps)
     scale = get_scale(args.scale)
     configs = resolve(args.stage, scale, build_overrides(args))  # the one resolution
     if args.out is None:
-        check(
-            args.steps is None,
-            "--out",
-            "a directory when --steps is given (the cache holds presets only)",
-            None,
-        )
+        check(args.steps is None, "--out",
+              "a directory when --steps is given (the cache holds presets only)", None)
         out = artifacts_root() / scale / stage_key(args.stage, scale, configs=configs)
     else:
         out = args.out.expanduser().resolve()
@@ -141,22 +122,12 @@ def run(args: argparse.Namespace) -> int:
         error = D.broadcast_object(error, info)
         if error is not None:
             raise ConfigError(error)
-        summary = run_stage(
-            args.stage,
-            scale,
-            out,
-            deps,
-            steps=args.steps,
-            resume=args.resume,
-            progress=progress,
-            force=args.force,
-            cfg=configs[args.stage],
-        )
+        summary = run_stage(args.stage, scale, out, deps, steps=args.steps, resume=args.resume,
+                            progress=progress, force=args.force, cfg=configs[args.stage])
     for key in ("steps", "final_loss") if STAGES[args.stage].trains else ():
         if key not in summary:
-            raise ConfigError(
-                f"stage {args.stage}: summary: expected a {key!r} entry, got {sorted(summary)}"
-            )
+            raise ConfigError(f"stage {args.stage}: summary: expected a {key!r} entry, "
+                              f"got {sorted(summary)}")
     if args.json and info.is_main:
         record = {"stage": args.stage, "scale": scale, "out": str(out), **config_to_dict(summary)}
         print(json.dumps(record, default=str), flush=True)

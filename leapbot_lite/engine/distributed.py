@@ -118,9 +118,8 @@ class LossModule(nn.Module):
         return self.model.loss(batch)
 
 
-def wrap_ddp(
-    model: nn.Module, info: DistInfo, device: torch.device, find_unused_parameters: bool = False
-) -> nn.Module:
+def wrap_ddp(model: nn.Module, info: DistInfo, device: torch.device,
+             find_unused_parameters: bool = False) -> nn.Module:
     """A :class:`LossModule` of ``model``, DDP-wrapped when distributed."""
     module = LossModule(model)
     if not info.enabled:

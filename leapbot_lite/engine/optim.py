@@ -36,14 +36,9 @@ def param_groups(model: nn.Module, weight_decay: float) -> list[dict]:
             check(ok, f"optim_groups[{i}]", "each parameter in one group", "a repeat")
             seen.update(ids)
             wd = g.get("weight_decay")
-            groups.append(
-                {
-                    "params": params,
-                    "lr_scale": float(g.get("lr_scale", 1.0)),
-                    "weight_decay": weight_decay if wd is None else float(wd),
-                    "name": g.get("name", f"group{i}"),
-                }
-            )
+            groups.append({"params": params, "lr_scale": float(g.get("lr_scale", 1.0)),
+                           "weight_decay": weight_decay if wd is None else float(wd),
+                           "name": g.get("name", f"group{i}")})
         missing = [n for n, p in trainable_parameters(model) if id(p) not in seen]
         check(not missing, "optim_groups", "every trainable parameter in a group", missing[:5])
     else:
@@ -59,9 +54,8 @@ def param_groups(model: nn.Module, weight_decay: float) -> list[dict]:
     return groups
 
 
-def build_optimizer(
-    model: nn.Module, lr: float, weight_decay: float, betas: tuple[float, float], eps: float = 1e-8
-) -> torch.optim.AdamW:
+def build_optimizer(model: nn.Module, lr: float, weight_decay: float, betas: tuple[float, float],
+                    eps: float = 1e-8) -> torch.optim.AdamW:
     groups = param_groups(model, weight_decay)
     for g in groups:
         g["lr"] = lr * g["lr_scale"]
@@ -82,14 +76,8 @@ def cosine_lr_factor(step: int, total_steps: int, warmup_steps: int, min_lr_rati
 class CosineSchedule:
     """Sets every group's ``lr = base_lr * lr_scale * cosine_lr_factor(step)``."""
 
-    def __init__(
-        self,
-        optimizer: torch.optim.Optimizer,
-        base_lr: float,
-        total_steps: int,
-        warmup_steps: int,
-        min_lr_ratio: float = 0.0,
-    ):
+    def __init__(self, optimizer: torch.optim.Optimizer, base_lr: float, total_steps: int,
+                 warmup_steps: int, min_lr_ratio: float = 0.0):
         self.optimizer, self.base_lr = optimizer, base_lr
         self.total_steps, self.warmup_steps = total_steps, warmup_steps
         self.min_lr_ratio = min_lr_ratio
@@ -104,13 +92,8 @@ class CosineSchedule:
         return self.base_lr * factor
 
     def state_dict(self) -> dict:
-        return {
-            "step": self.step_count,
-            "base_lr": self.base_lr,
-            "total_steps": self.total_steps,
-            "warmup_steps": self.warmup_steps,
-            "min_lr_ratio": self.min_lr_ratio,
-        }
+        return {"step": self.step_count, "base_lr": self.base_lr, "total_steps": self.total_steps,
+                "warmup_steps": self.warmup_steps, "min_lr_ratio": self.min_lr_ratio}
 
     def load_state_dict(self, state: dict) -> None:
         self.step_count = int(state["step"])
@@ -130,11 +113,8 @@ class EMA:
     def __init__(self, model: nn.Module, decay: float):
         check(0.0 < decay < 1.0, "ema_decay", "in (0, 1)", decay)
         self.decay = decay
-        self.shadow = {
-            k: v.detach().clone()
-            for k, v in model.state_dict().items()
-            if isinstance(v, torch.Tensor)
-        }
+        self.shadow = {k: v.detach().clone() for k, v in model.state_dict().items()
+                       if isinstance(v, torch.Tensor)}
 
     @torch.no_grad()
     def update(self, model: nn.Module) -> None:

@@ -36,6 +36,7 @@ from leapbot_lite.config import (
     config_to_dict,
     diff_configs,
     get_scale,
+    seed_everything,
 )
 from leapbot_lite.io import atomic_write_json, file_sha256, read_json
 
@@ -91,6 +92,19 @@ class StageContext:
         """``config.train`` with ``--steps`` applied (a training stage's TrainConfig)."""
         train = self.config.train
         return train if self.steps is None else dataclasses.replace(train, steps=self.steps)
+
+    def seed(self) -> None:
+        """Seed every RNG with the training seed (before the stage builds its model)."""
+        seed_everything(self.config.train.seed)
+
+    def fit(self, model, dataset, config_record, train=None, **kw):
+        """Train ``model`` on ``dataset`` with the engine's Trainer into ``out_dir`` (``train``:
+        default :meth:`train_config`; ``kw``: more Trainer arguments) -> ``TrainResult``."""
+        from leapbot_lite.engine.trainer import Trainer
+
+        trainer = Trainer(model, dataset, train or self.train_config(), self.out_dir,
+                          config_record=config_record, **kw)
+        return trainer.fit(resume=self.resume, progress=self.progress)
 
 
 def _load(ref: str) -> Callable:
@@ -246,15 +260,8 @@ def record_diffs(stored: dict, wanted: dict, ignore: tuple[str, ...] = ()) -> li
     return diffs
 
 
-def check_target(
-    stage: str,
-    scale: str,
-    out_dir: Path,
-    cfg: Any,
-    steps: int | None = None,
-    resume: bool = True,
-    own_only: bool = False,
-) -> str | None:
+def check_target(stage: str, scale: str, out_dir: Path, cfg: Any, steps: int | None = None,
+                 resume: bool = True, own_only: bool = False) -> str | None:
     """``None`` if ``stage`` (config ``cfg``) may be built into ``out_dir``, else the one-line
     reason (reads only).
 
@@ -365,13 +372,8 @@ def _acquire(lock_path: Path, out_dir: Path, wait: bool) -> int:
         os.close(fd)  # locked a file its holder has deleted: start over
 
 
-def ensure(
-    stage: str,
-    scale: str | None = None,
-    overrides: dict[str, dict] | None = None,
-    progress: bool = True,
-    configs: dict | None = None,
-) -> Path:
+def ensure(stage: str, scale: str | None = None, overrides: dict[str, dict] | None = None,
+           progress: bool = True, configs: dict | None = None) -> Path:
     """The artifact directory of ``stage`` at ``scale``, built (with its deps) if needed.
 
     ``overrides``: ``{stage: {dotted field: value}}``, e.g. ``{"isae": {"model.lambda_iso":
@@ -410,18 +412,9 @@ def _take_back_record(out_dir: Path, created: bool, had_record: bool) -> None:
         out_dir.rmdir()
 
 
-def run_stage(
-    stage: str,
-    scale: str,
-    out_dir: Path,
-    deps: dict[str, Path],
-    overrides: dict | None = None,
-    steps: int | None = None,
-    resume: bool = True,
-    progress: bool = True,
-    force: bool = False,
-    cfg: Any = None,
-) -> dict:
+def run_stage(stage: str, scale: str, out_dir: Path, deps: dict[str, Path],
+              overrides: dict | None = None, steps: int | None = None, resume: bool = True,
+              progress: bool = True, force: bool = False, cfg: Any = None) -> dict:
     """Build one stage into ``out_dir`` and mark it done; returns the stage's summary.
 
     A directory :func:`check_target` refuses raises ``ConfigError`` (``force``: is set aside).
@@ -446,9 +439,8 @@ def run_stage(
         atomic_write_json(out_dir / STAGE_RECORD, record)
         done.unlink(missing_ok=True)
     log.info("building stage %s (%s) into %s", stage, scale, out_dir)
-    ctx = StageContext(
-        stage, scale, cfg, out_dir, deps, steps=steps, resume=resume, progress=progress
-    )
+    ctx = StageContext(stage, scale, cfg, out_dir, deps, steps=steps, resume=resume,
+                       progress=progress)
     try:
         summary = _load(STAGES[stage].build)(ctx)
     except ConfigError:

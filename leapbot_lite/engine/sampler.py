@@ -47,12 +47,8 @@ class StepSampler:
 
     def load_state_dict(self, state: dict) -> None:
         for key in _STATE[:4]:
-            check(
-                state[key] == getattr(self, key),
-                f"sampler.{key}",
-                f"{getattr(self, key)!r} (this run)",
-                f"{state[key]!r} in the checkpoint",
-            )
+            check(state[key] == getattr(self, key), f"sampler.{key}",
+                  f"{getattr(self, key)!r} (this run)", f"{state[key]!r} in the checkpoint")
         self.epoch, self.pos = int(state["epoch"]), int(state["pos"])
         self._perm = self._permutation(self.epoch)
 

@@ -12,8 +12,8 @@ from dataclasses import dataclass, field
 import torch
 from torch import nn
 
-from leapbot_lite.config import check, config_to_dict, seed_everything
-from leapbot_lite.engine.train_config import TrainConfig
+from leapbot_lite.config import check
+from leapbot_lite.engine.train_config import TrainConfig, preset_row
 
 # per scale: the model, the data and the TrainConfig fields (TrainConfig's defaults otherwise)
 _TOY_TRAIN = dict(steps=40, batch_size=16, lr=3e-3, warmup_steps=4, ema_decay=0.9, ckpt_every=10,
@@ -56,9 +56,8 @@ class ToyRegressionConfig:
 
     @classmethod
     def preset(cls, scale: str) -> ToyRegressionConfig:
-        check(scale in PRESETS, "scale", f"one of {tuple(PRESETS)}", scale)
-        p = PRESETS[scale]
-        return cls(ToyModelConfig(**p["model"]), TrainConfig(**p["train"]), **p["data"])
+        p = preset_row(PRESETS, scale)
+        return cls(ToyModelConfig(**p["model"]), p["train"], **p["data"])
 
 
 class RegressionDataset:
@@ -84,13 +83,8 @@ class ToyRegressor(nn.Module):
 
     def __init__(self, dim: int, hidden: int, dropout: float):
         super().__init__()
-        self.net = nn.Sequential(
-            nn.Linear(dim, hidden),
-            nn.GELU(),
-            nn.Dropout(dropout),
-            nn.LayerNorm(hidden),
-            nn.Linear(hidden, 1),
-        )
+        self.net = nn.Sequential(nn.Linear(dim, hidden), nn.GELU(), nn.Dropout(dropout),
+                                 nn.LayerNorm(hidden), nn.Linear(hidden, 1))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.net(x).squeeze(-1)
@@ -105,16 +99,10 @@ def config(scale: str) -> ToyRegressionConfig:
 
 
 def build(ctx) -> dict:
-    from leapbot_lite.engine.trainer import Trainer
-
     c: ToyRegressionConfig = ctx.config
-    tc = ctx.train_config()
-    seed_everything(tc.seed)
+    ctx.seed()
     m = c.model
     model = ToyRegressor(m.dim, m.hidden, m.dropout)
     train = RegressionDataset(c.n_train, m.dim, c.noise, c.data_seed)
     evald = RegressionDataset(c.n_eval, m.dim, c.noise, c.data_seed + 1)
-    result = Trainer(
-        model, train, tc, ctx.out_dir, eval_dataset=evald, config_record=config_to_dict(c)
-    ).fit(resume=ctx.resume, progress=ctx.progress)
-    return result.summary()
+    return ctx.fit(model, train, c, eval_dataset=evald).summary()

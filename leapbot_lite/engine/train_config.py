@@ -11,15 +11,8 @@ from leapbot_lite.config import check
 
 PRECISIONS = ("auto", "fp32", "bf16")
 # TrainConfig fields that may change between a run and its resume without changing the result.
-RESUME_IGNORED = (
-    "ckpt_every",
-    "keep_last",
-    "eval_every",
-    "eval_batch_size",
-    "log_every",
-    "device",
-    "num_workers",
-)
+RESUME_IGNORED = ("ckpt_every", "keep_last", "eval_every", "eval_batch_size", "log_every", "device",
+                  "num_workers")
 
 
 @dataclass
@@ -56,41 +49,28 @@ class TrainConfig:
             check(isinstance(v, int) and v >= 0, name, "an int >= 0", v)
         check(self.lr > 0, "lr", "> 0", self.lr)
         check(self.weight_decay >= 0, "weight_decay", ">= 0", self.weight_decay)
-        check(
-            len(self.betas) == 2 and all(0 <= b < 1 for b in self.betas),
-            "betas",
-            "two values in [0, 1)",
-            self.betas,
-        )
+        check(len(self.betas) == 2 and all(0 <= b < 1 for b in self.betas), "betas",
+              "two values in [0, 1)", self.betas)
         check(0 <= self.min_lr_ratio <= 1, "min_lr_ratio", "in [0, 1]", self.min_lr_ratio)
-        check(
-            self.grad_clip is None or self.grad_clip > 0, "grad_clip", "None or > 0", self.grad_clip
-        )
-        check(
-            self.ema_decay is None or 0 < self.ema_decay < 1,
-            "ema_decay",
-            "None or in (0, 1)",
-            self.ema_decay,
-        )
-        check(
-            self.batch_size % self.grad_accum == 0,
-            "batch_size",
-            f"a multiple of grad_accum={self.grad_accum}",
-            self.batch_size,
-        )
-        check(
-            self.eval_batch_size is None or self.eval_batch_size >= 1,
-            "eval_batch_size",
-            "None or >= 1",
-            self.eval_batch_size,
-        )
+        check(self.grad_clip is None or self.grad_clip > 0, "grad_clip", "None or > 0",
+              self.grad_clip)
+        check(self.ema_decay is None or 0 < self.ema_decay < 1, "ema_decay", "None or in (0, 1)",
+              self.ema_decay)
+        check(self.batch_size % self.grad_accum == 0, "batch_size",
+              f"a multiple of grad_accum={self.grad_accum}", self.batch_size)
+        check(self.eval_batch_size is None or self.eval_batch_size >= 1, "eval_batch_size",
+              "None or >= 1", self.eval_batch_size)
         check(self.precision in PRECISIONS, "precision", f"one of {PRECISIONS}", self.precision)
-        check(
-            self.device == "auto" or self.device.split(":")[0] in ("cpu", "cuda"),
-            "device",
-            "'auto', 'cpu' or 'cuda[:i]'",
-            self.device,
-        )
+        check(self.device == "auto" or self.device.split(":")[0] in ("cpu", "cuda"), "device",
+              "'auto', 'cpu' or 'cuda[:i]'", self.device)
+
+
+def preset_row(table: dict, scale: str) -> dict:
+    """A copy of the preset table row ``table[scale]``, its ``train`` dict as a TrainConfig."""
+    check(scale in table, "scale", f"one of {tuple(table)}", scale)
+    row = dict(table[scale])
+    row["train"] = TrainConfig(**row["train"])
+    return row
 
 
 @dataclass
@@ -112,9 +92,5 @@ class TrainResult:
 
     def summary(self) -> dict:
         """The JSON-able part a training stage returns: steps, final_loss, losses, eval."""
-        return {
-            "steps": self.steps,
-            "final_loss": self.final_loss,
-            "losses": self.losses,
-            "eval": self.final_eval,
-        }
+        return {"steps": self.steps, "final_loss": self.final_loss, "losses": self.losses,
+                "eval": self.final_eval}

@@ -69,7 +69,7 @@ def to_device(batch: Any, device: torch.device) -> Any:
         return batch.to(device, non_blocking=True)
     if isinstance(batch, dict):
         return {k: to_device(v, device) for k, v in batch.items()}
-    if isinstance(batch, (list, tuple)) and not isinstance(batch, str):
+    if isinstance(batch, (list, tuple)):
         return type(batch)(to_device(v, device) for v in batch)
     return batch
 
@@ -81,13 +81,9 @@ def rng_state() -> dict:
     return {
         "torch": torch.get_rng_state(),
         "cuda": list(torch.cuda.get_rng_state_all()) if torch.cuda.is_available() else [],
-        "numpy": {
-            "name": np_state[0],
-            "keys": torch.from_numpy(np_state[1].astype(np.int64)),
-            "pos": int(np_state[2]),
-            "has_gauss": int(np_state[3]),
-            "gauss": float(np_state[4]),
-        },
+        "numpy": {"name": np_state[0], "keys": torch.from_numpy(np_state[1].astype(np.int64)),
+                  "pos": int(np_state[2]), "has_gauss": int(np_state[3]),
+                  "gauss": float(np_state[4])},
         "python": {"version": py_state[0], "state": list(py_state[1]), "gauss": py_state[2]},
     }
 
@@ -97,9 +93,8 @@ def set_rng_state(state: dict) -> None:
     if torch.cuda.is_available() and state["cuda"]:
         torch.cuda.set_rng_state_all(state["cuda"][: torch.cuda.device_count()])
     n = state["numpy"]
-    np.random.set_state(
-        (n["name"], n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["gauss"])
-    )
+    np.random.set_state((n["name"], n["keys"].numpy().astype(np.uint32), n["pos"],
+                         n["has_gauss"], n["gauss"]))
     p = state["python"]
     random.setstate((p["version"], tuple(p["state"]), p["gauss"]))
 
@@ -150,30 +145,16 @@ class Trainer:
     is called for every logged step on rank 0.
     """
 
-    def __init__(
-        self,
-        model: nn.Module,
-        train_dataset,
-        cfg: TrainConfig,
-        out_dir,
-        eval_dataset=None,
-        collate_fn: Callable | None = None,
-        config_record: dict | None = None,
-        on_log: Callable[[Path, dict], None] | None = None,
-    ):
+    def __init__(self, model: nn.Module, train_dataset, cfg: TrainConfig, out_dir,
+                 eval_dataset=None, collate_fn: Callable | None = None,
+                 config_record: dict | None = None,
+                 on_log: Callable[[Path, dict], None] | None = None):
         check(isinstance(cfg, TrainConfig), "cfg", "a TrainConfig", type(cfg).__name__)
-        check(
-            callable(getattr(model, "loss", None)),
-            "model",
-            "an nn.Module with .loss(batch)",
-            type(model).__name__,
-        )
-        check(
-            hasattr(train_dataset, "__len__") and hasattr(train_dataset, "__getitem__"),
-            "train_dataset",
-            "a map-style dataset (__len__, __getitem__)",
-            type(train_dataset).__name__,
-        )
+        check(callable(getattr(model, "loss", None)), "model", "an nn.Module with .loss(batch)",
+              type(model).__name__)
+        check(hasattr(train_dataset, "__len__") and hasattr(train_dataset, "__getitem__"),
+              "train_dataset", "a map-style dataset (__len__, __getitem__)",
+              type(train_dataset).__name__)
         self.model, self.train_dataset, self.cfg = model, train_dataset, cfg
         self.eval_dataset, self.out_dir = eval_dataset, Path(out_dir)
         if collate_fn is None:
@@ -195,11 +176,8 @@ class Trainer:
         saved = {**saved, "train": _resumable(saved.get("train", {}))}
         diffs = diff_configs(saved, self.run_record())
         if diffs:
-            raise ConfigError(
-                f"{path}: config does not match this run (checkpoint != current): "
-                + "; ".join(diffs)
-                + " - use the same settings or start without resume"
-            )
+            raise ConfigError(f"{path}: config does not match this run (checkpoint != current): "
+                              f"{'; '.join(diffs)} - use the same settings or start without resume")
 
     # ------------------------------------------------------------------ pieces
 
@@ -246,41 +224,21 @@ class Trainer:
             return None
         from torch.utils.data import DataLoader
 
-        plan = _micro_batches(
-            copy.deepcopy(sampler), self.cfg.steps - start, self.cfg.grad_accum, info
-        )
+        plan = _micro_batches(copy.deepcopy(sampler), self.cfg.steps - start, self.cfg.grad_accum,
+                              info)
         g = torch.Generator().manual_seed(self.cfg.seed + 1 + start)
-        return iter(
-            DataLoader(
-                self.train_dataset,
-                batch_sampler=plan,
-                num_workers=self.cfg.num_workers,
-                collate_fn=self.collate_fn,
-                pin_memory=device.type == "cuda",
-                generator=g,
-            )
-        )
+        return iter(DataLoader(self.train_dataset, batch_sampler=plan,
+                               num_workers=self.cfg.num_workers, collate_fn=self.collate_fn,
+                               pin_memory=device.type == "cuda", generator=g))
 
     def _save(self, step: int, optimizer, schedule, sampler, ema, info, last_loss: float) -> None:
         rngs = D.all_gather_objects(rng_state(), info)
         if info.is_main:
-            state = {
-                "config": self.run_record(),
-                "optimizer": optimizer.state_dict(),
-                "schedule": schedule.state_dict(),
-                "sampler": sampler.state_dict(),
-                "rng": rngs,
-                "world_size": info.world_size,
-                "last_loss": float(last_loss),
-            }
-            path = ckpt_io.save_checkpoint(
-                self.ckpt_dir,
-                step,
-                self.model.state_dict(),
-                state,
-                ema.state_dict() if ema else None,
-                self.cfg.keep_last,
-            )
+            state = {"config": self.run_record(), "optimizer": optimizer.state_dict(),
+                     "schedule": schedule.state_dict(), "sampler": sampler.state_dict(),
+                     "rng": rngs, "world_size": info.world_size, "last_loss": float(last_loss)}
+            path = ckpt_io.save_checkpoint(self.ckpt_dir, step, self.model.state_dict(), state,
+                                           ema.state_dict() if ema else None, self.cfg.keep_last)
             log.info("checkpoint %s", path)
         D.barrier(info)
 
@@ -311,17 +269,11 @@ class Trainer:
 
     def fit(self, resume: bool = False, progress: bool = True) -> TrainResult:
         cfg, model = self.cfg, self.model
-        info = D.init_distributed(
-            "cuda"
-            if cfg.device.startswith("cuda") or (cfg.device == "auto" and torch.cuda.is_available())
-            else "cpu"
-        )
-        check(
-            cfg.batch_size % (cfg.grad_accum * info.world_size) == 0,
-            "batch_size",
-            f"a multiple of grad_accum * world_size = {cfg.grad_accum * info.world_size}",
-            cfg.batch_size,
-        )
+        cuda = cfg.device.startswith("cuda") or (cfg.device == "auto" and torch.cuda.is_available())
+        info = D.init_distributed("cuda" if cuda else "cpu")
+        check(cfg.batch_size % (cfg.grad_accum * info.world_size) == 0, "batch_size",
+              f"a multiple of grad_accum * world_size = {cfg.grad_accum * info.world_size}",
+              cfg.batch_size)
         device = resolve_device(cfg.device, info)
         bf16 = use_bf16(cfg.precision, device)
         model.to(device)
@@ -345,11 +297,8 @@ class Trainer:
                 ema.load_state_dict(ckpt["ema"])  # copied onto the shadow's device
             rngs = st["rng"]
             if len(rngs) != info.world_size:
-                log.warning(
-                    "checkpoint from %d processes resumed on %d: RNG streams re-seeded",
-                    len(rngs),
-                    info.world_size,
-                )
+                log.warning("checkpoint from %d processes resumed on %d: RNG streams re-seeded",
+                            len(rngs), info.world_size)
                 seed_everything(cfg.seed + info.rank + 7919 * ckpt["step"])
             else:
                 set_rng_state(rngs[info.rank])
@@ -359,19 +308,14 @@ class Trainer:
             seed_everything(cfg.seed + info.rank)
         history = read_metrics(self.metrics_path, start) if start else []
         if info.is_main and self.metrics_path.exists():  # drop lines logged after the checkpoint
-            atomic_write_bytes(
-                self.metrics_path, "".join(json.dumps(h) + "\n" for h in history).encode()
-            )
+            atomic_write_bytes(self.metrics_path,
+                               "".join(json.dumps(h) + "\n" for h in history).encode())
 
         module = D.wrap_ddp(model, info, device, cfg.find_unused_parameters)
         loader = self._loader(sampler, start, info, device)
         total, n_micro = cfg.steps, cfg.grad_accum
-        bar = progress_bar(
-            total=total,
-            initial=start,
-            desc=f"train {self.out_dir.name}",
-            enable=progress and info.is_main,
-        )
+        bar = progress_bar(total=total, initial=start, desc=f"train {self.out_dir.name}",
+                           enable=progress and info.is_main)
         t0 = time.perf_counter()
         try:
             for step in range(start, total):
@@ -387,10 +331,8 @@ class Trainer:
                     else:
                         idx = shard(indices, a, n_micro, info.rank, info.world_size)
                         batch = self._batch(self.train_dataset, idx, device)
-                    sync = contextlib.nullcontext()
-                    if info.enabled and a < n_micro - 1:
-                        sync = module.no_sync()
-                    with sync:
+                    last = not info.enabled or a == n_micro - 1
+                    with contextlib.nullcontext() if last else module.no_sync():
                         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
                             loss, metrics = module(batch)
                         (loss / n_micro).backward()
@@ -411,14 +353,9 @@ class Trainer:
                 if is_last or done % cfg.log_every == 0 or do_eval:
                     keys = sorted(sums)
                     vals = D.all_reduce_mean(torch.stack([sums[k] for k in keys]), info).tolist()
-                    rec = {
-                        "step": done,
-                        **dict(zip(keys, vals)),
-                        "lr": lr,
-                        "grad_norm": float(grad_norm),
-                        "epoch": sampler.epoch,
-                        "wall_s": round(time.perf_counter() - t0, 3),
-                    }
+                    rec = {"step": done, **dict(zip(keys, vals)), "lr": lr,
+                           "grad_norm": float(grad_norm), "epoch": sampler.epoch,
+                           "wall_s": round(time.perf_counter() - t0, 3)}
                     last_loss = rec["loss"]
                     if not math.isfinite(last_loss):
                         raise FloatingPointError(

@@ -26,14 +26,6 @@ def check_steps(steps: int | None) -> int | None:
     return steps
 
 
-def check_sampler(sampler: str) -> str:
-    """``"cached"`` or ``"joint"`` (``policy.model.SAMPLERS``)."""
-    from leapbot_lite.policy.model import SAMPLERS
-
-    check(sampler in SAMPLERS, "sampler", f"one of {SAMPLERS}", sampler)
-    return sampler
-
-
 class WorldActionAgent:
     """A trained ``policy`` artifact (its JEPA and ISAE found from its recorded latent sources)
     for closed-loop control.
@@ -74,6 +66,8 @@ class WorldActionAgent:
                sampler) -> None:
         """``obs_clip``: the observation clip (default: the one the model's latents were
         encoded with); ``_keep``: how many earlier frames it needs."""
+        from leapbot_lite.policy.model import SAMPLERS
+
         self.model, self.fx, self.isae = model, fx, isae
         rec = getattr(model, "record", None) or {}
         self.obs_clip = obs_clip or rec.get("latents", {}).get("obs_clip", "repeat")
@@ -83,7 +77,8 @@ class WorldActionAgent:
         self.execute = model.execute(execute)
         self.steps, self.seed = check_steps(steps), int(seed)
         self.temperature = model.temperature(temperature)
-        self.sampler = check_sampler(sampler)
+        check(sampler in SAMPLERS, "sampler", f"one of {SAMPLERS}", sampler)
+        self.sampler = sampler
         self._queue: list[np.ndarray] = []
         self._info: dict = {}
 
@@ -128,15 +123,14 @@ class WorldActionAgent:
         return future_latents(self.model, torch.as_tensor(z_obs)[None], ctx)[0]
 
     def act(self, obs) -> np.ndarray:
-        new = not self._queue
-        if new:
+        self._new = not self._queue
+        if self._new:
             chunk = self.predict(obs)
             self._queue = list(chunk[: self.execute])
             self.n_chunks += 1
             # the tool path the chunk implies: FK of each predicted joint target (for the viewer)
             tcp = np.stack([self.env.fk_tcp(a[:6]) for a in chunk]).astype(np.float32)
             self._info = {"predicted_tcp": tcp.tolist(), "executed": self.execute}
-        self._new = new
         # the camera frames of the last steps: the earlier frames of the next observation clip
         if self._keep:
             self._history = [*self._history, {v: obs[v] for v in ("third", "wrist")}][-self._keep:]
@@ -149,8 +143,6 @@ class WorldActionAgent:
 
 def predicted_paths(agent_info: list[dict]) -> list[tuple[int, np.ndarray, int]]:
     """``rollout(...)["agent_info"]`` -> viewer's ``predicted_tcp``: ``(step, (H, 3), R)`` list."""
-    out = []
-    for step, info in enumerate(agent_info):
-        if info.get("new_chunk") and "predicted_tcp" in info:
-            out.append((step, np.asarray(info["predicted_tcp"], np.float32), int(info["executed"])))
-    return out
+    return [(step, np.asarray(info["predicted_tcp"], np.float32), int(info["executed"]))
+            for step, info in enumerate(agent_info)
+            if info.get("new_chunk") and "predicted_tcp" in info]

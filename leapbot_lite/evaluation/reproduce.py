@@ -19,8 +19,8 @@ import time
 from pathlib import Path
 
 from leapbot_lite.config import check, diff_configs, get_scale
-from leapbot_lite.evaluation.tables import AXES as _ALL_AXES
 from leapbot_lite.io import atomic_write_json, read_json
+from leapbot_lite.sim.perturbations import PERTURBATION_AXES as _ALL_AXES
 
 log = logging.getLogger(__name__)
 
@@ -37,11 +37,16 @@ _APPEARANCE = ("camera", "language", "lighting", "background", "noise")
 _SWAP = {"obj_t1_windows": 8, "obj_t1_alternatives": 3}
 
 
+def _varied(axes, policy: dict | None = None, **demos) -> dict:
+    """Demos varied along ``axes`` at TRAIN_VARIATION (plus ``demos``' own fields), and the
+    ``policy`` fields when given."""
+    spec = {"demos": {"perturb": {a: TRAIN_VARIATION for a in axes}, **demos}}
+    return spec if policy is None else {**spec, "policy": dict(policy)}
+
+
 def _no_dropout(axes, policy: dict, **demos) -> dict:
-    """Demos varied along ``axes`` at TRAIN_VARIATION (plus ``demos``' own fields), policy
-    without proprio dropout, plus ``policy``'s own fields."""
-    return {"demos": {"perturb": {a: TRAIN_VARIATION for a in axes}, **demos},
-            "policy": {"proprio_dropout": 0.0, **policy}}
+    """:func:`_varied`, the policy without proprio dropout plus ``policy``'s own fields."""
+    return _varied(axes, {"proprio_dropout": 0.0, **policy}, **demos)
 
 
 def _no_layout_no_dropout(policy: dict, **demos) -> dict:
@@ -61,21 +66,16 @@ VARIANTS: dict[str, dict] = {
     "paper_faithful": {"policy": "paper"},   # policy.model.paper_settings()
     "full_joint": {"agent": {"sampler": "joint"}},
     "parity": {"policy": {"mot.mask_variant": "parity"}},
-    "varied_demos": {"demos": {"perturb": {a: TRAIN_VARIATION for a in _ALL_AXES}}},
-    "varied_camera": {"demos": {"perturb": {"camera": TRAIN_VARIATION}}},
-    "varied_camera_robot": {"demos": {"perturb": {"camera": TRAIN_VARIATION,
-                                                  "robot": TRAIN_VARIATION}}},
-    "varied_no_robot": {"demos": {"perturb": {a: TRAIN_VARIATION for a in (
-        "camera", "language", "lighting", "background", "noise", "layout")}}},
-    "varied_appearance": {"demos": {"perturb": {a: TRAIN_VARIATION for a in _APPEARANCE}}},
-    "varied_layout": {"demos": {"perturb": {"layout": TRAIN_VARIATION}}},
-    "varied_layout_swap": {"demos": {"perturb": {"layout": TRAIN_VARIATION}}, "policy": {**_SWAP}},
+    "varied_demos": _varied(_ALL_AXES),
+    "varied_camera": _varied(["camera"]),
+    "varied_camera_robot": _varied(["camera", "robot"]),
+    "varied_no_robot": _varied([a for a in _ALL_AXES if a != "robot"]),
+    "varied_appearance": _varied(_APPEARANCE),
+    "varied_layout": _varied(["layout"]),
+    "varied_layout_swap": _varied(["layout"], _SWAP),
     "varied_layout_swap_nodrop": _no_dropout(["layout"], _SWAP),
-    "varied_layout_swap16": {"demos": {"perturb": {"layout": TRAIN_VARIATION}},
-                             "policy": {**_SWAP, "obj_t1_windows": 16}},
-    "varied_camera_robot_nodrop": {"demos": {"perturb": {"camera": TRAIN_VARIATION,
-                                                         "robot": TRAIN_VARIATION}},
-                                   "policy": {"proprio_dropout": 0.0}},
+    "varied_layout_swap16": _varied(["layout"], {**_SWAP, "obj_t1_windows": 16}),
+    "varied_camera_robot_nodrop": _no_dropout(["camera", "robot"], {}),
     "varied_appearance_robot_nodrop": _no_layout_no_dropout({}),
     "varied_appearance_robot_r16": _no_layout_no_dropout({"early_repeat": 16}),
     "varied_appearance_robot_12k": _no_layout_no_dropout({"train.steps": 12000}),
@@ -87,8 +87,7 @@ VARIANTS: dict[str, dict] = {
     "varied_demos_nodrop_18k": _no_dropout(_ALL_AXES, {"train.steps": 18000}),
     "varied_demos_swap": _no_dropout(_ALL_AXES, _SWAP),
     "varied_demos_swap_18k": _no_dropout(_ALL_AXES, {**_SWAP, "train.steps": 18000}),
-    "varied_appearance_18k": {"demos": {"perturb": {a: TRAIN_VARIATION for a in _APPEARANCE}},
-                              "policy": {"train.steps": 18000}},
+    "varied_appearance_18k": _varied(_APPEARANCE, {"train.steps": 18000}),
     "full_seed1": {"policy": {"train.seed": 1}},
     "full_seed2": {"policy": {"train.seed": 2}},
     "paper_faithful_seed1": {"policy": "paper", "policy_seed": 1},
@@ -109,6 +108,8 @@ VARIED = tuple(v for v in VARIANTS if v.startswith("varied_"))
 FULL_BUDGET = ("paper_faithful", "full_joint", "parity", "full_seed1", "full_seed2",
                "paper_faithful_seed1", "paper_faithful_seed2", *VARIED)
 _SEV = f" (severity <= {TRAIN_VARIATION})"   # the end of the varied_* labels
+_OTHER = "the step-0 object loss also at t = 1, for other instructions"
+_ALL_NODROP = "full model, demos varied along all seven axes, no proprio dropout"
 VARIANT_LABELS = {
     "full": "full model (semantic context + anchor dynamics, SIGReg ISAE, adapted JEPA)",
     "no_semantic": "no semantic context and no vision (instruction + proprio only)",
@@ -129,8 +130,7 @@ VARIANT_LABELS = {
     "varied_appearance": "full model on demonstrations varied along camera, language, lighting, "
                          "background and noise" + _SEV,
     "varied_layout": "full model on demonstrations whose object layout varies" + _SEV,
-    "varied_layout_swap": "the same as varied_layout, the step-0 object loss also at t = 1, for "
-                          "other instructions",
+    "varied_layout_swap": f"the same as varied_layout, {_OTHER}",
     "varied_layout_swap_nodrop": "the same as varied_layout_swap, no proprio dropout",
     "varied_layout_swap16": "the same as varied_layout_swap, 16 step-0 windows per batch (not 8)",
     "varied_camera_robot_nodrop": "full model without proprio dropout, on demonstrations whose "
@@ -140,18 +140,14 @@ VARIANT_LABELS = {
     "varied_appearance_robot_r16": "the same, step-0 windows drawn 16x (not 80x) as often",
     "varied_appearance_robot_12k": "the same as varied_appearance_robot_nodrop, 12000 steps",
     "varied_appearance_robot_18k": "the same as varied_appearance_robot_nodrop, 18000 steps",
-    "varied_demos_nodrop_18k": "full model, demos varied along all seven axes, no proprio "
-                               "dropout, 18000 steps",
+    "varied_demos_nodrop_18k": f"{_ALL_NODROP}, 18000 steps",
     "varied_appearance_18k": "the same as varied_appearance, 18000 steps",
-    "varied_demos_swap": "full model, demos varied along all seven axes, no proprio dropout, the "
-                         "step-0 object loss also at t = 1, for other instructions",
-    "varied_demos_swap_18k": "the same as varied_demos_nodrop_18k, the step-0 object loss also at "
-                             "t = 1, for other instructions",
+    "varied_demos_swap": f"{_ALL_NODROP}, {_OTHER}",
+    "varied_demos_swap_18k": f"the same as varied_demos_nodrop_18k, {_OTHER}",
     "varied_appearance_robot_3000": "the same as varied_appearance_robot_nodrop, 3000 demos",
     "varied_appearance_robot_t1": "the same as varied_appearance_robot_nodrop, the step-0 "
                                   "windows' object loss also read at t = 1",
-    "varied_appearance_robot_swap": "the same as varied_appearance_robot_nodrop, the step-0 "
-                                    "object loss also at t = 1, for other instructions",
+    "varied_appearance_robot_swap": f"the same as varied_appearance_robot_nodrop, {_OTHER}",
     "varied_appearance_robot_swap_18k": "the same as varied_appearance_robot_swap, 18000 steps",
     "full_seed1": "full model, training seed 1",
     "full_seed2": "full model, training seed 2",
@@ -426,7 +422,6 @@ def _reproduce(scale, out, chosen, plans, worlds, cfg, results, progress) -> dic
     """The stages, then the evaluations, recorded in ``results`` (see :func:`reproduce`)."""
     from leapbot_lite.engine.pipeline import ensure
     from leapbot_lite.evaluation import tables
-    from leapbot_lite.sim.perturbations import PERTURBATION_AXES
 
     timings = results.data.setdefault("stage_wall_s", {})
     t0 = time.perf_counter()
@@ -448,7 +443,7 @@ def _reproduce(scale, out, chosen, plans, worlds, cfg, results, progress) -> dic
     variants = ["full"] + [v for v in ("raw_visual", "no_semantic", *VARIED) if v in chosen]
     for variant in variants:
         pdir = full if variant == "full" else policy_for(plans[variant], scale, progress)
-        for axis in PERTURBATION_AXES:
+        for axis in _ALL_AXES:
             _evaluate_cached(results, f"{variant}/perturb/{axis}", pdir, worlds[variant],
                              cfg.perturb_episodes, cfg.seed, {axis: cfg.perturb_level}, None,
                              progress)

@@ -5,11 +5,14 @@ from __future__ import annotations
 from pathlib import Path
 
 from leapbot_lite.evaluation import paper_numbers as paper
+from leapbot_lite.evaluation.reproduce import FULL_BUDGET, VARIANT_LABELS
 from leapbot_lite.evaluation.stats import wilson_interval
 from leapbot_lite.io import atomic_write_bytes
+from leapbot_lite.sim.perturbations import PERTURBATION_AXES as AXES
 
-AXES = ("camera", "robot", "language", "lighting", "background", "noise", "layout")
-
+_SWAP = "step-0 object loss at t = 1 for other instructions"
+_NO_LAYOUT = "ours: no proprio dropout, demos varied along all but layout"
+_ALL_NODROP = "ours: no proprio dropout, demos varied along all seven axes"
 # the rows of the perturbation table, in order: (variant, label); the "_tool" ones come from
 # records merged from commit fdb038f
 PERTURBATION_ROWS = (
@@ -19,31 +22,22 @@ PERTURBATION_ROWS = (
     ("varied_appearance", "ours: full model, demos varied along all but robot and layout"),
     ("varied_camera", "ours: full model, demos with varied camera pose"),
     ("varied_layout", "ours: full model, demos with varied layout"),
-    ("varied_layout_swap", "ours: the same, step-0 object loss at t = 1 for other instructions"),
+    ("varied_layout_swap", f"ours: the same, {_SWAP}"),
     ("varied_layout_swap16", "ours: the same, 16 step-0 windows per batch"),
-    ("varied_layout_swap_nodrop", "ours: demos with varied layout, step-0 object loss at t = 1 for "
-                                  "other instructions, no proprio dropout"),
+    ("varied_layout_swap_nodrop", f"ours: demos with varied layout, {_SWAP}, no proprio dropout"),
     ("varied_camera_robot", "ours: full model, demos with varied camera pose and robot start pose"),
     ("varied_camera_robot_nodrop", "ours: the same, no proprio dropout"),
-    ("varied_appearance_robot_nodrop", "ours: no proprio dropout, demos varied along all but "
-                                       "layout"),
+    ("varied_appearance_robot_nodrop", _NO_LAYOUT),
     ("varied_appearance_robot_r16", "ours: the same, step-0 windows 16x (not 80x)"),
-    ("varied_appearance_robot_12k", "ours: no proprio dropout, demos varied along all but "
-                                    "layout, 12000 steps"),
+    ("varied_appearance_robot_12k", f"{_NO_LAYOUT}, 12000 steps"),
     ("varied_appearance_robot_18k", "ours: the same, 18000 steps"),
-    ("varied_appearance_robot_3000", "ours: no proprio dropout, demos varied along all but "
-                                     "layout, 3000 demos"),
-    ("varied_appearance_robot_t1", "ours: no proprio dropout, demos varied along all but layout, "
-                                   "step-0 object loss also at t = 1"),
-    ("varied_appearance_robot_swap", "ours: no proprio dropout, demos varied along all but "
-                                     "layout, step-0 object loss at t = 1 for other instructions"),
+    ("varied_appearance_robot_3000", f"{_NO_LAYOUT}, 3000 demos"),
+    ("varied_appearance_robot_t1", f"{_NO_LAYOUT}, step-0 object loss also at t = 1"),
+    ("varied_appearance_robot_swap", f"{_NO_LAYOUT}, {_SWAP}"),
     ("varied_appearance_robot_swap_18k", "ours: the same, 18000 steps"),
-    ("varied_demos_nodrop_18k", "ours: no proprio dropout, demos varied along all seven axes, "
-                                "18000 steps"),
-    ("varied_demos_swap_18k", "ours: the same, step-0 object loss at t = 1 for other "
-                              "instructions"),
-    ("varied_demos_swap", "ours: no proprio dropout, demos varied along all seven axes, step-0 "
-                          "object loss at t = 1 for other instructions"),
+    ("varied_demos_nodrop_18k", f"{_ALL_NODROP}, 18000 steps"),
+    ("varied_demos_swap_18k", f"ours: the same, {_SWAP}"),
+    ("varied_demos_swap", f"{_ALL_NODROP}, {_SWAP}"),
     ("varied_appearance_18k", "ours: full model, demos varied along camera, language, lighting, "
                               "background, noise, 18000 steps"),
     ("varied_camera_robot_tool", "ours: demos with varied camera pose and robot start pose, "
@@ -53,6 +47,16 @@ PERTURBATION_ROWS = (
     ("raw_visual", "ours: (a) raw frames, no semantic"),
     ("no_semantic", "ours: no semantic, no vision"),
 )
+
+
+def _row(*cells) -> str:
+    """One markdown table row of ``cells``."""
+    return "| " + " | ".join(map(str, cells)) + " |"
+
+
+def _head(*names) -> list[str]:
+    """A markdown table's header row and its separator."""
+    return [_row(*names), "|" + "---|" * len(names)]
 
 
 def _pct(res: dict | None) -> str:
@@ -76,20 +80,18 @@ def _label(name: str, res: dict | None, ev: dict, budget: str = "clean") -> str:
 def main_table(r: dict) -> str:
     """The full model, the variants evaluated on the full model's budget (``FULL_BUDGET``)
     and the expert, on the same held-out seeds."""
-    from leapbot_lite.evaluation.reproduce import FULL_BUDGET, VARIANT_LABELS
-
     ev = r["evaluations"]
     lines = [f"# Closed-loop success ({r['scale']} scale)", "",
              "Success rate in % with the 95% Wilson interval, held-out scene seeds (>= 1e6).", "",
-             "| agent | success | mean length | failures |", "|---|---|---|---|"]
+             *_head("agent", "success", "mean length", "failures")]
     rows = [("LeapBot-lite full model", ev.get("full/clean"))]
     rows += [(_label(VARIANT_LABELS[v], ev.get(f"{v}/clean"), ev), ev.get(f"{v}/clean"))
              for v in FULL_BUDGET]
     rows.append(("scripted expert (reference)", ev.get("expert/clean")))
     for name, res in rows:
         if res:
-            lines.append(f"| {name} | {_pct(res)} | {res['mean_length']:.1f} | "
-                         f"{res['failure_reasons'] or '-'} |")
+            lines.append(_row(name, _pct(res), f"{res['mean_length']:.1f}",
+                              res["failure_reasons"] or "-"))
     spreads = [(label, s) for label, s in (("the full model", seed_spread(ev, "full")),
                                            ("paper_faithful", seed_spread(ev, "paper_faithful")))
                if s["seeds"] > 1]
@@ -112,9 +114,9 @@ def seed_spread(ev: dict, variant: str) -> dict:
         if other["episodes"] == base["episodes"] and other.get("seeds") == base.get("seeds"):
             rates.append(100 * other["success_rate"])
         k += 1
-    return {"seeds": len(rates), "rates": rates, "mean": sum(rates) / len(rates) if rates else
-            float("nan"), "min": min(rates, default=float("nan")),
-            "max": max(rates, default=float("nan"))}
+    nan = float("nan")
+    return {"seeds": len(rates), "rates": rates, "mean": sum(rates) / len(rates) if rates else nan,
+            "min": min(rates, default=nan), "max": max(rates, default=nan)}
 
 
 def _half_width_at_half(n: int) -> float:
@@ -126,35 +128,29 @@ def _half_width_at_half(n: int) -> float:
 def perturbation_table(r: dict) -> str:
     ev = r["evaluations"]
     level = r["config"]["perturb_level"]
-    head = "| model | episodes per axis | " + " | ".join(a.capitalize() for a in AXES) + " | Avg. |"
     body, counts = [], set()
     for variant, label in PERTURBATION_ROWS:
         rows = [ev.get(f"{variant}/perturb/{a}") for a in AXES]
         if not any(rows):
             continue
-        vals = [100 * x["success_rate"] if x else float("nan") for x in rows]
-        done = [v for v in vals if v == v]
-        cells = [f"{v:.0f}" if v == v else "-" for v in vals]
+        done = [100 * x["success_rate"] for x in rows if x]
+        cells = [f"{100 * x['success_rate']:.0f}" if x else "-" for x in rows]
         n = sorted({x["episodes"] for x in rows if x})
         counts.update(n)
-        body.append(f"| {label} | {'/'.join(map(str, n))} | " + " | ".join(cells)
-                    + f" | {sum(done) / len(done):.1f} |")
+        body.append(_row(label, "/".join(map(str, n)), *cells, f"{sum(done) / len(done):.1f}"))
     spread = "; ".join(f"{n} episodes: about +-{_half_width_at_half(n):.0f} points"
                        for n in sorted(counts))
     lines = [f"# Seven-axis perturbations at severity {level} ({r['scale']} scale)", "",
              "Analog of the paper's Table 3 (LIBERO-Plus). Ours: success % over the episodes "
              f"per axis of each row (95% interval of a rate near 50 %: {spread}).", "",
-             head, "|" + "---|" * (len(AXES) + 3), *body]
+             *_head("model", "episodes per axis", *(a.capitalize() for a in AXES), "Avg."), *body]
     for label, row in (("paper: LeapBot-WA", paper.LIBERO_PLUS),
                        ("paper: Fast-WAM", paper.LIBERO_PLUS_FASTWAM)):
-        lines.append(f"| {label} | - | " + " | ".join(f"{row[a]:.1f}" for a in AXES)
-                     + f" | {row['avg']:.1f} |")
+        lines.append(_row(label, "-", *(f"{row[a]:.1f}" for a in AXES), f"{row['avg']:.1f}"))
     return "\n".join(lines) + "\n"
 
 
 def ablation_table(r: dict) -> str:
-    from leapbot_lite.evaluation.reproduce import FULL_BUDGET, VARIANT_LABELS
-
     ev = r["evaluations"]
     paper_row = {"full": f"{paper.MAIN_ABLATION['full']}",
                  "raw_visual": f"{paper.CONTEXT_ABLATION['no_semantic']} (`tab:ablation_1`)",
@@ -165,14 +161,14 @@ def ablation_table(r: dict) -> str:
              "Ours: closed-loop success % [95% Wilson]. Paper: LIBERO average success of the "
              "matching row of `tab:main_ablation` (SIGReg, JEPA rows) or `tab:ablation_1` "
              "(semantic context, future prediction); '-' where the paper has no such row.",
-             "", "| variant | ours | paper |", "|---|---|---|"]
+             "", *_head("variant", "ours", "paper")]
     full = ev.get("full/clean-ablation-budget")
     for v, label in VARIANT_LABELS.items():
         if v in FULL_BUDGET:  # on the full model's budget: the closed-loop table
             continue
         res = full if v == "full" else ev.get(f"{v}/clean")
-        label = _label(label, res, ev, "clean-ablation-budget")
-        lines.append(f"| {label} | {_pct(res)} | {paper_row.get(v, '-')} |")
+        lines.append(_row(_label(label, res, ev, "clean-ablation-budget"), _pct(res),
+                          paper_row.get(v, "-")))
     return "\n".join(lines) + "\n"
 
 
@@ -202,8 +198,8 @@ def efficiency_measurements(seconds: float) -> dict:
 def efficiency_table(r: dict) -> str:
     e = r["efficiency"]
     lines = ["# Efficiency: parameters vs per-chunk latency (10 Euler steps, batch 1, CPU)", "",
-             "| size | params (total) | params (inference path) | joint ms | cached ms | "
-             "cached/joint | ideal |", "|---|---|---|---|---|---|---|"]
+             *_head("size", "params (total)", "params (inference path)", "joint ms", "cached ms",
+                    "cached/joint", "ideal")]
     for s in ("toy", "small"):
         x = e[s]
         lines.append(f"| {s} | {x['params_total']:,} | {x['params_inference']:,} | "
@@ -231,11 +227,9 @@ def efficiency_figure(r: dict, path: Path) -> None:
                    label=f"{s}: joint denoising")
         ax.scatter(x["params_inference"], x["cached_ms"], marker=marker, c="tab:blue",
                    label=f"{s}: cached (anchor pruned)")
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel("parameters used")
-    ax.set_ylabel("per-chunk latency (ms, CPU)")
-    ax.set_title("Static semantic cache: cost per action chunk")
+    ax.set(xscale="log", yscale="log", xlabel="parameters used",
+           ylabel="per-chunk latency (ms, CPU)",
+           title="Static semantic cache: cost per action chunk")
     ax.legend(fontsize=7)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -245,18 +239,15 @@ def efficiency_figure(r: dict, path: Path) -> None:
 
 def write_all(r: dict, out: Path) -> list[Path]:
     """Write every table (markdown) and figure (png) of ``results.json`` into ``out``."""
-    from leapbot_lite.evaluation.reproduce import FULL_BUDGET
-
     out = Path(out)
     written = []
-    for name, fn in (("main", main_table), ("perturbation", perturbation_table),
-                     ("ablations", ablation_table), ("efficiency", efficiency_table)):
-        if name == "efficiency" and "efficiency" not in r:
-            continue
-        if name == "ablations" and not any(
-                k.endswith("/clean") and k.split("/")[0] not in ("full", "expert", *FULL_BUDGET)
-                for k in r["evaluations"]):
-            continue
+    tables = {"main": main_table, "perturbation": perturbation_table}
+    if any(k.endswith("/clean") and k.split("/")[0] not in ("full", "expert", *FULL_BUDGET)
+           for k in r["evaluations"]):
+        tables["ablations"] = ablation_table
+    if "efficiency" in r:
+        tables["efficiency"] = efficiency_table
+    for name, fn in tables.items():
         atomic_write_bytes(out / f"{name}.md", fn(r).encode())
         written.append(out / f"{name}.md")
     if "efficiency" in r:

@@ -54,15 +54,11 @@ def latent_sets(
 ) -> dict[str, torch.Tensor]:
     """The three ``(clips * n, d_z)`` latent sets of the comparison (raw projection, KL, SIGReg)."""
     check(tokens.dim() == 3, "tokens.shape", "(clips, n, D)", tuple(tokens.shape))
-    check(
-        isae_kl.cfg.d_z == isae_sig.cfg.d_z,
-        "d_z",
-        f"equal for both ISAEs ({isae_sig.cfg.d_z})",
-        isae_kl.cfg.d_z,
-    )
+    d_z = isae_sig.cfg.d_z
+    check(isae_kl.cfg.d_z == d_z, "d_z", f"equal for both ISAEs ({d_z})", isae_kl.cfg.d_z)
     raw = standardised_rows(tokens)
     return {
-        RAW: raw @ random_projection(raw.shape[1], isae_sig.cfg.d_z, seed),
+        RAW: raw @ random_projection(raw.shape[1], d_z, seed),
         KL: latent_rows(isae_kl, tokens),
         SIG: latent_rows(isae_sig, tokens),
     }

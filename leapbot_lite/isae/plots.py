@@ -122,18 +122,16 @@ def plot_projection_hist(
     import matplotlib.pyplot as plt
 
     if axes is None:
-        fig, axes = plt.subplots(1, len(sets), figsize=(4 * len(sets), 3.4), squeeze=False)
-    else:
-        fig = axes[0].figure
-        axes = [list(axes)]
+        axes = plt.subplots(1, len(sets), figsize=(4 * len(sets), 3.4), squeeze=False)[1][0]
+    fig = axes[0].figure
     grid = torch.linspace(-4, 4, 200)
     dens = torch.exp(-0.5 * grid**2) / math.sqrt(2 * math.pi)
-    for ax, (name, x) in zip(axes[0], sets.items()):
+    for ax, (name, x) in zip(axes, sets.items()):
         h = _projection(x, direction, num_directions, seed)
         ax.hist(h.numpy(), bins=bins, range=(-5, 5), density=True, alpha=0.6)
         ax.plot(grid, dens, "k", lw=1.2, label="N(0, 1)")
         ax.set_title(f"{name}\nmean {float(h.mean()):.2f}, std {float(h.std()):.2f}", fontsize=9)
-    axes[0][0].legend(fontsize=8)
+    axes[0].legend(fontsize=8)
     fig.suptitle(f"projection on direction {direction}", fontsize=10)
     fig.tight_layout()
     return fig

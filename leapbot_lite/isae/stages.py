@@ -10,6 +10,7 @@ ablation is ``leapbot train isae --set model.lambda_iso=0``.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import logging
 from dataclasses import dataclass, field
@@ -18,8 +19,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from leapbot_lite.config import ConfigError, check, config_to_dict, seed_everything
-from leapbot_lite.engine.train_config import TrainConfig
+from leapbot_lite.config import ConfigError, check, config_to_dict
+from leapbot_lite.engine.train_config import TrainConfig, preset_row
 from leapbot_lite.io import atomic_path, atomic_write_json
 from leapbot_lite.isae.model import ISAE, ISAEConfig
 
@@ -57,21 +58,16 @@ class ISAEStageConfig:
 
     def __post_init__(self):
         self.views = tuple(self.views)
-        check(
-            len(self.views) >= 1 and all(v in VIEWS for v in self.views),
-            "views",
-            f"a non-empty subset of {VIEWS}",
-            self.views,
-        )
+        check(len(self.views) >= 1 and all(v in VIEWS for v in self.views), "views",
+              f"a non-empty subset of {VIEWS}", self.views)
         for name in ("clip_stride", "max_clips", "feature_batch"):
             check(int(getattr(self, name)) >= 1, name, ">= 1", getattr(self, name))
         check(0.0 < self.eval_fraction < 1.0, "eval_fraction", "in (0, 1)", self.eval_fraction)
 
     @classmethod
     def preset(cls, scale: str) -> ISAEStageConfig:
-        check(scale in PRESETS, "scale", f"one of {tuple(PRESETS)}", scale)
-        row = dict(PRESETS[scale])
-        return cls(ISAEConfig.preset(scale), TrainConfig(**row.pop("train")), **row)
+        row = preset_row(PRESETS, scale)
+        return cls(ISAEConfig.preset(scale), **row)
 
 
 def config(scale: str) -> ISAEStageConfig:
@@ -90,7 +86,8 @@ def clip_length(fx) -> int:
 
 
 def clip_starts(lengths: list[int], clip: int, stride: int) -> list[tuple[int, int]]:
-    """``(episode, first frame)`` of every full clip (one at 0 for episodes shorter than ``clip``)."""
+    """``(episode, first frame)`` of every full clip (one at 0 for episodes shorter than
+    ``clip``)."""
     return [(e, s) for e, n in enumerate(lengths) for s in range(0, max(1, n - clip + 1), stride)]
 
 
@@ -102,15 +99,8 @@ def _even_subset(items: list, k: int) -> list:
 
 
 @torch.no_grad()
-def extract_tokens(
-    fx,
-    episodes,
-    views=VIEWS,
-    clip_stride: int = 4,
-    max_clips: int = 256,
-    feature_batch: int = 16,
-    progress: bool = True,
-) -> torch.Tensor:
+def extract_tokens(fx, episodes, views=VIEWS, clip_stride: int = 4, max_clips: int = 256,
+                   feature_batch: int = 16, progress: bool = True) -> torch.Tensor:
     """JEPA tokens of demonstration clips: ``(clips * V, t' * h * w, D)`` float32.
 
     ``episodes``: an :class:`~leapbot_lite.data.EpisodeDir` (or a list of episode dicts with
@@ -120,14 +110,11 @@ def extract_tokens(
     from leapbot_lite.progress import progress as bar
 
     if hasattr(episodes, "episode"):
-
-        def get(e):
-            return episodes.episode(e, keys=tuple(views))
+        get = functools.partial(episodes.episode, keys=tuple(views))
     else:
         get = episodes.__getitem__
-    lengths = (
-        episodes.lengths() if hasattr(episodes, "lengths") else [len(e[views[0]]) for e in episodes]
-    )
+    lengths = (episodes.lengths() if hasattr(episodes, "lengths")
+               else [len(e[views[0]]) for e in episodes])
     check(len(lengths) >= 1, "episodes", "at least one episode", len(lengths))
     clip = clip_length(fx)
     starts = _even_subset(clip_starts(lengths, clip, clip_stride), max_clips)
@@ -144,12 +131,8 @@ def extract_tokens(
                 frames[view].append(video[np.clip(np.arange(s, s + clip), 0, len(video) - 1)])
         for view in views:
             F = torch.as_tensor(fx.encode(np.stack(frames[view])))  # (b, t', n, D)
-            check(
-                F.dim() == 4 and F.shape[-1] == fx.dim,
-                "fx.encode output",
-                f"(b, t', n, D={fx.dim})",
-                tuple(F.shape),
-            )
+            check(F.dim() == 4 and F.shape[-1] == fx.dim, "fx.encode output",
+                  f"(b, t', n, D={fx.dim})", tuple(F.shape))
             out.append(F.reshape(F.shape[0], -1, F.shape[-1]).float())
     return torch.cat(out)
 
@@ -183,9 +166,8 @@ class _Subset:
         return [full[i] for i in self.idx]
 
 
-def load_or_extract_tokens(
-    ctx_out: Path, fx, demos, c: ISAEStageConfig, progress: bool = True
-) -> dict:
+def load_or_extract_tokens(ctx_out: Path, fx, demos, c: ISAEStageConfig,
+                           progress: bool = True) -> dict:
     """``{"train": (clips, n, D), "eval": ...}``, cached atomically in ``tokens.safetensors``."""
     from safetensors.torch import load_file, save_file
 
@@ -198,9 +180,8 @@ def load_or_extract_tokens(
     n_eval_clips = max(8, int(c.max_clips * c.eval_fraction))
     splits = {"train": (train_idx, c.max_clips), "eval": (eval_idx or train_idx[-1:], n_eval_clips)}
     tokens = {
-        name: extract_tokens(
-            fx, _Subset(demos, idx), c.views, c.clip_stride, n, c.feature_batch, progress
-        )
+        name: extract_tokens(fx, _Subset(demos, idx), c.views, c.clip_stride, n, c.feature_batch,
+                             progress)
         for name, (idx, n) in splits.items()
     }
     with atomic_path(path) as tmp:
@@ -211,7 +192,6 @@ def load_or_extract_tokens(
 def build(ctx) -> dict:
     """Stage ``isae``: JEPA tokens of the demos (both views) -> trained ISAE in ``ctx.out_dir``."""
     from leapbot_lite.data import EpisodeDir
-    from leapbot_lite.engine.trainer import Trainer
     from leapbot_lite.isae.isotropy import isotropy_report
     from leapbot_lite.isae.isotropy import summary as iso_summary
     from leapbot_lite.jepa import load_feature_extractor
@@ -224,28 +204,18 @@ def build(ctx) -> dict:
         log.info("isae: token width d=%d taken from the feature extractor (preset %d)", fx.dim,
                  c.model.d)
     model_cfg = dataclasses.replace(c.model, d=int(fx.dim))
-    tc = ctx.train_config()
-    seed_everything(tc.seed)
+    ctx.seed()
     model = ISAE(model_cfg)
     model.fit_token_stats(tokens["train"])  # the standardisation, on the train tokens
     atomic_write_json(Path(ctx.out_dir) / "isae_config.json", config_to_dict(model_cfg))
-    result = Trainer(
-        model,
-        TokenDataset(tokens["train"]),
-        tc,
-        Path(ctx.out_dir),
-        eval_dataset=TokenDataset(tokens["eval"]),
-        config_record={"isae": config_to_dict(model_cfg), "stage": config_to_dict(c)},
-    ).fit(resume=ctx.resume, progress=ctx.progress)
+    result = ctx.fit(model, TokenDataset(tokens["train"]), {"isae": model_cfg, "stage": c},
+                     eval_dataset=TokenDataset(tokens["eval"]))
     model.eval()
-    summary = result.summary()
-    summary["reconstruction"] = model.reconstruction_cosine(tokens["eval"])
+    summary = {**result.summary(), "reconstruction": model.reconstruction_cosine(tokens["eval"])}
     with torch.no_grad():
         mu = model.encode(tokens["eval"])[0].reshape(-1, model_cfg.d_z)
-    summary["isotropy_eval"] = iso_summary(isotropy_report(mu))
-    summary["tokens"] = {k: list(v.shape) for k, v in tokens.items()}
-    summary["grid"] = list(fx.grid)
-    return summary
+    return {**summary, "isotropy_eval": iso_summary(isotropy_report(mu)),
+            "tokens": {k: list(v.shape) for k, v in tokens.items()}, "grid": list(fx.grid)}
 
 
 def load_isae(artifact_dir) -> ISAE:

@@ -6,24 +6,12 @@ Both run :meth:`FeatureExtractor.encode` on the same randomly initialised encode
 
 from __future__ import annotations
 
-import time
-
 import torch
 
+from leapbot_lite.bench import timed_loop
 from leapbot_lite.config import ConfigError, get_scale, seed_everything
 from leapbot_lite.jepa.features import FeatureExtractor
 from leapbot_lite.jepa.vit import Encoder, JEPAConfig, count_params
-
-
-def _rate(fn, frames_per_call: int, seconds: float) -> tuple[float, int]:
-    fn()  # warm-up (allocations, kernels)
-    n, t0 = 0, time.perf_counter()
-    while True:
-        fn()
-        n += 1
-        dt = time.perf_counter() - t0
-        if dt >= seconds:
-            return n * frames_per_call / dt, n
 
 
 def bench_features(args) -> dict:
@@ -42,15 +30,16 @@ def bench_features(args) -> dict:
     s, t = cfg.image_size, cfg.frames_per_clip
     frames = torch.randint(0, 256, (batch, t, s, s, 3), dtype=torch.uint8, generator=g)
 
-    def batched():
+    def batched(_):
         fx.encode(frames, batch_size=batch)
 
-    def single():
+    def single(_):
         for i in range(batch):
             fx.encode(frames[i:i + 1], batch_size=1)
 
-    fps_b, calls_b = _rate(batched, batch * t, seconds)
-    fps_1, calls_1 = _rate(single, batch * t, seconds)
+    calls_b, wall_b, _ = timed_loop(batched, seconds)
+    calls_1, wall_1, _ = timed_loop(single, seconds)
+    fps_b, fps_1 = calls_b * batch * t / wall_b, calls_1 * batch * t / wall_1
     return {"scale": scale, "device": device, "threads": torch.get_num_threads(),
             "encoder_params": count_params(fx.encoder), "clip_frames": t, "batch": batch,
             "tokens_per_clip": cfg.grid[0] * cfg.grid[1] * cfg.grid[2],

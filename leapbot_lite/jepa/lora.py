@@ -17,6 +17,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from leapbot_lite.config import ConfigError, check
+from leapbot_lite.jepa.vit import Attention
 
 LORA_TARGETS = ("qkv", "proj")  # attention projections of vit.Attention
 
@@ -84,8 +85,6 @@ class LoRALinear(nn.Module):
 
 
 def _attention_modules(module: nn.Module):
-    from leapbot_lite.jepa.vit import Attention
-
     return [m for m in module.modules() if isinstance(m, Attention)]
 
 

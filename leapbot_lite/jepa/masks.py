@@ -110,23 +110,19 @@ def sample_masks(rng: np.random.Generator, batch: int, grid: tuple[int, int, int
                  spec: BlockSpec, cfg: MaskConfig) -> Masks:
     """Context/target token indices (frame-major over ``grid = (t', h, w)``) for a batch."""
     t, g_h, g_w = grid
-    n_sp = g_h * g_w
+    offs = (np.arange(t) * g_h * g_w)[:, None]  # tube masking: the same pattern at every step
     ctx_lists, tgt_lists = [], []
     for _ in range(batch):
         m = sample_spatial_mask(rng, g_h, g_w, spec, cfg).reshape(-1)
-        sp_t, sp_c = np.flatnonzero(m), np.flatnonzero(~m)
-        # Tube masking: the same spatial pattern at every tubelet step.
-        offs = (np.arange(t) * n_sp)[:, None]
-        tgt_lists.append((offs + sp_t[None]).reshape(-1))
-        ctx_lists.append((offs + sp_c[None]).reshape(-1))
-    k_c = min(len(c) for c in ctx_lists)
-    k_t = min(len(x) for x in tgt_lists)
+        tgt_lists.append((offs + np.flatnonzero(m)[None]).reshape(-1))
+        ctx_lists.append((offs + np.flatnonzero(~m)[None]).reshape(-1))
 
-    def cut(lists, k):  # random subset of size k, then sorted (unbiased truncation)
+    def cut(lists):  # random subset of the shortest length, then sorted (unbiased truncation)
+        k = min(len(x) for x in lists)
         return torch.as_tensor(np.stack([np.sort(rng.permutation(x)[:k]) for x in lists]),
                                dtype=torch.long)
 
-    return Masks(ctx=cut(ctx_lists, k_c), tgt=cut(tgt_lists, k_t))
+    return Masks(ctx=cut(ctx_lists), tgt=cut(tgt_lists))
 
 
 def sample_mask_set(rng: np.random.Generator, batch: int, grid: tuple[int, int, int],

@@ -41,13 +41,8 @@ def preprocess(frames: torch.Tensor, cfg: JEPAConfig, field_name: str = "frames"
     if isinstance(frames, np.ndarray):
         frames = torch.from_numpy(frames)
     check(isinstance(frames, torch.Tensor), field_name, "a uint8 tensor or array", type(frames))
-    check(frames.dtype == torch.uint8, f"{field_name}.dtype", "uint8 (0..255 RGB)", frames.dtype)
-    check(frames.ndim == 5, f"{field_name}.shape", "(B, T, H, W, 3)", tuple(frames.shape))
-    b, t, h, w, c = frames.shape
-    if c != 3 and frames.shape[2] == 3:
-        raise ConfigError(f"{field_name}.shape: expected channels last (B, T, H, W, 3), got "
-                          f"{tuple(frames.shape)} (channels first?)")
-    check(c == 3, f"{field_name}.shape[-1]", "3 (RGB)", c)
+    check_clips(frames, field_name, "uint8 (0..255 RGB)")
+    _, t, h, w, _ = frames.shape
     s = cfg.image_size
     check((h, w) == (s, s), f"{field_name}.shape[2:4]", f"({s}, {s}) (JEPAConfig.image_size)",
           (h, w))
@@ -55,7 +50,22 @@ def preprocess(frames: torch.Tensor, cfg: JEPAConfig, field_name: str = "frames"
         check(t < cfg.tubelet, f"{field_name}.shape[1]",
               f"a multiple of tubelet={cfg.tubelet} (or 1 frame)", t)
         frames = frames.repeat_interleave(cfg.tubelet // t, dim=1)
-    x = frames.permute(0, 1, 4, 2, 3).float().div_(255.0)  # (b, t, 3, H, W)
+    return normalise(frames)
+
+
+def check_clips(x: torch.Tensor, name: str, dtype: str, hint: str = "") -> None:
+    """Raise unless ``x`` is uint8 ``(B, T, H, W, 3)`` (``dtype``: the expected dtype's text)."""
+    check(x.dtype == torch.uint8, f"{name}.dtype", dtype, x.dtype)
+    check(x.ndim == 5, f"{name}.shape", "(B, T, H, W, 3)", tuple(x.shape))
+    if x.shape[-1] != 3 and x.shape[2] == 3:
+        raise ConfigError(f"{name}.shape: expected channels last (B, T, H, W, 3), got "
+                          f"{tuple(x.shape)} (channels first?{hint})")
+    check(x.shape[-1] == 3, f"{name}.shape[-1]", "3 (RGB)", x.shape[-1])
+
+
+def normalise(frames: torch.Tensor) -> torch.Tensor:
+    """uint8 (b, t, H, W, 3) -> float (b, t, 3, H, W), ImageNet mean/std."""
+    x = frames.permute(0, 1, 4, 2, 3).float().div_(255.0)
     mean = torch.tensor(IMAGENET_MEAN, device=x.device).view(1, 1, 3, 1, 1)
     std = torch.tensor(IMAGENET_STD, device=x.device).view(1, 1, 3, 1, 1)
     return (x - mean) / std

@@ -20,6 +20,7 @@ the table.
 
 from __future__ import annotations
 
+import copy
 import logging
 import time
 from dataclasses import asdict, dataclass
@@ -29,6 +30,7 @@ import torch
 import torch.nn.functional as F
 
 from leapbot_lite.config import check
+from leapbot_lite.jepa.features import FeatureExtractor, load_feature_extractor
 
 log = logging.getLogger(__name__)
 
@@ -122,10 +124,6 @@ def effective_rank(x: np.ndarray) -> float:
 def pooled_features(encoder, clips: np.ndarray) -> np.ndarray:
     """An encoder's mean-pooled features (n, d) of ``clips`` (n, t, H, W, 3) uint8 (the encoder
     is copied, not changed)."""
-    import copy
-
-    from leapbot_lite.jepa.features import FeatureExtractor
-
     z = FeatureExtractor(copy.deepcopy(encoder), batch_size=64).encode(clips)  # (n, t', h*w, d)
     g = int(round(z.shape[2] ** 0.5))
     return pool_tokens(z, (g, g), 1).numpy()
@@ -231,7 +229,6 @@ def probe_encoder(encode, frames_per_clip: int, source, train_eps, test_eps,
 def run_probes(base_dir, lora_dir, demos_dir, cfg: ProbeConfig, with_pixels: bool = True) -> dict:
     """Probe table for the base and the LoRA-adapted encoder (plus a raw-pixel reference)."""
     from leapbot_lite.data import EpisodeDir, split_episodes
-    from leapbot_lite.jepa.features import load_feature_extractor
 
     d = EpisodeDir(demos_dir)
     train, test = split_episodes(d, held_out=cfg.held_out, seed=cfg.split_seed, only_success=False)

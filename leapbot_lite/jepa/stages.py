@@ -16,8 +16,8 @@ import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from leapbot_lite.config import check, config_to_dict, seed_everything
-from leapbot_lite.engine.train_config import TrainConfig
+from leapbot_lite.config import check, config_to_dict
+from leapbot_lite.engine.train_config import TrainConfig, preset_row
 from leapbot_lite.jepa.lora import LoRAConfig
 from leapbot_lite.jepa.masks import MaskConfig
 from leapbot_lite.jepa.suite_videos import SuiteConfig
@@ -55,13 +55,6 @@ LORA_PRESETS = {
 }
 
 
-def _preset(table: dict, scale: str) -> dict:
-    check(scale in table, "scale", f"one of {tuple(table)}", scale)
-    row = dict(table[scale])
-    row["train"] = TrainConfig(**row["train"])
-    return row
-
-
 @dataclass
 class JEPAStageConfig:
     """Stage ``jepa``: architecture (``model``), masks, EMA schedule and optimisation
@@ -85,7 +78,7 @@ class JEPAStageConfig:
     @classmethod
     def preset(cls, scale: str) -> "JEPAStageConfig":
         return cls(JEPAConfig.preset(scale), MaskConfig.preset(scale),
-                   **_preset(JEPA_PRESETS, scale))
+                   **preset_row(JEPA_PRESETS, scale))
 
 
 @dataclass
@@ -117,7 +110,7 @@ class LoRAStageConfig:
     @classmethod
     def preset(cls, scale: str) -> "LoRAStageConfig":
         return cls(LoRAConfig.preset(scale), MaskConfig.preset(scale),
-                   **_preset(LORA_PRESETS, scale))
+                   **preset_row(LORA_PRESETS, scale))
 
 
 def suite_config(scale: str) -> SuiteConfig:
@@ -138,14 +131,6 @@ def build_suite(ctx) -> dict:
     return build_suite_videos(ctx.config, ctx.out_dir, show_progress=ctx.progress)
 
 
-def _train(model, dataset, cfg, ctx):
-    from leapbot_lite.engine import Trainer
-
-    trainer = Trainer(model, dataset, ctx.train_config(), ctx.out_dir,
-                      config_record=config_to_dict(cfg))
-    return trainer.fit(resume=ctx.resume, progress=ctx.progress)
-
-
 def build_jepa(ctx) -> dict:
     """Train the base JEPA on the suite videos; export the EMA target encoder."""
     from leapbot_lite.jepa.features import save_encoder
@@ -159,10 +144,10 @@ def build_jepa(ctx) -> dict:
     check(videos.shape[2] == cfg.model.image_size, "suite.image_size",
           f"the JEPA's image_size {cfg.model.image_size}", videos.shape[2])
     ds = ClipDataset(videos, cfg.model.frames_per_clip, cfg.clip_stride)
-    seed_everything(cfg.train.seed)
+    ctx.seed()
     model = JEPA(cfg.model, JEPAObjective(cfg.mask, EMAConfig(cfg.ema_start, cfg.ema_end),
                                           cfg.train.seed))
-    res = _train(model, ds, cfg, ctx)
+    res = ctx.fit(model, ds, cfg)
     save_encoder(res.model.target_encoder, ctx.out_dir,
                  {"kind": "base", "stage": "jepa", "steps": res.steps})
     probe = ds.videos[:, : ds.t * ds.stride : ds.stride]  # the first clip of every video
@@ -196,12 +181,12 @@ def build_lora(ctx) -> dict:
     ds = RobotClipDataset(load_view_frames(d, train[: cfg.max_episodes]),
                           base.cfg.frames_per_clip, cfg.view_ratio, cfg.start_stride,
                           cfg.train.seed)
-    seed_everything(cfg.train.seed)
+    ctx.seed()
     model = adapt_jepa(base, cfg.lora)
     model.objective = JEPAObjective(cfg.mask, EMAConfig(cfg.ema_start, cfg.ema_end),
                                     cfg.train.seed)
     trainable = sum(p.numel() for p in model.parameters() if p.requires_grad)
-    res = _train(model, ds, cfg, ctx)
+    res = ctx.fit(model, ds, cfg)
     merged = merge_lora(copy.deepcopy(res.model.target_encoder))
     save_encoder(merged, ctx.out_dir, {"kind": "lora", "stage": "jepa-lora", "steps": res.steps,
                                        "lora": config_to_dict(cfg.lora)})

@@ -108,7 +108,6 @@ def build_suite_videos(cfg: SuiteConfig, out_dir: Path, show_progress: bool = Tr
     """Render (or resume) every domain into ``out_dir``; returns the manifest dict."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    counts = {}
     for domain in progress(cfg.domains, desc="suite videos", enable=show_progress):
         path = out_dir / f"{domain}.npz"
         if not path.exists():  # atomic writes: an existing file is complete
@@ -117,7 +116,6 @@ def build_suite_videos(cfg: SuiteConfig, out_dir: Path, show_progress: bool = Tr
                 with open(tmp, "wb") as f:
                     np.savez_compressed(f, videos=videos)
             log.info("suite: wrote %s %s", path.name, videos.shape)
-        counts[domain] = cfg.videos_per_domain
     manifest = {"domains": list(cfg.domains), "videos_per_domain": cfg.videos_per_domain,
                 "frames_per_video": cfg.frames_per_video, "image_size": cfg.image_size,
                 "frames": cfg.frames_per_video * cfg.videos_per_domain * len(cfg.domains)}

@@ -133,6 +133,11 @@ class Block(nn.Module):
         return x + self.mlp(self.norm2(x))
 
 
+def _blocks(dim: int, heads: int, depth: int, cfg: JEPAConfig) -> nn.Sequential:
+    """``depth`` :class:`Block` s of width ``dim`` (state-dict names ``blocks.<i>.*``)."""
+    return nn.Sequential(*(Block(dim, heads, cfg.mlp_ratio, cfg.qkv_bias) for _ in range(depth)))
+
+
 def _init_weights(module: nn.Module) -> None:
     if isinstance(module, nn.Linear):
         nn.init.trunc_normal_(module.weight, std=0.02)
@@ -164,9 +169,7 @@ class Encoder(nn.Module):
         self.cfg = cfg
         p, k = cfg.patch_size, cfg.tubelet
         self.patch_embed = nn.Conv3d(cfg.in_chans, cfg.dim, kernel_size=(k, p, p), stride=(k, p, p))
-        self.blocks = nn.ModuleList(
-            Block(cfg.dim, cfg.heads, cfg.mlp_ratio, cfg.qkv_bias) for _ in range(cfg.depth)
-        )
+        self.blocks = _blocks(cfg.dim, cfg.heads, cfg.depth, cfg)
         self.norm = nn.LayerNorm(cfg.dim, eps=1e-6)
         self.apply(_init_weights)
         self._pos: dict[tuple[int, int, int], torch.Tensor] = {}
@@ -182,9 +185,7 @@ class Encoder(nn.Module):
         z = z.flatten(2).transpose(1, 2) + pos.to(z.dtype)  # (b, n, d), frame-major
         if keep is not None:
             z = gather_tokens(z, keep)  # only context tokens enter the blocks
-        for blk in self.blocks:
-            z = blk(z)
-        return self.norm(z)
+        return self.norm(self.blocks(z))
 
 
 class Predictor(nn.Module):
@@ -195,10 +196,7 @@ class Predictor(nn.Module):
         self.cfg = cfg
         self.embed = nn.Linear(cfg.dim, cfg.pred_dim)
         self.mask_token = nn.Parameter(torch.zeros(1, 1, cfg.pred_dim))
-        self.blocks = nn.ModuleList(
-            Block(cfg.pred_dim, cfg.pred_heads, cfg.mlp_ratio, cfg.qkv_bias)
-            for _ in range(cfg.pred_depth)
-        )
+        self.blocks = _blocks(cfg.pred_dim, cfg.pred_heads, cfg.pred_depth, cfg)
         self.norm = nn.LayerNorm(cfg.pred_dim, eps=1e-6)
         self.head = nn.Linear(cfg.pred_dim, cfg.dim)
         self.apply(_init_weights)
@@ -212,9 +210,7 @@ class Predictor(nn.Module):
         pos = pos.to(ctx.dtype)[None].expand(ctx.shape[0], -1, -1)  # (b, n, pd)
         x = self.embed(ctx) + gather_tokens(pos, ctx_idx)
         m = self.mask_token.to(ctx.dtype) + gather_tokens(pos, tgt_idx)  # (b, n_t, pd)
-        z = torch.cat([x, m], dim=1)
-        for blk in self.blocks:
-            z = blk(z)
+        z = self.blocks(torch.cat([x, m], dim=1))
         return self.head(self.norm(z[:, ctx.shape[1]:]))
 
 

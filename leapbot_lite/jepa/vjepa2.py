@@ -22,8 +22,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from leapbot_lite.config import ConfigError, check
-from leapbot_lite.jepa.model import IMAGENET_MEAN, IMAGENET_STD
+from leapbot_lite.config import check
+from leapbot_lite.jepa.model import check_clips, normalise
 
 # The public V-JEPA 2 checkpoints on the Hub (ViT patch 16, tubelet 2): crop size and width d.
 CHECKPOINTS = {
@@ -81,13 +81,8 @@ class VJEPA2FeatureExtractor:
     def check_frames(self, frames) -> torch.Tensor:
         """Validate dtype, rank, channel order and size; returns a uint8 tensor."""
         x = frames if isinstance(frames, torch.Tensor) else torch.from_numpy(np.asarray(frames))
-        check(x.dtype == torch.uint8, "frames.dtype", "uint8 RGB in 0..255 (normalisation is "
-              "done here)", x.dtype)
-        check(x.ndim == 5, "frames.shape", "(B, T, H, W, 3)", tuple(x.shape))
-        if x.shape[-1] != 3 and x.shape[2] == 3:
-            raise ConfigError(f"frames.shape: expected channels last (B, T, H, W, 3), got "
-                              f"{tuple(x.shape)} (channels first? use x.permute(0, 1, 3, 4, 2))")
-        check(x.shape[-1] == 3, "frames.shape[-1]", "3 (RGB)", x.shape[-1])
+        check_clips(x, "frames", "uint8 RGB in 0..255 (normalisation is done here)",
+                    " use x.permute(0, 1, 3, 4, 2)")
         check(tuple(x.shape[2:4]) == (self.crop, self.crop), "frames.shape[2:4]",
               f"({self.crop}, {self.crop}) = config.crop_size (resize first; other sizes give "
               "wrong RoPE positions)", tuple(x.shape[2:4]))
@@ -100,15 +95,11 @@ class VJEPA2FeatureExtractor:
     def encode(self, frames, batch_size: int | None = None) -> torch.Tensor:
         x = self.check_frames(frames)
         b, t = x.shape[:2]
-        mean = torch.tensor(IMAGENET_MEAN, device=self.device).view(1, 1, 3, 1, 1)
-        std = torch.tensor(IMAGENET_STD, device=self.device).view(1, 1, 3, 1, 1)
         bs = batch_size or self.batch_size
         outs = []
         for i in range(0, b, bs):
-            xi = x[i:i + bs].to(self.device).permute(0, 1, 4, 2, 3).float().div(255.0)
-            xi = ((xi - mean) / std).to(self.dtype)  # (b, t, 3, H, W), frames first
+            xi = normalise(x[i:i + bs].to(self.device)).to(self.dtype)  # (b, t, 3, H, W)
             outs.append(self.model.get_vision_features(xi).float().cpu())
         z = torch.cat(outs)  # (b, t'*n, d), frame-major
-        g = self.crop // self.patch
-        t_out = max(t // self.tubelet, 1)
-        return z.view(b, t_out, g * g, self.dim)
+        _, h, w = self.grid
+        return z.view(b, max(t // self.tubelet, 1), h * w, self.dim)

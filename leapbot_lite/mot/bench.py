@@ -18,7 +18,8 @@ import time
 
 import torch
 
-from leapbot_lite.config import ConfigError, get_scale, seed_everything
+from leapbot_lite.bench import timed_scale, torch_threads
+from leapbot_lite.config import seed_everything
 from leapbot_lite.mot.cache import (
     CachedActionStream,
     build_semantic_cache,
@@ -55,12 +56,8 @@ def ideal_ratios(cfg: MoTConfig, steps: int) -> dict[str, float]:
 def measure(cfg: MoTConfig, seconds: float = 4.0, seed: int = 0, threads: int = 1) -> dict:
     """Median per-chunk latency (ms) of cached vs joint inference, alternating, same model,
     on ``threads`` intra-op threads."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(threads)
-    try:
+    with torch_threads(threads):
         return _measure(cfg, seconds, seed)
-    finally:
-        torch.set_num_threads(previous)
 
 
 def _measure(cfg: MoTConfig, seconds: float, seed: int) -> dict:
@@ -149,12 +146,9 @@ def step_timings(model, z_obs, context, noise=None, noise_z=None, reps: int = 7)
 
 def bench_inference(args) -> dict:
     """Benchmark entry point (``leapbot bench inference --scale small --json``)."""
-    scale = get_scale(getattr(args, "scale", None))
+    scale = timed_scale(args)
     seconds = getattr(args, "seconds", None) or (2.0 if scale == "toy" else 6.0)
     cfg = MoTConfig.preset(scale)
-    if scale == "paper":
-        raise ConfigError("scale: expected toy or small for a timed run (the paper preset is "
-                          "only instantiated on the meta device), got 'paper'")
     out = {"bench": "inference", "scale": scale, "mask_variant": cfg.mask_variant,
            **measure(cfg, seconds, threads=int(os.environ.get("LEAPBOT_BENCH_THREADS", "1")))}
     above = out["ratio"] > out["ideal_ratio"]

@@ -65,7 +65,6 @@ class WorldActionMoT(nn.Module):
         for emb in (self.e_view, self.e_type):
             nn.init.normal_(emb.weight, std=0.02)
         # Fixed tables: RoPE angles, per-token view / frame indices
-        n = cfg.n_anchor
         pos_obs = semantic_positions(cfg.n_views, t, h, w)
         pos_fut = semantic_positions(cfg.n_views, t, h, w, t_offset=t)
         hd, theta = cfg.dim_head, cfg.rope_theta
@@ -73,7 +72,7 @@ class WorldActionMoT(nn.Module):
                              ("rope_future", rope_3d_angles(pos_fut, hd, theta)),
                              ("rope_a", rope_1d_angles(torch.arange(cfg.horizon), hd, theta))):
             self.register_buffer(name, rope_tables(angles), persistent=False)  # (2, n, dh / 2)
-        view_index = torch.arange(cfg.n_views).repeat_interleave(n // cfg.n_views)
+        view_index = torch.arange(cfg.n_views).repeat_interleave(cfg.n_anchor // cfg.n_views)
         self.register_buffer("view_index", view_index, persistent=False)
         self.register_buffer("frame_index", pos_obs[:, 0].clone(), persistent=False)
 
@@ -178,7 +177,6 @@ class WorldActionMoT(nn.Module):
         return {"v_s": v_s, "v_a": v_a, "z_future_hat": z_future_hat, "h_a": H_a}
 
 
-
 def branch_of(name: str) -> str:
     """'semantic' (Anchor DiT), 'action' (Action DiT) or 'shared' for a parameter name."""
     parts = name.split(".")
@@ -196,8 +194,7 @@ def branch_of(name: str) -> str:
 def inference_parameter(name: str, depth: int) -> bool:
     """Whether cached inference uses this parameter: not the semantic readout nor the future
     head, and in the last block only the semantic modulation and W_qkv (for K, V)."""
-    branch = branch_of(name)
-    if branch != "semantic":
+    if branch_of(name) != "semantic":
         return True
     parts = name.split(".")
     if parts[0] in ("final_s", "future_head"):

@@ -5,13 +5,15 @@ to JEPA tokens as token-PCA images.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import torch
 import torch.nn.functional as F
+from torch.utils.data import default_collate
 
 from leapbot_lite.config import check
+from leapbot_lite.engine.trainer import read_metrics
+from leapbot_lite.mot.flow import layer_norm
 
 TERMS = ("action", "semantic", "future", "object", "total")  # "object": policy.objects
 
@@ -21,8 +23,7 @@ def read_curves(policy_dir: str | Path) -> dict[str, list[tuple[int, float]]]:
     path = Path(policy_dir) / "metrics.jsonl"
     check(path.exists(), "policy_dir", "a trained policy (metrics.jsonl)", str(policy_dir))
     curves: dict[str, list[tuple[int, float]]] = {}
-    for line in path.read_text().splitlines():
-        rec = json.loads(line)
+    for rec in read_metrics(path):
         for k, v in rec.items():
             if k.split("/")[-1] in TERMS:
                 curves.setdefault(k, []).append((rec["step"], float(v)))
@@ -102,8 +103,7 @@ def spaced_batch(ds, n: int, full_chunks: bool = False) -> dict:
     if full_chunks and bool(ds.w["action_mask"].all(1).any()):
         pool = pool[ds.w["action_mask"].all(1)]
     idx = pool[torch.linspace(0, len(pool) - 1, min(n, len(pool))).round().long().unique()]
-    items = [ds[int(i)] for i in idx]
-    return {k: torch.stack([it[k] for it in items]) for k in items[0]}
+    return default_collate([ds[int(i)] for i in idx])
 
 
 @torch.no_grad()
@@ -124,10 +124,9 @@ def sampler_gap(model, ds, n: int = 64, seed: int = 0) -> dict:
     MSE against the expert."""
     b = spaced_batch(ds, n, full_chunks=True)
     ctx = model.batch_context(b)
-    out = {}
-    for sampler in ("cached", "joint"):
-        out[sampler] = model.sample_normalized(b["z_obs"], ctx, steps=None, sampler=sampler,
-                                               generator=torch.Generator().manual_seed(seed))
+    out = {s: model.sample_normalized(b["z_obs"], ctx, sampler=s,
+                                      generator=torch.Generator().manual_seed(seed))
+           for s in ("cached", "joint")}
     rel = (out["cached"] - out["joint"]).norm() / out["joint"].norm().clamp_min(1e-12)
     mse = {k: float((model.decode_actions(v, b["proprio"])[..., :6]
                      - b["actions"][..., :6]).pow(2).mean()) for k, v in out.items()}
@@ -178,7 +177,7 @@ def future_latents(model, z_obs: torch.Tensor, ctx) -> torch.Tensor:
     t = torch.zeros(len(z_obs))
     out = mot(z_obs, None, a, None, t, ctx)  # anchors see only anchors
     mu, sd = z_obs.mean(-1, keepdim=True), z_obs.std(-1, keepdim=True, unbiased=False)
-    return F.layer_norm(out["z_future_hat"], out["z_future_hat"].shape[-1:]) * sd + mu
+    return layer_norm(out["z_future_hat"]) * sd + mu
 
 
 @torch.no_grad()
@@ -187,12 +186,8 @@ def future_head_error(model, ds, n: int = 256) -> dict:
     with the current latents as the prediction."""
     b = spaced_batch(ds, n)
     z_hat = future_latents(model, b["z_obs"], model.batch_context(b))  # LN undoes its rescale
-
-    def ln(x):
-        return F.layer_norm(x, x.shape[-1:])
-
-    return {"head": float(F.smooth_l1_loss(ln(z_hat), ln(b["z_fut"]))),
-            "copy": float(F.smooth_l1_loss(ln(b["z_obs"]), ln(b["z_fut"]))),
+    return {"head": float(F.smooth_l1_loss(layer_norm(z_hat), layer_norm(b["z_fut"]))),
+            "copy": float(F.smooth_l1_loss(layer_norm(b["z_obs"]), layer_norm(b["z_fut"]))),
             "windows": len(b["z_obs"])}
 
 

@@ -20,7 +20,8 @@ from pathlib import Path
 
 import torch
 
-from leapbot_lite.config import ConfigError, get_scale, seed_everything
+from leapbot_lite.bench import timed_scale, torch_threads
+from leapbot_lite.config import seed_everything
 from leapbot_lite.policy.model import PolicyConfig
 
 log = logging.getLogger(__name__)
@@ -55,7 +56,8 @@ def synthetic_latents(out_dir: str | Path, scale: str, episodes: int = 24, steps
         "obs_frame": torch.arange(n), "fut_frame": episode * steps
         + torch.clamp(step + lcfg.future_k, max=steps - 1),
         "actions": torch.randn(n, H, mot.action_dim, generator=g),
-        "action_mask": mask.to(torch.uint8), "proprio": torch.randn(n, mot.proprio_dim, generator=g),
+        "action_mask": mask.to(torch.uint8),
+        "proprio": torch.randn(n, mot.proprio_dim, generator=g),
         "episode": episode, "step": step, "instruction_id": episode % len(INSTRUCTIONS),
         "obj_xy": 0.3 * torch.rand(n, 4, generator=g) - 0.15,
         "text": text, "text_mask": text_mask.to(torch.uint8)}
@@ -67,7 +69,8 @@ def synthetic_latents(out_dir: str | Path, scale: str, episodes: int = 24, steps
         "format_version": FORMAT_VERSION, "config": dataclasses.asdict(lcfg), "sources": {},
         "text_encoder": rec, "instructions": list(INSTRUCTIONS), "grid": list(mot.grid),
         "d_z": mot.d_z, "n_windows": n, "n_frames": n, "n_episodes": episodes,
-        "episodes": list(range(episodes)), "shapes": {k: list(v.shape) for k, v in tensors.items()}})
+        "episodes": list(range(episodes)),
+        "shapes": {k: list(v.shape) for k, v in tensors.items()}})
     return out_dir
 
 
@@ -80,17 +83,13 @@ def measure(scale: str, seconds: float, seed: int = 0, threads: int = 1,
             overrides: dict | None = None) -> dict:
     """Steps/s of the policy stage's training step for the preset of ``scale`` with
     ``overrides`` on ``threads`` intra-op threads."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(threads)
-    try:
-        with tempfile.TemporaryDirectory(prefix="leapbot-train-bench-") as tmp:
-            lat = Path(latents) if latents else synthetic_latents(Path(tmp) / "latents", scale,
-                                                                  seed=seed)
-            return {**_measure(scale, seconds, seed, mask_variant, lat, Path(tmp) / "policy",
-                               overrides),
-                    "data": str(latents) if latents else "synthetic"}
-    finally:
-        torch.set_num_threads(previous)
+    with (torch_threads(threads),
+          tempfile.TemporaryDirectory(prefix="leapbot-train-bench-") as tmp):
+        lat = Path(latents) if latents else synthetic_latents(Path(tmp) / "latents", scale,
+                                                              seed=seed)
+        return {**_measure(scale, seconds, seed, mask_variant, lat, Path(tmp) / "policy",
+                           overrides),
+                "data": str(latents) if latents else "synthetic"}
 
 
 def _measure(scale: str, seconds: float, seed: int, mask_variant: str | None, lat_dir: Path,
@@ -147,10 +146,7 @@ def _measure(scale: str, seconds: float, seed: int, mask_variant: str | None, la
 
 def bench_train_throughput(args) -> dict:
     """Benchmark entry point (``leapbot bench train-throughput --scale small --json``)."""
-    scale = get_scale(getattr(args, "scale", None))
-    if scale == "paper":
-        raise ConfigError("scale: expected toy or small for a timed run (the paper preset is "
-                          "only instantiated on the meta device), got 'paper'")
+    scale = timed_scale(args)
     seconds = getattr(args, "seconds", None) or (3.0 if scale == "toy" else 10.0)
     threads = int(os.environ.get("LEAPBOT_BENCH_THREADS", "1"))
     latents = getattr(args, "latents", None) or os.environ.get("LEAPBOT_BENCH_LATENTS") or None

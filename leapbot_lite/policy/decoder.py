@@ -187,17 +187,15 @@ def build(ctx) -> dict:
                      config_record={"decoder": config_to_dict(model_cfg),
                                     "stage": config_to_dict(c)}).fit(resume=ctx.resume,
                                                                     progress=ctx.progress)
-    summary = result.summary()
     model.eval()
     with torch.no_grad():
         ev = data["eval"]
         x = torch.stack([ev[i]["image"] for i in range(len(ev))]).float() / 255
         x_hat = model(torch.stack([ev[i]["z"] for i in range(len(ev))]))
         mse = float((x_hat - x).pow(2).mean())
-    summary["heldout_mse"] = mse
-    summary["heldout_psnr_db"] = round(10 * math.log10(1.0 / max(mse, 1e-12)), 2)
-    summary["frames"] = {k: len(v) for k, v in data.items()}
-    return summary
+    return {**result.summary(), "heldout_mse": mse,
+            "heldout_psnr_db": round(10 * math.log10(1.0 / max(mse, 1e-12)), 2),
+            "frames": {k: len(v) for k, v in data.items()}}
 
 
 def load_decoder(artifact_dir) -> LatentDecoder:

@@ -68,9 +68,9 @@ def encode_observation(fx, isae, obs: dict, views=("third", "wrist"), previous=(
     """One observation dict (``obs[view]`` ``(H, W, 3)`` uint8) -> ``z_obs (1, v, t', h, w,
     d_z)``; ``previous``: the episode's earlier observations, oldest first."""
     c = clip_frames(fx, obs_clip)
-    seq = [*list(previous)[-(c - 1):], obs] if c > 1 else [obs]
-    seq = [seq[0]] * (c - len(seq)) + seq
-    z = [encode_clips(fx, isae, np.stack([np.asarray(o[v]) for o in seq])[None]) for v in views]
+    seq = [*previous, obs][-c:]
+    z = [encode_clips(fx, isae, history_clips([np.asarray(o[v]) for o in seq], c)[-1:])
+         for v in views]
     return torch.stack(z, 1)  # each (1, t', h, w, d_z)
 
 
@@ -79,8 +79,7 @@ def embed_instructions(text_encoder, instructions: list[str]) -> tuple[torch.Ten
     """Instruction strings -> ``text (u, n_text, text_dim)`` float32, ``text_mask (u, n_text)`` bool."""
     check(len(instructions) >= 1, "instructions", "at least one string", instructions)
     out = text_encoder(list(instructions))  # mot.text encoders: dict(text, text_mask)
-    text, mask = out["text"], out["text_mask"]
-    text, mask = torch.as_tensor(text).float(), torch.as_tensor(mask).bool()
+    text, mask = torch.as_tensor(out["text"]).float(), torch.as_tensor(out["text_mask"]).bool()
     check(text.ndim == 3 and text.shape[0] == len(instructions), "text embedding",
           f"({len(instructions)}, n_text, text_dim)", tuple(text.shape))
     return text, mask

@@ -50,10 +50,6 @@ TENSORS = "latents.safetensors"
 META = "latents.json"
 
 
-def _sha(path: Path, length: int = 16) -> str:
-    return file_sha256(path)[:length]
-
-
 def artifact_fingerprint(path: str | Path) -> dict:
     """An upstream artifact's dir name, config hash (``done.json`` or ``config.json``),
     ``manifest.json`` hash (demos) and weight-file hashes."""
@@ -66,8 +62,8 @@ def artifact_fingerprint(path: str | Path) -> dict:
             fp["config_hash"] = config_hash(rec.get("config", rec) if name == "done.json" else rec)
             break
     if (path / "manifest.json").exists():
-        fp["manifest"] = _sha(path / "manifest.json")
-    fp["weights"] = {p.name: _sha(p) for p in sorted(path.glob("*.safetensors"))}
+        fp["manifest"] = file_sha256(path / "manifest.json")[:16]
+    fp["weights"] = {p.name: file_sha256(p)[:16] for p in sorted(path.glob("*.safetensors"))}
     return fp
 
 
@@ -104,9 +100,9 @@ class LatentsConfig:
     text_len: int = 8
 
     def __post_init__(self):
-        check(isinstance(self.horizon, int) and self.horizon >= 1, "horizon", "int >= 1", self.horizon)
-        check(isinstance(self.future_k, int) and self.future_k >= 1, "future_k", "int >= 1",
-              self.future_k)
+        for name in ("horizon", "future_k", "text_dim", "text_len"):
+            v = getattr(self, name)
+            check(isinstance(v, int) and v >= 1, name, "int >= 1", v)
         self.views = tuple(self.views)
         check(len(self.views) >= 1 and all(v in ("third", "wrist") for v in self.views), "views",
               "a non-empty subset of ('third', 'wrist')", self.views)
@@ -114,9 +110,6 @@ class LatentsConfig:
         check(self.obs_clip in OBS_CLIPS, "obs_clip", f"one of {OBS_CLIPS}", self.obs_clip)
         check(self.text_encoder in TEXT_ENCODERS, "text_encoder", f"one of {TEXT_ENCODERS}",
               self.text_encoder)
-        for name in ("text_dim", "text_len"):
-            v = getattr(self, name)
-            check(isinstance(v, int) and v >= 1, name, "int >= 1", v)
 
     @classmethod
     def preset(cls, scale: str) -> "LatentsConfig":
@@ -194,11 +187,10 @@ def build_latent_dataset(demos_dir, encoder_dir, isae_dir, out_dir, cfg: Latents
         e, s = int(w["episode"]), int(w["step"])
         T = length[e]
         check(0 <= s < T, f"window {i} step", f"in [0, {T})", s)
-        f = min(s + cfg.future_k, T - 1)
         if w["instruction"] not in instructions:
             instructions.append(w["instruction"])
         cols["obs_frame"].append(offset[e] + s)
-        cols["fut_frame"].append(offset[e] + f)
+        cols["fut_frame"].append(offset[e] + min(s + cfg.future_k, T - 1))
         cols["actions"].append(torch.as_tensor(np.asarray(w["actions"]), dtype=torch.float32))
         cols["action_mask"].append(torch.as_tensor(np.asarray(w["action_mask"]), dtype=torch.uint8))
         cols["proprio"].append(torch.as_tensor(np.asarray(w["proprio"]), dtype=torch.float32))
@@ -224,8 +216,7 @@ def build_latent_dataset(demos_dir, encoder_dir, isae_dir, out_dir, cfg: Latents
     for p in sorted(parts.glob("*")):
         p.unlink()
     parts.rmdir()
-    return {"n_windows": meta["n_windows"], "n_frames": meta["n_frames"],
-            "n_episodes": meta["n_episodes"], "grid": meta["grid"], "d_z": meta["d_z"],
+    return {**{k: meta[k] for k in ("n_windows", "n_frames", "n_episodes", "grid", "d_z")},
             "bytes": (out_dir / TENSORS).stat().st_size}
 
 
@@ -318,11 +309,10 @@ class LatentDataset(Dataset):
     def attach_pixels(self, size: int) -> "LatentDataset":
         """Add ``pixels (v, size, size, 3)`` uint8, the window's current camera frames
         downsampled (``policy.raw_visual``; in memory, shared with later subsets)."""
-        if "pixels" not in self._t:
-            t = self._t
-            self._t["pixels"] = pixel_table(self.meta["sources"]["demos"]["path"],
-                                            t["frame_episode"], t["frame_step"], size,
-                                            tuple(self.meta["config"]["views"]))
+        t = self._t
+        if "pixels" not in t:
+            t["pixels"] = pixel_table(self.meta["sources"]["demos"]["path"], t["frame_episode"],
+                                      t["frame_step"], size, tuple(self.meta["config"]["views"]))
         return self
 
     def subset(self, episodes) -> "LatentDataset":
@@ -360,8 +350,7 @@ class RepeatedWindows(Dataset):
         check(isinstance(repeat, int) and repeat >= 1, "early_repeat", "an int >= 1", repeat)
         self.ds = ds
         early = ds.w["step"] < early_steps
-        reps = torch.ones(len(ds), dtype=torch.long)
-        reps = torch.where(early, torch.maximum(reps, torch.tensor(repeat)), reps)
+        reps = torch.where(early, repeat, 1)
         self.rows = torch.repeat_interleave(torch.arange(len(ds)), reps)
         self.early_share = float(reps[early].sum()) / max(len(self.rows), 1)
 

@@ -125,7 +125,7 @@ class PolicyConfig:
         check(isinstance(self.mot, MoTConfig), "mot", "a MoTConfig", type(self.mot).__name__)
         check(isinstance(self.train, TrainConfig), "train", "a TrainConfig",
               type(self.train).__name__)
-        for name in ("lambda_a", "lambda_s", "lambda_f", "lambda_obj"):
+        for name in ("lambda_a", "lambda_s", "lambda_f", "lambda_obj", "temperature"):
             v = getattr(self, name)
             check(isinstance(v, (int, float)) and v >= 0, name, "a number >= 0", v)
         check(isinstance(self.proprio_dropout, (int, float)) and 0 <= self.proprio_dropout < 1,
@@ -150,8 +150,6 @@ class PolicyConfig:
               "an int >= 0", self.early_steps)
         check(self.euler_steps is None or self.euler_steps >= 1, "euler_steps", "None or >= 1",
               self.euler_steps)
-        check(isinstance(self.temperature, (int, float)) and self.temperature >= 0,
-              "temperature", "a number >= 0", self.temperature)
         check(isinstance(self.execute_fraction, (int, float)) and 0 < self.execute_fraction <= 1,
               "execute_fraction", "in (0, 1]", self.execute_fraction)
         check(isinstance(self.independent_t, bool), "independent_t", "a bool", self.independent_t)
@@ -208,18 +206,13 @@ class WorldActionModel(nn.Module):
         proprio_dim = getattr(mot_cfg, "proprio_dim", 7)
         norms = normalizers or Normalizers(Normalizer(action_dim), Normalizer(proprio_dim))
         self.action_norm, self.proprio_norm = norms.action, norms.proprio
-        self.visual = None
-        if cfg.raw_visual:  # policy.raw_visual: camera frames as context tokens (ablation a)
-            self.visual = RawVisualEmbed(cfg.raw_visual, mot_cfg.text_dim, mot_cfg.n_views)
-        self.obj_head = None
-        if cfg.lambda_obj > 0:  # policy.objects: training-only auxiliary head
-            self.obj_head = ObjectHead(mot_cfg.d_model)
+        # policy.raw_visual: camera frames as context tokens (ablation a)
+        self.visual = (RawVisualEmbed(cfg.raw_visual, mot_cfg.text_dim, mot_cfg.n_views)
+                       if cfg.raw_visual else None)
+        # policy.objects: training-only auxiliary head
+        self.obj_head = ObjectHead(mot_cfg.d_model) if cfg.lambda_obj > 0 else None
         self._text_encoder = text_encoder  # not a submodule: frozen, rebuilt from its config
         self._text_cache: dict[str, tuple[torch.Tensor, torch.Tensor]] = {}
-
-    @property
-    def normalizers(self) -> Normalizers:
-        return Normalizers(self.action_norm, self.proprio_norm)
 
     def encode_actions(self, actions: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
         """Raw chunk ``(b, H, 7)`` + raw ``proprio (b, 7)`` -> the normalised flow target."""
@@ -267,10 +260,9 @@ class WorldActionModel(nn.Module):
             ctx["proprio"] = torch.where(drop[:, None].to(a.device), 0.0, ctx["proprio"])
         total, terms = world_action_loss(
             self.mot, batch["z_obs"].float(), batch["z_fut"].float() if use_s else None, a,
-            ctx, batch["action_mask"].bool(), lambda_a=self.cfg.lambda_a,
-            lambda_s=self.cfg.lambda_s if use_s else 0.0,
-            lambda_f=self.cfg.lambda_f if use_s else 0.0, generator=generator, aux=aux,
-            shared_t=not self.cfg.independent_t)
+            ctx, batch["action_mask"].bool(), lambda_a=c.lambda_a,
+            lambda_s=c.lambda_s if use_s else 0.0, lambda_f=c.lambda_f if use_s else 0.0,
+            generator=generator, aux=aux, shared_t=not c.independent_t)
         metrics = {"action": terms["action"]}
         if use_s:
             metrics.update(semantic=terms["semantic"], future=terms["future"])

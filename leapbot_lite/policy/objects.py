@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from torch import nn
+from torch.utils.data import default_collate
 
 from leapbot_lite.config import check
 
@@ -144,8 +145,7 @@ def first_frame_error(model, ds, seed: int = 0) -> dict:
     idx = torch.nonzero(ds.w["step"] == 0).flatten()
     check(len(idx) > 0 and "obj_xy" in ds.w, "ds", "step-0 windows with objects attached",
           f"{len(idx)} windows")
-    items = [ds[int(i)] for i in idx]
-    b = {k: torch.stack([it[k] for it in items]) for k in items[0]}
+    b = default_collate([ds[int(i)] for i in idx])
     pred = fruit_xy_at_t1(model, b["z_obs"], model.batch_context(b),
                           torch.Generator().manual_seed(seed))
     err = (pred - b["obj_xy"][:, :2].to(pred.dtype)).norm(dim=1)

@@ -163,8 +163,6 @@ def policy_train_config(train, steps: int, **overrides):
 
 
 def build_policy(ctx) -> dict:
-    from leapbot_lite.engine import Trainer
-
     cfg: PolicyConfig = ctx.config
     lat_dir = Path(ctx.deps["latents"])
     full = LatentDataset(lat_dir)  # checks format version and sources (stale cache -> error)
@@ -179,8 +177,7 @@ def build_policy(ctx) -> dict:
     drawn = train_ds
     if cfg.early_repeat > 1 and cfg.early_steps > 0:
         drawn = RepeatedWindows(train_ds, cfg.early_steps, cfg.early_repeat)
-    result = Trainer(model, drawn, tc, ctx.out_dir, eval_dataset=held_ds,
-                     config_record=record).fit(resume=ctx.resume, progress=ctx.progress)
+    result = ctx.fit(model, drawn, record, tc, eval_dataset=held_ds)
     model = result.model
     summary = {"steps": int(result.steps), "final_loss": float(result.final_loss),
                "variant": cfg.variant, "losses": fixed_losses(model, probe_train, seed + 1),

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import logging
 import os
-import time
 
 import numpy as np
 
@@ -29,25 +28,11 @@ def _states(env, seed: int = 0, n: int = 40) -> np.ndarray:
     return ep["qpos"].astype(np.float64)
 
 
-def _timed(render_both, states, seconds: float, min_frames: int = 20) -> tuple[float, int, float]:
-    """(frames/s, frames, CPU ms/frame of this process incl. llvmpipe threads) of
-    ``render_both(qpos)`` (both cameras: 2 frames) for about ``seconds``."""
-    render_both(states[0])   # warm-up (context, textures, shaders)
-    frames, t0, c0 = 0, time.perf_counter(), time.process_time()
-    i = 0
-    while True:
-        render_both(states[i % len(states)])
-        frames += 2
-        i += 1
-        dt = time.perf_counter() - t0
-        if dt >= seconds and frames >= min_frames:
-            return frames / dt, frames, (time.process_time() - c0) / frames * 1e3
-
-
 def bench_render(args) -> dict:
     """Measure fast-vs-baseline rendering fps; returns the JSON-able result dict."""
     import mujoco
 
+    from leapbot_lite.bench import timed_loop
     from leapbot_lite.config import get_scale
     from leapbot_lite.sim.render import MultiViewRenderer
     from leapbot_lite.sim.task import WorldConfig, make_env
@@ -58,40 +43,39 @@ def bench_render(args) -> dict:
     cfg = WorldConfig.preset(scale)
     env = make_env(cfg)
     states = _states(env)
-    m, d, S = env.model, env.data, cfg.image_size
+    m, d, S, physics = env.model, env.data, cfg.image_size, env.physics
 
     fast = MultiViewRenderer(m, S, mode="fast")
 
-    def ours(q):
-        d.qpos[:] = q
+    def pose(i):
+        d.qpos[:] = states[i % len(states)]
         mujoco.mj_kinematics(m, d)
         mujoco.mj_camlight(m, d)
+
+    def ours(i):
+        pose(i)
         fast.render(d, copy=False)
 
-    physics = env.physics
-
-    def baseline(q):
-        d.qpos[:] = q
-        mujoco.mj_kinematics(m, d)
-        mujoco.mj_camlight(m, d)
+    def baseline(i):
+        pose(i)
         physics.render(S, S, camera_id="third")
         physics.render(S, S, camera_id="wrist")
 
-    # Interleave so that load from other processes hits both measurements alike.
-    fps_a, n_a, cpu_a = _timed(ours, states, seconds / 2, min_frames)
-    base_a, nb_a, bcpu_a = _timed(baseline, states, seconds / 2, min_frames)
-    fps_b, n_b, cpu_b = _timed(ours, states, seconds / 2, min_frames)
-    base_b, nb_b, bcpu_b = _timed(baseline, states, seconds / 2, min_frames)
-    fps = (n_a + n_b) / (n_a / fps_a + n_b / fps_b)    # frames over total time
-    base = (nb_a + nb_b) / (nb_a / base_a + nb_b / base_b)
+    # Interleave so that load from other processes hits both measurements alike;
+    # totals per renderer: [frames, wall s, process CPU s incl. llvmpipe threads]
+    totals = {ours: [0, 0.0, 0.0], baseline: [0, 0.0, 0.0]}
+    for render_both in (ours, baseline, ours, baseline):   # both cameras: 2 frames a call
+        n, wall, cpu_s = timed_loop(render_both, seconds / 2, (min_frames + 1) // 2)
+        totals[render_both] = [t + x for t, x in zip(totals[render_both], (2 * n, wall, cpu_s))]
+    (frames, wall, cpu_s), (b_frames, b_wall, b_cpu_s) = totals[ours], totals[baseline]
+    fps, base = frames / wall, b_frames / b_wall
     img_ours, img_base = fast.render(d)["third"], physics.render(S, S, camera_id="third")
     fast.close()
-    cpu = (cpu_a * n_a + cpu_b * n_b) / (n_a + n_b)
-    bcpu = (bcpu_a * nb_a + bcpu_b * nb_b) / (nb_a + nb_b)
     return {"fps": round(fps, 1), "baseline_fps": round(base, 1), "ratio": round(fps / base, 2),
-            "cpu_ms_per_frame": round(cpu, 3), "baseline_cpu_ms_per_frame": round(bcpu, 3),
+            "cpu_ms_per_frame": round(cpu_s / frames * 1e3, 3),
+            "baseline_cpu_ms_per_frame": round(b_cpu_s / b_frames * 1e3, 3),
             "load_avg_1min": round(os.getloadavg()[0], 2), "cpu_count": os.cpu_count(),
-            "image_size": S, "views": 2, "frames": n_a + n_b, "baseline_frames": nb_a + nb_b,
+            "image_size": S, "views": 2, "frames": frames, "baseline_frames": b_frames,
             "seconds_per_measurement": seconds / 2, "scale": scale,
             # fast vs pretty look of the same state (shadows, reflections, MSAA, mesh detail)
             "fast_vs_pretty_mean_abs_diff": round(float(np.abs(img_ours.astype(int) - img_base)

@@ -58,11 +58,9 @@ def evaluate_expert(episodes: int, seed: int = 0, perturb: dict | None = None,
 
 
 def run(args: argparse.Namespace) -> int:
+    from leapbot_lite.cli import print_result
     from leapbot_lite.sim.perturbations import parse_perturb
 
-    result = evaluate_expert(args.episodes, args.seed, parse_perturb(args.perturb),
-                             args.scale)
-    from leapbot_lite.cli import print_result
-
+    result = evaluate_expert(args.episodes, args.seed, parse_perturb(args.perturb), args.scale)
     print_result(result, args.json)
     return 0

@@ -65,9 +65,8 @@ class Expert:
             mujoco.mj_comPos(m, d)
             cur_p = d.site_xpos[env.tcp_site]
             cur_R = d.site_xmat[env.tcp_site].reshape(3, 3)
-            e = np.empty(6)
-            e[:3] = pos - cur_p
-            e[3:] = 0.5 * sum(np.cross(cur_R[:, i], R[:, i]) for i in range(3))
+            e = np.concatenate([pos - cur_p,
+                                0.5 * sum(np.cross(cur_R[:, i], R[:, i]) for i in range(3))])
             if np.linalg.norm(e[:3]) < 1e-4 and np.linalg.norm(e[3:]) < 1e-3:
                 break
             mujoco.mj_jacSite(m, d, self._jac[:3], self._jac[3:], env.tcp_site)
@@ -188,20 +187,15 @@ def rollout(env, agent, seed: int, max_steps: int | None = None, record: bool = 
     push = noise.episode(seed) if noise is not None and noise.enabled else None
     noisy = 0
     for _ in range(max_steps):
-        for k in keys:
+        for k in (*keys, "proprio", "qpos"):
             rows[k].append(obs[k])
-        rows["proprio"].append(obs["proprio"])
-        rows["qpos"].append(obs["qpos"])
         rows["tcp"].append(env.tcp_position().astype(np.float32))
         a = np.asarray(agent.act(obs), dtype=np.float32)
         rows["actions"].append(a)
         if hasattr(agent, "step_info"):
             agent_info.append(agent.step_info())
-        if push is not None:
-            executed = push(a)
-            noisy += push.on
-        else:
-            executed = a
+        executed = a if push is None else push(a)
+        noisy += push is not None and push.on
         obs, _, done, info = env.step(executed, images=images)
         if done:
             break

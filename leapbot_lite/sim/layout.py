@@ -31,10 +31,6 @@ FRUIT_JITTER = 0.02                                # m, at severity 0 (+ 0.10 m 
 FRUIT_LAYOUTS = ("slots", "uniform")
 
 
-def _lerp(a, b, s):
-    return a + (b - a) * s
-
-
 def _slot_draw(rng: np.random.Generator, slot_x: float, s: float, box) -> tuple:
     """A fruit's (x, y, yaw) around its slot at severity ``s``, clipped into ``box``."""
     j = FRUIT_JITTER + 0.10 * s
@@ -64,10 +60,9 @@ def sample_layout(fruits, containers, rng: np.random.Generator, severity: float 
         yaw = rng.uniform(-np.pi, np.pi) * (0.15 + 0.85 * s)
         out["containers"][name] = (x, y, yaw)
         placed.append((x, y, props.CONTAINERS[name].radius))
-    (x0, x1), (y0, y1) = FRUIT_REGION
-    (wx0, wx1), (wy0, wy1) = FRUIT_REGION_WIDE
-    box = (_lerp(x0, wx0, s), _lerp(x1, wx1, s), _lerp(y0, wy0, s), _lerp(y1, wy1, s))
-    n_distract = int(round(3 * s))
+    box = tuple(a + (b - a) * s for nominal, wide in zip(FRUIT_REGION, FRUIT_REGION_WIDE)
+                for a, b in zip(nominal, wide))   # (x0, x1, y0, y1), widened with s
+    n_distract = round(3 * s)
     items = [(f, props.FRUITS[f].radius, props.FRUITS[f].rest_z) for f in fruits]
     items += [(d, 0.035, props.DISTRACTOR_REST_Z[d]) for d in props.DISTRACTORS[:n_distract]]
     fruit_slot = {}

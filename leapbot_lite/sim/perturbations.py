@@ -96,22 +96,20 @@ class ModelPerturber:
                  floor_materials: tuple[str, ...]):
         self.model = model
         self.cam = model.camera("third").id
-        self.table = model.geom("table").id
-        self.floor = model.geom("floor").id
-        self.table_mats = [model.material(n).id for n in table_materials]
-        self.floor_mats = [model.material(n).id for n in floor_materials]
-        self.fields = ("cam_pos", "cam_quat", "cam_fovy", "light_pos", "light_dir",
-                       "light_diffuse", "light_ambient", "light_specular", "geom_rgba",
-                       "geom_matid")
-        self.nominal = {f: getattr(model, f).copy() for f in self.fields}
+        # (geom id, material ids) of the table and the floor, recoloured by ``background``
+        self.surfaces = [(model.geom(g).id, [model.material(n).id for n in mats])
+                         for g, mats in (("table", table_materials), ("floor", floor_materials))]
+        fields = ("cam_pos", "cam_quat", "cam_fovy", "light_pos", "light_dir", "light_diffuse",
+                  "light_ambient", "light_specular", "geom_rgba", "geom_matid")
+        self.nominal = {f: getattr(model, f).copy() for f in fields}
         hl = model.vis.headlight
         self.nominal_headlight = (hl.ambient.copy(), hl.diffuse.copy())
 
     def restore(self) -> None:
-        for f in self.fields:
-            getattr(self.model, f)[:] = self.nominal[f]
-        self.model.vis.headlight.ambient[:] = self.nominal_headlight[0]
-        self.model.vis.headlight.diffuse[:] = self.nominal_headlight[1]
+        for f, value in self.nominal.items():
+            getattr(self.model, f)[:] = value
+        hl = self.model.vis.headlight
+        hl.ambient[:], hl.diffuse[:] = self.nominal_headlight
 
     def apply(self, perturb: dict[str, float], seed: int, cam_target: np.ndarray) -> None:
         """Restore nominal fields, then apply the model-level axes (camera, lighting,
@@ -159,7 +157,7 @@ class ModelPerturber:
 
     def _background(self, s: float, rng: np.random.Generator) -> None:
         m = self.model
-        for gid, mats in ((self.table, self.table_mats), (self.floor, self.floor_mats)):
+        for gid, mats in self.surfaces:
             if rng.random() < s:
                 m.geom_matid[gid] = mats[int(rng.integers(len(mats)))]
             colour = rng.uniform(0.15, 1.0, 3)
@@ -170,8 +168,7 @@ def robot_init(home: np.ndarray, severity: float, seed: int) -> np.ndarray:
     """Initial arm joints (6,): ``home`` plus offsets of up to ``severity * ROBOT_JOINT_SPREAD``."""
     if severity <= 0:
         return home.copy()
-    rng = axis_rng(seed, "robot")
-    return home + severity * ROBOT_JOINT_SPREAD * rng.uniform(-1, 1, 6)
+    return home + severity * ROBOT_JOINT_SPREAD * axis_rng(seed, "robot").uniform(-1, 1, 6)
 
 
 class SensorNoise:

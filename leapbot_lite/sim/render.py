@@ -43,10 +43,8 @@ class _GLOwner:
 
 
 def _set_flags(scene: mujoco.MjvScene, mode: str) -> None:
-    fast = mode == "fast"
-    scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0 if fast else 1
-    scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0 if fast else 1
-    scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = 0 if fast else 1
+    for flag in ("mjRND_SHADOW", "mjRND_REFLECTION", "mjRND_SKYBOX"):
+        scene.flags[getattr(mujoco.mjtRndFlag, flag)] = 0 if mode == "fast" else 1
 
 
 class MultiViewRenderer(_GLOwner):

@@ -235,7 +235,6 @@ class UR5FruitEnv:
         self.instruction = instruction(self.fruit, self.container, props.FRUITS[self.fruit].colour,
                                        self.perturb.get("language", 0.0),
                                        axis_rng(self.seed, "language"))
-        # Model-level axes (camera, lighting, background): edit fields in place.
         self.perturber.apply(self.perturb, self.seed, world.THIRD_CAMERA_TARGET)
         mujoco.mj_resetData(m, d)
         layout = sample_layout(self.cfg.fruits, self.cfg.containers, rng,
@@ -274,9 +273,8 @@ class UR5FruitEnv:
         obs = {"proprio": self.noise.proprio(proprio), "instruction": self.instruction,
                "qpos": d.qpos.astype(np.float32)}
         if images:
-            views = self.renderer().render(d)
-            obs["third"] = self.noise.image(views["third"])
-            obs["wrist"] = self.noise.image(views["wrist"])
+            for view, img in self.renderer().render(d).items():   # third, then wrist
+                obs[view] = self.noise.image(img)
         return obs
 
     def step(self, action, images: bool = True):
@@ -364,10 +362,8 @@ class UR5FruitEnv:
             return False, None
         if self.inside(self.fruit, self.container):
             return True, None
-        for c in self.cfg.containers:
-            if c != self.container and self.inside(self.fruit, c):
-                return False, "wrong_container"
-        return False, None
+        wrong = any(c != self.container and self.inside(self.fruit, c) for c in self.cfg.containers)
+        return False, "wrong_container" if wrong else None
 
 
 def make_env(cfg: WorldConfig | None = None, perturb: dict | None = None) -> UR5FruitEnv:

@@ -20,7 +20,7 @@ import math
 
 import numpy as np
 
-from leapbot_lite.config import ConfigError
+from leapbot_lite.config import ConfigError, check
 
 ARM_JOINTS = ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint",
               "wrist_1_joint", "wrist_2_joint", "wrist_3_joint")
@@ -52,8 +52,7 @@ def dh_fk(q: np.ndarray, tcp_offset: float = 0.0) -> np.ndarray:
     ``tcp_offset`` m further along the tool z axis) in the robot base frame.
     """
     q = np.asarray(q, dtype=np.float64)
-    if q.shape != (6,):
-        raise ConfigError(f"q: expected shape (6,), got {q.shape}")
+    check(q.shape == (6,), "q", "shape (6,)", q.shape)
     T = np.eye(4)
     for i in range(6):
         ct, st = math.cos(q[i]), math.sin(q[i])

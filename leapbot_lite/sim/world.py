@@ -30,12 +30,10 @@ def look_at_xyaxes(pos: np.ndarray, target: np.ndarray) -> np.ndarray:
 
 def look_at_quat(pos: np.ndarray, target: np.ndarray) -> np.ndarray:
     """Camera quaternion (w, x, y, z) looking from ``pos`` at ``target`` (camera looks along -z)."""
-    xy = look_at_xyaxes(pos, target)
-    x, y = xy[:3], xy[3:]
-    z = np.cross(x, y)
-    R = np.stack([x, y, z], axis=1)
     import mujoco
 
+    x, y = np.split(look_at_xyaxes(pos, target), 2)
+    R = np.stack([x, y, np.cross(x, y)], axis=1)
     q = np.zeros(4)
     mujoco.mju_mat2Quat(q, R.reshape(-1))
     return q
@@ -53,13 +51,11 @@ def scene_xml(timestep: float, noslip_iterations: int,
     # enough for two 512 px views side by side (render.MultiViewRenderer).
     off = 1024
     cam_xy = look_at_xyaxes(THIRD_CAMERA_POS, THIRD_CAMERA_TARGET)
-    tx, ty = TABLE_CENTRE
-    hx, hy = TABLE_HALF
+    (tx, ty), (hx, hy) = TABLE_CENTRE, TABLE_HALF
     legs = "".join(
         f'<geom name="table_leg{i}" type="box" size="0.03 0.03 0.37" '
         f'pos="{tx + sx * (hx - 0.06):.3f} {ty + sy * (hy - 0.06):.3f} -0.41" '
-        'rgba="0.3 0.25 0.2 1" '
-        'contype="0" conaffinity="0"/>'
+        'rgba="0.3 0.25 0.2 1" contype="0" conaffinity="0"/>'
         for i, (sx, sy) in enumerate(((1, 1), (1, -1), (-1, 1), (-1, -1))))
     fruit_bodies = "\n".join(props.fruit_xml(f) for f in fruits)
     container_bodies = "\n".join(props.container_xml(c) for c in containers)

@@ -24,16 +24,13 @@ def bench_episode(steps: int = STEPS):
     from leapbot_lite.sim import Expert, WorldConfig, make_env, rollout
 
     env = make_env(WorldConfig.preset("toy"))
-    parts, seed, total = [], 0, 0
-    while total < steps:
-        ep = rollout(env, Expert(env), seed)
-        parts.append(ep)
-        total += len(ep["qpos"])
-        seed += 1
+    parts = []   # the rollouts of seeds 0, 1, ...
+    while sum(len(p["qpos"]) for p in parts) < steps:
+        parts.append(rollout(env, Expert(env), len(parts)))
     keys = ("third", "wrist", "proprio", "actions", "qpos", "tcp")
     out = {k: np.concatenate([p[k] for p in parts])[:steps] for k in keys}
-    out["meta"] = dict(parts[0]["meta"], steps=steps, seeds=list(range(seed)))
-    return out, env.model, env.model_signature(), f"sim expert seeds 0..{seed - 1}"
+    out["meta"] = dict(parts[0]["meta"], steps=steps, seeds=list(range(len(parts))))
+    return out, env.model, env.model_signature(), f"sim expert seeds 0..{len(parts) - 1}"
 
 
 def _timed(fn, n: int) -> dict:
@@ -46,33 +43,6 @@ def _timed(fn, n: int) -> dict:
     wall_ms, cpu_ms = 1e3 * np.asarray(wall), 1e3 * np.asarray(cpu)
     return {"median": float(np.median(wall_ms)), "p95": float(np.percentile(wall_ms, 95)),
             "cpu_median": float(np.median(cpu_ms))}
-
-
-class PerGeomBaseline:
-    """Naive scene: one top-level node per visible geom, world pose sent every frame."""
-
-    def __init__(self, server, model):
-        import mujoco
-
-        from leapbot_lite.viewer.scene import DEFAULT_GROUPS, geom_rgba
-
-        self.server, self.model = server, model
-        self.data = mujoco.MjData(model)
-        self.nodes = {g: server.scene.add_frame(f"/naive/g{g}", show_axes=False)
-                      for g in range(model.ngeom)
-                      if int(model.geom_group[g]) in DEFAULT_GROUPS and geom_rgba(model, g)[3] > 0}
-
-    def set_qpos(self, qpos) -> None:
-        import mujoco
-
-        self.data.qpos[:] = qpos
-        mujoco.mj_kinematics(self.model, self.data)
-        quat = np.zeros(4)
-        with self.server.atomic():
-            for g, h in self.nodes.items():
-                mujoco.mju_mat2Quat(quat, self.data.geom_xmat[g])
-                h.position = self.data.geom_xpos[g]
-                h.wxyz = quat
 
 
 def synthetic_plan(episode: dict, every: int = 4, horizon: int = 8, seed: int = 0) -> list:
@@ -95,6 +65,7 @@ def bench_viewer(args) -> dict:
     from leapbot_lite.data.episodes import encode_episode
     from leapbot_lite.viewer.player import EpisodePlayer, EpisodeViewer, start_server, stop_server
     from leapbot_lite.viewer.record import client_html_bytes, record_bytes
+    from leapbot_lite.viewer.scene import DEFAULT_GROUPS, geom_rgba
 
     ep, model, signature, source = bench_episode(STEPS)
     plan = synthetic_plan(ep, every=4, horizon=8)
@@ -114,14 +85,26 @@ def bench_viewer(args) -> dict:
         for t in range(T):  # warm-up pass (first-time encoders, caches)
             player.apply_frame(t)
         frame = _timed(lambda i: player.apply_frame(i % T), T)
-        naive = PerGeomBaseline(server, model)
-        per_geom = _timed(lambda i: naive.set_qpos(ep["qpos"][i % T]), T)
+        # naive scene: one top-level node per visible geom, world pose sent every frame
+        naive = {g: server.scene.add_frame(f"/naive/g{g}", show_axes=False)
+                 for g in range(model.ngeom)
+                 if int(model.geom_group[g]) in DEFAULT_GROUPS and geom_rgba(model, g)[3] > 0}
         data = mujoco.MjData(model)
 
         def kin(i):
             data.qpos[:] = ep["qpos"][i % T]
             mujoco.mj_kinematics(model, data)
 
+        def per_geom_frame(i):
+            kin(i)
+            quat = np.zeros(4)
+            with server.atomic():
+                for g, h in naive.items():
+                    mujoco.mju_mat2Quat(quat, data.geom_xmat[g])
+                    h.position = data.geom_xpos[g]
+                    h.wxyz = quat
+
+        per_geom = _timed(per_geom_frame, T)
         kinematics = _timed(kin, T)
     finally:
         stop_server(server)
@@ -151,7 +134,7 @@ def bench_viewer(args) -> dict:
         "baseline_episode_npz_bytes": npz_bytes,
         "recording_over_npz": round(len(rec["viser"]) / npz_bytes, 3),
         "baseline_per_geom_frame_ms": round(per_geom["median"], 3),
-        "baseline_per_geom_nodes": len(naive.nodes),
+        "baseline_per_geom_nodes": len(naive),
         "frame_over_per_geom": round(frame["median"] / max(per_geom["median"], 1e-9), 3),
         "kinematics_ms": round(kinematics["median"], 4),
         "limit_recording_mb": SIZE_LIMIT_MB,

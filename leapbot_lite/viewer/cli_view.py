@@ -63,11 +63,7 @@ def is_loopback(host: str) -> bool:
 def run(args: argparse.Namespace) -> int:
     check_port(args.port)
     check(args.episode >= 0, "--episode", "a non-negative index", args.episode)
-    if args.record is None:
-        from leapbot_lite.viewer.player import check_bindable
-
-        check_bindable(args.host, args.port, field="--host")   # before any episode is loaded
-    else:
+    if args.record is not None:
         from leapbot_lite.viewer.record import record_episode
 
         html = record_episode(args.path, args.record, episode=args.episode,
@@ -78,8 +74,10 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(out) if args.json else
               f"recorded {viser_file} ({out['viser_bytes']} bytes) and {html}")
         return 0
+    from leapbot_lite.viewer.player import EpisodeViewer, check_bindable
+
+    check_bindable(args.host, args.port, field="--host")   # before any episode is loaded
     warn_exposed("view", args.host)
-    from leapbot_lite.viewer.player import EpisodeViewer
 
     viewer = EpisodeViewer(args.path, host=args.host, port=args.port, episode=args.episode)
     warn_port_moved("view", args.port, viewer.port)

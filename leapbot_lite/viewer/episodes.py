@@ -115,12 +115,11 @@ def check_episode(ep: dict, model, signature: str | None, where: str) -> int:
         raise ConfigError(f"{where}: expected an episode with a 'qpos' array, got keys {got}")
     meta = ep.get("meta") or {}
     check(isinstance(meta, dict), f"{where}: meta", "a dict", type(meta).__name__)
-    if signature is not None:
-        got = meta.get("model_signature")
-        if got != signature:
-            raise ConfigError(
-                f"{where}: model_signature: expected {signature!r} (the world this viewer "
-                f"builds), got {got!r}: the episode was recorded with another model")
+    got = meta.get("model_signature")
+    if signature is not None and got != signature:
+        raise ConfigError(
+            f"{where}: model_signature: expected {signature!r} (the world this viewer "
+            f"builds), got {got!r}: the episode was recorded with another model")
     qpos = np.asarray(ep["qpos"])
     check(qpos.ndim == 2 and qpos.shape[1] == model.nq and len(qpos) >= 1,
           f"{where}: qpos", f"shape (T>=1, nq={model.nq}) for this world model", qpos.shape)

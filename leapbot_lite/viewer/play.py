@@ -37,8 +37,7 @@ def world_instructions(cfg) -> list[str]:
     from leapbot_lite.sim import props
     from leapbot_lite.sim.perturbations import instruction
 
-    return [instruction(f, c, props.FRUITS[f].colour, 0.0,
-                        np.random.default_rng(0))
+    return [instruction(f, c, props.FRUITS[f].colour, 0.0, np.random.default_rng(0))
             for f in cfg.fruits for c in cfg.containers]
 
 
@@ -69,10 +68,8 @@ class RolloutSaver:
         from leapbot_lite.data.episodes import new_manifest, read_manifest
 
         self.dir = check_play_dir(directory)
-        if (self.dir / "manifest.json").exists():
-            self.manifest = read_manifest(self.dir)
-        else:
-            self.manifest = new_manifest({"kind": self.KIND}, signature)
+        self.manifest = (read_manifest(self.dir) if (self.dir / "manifest.json").exists()
+                         else new_manifest({"kind": self.KIND}, signature))
 
     def __len__(self) -> int:
         return len(self.manifest["episodes"])

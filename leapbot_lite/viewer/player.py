@@ -9,12 +9,19 @@ Scene tree: ``/world/<body>/<geom>`` (robot and props), ``/cameras/{third,wrist}
 
 from __future__ import annotations
 
+import contextlib
+import errno
+import importlib.util
+import io
+import socket
+import sys
 import threading
 import time
 import weakref
 
 import numpy as np
 
+from leapbot_lite.config import ConfigError
 from leapbot_lite.viewer.episodes import (CAMERA_FIELDS, EpisodeSource, active_plan,
                                           check_episode, episode_image_size, normalize_plan,
                                           perturbed_cameras, world_model)
@@ -28,9 +35,6 @@ SPEEDS = ("0.25x", "0.5x", "1x", "2x", "4x")
 def _remember_missing_image_codecs() -> None:
     """viser tries ``import cv2`` (and imageio ``import pillow_heif``) for every image; record
     each missing one once (``sys.modules[name] = None`` makes later imports fail at once)."""
-    import importlib.util
-    import sys
-
     for name in ("cv2", "pillow_heif"):
         if name not in sys.modules and importlib.util.find_spec(name) is None:
             sys.modules[name] = None
@@ -41,8 +45,6 @@ _remember_missing_image_codecs()
 
 def encode_jpeg(image: np.ndarray, quality: int = 80) -> bytes:
     """JPEG bytes of an RGB ``(H, W, 3)`` uint8 image (Pillow)."""
-    import io
-
     from PIL import Image
 
     buf = io.BytesIO()
@@ -70,11 +72,6 @@ def check_bindable(host: str, port: int = 0, field: str = "host", timeout: float
     """Refuse (``ConfigError`` naming ``field``) a ``host`` this machine cannot listen on
     (viser retries any failed bind on the next port, forever): resolved within ``timeout`` s,
     then bound at ``port``, or at port 0 when ``port`` is busy (viser moves off it)."""
-    import errno
-    import socket
-
-    from leapbot_lite.config import ConfigError
-
     found: dict = {}
 
     def resolve() -> None:
@@ -113,9 +110,6 @@ def start_server(host: str = "127.0.0.1", port: int = 0, label: str = "leapbot v
     """A ``viser.ViserServer`` whose console banner goes to stderr (stdout stays for --json);
     a ``host`` that cannot be bound is refused first (:func:`check_bindable`). The daemon
     threads it starts are remembered for :func:`stop_server`."""
-    import contextlib
-    import sys
-
     import viser
 
     check_bindable(host, port)
@@ -132,9 +126,6 @@ def start_server(host: str = "127.0.0.1", port: int = 0, label: str = "leapbot v
 def stop_server(server, timeout: float = 10.0) -> None:
     """``server.stop()`` with its "Server stopped" line (printed by viser's event-loop thread)
     on stderr: the server's threads are joined (``timeout`` s in all) before stdout is restored."""
-    import contextlib
-    import sys
-
     deadline = time.monotonic() + timeout
     with contextlib.redirect_stdout(sys.stderr):
         server.stop()
@@ -227,15 +218,11 @@ class EpisodePlayer:
     def _add_plan(self, step: int, pos: np.ndarray, R: int):
         s = self.server.scene
         root = s.add_frame(f"/overlay/plan/d{step:04d}", show_axes=False, visible=False)
-        if R >= 2:
-            seg = np.stack([pos[:R - 1], pos[1:R]], axis=1)
-            s.add_line_segments(f"/overlay/plan/d{step:04d}/executed", seg, EXECUTED_RGB,
-                                thickness=0.008)
-        rest = pos[max(R - 1, 0):]
-        if len(rest) >= 2:
-            seg = np.stack([rest[:-1], rest[1:]], axis=1)
-            s.add_line_segments(f"/overlay/plan/d{step:04d}/planned", seg, PLANNED_RGB,
-                                thickness=0.006)
+        for part, pts, rgb, width in (("executed", pos[:R], EXECUTED_RGB, 0.008),
+                                      ("planned", pos[max(R - 1, 0):], PLANNED_RGB, 0.006)):
+            if len(pts) >= 2:
+                s.add_line_segments(f"/overlay/plan/d{step:04d}/{part}",
+                                    np.stack([pts[:-1], pts[1:]], axis=1), rgb, thickness=width)
         colors = np.array([EXECUTED_RGB if i < R else PLANNED_RGB for i in range(len(pos))],
                           np.uint8)
         s.add_point_cloud(f"/overlay/plan/d{step:04d}/points", pos.astype(np.float32), colors,
@@ -280,10 +267,8 @@ class EpisodePlayer:
 
 def info_text(meta: dict) -> str:
     """One-line instruction and outcome of an episode."""
-    if meta.get("success"):
-        outcome = "success"
-    else:
-        outcome = f"failure ({meta.get('failure_reason') or 'unknown'})"
+    outcome = ("success" if meta.get("success")
+               else f"failure ({meta.get('failure_reason') or 'unknown'})")
     return f"\"{meta.get('instruction', '')}\" - {outcome}"
 
 
@@ -337,15 +322,12 @@ class ServedLoop:
         """Serve until Ctrl-C; the loop finishes its current step first."""
         self.start()
         try:
-            while not self._stop.wait(3600):
-                pass
-        except KeyboardInterrupt:
-            pass
+            with contextlib.suppress(KeyboardInterrupt):
+                while not self._stop.wait(3600):
+                    pass
         finally:
-            try:
+            with contextlib.suppress(KeyboardInterrupt):  # a second Ctrl-C while shutting down
                 self.stop()
-            except KeyboardInterrupt:  # a second Ctrl-C while shutting down
-                pass
 
     def stop(self) -> None:
         self._stop.set()

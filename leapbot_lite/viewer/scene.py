@@ -12,6 +12,7 @@ MuJoCo's quaternion convention (w, x, y, z) is viser's ``wxyz``.
 
 from __future__ import annotations
 
+import copy
 import logging
 import threading
 
@@ -70,8 +71,6 @@ class MujocoScene:
     def __init__(self, server, model, root: str = "/world", groups=DEFAULT_GROUPS):
         import mujoco
 
-        import copy
-
         self.server, self.scene = server, server.scene
         # a private copy: episodes may set their own camera fields (perturbed cameras)
         self.model, self.root = copy.copy(model), root.rstrip("/")
@@ -79,7 +78,6 @@ class MujocoScene:
         self.groups = tuple(int(g) for g in groups)
         self._lock = threading.RLock()
         self.body_nodes: dict[int, object] = {}
-        self.geom_nodes: dict[int, object] = {}
         self.body_names = [node_name(model.body(b).name) or f"body{b}"
                            for b in range(model.nbody)]
         mocap = np.asarray(model.body_mocapid) >= 0
@@ -104,14 +102,9 @@ class MujocoScene:
                 self.node(b), show_axes=False, position=d.xpos[b].copy(), wxyz=d.xquat[b].copy())
             self._sent_pos[b], self._sent_quat[b] = d.xpos[b], d.xquat[b]
         for g in range(m.ngeom):
-            if int(m.geom_group[g]) not in self.groups:
-                continue
             rgba = geom_rgba(m, g)
-            if rgba[3] <= 0:
-                continue
-            handle = self._add_geom(g, rgba)
-            if handle is not None:
-                self.geom_nodes[g] = handle
+            if int(m.geom_group[g]) in self.groups and rgba[3] > 0:
+                self._add_geom(g, rgba)
 
     def _add_geom(self, g: int, rgba: np.ndarray):
         import mujoco
@@ -129,8 +122,7 @@ class MujocoScene:
             style["opacity"] = float(rgba[3])
         s = self.scene
         if gtype == T.mjGEOM_PLANE:
-            sx = size[0] if size[0] > 0 else _INFINITE_PLANE
-            sy = size[1] if size[1] > 0 else _INFINITE_PLANE
+            sx, sy = (v if v > 0 else _INFINITE_PLANE for v in size[:2])
             pos = pose["position"] - _PLANE_THICKNESS / 2 * _quat_z(pose["wxyz"])
             return s.add_box(name, dimensions=(2 * sx, 2 * sy, _PLANE_THICKNESS), position=pos,
                              wxyz=pose["wxyz"], receive_shadow=True, **style)
@@ -152,7 +144,6 @@ class MujocoScene:
             return s.add_mesh_simple(name, v, f, flat_shading=True, **pose, **style)
         self.skipped_geoms.append(name)  # hfield, sdf: not used by the world
         log.warning("viewer: geom %s of type %d is not drawn", name, gtype)
-        return None
 
     # ------------------------------------------------------------------ updates
     def set_qpos(self, qpos) -> int:
