@@ -48,6 +48,7 @@ def vcreg(pooled: torch.Tensor) -> torch.Tensor:
 def add_term(model, term: str, weight: float):
     """Wrap ``model.loss`` (a ``jepa.model.JEPA``) so that it adds ``weight`` x ``term``."""
     from leapbot_lite.isae.sigreg import SIGReg, SIGRegConfig
+    from leapbot_lite.jepa.model import standardise
 
     if term == "none":
         return model
@@ -57,8 +58,8 @@ def add_term(model, term: str, weight: float):
     def with_term(batch):
         total, terms = loss(batch)
         pooled = model.encoder(model.inputs(batch)).mean(1)  # (b, d)
-        if term == "pooled-sigreg-std":
-            pooled = (pooled - pooled.mean(0)) / (pooled.var(0) + 1e-4).sqrt()
+        if term == "pooled-sigreg-std":  # the library's option: jepa stage sigreg_weight
+            pooled = standardise(pooled)
         r = vcreg(pooled) if term == "vcreg" else sig(pooled, step=model._step)
         terms[term] = float(r.detach())
         return total + weight * r, terms

@@ -2,7 +2,9 @@
 
 Builds (or reuses) the ``jepa`` and ``jepa-lora`` stages, probes both encoders with
 :func:`leapbot_lite.jepa.probes.run_probes` and writes ``<out>.md`` and ``<out>.json``;
-``--seeds`` trains both stages once per ``train.seed`` and reports the spread::
+``--seeds`` trains both stages once per ``train.seed`` and reports the spread; ``--variant V``
+builds both with the ``jepa`` / ``jepa-lora`` overrides of ``leapbot reproduce``'s variant ``V``
+(e.g. ``sigreg_anchor``)::
 
     python -m experiments.probe_table --scale small --seeds 0,1,2 --out figures/probe_table_small
 """
@@ -22,11 +24,25 @@ from leapbot_lite.config import check
 from leapbot_lite.jepa.probes import TARGETS, ProbeConfig, format_table, run_probes
 
 
-def seed_stages(scale: str, seed: int, show: bool) -> tuple[Path, Path]:
-    """The ``jepa`` and ``jepa-lora`` artifacts trained with ``train.seed = seed`` (both)."""
+def anchor_overrides(variant: str | None) -> dict:
+    """The ``jepa`` and ``jepa-lora`` overrides of a ``leapbot reproduce`` variant (``{}``)."""
+    from leapbot_lite.evaluation.reproduce import VARIANTS, variant_overrides
+
+    if variant is None:
+        return {}
+    check(variant in VARIANTS, "--variant", f"one of {sorted(VARIANTS)}", variant)
+    over = variant_overrides(variant)
+    return {k: over[k] for k in ("jepa", "jepa-lora") if k in over}
+
+
+def seed_stages(scale: str, seed: int, show: bool, anchor: dict | None = None
+                ) -> tuple[Path, Path]:
+    """The ``jepa`` and ``jepa-lora`` artifacts trained with ``train.seed = seed`` (both), on
+    top of ``anchor`` (:func:`anchor_overrides`)."""
     from leapbot_lite.engine.pipeline import ensure
 
-    over = {"jepa": {"train.seed": seed}, "jepa-lora": {"train.seed": seed}}
+    anchor = anchor or {}
+    over = {k: {**anchor.get(k, {}), "train.seed": seed} for k in ("jepa", "jepa-lora")}
     return (ensure("jepa", scale, overrides=over, progress=show),
             ensure("jepa-lora", scale, overrides=over, progress=show))
 
@@ -109,6 +125,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", default=None,
                     help="comma list: train jepa and jepa-lora with each train.seed and report "
                          "every probe's mean and spread over them (not with --demos / --lora)")
+    ap.add_argument("--variant", default=None,
+                    help="build jepa and jepa-lora with this leapbot reproduce variant's "
+                         "overrides (e.g. sigreg_anchor; not with --demos)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, stream=sys.stderr)
     from leapbot_lite.config import get_scale
@@ -116,11 +135,15 @@ def main(argv: list[str] | None = None) -> int:
 
     scale = get_scale(args.scale)
     show = not args.no_progress
+    anchor = anchor_overrides(args.variant)
+    check(not (anchor and args.demos), "--variant", "no --demos (the variant builds its own)",
+          args.demos)
     if args.seeds is not None:
-        return _main_seeds(args, scale, show, argv)
-    base_dir = ensure("jepa", scale, progress=show)
+        return _main_seeds(args, scale, show, argv, anchor)
+    base_dir = ensure("jepa", scale, overrides=anchor, progress=show)
     if args.demos is None:
-        lora_dir, demos_dir = ensure("jepa-lora", scale, progress=show), ensure("demos", scale)
+        lora_dir = ensure("jepa-lora", scale, overrides=anchor, progress=show)
+        demos_dir = ensure("demos", scale)
     elif args.lora is not None:
         demos_dir, lora_dir = Path(args.demos).resolve(), Path(args.lora).resolve()
         rec = json.loads((lora_dir / "done.json").read_text())
@@ -159,7 +182,7 @@ def _command(argv) -> str:
     return ("python -m experiments.probe_table " + " ".join(args)).strip()
 
 
-def _main_seeds(args, scale: str, show: bool, argv) -> int:
+def _main_seeds(args, scale: str, show: bool, argv, anchor: dict) -> int:
     from leapbot_lite.engine.pipeline import ensure
     from leapbot_lite.io import atomic_write_bytes, atomic_write_json
 
@@ -179,7 +202,7 @@ def _main_seeds(args, scale: str, show: bool, argv) -> int:
     res = {"scale": scale, "command": _command(argv), "config": asdict(pcfg), "seeds": {},
            "artifacts": {"demos": demos_dir.name}}
     for seed in seeds:
-        base_dir, lora_dir = seed_stages(scale, seed, show)
+        base_dir, lora_dir = seed_stages(scale, seed, show, anchor)
         r = run_probes(base_dir, lora_dir, demos_dir, pcfg, with_pixels=False)
         r["artifacts"] = {"jepa": base_dir.name, "jepa-lora": lora_dir.name}
         res["seeds"][str(seed)] = r

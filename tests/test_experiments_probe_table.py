@@ -36,3 +36,18 @@ def test_bad_seeds_are_refused_before_anything_is_built(seeds, tmp_path, monkeyp
     with pytest.raises(ConfigError, match="--seeds"):
         main(["--scale", "toy", "--seeds", seeds, "--no-progress"])
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_variant_sets_the_anchor_stages_and_a_bad_one_is_refused(tmp_path, monkeypatch):
+    from experiments.probe_table import anchor_overrides, main
+    from leapbot_lite.config import ConfigError
+
+    over = anchor_overrides("sigreg_anchor")
+    assert set(over) == {"jepa"} and over["jepa"]["sigreg_weight"] > 0
+    assert anchor_overrides(None) == {} and anchor_overrides("full") == {}
+    monkeypatch.setenv("LEAPBOT_ARTIFACTS", str(tmp_path))
+    with pytest.raises(ConfigError, match="--variant"):
+        main(["--scale", "toy", "--variant", "nope", "--no-progress"])
+    with pytest.raises(ConfigError, match="--variant"):
+        main(["--scale", "toy", "--variant", "sigreg_anchor", "--demos", str(tmp_path)])
+    assert list(tmp_path.iterdir()) == []

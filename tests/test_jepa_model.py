@@ -8,7 +8,7 @@ import torch
 
 from leapbot_lite.config import ConfigError
 from leapbot_lite.jepa.masks import MaskConfig, sample_masks
-from leapbot_lite.jepa.model import JEPA, EMAConfig, JEPAObjective, preprocess
+from leapbot_lite.jepa.model import JEPA, EMAConfig, JEPAObjective, preprocess, standardise
 from leapbot_lite.jepa.vit import Encoder, JEPAConfig, Predictor, gather_tokens
 
 
@@ -164,3 +164,24 @@ def test_jepa_target_update_is_the_engine_ema():
         shadow.update(online)
     for k, v in target.named_parameters():
         assert torch.equal(shadow.state_dict()[k], v), k
+
+
+def test_pooled_sigreg_is_scale_free_and_added_only_when_weighted():
+    cfg = tiny()
+    torch.manual_seed(0)
+    off = JEPA(cfg, JEPAObjective())
+    torch.manual_seed(0)
+    on = JEPA(cfg, JEPAObjective(sigreg_weight=0.5))
+    assert not hasattr(off, "sigreg") and off.state_dict().keys() == on.state_dict().keys()
+    batch = {"video": frames(8)}
+    l_off, t_off = off.loss(batch)
+    l_on, t_on = on.loss(batch)
+    assert "pooled_sigreg" not in t_off and t_on["pooled_sigreg"] > 0
+    assert float(l_on) == pytest.approx(float(l_off) + 0.5 * t_on["pooled_sigreg"], rel=1e-5)
+    (l_on - l_off).backward()  # the term alone reaches the context encoder
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in on.encoder.parameters())
+    z = torch.randn(64, 16, generator=torch.Generator().manual_seed(1))
+    same = [on.sigreg(standardise(a * z + b), step=3) for a, b in ((1, 0), (100, 7), (0.3, -2))]
+    assert torch.allclose(torch.stack(same), same[0].expand(3), rtol=1e-3)
+    collapsed = z[:, :1] * torch.ones(1, 16) + 1e-3 * z  # one direction: far from isotropic
+    assert on.sigreg(standardise(collapsed), step=3) > 3 * on.sigreg(standardise(z), step=3)

@@ -24,6 +24,9 @@ def test_overrides_reach_nested_fields_and_are_validated():
         stage_config("jepa", "toy", **{"model.dim": 30})  # not divisible by heads: re-validated
     with pytest.raises(ConfigError, match="domains"):
         stage_config("suite", "toy", domains=["mars"])
+    assert stage_config("jepa", "toy", sigreg_weight="0.5").sigreg_weight == 0.5
+    with pytest.raises(ConfigError, match="sigreg_weight"):
+        stage_config("jepa", "toy", sigreg_weight=-1)
     p = jepa_config("paper").model
     assert (p.image_size, p.dim, p.grid) == (384, 1664, (1, 24, 24))
 

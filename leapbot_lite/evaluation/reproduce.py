@@ -35,6 +35,10 @@ _APPEARANCE = ("camera", "language", "lighting", "background", "noise")
 # the swap readout (not in the paper): 8 step-0 windows per batch also take the object loss at
 # t = 1, each for one of 3 other instructions in its own scene (policy.objects)
 _SWAP = {"obj_t1_windows": 8, "obj_t1_alternatives": 3}
+# the base JEPA against collapse (not in the paper, whose anchor is the pretrained V-JEPA 2.1):
+# LeJEPA's SIGReg on the standardised pooled embedding (jepa.model.pooled_sigreg), no teacher
+_SIGREG_ANCHOR = {"sigreg_weight": 1.0, "ema_start": 0.0, "ema_end": 0.0,
+                  "train.batch_size": 128, "train.steps": 1200}
 
 
 def _varied(axes, policy: dict | None = None, **demos) -> dict:
@@ -42,6 +46,7 @@ def _varied(axes, policy: dict | None = None, **demos) -> dict:
     ``policy`` fields when given."""
     spec = {"demos": {"perturb": {a: TRAIN_VARIATION for a in axes}, **demos}}
     return spec if policy is None else {**spec, "policy": dict(policy)}
+
 
 
 def _no_dropout(axes, policy: dict, **demos) -> dict:
@@ -63,6 +68,7 @@ VARIANTS: dict[str, dict] = {
     "no_future": {"policy": {"lambda_s": 0.0, "lambda_f": 0.0}},
     "no_sigreg": {"isae": {"model.lambda_iso": 0.0}},
     "base_jepa": {"substitute": {"jepa-lora": "jepa"}},
+    "sigreg_anchor": {"jepa": dict(_SIGREG_ANCHOR)},
     "paper_faithful": {"policy": "paper"},   # policy.model.paper_settings()
     "full_joint": {"agent": {"sampler": "joint"}},
     "parity": {"policy": {"mot.mask_variant": "parity"}},
@@ -117,6 +123,8 @@ VARIANT_LABELS = {
     "no_future": "(b) semantic context, no future prediction (lambda_s = lambda_f = 0)",
     "no_sigreg": "ISAE without SIGReg",
     "base_jepa": "base JEPA (no Stage I LoRA adaptation)",
+    "sigreg_anchor": "full model on a base JEPA trained with SIGReg on its standardised pooled "
+                     "embedding, no EMA teacher, batch 128, 1200 steps",
     "paper_faithful": "the paper's objective and sampler (no object loss, uniform windows, no "
                       "proprio dropout, lambda_f = 0, shared t, T = 1, R = H/2)",
     "full_joint": "full model sampled by joint denoising (no static cache)",

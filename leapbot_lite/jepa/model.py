@@ -6,7 +6,10 @@ One training step (V-JEPA ``app/vjepa/train.py``, re-implemented):
 2. ``z = f_context(x, keep=ctx)``: only the context tokens go through the context encoder;
 3. ``p = g(z, ctx, tgt)``: the predictor fills in the target positions;
 4. ``L = mean |p - h[tgt]|`` (V-JEPA's L1 regression, ``loss_exp = 1``), averaged over the
-   mask generators, each of which has its own share of the batch.
+   mask generators, each of which has its own share of the batch;
+5. optionally (``JEPAObjective.sigreg_weight`` > 0, not in the paper) ``+ w * SIGReg(s)``:
+   LeJEPA's isotropy test on ``s``, the context encoder's mean-pooled embedding of every whole
+   clip, standardised per channel over the batch (:func:`pooled_sigreg`).
 
 After each optimiser step the target moves towards the context encoder,
 ``theta_bar <- m theta_bar + (1 - m) theta``, ``m`` rising linearly from ``ema.start`` to
@@ -90,6 +93,20 @@ class JEPAObjective:
     mask: MaskConfig = field(default_factory=MaskConfig)
     ema: EMAConfig = field(default_factory=EMAConfig)
     seed: int = 0
+    sigreg_weight: float = 0.0  # weight of pooled_sigreg in the loss (not in the paper), 0 = off
+
+
+def standardise(z: torch.Tensor) -> torch.Tensor:
+    """(b, d) -> (b, d): every channel to mean 0, variance 1 over the batch."""
+    return (z - z.mean(0)) / (z.var(0) + 1e-4).sqrt()
+
+
+def pooled_sigreg(encoder: nn.Module, x: torch.Tensor, sigreg, step: int) -> torch.Tensor:
+    """SIGReg (``isae.sigreg.SIGReg``) of the standardised mean-pooled embeddings of clips ``x``
+    (b, t, 3, H, W). Standardised, the statistic does not depend on the embedding's scale (for
+    channel variances well above the 1e-4 floor), so an embedding far wider than N(0, I) does
+    not saturate it, as it does the raw embedding's, whose gradient then vanishes."""
+    return sigreg(standardise(encoder(x).mean(1)), step=step)
 
 
 class JEPA(nn.Module):
@@ -105,6 +122,10 @@ class JEPA(nn.Module):
         self.target_encoder.requires_grad_(False)
         self._step = 0
         self.momentum = self.objective.ema.start
+        if self.objective.sigreg_weight > 0:
+            from leapbot_lite.isae.sigreg import SIGReg, SIGRegConfig
+
+            self.sigreg = SIGReg(SIGRegConfig(num_slices=256, seed=self.objective.seed))
 
     def on_step_start(self, step: int, total_steps: int) -> None:
         self._step = int(step)  # masks are drawn from (seed, step): same data on resume
@@ -147,6 +168,10 @@ class JEPA(nn.Module):
             total = total + li / len(parts)
             terms[f"l1_mask{i}"] = float(li.detach())
             terms[f"ctx_frac{i}"] = ctx.shape[1] / h.shape[1]
+        if self.objective.sigreg_weight > 0:
+            r = pooled_sigreg(self.encoder, x, self.sigreg, self._step)
+            total = total + self.objective.sigreg_weight * r
+            terms["pooled_sigreg"] = float(r.detach())
         terms["momentum"] = float(self.momentum)
         self._step += 1  # advanced again by the hooks when the Trainer calls them
         return total, terms

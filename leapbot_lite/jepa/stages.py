@@ -67,10 +67,14 @@ class JEPAStageConfig:
     ema_start: float = 0.996
     ema_end: float = 1.0
     clip_stride: int = 1  # frame step inside a training clip
+    # LeJEPA's SIGReg on the standardised pooled embedding (jepa.model.pooled_sigreg), against
+    # collapse; not in the paper, whose anchor is the pretrained V-JEPA 2.1. 0 = off
+    sigreg_weight: float = 0.0
 
     def __post_init__(self):
         check(0 <= self.ema_start <= self.ema_end <= 1, "ema_start/ema_end",
               "0 <= ema_start <= ema_end <= 1", (self.ema_start, self.ema_end))
+        check(self.sigreg_weight >= 0, "sigreg_weight", ">= 0", self.sigreg_weight)
         check(self.clip_stride >= 1, "clip_stride", ">= 1", self.clip_stride)
         check(self.train.batch_size >= len(self.mask.specs), "train.batch_size",
               f">= number of mask generators ({len(self.mask.specs)})", self.train.batch_size)
@@ -146,7 +150,7 @@ def build_jepa(ctx) -> dict:
     ds = ClipDataset(videos, cfg.model.frames_per_clip, cfg.clip_stride)
     ctx.seed()
     model = JEPA(cfg.model, JEPAObjective(cfg.mask, EMAConfig(cfg.ema_start, cfg.ema_end),
-                                          cfg.train.seed))
+                                          cfg.train.seed, cfg.sigreg_weight))
     res = ctx.fit(model, ds, cfg)
     save_encoder(res.model.target_encoder, ctx.out_dir,
                  {"kind": "base", "stage": "jepa", "steps": res.steps})
