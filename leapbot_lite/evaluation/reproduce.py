@@ -112,7 +112,7 @@ VARIANTS: dict[str, dict] = {
 VARIED = tuple(v for v in VARIANTS if v.startswith("varied_"))
 # variants evaluated on as many clean episodes as the full model (the others: ablation_episodes)
 FULL_BUDGET = ("paper_faithful", "full_joint", "parity", "full_seed1", "full_seed2",
-               "paper_faithful_seed1", "paper_faithful_seed2", *VARIED)
+               "paper_faithful_seed1", "paper_faithful_seed2", "sigreg_anchor", *VARIED)
 _SEV = f" (severity <= {TRAIN_VARIATION})"   # the end of the varied_* labels
 _OTHER = "the step-0 object loss also at t = 1, for other instructions"
 _ALL_NODROP = "full model, demos varied along all seven axes, no proprio dropout"
