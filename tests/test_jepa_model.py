@@ -177,7 +177,8 @@ def test_pooled_sigreg_is_scale_free_and_added_only_when_weighted():
     l_off, t_off = off.loss(batch)
     l_on, t_on = on.loss(batch)
     assert "pooled_sigreg" not in t_off and t_on["pooled_sigreg"] > 0
-    assert float(l_on) == pytest.approx(float(l_off) + 0.5 * t_on["pooled_sigreg"], rel=1e-5)
+    expected = float(l_off.detach()) + 0.5 * t_on["pooled_sigreg"]
+    assert float(l_on.detach()) == pytest.approx(expected, rel=1e-5)
     (l_on - l_off).backward()  # the term alone reaches the context encoder
     assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in on.encoder.parameters())
     z = torch.randn(64, 16, generator=torch.Generator().manual_seed(1))
