@@ -69,6 +69,7 @@ VARIANTS: dict[str, dict] = {
     "no_sigreg": {"isae": {"model.lambda_iso": 0.0}},
     "base_jepa": {"substitute": {"jepa-lora": "jepa"}},
     "sigreg_anchor": {"jepa": dict(_SIGREG_ANCHOR)},
+    "paper_faithful_anchor": {"policy": "paper", "jepa": dict(_SIGREG_ANCHOR)},
     "paper_faithful": {"policy": "paper"},   # policy.model.paper_settings()
     "full_joint": {"agent": {"sampler": "joint"}},
     "parity": {"policy": {"mot.mask_variant": "parity"}},
@@ -112,7 +113,8 @@ VARIANTS: dict[str, dict] = {
 VARIED = tuple(v for v in VARIANTS if v.startswith("varied_"))
 # variants evaluated on as many clean episodes as the full model (the others: ablation_episodes)
 FULL_BUDGET = ("paper_faithful", "full_joint", "parity", "full_seed1", "full_seed2",
-               "paper_faithful_seed1", "paper_faithful_seed2", "sigreg_anchor", *VARIED)
+               "paper_faithful_seed1", "paper_faithful_seed2", "sigreg_anchor",
+               "paper_faithful_anchor", *VARIED)
 _SEV = f" (severity <= {TRAIN_VARIATION})"   # the end of the varied_* labels
 _OTHER = "the step-0 object loss also at t = 1, for other instructions"
 _ALL_NODROP = "full model, demos varied along all seven axes, no proprio dropout"
@@ -125,6 +127,7 @@ VARIANT_LABELS = {
     "base_jepa": "base JEPA (no Stage I LoRA adaptation)",
     "sigreg_anchor": "full model on a base JEPA trained with SIGReg on its standardised pooled "
                      "embedding, no EMA teacher, batch 128, 1200 steps",
+    "paper_faithful_anchor": "the paper's objective and sampler on the sigreg_anchor base JEPA",
     "paper_faithful": "the paper's objective and sampler (no object loss, uniform windows, no "
                       "proprio dropout, lambda_f = 0, shared t, T = 1, R = H/2)",
     "full_joint": "full model sampled by joint denoising (no static cache)",
