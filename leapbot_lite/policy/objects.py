@@ -92,18 +92,25 @@ def _loss_terms(pred: torch.Tensor, target_m: torch.Tensor):
     return loss, {"object": float(loss.detach()), "object_fruit_m": float(err)}
 
 
-def _head_at_t1(model, z_obs: torch.Tensor, ctx: dict,
-                generator: torch.Generator | None = None) -> torch.Tensor:
-    """The object head's output ``(b, 4)`` from the joint forward at flow time t = 1
-    (pure-noise actions and future latents): only the scene and the context place them."""
-    check(model.obj_head is not None, "model.obj_head", "an object head (lambda_obj > 0)", None)
+def hidden_at_t1(model, z_obs: torch.Tensor, ctx: dict,
+                 generator: torch.Generator | None = None) -> torch.Tensor:
+    """The action stream's last hidden states ``H_a (b, H, d)`` from the joint forward at flow
+    time t = 1 (pure-noise actions and future latents): only the scene and the context shape
+    them."""
     cfg, n = model.mot_cfg, z_obs.shape[0]
     a_t = torch.randn(n, cfg.horizon, cfg.action_dim, generator=generator)
     z_t = torch.randn(z_obs.shape, generator=generator)
     use_s = model.cfg.use_semantic and (model.cfg.lambda_s > 0 or model.cfg.lambda_f > 0)
     one = torch.ones(n)
     out = model.mot(z_obs.float(), z_t if use_s else None, a_t, one if use_s else None, one, ctx)
-    return model.obj_head(out["h_a"])
+    return out["h_a"]
+
+
+def _head_at_t1(model, z_obs: torch.Tensor, ctx: dict,
+                generator: torch.Generator | None = None) -> torch.Tensor:
+    """The object head's output ``(b, 4)`` on :func:`hidden_at_t1`."""
+    check(model.obj_head is not None, "model.obj_head", "an object head (lambda_obj > 0)", None)
+    return model.obj_head(hidden_at_t1(model, z_obs, ctx, generator))
 
 
 @torch.no_grad()

@@ -1,0 +1,151 @@
+"""Does a policy's action stream carry where the named fruit is, whatever loss trained it?
+
+On the step-0 window of every episode of a policy's own latent dataset, the action stream's
+last hidden states at flow time t = 1 (``policy.objects.hidden_at_t1``: pure-noise actions and
+future latents, so only the scene, the instruction and the joints shape them) are mean-pooled
+over the chunk, ``h (n, d)``, and a ridge probe is fitted from ``h`` to the named fruit's table
+xy (the object head's own form: LayerNorm and one linear map, here fitted in closed form):
+
+    xy_hat = [LN(h), 1] W,    W = argmin ||[LN(h), 1] W - xy||^2 + lambda ||W||^2
+
+``lambda`` is chosen by 5-fold cross-validation on the fit episodes (the first ``--fit`` of the
+training split); the error is the median on the rest of the training split and on the held-out
+split. A policy trained with the object loss is also read by its own head on the same windows.
+Writes ``OUT.json`` and ``OUT.md``. Command::
+
+    python -m experiments.hidden_probe --checkpoint artifacts/small/POLICY \
+        --out runs/hidden_probe/NAME
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import torch
+
+from experiments.first_frame import step0_batch
+from leapbot_lite.config import ConfigError, check
+from leapbot_lite.io import atomic_write_bytes, atomic_write_json
+
+LAMBDAS = (1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0)
+
+
+def ridge_fit(x: torch.Tensor, y: torch.Tensor, lam: float) -> torch.Tensor:
+    """``W (d + 1, k)`` minimising ``||[x, 1] W - y||^2 + lam ||W[:d]||^2`` (bias unpenalised)."""
+    xb = torch.cat([x, torch.ones(len(x), 1, dtype=x.dtype)], 1)
+    reg = lam * torch.eye(xb.shape[1], dtype=x.dtype)
+    reg[-1, -1] = 0.0
+    return torch.linalg.solve(xb.T @ xb + reg, xb.T @ y)
+
+
+def ridge_predict(w: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    return torch.cat([x, torch.ones(len(x), 1, dtype=x.dtype)], 1) @ w
+
+
+def choose_lambda(x: torch.Tensor, y: torch.Tensor, folds: int = 5) -> float:
+    """The ``LAMBDAS`` entry with the lowest mean squared error over ``folds`` contiguous folds."""
+    parts = torch.arange(len(x)) % folds
+    def cv(lam):
+        errs = [(ridge_predict(ridge_fit(x[parts != k], y[parts != k], lam), x[parts == k])
+                 - y[parts == k]).pow(2).mean() for k in range(folds)]
+        return float(torch.stack(errs).mean())
+    return min(LAMBDAS, key=cv)
+
+
+def _chunked(fn, model, batch: dict, seed: int, size: int = 128) -> torch.Tensor:
+    """``fn(model, z_obs, ctx, generator)`` over ``batch`` in chunks of ``size`` windows."""
+    g = torch.Generator().manual_seed(seed)
+    n = len(batch["z_obs"])
+    outs = []
+    for i in range(0, n, size):
+        b = {k: v[i:i + size] for k, v in batch.items()}
+        outs.append(fn(model, b["z_obs"], model.batch_context(b), g))
+    return torch.cat(outs)
+
+
+@torch.no_grad()
+def pooled_hidden(model, batch: dict, seed: int = 0) -> torch.Tensor:
+    """``LN(mean_h H_a) (n, d)`` in float64 at t = 1 for the step-0 windows ``batch``."""
+    from leapbot_lite.policy.objects import hidden_at_t1
+
+    h = _chunked(hidden_at_t1, model, batch, seed).mean(1).double()
+    return torch.nn.functional.layer_norm(h, h.shape[-1:])
+
+
+@torch.no_grad()
+def hidden_probe(model, train: dict, heldout: dict, n_fit: int, seed: int = 0) -> dict:
+    """Median named-fruit xy errors (m) of the ridge probe (module doc) and, where the policy
+    has one, of its object head, on the training episodes after the first ``n_fit`` and on the
+    held-out episodes; ``mean_baseline`` predicts the fit episodes' mean position."""
+    from leapbot_lite.policy.objects import fruit_xy_at_t1
+
+    n = len(train["z_obs"])
+    check(2 * 5 <= n_fit < n, "--fit", f"an int in [10, {n})", n_fit)
+    sets = {"train, not fitted": {k: v[n_fit:] for k, v in train.items()}, "heldout": heldout}
+    fit = {k: v[:n_fit] for k, v in train.items()}
+    x, y = pooled_hidden(model, fit, seed), fit["obj_xy"][:, :2].double()
+    lam = choose_lambda(x, y)
+    w = ridge_fit(x, y, lam)
+    out = {"lambda": lam, "fit_windows": n_fit, "d": x.shape[1],
+           "fit_error_m": float((ridge_predict(w, x) - y).norm(dim=1).median()), "sets": {}}
+    for name, b in sets.items():
+        xy = b["obj_xy"][:, :2].double()
+        r = {"windows": len(xy),
+             "probe_m": float((ridge_predict(w, pooled_hidden(model, b, seed)) - xy)
+                              .norm(dim=1).median()),
+             "mean_baseline_m": float((y.mean(0) - xy).norm(dim=1).median())}
+        if model.obj_head is not None:
+            head = _chunked(fruit_xy_at_t1, model, b, seed).double()
+            r["head_m"] = float((head - xy).norm(dim=1).median())
+        out["sets"][name] = r
+    return out
+
+
+def table(rec: dict) -> str:
+    head = (f"Ridge probe of the action stream at t = 1 on step-0 windows, policy "
+            f"`{Path(rec['checkpoint']).name}` ({rec['fit_windows']} fit episodes, lambda "
+            f"{rec['lambda']:g}, fit error {100 * rec['fit_error_m']:.1f} cm); median "
+            "named-fruit xy error:")
+    lines = [head, "", "| episodes | windows | probe | object head | mean position |",
+             "|---|---|---|---|---|"]
+    for name, r in rec["sets"].items():
+        head = f"{100 * r['head_m']:.1f} cm" if "head_m" in r else "- (no head)"
+        lines.append(f"| {name} | {r['windows']} | {100 * r['probe_m']:.1f} cm | {head} | "
+                     f"{100 * r['mean_baseline_m']:.1f} cm |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m experiments.hidden_probe", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--checkpoint", required=True, help="policy artifact directory")
+    p.add_argument("--fit", type=int, default=700, help="training episodes the probe is fitted on")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="runs/hidden_probe")
+    args = p.parse_args(argv)
+    try:
+        from leapbot_lite.policy.stages import load_policy
+
+        check(Path(args.checkpoint, "model.safetensors").is_file(), "--checkpoint",
+              "a policy artifact directory", args.checkpoint)
+        model = load_policy(args.checkpoint)
+        model.eval()
+        rec = hidden_probe(model, step0_batch(model, "train", 10 ** 9),
+                           step0_batch(model, "heldout", 10 ** 9), args.fit, args.seed)
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    rec["checkpoint"] = args.checkpoint
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    md = table(rec)
+    atomic_write_json(out.with_suffix(".json"), rec)
+    atomic_write_bytes(out.with_suffix(".md"), md.encode())
+    print(md, end="")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
