@@ -3,10 +3,11 @@
 On the step-0 window of every episode of a policy's own latent dataset, the action stream's
 last hidden states at flow time t = 1 (``policy.objects.hidden_at_t1``: pure-noise actions and
 future latents, so only the scene, the instruction and the joints shape them) are mean-pooled
-over the chunk, ``h (n, d)``, and a ridge probe is fitted from ``h`` to the named fruit's table
-xy (the object head's own form: LayerNorm and one linear map, here fitted in closed form):
+over the chunk, ``h (n, d)``, and a ridge probe is fitted from ``h`` to the table xy of the
+named fruit and the named container, ``o (n, 4)`` (the object head's own form and target:
+LayerNorm and one linear map, here fitted in closed form):
 
-    xy_hat = [LN(h), 1] W,    W = argmin ||[LN(h), 1] W - xy||^2 + lambda ||W||^2
+    o_hat = [LN(h), 1] W,    W = argmin ||[LN(h), 1] W - o||^2 + lambda ||W||^2
 
 ``lambda`` is chosen by 5-fold cross-validation on the fit episodes (the first ``--fit`` of the
 training split); the error is the median on the rest of the training split and on the held-out
@@ -76,44 +77,60 @@ def pooled_hidden(model, batch: dict, seed: int = 0) -> torch.Tensor:
 
 @torch.no_grad()
 def hidden_probe(model, train: dict, heldout: dict, n_fit: int, seed: int = 0) -> dict:
-    """Median named-fruit xy errors (m) of the ridge probe (module doc) and, where the policy
-    has one, of its object head, on the training episodes after the first ``n_fit`` and on the
-    held-out episodes; ``mean_baseline`` predicts the fit episodes' mean position."""
-    from leapbot_lite.policy.objects import fruit_xy_at_t1
+    """Median xy errors (m) of the named fruit (``*_m``) and container (``*_container_m``) of the
+    ridge probe (module doc) and, where the policy has one, of its object head, on the training
+    episodes after the first ``n_fit`` and on the held-out episodes; ``mean_baseline`` predicts
+    the fit episodes' mean positions."""
+    from leapbot_lite.policy.objects import OBJ_SCALE, hidden_at_t1
 
     n = len(train["z_obs"])
     check(2 * 5 <= n_fit < n, "--fit", f"an int in [10, {n})", n_fit)
     sets = {"train, not fitted": {k: v[n_fit:] for k, v in train.items()}, "heldout": heldout}
     fit = {k: v[:n_fit] for k, v in train.items()}
-    x, y = pooled_hidden(model, fit, seed), fit["obj_xy"][:, :2].double()
+    x, y = pooled_hidden(model, fit, seed), fit["obj_xy"].double()
     lam = choose_lambda(x, y)
     w = ridge_fit(x, y, lam)
     out = {"lambda": lam, "fit_windows": n_fit, "d": x.shape[1],
-           "fit_error_m": float((ridge_predict(w, x) - y).norm(dim=1).median()), "sets": {}}
+           "fit_error_m": _errors(ridge_predict(w, x), y)[0], "sets": {}}
+
+    def head(m, z, ctx, g):
+        return m.obj_head(hidden_at_t1(m, z, ctx, g)) * OBJ_SCALE
+
     for name, b in sets.items():
-        xy = b["obj_xy"][:, :2].double()
-        r = {"windows": len(xy),
-             "probe_m": float((ridge_predict(w, pooled_hidden(model, b, seed)) - xy)
-                              .norm(dim=1).median()),
-             "mean_baseline_m": float((y.mean(0) - xy).norm(dim=1).median())}
+        o = b["obj_xy"].double()
+        r = {"windows": len(o)}
+        preds = {"probe": ridge_predict(w, pooled_hidden(model, b, seed)),
+                 "mean_baseline": y.mean(0).expand_as(o)}
         if model.obj_head is not None:
-            head = _chunked(fruit_xy_at_t1, model, b, seed).double()
-            r["head_m"] = float((head - xy).norm(dim=1).median())
+            preds["head"] = _chunked(head, model, b, seed).double()
+        for k, pred in preds.items():
+            r[f"{k}_m"], r[f"{k}_container_m"] = _errors(pred, o)
         out["sets"][name] = r
     return out
+
+
+def _errors(pred: torch.Tensor, o: torch.Tensor) -> tuple[float, float]:
+    """Median xy errors (m) of the fruit (columns 0-1) and the container (2-3) of ``(n, 4)``."""
+    return tuple(float((pred[:, s] - o[:, s]).norm(dim=1).median())
+                 for s in (slice(0, 2), slice(2, 4)))
 
 
 def table(rec: dict) -> str:
     head = (f"Ridge probe of the action stream at t = 1 on step-0 windows, policy "
             f"`{Path(rec['checkpoint']).name}` ({rec['fit_windows']} fit episodes, lambda "
-            f"{rec['lambda']:g}, fit error {100 * rec['fit_error_m']:.1f} cm); median "
-            "named-fruit xy error:")
+            f"{rec['lambda']:g}, fruit fit error {100 * rec['fit_error_m']:.1f} cm); median "
+            "xy error of the named fruit / container:")
     lines = [head, "", "| episodes | windows | probe | object head | mean position |",
              "|---|---|---|---|---|"]
+
+    def cell(r, k):
+        if f"{k}_m" not in r:
+            return "- (no head)"
+        return f"{100 * r[f'{k}_m']:.1f} / {100 * r[f'{k}_container_m']:.1f} cm"
+
     for name, r in rec["sets"].items():
-        head = f"{100 * r['head_m']:.1f} cm" if "head_m" in r else "- (no head)"
-        lines.append(f"| {name} | {r['windows']} | {100 * r['probe_m']:.1f} cm | {head} | "
-                     f"{100 * r['mean_baseline_m']:.1f} cm |")
+        lines.append(f"| {name} | {r['windows']} | " + " | ".join(
+            cell(r, k) for k in ("probe", "head", "mean_baseline")) + " |")
     return "\n".join(lines) + "\n"
 
 

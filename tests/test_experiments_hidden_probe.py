@@ -44,7 +44,8 @@ def test_the_head_readout_is_the_first_frame_error(toy_policy):
                        episodes=model.record["split"]["heldout"]).attach_objects()
     assert r["sets"]["heldout"]["head_m"] == pytest.approx(
         first_frame_error(model, ds, 3)["first_frame_fruit_m"])
-    assert all(v["probe_m"] > 0 and v["mean_baseline_m"] > 0 for v in r["sets"].values())
+    assert all(v[f"{k}{o}_m"] > 0 for v in r["sets"].values()
+               for k in ("probe", "head", "mean_baseline") for o in ("", "_container"))
 
 
 def test_main_writes_the_table(toy_policy, tmp_path, capsys):

@@ -252,6 +252,19 @@ def test_every_switch_not_in_the_paper_is_off_in_the_paper_preset_and_paper_fait
     assert diff == set(paper_values)
 
 
+def test_a_paper_plus_variant_differs_from_paper_faithful_in_its_own_switches_only():
+    from leapbot_lite.evaluation.reproduce import resolve_variants
+
+    variant, on = "paper_step0_repeat", dict(early_steps=1, early_repeat=80)
+    got = resolve_variants("small", ["paper_faithful", variant])
+    faithful, plus = got["paper_faithful"]["policy"], got[variant]["policy"]
+    diff = {f.name for f in dataclasses.fields(PolicyConfig)
+            if getattr(plus, f.name) != getattr(faithful, f.name)}
+    assert diff == set(on)
+    assert all(getattr(plus, k) == v == getattr(PolicyConfig.preset("small"), k)
+               for k, v in on.items())
+
+
 def test_shared_timesteps_give_both_streams_one_t():
     from leapbot_lite.mot import flow
 

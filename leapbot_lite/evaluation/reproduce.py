@@ -59,6 +59,11 @@ def _no_layout_no_dropout(policy: dict, **demos) -> dict:
     return _no_dropout([a for a in _ALL_AXES if a != "layout"], policy, **demos)
 
 
+def _paper_plus(**fields) -> tuple:
+    """A policy entry: the paper's settings (``paper_settings()``) with ``fields`` of ours on."""
+    return ("paper", fields)
+
+
 # Ablation variants as pipeline overrides (flags of the same code path, never code copies);
 # VARIANT_LABELS says what each one is. "agent": how its policy is sampled (variant_agent).
 VARIANTS: dict[str, dict] = {
@@ -71,6 +76,7 @@ VARIANTS: dict[str, dict] = {
     "sigreg_anchor": {"jepa": dict(_SIGREG_ANCHOR)},
     "paper_faithful_anchor": {"policy": "paper", "jepa": dict(_SIGREG_ANCHOR)},
     "paper_faithful": {"policy": "paper"},   # policy.model.paper_settings()
+    "paper_step0_repeat": {"policy": _paper_plus(early_steps=1, early_repeat=80)},
     "full_joint": {"agent": {"sampler": "joint"}},
     "parity": {"policy": {"mot.mask_variant": "parity"}},
     "varied_demos": _varied(_ALL_AXES),
@@ -114,7 +120,7 @@ VARIED = tuple(v for v in VARIANTS if v.startswith("varied_"))
 # variants evaluated on as many clean episodes as the full model (the others: ablation_episodes)
 FULL_BUDGET = ("paper_faithful", "full_joint", "parity", "full_seed1", "full_seed2",
                "paper_faithful_seed1", "paper_faithful_seed2", "sigreg_anchor",
-               "paper_faithful_anchor", *VARIED)
+               "paper_faithful_anchor", "paper_step0_repeat", *VARIED)
 _SEV = f" (severity <= {TRAIN_VARIATION})"   # the end of the varied_* labels
 _OTHER = "the step-0 object loss also at t = 1, for other instructions"
 _ALL_NODROP = "full model, demos varied along all seven axes, no proprio dropout"
@@ -162,6 +168,8 @@ VARIANT_LABELS = {
     "varied_appearance_robot_swap_18k": "the same as varied_appearance_robot_swap, 18000 steps",
     "full_seed1": "full model, training seed 1",
     "full_seed2": "full model, training seed 2",
+    "paper_step0_repeat": "the paper's objective and sampler with one switch of ours: step-0 "
+                          "windows drawn 80x",
     "paper_faithful_seed1": "the paper's objective and sampler, training seed 1",
     "paper_faithful_seed2": "the paper's objective and sampler, training seed 2",
     "no_object_loss": "full model without the object-position loss (lambda_obj = 0)",
@@ -246,7 +254,8 @@ def variant_overrides(variant: str, overrides: dict | None = None) -> dict:
     seed = spec.pop("policy_seed", None)
     spec.pop("agent", None)  # evaluation settings (variant_agent), not stage overrides
     for stage, sub in spec.items():
-        sub = paper_settings() if sub == "paper" else sub
+        if sub == "paper" or isinstance(sub, tuple):  # "paper" or _paper_plus(...)
+            sub = {**paper_settings(), **(sub[1] if isinstance(sub, tuple) else {})}
         merged[stage] = {**merged.get(stage, {}), **sub}
     if seed is not None:
         merged["policy"] = {**merged.get("policy", {}), "train.seed": seed}
