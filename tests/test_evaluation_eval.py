@@ -229,7 +229,7 @@ def test_variants_that_reuse_or_rebuild_the_full_models_stages():
              "varied_camera_robot", "varied_no_robot", "varied_appearance", "full_seed1",
              "varied_camera_robot_nodrop", "varied_layout", "varied_appearance_robot_nodrop",
              "varied_appearance_robot_r16", "varied_appearance_robot_12k",
-             "varied_appearance_robot_18k", "varied_demos_nodrop_18k", "varied_appearance_18k",
+             "varied_appearance_robot_18k", "varied_demos_nodrop_18k",
              "varied_appearance_robot_3000", "varied_appearance_robot_t1",
              "varied_appearance_robot_swap", "varied_appearance_robot_swap_18k",
              "varied_demos_swap_18k", "varied_demos_swap", "varied_layout_swap",
@@ -320,11 +320,6 @@ def test_variants_that_reuse_or_rebuild_the_full_models_stages():
     assert key[yn]["latents"] == key[y]["latents"] and key[yn]["policy"] != key[y]["policy"]
     assert plans[yn]["policy"].proprio_dropout == 0.0 and plans[y]["policy"].proprio_dropout == 0.5
     assert (plans[yn]["policy"].obj_t1_windows, plans[yn]["policy"].obj_t1_alternatives) == (8, 3)
-    # the appearance axes for 18000 steps: varied_appearance's data and dropout, its own policy
-    f = "varied_appearance_18k"
-    assert key[f]["latents"] == key["varied_appearance"]["latents"]
-    assert key[f]["policy"] != key["varied_appearance"]["policy"]
-    assert plans[f]["policy"].train.steps == 18000 and plans[f]["policy"].proprio_dropout == 0.5
 
 
 def test_leave_one_out_variants_cover_every_switch_not_in_the_paper():

@@ -38,8 +38,6 @@ PERTURBATION_ROWS = (
     ("varied_demos_nodrop_18k", f"{_ALL_NODROP}, 18000 steps"),
     ("varied_demos_swap_18k", f"ours: the same, {_SWAP}"),
     ("varied_demos_swap", f"{_ALL_NODROP}, {_SWAP}"),
-    ("varied_appearance_18k", "ours: full model, demos varied along camera, language, lighting, "
-                              "background, noise, 18000 steps"),
     ("varied_camera_robot_tool", "ours: demos with varied camera pose and robot start pose, "
                                  "tool-target actions (commit fdb038f)"),
     ("varied_no_layout_tool", "ours: tool-target actions, demos varied along all but layout "
