@@ -93,6 +93,27 @@ def table(rows: dict, checkpoint: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def trained_policy(checkpoint: str):
+    """The policy artifact ``checkpoint`` loaded in eval mode; a ConfigError naming
+    ``--checkpoint`` if it is not one."""
+    from leapbot_lite.policy.stages import load_policy
+
+    check(Path(checkpoint, "model.safetensors").is_file(), "--checkpoint",
+          "a policy artifact directory", checkpoint)
+    model = load_policy(checkpoint)
+    model.eval()
+    return model
+
+
+def write_report(out: str | Path, rec: dict, md: str) -> None:
+    """``rec`` as ``OUT.json`` and ``md`` as ``OUT.md`` (atomic writes); ``md`` is printed."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(out.with_suffix(".json"), rec)
+    atomic_write_bytes(out.with_suffix(".md"), md.encode())
+    print(md, end="")
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m experiments.first_frame", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -102,26 +123,17 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="runs/first_frame")
     args = p.parse_args(argv)
     try:
-        from leapbot_lite.policy.stages import load_policy
-
         check(args.episodes >= 2, "--episodes", "an int >= 2", args.episodes)
-        check(Path(args.checkpoint, "model.safetensors").is_file(), "--checkpoint",
-              "a policy artifact directory", args.checkpoint)
-        model = load_policy(args.checkpoint)
+        model = trained_policy(args.checkpoint)
         check(model.obj_head is not None, "--checkpoint", "a policy trained with lambda_obj > 0",
               args.checkpoint)
-        model.eval()
         rows = {s: swap_errors(model, step0_batch(model, s, args.episodes), args.seed)
                 for s in ("train", "heldout")}
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    md = table(rows, args.checkpoint)
-    atomic_write_json(out.with_suffix(".json"), {"checkpoint": args.checkpoint, "rows": rows})
-    atomic_write_bytes(out.with_suffix(".md"), md.encode())
-    print(md, end="")
+    write_report(args.out, {"checkpoint": args.checkpoint, "rows": rows},
+                 table(rows, args.checkpoint))
     return 0
 
 

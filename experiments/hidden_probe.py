@@ -26,9 +26,8 @@ from pathlib import Path
 
 import torch
 
-from experiments.first_frame import step0_batch
+from experiments.first_frame import step0_batch, trained_policy, write_report
 from leapbot_lite.config import ConfigError, check
-from leapbot_lite.io import atomic_write_bytes, atomic_write_json
 
 LAMBDAS = (1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0)
 
@@ -66,12 +65,9 @@ def _chunked(fn, model, batch: dict, seed: int, size: int = 128) -> torch.Tensor
     return torch.cat(outs)
 
 
-@torch.no_grad()
-def pooled_hidden(model, batch: dict, seed: int = 0) -> torch.Tensor:
-    """``LN(mean_h H_a) (n, d)`` in float64 at t = 1 for the step-0 windows ``batch``."""
-    from leapbot_lite.policy.objects import hidden_at_t1
-
-    h = _chunked(hidden_at_t1, model, batch, seed).mean(1).double()
+def pooled(h_a: torch.Tensor) -> torch.Tensor:
+    """``H_a (n, H, d)`` -> ``LN(mean_h H_a) (n, d)`` in float64, the probe's input."""
+    h = h_a.mean(1).double()
     return torch.nn.functional.layer_norm(h, h.shape[-1:])
 
 
@@ -84,25 +80,21 @@ def hidden_probe(model, train: dict, heldout: dict, n_fit: int, seed: int = 0) -
     from leapbot_lite.policy.objects import OBJ_SCALE, hidden_at_t1
 
     n = len(train["z_obs"])
-    check(2 * 5 <= n_fit < n, "--fit", f"an int in [10, {n})", n_fit)
+    check(10 <= n_fit < n, "--fit", f"an int in [10, {n})", n_fit)  # 5 folds of >= 2
     sets = {"train, not fitted": {k: v[n_fit:] for k, v in train.items()}, "heldout": heldout}
     fit = {k: v[:n_fit] for k, v in train.items()}
-    x, y = pooled_hidden(model, fit, seed), fit["obj_xy"].double()
+    x, y = pooled(_chunked(hidden_at_t1, model, fit, seed)), fit["obj_xy"].double()
     lam = choose_lambda(x, y)
     w = ridge_fit(x, y, lam)
     out = {"lambda": lam, "fit_windows": n_fit, "d": x.shape[1],
            "fit_error_m": _errors(ridge_predict(w, x), y)[0], "sets": {}}
 
-    def head(m, z, ctx, g):
-        return m.obj_head(hidden_at_t1(m, z, ctx, g)) * OBJ_SCALE
-
     for name, b in sets.items():
-        o = b["obj_xy"].double()
+        o, h_a = b["obj_xy"].double(), _chunked(hidden_at_t1, model, b, seed)
         r = {"windows": len(o)}
-        preds = {"probe": ridge_predict(w, pooled_hidden(model, b, seed)),
-                 "mean_baseline": y.mean(0).expand_as(o)}
-        if model.obj_head is not None:
-            preds["head"] = _chunked(head, model, b, seed).double()
+        preds = {"probe": ridge_predict(w, pooled(h_a)), "mean_baseline": y.mean(0).expand_as(o)}
+        if model.obj_head is not None:  # the head on the same hidden states (same noise draws)
+            preds["head"] = (model.obj_head(h_a) * OBJ_SCALE).double()
         for k, pred in preds.items():
             r[f"{k}_m"], r[f"{k}_container_m"] = _errors(pred, o)
         out["sets"][name] = r
@@ -143,24 +135,14 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="runs/hidden_probe")
     args = p.parse_args(argv)
     try:
-        from leapbot_lite.policy.stages import load_policy
-
-        check(Path(args.checkpoint, "model.safetensors").is_file(), "--checkpoint",
-              "a policy artifact directory", args.checkpoint)
-        model = load_policy(args.checkpoint)
-        model.eval()
+        model = trained_policy(args.checkpoint)
         rec = hidden_probe(model, step0_batch(model, "train", 10 ** 9),
                            step0_batch(model, "heldout", 10 ** 9), args.fit, args.seed)
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     rec["checkpoint"] = args.checkpoint
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    md = table(rec)
-    atomic_write_json(out.with_suffix(".json"), rec)
-    atomic_write_bytes(out.with_suffix(".md"), md.encode())
-    print(md, end="")
+    write_report(args.out, rec, table(rec))
     return 0
 
 
