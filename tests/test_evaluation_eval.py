@@ -378,8 +378,8 @@ def test_tables_put_full_budget_variants_beside_the_full_model(tmp_path):
                              res(46, 50), "base_jepa/clean": {**res(41, 50), "baseline": "rebuild"},
                              "parity/clean": {**res(92, 100), "baseline": "rebuild"}})
     main, abl = tables.main_table(r), tables.ablation_table(r)
-    assert "cached = joint sampling); measured against `rebuild`, whose full model gives 93.0" in main
-    assert "measured against `rebuild`, whose full model gives 92.0 [10, 90] (n=50) | 82.0" in abl
+    assert "cached = joint sampling); measured against `rebuild`, which gives 93.0" in main
+    assert "measured against `rebuild`, which gives 92.0 [10, 90] (n=50) | 82.0" in abl
 
 
 def test_training_seeds_are_summarised_on_the_same_episodes():

@@ -65,14 +65,14 @@ def _pct(res: dict | None) -> str:
 
 
 def _label(name: str, res: dict | None, ev: dict, budget: str = "clean") -> str:
-    """``name``, and for an evaluation merged from another record whose stages were retrained
-    (``res["baseline"]``: the full model trained beside it, kept as ``BASELINE/clean``), the
-    full model it compares with."""
+    """``name``, and for an evaluation merged from another record (``res["baseline"]``: the
+    variant trained beside it on the same stages, kept as ``BASELINE/clean``), the row it
+    compares with."""
     base = (res or {}).get("baseline")
     if not base:
         return name
     ref = ev.get(f"{base}/{budget}") or ev.get(f"{base}/clean")
-    return f"{name}; measured against `{base}`, whose full model gives {_pct(ref)}"
+    return f"{name}; measured against `{base}`, which gives {_pct(ref)}"
 
 
 def main_table(r: dict) -> str:
