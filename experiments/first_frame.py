@@ -120,7 +120,8 @@ def main(argv=None) -> int:
     p.add_argument("--checkpoint", required=True, help="policy artifact directory")
     p.add_argument("--episodes", type=int, default=200, help="per split (at most)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", default="runs/first_frame")
+    p.add_argument("--out", default="runs/first_frame",
+                   help="report path without suffix (writes OUT.json and OUT.md)")
     args = p.parse_args(argv)
     try:
         check(args.episodes >= 2, "--episodes", "an int >= 2", args.episodes)

@@ -132,7 +132,8 @@ def main(argv=None) -> int:
     p.add_argument("--checkpoint", required=True, help="policy artifact directory")
     p.add_argument("--fit", type=int, default=700, help="training episodes the probe is fitted on")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", default="runs/hidden_probe")
+    p.add_argument("--out", default="runs/hidden_probe",
+                   help="report path without suffix (writes OUT.json and OUT.md)")
     args = p.parse_args(argv)
     try:
         model = trained_policy(args.checkpoint)

@@ -258,6 +258,7 @@ def test_every_switch_not_in_the_paper_is_off_in_the_paper_preset_and_paper_fait
     ("paper_proprio_dropout", dict(proprio_dropout=0.5)),
     ("paper_three_switches", dict(lambda_obj=1.0, early_steps=1, early_repeat=80,
                                   proprio_dropout=0.5)),
+    ("paper_object_step0", dict(lambda_obj=1.0, early_steps=1, early_repeat=80)),
 ])
 def test_a_paper_plus_variant_differs_from_paper_faithful_in_its_own_switches_only(variant, on):
     from leapbot_lite.evaluation.reproduce import resolve_variants

@@ -81,6 +81,7 @@ VARIANTS: dict[str, dict] = {
     "paper_proprio_dropout": {"policy": _paper_plus(proprio_dropout=0.5)},
     "paper_three_switches": {"policy": _paper_plus(lambda_obj=1.0, early_steps=1, early_repeat=80,
                                                    proprio_dropout=0.5)},
+    "paper_object_step0": {"policy": _paper_plus(lambda_obj=1.0, early_steps=1, early_repeat=80)},
     "full_joint": {"agent": {"sampler": "joint"}},
     "parity": {"policy": {"mot.mask_variant": "parity"}},
     "varied_demos": _varied(_ALL_AXES),
@@ -124,7 +125,8 @@ VARIED = tuple(v for v in VARIANTS if v.startswith("varied_"))
 FULL_BUDGET = ("paper_faithful", "full_joint", "parity", "full_seed1", "full_seed2",
                "paper_faithful_seed1", "paper_faithful_seed2", "sigreg_anchor",
                "paper_faithful_anchor", "paper_step0_repeat", "paper_object_loss",
-               "paper_proprio_dropout", "paper_three_switches", *VARIED)
+               "paper_proprio_dropout", "paper_three_switches", "paper_object_step0",
+               *VARIED)
 _SEV = f" (severity <= {TRAIN_VARIATION})"   # the end of the varied_* labels
 _OTHER = "the step-0 object loss also at t = 1, for other instructions"
 _ALL_NODROP = "full model, demos varied along all seven axes, no proprio dropout"
@@ -179,6 +181,8 @@ VARIANT_LABELS = {
                              "dropout (p = 0.5)",
     "paper_three_switches": "the paper's objective and sampler with three switches of ours: the "
                             "object loss, the step-0 repeat and proprio dropout",
+    "paper_object_step0": "the paper's objective and sampler with two switches of ours: the "
+                          "object loss and the step-0 repeat",
     "paper_faithful_seed1": "the paper's objective and sampler, training seed 1",
     "paper_faithful_seed2": "the paper's objective and sampler, training seed 2",
     "no_object_loss": "full model without the object-position loss (lambda_obj = 0)",
