@@ -60,7 +60,8 @@ def _no_layout_no_dropout(policy: dict, **demos) -> dict:
 
 
 def _paper_plus(**fields) -> tuple:
-    """A policy entry: the paper's settings (``paper_settings()``) with ``fields`` of ours on."""
+    """A policy entry: the paper's settings (``paper_settings()``) with ``fields`` of ours on;
+    resolved in :func:`variant_overrides`, so that importing this module imports no policy."""
     return ("paper", fields)
 
 
